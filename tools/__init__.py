@@ -1,0 +1,1 @@
+"""Operator tools over the bus and over recorded runs: diagnostics, plots, reports."""
