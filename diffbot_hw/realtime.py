@@ -1,0 +1,95 @@
+"""Real-time settings for the control thread, applied when permitted and reported when not.
+
+On a PREEMPT_RT robot computer the daemon runs with SCHED_FIFO, pinned to an isolated core,
+with its memory locked so that no page fault lands inside a control cycle. On a development
+machine most of these are refused (no CAP_SYS_NICE, no memlock limit); the daemon still runs
+and says which settings did not take, so a latency figure is never read without its context.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import dataclasses
+import gc
+import os
+
+_MCL_CURRENT = 1
+_MCL_FUTURE = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class RealtimeRequest:
+    """What to ask for; 0 / empty / False means leave the default alone."""
+
+    priority: int = 0  # SCHED_FIFO priority 1..99
+    cpus: tuple[int, ...] = ()
+    lock_memory: bool = False
+    freeze_gc: bool = True
+
+
+@dataclasses.dataclass
+class RealtimeReport:
+    """Outcome per setting: (name, applied, detail)."""
+
+    items: list[tuple[str, bool, str]] = dataclasses.field(default_factory=list)
+
+    def add(self, name: str, ok: bool, detail: str) -> None:
+        self.items.append((name, ok, detail))
+
+    @property
+    def all_applied(self) -> bool:
+        return all(ok for _, ok, _ in self.items)
+
+    def lines(self) -> list[str]:
+        return [
+            f"{name}: {'applied' if ok else 'NOT applied'} ({detail})"
+            for name, ok, detail in self.items
+        ]
+
+
+def apply(request: RealtimeRequest) -> RealtimeReport:
+    """Apply ``request`` to the calling thread/process; never raises for a refusal."""
+    report = RealtimeReport()
+    if request.priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(request.priority))
+            report.add("SCHED_FIFO", True, f"priority {request.priority}")
+        except (PermissionError, OSError, AttributeError) as exc:
+            report.add("SCHED_FIFO", False, f"priority {request.priority}: {exc}")
+    if request.cpus:
+        try:
+            os.sched_setaffinity(0, set(request.cpus))
+            report.add("CPU affinity", True, f"cpus {sorted(request.cpus)}")
+        except (OSError, ValueError, AttributeError) as exc:
+            report.add("CPU affinity", False, f"cpus {sorted(request.cpus)}: {exc}")
+    if request.lock_memory:
+        ok, detail = _mlockall()
+        report.add("mlockall", ok, detail)
+    if request.freeze_gc:
+        # Objects alive now move to the permanent generation; with the collector disabled
+        # no collection pause can land inside a cycle. The loop allocates little, so memory
+        # growth over a run stays bounded (checked by bench/loop.py).
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        report.add("gc", True, "frozen and disabled for the loop")
+    return report
+
+
+def release(request: RealtimeRequest) -> None:
+    """Undo what :func:`apply` did to the garbage collector (the rest ends with the process)."""
+    if request.freeze_gc:
+        gc.enable()
+        gc.unfreeze()
+
+
+def _mlockall() -> tuple[bool, str]:
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False, "libc not found"
+    libc = ctypes.CDLL(name, use_errno=True)
+    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+        err = ctypes.get_errno()
+        return False, f"MCL_CURRENT|MCL_FUTURE: {os.strerror(err)}"
+    return True, "MCL_CURRENT|MCL_FUTURE"
