@@ -1,0 +1,382 @@
+"""Typed encode/decode of ODrive CANSimple frames, with the project's DBC as the only layout.
+
+Frame id = node_id << 5 | cmd_id (11-bit, standard frames). The DBC lists nodes 0–7 (so that
+`cantools decode` reads our logs); the codec uses node 0's messages as the layout for any
+node id 0–63. Every bit position, length, signedness and float flag comes from the DBC;
+this module only names the signals each typed message carries.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from enum import Enum, IntEnum
+from importlib import resources
+from operator import itemgetter
+from typing import Any, ClassVar, NamedTuple
+
+import can
+import cantools
+
+__all__ = [
+    "BusVoltageCurrent",
+    "CanSimpleCodec",
+    "ClearErrors",
+    "Cmd",
+    "Decoded",
+    "EncoderEstimates",
+    "Estop",
+    "FrameKind",
+    "GetError",
+    "Heartbeat",
+    "MESSAGE_TYPES",
+    "MAX_NODE_ID",
+    "Reboot",
+    "SetAxisState",
+    "SetControllerMode",
+    "SetInputTorque",
+    "SetLimits",
+    "Torques",
+    "arbitration_id",
+    "default_dbc_path",
+    "split_id",
+]
+
+MAX_NODE_ID = 63
+_CMD_BITS = 5
+_CMD_MASK = (1 << _CMD_BITS) - 1
+
+
+class Cmd(IntEnum):
+    """CANSimple command ids (low 5 bits of the frame id)."""
+
+    HEARTBEAT = 0x01
+    ESTOP = 0x02
+    GET_ERROR = 0x03
+    SET_AXIS_STATE = 0x07
+    GET_ENCODER_ESTIMATES = 0x09
+    SET_CONTROLLER_MODE = 0x0B
+    SET_INPUT_TORQUE = 0x0E
+    SET_LIMITS = 0x0F
+    REBOOT = 0x16
+    GET_BUS_VOLTAGE_CURRENT = 0x17
+    CLEAR_ERRORS = 0x18
+    GET_TORQUES = 0x1C
+
+
+def arbitration_id(node_id: int, cmd: Cmd | int) -> int:
+    """11-bit frame id of `cmd` for `node_id` (0..63)."""
+    if not 0 <= node_id <= MAX_NODE_ID:
+        raise ValueError(f"node id {node_id} outside 0..{MAX_NODE_ID}")
+    return (node_id << _CMD_BITS) | (int(cmd) & _CMD_MASK)
+
+
+def split_id(arbitration_id: int) -> tuple[int, int]:
+    """(node_id, cmd_id) of an 11-bit frame id."""
+    return (arbitration_id >> _CMD_BITS) & MAX_NODE_ID, arbitration_id & _CMD_MASK
+
+
+# Typed messages. SIGNALS names, in field order, the DBC signals each field carries; the
+# layout of those signals is read from the DBC.
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """Cyclic axis status (drive → host). Errors are AxisError bits, state an AxisState."""
+
+    axis_error: int
+    axis_state: int
+    procedure_result: int
+    trajectory_done: bool
+    CMD: ClassVar[Cmd] = Cmd.HEARTBEAT
+    SIGNALS: ClassVar[tuple[str, ...]] = (
+        "Axis_Error",
+        "Axis_State",
+        "Procedure_Result",
+        "Trajectory_Done_Flag",
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Estop:
+    """Emergency stop (host → drive); no payload."""
+
+    CMD: ClassVar[Cmd] = Cmd.ESTOP
+    SIGNALS: ClassVar[tuple[str, ...]] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class GetError:
+    """Answer to a Get_Error RTR: active errors and disarm reason, both AxisError bits."""
+
+    active_errors: int
+    disarm_reason: int
+    CMD: ClassVar[Cmd] = Cmd.GET_ERROR
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Active_Errors", "Disarm_Reason")
+
+
+@dataclass(frozen=True, slots=True)
+class SetAxisState:
+    """Request an AxisState (host → drive)."""
+
+    requested_state: int
+    CMD: ClassVar[Cmd] = Cmd.SET_AXIS_STATE
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Axis_Requested_State",)
+
+
+@dataclass(frozen=True, slots=True)
+class EncoderEstimates:
+    """Encoder estimate at the motor: pos [rev], vel [rev/s] (drive → host, cyclic)."""
+
+    pos: float
+    vel: float
+    CMD: ClassVar[Cmd] = Cmd.GET_ENCODER_ESTIMATES
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Pos_Estimate", "Vel_Estimate")
+
+
+@dataclass(frozen=True, slots=True)
+class SetControllerMode:
+    """Select ControlMode and InputMode (host → drive)."""
+
+    control_mode: int
+    input_mode: int
+    CMD: ClassVar[Cmd] = Cmd.SET_CONTROLLER_MODE
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Control_Mode", "Input_Mode")
+
+
+@dataclass(frozen=True, slots=True)
+class SetInputTorque:
+    """Torque setpoint at the motor [Nm] (host → drive)."""
+
+    torque: float
+    CMD: ClassVar[Cmd] = Cmd.SET_INPUT_TORQUE
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Input_Torque",)
+
+
+@dataclass(frozen=True, slots=True)
+class SetLimits:
+    """Velocity limit [rev/s] and current limit [A] (host → drive)."""
+
+    vel_limit: float
+    current_limit: float
+    CMD: ClassVar[Cmd] = Cmd.SET_LIMITS
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Vel_Limit", "Current_Limit")
+
+
+@dataclass(frozen=True, slots=True)
+class Reboot:
+    """Reboot or configuration action, a RebootAction (host → drive)."""
+
+    action: int = 0
+    CMD: ClassVar[Cmd] = Cmd.REBOOT
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Action",)
+
+
+@dataclass(frozen=True, slots=True)
+class BusVoltageCurrent:
+    """DC bus voltage [V] and current [A] (answer to an RTR)."""
+
+    voltage: float
+    current: float
+    CMD: ClassVar[Cmd] = Cmd.GET_BUS_VOLTAGE_CURRENT
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Bus_Voltage", "Bus_Current")
+
+
+@dataclass(frozen=True, slots=True)
+class ClearErrors:
+    """Clear active errors; identify=1 also blinks the drive's LED (host → drive)."""
+
+    identify: int = 0
+    CMD: ClassVar[Cmd] = Cmd.CLEAR_ERRORS
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Identify",)
+
+
+@dataclass(frozen=True, slots=True)
+class Torques:
+    """Torque target and estimate at the motor [Nm] (answer to an RTR)."""
+
+    target: float
+    estimate: float
+    CMD: ClassVar[Cmd] = Cmd.GET_TORQUES
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Torque_Target", "Torque_Estimate")
+
+
+MESSAGE_TYPES: dict[Cmd, type] = {
+    cls.CMD: cls
+    for cls in (
+        Heartbeat,
+        Estop,
+        GetError,
+        SetAxisState,
+        EncoderEstimates,
+        SetControllerMode,
+        SetInputTorque,
+        SetLimits,
+        Reboot,
+        BusVoltageCurrent,
+        ClearErrors,
+        Torques,
+    )
+}
+
+
+class FrameKind(Enum):
+    """Classification of a received frame."""
+
+    OK = "ok"
+    RTR = "rtr"
+    UNKNOWN_CMD = "unknown_cmd"
+    BAD_DLC = "bad_dlc"
+    NON_FINITE = "non_finite"
+    EXTENDED_ID = "extended_id"
+    ERROR_FRAME = "error_frame"
+    MALFORMED = "malformed"  # anything else cantools could not decode
+
+
+class Decoded(NamedTuple):
+    """Result of CanSimpleCodec.decode.
+
+    node_id and cmd are -1 for error frames and extended-id frames (no CANSimple id).
+    msg is the typed message for OK and NON_FINITE (filled in for diagnosis), else None.
+    """
+
+    kind: FrameKind
+    node_id: int
+    cmd: int
+    msg: Any
+
+
+def default_dbc_path() -> str:
+    """Path of the DBC shipped in this package."""
+    return str(resources.files(__package__).joinpath("cansimple.dbc"))
+
+
+class _Layout:
+    """Per-command cache: the cantools Message of node 0 and how to map it to a type."""
+
+    __slots__ = (
+        "cls",
+        "message",
+        "length",
+        "signals",
+        "getter",
+        "float_fields",
+        "field_names",
+        "pairs",
+        "from_drive",
+        "single",
+        "is_bool_last",
+    )
+
+    def __init__(self, cls: type, message: cantools.database.Message) -> None:
+        self.cls = cls
+        self.message = message
+        self.length = message.length
+        self.signals = cls.SIGNALS
+        names = [s.name for s in message.signals]
+        if sorted(names) != sorted(self.signals):
+            raise ValueError(
+                f"DBC message {message.name} has signals {names}, "
+                f"{cls.__name__} expects {list(self.signals)}"
+            )
+        by_name = {s.name: s for s in message.signals}
+        self.field_names = tuple(f.name for f in fields(cls))
+        self.pairs = tuple(zip(self.signals, self.field_names, strict=True))
+        self.float_fields = tuple(i for i, s in enumerate(self.signals) if by_name[s].is_float)
+        self.single = len(self.signals) == 1
+        self.getter = itemgetter(*self.signals) if self.signals else None
+        # A message the drive sends (Get_*, heartbeat) may be requested with an RTR frame.
+        self.from_drive = any(s != "Host" for s in message.senders)
+        self.is_bool_last = cls is Heartbeat
+
+
+class CanSimpleCodec:
+    """Encode typed messages to python-can frames and decode frames back, from the DBC."""
+
+    def __init__(self, dbc_path: str | None = None) -> None:
+        self.dbc_path = dbc_path or default_dbc_path()
+        self.database = cantools.database.load_file(self.dbc_path, strict=True)
+        self._layouts: dict[int, _Layout] = {}
+        for cmd, cls in MESSAGE_TYPES.items():
+            try:
+                message = self.database.get_message_by_frame_id(arbitration_id(0, cmd))
+            except KeyError:
+                raise ValueError(f"{self.dbc_path}: no node-0 message for {cmd.name}") from None
+            self._layouts[int(cmd)] = _Layout(cls, message)
+
+    def message_for(self, cmd: Cmd | int) -> cantools.database.Message:
+        """Node 0's cantools Message for `cmd` (the layout used for every node)."""
+        return self._layouts[int(cmd)].message
+
+    def encode(self, node_id: int, msg: Any) -> can.Message:
+        """Standard 11-bit frame carrying `msg` for `node_id`.
+
+        Non-finite floats are encoded as given: the codec is also used to inject faults;
+        refusing them is the sender's job (see motor.Axis).
+        """
+        layout = self._layouts[int(msg.CMD)]
+        if layout.signals:
+            values = {s: getattr(msg, f) for s, f in layout.pairs}
+            data = layout.message.encode(values, strict=False)
+        else:
+            data = b""
+        return can.Message(
+            arbitration_id=arbitration_id(node_id, msg.CMD),
+            is_extended_id=False,
+            data=data,
+            dlc=len(data),
+        )
+
+    def request(self, node_id: int, cmd: Cmd) -> can.Message:
+        """RTR frame asking `node_id` for a message the drive sends (Get_*, heartbeat)."""
+        layout = self._layouts.get(int(cmd))
+        if layout is None or not layout.from_drive:
+            raise ValueError(f"{cmd!r} is not a message the drive answers on request")
+        return can.Message(
+            arbitration_id=arbitration_id(node_id, cmd),
+            is_extended_id=False,
+            is_remote_frame=True,
+            dlc=layout.length,
+        )
+
+    def decode(self, frame: can.Message) -> Decoded:
+        """Classify and decode one received frame. Never raises."""
+        try:
+            if frame.is_error_frame:
+                return Decoded(FrameKind.ERROR_FRAME, -1, -1, None)
+            if frame.is_extended_id:
+                return Decoded(FrameKind.EXTENDED_ID, -1, -1, None)
+            fid = frame.arbitration_id
+            node_id = (fid >> _CMD_BITS) & MAX_NODE_ID
+            cmd = fid & _CMD_MASK
+            layout = self._layouts.get(cmd)
+            if layout is None:
+                return Decoded(FrameKind.UNKNOWN_CMD, node_id, cmd, None)
+            if frame.is_remote_frame:
+                return Decoded(FrameKind.RTR, node_id, cmd, None)
+            data = frame.data
+            if len(data) < layout.length:
+                return Decoded(FrameKind.BAD_DLC, node_id, cmd, None)
+            getter = layout.getter
+            if getter is None:
+                return Decoded(FrameKind.OK, node_id, cmd, layout.cls())
+            values = layout.message.decode_simple(data, decode_choices=False)
+            if layout.single:
+                args = (getter(values),)
+            else:
+                args = getter(values)
+            if layout.is_bool_last:
+                msg = layout.cls(args[0], args[1], args[2], bool(args[3]))
+            else:
+                msg = layout.cls(*args)
+            for i in layout.float_fields:
+                if not math.isfinite(args[i]):
+                    return Decoded(FrameKind.NON_FINITE, node_id, cmd, msg)
+            return Decoded(FrameKind.OK, node_id, cmd, msg)
+        except Exception:  # the receive path must never raise
+            nid, cmd = (-1, -1)
+            try:
+                nid, cmd = split_id(int(frame.arbitration_id))
+            except Exception:
+                pass
+            return Decoded(FrameKind.MALFORMED, nid, cmd, None)
