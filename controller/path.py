@@ -1,0 +1,754 @@
+"""The target's path: a piecewise cubic Bézier spline and its arc-length tables (III.A).
+
+Offline (III.A.1) the spline B(u) = [x_T(u), y_T(u)] is sampled at ``samples_per_metre``
+(30 in the paper) points per metre of arc length, at least ``min_samples_per_segment``
+intervals per segment. The arc length s(u) is the Legendre–Gauss quadrature of |B'(u)|
+(composite, refined until it no longer changes), and the sample values of u are found by
+Newton's method on s(u) so that the rows are evenly spaced in s within each segment.
+
+At run time (III.A.2) :meth:`BezierPath.at` interpolates the table linearly in s, the
+paper's assumption, and turns the u-derivatives into s-derivatives with eq. (8):
+
+    du/ds    = |B'|^-1,                 d²u/ds² = -(B'·B'') / |B'|^4,
+    x_T'     = x_u du/ds,               x_T''   = x_uu (du/ds)² + x_u d²u/ds²   (same for y),
+    c_T      = α_T' = (x_u y_uu - y_u x_uu) / |B'|^3,
+    c_T'     = α_T'' = (dc/du) du/ds,   dc/du from B''' (constant on a cubic).
+
+The paper's printed (8) omits d²u/ds²; it is derived here from du/ds = |B'|^-1.
+
+Parameter. The paper writes u ∈ [0, 1] for one curve; here u is the *global* parameter
+u ∈ [0, n] of an n-segment spline, segment i covering [i, i+1] with local t = u - i.
+Derivatives with respect to u equal those with respect to t.
+
+Table columns (:attr:`BezierPath.table`, ``TABLE_COLUMNS``): s [m], u [-], x, y [m],
+dx/du, dy/du [m], d²x/du², d²y/du² [m], c [1/m], dc/du [1/m]. Each segment contributes its
+own rows, both end rows included, so the s of a joint appears twice (once for each side;
+c and |B'| may differ there). s is strictly increasing within a segment.
+
+Path files (:func:`load_path`, ``.json`` or ``.toml``), units metres::
+
+    {"closed": true, "segments": [[[x0, y0], [x1, y1], [x2, y2], [x3, y3]], ...]}
+
+or, chained, each segment's end point shared with the next segment's start::
+
+    {"closed": false, "points": [[x, y], ...]}   # 3n + 1 points for n open segments
+    {"closed": true,  "points": [[x, y], ...]}   # 3n points; the last segment ends at points[0]
+
+The same keys at the top level of a TOML file (``closed = true``, ``segments = [...]``).
+``closed`` is required, exactly one of ``segments``/``points`` must be given, and the
+optional free-text keys ``name`` and ``description`` are ignored. Anything else is a
+:class:`PathError`.
+
+Rejected (``PathError``, with the offending segment index in ``.segment``): wrong shapes,
+empty lists, non-finite numbers, zero-length segments, segments whose derivative B'(u)
+vanishes (a cusp; includes a handle coinciding with its end point), gaps between
+consecutive segments (and, when closed, last to first), tangent reversals at a joint and,
+unless ``max_kink`` is raised, corners at a joint.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from bisect import bisect_right
+from collections.abc import Sequence
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "TABLE_COLUMNS",
+    "BezierPath",
+    "PathError",
+    "PathPoint",
+    "figure_eight",
+    "load_path",
+    "path_from_dict",
+]
+
+TABLE_COLUMNS = ("s", "u", "x", "y", "dx_du", "dy_du", "d2x_du2", "d2y_du2", "c", "dc_du")
+
+# Legendre–Gauss nodes for one quadrature panel; panels are doubled until the segment
+# length changes by less than _QUAD_RTOL.
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(16)
+_QUAD_RTOL = 1e-13
+_QUAD_MAX_PANELS = 4096
+# |B'| below this fraction of the control-polygon length counts as vanishing (a cusp).
+_CUSP_RTOL = 1e-6
+# A segment shorter than this [m] is treated as having zero length.
+_MIN_SEGMENT_LENGTH = 1e-9
+
+
+class PathError(ValueError):
+    """A path that cannot be followed or parsed; ``segment`` names the offending segment."""
+
+    def __init__(self, message: str, segment: int | None = None) -> None:
+        super().__init__(message if segment is None else f"segment {segment}: {message}")
+        self.segment = segment
+
+
+@dataclass(frozen=True, slots=True)
+class PathPoint:
+    """The target {T} on the path at arc length s (III.A.2, eq. 8).
+
+    s [m]; x, y [m]; alpha = α_T [rad] in (-π, π]; c = c_T = α_T' [1/m];
+    dc = c_T' = α_T'' [1/m²]; dx, dy = x_T', y_T' (unit tangent);
+    ddx, ddy = x_T'', y_T'' [1/m].
+    """
+
+    s: float
+    x: float
+    y: float
+    alpha: float
+    c: float
+    dc: float
+    dx: float
+    dy: float
+    ddx: float
+    ddy: float
+
+
+def _bezier_power(segments: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Power-basis coefficients (n, 4, 2): B(t) = a0 + a1 t + a2 t² + a3 t³."""
+    p0, p1, p2, p3 = (segments[:, k, :] for k in range(4))
+    return np.stack(
+        [p0, 3.0 * (p1 - p0), 3.0 * (p0 - 2.0 * p1 + p2), p3 - p0 + 3.0 * (p1 - p2)], axis=1
+    )
+
+
+def _eval(coef: NDArray[np.float64], t: NDArray[np.float64]) -> tuple[NDArray, ...]:
+    """B, B', B'', B''' of one segment's power coefficients (4, 2) at local t (m,)."""
+    a0, a1, a2, a3 = coef
+    t = t[:, None]
+    b = a0 + t * (a1 + t * (a2 + t * a3))
+    d1 = a1 + t * (2.0 * a2 + t * (3.0 * a3))
+    d2 = 2.0 * a2 + t * (6.0 * a3)
+    d3 = np.broadcast_to(6.0 * a3, b.shape)
+    return b, d1, d2, d3
+
+
+def _speed(coef: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
+    _, d1, _, _ = _eval(coef, t)
+    return np.hypot(d1[:, 0], d1[:, 1])
+
+
+class _ArcLength:
+    """s(t) of one segment by composite Legendre–Gauss quadrature of |B'(t)|."""
+
+    def __init__(self, coef: NDArray[np.float64]) -> None:
+        self.coef = coef
+        panels = 8
+        total = self._panel_lengths(panels).sum()
+        while panels < _QUAD_MAX_PANELS:
+            finer = self._panel_lengths(2 * panels)
+            converged = abs(finer.sum() - total) <= _QUAD_RTOL * finer.sum()
+            panels, total = 2 * panels, finer.sum()
+            if converged:
+                break
+        self.panels = panels
+        self.cum = np.concatenate([[0.0], np.cumsum(self._panel_lengths(panels))])
+        self.length = float(self.cum[-1])
+
+    def _panel_lengths(self, panels: int) -> NDArray[np.float64]:
+        edges = np.linspace(0.0, 1.0, panels + 1)
+        return self._integral(edges[:-1], edges[1:])
+
+    def _integral(self, lo: NDArray[np.float64], hi: NDArray[np.float64]) -> NDArray[np.float64]:
+        half = 0.5 * (hi - lo)
+        t = (lo + half)[:, None] + half[:, None] * _GL_NODES[None, :]
+        speed = _speed(self.coef, t.ravel()).reshape(t.shape)
+        return half * (speed @ _GL_WEIGHTS)
+
+    def __call__(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        k = np.clip(np.floor(t * self.panels).astype(int), 0, self.panels - 1)
+        return self.cum[k] + self._integral(k / self.panels, t)
+
+    def inverse(self, s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """t with s(t) = s, by Newton's method from the panel-edge interpolation."""
+        edges = np.linspace(0.0, 1.0, self.panels + 1)
+        t = np.interp(s, self.cum, edges)
+        for _ in range(50):
+            step = (self(t) - s) / _speed(self.coef, t)
+            t = np.clip(t - step, 0.0, 1.0)
+            if np.max(np.abs(step)) * self.length < 1e-13 * max(self.length, 1.0):
+                break
+        return t
+
+
+def _curvature(d1: NDArray, d2: NDArray, d3: NDArray) -> tuple[NDArray, NDArray]:
+    """c = (x'y'' - y'x'')/|B'|³ and dc/du (uses B''', eq. 8 notes in DESIGN.md)."""
+    q = d1[:, 0] ** 2 + d1[:, 1] ** 2
+    cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    dcross = d1[:, 0] * d3[:, 1] - d1[:, 1] * d3[:, 0]
+    dot = d1[:, 0] * d2[:, 0] + d1[:, 1] * d2[:, 1]
+    c = cross / q**1.5
+    dc = dcross / q**1.5 - 3.0 * cross * dot / q**2.5
+    return c, dc
+
+
+def _as_segments(segments: Any) -> NDArray[np.float64]:
+    """Validate the nesting (n, 4, 2) segment by segment so errors can name the segment."""
+    if isinstance(segments, np.ndarray):
+        if segments.ndim != 3 or segments.shape[1:] != (4, 2):
+            raise PathError(f"segments must have shape (n, 4, 2), got {segments.shape}")
+        rows = list(segments)
+    elif isinstance(segments, Sequence) and not isinstance(segments, str | bytes):
+        rows = list(segments)
+    else:
+        raise PathError(f"segments must be a sequence of 4 control points, got {segments!r}")
+    if not rows:
+        raise PathError("a path needs at least one segment")
+    out = np.empty((len(rows), 4, 2))
+    for i, seg in enumerate(rows):
+        if isinstance(seg, str | bytes) or len(seg) != 4:
+            raise PathError("needs exactly 4 control points [[x, y], ...]", i)
+        for k, pt in enumerate(seg):
+            if isinstance(pt, str | bytes) or len(pt) != 2:
+                raise PathError(f"control point {k} must be [x, y], got {pt!r}", i)
+            for j, v in enumerate(pt):
+                if isinstance(v, bool) or not isinstance(v, int | float | np.number):
+                    raise PathError(f"control point {k} has a non-number {v!r}", i)
+                out[i, k, j] = float(v)
+        if not np.all(np.isfinite(out[i])):
+            raise PathError(f"non-finite control point in {out[i].tolist()}", i)
+    return out
+
+
+def _check_segment(i: int, seg: NDArray[np.float64], coef: NDArray[np.float64]) -> None:
+    polygon = float(np.sum(np.hypot(*np.diff(seg, axis=0).T)))
+    if polygon <= _MIN_SEGMENT_LENGTH:
+        raise PathError("zero length (all four control points coincide)", i)
+    # |B'(t)|² is a quartic; its minimum on [0, 1] is at an end or a real root of its
+    # derivative, so this finds a cusp exactly rather than by sampling.
+    a, b, c = coef[1], 2.0 * coef[2], 3.0 * coef[3]  # B'(t) = a + b t + c t²
+    deriv = [4.0 * c @ c, 6.0 * b @ c, 2.0 * (b @ b + 2.0 * a @ c), 2.0 * a @ b]
+    cands = [0.0, 1.0]
+    if any(abs(v) > 0.0 for v in deriv):
+        for r in np.roots(np.trim_zeros(np.array(deriv), "f")):
+            if abs(r.imag) < 1e-9 and 0.0 <= r.real <= 1.0:
+                cands.append(float(r.real))
+    t = np.array(cands)
+    speed = _speed(coef, t)
+    k = int(np.argmin(speed))
+    if speed[k] <= _CUSP_RTOL * polygon:
+        where = (
+            "control point 1 equals control point 0"
+            if t[k] == 0.0
+            else ("control point 2 equals control point 3" if t[k] == 1.0 else "a cusp")
+        )
+        raise PathError(f"B'(u) vanishes at local u = {t[k]:.6g} ({where})", i)
+
+
+def _check_joint(
+    prev: int, nxt: int, segments: NDArray[np.float64], joint_tol: float, max_kink: float
+) -> None:
+    end, start = segments[prev, 3], segments[nxt, 0]
+    gap = float(np.hypot(*(start - end)))
+    label = f"(joint with segment {prev}{', closing the path' if nxt < prev else ''})"
+    if gap > joint_tol:
+        raise PathError(
+            f"starts at {start.tolist()} but segment {prev} ends at {end.tolist()}, "
+            f"gap {gap:.3g} m > joint_tol {joint_tol:g} m {label}",
+            nxt,
+        )
+    t_in = segments[prev, 3] - segments[prev, 2]
+    t_out = segments[nxt, 1] - segments[nxt, 0]
+    turn = math.atan2(float(t_in[0] * t_out[1] - t_in[1] * t_out[0]), float(t_in @ t_out))
+    if abs(turn) >= math.pi / 2:
+        raise PathError(f"tangent reversal (cusp) of {math.degrees(turn):.1f} deg {label}", nxt)
+    if abs(turn) > max_kink:
+        raise PathError(
+            f"corner of {math.degrees(turn):.3g} deg > max_kink "
+            f"{math.degrees(max_kink):.3g} deg {label}",
+            nxt,
+        )
+
+
+class BezierPath:
+    """A closed or open piecewise cubic Bézier path with arc-length tables (III.A).
+
+    ``segments``: control points (n, 4, 2) [m]. ``closed``: the last segment ends where
+    the first starts and s wraps modulo :attr:`length`; otherwise s is clamped to
+    [0, length]. ``joint_tol`` [m]: largest accepted gap at a joint. ``max_kink`` [rad]:
+    largest accepted tangent-direction change at a joint (a reversal, ≥ π/2, is always
+    rejected).
+    """
+
+    def __init__(
+        self,
+        segments: ArrayLike,
+        closed: bool,
+        *,
+        samples_per_metre: float = 30.0,
+        min_samples_per_segment: int = 4,
+        joint_tol: float = 1e-6,
+        max_kink: float = math.radians(1.0),
+    ) -> None:
+        if not isinstance(closed, bool | np.bool_):
+            raise PathError(f"closed must be true or false, got {closed!r}")
+        if not (math.isfinite(samples_per_metre) and samples_per_metre > 0):
+            raise PathError(f"samples_per_metre must be > 0, got {samples_per_metre!r}")
+        if min_samples_per_segment < 1:
+            raise PathError("min_samples_per_segment must be >= 1")
+        if not (max_kink >= 0.0 and joint_tol >= 0.0):
+            raise PathError("max_kink and joint_tol must be >= 0")
+        seg = _as_segments(segments)
+        coefs = _bezier_power(seg)
+        for i in range(len(seg)):
+            _check_segment(i, seg[i], coefs[i])
+        n = len(seg)
+        for i in range(n - 1):
+            _check_joint(i, i + 1, seg, joint_tol, max_kink)
+        if closed:
+            _check_joint(n - 1, 0, seg, joint_tol, max_kink)
+
+        self._segments = seg
+        self._segments.flags.writeable = False
+        self._closed = bool(closed)
+        self._coef = coefs
+        self._samples_per_metre = float(samples_per_metre)
+
+        rows, seg_start = [], 0.0
+        for i in range(n):
+            arc = _ArcLength(coefs[i])
+            if arc.length <= _MIN_SEGMENT_LENGTH:
+                raise PathError(f"zero arc length ({arc.length:.3g} m)", i)
+            m = max(min_samples_per_segment, math.ceil(arc.length * samples_per_metre))
+            s_local = arc.length * np.arange(m + 1) / m
+            t = arc.inverse(s_local)
+            t[0], t[-1] = 0.0, 1.0
+            b, d1, d2, d3 = _eval(coefs[i], t)
+            c, dc = _curvature(d1, d2, d3)
+            rows.append(np.column_stack([seg_start + s_local, i + t, b, d1, d2, c, dc]))
+            seg_start += arc.length
+        self._length = seg_start
+        self._table = np.concatenate(rows)
+        self._table.flags.writeable = False
+
+        # Hot-path form of the table: per interval (s0, 1/h, value0, delta, ...) as plain
+        # Python floats, so at() is a bisect plus scalar arithmetic.
+        self._knots: list[float] = []
+        self._iv: list[tuple[float, ...]] = []
+        for r in rows:
+            for a, b_ in zip(r[:-1], r[1:], strict=True):
+                vals = []
+                for col in range(2, 10):
+                    vals += [float(a[col]), float(b_[col] - a[col])]
+                self._knots.append(float(a[0]))
+                self._iv.append((float(a[0]), 1.0 / float(b_[0] - a[0]), *vals))
+
+        # nearest(): the distinct knots (a joint once), with |B'| for s(u) interpolation.
+        keep = np.ones(len(self._table), bool)
+        starts = np.cumsum([0] + [len(r) for r in rows[:-1]])
+        keep[starts[1:]] = False
+        k = self._table[keep]
+        self._ks, self._ku, self._kx, self._ky = k[:, 0], k[:, 1], k[:, 2], k[:, 3]
+        self._kspeed = np.hypot(k[:, 4], k[:, 5])
+        self._max_spacing = float(np.max(np.diff(self._ks)))
+        self._ks[-1] = self._length
+        self._pcoef = [tuple(map(float, c.ravel())) for c in coefs]
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_points(cls, points: ArrayLike, closed: bool, **kwargs: Any) -> BezierPath:
+        """Chained control points: 3n + 1 (open) or 3n (closed, ends at points[0])."""
+        if isinstance(points, str | bytes) or not isinstance(points, Sequence | np.ndarray):
+            raise PathError(f"points must be a list of [x, y], got {points!r}")
+        pts = list(points)
+        m = len(pts)
+        if closed:
+            if m < 3 or m % 3:
+                raise PathError(f"a closed chain needs 3n points (n >= 1), got {m}")
+            pts = pts + [pts[0]]
+        elif m < 4 or (m - 1) % 3:
+            raise PathError(f"an open chain needs 3n + 1 points (n >= 1), got {m}")
+        segs = [pts[3 * i : 3 * i + 4] for i in range((len(pts) - 1) // 3)]
+        return cls(segs, closed, **kwargs)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def length(self) -> float:
+        """Total arc length [m]."""
+        return self._length
+
+    @property
+    def n_segments(self) -> int:
+        return len(self._segments)
+
+    @property
+    def segments(self) -> NDArray[np.float64]:
+        """Control points (n, 4, 2), read-only."""
+        return self._segments
+
+    @property
+    def samples_per_metre(self) -> float:
+        return self._samples_per_metre
+
+    @property
+    def table(self) -> NDArray[np.float64]:
+        """The offline table (rows, 10), columns ``TABLE_COLUMNS``, read-only."""
+        return self._table
+
+    # ------------------------------------------------------------------ run time
+    def wrap(self, s: float) -> float:
+        """s modulo length (closed) or clamped to [0, length] (open)."""
+        s = float(s)
+        if self._closed:
+            s %= self._length
+            return 0.0 if s >= self._length else s
+        return min(max(s, 0.0), self._length)
+
+    def at(self, s: float) -> PathPoint:
+        """{T} at arc length s [m]: linear interpolation of the table in s, then eq. (8)."""
+        s = float(s)
+        if s - s != 0.0:
+            raise ValueError(f"s must be finite, got {s}")
+        length = self._length
+        if self._closed:
+            s %= length
+            if s >= length:  # -tiny % L rounds to L
+                s = 0.0
+        elif s < 0.0:
+            s = 0.0
+        elif s > length:
+            s = length
+        s0, ih, x, ex, y, ey, bx, ebx, by, eby, bxx, ebxx, byy, ebyy, c, ec, dcu, edcu = self._iv[
+            bisect_right(self._knots, s) - 1
+        ]
+        w = (s - s0) * ih
+        x += w * ex
+        y += w * ey
+        bx += w * ebx
+        by += w * eby
+        bxx += w * ebxx
+        byy += w * ebyy
+        inv = 1.0 / math.sqrt(bx * bx + by * by)  # du/ds
+        inv2 = inv * inv
+        d2u = -(bx * bxx + by * byy) * inv2 * inv2
+        alpha = math.atan2(by, bx)
+        if alpha <= -math.pi:
+            alpha = math.pi
+        return PathPoint(
+            s,
+            x,
+            y,
+            alpha,
+            c + w * ec,
+            (dcu + w * edcu) * inv,
+            bx * inv,
+            by * inv,
+            bxx * inv2 + bx * d2u,
+            byy * inv2 + by * d2u,
+        )
+
+    def nearest(
+        self, x: float, y: float, s_hint: float | None = None, window: float | None = None
+    ) -> tuple[float, float]:
+        """Arc length s [m] of the exact path point nearest to (x, y), and its distance [m].
+
+        Without ``window`` the whole path is searched (ties broken towards ``s_hint`` if
+        given). With ``window`` [m] only s ∈ [s_hint - window, s_hint + window] is searched
+        (wrapping on closed paths), e.g. to stay on one branch at a figure-eight crossing.
+        The table gives candidates; each is refined on the exact Bézier by safeguarded
+        Newton steps on (B(u) - p)·B'(u) = 0.
+        """
+        px, py = float(x), float(y)
+        if not (math.isfinite(px) and math.isfinite(py)):
+            raise ValueError(f"point must be finite, got ({x}, {y})")
+        length = self._length
+        if window is not None:
+            if s_hint is None:
+                raise ValueError("window needs s_hint")
+            window = float(window)
+            if not window >= 0.0:
+                raise ValueError(f"window must be >= 0, got {window}")
+        if s_hint is not None:
+            s_hint = float(s_hint)
+            if not math.isfinite(s_hint):
+                raise ValueError(f"s_hint must be finite, got {s_hint}")
+            s_hint = self.wrap(s_hint)
+
+        if window is None or (self._closed and 2.0 * window >= length):
+            lo_s, hi_s = 0.0, length
+        elif self._closed:
+            lo_s, hi_s = s_hint - window, s_hint + window
+        else:
+            lo_s, hi_s = max(0.0, s_hint - window), min(length, s_hint + window)
+
+        s_seq, u_seq, x_seq, y_seq = self._search_knots(lo_s, hi_s)
+        d = np.hypot(x_seq - px, y_seq - py)
+        m = len(d)
+        # Local minima of the sampled distance; a sample spacing h away from the best
+        # one can still hide a closer point between samples, so keep those too.
+        local_min = np.empty(m, bool)
+        local_min[0] = True
+        local_min[1:] = d[1:] <= d[:-1]
+        local_min[:-1] &= d[:-1] <= d[1:]
+        cands = np.flatnonzero(local_min & (d <= d.min() + self._max_spacing))
+        if len(cands) > 8:
+            cands = cands[np.argsort(d[cands])[:8]]
+
+        best: tuple[float, float, float] | None = None  # (distance, s, |s - hint|)
+        for j in cands:
+            u_lo, u_hi = u_seq[max(j - 1, 0)], u_seq[min(j + 1, m - 1)]
+            u, dist = self._refine(px, py, float(u_lo), float(u_seq[j]), float(u_hi))
+            s = self._s_of_u(u)
+            if self._closed:
+                s %= length
+                if s >= length:
+                    s = 0.0
+            gap = 0.0
+            if s_hint is not None:
+                gap = abs(s - s_hint)
+                if self._closed:
+                    gap = min(gap, length - gap)
+            if best is None or dist < best[0] - 1e-9 or (dist <= best[0] + 1e-9 and gap < best[2]):
+                best = (dist, s, gap)
+        assert best is not None
+        return best[1], best[0]
+
+    # ------------------------------------------------------------------ nearest() helpers
+    def _search_knots(self, lo_s: float, hi_s: float) -> tuple[NDArray, ...]:
+        """Knot s, unwrapped u, x, y in [lo_s, hi_s], both ends included, in order of s.
+
+        On a closed path the range may leave [0, length]; knots of the neighbouring laps
+        are then shifted by ±length (and u by ±n).
+        """
+        ks, length, n = self._ks, self._length, len(self._segments)
+        if lo_s <= 0.0 and hi_s >= length:
+            return ks, self._ku, self._kx, self._ky
+        parts = []
+        for lap in (-1, 0, 1) if self._closed else (0,):
+            a, b = lo_s - lap * length, hi_s - lap * length
+            i0 = int(np.searchsorted(ks, a, side="right"))
+            i1 = int(np.searchsorted(ks, b, side="left"))
+            # s = length of one lap is s = 0 of the next: keep it once (in lap 0).
+            if lap == -1:
+                i1 = min(i1, len(ks) - 1)
+            elif lap == 1:
+                i0 = max(i0, 1)
+            if i1 > i0:
+                parts.append((lap, i0, i1))
+        ends = []
+        for s_end in (lo_s, hi_s):
+            u_end = self._u_of_s(s_end)
+            i, t = self._local(u_end)
+            ax0, ay0, ax1, ay1, ax2, ay2, ax3, ay3 = self._pcoef[i]
+            x_end = ax0 + t * (ax1 + t * (ax2 + t * ax3))
+            y_end = ay0 + t * (ay1 + t * (ay2 + t * ay3))
+            ends.append((s_end, u_end, x_end, y_end))
+        cols = []
+        for c, (src, shift) in enumerate(
+            ((ks, length), (self._ku, float(n)), (self._kx, 0.0), (self._ky, 0.0))
+        ):
+            pieces = [np.array([ends[0][c]])]
+            pieces += [src[i0:i1] + lap * shift for lap, i0, i1 in parts]
+            pieces.append(np.array([ends[1][c]]))
+            cols.append(np.concatenate(pieces))
+        return tuple(cols)
+
+    def _u_of_s(self, s: float) -> float:
+        """Unwrapped global u at (possibly unwrapped) s, linear in the knots."""
+        if not self._closed:
+            return float(np.interp(s, self._ks, self._ku))
+        lap = math.floor(s / self._length)
+        return float(np.interp(s - lap * self._length, self._ks, self._ku)) + lap * len(
+            self._segments
+        )
+
+    def _local(self, u: float) -> tuple[int, float]:
+        n = len(self._segments)
+        if self._closed:
+            u %= n
+        i = min(int(u), n - 1)
+        return i, u - i
+
+    def _geom(self, u: float, px: float, py: float) -> tuple[float, float, float, float]:
+        """(g, g', distance, |B'|) for g(u) = (B(u) - p)·B'(u), the half-derivative of d²."""
+        i, t = self._local(u)
+        ax0, ay0, ax1, ay1, ax2, ay2, ax3, ay3 = self._pcoef[i]
+        ex = ax0 + t * (ax1 + t * (ax2 + t * ax3)) - px
+        ey = ay0 + t * (ay1 + t * (ay2 + t * ay3)) - py
+        d1x = ax1 + t * (2.0 * ax2 + 3.0 * t * ax3)
+        d1y = ay1 + t * (2.0 * ay2 + 3.0 * t * ay3)
+        d2x = 2.0 * ax2 + 6.0 * t * ax3
+        d2y = 2.0 * ay2 + 6.0 * t * ay3
+        g = ex * d1x + ey * d1y
+        dg = d1x * d1x + d1y * d1y + ex * d2x + ey * d2y
+        return g, dg, math.hypot(ex, ey), math.hypot(d1x, d1y)
+
+    def _refine(self, px: float, py: float, lo: float, u: float, hi: float) -> tuple[float, float]:
+        """Local minimum of |B(u) - p| on [lo, hi] by Newton steps kept inside a bracket."""
+        g_lo, _, d_lo, _ = self._geom(lo, px, py)
+        g_hi, _, d_hi, _ = self._geom(hi, px, py)
+        if g_lo >= 0.0 and g_hi <= 0.0:  # a maximum inside: the nearer end wins
+            return (lo, d_lo) if d_lo <= d_hi else (hi, d_hi)
+        if g_lo >= 0.0:
+            return lo, d_lo
+        if g_hi <= 0.0:
+            return hi, d_hi
+        for _ in range(60):
+            g, dg, dist, speed = self._geom(u, px, py)
+            if g < 0.0:
+                lo = u
+            else:
+                hi = u
+            u_new = u - g / dg if dg > 0.0 else 0.5 * (lo + hi)
+            if not lo < u_new < hi:
+                u_new = 0.5 * (lo + hi)
+            if abs(u_new - u) * speed < 1e-12 or hi - lo < 1e-15:
+                u = u_new
+                break
+            u = u_new
+        _, _, dist, _ = self._geom(u, px, py)
+        return u, dist
+
+    def _s_of_u(self, u: float) -> float:
+        """Arc length at unwrapped u by cubic Hermite interpolation of s(u), ds/du = |B'|."""
+        n = len(self._segments)
+        lap = math.floor(u / n) if self._closed else 0
+        uw = min(max(u - lap * n, 0.0), float(n))
+        ku = self._ku
+        k = int(np.searchsorted(ku, uw, side="right")) - 1
+        k = min(max(k, 0), len(ku) - 2)
+        u0, u1 = ku[k], ku[k + 1]
+        h = u1 - u0
+        tau = (uw - u0) / h
+        s0, s1 = self._ks[k], self._ks[k + 1]
+        m0, m1 = self._kspeed[k] * h, self._kspeed[k + 1] * h
+        # A joint knot keeps the end row of the earlier segment; the interval after it
+        # belongs to the later segment, whose |B'| may start differently.
+        if self._is_joint(k):
+            m0 = self._start_speed(int(round(ku[k]))) * h
+        t2, t3 = tau * tau, tau * tau * tau
+        s = (
+            (2 * t3 - 3 * t2 + 1) * s0
+            + (t3 - 2 * t2 + tau) * m0
+            + (-2 * t3 + 3 * t2) * s1
+            + (t3 - t2) * m1
+        )
+        return float(s) + lap * self._length
+
+    def _is_joint(self, k: int) -> bool:
+        u = self._ku[k]
+        return 0.0 < u < len(self._segments) and u == round(u)
+
+    def _start_speed(self, i: int) -> float:
+        d = self._coef[i][1]
+        return float(math.hypot(d[0], d[1]))
+
+    # ------------------------------------------------------------------ serialisation
+    def to_dict(self) -> dict[str, Any]:
+        """``{"closed": bool, "segments": [[[x, y] * 4] * n]}``, the file schema."""
+        return {"closed": self._closed, "segments": self._segments.tolist()}
+
+    def to_json(self, **extra: Any) -> str:
+        return json.dumps({**extra, **self.to_dict()}, indent=1)
+
+    def to_toml(self) -> str:
+        lines = [f"closed = {'true' if self._closed else 'false'}", "segments = ["]
+        for seg in self._segments:
+            pts = ", ".join(f"[{float(x)!r}, {float(y)!r}]" for x, y in seg)
+            lines.append(f"  [{pts}],")
+        lines.append("]")
+        return "\n".join(lines) + "\n"
+
+    def __repr__(self) -> str:
+        kind = "closed" if self._closed else "open"
+        return f"BezierPath({self.n_segments} segments, {kind}, length={self._length:.6g} m)"
+
+
+def path_from_dict(data: Any, **kwargs: Any) -> BezierPath:
+    """A :class:`BezierPath` from the file schema (see the module docstring)."""
+    if not isinstance(data, dict):
+        raise PathError(f"a path file must hold a table/object, got {type(data).__name__}")
+    unknown = set(data) - {"closed", "segments", "points", "name", "description"}
+    if unknown:
+        raise PathError(f"unknown keys {sorted(unknown)} (expected closed, segments|points)")
+    if "closed" not in data:
+        raise PathError("missing key 'closed' (true or false)")
+    closed = data["closed"]
+    if not isinstance(closed, bool):
+        raise PathError(f"'closed' must be true or false, got {closed!r}")
+    if ("segments" in data) == ("points" in data):
+        raise PathError("give exactly one of 'segments' and 'points'")
+    if "segments" in data:
+        return BezierPath(data["segments"], closed, **kwargs)
+    return BezierPath.from_points(_check_points(data["points"]), closed, **kwargs)
+
+
+def _check_points(points: Any) -> list[Any]:
+    if isinstance(points, str | bytes) or not isinstance(points, Sequence):
+        raise PathError(f"'points' must be a list of [x, y], got {points!r}")
+    for j, pt in enumerate(points):
+        if isinstance(pt, str | bytes) or not isinstance(pt, Sequence) or len(pt) != 2:
+            raise PathError(f"point {j} must be [x, y], got {pt!r}", max(j - 1, 0) // 3)
+    return list(points)
+
+
+def load_path(file: str | PathLike[str], **kwargs: Any) -> BezierPath:
+    """Read a path file (``.json`` or ``.toml``, schema in the module docstring)."""
+    p = Path(file)
+    suffix = p.suffix.lower()
+    if suffix not in (".json", ".toml"):
+        raise PathError(f"{p}: unknown path file type {p.suffix!r} (use .json or .toml)")
+    try:
+        if suffix == ".json":
+            data = json.loads(p.read_text(encoding="utf-8"))
+        else:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise PathError(f"{p}: malformed {suffix[1:].upper()}: {exc}") from exc
+    try:
+        return path_from_dict(data, **kwargs)
+    except PathError as exc:
+        raise PathError(f"{p}: {exc}", exc.segment) from None
+
+
+def figure_eight(
+    length_x: float = 10.0,
+    width_y: float = 5.0,
+    n_segments: int = 64,
+    *,
+    samples_per_metre: float = 30.0,
+) -> BezierPath:
+    """A C2 closed figure eight near the lemniscate of Gerono (the paper's Fig. 3 path).
+
+    x = (length_x/2) sin θ, y = (width_y/2) sin 2θ, sampled at n_segments evenly spaced θ
+    and fitted with a periodic C2 cubic spline whose pieces become Bézier segments. s = 0
+    at the crossing (0, 0), heading atan2(width_y, length_x/2) (+45° for 10 m × 5 m), the
+    right lobe first, clockwise (c < 0 there). Length ≈ 30.5 m for the defaults.
+    """
+    from scipy.interpolate import CubicSpline
+
+    for name, v in (("length_x", length_x), ("width_y", width_y)):
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise PathError(f"{name} must be a positive number, got {v!r}")
+    if not (isinstance(n_segments, int) and n_segments >= 4):
+        raise PathError(f"n_segments must be an integer >= 4, got {n_segments!r}")
+    theta = np.linspace(0.0, 2.0 * np.pi, n_segments + 1)
+    pts = np.column_stack([0.5 * length_x * np.sin(theta), 0.5 * width_y * np.sin(2 * theta)])
+    pts[-1] = pts[0]
+    spline = CubicSpline(theta, pts, bc_type="periodic")
+    h = theta[1] - theta[0]
+    # Piece k is p(τ) = Σ c[3-j] τ^j on [0, h]; with t = τ/h every piece shares the same
+    # parameter scale, so C2 in θ stays C2 across the Bézier joints.
+    c3, c2, c1, c0 = spline.c  # each (n_segments, 2)
+    p0 = c0
+    d0 = c1 * h
+    p3 = c0 + h * (c1 + h * (c2 + h * c3))
+    d1 = h * (c1 + h * (2.0 * c2 + 3.0 * h * c3))
+    segs = np.stack([p0, p0 + d0 / 3.0, p3 - d1 / 3.0, p3], axis=1)
+    # Close exactly: the spline's last end equals the first start only to rounding.
+    segs[:-1, 3] = segs[1:, 0]
+    segs[-1, 3] = segs[0, 0]
+    return BezierPath(segs, True, samples_per_metre=samples_per_metre)
