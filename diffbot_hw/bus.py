@@ -1,0 +1,577 @@
+"""Opening a CAN bus the python-can way, and the one receive path that feeds the axes.
+
+`open_bus(BusConfig(...))` opens socketcan (robot: can0, development: vcan0), virtual
+(in-process tests) or remote (python-can-remote websocket bridge, e.g. channel
+"ws://127.0.0.1:54701/"). `DriveBus` owns that bus, one reader thread, the CANSimple
+codec and the routing table node id → handler. Everything the receive path meets that is
+not a well-formed frame for a registered node is classified, counted and reported as a
+`BusEvent`; nothing raises out of it. `DriveBus.send` never raises either: it returns
+whether the frame went out, and failures become events with counters.
+
+The remote client ignores `set_filters`, so routing by node id happens here for every
+interface alike.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import can
+
+from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, Decoded, FrameKind
+
+__all__ = [
+    "BusConfig",
+    "BusEvent",
+    "BusEventKind",
+    "BusOpenError",
+    "DriveBus",
+    "FrameHandler",
+    "RemoteServerHandle",
+    "open_bus",
+    "serve_remote",
+]
+
+log = logging.getLogger(__name__)
+
+INTERFACES = ("socketcan", "virtual", "remote")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """A bus in python-can's terms.
+
+    interface: "socketcan" | "virtual" | "remote" (any python-can interface name is passed on).
+    channel: "can0", "vcan0", a virtual channel name, or "ws://127.0.0.1:54701/" for remote.
+    bitrate: bits/s, or None to leave it to the interface (socketcan and virtual ignore it;
+        the bitrate of a SocketCAN link is set with `ip link`).
+    kwargs: further keyword arguments for `can.Bus` (e.g. receive_own_messages).
+    """
+
+    interface: str = "virtual"
+    channel: str = "diffbot"
+    bitrate: int | None = None
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_mapping(cls, section: Mapping[str, Any]) -> BusConfig:
+        """From a config table: interface, channel, bitrate; every other key (and a nested
+        `kwargs` table) goes to `kwargs`."""
+        section = dict(section)
+        extra = dict(section.pop("kwargs", {}) or {})
+        interface = section.pop("interface", cls.interface)
+        channel = section.pop("channel", cls.channel)
+        bitrate = section.pop("bitrate", None)
+        extra.update(section)
+        if not isinstance(interface, str) or not isinstance(channel, str):
+            raise ValueError(
+                f"bus interface and channel must be strings, got {interface!r}, {channel!r}"
+            )
+        if bitrate is not None and (
+            isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0
+        ):
+            raise ValueError(f"bus bitrate must be a positive integer, got {bitrate!r}")
+        return cls(interface=interface, channel=channel, bitrate=bitrate, kwargs=extra)
+
+    def describe(self) -> str:
+        rate = f" at {self.bitrate} bit/s" if self.bitrate else ""
+        return f"interface={self.interface!r} channel={self.channel!r}{rate}"
+
+
+class BusOpenError(OSError):
+    """A bus that could not be opened; the message names interface, channel and cause."""
+
+    def __init__(self, config: BusConfig, cause: BaseException | str) -> None:
+        self.config = config
+        self.cause = cause
+        why = cause if isinstance(cause, str) else f"{type(cause).__name__}: {cause}"
+        super().__init__(f"cannot open CAN bus {config.describe()}: {why}")
+
+
+def open_bus(config: BusConfig) -> can.BusABC:
+    """Open the python-can bus described by `config`, or raise BusOpenError."""
+    kwargs = dict(config.kwargs)
+    if config.bitrate is not None:
+        kwargs["bitrate"] = config.bitrate
+    if config.interface == "remote" and "://" not in config.channel:
+        raise BusOpenError(config, "a remote channel is a URL like 'ws://127.0.0.1:54701/'")
+    try:
+        bus = can.Bus(interface=config.interface, channel=config.channel, **kwargs)
+    except Exception as exc:  # python-can raises many types (OSError, CanError, ImportError..)
+        raise BusOpenError(config, exc) from exc
+    sock = getattr(bus, "socket", None)
+    if config.interface == "remote" and sock is not None:
+        # The client leaves Nagle on: 8-byte frames would wait for ACKs (tens of ms).
+        try:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        except OSError as exc:
+            log.warning("remote bus %s: cannot set TCP_NODELAY: %s", config.channel, exc)
+    return bus
+
+
+class BusEventKind(Enum):
+    """What the receive or transmit path met."""
+
+    # receive path: frames that are not well-formed frames for a registered node
+    FOREIGN_NODE = "foreign_node"  # well-formed frame for a node nobody registered
+    RTR = "rtr"  # a remote request seen on the bus (another host polling)
+    UNKNOWN_CMD = "unknown_cmd"
+    BAD_DLC = "bad_dlc"
+    NON_FINITE = "non_finite"
+    EXTENDED_ID = "extended_id"
+    MALFORMED = "malformed"
+    # bus health, from error frames where the interface gives them (SocketCAN)
+    ERROR_FRAME = "error_frame"  # any error frame (also counted by class below)
+    BUS_OFF = "bus_off"
+    ERROR_PASSIVE = "error_passive"
+    ERROR_WARNING = "error_warning"
+    ERROR_ACTIVE = "error_active"  # controller back to error-active
+    RESTARTED = "restarted"
+    TX_TIMEOUT = "tx_timeout"
+    NO_ACK = "no_ack"
+    RX_OVERFLOW = "rx_overflow"
+    # transmit and reader failures
+    SEND_FAILED = "send_failed"
+    TX_BUFFER_FULL = "tx_buffer_full"
+    RECEIVE_FAILED = "receive_failed"
+    HANDLER_FAILED = "handler_failed"
+
+
+_RX_KIND = {
+    FrameKind.RTR: BusEventKind.RTR,
+    FrameKind.UNKNOWN_CMD: BusEventKind.UNKNOWN_CMD,
+    FrameKind.BAD_DLC: BusEventKind.BAD_DLC,
+    FrameKind.NON_FINITE: BusEventKind.NON_FINITE,
+    FrameKind.EXTENDED_ID: BusEventKind.EXTENDED_ID,
+    FrameKind.MALFORMED: BusEventKind.MALFORMED,
+    FrameKind.ERROR_FRAME: BusEventKind.ERROR_FRAME,
+}
+
+# Linux <linux/can/error.h>: error class in the id, controller status in data[1].
+_CAN_ERR_TX_TIMEOUT = 0x001
+_CAN_ERR_CRTL = 0x004
+_CAN_ERR_ACK = 0x020
+_CAN_ERR_BUSOFF = 0x040
+_CAN_ERR_RESTARTED = 0x100
+_CRTL_RX_OVERFLOW = 0x01
+_CRTL_TX_OVERFLOW = 0x02
+_CRTL_WARNING = 0x04 | 0x08
+_CRTL_PASSIVE = 0x10 | 0x20
+_CRTL_ACTIVE = 0x40
+
+# Kinds that may repeat at frame rate: logged once per (kind, node, cmd), always counted.
+_LOG_ONCE = {
+    BusEventKind.FOREIGN_NODE,
+    BusEventKind.RTR,
+    BusEventKind.UNKNOWN_CMD,
+    BusEventKind.EXTENDED_ID,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class BusEvent:
+    """One reported occurrence. time is time.monotonic(); node_id/cmd -1 where none."""
+
+    kind: BusEventKind
+    time: float
+    node_id: int = -1
+    cmd: int = -1
+    detail: str = ""
+
+
+FrameHandler = Callable[[Decoded, float], None]
+"""Called in the receive thread with the decoded frame and its local receive time
+(time.monotonic()). It gets every frame for its node whose id is CANSimple: OK, NON_FINITE,
+BAD_DLC, UNKNOWN_CMD, RTR (so that an axis can treat a corrupt frame of its own as a fault)."""
+
+
+class DriveBus:
+    """One CAN bus shared by the axes: reader thread, routing by node id, health counters.
+
+    Use as a context manager, or call start() and close(). Handlers run in the reader thread
+    and must be short; an exception in one becomes a HANDLER_FAILED event.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: CanSimpleCodec | None = None,
+        *,
+        name: str = "",
+        send_timeout: float = 0.01,
+        event_log_size: int = 256,
+        on_event: Callable[[BusEvent], None] | None = None,
+        owns_bus: bool = True,
+        poll_interval: float = 0.05,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.bus = bus
+        self.codec = codec or CanSimpleCodec()
+        self.name = name or str(getattr(bus, "channel_info", "") or type(bus).__name__)
+        self.send_timeout = send_timeout
+        self.on_event = on_event
+        self._owns_bus = owns_bus
+        self._poll = poll_interval
+        self._clock = clock
+        self._handlers: dict[int, FrameHandler] = {}
+        self._frame_listeners: tuple[Callable[[can.Message, Decoded, float], None], ...] = ()
+        # Keys fixed up front so that snapshots never race a growing dict.
+        self._rx_counts: dict[str, int] = dict.fromkeys(
+            ["frames", "routed"] + [k.value for k in BusEventKind], 0
+        )
+        self._tx_counts: dict[str, int] = {
+            "sent": 0,
+            "failed": 0,
+            BusEventKind.SEND_FAILED.value: 0,
+            BusEventKind.TX_BUFFER_FULL.value: 0,
+        }
+        self._events: deque[BusEvent] = deque(maxlen=event_log_size)
+        self._seen_once: set[tuple[BusEventKind, int, int]] = set()
+        self._event_lock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self._running = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._rx_failing = False
+        self._closed = False
+
+    @classmethod
+    def open(cls, config: BusConfig, **kwargs: Any) -> DriveBus:
+        """open_bus(config) wrapped in a DriveBus (not started)."""
+        kwargs.setdefault("name", f"{config.interface}:{config.channel}")
+        return cls(open_bus(config), **kwargs)
+
+    # ---- routing -------------------------------------------------------------------------
+
+    def register(self, node_id: int, handler: FrameHandler) -> None:
+        """Route frames of `node_id` to `handler` (one handler per node)."""
+        if not 0 <= node_id <= 63:
+            raise ValueError(f"node id {node_id} outside 0..63")
+        if node_id in self._handlers:
+            raise ValueError(f"node {node_id} already has a handler on {self.name}")
+        # Copy-on-write: the reader thread reads the dict without a lock.
+        handlers = dict(self._handlers)
+        handlers[node_id] = handler
+        self._handlers = handlers
+
+    def unregister(self, node_id: int) -> None:
+        handlers = dict(self._handlers)
+        handlers.pop(node_id, None)
+        self._handlers = handlers
+
+    def add_frame_listener(self, listener: Callable[[can.Message, Decoded, float], None]) -> None:
+        """Also call `listener(frame, decoded, rx_time)` for every received frame (tools)."""
+        self._frame_listeners = (*self._frame_listeners, listener)
+
+    # ---- lifecycle -----------------------------------------------------------------------
+
+    def start(self) -> DriveBus:
+        if self._thread is not None:
+            return self
+        self._running.set()
+        self._thread = threading.Thread(
+            target=self._reader, name=f"can-rx {self.name}", daemon=True
+        )
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._running.clear()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)
+
+    def close(self) -> None:
+        """Stop the reader and shut the bus down (if this object owns it). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self.stop()
+        if self._owns_bus:
+            try:
+                self.bus.shutdown()
+            except Exception as exc:  # a dead remote link may fail to close cleanly
+                log.warning("%s: shutdown failed: %s", self.name, exc)
+
+    def __enter__(self) -> DriveBus:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # ---- transmit ------------------------------------------------------------------------
+
+    def send(self, frame: can.Message) -> bool:
+        """Transmit one frame; True if it went out. Never raises: failures are counted and
+        reported as SEND_FAILED or TX_BUFFER_FULL events."""
+        failure: tuple[BusEventKind, str] | None = None
+        with self._send_lock:
+            try:
+                if self._link_closed():
+                    failure = (BusEventKind.SEND_FAILED, "remote link closed")
+                else:
+                    self.bus.send(frame, timeout=self.send_timeout)
+            except can.CanOperationError as exc:
+                kind = (
+                    BusEventKind.TX_BUFFER_FULL
+                    if _is_buffer_full(exc)
+                    else (BusEventKind.SEND_FAILED)
+                )
+                failure = (kind, f"{type(exc).__name__}: {exc}")
+            except Exception as exc:  # remote: websocket/socket errors; anything else
+                failure = (BusEventKind.SEND_FAILED, f"{type(exc).__name__}: {exc}")
+            if failure is None:
+                self._tx_counts["sent"] += 1
+                return True
+            self._tx_counts["failed"] += 1
+            self._tx_counts[failure[0].value] += 1
+        fid = frame.arbitration_id
+        # Reported outside the lock: an on_event callback may itself send (e.g. zero torque).
+        self._report(failure[0], fid >> 5 & 0x3F, fid & 0x1F, failure[1], count=False)
+        return False
+
+    def _link_closed(self) -> bool:
+        # The remote client's websocket drops frames silently once closed; say so instead.
+        protocol = getattr(self.bus, "remote_protocol", None)
+        ws = getattr(protocol, "_ws", None)
+        return bool(getattr(ws, "closed", False))
+
+    def send_msg(self, node_id: int, msg: Any) -> bool:
+        """Encode a typed CANSimple message for `node_id` and send it."""
+        try:
+            frame = self.codec.encode(node_id, msg)
+        except Exception as exc:
+            with self._send_lock:
+                self._tx_counts["failed"] += 1
+                self._tx_counts[BusEventKind.SEND_FAILED.value] += 1
+            self._report(
+                BusEventKind.SEND_FAILED,
+                node_id,
+                int(getattr(msg, "CMD", -1)),
+                f"encode failed: {exc}",
+                count=False,
+            )
+            return False
+        return self.send(frame)
+
+    def request(self, node_id: int, cmd: Cmd) -> bool:
+        """Send an RTR frame asking `node_id` for `cmd` (Get_* messages)."""
+        return self.send(self.codec.request(node_id, cmd))
+
+    # ---- health --------------------------------------------------------------------------
+
+    def counters(self) -> dict[str, int]:
+        """Snapshot: frames received, routed, per event kind, and tx sent/failed."""
+        out = dict(self._rx_counts)
+        tx = dict(self._tx_counts)
+        out["tx_sent"] = tx["sent"]
+        out["tx_failed"] = tx["failed"]
+        for kind in (BusEventKind.SEND_FAILED, BusEventKind.TX_BUFFER_FULL):
+            out[kind.value] = tx[kind.value]
+        return out
+
+    def events(self) -> list[BusEvent]:
+        """The most recent events (bounded log), oldest first."""
+        with self._event_lock:
+            return list(self._events)
+
+    def _report(
+        self,
+        kind: BusEventKind,
+        node_id: int = -1,
+        cmd: int = -1,
+        detail: str = "",
+        *,
+        count: bool = True,
+    ) -> None:
+        if count:
+            self._rx_counts[kind.value] += 1
+        if kind in _LOG_ONCE:
+            key = (kind, node_id, cmd)
+            if key in self._seen_once:
+                return
+            self._seen_once.add(key)
+        event = BusEvent(kind, self._clock(), node_id, cmd, detail)
+        with self._event_lock:
+            self._events.append(event)
+        if kind not in _LOG_ONCE:
+            log.warning(
+                "%s: %s node=%d cmd=0x%02x %s", self.name, kind.value, node_id, cmd & 0xFF, detail
+            )
+        callback = self.on_event
+        if callback is not None:
+            try:
+                callback(event)
+            except Exception:
+                log.exception("%s: on_event callback failed", self.name)
+
+    # ---- receive -------------------------------------------------------------------------
+
+    def _reader(self) -> None:
+        backoff = 0.0
+        recv = self.bus.recv
+        while self._running.is_set():
+            try:
+                frame = recv(self._poll)
+            except Exception as exc:  # e.g. remote link closed, socket errors
+                if not self._rx_failing:
+                    self._report(BusEventKind.RECEIVE_FAILED, detail=f"{type(exc).__name__}: {exc}")
+                else:
+                    self._rx_counts[BusEventKind.RECEIVE_FAILED.value] += 1
+                self._rx_failing = True
+                backoff = min(0.5, backoff * 2 or 0.01)
+                time.sleep(backoff)
+                continue
+            if self._rx_failing:
+                self._rx_failing = False
+                backoff = 0.0
+            if frame is not None:
+                self.dispatch(frame)
+
+    def dispatch(self, frame: can.Message, rx_time: float | None = None) -> None:
+        """Classify and route one frame (the reader thread calls this; tests may too)."""
+        t = self._clock() if rx_time is None else rx_time
+        counts = self._rx_counts
+        counts["frames"] += 1
+        try:
+            decoded = self.codec.decode(frame)
+            kind = decoded.kind
+            for listener in self._frame_listeners:
+                try:
+                    listener(frame, decoded, t)
+                except Exception as exc:
+                    self._report(
+                        BusEventKind.HANDLER_FAILED,
+                        decoded.node_id,
+                        decoded.cmd,
+                        f"frame listener: {type(exc).__name__}: {exc}",
+                    )
+            if kind is FrameKind.ERROR_FRAME:
+                self._error_frame(frame)
+                return
+            if kind is not FrameKind.OK:
+                self._report(
+                    _RX_KIND[kind],
+                    decoded.node_id,
+                    decoded.cmd,
+                    f"id=0x{frame.arbitration_id:03x} dlc={frame.dlc}",
+                )
+            handler = self._handlers.get(decoded.node_id)
+            if handler is None:
+                if kind is FrameKind.OK:
+                    self._report(BusEventKind.FOREIGN_NODE, decoded.node_id, decoded.cmd)
+                return
+            if kind is FrameKind.EXTENDED_ID or kind is FrameKind.MALFORMED:
+                return
+            counts["routed"] += 1
+            handler(decoded, t)
+        except Exception as exc:
+            self._report(
+                BusEventKind.HANDLER_FAILED,
+                frame.arbitration_id >> 5,
+                frame.arbitration_id & 0x1F,
+                f"{type(exc).__name__}: {exc}",
+            )
+
+    def _error_frame(self, frame: can.Message) -> None:
+        cls_bits = frame.arbitration_id
+        data = frame.data
+        crtl = data[1] if len(data) > 1 else 0
+        detail = f"class=0x{cls_bits:x} data={bytes(data).hex()}"
+        self._report(BusEventKind.ERROR_FRAME, detail=detail)
+        if cls_bits & _CAN_ERR_BUSOFF:
+            self._report(BusEventKind.BUS_OFF, detail=detail)
+        if cls_bits & _CAN_ERR_RESTARTED:
+            self._report(BusEventKind.RESTARTED, detail=detail)
+        if cls_bits & _CAN_ERR_TX_TIMEOUT:
+            self._report(BusEventKind.TX_TIMEOUT, detail=detail)
+        if cls_bits & _CAN_ERR_ACK:
+            self._report(BusEventKind.NO_ACK, detail=detail)
+        if cls_bits & _CAN_ERR_CRTL:
+            if crtl & _CRTL_PASSIVE:
+                self._report(BusEventKind.ERROR_PASSIVE, detail=detail)
+            if crtl & _CRTL_WARNING:
+                self._report(BusEventKind.ERROR_WARNING, detail=detail)
+            if crtl & _CRTL_ACTIVE:
+                self._report(BusEventKind.ERROR_ACTIVE, detail=detail)
+            if crtl & (_CRTL_RX_OVERFLOW | _CRTL_TX_OVERFLOW):
+                self._report(BusEventKind.RX_OVERFLOW, detail=detail)
+
+
+def _is_buffer_full(exc: can.CanOperationError) -> bool:
+    code = getattr(exc, "error_code", None)
+    if code in (errno.ENOBUFS, errno.EAGAIN):
+        return True
+    text = str(exc).lower()
+    # socketcan: "Transmit buffer full"; virtual: a recipient's bounded queue is full.
+    return "buffer full" in text or "could not send message to one or more recipients" in text
+
+
+# ---- python-can-remote server (loopback only) ---------------------------------------------
+
+
+@dataclass
+class RemoteServerHandle:
+    """A python-can-remote server running in a thread of this process."""
+
+    server: Any
+    thread: threading.Thread
+    url: str
+
+    def stop(self) -> None:
+        """Stop accepting, close every client connection, release the port."""
+        self.server.shutdown()
+        for client in list(getattr(self.server, "clients", [])):
+            client.running = False
+            try:
+                client.terminate("server stopping")
+            except Exception as exc:
+                log.debug("closing remote client: %s", exc)
+        self.server.server_close()
+        self.thread.join(2.0)
+
+
+def serve_remote(
+    channel: str, *, interface: str = "virtual", port: int = 0, host: str = "127.0.0.1"
+) -> RemoteServerHandle:
+    """Start a python-can-remote server bridging websocket clients to `interface:channel`.
+
+    Binds loopback only (tests and the development setup never expose a bus). port=0 picks
+    a free port; the client channel is handle.url ("ws://127.0.0.1:PORT/").
+    """
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        raise ValueError(f"remote server must bind loopback, not {host!r}")
+    from can_remote import RemoteServer
+
+    server = RemoteServer(host=host, port=port, channel=channel, interface=interface)
+    thread = threading.Thread(
+        target=server.serve_forever,
+        kwargs={"poll_interval": 0.05},
+        name=f"can-remote {channel}",
+        daemon=True,
+    )
+    thread.start()
+    return RemoteServerHandle(server, thread, f"ws://127.0.0.1:{server.server_port}/")
+
+
+@contextmanager
+def remote_server(channel: str, **kwargs: Any) -> Iterator[RemoteServerHandle]:
+    """serve_remote as a context manager."""
+    handle = serve_remote(channel, **kwargs)
+    try:
+        yield handle
+    finally:
+        handle.stop()
