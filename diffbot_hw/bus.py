@@ -309,6 +309,11 @@ class DriveBus:
         self.close()
 
     @property
+    def clock(self) -> Callable[[], float]:
+        """The clock receive times are taken with (time.monotonic unless injected)."""
+        return self._clock
+
+    @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
