@@ -1,0 +1,186 @@
+"""Bit-level length of classic CAN 2.0 frames on the wire: CRC-15, bit stuffing, bus time.
+
+Facts from the CAN 2.0 specification (ISO 11898-1, classic frames):
+
+- a data frame with a standard (11-bit) id is SOF(1) ID(11) RTR(1) IDE(1) r0(1) DLC(4)
+  DATA(8n) CRC(15), then CRC delimiter(1) ACK slot(1) ACK delimiter(1) EOF(7) and the
+  intermission IFS(3) before the next frame may start: 47 + 8n bits before stuffing;
+- an extended (29-bit) frame is SOF(1) ID-A(11) SRR(1) IDE(1) ID-B(18) RTR(1) r1(1) r0(1)
+  DLC(4) DATA(8n) CRC(15) + the same 13-bit tail: 67 + 8n bits;
+- a remote (RTR) frame carries its DLC but no data field; dominant = 0, recessive = 1,
+  RTR/SRR/IDE are recessive where the spec says so (RTR=1 on a remote frame, SRR=IDE=1
+  on an extended frame), r0/r1 dominant;
+- CRC-15 generator x^15+x^14+x^10+x^8+x^7+x^4+x^3+1 (0x4599), register cleared to 0,
+  computed over the unstuffed bits SOF..end of data;
+- after five equal bits in a row the transmitter inserts one bit of the opposite value;
+  the stuff bit counts towards the next run. Stuffing covers SOF..end of CRC sequence;
+  the tail from the CRC delimiter on is fixed-form and never stuffed.
+
+Worst case: a stuffable region of g bits holds at most floor((g - 1) / 4) stuff bits
+(the first stuff bit needs 5 equal bits, each further one 4 more, because a stuff bit
+starts the next run), g = 34 + 8n standard, 54 + 8n extended — the bound used in
+response-time analysis of CAN (Davis, Burns, Bril, Lukkien 2007).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+__all__ = [
+    "CRC15_POLY",
+    "FrameBits",
+    "TAIL_BITS",
+    "crc15",
+    "frame_bits",
+    "frame_bits_of",
+    "stuff",
+    "stuff_count",
+    "unstuffed_length",
+    "worst_case_length",
+    "destuff",
+]
+
+CRC15_POLY = 0x4599
+TAIL_BITS = 1 + 1 + 1 + 7 + 3  # CRC delimiter, ACK slot, ACK delimiter, EOF, intermission
+
+
+def _int_bits(value: int, width: int) -> list[int]:
+    """`value` as `width` bits, most significant first (the order CAN transmits)."""
+    return [(value >> (width - 1 - i)) & 1 for i in range(width)]
+
+
+def crc15(bits: Iterable[int]) -> int:
+    """CAN CRC-15 of an unstuffed bit sequence, as the spec's shift-register procedure."""
+    reg = 0
+    for bit in bits:
+        nxt = (bit & 1) ^ ((reg >> 14) & 1)
+        reg = (reg << 1) & 0x7FFF
+        if nxt:
+            reg ^= CRC15_POLY
+    return reg
+
+
+def stuff(bits: Sequence[int]) -> list[int]:
+    """Insert a complementary bit after every run of five equal bits (stuff bits included)."""
+    out: list[int] = []
+    run_bit = -1
+    run = 0
+    for bit in bits:
+        out.append(bit)
+        if bit == run_bit:
+            run += 1
+        else:
+            run_bit, run = bit, 1
+        if run == 5:
+            stuffed = 1 - bit
+            out.append(stuffed)
+            run_bit, run = stuffed, 1
+    return out
+
+
+def destuff(bits: Sequence[int]) -> list[int]:
+    """Inverse of :func:`stuff` (as a receiver does it); raises on a stuff-rule violation."""
+    out: list[int] = []
+    run_bit = -1
+    run = 0
+    skip_next = False
+    for bit in bits:
+        if skip_next:
+            if bit == run_bit:
+                raise ValueError("stuff error: six equal bits in a row")
+            run_bit, run = bit, 1
+            skip_next = False
+            continue
+        out.append(bit)
+        if bit == run_bit:
+            run += 1
+        else:
+            run_bit, run = bit, 1
+        if run == 5:
+            skip_next = True
+    return out
+
+
+def stuff_count(bits: Sequence[int]) -> int:
+    """Number of stuff bits the transmitter inserts into `bits`."""
+    return len(stuff(bits)) - len(bits)
+
+
+def frame_bits(
+    arbitration_id: int,
+    data: bytes = b"",
+    *,
+    extended: bool = False,
+    remote: bool = False,
+    dlc: int | None = None,
+) -> list[int]:
+    """Unstuffed bits SOF..end of CRC of a classic CAN frame (dominant 0, recessive 1).
+
+    `dlc` defaults to len(data); a remote frame sends its DLC but no data field.
+    """
+    if dlc is None:
+        dlc = len(data)
+    if not 0 <= dlc <= 15:
+        raise ValueError(f"DLC {dlc} outside 0..15")
+    if remote:
+        data = b""
+    elif len(data) > 8:
+        raise ValueError("classic CAN carries at most 8 data bytes")
+    rtr = 1 if remote else 0
+    bits = [0]  # SOF
+    if extended:
+        if not 0 <= arbitration_id < 1 << 29:
+            raise ValueError(f"extended id 0x{arbitration_id:x} out of range")
+        bits += _int_bits(arbitration_id >> 18, 11)
+        bits += [1, 1]  # SRR, IDE
+        bits += _int_bits(arbitration_id & 0x3FFFF, 18)
+        bits += [rtr, 0, 0]  # RTR, r1, r0
+    else:
+        if not 0 <= arbitration_id < 1 << 11:
+            raise ValueError(f"standard id 0x{arbitration_id:x} out of range")
+        bits += _int_bits(arbitration_id, 11)
+        bits += [rtr, 0, 0]  # RTR, IDE, r0
+    bits += _int_bits(dlc, 4)
+    for byte in data:
+        bits += _int_bits(byte, 8)
+    bits += _int_bits(crc15(bits), 15)
+    return bits
+
+
+def unstuffed_length(n_data: int, *, extended: bool = False) -> int:
+    """Bits on the wire of a frame with n_data data bytes before stuffing, IFS included."""
+    return (54 if extended else 34) + 8 * n_data + TAIL_BITS
+
+
+def worst_case_length(n_data: int, *, extended: bool = False) -> int:
+    """Upper bound of the on-wire length with the maximum number of stuff bits, IFS included."""
+    g = (54 if extended else 34) + 8 * n_data
+    return g + TAIL_BITS + (g - 1) // 4
+
+
+@dataclass(frozen=True, slots=True)
+class FrameBits:
+    """On-wire length of one frame [bits], IFS included."""
+
+    exact: int  # with the stuff bits this frame's actual content needs
+    worst: int  # with the worst-case number of stuff bits for its size
+    nominal: int  # without stuffing
+
+
+def frame_bits_of(
+    arbitration_id: int,
+    data: bytes,
+    *,
+    extended: bool = False,
+    remote: bool = False,
+    dlc: int | None = None,
+) -> FrameBits:
+    """Exact, worst-case and unstuffed on-wire lengths of one frame."""
+    bits = frame_bits(arbitration_id, data, extended=extended, remote=remote, dlc=dlc)
+    n = 0 if remote else len(data)
+    return FrameBits(
+        exact=len(stuff(bits)) + TAIL_BITS,
+        worst=worst_case_length(n, extended=extended),
+        nominal=unstuffed_length(n, extended=extended),
+    )

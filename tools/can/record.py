@@ -1,0 +1,201 @@
+"""`diffbot-can record` and `diffbot-can replay`: python-can log files, timing preserved.
+
+Replay is a transmitter: by default it sends only what the drives sent (heartbeats,
+encoder estimates, Get_ answers), so a log can stand in for the drives in front of a
+daemon or the monitor without commanding any motor. --with-commands also replays the
+host's commands (state requests, torques, RTRs); the nodes so commanded are sent zero
+torque and IDLE when the replay ends, however it ends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from typing import TextIO
+
+import can
+
+from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState, SetInputTorque
+from diffbot_hw.protocol.enums import AxisState
+from tools.can.source import ToolError, add_bus_args, iter_live, iter_log, opened_bus
+
+RECORD_EXAMPLES = """\
+examples:
+  diffbot-can record run.log                    # candump -L format until Ctrl-C
+  diffbot-can record --duration 30 run.blf      # Vector BLF, 30 s
+  diffbot-can record -i virtual -c sim --duration 5 sim.asc
+"""
+
+REPLAY_EXAMPLES = """\
+examples:
+  diffbot-can replay run.log -i virtual -c sim  # drive frames only, recorded timing
+  diffbot-can replay run.blf --duration 10      # first 10 s of the log
+  diffbot-can replay run.log --with-commands    # also the host's commands (moves motors!)
+"""
+
+# Commands only the host sends; replaying them commands motors.
+HOST_CMDS = frozenset(
+    {
+        Cmd.ESTOP,
+        Cmd.SET_AXIS_STATE,
+        Cmd.SET_CONTROLLER_MODE,
+        Cmd.SET_INPUT_TORQUE,
+        Cmd.SET_LIMITS,
+        Cmd.REBOOT,
+        Cmd.CLEAR_ERRORS,
+    }
+)
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "record",
+        help="record the bus to a log file (.log, .asc, .blf, ...)",
+        description="Write every frame received to FILE in the python-can format chosen by "
+        "its extension (.log candump -L, .asc, .blf, .csv, .trc, ...), until --duration or "
+        "Ctrl-C. Frames this process sends are not seen on some interfaces (virtual).",
+        epilog=RECORD_EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_bus_args(p)
+    p.add_argument("file", help="output log file; the extension selects the format")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--count", type=int, help="stop after this many frames")
+    p.set_defaults(run=run_record)
+
+    p = sub.add_parser(
+        "replay",
+        help="send a recorded log onto the bus with its original timing",
+        description="Send the frames of a python-can log with their recorded spacing "
+        "(python-can MessageSync). Only frames the drives sent are replayed unless "
+        "--with-commands; after a replay with commands every commanded node gets zero "
+        "torque and IDLE.",
+        epilog=REPLAY_EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_bus_args(p)
+    p.add_argument("file", help="log file to replay (.log, .asc, .blf, ...)")
+    p.add_argument("--duration", type=float, help="replay only the first DURATION s of the log")
+    p.add_argument(
+        "--with-commands",
+        action="store_true",
+        help="also replay the host's commands (state requests, torques, RTRs): moves motors",
+    )
+    p.add_argument(
+        "--skip",
+        type=float,
+        default=60.0,
+        help="compress silent gaps longer than SKIP s (MessageSync; default 60)",
+    )
+    p.add_argument("--node", type=int, action="append", help="only these node ids")
+    p.set_defaults(run=run_replay)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    add_parsers(sub)
+
+
+def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    directory = os.path.dirname(os.path.abspath(args.file))
+    if not os.path.isdir(directory):
+        raise ToolError(f"directory does not exist: {directory}")
+    with opened_bus(args) as bus:
+        try:
+            writer = can.Logger(args.file)
+        except Exception as exc:  # noqa: BLE001 - unknown suffix, permission, ...
+            raise ToolError(f"cannot write {args.file}: {exc}") from None
+        count = 0
+        t0 = time.monotonic()
+        try:
+            for frame in iter_live(bus, args.duration):
+                writer.on_message_received(frame)
+                count += 1
+                if args.count is not None and count >= args.count:
+                    break
+        except KeyboardInterrupt:
+            pass  # Ctrl-C is how an open-ended recording ends
+        finally:
+            writer.stop()
+    out.write(f"recorded {count} frames in {time.monotonic() - t0:.1f} s to {args.file}\n")
+    return 0
+
+
+def is_host_frame(frame: can.Message) -> bool:
+    """True for what only the host sends: commands and RTR requests."""
+    if frame.is_error_frame or frame.is_extended_id:
+        return False
+    return frame.is_remote_frame or (frame.arbitration_id & 0x1F) in HOST_CMDS
+
+
+def run_replay(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    codec = CanSimpleCodec()
+    frames = _selected(iter_log(args.file), args)
+    commanded: set[int] = set()
+    sent = skipped = failed = 0
+    t0 = time.monotonic()
+    with opened_bus(args) as bus:
+        try:
+            for frame in can.MessageSync(frames, timestamps=True, skip=args.skip):
+                if frame.is_error_frame:
+                    skipped += 1  # an error frame is the controller's report, not a frame
+                    continue
+                if is_host_frame(frame):
+                    if not args.with_commands:
+                        skipped += 1
+                        continue
+                    commanded.add((frame.arbitration_id >> 5) & 0x3F)
+                try:
+                    bus.send(_fresh(frame), timeout=0.1)
+                    sent += 1
+                except can.CanError:
+                    failed += 1
+        except KeyboardInterrupt:
+            out.write("replay interrupted\n")
+        finally:
+            for node in sorted(commanded):
+                _idle(bus, codec, node)
+    out.write(
+        f"replayed {sent} frames in {time.monotonic() - t0:.2f} s from {args.file}"
+        f" ({skipped} skipped, {failed} failed)"
+        + (f"; idled node(s) {sorted(commanded)}" if commanded else "")
+        + "\n"
+    )
+    if sent == 0 and failed:
+        raise ToolError("no frame could be sent")
+    return 0
+
+
+def _selected(frames, args: argparse.Namespace):
+    first = None
+    nodes = set(args.node) if args.node else None
+    for frame in frames:
+        ts = frame.timestamp or 0.0
+        if first is None:
+            first = ts
+        if args.duration is not None and ts - first > args.duration:
+            return
+        if nodes is not None and not frame.is_error_frame:
+            if frame.is_extended_id or ((frame.arbitration_id >> 5) & 0x3F) not in nodes:
+                continue
+        yield frame
+
+
+def _fresh(frame: can.Message) -> can.Message:
+    """A copy to transmit: the log's timestamp, channel and direction are not ours."""
+    return can.Message(
+        arbitration_id=frame.arbitration_id,
+        is_extended_id=frame.is_extended_id,
+        is_remote_frame=frame.is_remote_frame,
+        dlc=frame.dlc,
+        data=None if frame.is_remote_frame else bytes(frame.data),
+    )
+
+
+def _idle(bus: can.BusABC, codec: CanSimpleCodec, node: int) -> None:
+    for msg in (SetInputTorque(0.0), SetAxisState(int(AxisState.IDLE))):
+        try:
+            bus.send(codec.encode(node, msg), timeout=0.1)
+        except can.CanError:
+            pass

@@ -1,0 +1,144 @@
+"""`diffbot-can scan`: which drives are on the bus, found by their heartbeats."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import TextIO
+
+import can
+
+from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, FrameKind, GetError, Heartbeat
+from tools.can.format import errors_text, state_name
+from tools.can.source import ToolError, add_bus_args, add_log_arg, iter_log, opened_bus
+
+EXAMPLES = """\
+examples:
+  diffbot-can scan                          # listen 0.5 s on can0, ask each drive Get_Error
+  diffbot-can scan -i virtual -c sim --timeout 1
+  diffbot-can scan --passive                # listen only, send nothing
+  diffbot-can scan --log run.log            # drives seen in a recording
+exit status 1 when no drive answers.
+"""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "scan",
+        help="list the drives present (by heartbeat) with state and errors",
+        description="Listen for heartbeats and list each drive's node id, axis state, axis "
+        "errors and procedure result, heartbeat period and encoder rate. Unless --passive, "
+        "also asks each drive found for Get_Error (RTR) to show active errors and the "
+        "disarm reason. Exits non-zero when no drive answers.",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_bus_args(p)
+    add_log_arg(p)
+    p.add_argument("--timeout", type=float, default=0.5, help="listen this long [s] (default 0.5)")
+    p.add_argument("--passive", action="store_true", help="send nothing (no Get_Error RTR)")
+    p.add_argument(
+        "--probe",
+        action="store_true",
+        help="also send a heartbeat RTR to every node id 0..63 (finds drives with the "
+        "cyclic heartbeat disabled)",
+    )
+    p.set_defaults(run=run)
+
+
+@dataclass
+class DriveSeen:
+    node: int
+    heartbeat: Heartbeat | None = None
+    heartbeats: list[float] = field(default_factory=list)
+    encoder_frames: list[float] = field(default_factory=list)
+    error: GetError | None = None
+
+    def period_ms(self, times: list[float]) -> float | None:
+        if len(times) < 2:
+            return None
+        return 1000.0 * (times[-1] - times[0]) / (len(times) - 1)
+
+
+def collect(codec: CanSimpleCodec, frames, drives: dict[int, DriveSeen]) -> None:
+    """Update `drives` from frames: heartbeats, encoder estimates and Get_Error answers."""
+    for frame in frames:
+        d = codec.decode(frame)
+        if d.kind is not FrameKind.OK:
+            continue
+        ts = frame.timestamp or 0.0
+        if d.cmd == Cmd.HEARTBEAT:
+            seen = drives.setdefault(d.node_id, DriveSeen(d.node_id))
+            seen.heartbeat = d.msg
+            seen.heartbeats.append(ts)
+        elif d.node_id in drives:
+            if d.cmd == Cmd.GET_ENCODER_ESTIMATES:
+                drives[d.node_id].encoder_frames.append(ts)
+            elif d.cmd == Cmd.GET_ERROR:
+                drives[d.node_id].error = d.msg
+
+
+def _recv_for(bus: can.BusABC, seconds: float):
+    end = time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        frame = bus.recv(timeout=min(left, 0.05))
+        if frame is not None:
+            yield frame
+
+
+def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    codec = CanSimpleCodec()
+    drives: dict[int, DriveSeen] = {}
+    if args.log:
+        collect(codec, iter_log(args.log), drives)
+        where = args.log
+    else:
+        where = f"{args.interface}:{args.channel}"
+        with opened_bus(args) as bus:
+            if args.probe:
+                for node in range(64):
+                    bus.send(codec.request(node, Cmd.HEARTBEAT))
+            collect(codec, _recv_for(bus, args.timeout), drives)
+            if drives and not args.passive:
+                for node in sorted(drives):
+                    bus.send(codec.request(node, Cmd.GET_ERROR))
+                # Answers come within a few ms; stop as soon as every drive has answered.
+                end = time.monotonic() + max(0.2, args.timeout / 2)
+                while time.monotonic() < end and any(d.error is None for d in drives.values()):
+                    collect(codec, _recv_for(bus, 0.02), drives)
+    if not drives:
+        raise ToolError(
+            f"no drive answered on {where}"
+            + ("" if args.log else f" within {args.timeout:g} s")
+            + " (no heartbeat seen)"
+        )
+    out.write(
+        f"{'node':>4}  {'state':<22} {'axis errors':<24} {'procedure':<12} "
+        f"{'hb ms':>6} {'enc Hz':>7}  active errors / disarm reason\n"
+    )
+    for node in sorted(drives):
+        seen = drives[node]
+        hb = seen.heartbeat
+        assert hb is not None
+        hb_period = seen.period_ms(seen.heartbeats)
+        enc = seen.period_ms(seen.encoder_frames)
+        try:
+            from diffbot_hw.protocol.enums import ProcedureResult
+
+            proc = ProcedureResult(hb.procedure_result).name
+        except ValueError:
+            proc = str(hb.procedure_result)
+        extra = "-"
+        if seen.error is not None:
+            extra = (
+                f"{errors_text(seen.error.active_errors)} / {errors_text(seen.error.disarm_reason)}"
+            )
+        out.write(
+            f"{node:>4}  {state_name(hb.axis_state):<22} {errors_text(hb.axis_error):<24} "
+            f"{proc:<12} {'-' if hb_period is None else f'{hb_period:.0f}':>6} "
+            f"{'-' if enc is None else f'{1000.0 / enc:.0f}':>7}  {extra}\n"
+        )
+    out.write(f"{len(drives)} drive(s) on {where}\n")
+    return 0

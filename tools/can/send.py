@@ -1,0 +1,449 @@
+"""`diffbot-can send`: one command to one or more drives, through diffbot_hw's Axis.
+
+Safety: whatever the action and however the command ends (normally, on an error, on
+Ctrl-C or SIGTERM), every addressed drive that was put in closed loop, or is seen in
+closed loop at the end, is sent zero torque and IDLE, and the IDLE is confirmed by its
+heartbeat. A drive that cannot be confirmed idle makes the command fail loudly. Torque
+is only ever applied for a bounded --duration (at most MAX_TORQUE_DURATION), inside the
+Axis's torque-model window and its absolute torque limit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from typing import TextIO
+
+from diffbot_hw.bus import DriveBus
+from diffbot_hw.motor import Axis, AxisConfig, AxisFault
+from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd
+from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode, ProcedureResult
+from tools.can.format import FrameText, errors_text, state_name
+from tools.can.source import ToolError, add_bus_args, open_bus_from_args
+
+MAX_TORQUE_DURATION = 10.0  # s: longest a torque is ever held by this tool
+MAX_HOLD = 10.0  # s: longest closed loop (at zero torque) is held by `send state`
+
+EXAMPLES = """\
+examples:
+  diffbot-can send get --node 0 error            # RTR Get_Error and print the answer
+  diffbot-can send get --node 1 bus_voltage_current
+  diffbot-can send clear --node 0 --node 1       # clear errors on both wheels
+  diffbot-can send state --node 0 full_calibration_sequence --timeout 30
+  diffbot-can send state --node 0 closed_loop_control --hold 2   # then back to IDLE
+  diffbot-can send torque --node 0 --torque 0.3 --duration 2     # 0.3 Nm for 2 s, then IDLE
+  diffbot-can send idle --node 0
+  diffbot-can send estop --node 0 --node 1
+Every addressed drive is left out of closed loop when the command ends (also on Ctrl-C).
+"""
+
+_GET_CHOICES = {
+    "heartbeat": Cmd.HEARTBEAT,
+    "error": Cmd.GET_ERROR,
+    "encoder": Cmd.GET_ENCODER_ESTIMATES,
+    "encoder_estimates": Cmd.GET_ENCODER_ESTIMATES,
+    "bus_voltage": Cmd.GET_BUS_VOLTAGE_CURRENT,
+    "bus_voltage_current": Cmd.GET_BUS_VOLTAGE_CURRENT,
+    "torques": Cmd.GET_TORQUES,
+}
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "send",
+        help="request a state, clear errors, torque for a bounded time, estop, read a Get_",
+        description="Send one command to the addressed drives and report what they answer. "
+        "Drives are always left out of closed loop when the command ends.",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    actions = p.add_subparsers(dest="action", metavar="ACTION")
+    actions.required = True
+
+    def action(name: str, help_text: str) -> argparse.ArgumentParser:
+        a = actions.add_parser(
+            name,
+            help=help_text,
+            description=help_text,
+            epilog=EXAMPLES,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        add_bus_args(a)
+        a.add_argument(
+            "-n",
+            "--node",
+            type=int,
+            action="append",
+            required=True,
+            help="node id of the drive (repeatable)",
+        )
+        a.add_argument(
+            "--timeout",
+            type=float,
+            default=1.0,
+            help="seconds to wait for a heartbeat / confirmation (default 1)",
+        )
+        a.set_defaults(run=run)
+        return a
+
+    a = action("get", "RTR-request a Get_ message and print the answer")
+    a.add_argument("message", choices=sorted(_GET_CHOICES), help="what to read")
+    action("clear", "clear active errors").add_argument(
+        "--identify", action="store_true", help="also blink the drive's LED"
+    )
+    a = action("state", "request an axis state and wait until the heartbeat confirms it")
+    a.add_argument("state", help="AxisState name (idle, closed_loop_control, ...) or number")
+    a.add_argument(
+        "--hold",
+        type=float,
+        help=f"closed loop only: hold it at zero torque this long [s] (required, <= "
+        f"{MAX_HOLD:g}), then IDLE",
+    )
+    a = action("torque", "apply a motor torque [Nm] for a bounded time, then IDLE")
+    a.add_argument("--torque", type=float, required=True, help="motor torque [Nm]")
+    a.add_argument(
+        "--duration",
+        type=float,
+        required=True,
+        help=f"how long [s] to hold it (required, <= {MAX_TORQUE_DURATION:g})",
+    )
+    a.add_argument("--rate", type=float, default=100.0, help="command rate [Hz] (default 100)")
+    a.add_argument(
+        "--torque-limit",
+        type=float,
+        default=AxisConfig.torque_limit,
+        help="absolute motor torque limit [Nm] on top of the torque model (default %(default)s)",
+    )
+    action("idle", "zero torque and IDLE")
+    action("estop", "emergency stop (the drive disarms with ESTOP_REQUESTED)")
+
+
+def parse_state(text: str) -> AxisState:
+    key = text.strip().upper().replace("-", "_")
+    aliases = {"CLOSED_LOOP": "CLOSED_LOOP_CONTROL", "CLOSED": "CLOSED_LOOP_CONTROL"}
+    key = aliases.get(key, key)
+    try:
+        return AxisState(int(key, 0))
+    except ValueError:
+        pass
+    try:
+        return AxisState[key]
+    except KeyError:
+        names = ", ".join(s.name.lower() for s in AxisState)
+        raise ToolError(f"unknown axis state {text!r}; known: {names}", status=2) from None
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM ends the command the way Ctrl-C does, so the idle-on-exit path runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):  # noqa: ARG001
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    _check_args(args)
+    codec = CanSimpleCodec()
+    where = f"{args.interface}:{args.channel}"
+    drive_bus = DriveBus(open_bus_from_args(args), codec, name=where)
+    axes: list[Axis] = []
+    commanded: set[int] = set()
+    status = 0
+    with _sigterm_as_interrupt():
+        try:
+            drive_bus.start()
+            for node in dict.fromkeys(args.node):
+                limit = getattr(args, "torque_limit", AxisConfig.torque_limit)
+                axes.append(Axis(drive_bus, AxisConfig(node_id=node, torque_limit=limit)))
+            _wait_heartbeats(axes, args.timeout, where)
+            status = _ACTIONS[args.action](args, axes, commanded, codec, out)
+        except AxisFault as exc:
+            raise ToolError(str(exc)) from None
+        finally:
+            try:
+                _leave_safe(axes, commanded, args.timeout, out)
+            finally:
+                drive_bus.close()
+    return status
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    for node in args.node:
+        if not 0 <= node <= 63:
+            raise ToolError(f"node id {node} outside 0..63", status=2)
+    if args.timeout <= 0:
+        raise ToolError("--timeout must be positive", status=2)
+    if args.action == "torque":
+        if not math.isfinite(args.torque):
+            raise ToolError("--torque must be finite", status=2)
+        if not 0 < args.duration <= MAX_TORQUE_DURATION:
+            raise ToolError(
+                f"--duration must be in (0, {MAX_TORQUE_DURATION:g}] s, got {args.duration:g}",
+                status=2,
+            )
+        if not (math.isfinite(args.torque_limit) and args.torque_limit > 0):
+            raise ToolError("--torque-limit must be positive", status=2)
+        if not 1.0 <= args.rate <= 1000.0:
+            raise ToolError("--rate must be in [1, 1000] Hz", status=2)
+    if args.action == "state":
+        state = parse_state(args.state)
+        if state == AxisState.CLOSED_LOOP_CONTROL:
+            if args.hold is None:
+                raise ToolError(
+                    "closed_loop_control needs --hold SECONDS: send never leaves a drive in "
+                    "closed loop (use `send torque` to move it)",
+                    status=2,
+                )
+            if not 0 < args.hold <= MAX_HOLD:
+                raise ToolError(f"--hold must be in (0, {MAX_HOLD:g}] s", status=2)
+
+
+def _wait_heartbeats(axes: list[Axis], timeout: float, where: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and any(a.heartbeat is None for a in axes):
+        time.sleep(0.005)
+    missing = [a.node_id for a in axes if a.heartbeat is None]
+    if missing:
+        nodes = ", ".join(str(n) for n in missing)
+        raise ToolError(f"no heartbeat from node {nodes} on {where} within {timeout:g} s")
+
+
+def _heartbeat_after(axis: Axis, t: float, count: int, timeout: float):
+    """The `count`-th heartbeat received after monotonic time t, or None on timeout."""
+    end = time.monotonic() + timeout
+    seen_time = t
+    seen = 0
+    while time.monotonic() < end:
+        hb = axis.heartbeat
+        if hb is not None and hb.time > seen_time:
+            seen_time = hb.time
+            seen += 1
+            if seen >= count:
+                return hb.value
+        time.sleep(0.002)
+    return None
+
+
+def _hb_text(hb) -> str:
+    return (
+        f"state {state_name(hb.axis_state)}, errors {errors_text(hb.axis_error)}, "
+        f"procedure {_proc_name(hb.procedure_result)}"
+    )
+
+
+def _proc_name(value: int) -> str:
+    try:
+        return ProcedureResult(value).name
+    except ValueError:
+        return str(value)
+
+
+def _do_get(args, axes, commanded, codec, out) -> int:
+    cmd = _GET_CHOICES[args.message]
+    text = FrameText(codec)
+    failed = []
+    for axis in axes:
+        answer = axis.fetch(cmd, timeout=args.timeout)
+        if answer is None:
+            failed.append(axis.node_id)
+            continue
+        frame = codec.encode(axis.node_id, answer.value)
+        signals = "  ".join(f"{n}={v}" for n, v in text.signals(frame, int(cmd)))
+        out.write(f"node {axis.node_id} {text.message_name(int(cmd))}: {signals}\n")
+    if failed:
+        raise ToolError(
+            f"no answer to {text.message_name(int(cmd))} from node "
+            f"{', '.join(map(str, failed))} within {args.timeout:g} s"
+        )
+    return 0
+
+
+def _do_clear(args, axes, commanded, codec, out) -> int:
+    for axis in axes:
+        t = time.monotonic()
+        if not axis.clear_errors(identify=args.identify):
+            raise ToolError(f"node {axis.node_id}: could not send Clear_Errors")
+        hb = _heartbeat_after(axis, t, 2, args.timeout)
+        if hb is None:
+            raise ToolError(f"node {axis.node_id}: no heartbeat after Clear_Errors")
+        out.write(f"node {axis.node_id}: errors cleared; now {_hb_text(hb)}\n")
+    return 0
+
+
+def _do_state(args, axes, commanded, codec, out) -> int:
+    state = parse_state(args.state)
+    if state == AxisState.CLOSED_LOOP_CONTROL:
+        for axis in axes:
+            commanded.add(axis.node_id)
+            _wait_encoder(axis, args.timeout)
+            axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
+            axis.set_torque(0.0)
+            hb = axis.request_state(state, args.timeout)
+            out.write(f"node {axis.node_id}: {_hb_text(hb)}; holding {args.hold:g} s\n")
+        _hold(axes, lambda axis: 0.0, args.hold, 100.0, None)
+        return 0
+    failures = []
+    for axis in axes:
+        t = time.monotonic()
+        if state == AxisState.IDLE:
+            hb = axis.request_state(state, args.timeout)
+            out.write(f"node {axis.node_id}: {_hb_text(hb)}\n")
+            continue
+        # A procedure (calibration, homing, ...) runs and returns the axis to IDLE; report
+        # its result. Wait for two heartbeats first: one may have left before the request.
+        if not axis.bus.send_msg(axis.node_id, _set_state(state)):
+            raise ToolError(f"node {axis.node_id}: could not send Set_Axis_State")
+        end = t + args.timeout
+        hb = _heartbeat_after(axis, t, 2, args.timeout)
+        if hb is None:
+            raise ToolError(f"node {axis.node_id}: no heartbeat after requesting {state.name}")
+        while hb.axis_state != AxisState.IDLE or hb.procedure_result == ProcedureResult.BUSY:
+            left = end - time.monotonic()
+            nxt = _heartbeat_after(axis, axis.heartbeat.time, 1, left) if left > 0 else None
+            if nxt is None:
+                break
+            hb = nxt
+        done = hb.axis_state == AxisState.IDLE and hb.procedure_result != ProcedureResult.BUSY
+        if done:
+            out.write(f"node {axis.node_id}: {state.name} finished; now {_hb_text(hb)}\n")
+        else:
+            out.write(
+                f"node {axis.node_id}: {state.name} still running after {args.timeout:g} s; "
+                f"{_hb_text(hb)}\n"
+            )
+        if not done or hb.procedure_result != ProcedureResult.SUCCESS or hb.axis_error:
+            failures.append(axis.node_id)
+    if failures:
+        raise ToolError(f"{state.name} did not succeed on node {', '.join(map(str, failures))}")
+    return 0
+
+
+def _set_state(state: int):
+    from diffbot_hw.protocol.codec import SetAxisState
+
+    return SetAxisState(int(state))
+
+
+def _wait_encoder(axis: Axis, timeout: float) -> None:
+    end = time.monotonic() + timeout
+    while axis.encoder is None and time.monotonic() < end:
+        time.sleep(0.002)
+    if axis.encoder is None:
+        # Without a measured speed the torque window is (0, 0): nothing could be applied.
+        raise ToolError(f"node {axis.node_id}: no encoder estimate within {timeout:g} s")
+
+
+def _hold(axes, torque_of, duration: float, rate: float, out: TextIO | None) -> None:
+    """Send torque_of(axis) to every axis at `rate` for `duration` s (feeds the watchdog),
+    checking each cycle that the drives stay in closed loop without errors."""
+    period = 1.0 / rate
+    start = time.monotonic()
+    next_t = start
+    next_print = start
+    while (now := time.monotonic()) - start < duration:
+        for axis in axes:
+            cmd = axis.set_torque(torque_of(axis))
+            hb = axis.heartbeat.value
+            if hb.axis_state != AxisState.CLOSED_LOOP_CONTROL or hb.axis_error:
+                raise ToolError(f"node {axis.node_id} left closed loop: {_hb_text(hb)}")
+            if out is not None and now >= next_print:
+                enc = axis.encoder.value
+                out.write(
+                    f"t={now - start:6.3f} s  node {axis.node_id}  torque {cmd.torque:+.4f} Nm "
+                    f"(window {cmd.lo:+.3f}..{cmd.hi:+.3f})  pos {enc.pos:+.4f} rev  "
+                    f"vel {enc.vel:+.4f} rev/s\n"
+                )
+        if out is not None and now >= next_print:
+            next_print = now + 0.25
+        next_t += period
+        time.sleep(max(0.0, next_t - time.monotonic()))
+
+
+def _do_torque(args, axes, commanded, codec, out) -> int:
+    for axis in axes:
+        _wait_encoder(axis, args.timeout)
+    for axis in axes:
+        commanded.add(axis.node_id)
+        axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
+        axis.set_torque(0.0)
+        hb = axis.request_state(AxisState.CLOSED_LOOP_CONTROL, args.timeout)
+        out.write(f"node {axis.node_id}: {_hb_text(hb)}\n")
+    start = {a.node_id: a.encoder.value.pos for a in axes}
+    _hold(axes, lambda axis: args.torque, args.duration, args.rate, out)
+    for axis in axes:
+        enc = axis.encoder.value
+        out.write(
+            f"node {axis.node_id}: {args.torque:+.4f} Nm for {args.duration:g} s moved "
+            f"{enc.pos - start[axis.node_id]:+.4f} rev, now {enc.vel:+.4f} rev/s\n"
+        )
+    return 0
+
+
+def _do_idle(args, axes, commanded, codec, out) -> int:
+    for axis in axes:
+        if not axis.idle(timeout=args.timeout):
+            raise ToolError(f"node {axis.node_id}: IDLE not confirmed within {args.timeout:g} s")
+        out.write(f"node {axis.node_id}: {_hb_text(axis.heartbeat.value)}\n")
+    return 0
+
+
+def _do_estop(args, axes, commanded, codec, out) -> int:
+    for axis in axes:
+        t = time.monotonic()
+        if not axis.estop():
+            raise ToolError(f"node {axis.node_id}: could not send Estop")
+        hb = _heartbeat_after(axis, t, 2, args.timeout)
+        if hb is None:
+            raise ToolError(f"node {axis.node_id}: no heartbeat after Estop")
+        out.write(f"node {axis.node_id}: estop sent; now {_hb_text(hb)}\n")
+    return 0
+
+
+_ACTIONS = {
+    "get": _do_get,
+    "clear": _do_clear,
+    "state": _do_state,
+    "torque": _do_torque,
+    "idle": _do_idle,
+    "estop": _do_estop,
+}
+
+
+def _leave_safe(axes: list[Axis], commanded: set[int], timeout: float, out: TextIO) -> None:
+    """Zero torque and IDLE, confirmed, for every axis commanded or seen in closed loop."""
+    stuck = []
+    for axis in axes:
+        in_closed_loop = axis.state == AxisState.CLOSED_LOOP_CONTROL
+        if axis.node_id not in commanded and not in_closed_loop:
+            continue
+        ok = False
+        for _ in range(3):  # a lost frame must not leave the motor armed
+            try:
+                if axis.idle(timeout=min(timeout, 0.5)):
+                    ok = True
+                    break
+            except KeyboardInterrupt:
+                continue  # a second Ctrl-C must not skip the idle
+        if ok:
+            out.write(f"node {axis.node_id}: zero torque, IDLE confirmed\n")
+        else:
+            stuck.append(axis.node_id)
+    out.flush()
+    if stuck:
+        nodes = ", ".join(map(str, stuck))
+        raise ToolError(f"could not confirm IDLE on node {nodes}: check the drive NOW")

@@ -1,0 +1,194 @@
+"""Where the tools' frames come from: a live bus opened through diffbot_hw, or a recorded log.
+
+Every command shares the same bus options (--interface/--channel/--bitrate/--bus-arg) and,
+where it makes sense, --log FILE (anything python-can's LogReader reads: .log candump,
+.asc, .blf, ...). Failures to open either become a ToolError with a one-line message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import os
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import can
+
+from diffbot_hw.bus import BusConfig, BusOpenError, open_bus
+
+__all__ = [
+    "DEFAULT_BITRATE",
+    "ToolError",
+    "add_bus_args",
+    "add_log_arg",
+    "bus_config_from_args",
+    "iter_live",
+    "iter_log",
+    "open_bus_from_args",
+    "reference_bitrate",
+    "opened_bus",
+]
+
+DEFAULT_BITRATE = 1_000_000
+
+
+class ToolError(Exception):
+    """A failure the tool reports as one line and a non-zero exit status."""
+
+    def __init__(self, message: str, status: int = 1) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def _parse_kv(text: str) -> tuple[str, object]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    key, value = text.split("=", 1)
+    try:
+        parsed: object = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        parsed = value
+    return key.strip(), parsed
+
+
+def _env_int(name: str) -> int | None:
+    value = os.environ.get(name)
+    return int(value) if value else None
+
+
+def reference_bitrate(args: argparse.Namespace) -> int:
+    """The bitrate bus-load figures are relative to."""
+    return args.bitrate or DEFAULT_BITRATE
+
+
+def add_bus_args(parser: argparse.ArgumentParser) -> None:
+    """The python-can bus options every live command takes."""
+    g = parser.add_argument_group("bus")
+    g.add_argument(
+        "-i",
+        "--interface",
+        default=os.environ.get("DIFFBOT_CAN_INTERFACE", "socketcan"),
+        help="python-can interface: socketcan, virtual, remote, ... "
+        "(default $DIFFBOT_CAN_INTERFACE or socketcan)",
+    )
+    g.add_argument(
+        "-c",
+        "--channel",
+        default=os.environ.get("DIFFBOT_CAN_CHANNEL", "can0"),
+        help="channel: can0, vcan0, a virtual channel name, ws://127.0.0.1:54701/ for remote "
+        "(default $DIFFBOT_CAN_CHANNEL or can0)",
+    )
+    g.add_argument(
+        "-b",
+        "--bitrate",
+        type=int,
+        default=_env_int("DIFFBOT_CAN_BITRATE"),
+        help="nominal bitrate [bit/s] passed to the interface (socketcan takes it from "
+        "`ip link`) and the reference for bus load (default $DIFFBOT_CAN_BITRATE, else "
+        f"{DEFAULT_BITRATE} for load figures)",
+    )
+    g.add_argument(
+        "--bus-arg",
+        action="append",
+        type=_parse_kv,
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra keyword argument for the python-can bus (repeatable)",
+    )
+
+
+def add_log_arg(parser: argparse.ArgumentParser, *, required: bool = False) -> None:
+    parser.add_argument(
+        "--log",
+        metavar="FILE",
+        required=required,
+        help="read a recorded log (.log candump, .asc, .blf, ...) instead of the live bus",
+    )
+
+
+def bus_config_from_args(args: argparse.Namespace):
+    """diffbot_hw's BusConfig for the parsed bus options."""
+    return BusConfig(
+        interface=args.interface,
+        channel=args.channel,
+        bitrate=args.bitrate,
+        kwargs=dict(args.bus_arg),
+    )
+
+
+def open_bus_from_args(args: argparse.Namespace) -> can.BusABC:
+    """Open the bus named by the options through diffbot_hw.bus; ToolError on failure."""
+    try:
+        config = bus_config_from_args(args)
+    except (ValueError, TypeError) as exc:
+        raise ToolError(f"bad bus configuration: {exc}") from None
+    try:
+        return open_bus(config)
+    except BusOpenError as exc:
+        raise ToolError(f"cannot open bus: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - any driver failure is reported in one line
+        raise ToolError(
+            f"cannot open bus {args.interface}:{args.channel}: {type(exc).__name__}: {exc}"
+        ) from None
+
+
+@contextmanager
+def opened_bus(args: argparse.Namespace) -> Iterator[can.BusABC]:
+    bus = open_bus_from_args(args)
+    try:
+        yield bus
+    finally:
+        try:
+            bus.shutdown()
+        except Exception:  # noqa: BLE001 - shutting down a broken bus must not mask the cause
+            pass
+
+
+def iter_log(path: str) -> Iterator[can.Message]:
+    """Frames of a recorded log, in file order, with their recorded timestamps."""
+    if not os.path.exists(path):
+        raise ToolError(f"log file not found: {path}")
+    try:
+        reader = can.LogReader(path)
+    except Exception as exc:  # noqa: BLE001
+        raise ToolError(f"cannot read log {path}: {exc}") from None
+    try:
+        yield from reader
+    except ToolError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a corrupt line ends the log with a message
+        raise ToolError(f"cannot read log {path}: {type(exc).__name__}: {exc}") from None
+    finally:
+        reader.stop()
+
+
+def iter_live(
+    bus: can.BusABC,
+    duration: float | None,
+    *,
+    poll: float = 0.05,
+    on_idle: Callable[[float], None] | None = None,
+) -> Iterator[can.Message]:
+    """Frames received from `bus` for `duration` seconds (None: until interrupted).
+
+    `on_idle(now)` is called about every `poll` seconds, also between frames, so that
+    periodic work (refreshing a display, sending RTRs) goes on when the bus is quiet.
+    """
+    start = time.monotonic()
+    end = None if duration is None else start + duration
+    next_idle = start + poll
+    while True:
+        now = time.monotonic()
+        if end is not None and now >= end:
+            return
+        timeout = poll if end is None else max(0.0, min(poll, end - now))
+        frame = bus.recv(timeout=timeout)
+        if frame is not None:
+            yield frame
+        if on_idle is not None:
+            now = time.monotonic()
+            if now >= next_idle:
+                next_idle = now + poll
+                on_idle(now)
