@@ -171,7 +171,9 @@ def fixed_parts(p: RobotParams) -> list[_Part]:
     r = p.wheel_radius
     c = p.caster
     parts = [
-        _Part("chassis", p.chassis_mass, p.frame_center, _box_inertia(p.chassis_mass, *p.frame_size)),
+        _Part(
+            "chassis", p.chassis_mass, p.frame_center, _box_inertia(p.chassis_mass, *p.frame_size)
+        ),
     ]
     for side, sign in (("left", 1.0), ("right", -1.0)):
         parts.append(
@@ -184,7 +186,12 @@ def fixed_parts(p: RobotParams) -> list[_Part]:
         )
         ixx, _, izz = _cyl_y_inertia(p.wheel_mass, r, p.wheel_width)
         parts.append(
-            _Part(f"{side}_wheel", p.wheel_mass, (0.0, sign * p.track / 2, r), (ixx, p.wheel_spin_inertia, izz))
+            _Part(
+                f"{side}_wheel",
+                p.wheel_mass,
+                (0.0, sign * p.track / 2, r),
+                (ixx, p.wheel_spin_inertia, izz),
+            )
         )
     zs = p.caster_swivel_z
     fork_len = zs - c.radius
@@ -219,22 +226,30 @@ def solve_payload(p: RobotParams) -> PayloadSpec:
     m_rest = sum(q.mass for q in parts)
     m_p = p.total_mass - m_rest
     if abs(m_p - p.payload_mass) > 1e-9:
-        raise ValueError(f"masses do not add up: payload would be {m_p:.3f} kg, not {p.payload_mass}")
+        raise ValueError(
+            f"masses do not add up: payload would be {m_p:.3f} kg, not {p.payload_mass}"
+        )
     cx, cy = p.com_xy
     px = (p.total_mass * cx - sum(q.mass * q.com[0] for q in parts)) / m_p
     py = (p.total_mass * cy - sum(q.mass * q.com[1] for q in parts)) / m_p
-    i_rest = sum(q.inertia[2] + q.mass * ((q.com[0] - cx) ** 2 + (q.com[1] - cy) ** 2) for q in parts)
+    i_rest = sum(
+        q.inertia[2] + q.mass * ((q.com[0] - cx) ** 2 + (q.com[1] - cy) ** 2) for q in parts
+    )
     i_p = p.inertia_com - i_rest - m_p * ((px - cx) ** 2 + (py - cy) ** 2)
     b, h = p.payload_section
     length_sq = 12.0 * i_p / m_p - b * b
     if length_sq <= 0:
-        raise ValueError(f"I_o = {p.inertia_com} too small for these parts (payload I_zz {i_p:.3f})")
+        raise ValueError(
+            f"I_o = {p.inertia_com} too small for these parts (payload I_zz {i_p:.3f})"
+        )
     length = math.sqrt(length_sq)
     inertia = (m_p * (b * b + h * h) / 12, m_p * (length**2 + h * h) / 12, i_p)
     return PayloadSpec(m_p, (px, py, p.payload_z), inertia, (length, b, h))
 
 
-def _inertial(mass: float, xyz: tuple[float, float, float], inertia: tuple[float, float, float]) -> str:
+def _inertial(
+    mass: float, xyz: tuple[float, float, float], inertia: tuple[float, float, float]
+) -> str:
     ixx, iyy, izz = inertia
     return (
         f'<inertial><origin xyz="{xyz[0]:.9g} {xyz[1]:.9g} {xyz[2]:.9g}" rpy="0 0 0"/>'
@@ -244,10 +259,20 @@ def _inertial(mass: float, xyz: tuple[float, float, float], inertia: tuple[float
     )
 
 
-def _box(xyz: tuple[float, float, float], size: tuple[float, float, float], color: str, collide: bool) -> str:
+def _material(color: str) -> str:
+    return f'<material name="{color}"><color rgba="{_COLORS[color]}"/></material>'
+
+
+def _origin(xyz: tuple[float, float, float]) -> str:
+    return f'<origin xyz="{xyz[0]:.9g} {xyz[1]:.9g} {xyz[2]:.9g}"/>'
+
+
+def _box(
+    xyz: tuple[float, float, float], size: tuple[float, float, float], color: str, collide: bool
+) -> str:
     geom = f'<geometry><box size="{size[0]:.9g} {size[1]:.9g} {size[2]:.9g}"/></geometry>'
     org = f'<origin xyz="{xyz[0]:.9g} {xyz[1]:.9g} {xyz[2]:.9g}" rpy="0 0 0"/>'
-    out = f'<visual>{org}{geom}<material name="{color}"><color rgba="{_COLORS[color]}"/></material></visual>'
+    out = f"<visual>{org}{geom}{_material(color)}</visual>"
     if collide:
         out += f"<collision>{org}{geom}</collision>"
     return out
@@ -265,7 +290,7 @@ def _wheel(radius: float, width: float, color: str) -> str:
     geom = f'<geometry><cylinder radius="{radius:.9g}" length="{width:.9g}"/></geometry>'
     ball = f'<geometry><sphere radius="{radius:.9g}"/></geometry>'
     return (
-        f'<visual>{org}{geom}<material name="{color}"><color rgba="{_COLORS[color]}"/></material></visual>'
+        f"<visual>{org}{geom}{_material(color)}</visual>"
         f'<collision><origin xyz="0 0 0"/>{ball}</collision>'
     )
 
@@ -304,7 +329,7 @@ def build_urdf(p: RobotParams, payload: PayloadSpec | None = None) -> str:
         )
         joints.append(
             f'<joint name="{side}_housing_mount" type="fixed"><parent link="base"/>'
-            f'<child link="{side}_housing"/><origin xyz="{hs.com[0]:.9g} {hs.com[1]:.9g} {hs.com[2]:.9g}"/>'
+            f'<child link="{side}_housing"/>{_origin(hs.com)}'
             "</joint>"
         )
         links.append(
@@ -315,7 +340,7 @@ def build_urdf(p: RobotParams, payload: PayloadSpec | None = None) -> str:
         )
         joints.append(
             f'<joint name="{side}_wheel_joint" type="continuous"><parent link="base"/>'
-            f'<child link="{side}_wheel"/><origin xyz="{wh.com[0]:.9g} {wh.com[1]:.9g} {wh.com[2]:.9g}"/>'
+            f'<child link="{side}_wheel"/>{_origin(wh.com)}'
             '<axis xyz="0 1 0"/><dynamics damping="0" friction="0"/></joint>'
         )
     c = p.caster
@@ -359,7 +384,9 @@ def build_urdf(p: RobotParams, payload: PayloadSpec | None = None) -> str:
     return '<?xml version="1.0"?>\n<robot name="diffbot">' + "".join(links + joints) + "</robot>\n"
 
 
-def write_urdf(p: RobotParams, payload: PayloadSpec | None = None, directory: str | None = None) -> str:
+def write_urdf(
+    p: RobotParams, payload: PayloadSpec | None = None, directory: str | None = None
+) -> str:
     """Write the URDF to a fresh file (PyBullet loads URDFs from files) and return its path."""
     fd, path = tempfile.mkstemp(prefix="diffbot_", suffix=".urdf", dir=directory)
     with os.fdopen(fd, "w") as f:
@@ -489,6 +516,8 @@ class SimRobot:
         self._base_offset = np.array(
             pb.getDynamicsInfo(body, -1, physicsClientId=self.client)[3], dtype=float
         )
+        self._base_offset_t = tuple(float(c) for c in self._base_offset)
+        self._read_joints = [self.wheels[0], self.wheels[1], self.swivel]
         return body
 
     def apply_wheel_torques(self, left: float, right: float) -> None:
@@ -513,29 +542,46 @@ class SimRobot:
         return np.asarray(pos) - rot @ self._base_offset, rot
 
     def state(self) -> BodyState:
-        """Ground truth of {B} (see BodyState)."""
+        """Ground truth of {B} (see BodyState). Plain float arithmetic: this runs every
+        control cycle and numpy's per-call overhead would dominate it."""
         pb = self._pb
-        pos_b, rot = self._frame_b()
-        com = np.asarray(pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)[0])
-        lin, ang = pb.getBaseVelocity(self.body, physicsClientId=self.client)
-        w = np.asarray(ang)
-        vel_b = np.asarray(lin) + np.cross(w, pos_b - com)
-        body_v = rot.T @ vel_b
-        body_w = rot.T @ w
-        js = pb.getJointStates(
-            self.body, [self.wheels[0], self.wheels[1], self.swivel], physicsClientId=self.client
+        cid = self.client
+        (cx, cy, cz), (qx, qy, qz, qw) = pb.getBasePositionAndOrientation(
+            self.body, physicsClientId=cid
         )
+        (vx, vy, vz), (wx, wy, wz) = pb.getBaseVelocity(self.body, physicsClientId=cid)
+        # Rotation matrix of the base from its quaternion (columns: body x, y, z in world).
+        r00 = 1 - 2 * (qy * qy + qz * qz)
+        r10 = 2 * (qx * qy + qz * qw)
+        r20 = 2 * (qx * qz - qy * qw)
+        r01 = 2 * (qx * qy - qz * qw)
+        r11 = 1 - 2 * (qx * qx + qz * qz)
+        r21 = 2 * (qy * qz + qx * qw)
+        r02 = 2 * (qx * qz + qy * qw)
+        r12 = 2 * (qy * qz - qx * qw)
+        r22 = 1 - 2 * (qx * qx + qy * qy)
+        ox, oy, oz = self._base_offset_t
+        # {B} = COM - R * (COM offset in the base link frame).
+        dx = -(r00 * ox + r01 * oy + r02 * oz)
+        dy = -(r10 * ox + r11 * oy + r12 * oz)
+        dz = -(r20 * ox + r21 * oy + r22 * oz)
+        # v_B = v_COM + w x (p_B - p_COM).
+        ux = vx + wy * dz - wz * dy
+        uy = vy + wz * dx - wx * dz
+        uz = vz + wx * dy - wy * dx
+        js = pb.getJointStates(self.body, self._read_joints, physicsClientId=cid)
+        swivel = js[2][0]
         return BodyState(
-            x=float(pos_b[0]),
-            y=float(pos_b[1]),
-            heading=math.atan2(rot[1, 0], rot[0, 0]),
-            v=float(body_v[0]),
-            omega=float(body_w[2]),
-            lateral=float(body_v[1]),
+            x=cx + dx,
+            y=cy + dy,
+            heading=math.atan2(r10, r00),
+            v=r00 * ux + r10 * uy + r20 * uz,
+            omega=r02 * wx + r12 * wy + r22 * wz,
+            lateral=r01 * ux + r11 * uy + r21 * uz,
             wheel_angle=(js[0][0], js[1][0]),
             wheel_speed=(js[0][1], js[1][1]),
-            caster_angle=math.atan2(math.sin(js[2][0]), math.cos(js[2][0])),
-            z=float(pos_b[2]),
+            caster_angle=math.atan2(math.sin(swivel), math.cos(swivel)),
+            z=cz + dz,
         )
 
     def link_masses(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
@@ -553,7 +599,9 @@ class SimRobot:
                 )
                 pos, orn = ls[0], ls[1]
             rot = np.array(pb.getMatrixFromQuaternion(orn), dtype=float).reshape(3, 3)
-            out.append((info[0], np.asarray(pos, dtype=float), rot, np.asarray(info[2], dtype=float)))
+            out.append(
+                (info[0], np.asarray(pos, dtype=float), rot, np.asarray(info[2], dtype=float))
+            )
         return out
 
     def inertia_in_b(self) -> InertiaSummary:
@@ -571,7 +619,15 @@ class SimRobot:
         cid = self.client
         com_pos, orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=cid)
         lin, ang = pb.getBaseVelocity(self.body, physicsClientId=cid)
-        joints = list(self.joint[n] for n in ("left_wheel_joint", "right_wheel_joint", "caster_swivel", "caster_wheel_joint"))
+        joints = list(
+            self.joint[n]
+            for n in (
+                "left_wheel_joint",
+                "right_wheel_joint",
+                "caster_swivel",
+                "caster_wheel_joint",
+            )
+        )
         js = pb.getJointStates(self.body, joints, physicsClientId=cid)
         pos_b, _ = self._frame_b()
         pb.removeBody(self.body, physicsClientId=cid)

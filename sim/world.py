@@ -65,7 +65,9 @@ def bezier_points(segments: Sequence[Sequence[Point]], per_segment: int = 40) ->
             t = i / per_segment
             s = 1.0 - t
             b0, b1, b2, b3 = s * s * s, 3 * s * s * t, 3 * s * t * t, t * t * t
-            out.append((b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3, b0 * y0 + b1 * y1 + b2 * y2 + b3 * y3))
+            out.append(
+                (b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3, b0 * y0 + b1 * y1 + b2 * y2 + b3 * y3)
+            )
     return out
 
 
@@ -114,7 +116,10 @@ class World:
             vis = -1
             if draw:
                 vis = pb.createVisualShape(
-                    pb.GEOM_BOX, halfExtents=half, rgbaColor=(0.6, 0.2, 0.2, 1), physicsClientId=client
+                    pb.GEOM_BOX,
+                    halfExtents=half,
+                    rgbaColor=(0.6, 0.2, 0.2, 1),
+                    physicsClientId=client,
                 )
             body = pb.createMultiBody(
                 0,
@@ -124,7 +129,9 @@ class World:
                 baseOrientation=pb.getQuaternionFromEuler((0, 0, ob.yaw)),
                 physicsClientId=client,
             )
-            pb.changeDynamics(body, -1, lateralFriction=params.ground_friction, physicsClientId=client)
+            pb.changeDynamics(
+                body, -1, lateralFriction=params.ground_friction, physicsClientId=client
+            )
             self.obstacles.append(body)
         points = list(path() if callable(path) else (path or []))
         self.path: list[Point] = [(float(x), float(y)) for x, y in points]

@@ -1,0 +1,257 @@
+"""`diffbot-sim`: the simulated robot on a CAN bus, for the unchanged daemon.
+
+    diffbot-sim --interface remote --port 54701 --lockstep --duration 60
+    diffbot-sim --interface virtual --channel sim0 --realtime --gui
+    diffbot-sim --config config/sim.toml --disarm 0@12.5:DRV_FAULT --loss 2
+
+interface "remote" hosts a python-can-remote server on 127.0.0.1 (never another address)
+bridged to an in-process virtual channel; the daemon connects with
+`can.Bus(interface="remote", channel="ws://127.0.0.1:PORT/")`. Once the plant is ready the
+CLI prints one line "diffbot-sim ready <interface> <channel-or-url>" on stdout.
+SIGINT/SIGTERM: drives to IDLE (announced by heartbeat), server stopped, exit status 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import threading
+import uuid
+from dataclasses import replace
+from pathlib import Path
+
+import can
+
+from sim.faults import Disarm, EncoderFreeze, PayloadShift
+from sim.scenario import SimConfig, load_config
+from sim.world import Obstacle, load_path_json
+
+__all__ = ["main", "parse_args", "config_from_args"]
+
+log = logging.getLogger("diffbot-sim")
+
+DEFAULT_CONFIG = Path("config/sim.toml")
+DEFAULT_PATH = Path("config/paths/figure_eight.json")
+
+
+def _node_at(text: str) -> tuple[int, float, str | None]:
+    """'NODE@T' or 'NODE@T:ERROR'."""
+    head, _, err = text.partition(":")
+    node, _, at = head.partition("@")
+    return int(node), float(at), (err or None)
+
+
+def _shift(text: str) -> PayloadShift:
+    """'T:DX,DY' or 'T:DX,DY,MASS'."""
+    at, _, rest = text.partition(":")
+    vals = [float(v) for v in rest.split(",")]
+    if len(vals) not in (2, 3):
+        raise argparse.ArgumentTypeError(f"payload shift {text!r}: want T:DX,DY[,MASS]")
+    return PayloadShift(float(at), vals[0], vals[1], vals[2] if len(vals) == 3 else None)
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(v) for v in text.split(","))
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="diffbot-sim", description=__doc__.split("\n\n")[0])
+    bus = ap.add_argument_group("bus")
+    bus.add_argument("--interface", choices=("virtual", "remote", "socketcan"), default="remote")
+    bus.add_argument(
+        "--channel",
+        help="virtual: channel name; socketcan: device (vcan0/can0); "
+        "remote: name of the in-process virtual channel behind the server",
+    )
+    bus.add_argument("--port", type=int, default=54701, help="remote: server port on 127.0.0.1")
+    bus.add_argument("--bitrate", type=int, default=None)
+    run = ap.add_argument_group("run")
+    mode = run.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep")
+    mode.add_argument("--realtime", dest="mode", action="store_const", const="realtime")
+    run.add_argument("--gui", action="store_true", help="PyBullet GUI (default headless)")
+    run.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    run.add_argument("--config", type=Path, default=None, help=f"TOML (default {DEFAULT_CONFIG})")
+    run.add_argument("--path", type=Path, default=None, help="Bezier control-point JSON to draw")
+    run.add_argument("--lockstep-timeout", type=float, default=None, help="wall seconds")
+    run.add_argument("-v", "--verbose", action="store_true")
+    sc = ap.add_argument_group("scenario")
+    sc.add_argument("--start", type=_floats, default=None, help="X,Y,HEADING of {B}")
+    sc.add_argument("--obstacle", type=_floats, action="append", default=[], help="X,Y[,YAW]")
+    sc.add_argument("--slope-deg", type=float, default=None)
+    sc.add_argument("--stall-force", type=float, default=None, help="true motors' stall force N")
+    sc.add_argument("--no-load-speed", type=float, default=None, help="true motors' m/s")
+    fl = ap.add_argument_group("faults")
+    fl.add_argument("--loss", type=float, default=None, help="frame loss %%")
+    fl.add_argument("--loss-direction", choices=("tx", "rx", "both"), default=None)
+    fl.add_argument("--delay", type=float, default=None, help="s added to sent frames")
+    fl.add_argument("--corrupt", type=float, default=None, help="%% of sent frames bit-flipped")
+    fl.add_argument("--freeze-encoder", action="append", default=[], metavar="NODE@T")
+    fl.add_argument("--disarm", action="append", default=[], metavar="NODE@T[:ERROR]")
+    fl.add_argument("--payload-shift", type=_shift, action="append", default=[], metavar="T:DX,DY")
+    fl.add_argument("--seed", type=int, default=None)
+    return ap.parse_args(argv)
+
+
+def config_from_args(args: argparse.Namespace) -> SimConfig:
+    """The TOML (if any) with the command line's overrides applied on top."""
+    path = args.config
+    if path is None and DEFAULT_CONFIG.is_file():
+        path = DEFAULT_CONFIG
+    cfg = load_config(path) if path is not None else SimConfig()
+    changes: dict = {}
+    if args.mode:
+        changes["mode"] = args.mode
+    if args.lockstep_timeout is not None:
+        changes["lockstep_timeout"] = args.lockstep_timeout
+    if args.start is not None:
+        x, y, *h = args.start
+        changes["start"] = (x, y, h[0] if h else 0.0)
+    world = cfg.world
+    if args.obstacle:
+        obs = tuple(Obstacle(o[0], o[1], o[2] if len(o) > 2 else 0.0) for o in args.obstacle)
+        world = replace(world, obstacles=world.obstacles + obs)
+    if args.slope_deg is not None:
+        world = replace(world, slope=math.radians(args.slope_deg))
+    changes["world"] = world
+    motor = {}
+    if args.stall_force is not None:
+        motor["stall_force"] = args.stall_force
+    if args.no_load_speed is not None:
+        motor["no_load_speed"] = args.no_load_speed
+    if motor:
+        changes["left"] = replace(cfg.left, **motor)
+        changes["right"] = replace(cfg.right, **motor)
+    f = cfg.faults
+    fchanges: dict = {}
+    for arg, key in (
+        ("loss", "loss_pct"),
+        ("loss_direction", "loss_direction"),
+        ("delay", "delay"),
+        ("corrupt", "corrupt_pct"),
+        ("seed", "seed"),
+    ):
+        if getattr(args, arg) is not None:
+            fchanges[key] = getattr(args, arg)
+    if args.freeze_encoder:
+        fchanges["encoder_freeze"] = f.encoder_freeze + tuple(
+            EncoderFreeze(n, t) for n, t, _ in map(_node_at, args.freeze_encoder)
+        )
+    if args.disarm:
+        fchanges["disarm"] = f.disarm + tuple(
+            Disarm(n, t, e or "DRV_FAULT") for n, t, e in map(_node_at, args.disarm)
+        )
+    if args.payload_shift:
+        fchanges["payload_shift"] = f.payload_shift + tuple(args.payload_shift)
+    if fchanges:
+        changes["faults"] = replace(f, **fchanges)
+    if args.path is not None:
+        changes["path_file"] = str(args.path)
+    return replace(cfg, **changes)
+
+
+class _Remote:
+    """python-can-remote server on 127.0.0.1, bridged to a virtual channel in-process."""
+
+    def __init__(self, port: int, channel: str) -> None:
+        from can_remote import RemoteServer
+
+        self.server = RemoteServer(
+            host="127.0.0.1", port=port, interface="virtual", channel=channel
+        )
+        self.thread = threading.Thread(
+            target=self.server.serve_forever, name="can-remote", daemon=True
+        )
+        self.thread.start()
+        self.url = f"ws://127.0.0.1:{self.server.server_port}/"
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+        # Client handler threads own virtual buses; closing their sockets ends them.
+        for client in list(self.server.clients):
+            client.running = False
+        self.thread.join(2.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    try:
+        cfg = config_from_args(args)
+    except (ValueError, OSError, KeyError) as exc:
+        print(f"diffbot-sim: bad configuration: {exc}", file=sys.stderr)
+        return 2
+    path_file = cfg.path_file or (str(DEFAULT_PATH) if DEFAULT_PATH.is_file() else None)
+    points, closed = ([], False)
+    if path_file:
+        try:
+            points, closed = load_path_json(path_file)
+        except (OSError, ValueError, KeyError) as exc:
+            log.warning("path %s not drawn: %s", path_file, exc)
+
+    from sim.plant import Plant  # PyBullet is imported only once the arguments are good
+
+    remote = None
+    if args.interface == "remote":
+        channel = args.channel or f"diffbot-sim-{uuid.uuid4().hex[:8]}"
+        try:
+            remote = _Remote(args.port, channel)
+        except OSError as exc:
+            print(f"diffbot-sim: cannot listen on 127.0.0.1:{args.port}: {exc}", file=sys.stderr)
+            return 2
+        bus = can.Bus(interface="virtual", channel=channel)
+        where = remote.url
+    else:
+        channel = args.channel or ("vcan0" if args.interface == "socketcan" else "diffbot-sim")
+        kwargs = {"bitrate": args.bitrate} if args.bitrate else {}
+        try:
+            bus = can.Bus(interface=args.interface, channel=channel, **kwargs)
+        except (can.CanError, OSError) as exc:
+            print(f"diffbot-sim: cannot open {args.interface} {channel}: {exc}", file=sys.stderr)
+            return 2
+        where = channel
+
+    plant = Plant(cfg, bus, gui=args.gui, path=points, closed=closed)
+    stop_requested = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        log.info("signal %d: stopping", signum)
+        stop_requested.set()
+        plant.request_stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    print(f"diffbot-sim ready {args.interface} {where} mode={cfg.mode}", flush=True)
+    status = 0
+    try:
+        plant.run(args.duration)
+    except Exception:
+        log.exception("plant failed")
+        status = 1
+    finally:
+        plant.close()
+        if remote is not None:
+            remote.close()
+        bus.shutdown()
+    s = plant.stats
+    log.info(
+        "simulated %.2f s: %d cycles, %d rx, %d tx, %d lockstep timeouts, %d overruns",
+        plant.time,
+        s.cycles,
+        s.frames_rx,
+        s.frames_tx,
+        s.lockstep_timeouts,
+        s.overruns,
+    )
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,157 @@
+"""Fault injection between the emulated drives and the bus, and timed plant faults.
+
+Bus faults act on frames (all decisions from one seeded random.Random, so a run with the
+same seed and inputs is reproducible):
+  - loss_pct: each frame is dropped with this probability [%]; `loss_direction` picks the
+    frames the plant sends ("tx"), the commands it receives ("rx") or both. A lost command
+    still counts as "this cycle's command arrived" for lockstep pacing (it was on the
+    wire), but the drive never acts on it: the previous command is held.
+  - delay: every frame the plant sends leaves `delay` seconds of simulated time late.
+  - corrupt_pct: each sent frame has one random bit of its payload flipped with this
+    probability [%] (what a CRC-escaping error or a faulty transceiver delivers).
+Timed faults (simulated time `at` [s]):
+  - EncoderFreeze(node, at): that axis's encoder reports a fixed position, zero velocity.
+  - Disarm(node, at, error): that axis drops to IDLE with `error` (an AxisError name).
+  - PayloadShift(at, dx, dy, mass): the payload moves by (dx, dy) [m] in {B} and,
+    if mass is given, becomes that many kg (inertia scaled with it).
+"""
+
+from __future__ import annotations
+
+import heapq
+import random
+from dataclasses import dataclass, field
+
+import can
+
+__all__ = [
+    "BusFaults",
+    "Disarm",
+    "EncoderFreeze",
+    "FaultConfig",
+    "PayloadShift",
+    "TimedFaults",
+]
+
+
+@dataclass(frozen=True)
+class EncoderFreeze:
+    node: int
+    at: float
+
+
+@dataclass(frozen=True)
+class Disarm:
+    node: int
+    at: float
+    error: str = "DRV_FAULT"
+
+
+@dataclass(frozen=True)
+class PayloadShift:
+    at: float
+    dx: float = 0.0
+    dy: float = 0.0
+    mass: float | None = None
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """All faults of a run; the defaults inject nothing."""
+
+    loss_pct: float = 0.0
+    loss_direction: str = "tx"
+    delay: float = 0.0
+    corrupt_pct: float = 0.0
+    encoder_freeze: tuple[EncoderFreeze, ...] = field(default_factory=tuple)
+    disarm: tuple[Disarm, ...] = field(default_factory=tuple)
+    payload_shift: tuple[PayloadShift, ...] = field(default_factory=tuple)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("loss_pct", "corrupt_pct"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 100.0:
+                raise ValueError(f"{name} must be within 0..100 %, got {v}")
+        if self.delay < 0.0:
+            raise ValueError(f"delay must be >= 0, got {self.delay}")
+        if self.loss_direction not in ("tx", "rx", "both"):
+            raise ValueError(f"loss_direction must be tx, rx or both, got {self.loss_direction!r}")
+
+
+class BusFaults:
+    """Applies loss, delay and corruption to frames; `tx` returns what leaves now."""
+
+    def __init__(self, config: FaultConfig) -> None:
+        self.config = config
+        self._rng = random.Random(config.seed)
+        self._queue: list[tuple[float, int, can.Message]] = []
+        self._seq = 0
+        self.dropped_tx = 0
+        self.dropped_rx = 0
+        self.corrupted = 0
+
+    @property
+    def active(self) -> bool:
+        c = self.config
+        return c.loss_pct > 0 or c.delay > 0 or c.corrupt_pct > 0
+
+    def tx(self, frames: list[can.Message], now: float) -> list[can.Message]:
+        """Frames handed to the bus at simulated time `now` -> frames to send now."""
+        c = self.config
+        if not self.active:
+            return frames
+        for frame in frames:
+            if c.loss_direction in ("tx", "both") and c.loss_pct > 0:
+                if self._rng.random() * 100.0 < c.loss_pct:
+                    self.dropped_tx += 1
+                    continue
+            if c.corrupt_pct > 0 and frame.dlc > 0:
+                if self._rng.random() * 100.0 < c.corrupt_pct:
+                    frame = _flip_bit(frame, self._rng)
+                    self.corrupted += 1
+            heapq.heappush(self._queue, (now + c.delay, self._seq, frame))
+            self._seq += 1
+        return self.release(now)
+
+    def release(self, now: float) -> list[can.Message]:
+        """Delayed frames whose time has come."""
+        out = []
+        while self._queue and self._queue[0][0] <= now + 1e-9:
+            out.append(heapq.heappop(self._queue)[2])
+        return out
+
+    def rx_lost(self) -> bool:
+        """Whether the next received frame is lost before the drive sees it."""
+        c = self.config
+        if c.loss_pct > 0 and c.loss_direction in ("rx", "both"):
+            if self._rng.random() * 100.0 < c.loss_pct:
+                self.dropped_rx += 1
+                return True
+        return False
+
+
+def _flip_bit(frame: can.Message, rng: random.Random) -> can.Message:
+    data = bytearray(frame.data)
+    bit = rng.randrange(len(data) * 8)
+    data[bit // 8] ^= 1 << (bit % 8)
+    return can.Message(
+        arbitration_id=frame.arbitration_id,
+        is_extended_id=frame.is_extended_id,
+        data=bytes(data),
+        dlc=frame.dlc,
+    )
+
+
+class TimedFaults:
+    """The timed faults of a config, handed out once each as simulated time passes."""
+
+    def __init__(self, config: FaultConfig) -> None:
+        events = [*config.encoder_freeze, *config.disarm, *config.payload_shift]
+        self._pending = sorted(events, key=lambda e: e.at)
+
+    def due(self, now: float) -> list[EncoderFreeze | Disarm | PayloadShift]:
+        out = []
+        while self._pending and self._pending[0].at <= now + 1e-9:
+            out.append(self._pending.pop(0))
+        return out

@@ -1,0 +1,392 @@
+"""The simulated plant: PyBullet robot + world + two emulated drives on a python-can bus.
+
+Two ways to advance time (SimConfig.mode):
+
+lockstep (deterministic, as fast as the daemon answers)
+    each control cycle k at simulated time t = k * cycle: apply due timed faults, run the
+    drives' watchdogs, publish the feedback due at t (encoder estimates every 10 ms,
+    heartbeats every 100 ms of simulated time), then wait until both axes have received
+    a Set_Input_Torque (or `lockstep_timeout` seconds of wall time passed: the previous
+    commands are held), then step `cycle / physics_dt` physics steps (10 ms at 5 ms) with
+    those commands held. RTR requests are answered as they arrive. The same inputs give
+    the same trajectory bit for bit: nothing depends on the wall clock except *whether*
+    the timeout fired.
+
+realtime (for testing the daemon's timing as on hardware)
+    one physics step per `physics_dt` of wall time (absolute deadlines, no drift); frames
+    are acted on as they arrive and the latest torque is held (zero-order hold) until the
+    next step; feedback is published on its own simulated-time schedule.
+
+Ground truth is snapshotted by the stepping thread after every cycle into an immutable
+`GroundTruth` (`Plant.truth`), and optionally handed to `on_cycle`; experiments read it
+without the bus and without touching PyBullet from another thread.
+
+In-process use (daemon and plant in one process, python-can virtual bus):
+
+    bus = can.Bus(interface="virtual", channel="sim")
+    plant = Plant(SimConfig(), bus)
+    plant.start()                 # thread; mode from the config (lockstep by default)
+    ...                           # daemon on can.Bus(interface="virtual", channel="sim")
+    plant.stop()                  # drives to IDLE, thread joined
+    plant.close()                 # PyBullet disconnected (the bus stays the caller's)
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import can
+
+from diffbot_hw.protocol.codec import CanSimpleCodec, FrameKind, SetInputTorque
+from diffbot_hw.protocol.enums import AxisError, AxisState
+from sim.drive import DriveAxis
+from sim.faults import BusFaults, Disarm, EncoderFreeze, PayloadShift, TimedFaults
+from sim.robot import PayloadSpec, SimRobot
+from sim.scenario import SimConfig
+from sim.world import World
+
+__all__ = ["GroundTruth", "Plant", "PlantStats"]
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """The robot as the simulator knows it, at simulated time t [s].
+
+    x, y [m], heading [rad] of {B}; v [m/s] forward, lateral [m/s] sideways speed of {B};
+    omega [rad/s] yaw rate; wheel_speed (left, right) [rad/s] forward positive;
+    wheel_force (left, right) [N]: force the drives applied at the wheels in the last
+    physics step (after the true motor's limits); torque_command (left, right) [N m at the
+    motor]: the commands held; axis_state (left, right): AxisState values; caster_angle
+    [rad]; z [m] height of {B} (obstacle crossing).
+    """
+
+    t: float
+    x: float
+    y: float
+    heading: float
+    v: float
+    omega: float
+    lateral: float
+    wheel_speed: tuple[float, float]
+    wheel_force: tuple[float, float]
+    torque_command: tuple[float, float]
+    axis_state: tuple[int, int]
+    caster_angle: float
+    z: float
+
+
+@dataclass
+class PlantStats:
+    """Counters of a run."""
+
+    cycles: int = 0
+    physics_steps: int = 0
+    frames_rx: int = 0
+    frames_tx: int = 0
+    foreign: int = 0  # frames for other node ids, or not CANSimple at all
+    lockstep_timeouts: int = 0
+    overruns: int = 0  # realtime steps that started late by more than one physics step
+    send_errors: int = 0
+    events: list[str] = field(default_factory=list)
+
+
+class Plant:
+    """Robot, world and drives in their own PyBullet client, talking on `bus`.
+
+    bus: any python-can bus (virtual, remote, socketcan) or None for physics only.
+    path: points (or a callable returning points) drawn on the floor; closed joins the
+    ends. gui: open the PyBullet GUI instead of the headless DIRECT client.
+    on_cycle: called from the stepping thread with each cycle's GroundTruth.
+    """
+
+    def __init__(
+        self,
+        config: SimConfig,
+        bus: can.BusABC | None = None,
+        *,
+        gui: bool = False,
+        path: Sequence[tuple[float, float]]
+        | Callable[[], Sequence[tuple[float, float]]]
+        | None = None,
+        closed: bool = False,
+        codec: CanSimpleCodec | None = None,
+        on_cycle: Callable[[GroundTruth], None] | None = None,
+    ) -> None:
+        import pybullet as pb
+
+        self._pb = pb
+        self.config = config
+        self.bus = bus
+        self.codec = codec or CanSimpleCodec()
+        self.on_cycle = on_cycle
+        self.stats = PlantStats()
+        self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        if self.client < 0:
+            raise RuntimeError("could not start a PyBullet client")
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=config.physics_dt,
+            numSolverIterations=config.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=self.client,
+        )
+        self.world = World(self.client, config.world, path, closed, draw=gui)
+        self.robot = SimRobot(self.client, config.robot, config.start)
+        r = config.robot
+        self.axes = (
+            DriveAxis(config.left, r.wheel_radius, r.gear_ratio, self.codec),
+            DriveAxis(config.right, r.wheel_radius, r.gear_ratio, self.codec),
+        )
+        self._by_node = {a.node_id: a for a in self.axes}
+        self.bus_faults = BusFaults(config.faults)
+        self.timed_faults = TimedFaults(config.faults)
+        self._step_count = 0
+        self._wheel_torque = (0.0, 0.0)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self._observe()
+        self.truth = self._snapshot()
+
+    # -- time ---------------------------------------------------------------------------
+
+    @property
+    def time(self) -> float:
+        """Simulated time [s] (an integer count of physics steps, so no drift)."""
+        return self._step_count * self.config.physics_dt
+
+    def _observe(self) -> None:
+        angles, speeds = self.robot.wheel_states()
+        for axis, a, w in zip(self.axes, angles, speeds, strict=True):
+            axis.observe(a, w)
+
+    def step_physics(self) -> None:
+        """One physics step with the drives' current outputs (commands held)."""
+        left = self.axes[0].wheel_torque()
+        right = self.axes[1].wheel_torque()
+        self._wheel_torque = (left, right)
+        self.robot.apply_wheel_torques(left, right)
+        self._pb.stepSimulation(physicsClientId=self.client)
+        self._step_count += 1
+        self.stats.physics_steps += 1
+        self._observe()
+
+    def _snapshot(self) -> GroundTruth:
+        s = self.robot.state()
+        a0, a1 = self.axes
+        return GroundTruth(
+            t=self.time,
+            x=s.x,
+            y=s.y,
+            heading=s.heading,
+            v=s.v,
+            omega=s.omega,
+            lateral=s.lateral,
+            wheel_speed=s.wheel_speed,
+            wheel_force=(a0.applied_force, a1.applied_force),
+            torque_command=(a0.input_torque, a1.input_torque),
+            axis_state=(int(a0.state), int(a1.state)),
+            caster_angle=s.caster_angle,
+            z=s.z,
+        )
+
+    def _end_cycle(self) -> None:
+        self.stats.cycles += 1
+        self.truth = self._snapshot()
+        if self.on_cycle is not None:
+            self.on_cycle(self.truth)
+
+    # -- faults and timers ------------------------------------------------------------------
+
+    def _timers(self, now: float) -> None:
+        for event in self.timed_faults.due(now):
+            self._apply_event(event, now)
+        for axis in self.axes:
+            axis.update(now)
+
+    def _apply_event(self, event: EncoderFreeze | Disarm | PayloadShift, now: float) -> None:
+        if isinstance(event, EncoderFreeze):
+            axis = self._by_node.get(event.node)
+            if axis is not None:
+                axis.freeze_encoder()
+        elif isinstance(event, Disarm):
+            axis = self._by_node.get(event.node)
+            if axis is not None:
+                axis.disarm(AxisError[event.error], now)
+        elif isinstance(event, PayloadShift):
+            old = self.robot.payload
+            new = old.shifted(event.dx, event.dy)
+            if event.mass is not None:
+                k = event.mass / old.mass
+                new = PayloadSpec(
+                    event.mass, new.position, tuple(i * k for i in new.inertia), new.size
+                )
+            self.robot.set_payload(new)
+        self.stats.events.append(f"{now:.3f} {event}")
+
+    # -- bus ----------------------------------------------------------------------------------
+
+    def _send(self, frames: list[can.Message], now: float) -> None:
+        if self.bus is None:
+            return
+        for frame in self.bus_faults.tx(frames, now) if frames or self.bus_faults.active else []:
+            try:
+                self.bus.send(frame)
+                self.stats.frames_tx += 1
+            except can.CanError:
+                self.stats.send_errors += 1
+
+    def _publish(self, now: float) -> None:
+        frames = []
+        for axis in self.axes:
+            frames.extend(axis.feedback(now))
+        self._send(frames, now)
+
+    def _receive(self, frame: can.Message, now: float) -> int | None:
+        """Act on one received frame; the node id if it was a torque command."""
+        self.stats.frames_rx += 1
+        decoded = self.codec.decode(frame)
+        axis = self._by_node.get(decoded.node_id)
+        if axis is None:
+            self.stats.foreign += 1
+            return None
+        is_torque = decoded.kind == FrameKind.OK and isinstance(decoded.msg, SetInputTorque)
+        if self.bus_faults.rx_lost():
+            return axis.node_id if is_torque else None
+        answers = axis.handle(decoded, now)
+        if answers:
+            self._send(answers, now)
+        return axis.node_id if is_torque else None
+
+    # -- stepping modes -------------------------------------------------------------------------
+
+    def cycle_lockstep(self) -> bool:
+        """One lockstep cycle; False if the wait for commands timed out."""
+        now = self.time
+        self._timers(now)
+        self._publish(now)
+        got_all = True
+        if self.bus is not None:
+            waiting = set(self._by_node)
+            deadline = time.perf_counter() + self.config.lockstep_timeout
+            while waiting and not self._stop.is_set():
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0:
+                    got_all = False
+                    self.stats.lockstep_timeouts += 1
+                    break
+                frame = self.bus.recv(remaining)
+                if frame is None:
+                    continue
+                node = self._receive(frame, now)
+                waiting.discard(node)
+        for _ in range(self.config.substeps):
+            self.step_physics()
+        if self.bus_faults.active:
+            self._send([], self.time)
+        self._end_cycle()
+        return got_all
+
+    def run(self, duration: float | None = None, mode: str | None = None) -> None:
+        """Advance until `duration` seconds of simulated time or `stop()`; then IDLE."""
+        mode = mode or self.config.mode
+        end = math.inf if duration is None else self.time + duration - 1e-9
+        try:
+            if mode == "lockstep":
+                while not self._stop.is_set() and self.time < end:
+                    self.cycle_lockstep()
+            elif mode == "realtime":
+                self._run_realtime(end)
+            else:
+                raise ValueError(f"unknown mode {mode!r}")
+        finally:
+            self.disarm_all()
+
+    def _run_realtime(self, end: float) -> None:
+        dt = self.config.physics_dt
+        per_cycle = self.config.substeps
+        start_step = self._step_count
+        t0 = time.perf_counter()
+        self._timers(self.time)
+        self._publish(self.time)
+        while not self._stop.is_set() and self.time < end:
+            deadline = t0 + (self._step_count - start_step + 1) * dt
+            while True:
+                remaining = deadline - time.perf_counter()
+                frame = self.bus.recv(max(remaining, 0.0)) if self.bus is not None else None
+                if frame is not None:
+                    self._receive(frame, self.time)
+                    continue
+                if remaining <= 0:
+                    break
+                if self.bus is None:
+                    time.sleep(remaining)
+            if time.perf_counter() - deadline > dt:
+                self.stats.overruns += 1
+            self.step_physics()
+            now = self.time
+            self._timers(now)
+            self._publish(now)
+            if (self._step_count - start_step) % per_cycle == 0:
+                self._end_cycle()
+
+    def start(self, duration: float | None = None, mode: str | None = None) -> threading.Thread:
+        """Run in a background thread (for daemon and plant in one process)."""
+        if self._thread is not None and self._thread.is_alive():
+            raise RuntimeError("plant already running")
+        self._stop.clear()
+
+        def target() -> None:
+            try:
+                self.run(duration, mode)
+            except BaseException as exc:  # reported to the owner through .error
+                self.error = exc
+
+        self._thread = threading.Thread(target=target, name="diffbot-plant", daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def request_stop(self) -> None:
+        """Make the stepping loop finish after the current cycle (safe from signal
+        handlers and other threads); `run` then puts both drives to IDLE."""
+        self._stop.set()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Ask the stepping loop to finish (drives go to IDLE) and wait for it."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def disarm_all(self) -> None:
+        """Both drives to IDLE, announced with a heartbeat each (clean shutdown)."""
+        frames = []
+        for axis in self.axes:
+            axis.request_state(AxisState.IDLE, self.time)
+            frames.append(self.codec.encode(axis.node_id, axis.heartbeat()))
+        if self.bus is not None:
+            for frame in frames:
+                try:
+                    self.bus.send(frame)
+                except can.CanError:
+                    self.stats.send_errors += 1
+        self.truth = self._snapshot()
+
+    def close(self) -> None:
+        """Stop if running and disconnect PyBullet (the bus belongs to the caller)."""
+        self.stop()
+        if self.client >= 0:
+            try:
+                self._pb.disconnect(physicsClientId=self.client)
+            except self._pb.error:
+                pass
+            self.client = -1
+
+    def __enter__(self) -> Plant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
