@@ -169,14 +169,19 @@ class _ArcLength:
         return self.cum[k] + self._integral(k / self.panels, t)
 
     def inverse(self, s: NDArray[np.float64]) -> NDArray[np.float64]:
-        """t with s(t) = s, by Newton's method from the panel-edge interpolation."""
-        edges = np.linspace(0.0, 1.0, self.panels + 1)
-        t = np.interp(s, self.cum, edges)
-        for _ in range(50):
-            step = (self(t) - s) / _speed(self.coef, t)
-            t = np.clip(t - step, 0.0, 1.0)
-            if np.max(np.abs(step)) * self.length < 1e-13 * max(self.length, 1.0):
+        """t with s(t) = s: Newton's method kept inside each target's quadrature panel."""
+        k = np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, self.panels - 1)
+        lo, hi = k / self.panels, (k + 1) / self.panels
+        t = lo + (hi - lo) * (s - self.cum[k]) / (self.cum[k + 1] - self.cum[k])
+        for _ in range(100):
+            err = self(t) - s
+            if np.max(np.abs(err)) <= 1e-14 * max(self.length, 1.0):
                 break
+            lo = np.where(err <= 0.0, t, lo)
+            hi = np.where(err >= 0.0, t, hi)
+            new = t - err / _speed(self.coef, t)
+            # A step leaving the bracket falls back to bisection, so this always converges.
+            t = np.where((new > lo) & (new < hi), new, 0.5 * (lo + hi))
         return t
 
 
@@ -320,6 +325,7 @@ class BezierPath:
                 raise PathError(f"zero arc length ({arc.length:.3g} m)", i)
             m = max(min_samples_per_segment, math.ceil(arc.length * samples_per_metre))
             s_local = arc.length * np.arange(m + 1) / m
+            s_local[-1] = arc.length  # so the joint rows of both segments share one s
             t = arc.inverse(s_local)
             t[0], t[-1] = 0.0, 1.0
             b, d1, d2, d3 = _eval(coefs[i], t)
@@ -652,7 +658,11 @@ class BezierPath:
         return {"closed": self._closed, "segments": self._segments.tolist()}
 
     def to_json(self, **extra: Any) -> str:
-        return json.dumps({**extra, **self.to_dict()}, indent=1)
+        """The file schema as JSON, one segment per line; ``extra`` adds e.g. a name."""
+        head = "".join(f"  {json.dumps(k)}: {json.dumps(v)},\n" for k, v in extra.items())
+        segs = ",\n".join(f"    {json.dumps(seg)}" for seg in self._segments.tolist())
+        closed = "true" if self._closed else "false"
+        return f'{{\n{head}  "closed": {closed},\n  "segments": [\n{segs}\n  ]\n}}\n'
 
     def to_toml(self) -> str:
         lines = [f"closed = {'true' if self._closed else 'false'}", "segments = ["]
