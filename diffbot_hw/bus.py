@@ -301,6 +301,11 @@ class DriveBus:
                 self.bus.shutdown()
             except Exception as exc:  # a dead remote link may fail to close cleanly
                 log.warning("%s: shutdown failed: %s", self.name, exc)
+                # Mark it shut down anyway, or python-can retries (and fails) in __del__.
+                try:
+                    can.BusABC.shutdown(self.bus)
+                except Exception:
+                    pass
 
     def __enter__(self) -> DriveBus:
         return self.start()

@@ -1,0 +1,370 @@
+"""Axis over a virtual bus against the scripted drive peer; clamping properties."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import can
+import pytest
+from drive_peer import DrivePeer, PeerNode
+from hypothesis import given
+from hypothesis import strategies as st
+
+from diffbot_hw.bus import DriveBus
+from diffbot_hw.motor import (
+    Axis,
+    AxisConfig,
+    AxisErrorReported,
+    AxisStateTimeout,
+    Stamped,
+)
+from diffbot_hw.protocol import codec as C
+from diffbot_hw.protocol.enums import AxisError, AxisState, ControlMode, InputMode
+from diffbot_hw.torque_model import TorqueModel
+
+_channels = itertools.count()
+CODEC = C.CanSimpleCodec()  # loading the DBC once keeps property tests fast
+
+
+def wait_for(pred, timeout=2.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.002)
+    return pred()
+
+
+@pytest.fixture
+def rig(request):
+    """(drive_bus, peer, make_axis): a DriveBus and a DrivePeer on a fresh virtual channel."""
+    channel = f"motor-{next(_channels)}"
+    nodes = getattr(request, "param", [PeerNode(1)])
+    peer_bus = can.Bus(interface="virtual", channel=channel)
+    drive_bus = DriveBus(can.Bus(interface="virtual", channel=channel), CODEC, name=channel)
+    drive_bus.start()
+    peer = DrivePeer(peer_bus, nodes).start()
+    axes = []
+
+    def make_axis(**kw):
+        kw.setdefault("node_id", nodes[0].node_id)
+        axis = Axis(drive_bus, AxisConfig(**kw))
+        axes.append(axis)
+        return axis
+
+    yield drive_bus, peer, make_axis
+    peer.stop()
+    drive_bus.close()
+    peer_bus.shutdown()
+
+
+# ---- conversions against hand-worked statics/kinematics ---------------------------------
+
+
+def _offline_axis(**kw) -> tuple[Axis, DriveBus, can.BusABC]:
+    channel = f"offline-{next(_channels)}"
+    drive_bus = DriveBus(can.Bus(interface="virtual", channel=channel), CODEC)
+    listener = can.Bus(interface="virtual", channel=channel)
+    return Axis(drive_bus, AxisConfig(**kw)), drive_bus, listener
+
+
+def _feed_encoder(drive_bus: DriveBus, node_id: int, pos: float, vel: float) -> None:
+    drive_bus.dispatch(drive_bus.codec.encode(node_id, C.EncoderEstimates(pos, vel)))
+
+
+def test_conversions_default_robot():
+    axis, drive_bus, listener = _offline_axis(node_id=1)
+    try:
+        # 20 motor rev/s = 1 wheel rev/s = 2π·0.2 m/s; 100 N at r=0.2 is 20 Nm at the wheel,
+        # 1 Nm at the motor through a 20:1 gear.
+        assert axis.turns_to_metres(20.0) == pytest.approx(2 * math.pi * 0.2)
+        assert axis.force_to_torque(100.0) == pytest.approx(1.0)
+        assert axis.torque_to_force(1.0) == pytest.approx(100.0)
+        assert axis.metres_to_turns(2 * math.pi * 0.2) == pytest.approx(20.0)
+        assert axis.wheel_speed() is None and axis.force_window() == (0.0, 0.0)
+        _feed_encoder(drive_bus, 1, 40.0, 20.0)
+        assert axis.wheel_speed() == pytest.approx(2 * math.pi * 0.2)
+        assert axis.wheel_position() == pytest.approx(4 * math.pi * 0.2)
+        fb = axis.feedback()
+        assert fb.wheel_speed == axis.wheel_speed() and fb.encoder.value.pos == 40.0
+    finally:
+        drive_bus.close()
+        listener.shutdown()
+
+
+def test_conversions_mirrored_motor():
+    axis, drive_bus, listener = _offline_axis(
+        node_id=2, direction=-1, gear_ratio=10.0, wheel_radius=0.1
+    )
+    try:
+        assert axis.turns_to_metres(10.0) == pytest.approx(-2 * math.pi * 0.1)
+        assert axis.force_to_torque(50.0) == pytest.approx(-0.5)
+        _feed_encoder(drive_bus, 2, 0.0, -10.0)
+        v = axis.wheel_speed()
+        assert v == pytest.approx(2 * math.pi * 0.1)
+        # Forward motion at v: the window in force is eq. 33 at +v; mapped to torque the
+        # sign flips, so forward force needs negative motor torque.
+        lo_f, hi_f = TorqueModel(300.0, 5.0).window(v)
+        lo, hi = axis.torque_window()
+        assert (lo, hi) == pytest.approx((max(-3.0, -hi_f * 0.01), min(3.0, -lo_f * 0.01)))
+    finally:
+        drive_bus.close()
+        listener.shutdown()
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"node_id": 64},
+        {"node_id": 1, "direction": 0},
+        {"node_id": 1, "gear_ratio": 0.0},
+        {"node_id": 1, "torque_limit": math.nan},
+        {"node_id": 1, "wheel_radius": -0.2},
+    ],
+)
+def test_bad_axis_config(kw):
+    with pytest.raises(ValueError):
+        AxisConfig(**kw)
+
+
+# ---- property: every torque sent is finite, inside the window and the absolute limit ----
+
+f32_ok = st.floats(-1e4, 1e4, allow_nan=False, width=32)
+
+
+@given(
+    request_nm=st.one_of(st.floats(-1e6, 1e6), st.sampled_from([0.0, -0.0, 1e-30, 3.0])),
+    vel=st.floats(-2e3, 2e3, width=32),
+    direction=st.sampled_from([1, -1]),
+    gear=st.floats(1.0, 100.0),
+    radius=st.floats(0.02, 1.0),
+    stall=st.floats(1.0, 2000.0),
+    v_max=st.floats(0.1, 20.0),
+    limit=st.floats(0.01, 50.0),
+    as_force=st.booleans(),
+)
+def test_every_torque_sent_is_inside_window_and_limit(
+    request_nm, vel, direction, gear, radius, stall, v_max, limit, as_force
+):
+    axis, drive_bus, listener = _offline_axis(
+        node_id=5,
+        direction=direction,
+        gear_ratio=gear,
+        wheel_radius=radius,
+        stall_force=stall,
+        no_load_speed=v_max,
+        torque_limit=limit,
+    )
+    try:
+        _feed_encoder(drive_bus, 5, 0.0, vel)
+        k = radius / gear * direction  # Nm per N
+        cmd = axis.set_force(request_nm / k) if as_force else axis.set_torque(request_nm)
+        assert cmd.sent
+        frame = listener.recv(1.0)
+        decoded = CODEC.decode(frame)
+        assert decoded.kind is C.FrameKind.OK and decoded.node_id == 5
+        sent = decoded.msg.torque
+        assert sent == cmd.torque and math.isfinite(sent)
+        assert abs(sent) <= limit
+        # Window at the measured wheel speed, computed here from the encoder frame.
+        v = vel * 2 * math.pi * radius / gear * direction
+        lo_f, hi_f = TorqueModel(stall, v_max).window(v)
+        lo, hi = sorted((lo_f * k, hi_f * k))
+        lo, hi = max(lo, -limit), min(hi, limit)
+        if lo <= hi:
+            if not lo <= sent <= hi:
+                # Only allowed when the window holds no float32: a single point, and the
+                # value sent is its float32 neighbour with the smaller magnitude.
+                assert lo == pytest.approx(hi, rel=1e-12, abs=1e-300)
+                assert abs(sent) < abs(lo) and sent == pytest.approx(lo, rel=1.2e-7)
+            if lo < request_nm < hi and not as_force:
+                assert sent == pytest.approx(request_nm, rel=6e-8, abs=1e-44)
+        else:
+            # Window wholly outside ±limit: the limit bound nearest to it.
+            assert sent == pytest.approx(-limit if hi < -limit else limit, rel=1.2e-7)
+            assert abs(sent) <= limit
+        assert listener.recv(0.0) is None  # exactly one frame per command
+    finally:
+        drive_bus.close()
+        listener.shutdown()
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_torque_refused_nothing_sent(bad):
+    axis, drive_bus, listener = _offline_axis(node_id=3)
+    try:
+        _feed_encoder(drive_bus, 3, 0.0, 0.0)
+        with pytest.raises(ValueError):
+            axis.set_torque(bad)
+        with pytest.raises(ValueError):
+            axis.set_force(bad)
+        assert listener.recv(0.05) is None
+        assert drive_bus.counters()["tx_sent"] == 0
+    finally:
+        drive_bus.close()
+        listener.shutdown()
+
+
+def test_no_feedback_means_zero_torque():
+    axis, drive_bus, listener = _offline_axis(node_id=3)
+    try:
+        cmd = axis.set_torque(2.0)
+        assert cmd.torque == 0.0 and (cmd.lo, cmd.hi) == (0.0, 0.0)
+    finally:
+        drive_bus.close()
+        listener.shutdown()
+
+
+# ---- commands and confirmations against the scripted drive ------------------------------
+
+
+def test_commands_reach_the_drive(rig):
+    drive_bus, peer, make_axis = rig
+    axis = make_axis()
+    assert wait_for(lambda: axis.encoder is not None and axis.heartbeat is not None)
+    assert axis.clear_errors(identify=True)
+    assert axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
+    assert axis.set_limits(30.0, 12.5)
+    cmd = axis.set_torque(1.25)
+    assert cmd.sent and cmd.torque == 1.25 and cmd.force == pytest.approx(125.0)
+    assert axis.reboot()
+    assert wait_for(lambda: peer.messages(1, C.Reboot))
+    assert peer.messages(1, C.ClearErrors) == [C.ClearErrors(1)]
+    assert peer.messages(1, C.SetControllerMode) == [C.SetControllerMode(1, 1)]
+    assert peer.messages(1, C.SetLimits) == [C.SetLimits(30.0, 12.5)]
+    assert peer.messages(1, C.SetInputTorque) == [C.SetInputTorque(1.25)]
+    assert axis.estop()
+    assert wait_for(lambda: axis.heartbeat.value.axis_error & AxisError.ESTOP_REQUESTED)
+    assert "ESTOP_REQUESTED" in axis.fault()
+
+
+def test_request_state_confirmed(rig):
+    drive_bus, peer, make_axis = rig
+    axis = make_axis()
+    peer.nodes[1].transition_delay = 0.05
+    hb = axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=1.0)
+    assert hb.axis_state == AxisState.CLOSED_LOOP_CONTROL
+    assert peer.nodes[1].state == AxisState.CLOSED_LOOP_CONTROL
+    assert axis.fault(max_age=0.5) is None
+    assert axis.idle(timeout=1.0)
+    assert peer.nodes[1].state == AxisState.IDLE and peer.nodes[1].torque == 0.0
+
+
+@pytest.mark.parametrize("rig", [[PeerNode(4, "silent")]], indirect=True)
+def test_drive_that_never_answers(rig):
+    drive_bus, peer, make_axis = rig
+    axis = make_axis()
+    with pytest.raises(AxisStateTimeout) as info:
+        axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=0.2)
+    text = str(info.value)
+    assert "node 4" in text and "CLOSED_LOOP_CONTROL" in text and "no heartbeat" in text
+    assert info.value.stayed is None
+    assert axis.fetch(C.Cmd.GET_TORQUES, timeout=0.05) is None
+    assert axis.fault() == "node 4: no heartbeat received"
+    assert not axis.idle(timeout=0.1)
+
+
+@pytest.mark.parametrize("rig", [[PeerNode(6, "refuse")]], indirect=True)
+def test_drive_that_stays_idle_names_the_state(rig):
+    drive_bus, peer, make_axis = rig
+    axis = make_axis()
+    with pytest.raises(AxisStateTimeout) as info:
+        axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=0.2)
+    assert info.value.stayed == AxisState.IDLE
+    assert "node 6" in str(info.value) and "stayed in IDLE" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "rig", [[PeerNode(2, "error", error_bits=AxisError.DRV_FAULT | 0x80)]], indirect=True
+)
+def test_drive_that_reports_an_error(rig):
+    drive_bus, peer, make_axis = rig
+    axis = make_axis()
+    with pytest.raises(AxisErrorReported) as info:
+        axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=1.0)
+    assert info.value.names == ["DRV_FAULT", "0x80"]
+    assert "node 2" in str(info.value) and "DRV_FAULT" in str(info.value)
+    assert info.value.state == AxisState.IDLE
+    # IDLE is still reachable with the error present; clearing it lets the fault go away.
+    axis.request_state(AxisState.IDLE, timeout=1.0)
+    axis.clear_errors()
+    assert wait_for(lambda: axis.heartbeat.value.axis_error == 0 and axis.fault() is None)
+    errors = axis.fetch(C.Cmd.GET_ERROR, timeout=1.0)
+    assert errors is not None and errors.value == C.GetError(0, 0)
+
+
+@pytest.mark.parametrize(
+    "rig",
+    [[PeerNode(3, "drop", drop_after=0.1, drop_error=AxisError.WATCHDOG_TIMER_EXPIRED)]],
+    indirect=True,
+)
+def test_drive_that_drops_to_idle(rig):
+    drive_bus, peer, make_axis = rig
+    axis = make_axis()
+    axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=1.0)
+    assert axis.expected_state == AxisState.CLOSED_LOOP_CONTROL
+    assert wait_for(lambda: axis.state == AxisState.IDLE)
+    reason = axis.fault()
+    assert reason is not None and "WATCHDOG_TIMER_EXPIRED" in reason
+
+
+@pytest.mark.parametrize("rig", [[PeerNode(3, "drop", drop_after=0.1)]], indirect=True)
+def test_silent_drop_to_idle_is_a_fault(rig):
+    drive_bus, peer, make_axis = rig
+    axis = make_axis()
+    axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=1.0)
+    assert wait_for(lambda: axis.state == AxisState.IDLE)
+    assert axis.fault() == "node 3: axis in IDLE, expected CLOSED_LOOP_CONTROL"
+
+
+def test_rtr_feedback(rig):
+    drive_bus, peer, make_axis = rig
+    axis = make_axis()
+    axis.set_torque(0.0)
+    assert wait_for(lambda: axis.encoder is not None)
+    peer.nodes[1].vel = 0.0
+    axis.set_torque(-0.5)
+    assert wait_for(lambda: peer.nodes[1].torque == -0.5)
+    torques = axis.fetch(C.Cmd.GET_TORQUES, timeout=1.0)
+    assert isinstance(torques, Stamped)
+    assert torques.value.target == -0.5 and torques.value.estimate == pytest.approx(-0.45)
+    vi = axis.fetch(C.Cmd.GET_BUS_VOLTAGE_CURRENT, timeout=1.0)
+    assert vi.value == C.BusVoltageCurrent(24.0, 1.5)
+    assert axis.bus_voltage_current is vi and axis.age(vi) < 1.0
+    assert axis.request(C.Cmd.GET_TORQUES)
+    with pytest.raises(ValueError):
+        axis.fetch(C.Cmd.SET_INPUT_TORQUE)
+
+
+def test_feedback_ages_and_encoder_callback(rig):
+    drive_bus, peer, make_axis = rig
+    seen = []
+    axis = make_axis()
+    axis.on_encoder = lambda ax, st_: seen.append((ax.node_id, st_.value))
+    peer.nodes[1].pos, peer.nodes[1].vel = 2.0, -4.0
+    assert wait_for(lambda: len(seen) > 3 and seen[-1][1] == C.EncoderEstimates(2.0, -4.0))
+    assert 0.0 <= axis.encoder_age() < 0.5 and 0.0 <= axis.heartbeat_age() < 0.5
+    assert axis.fault(max_age=0.5) is None
+    peer.stop()
+    time.sleep(0.12)
+    reason = axis.fault(max_age=0.1)
+    assert reason is not None and "old" in reason
+
+
+def test_corrupt_frame_of_own_node_is_a_fault(rig):
+    drive_bus, peer, make_axis = rig
+    axis = make_axis()
+    assert wait_for(lambda: axis.heartbeat is not None and axis.encoder is not None)
+    before = axis.encoder
+    nan_frame = can.Message(
+        arbitration_id=1 << 5 | 9, is_extended_id=False, data=bytes.fromhex("0000c07f0000c07f")
+    )
+    drive_bus.dispatch(nan_frame)
+    assert axis.feedback().bad_frames == 1
+    assert "corrupt" in axis.fault()
+    assert axis.encoder is not None and math.isfinite(axis.encoder.value.vel)
+    assert before is not None
+    axis.clear_bad_frames()
+    assert axis.fault() is None
