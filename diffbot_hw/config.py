@@ -1,0 +1,225 @@
+"""The daemon's TOML config: sections, defaults and validation.
+
+A config file has the sections below; every key is optional except where marked, and every
+bad key or value is reported with its dotted name, the value and what is allowed
+(:class:`diffbot_hw.settings.ConfigError`). ``config/robot.toml`` is the paper's robot on
+``can0``; ``config/sim.toml`` the same robot against the simulated plant.
+
+``[bus]``        python-can: interface, channel, bitrate, ``[bus.kwargs]``.
+``[robot]``      the controller's estimate of the robot: mass, inertia, COM, wheel track.
+``[axes.left]`` / ``[axes.right]``  one drive each: node id, direction, gearing, motor curve.
+``[path]``       control-point file (relative to the config file) or the built-in figure-eight,
+                 number of laps of a closed path.
+``[controller]`` ``kind`` and any :class:`controller.params.FollowerParams` field
+                 (``[controller.speed]`` for v_B,cl(t)).
+``[loop]``       rate, sync mode, timeouts, real-time settings.
+``[pose]``       pose source: wheel odometry or an external source.
+``[telemetry]``  CSV path, optional raw CAN log.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from controller.params import FollowerParams
+from diffbot_hw.settings import ConfigError, from_table, spec
+
+__all__ = [
+    "AxisSection",
+    "BusSection",
+    "ConfigError",
+    "DaemonConfig",
+    "LoopSection",
+    "PathSection",
+    "PoseSection",
+    "RobotSection",
+    "TelemetrySection",
+    "load_config",
+    "parse_config",
+]
+
+BUS_INTERFACES = ("socketcan", "virtual", "remote")
+
+
+@dataclasses.dataclass(frozen=True)
+class BusSection:
+    interface: str = spec("socketcan", choices=BUS_INTERFACES, doc="python-can interface")
+    channel: str = spec("can0", doc="can0 / vcan0, a virtual channel name, or ws://127.0.0.1:PORT/")
+    bitrate: int | None = spec(None, gt=0, doc="bit/s; socketcan takes it from `ip link`")
+    kwargs: dict[str, Any] = spec(default_factory=dict, doc="further can.Bus keyword arguments")
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotSection:
+    """The controller's inertia estimate (Table I) and the wheel geometry."""
+
+    mass: float = spec(70.0, gt=0.0, doc="m [kg]")
+    inertia: float = spec(21.0, gt=0.0, doc="I_o about the COM [kg m^2]")
+    com_x: float = spec(-0.17, doc="x_o of the COM in {B} [m]")
+    com_y: float = spec(0.10, doc="y_o of the COM in {B} [m]")
+    track: float = spec(0.6, gt=0.0, doc="wheel separation [m]; wheels at y = +-track/2")
+    inertia_schedule: str = spec(
+        "fixed",
+        choices=("fixed", "paper"),
+        doc="'paper': corrupt the estimate per lap as in IV.A (experiments)",
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class AxisSection:
+    """One motor drive; see :class:`diffbot_hw.motor.AxisConfig`."""
+
+    node_id: int = spec(doc="CANSimple node id", min=0, max=63)
+    direction: int = spec(1, choices=(1, -1), doc="+1 if positive motor torque drives forward")
+    gear_ratio: float = spec(20.0, gt=0.0, doc="motor turns per wheel turn")
+    wheel_radius: float = spec(0.2, gt=0.0, doc="[m]")
+    stall_force: float = spec(300.0, gt=0.0, doc="f_stall at the wheel, eq. 33 [N]")
+    no_load_speed: float = spec(5.0, gt=0.0, doc="v_max at the wheel, eq. 33 [m/s]")
+    torque_limit: float = spec(3.5, gt=0.0, doc="absolute motor torque limit [Nm]")
+
+
+@dataclasses.dataclass(frozen=True)
+class PathSection:
+    file: str = spec(
+        "", doc="control points (JSON/TOML), relative to the config; '' = figure-eight"
+    )
+    laps: int = spec(2, min=1, doc="laps of a closed path before stopping")
+    stop_decel: float = spec(0.5, gt=0.0, doc="deceleration at the end of the run [m/s^2]")
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopSection:
+    rate_hz: float = spec(100.0, min=1.0, max=2000.0, doc="control rate [Hz]")
+    sync: str = spec("feedback", choices=("feedback", "timer"), doc="cycle trigger")
+    feedback_timeout: float = spec(0.05, gt=0.0, doc="max age of encoder feedback [s]")
+    startup_timeout: float = spec(3.0, gt=0.0, doc="wait for both heartbeats [s]")
+    state_timeout: float = spec(1.0, gt=0.0, doc="wait for an axis state to be confirmed [s]")
+    priority: int = spec(0, min=0, max=99, doc="SCHED_FIFO priority; 0 = leave alone")
+    cpus: tuple[int, ...] = spec((), doc="CPU affinity of the daemon")
+    lock_memory: bool = spec(False, doc="mlockall(MCL_CURRENT|MCL_FUTURE)")
+    freeze_gc: bool = spec(True, doc="freeze and disable the garbage collector while running")
+    max_duration: float = spec(0.0, min=0.0, doc="stop after this many seconds; 0 = no limit")
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseSection:
+    source: str = spec(
+        "odometry",
+        choices=("odometry", "external"),
+        doc="'external': a pose source given by the embedding program (the plant's truth)",
+    )
+    x: float = spec(0.0, doc="initial x [m]")
+    y: float = spec(0.0, doc="initial y [m]")
+    heading: float | None = spec(None, doc="initial heading [rad]; default: the path's start")
+
+
+@dataclasses.dataclass(frozen=True)
+class TelemetrySection:
+    csv: str = spec("", doc="per-cycle CSV (relative to the working directory); '' = none")
+    can_log: str = spec("", doc="raw CAN log, format by suffix: .log, .asc, .blf; '' = none")
+
+
+@dataclasses.dataclass(frozen=True)
+class DaemonConfig:
+    bus: BusSection
+    robot: RobotSection
+    left: AxisSection
+    right: AxisSection
+    path: PathSection
+    controller_kind: str
+    controller: FollowerParams
+    loop: LoopSection
+    pose: PoseSection
+    telemetry: TelemetrySection
+    base_dir: Path
+
+    def path_file(self) -> Path | None:
+        return (self.base_dir / self.path.file) if self.path.file else None
+
+
+CONTROLLER_KINDS = ("pitkanen",)
+_SECTIONS = ("bus", "robot", "axes", "path", "controller", "loop", "pose", "telemetry")
+
+
+def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonConfig:
+    """Validate a parsed TOML document."""
+    unknown = sorted(set(doc) - set(_SECTIONS))
+    if unknown:
+        raise ConfigError(
+            f"unknown config section(s) {', '.join(unknown)}; allowed: {', '.join(_SECTIONS)}"
+        )
+    axes = doc.get("axes", {})
+    if not isinstance(axes, Mapping):
+        raise ConfigError(f"config section 'axes' must be a table, got {axes!r}")
+    extra_axes = sorted(set(axes) - {"left", "right"})
+    if extra_axes:
+        raise ConfigError(f"config section 'axes': unknown axis {', '.join(extra_axes)}")
+    for side in ("left", "right"):
+        if side not in axes:
+            raise ConfigError(f"config section 'axes.{side}' is required")
+    left = from_table(AxisSection, axes["left"], "axes.left")
+    right = from_table(AxisSection, axes["right"], "axes.right")
+    if left.node_id == right.node_id:
+        raise ConfigError(
+            f"config keys 'axes.left.node_id' and 'axes.right.node_id' are both "
+            f"{left.node_id}: each drive needs its own node id"
+        )
+    robot = from_table(RobotSection, doc.get("robot"), "robot")
+    ctrl_table = dict(doc.get("controller", {}) or {})
+    kind = ctrl_table.pop("kind", "pitkanen")
+    if kind not in CONTROLLER_KINDS:
+        raise ConfigError(
+            f"config key 'controller.kind' = {kind!r}: must be one of "
+            + ", ".join(repr(k) for k in CONTROLLER_KINDS)
+        )
+    for key in ("y_left", "y_right"):
+        if key in ctrl_table:
+            raise ConfigError(
+                f"config key 'controller.{key}' is derived from 'robot.track'; set that instead"
+            )
+    ctrl_table["y_left"] = robot.track / 2
+    ctrl_table["y_right"] = -robot.track / 2
+    controller = from_table(FollowerParams, ctrl_table, "controller")
+    return DaemonConfig(
+        bus=from_table(BusSection, doc.get("bus"), "bus"),
+        robot=robot,
+        left=left,
+        right=right,
+        path=from_table(PathSection, doc.get("path"), "path"),
+        controller_kind=kind,
+        controller=controller,
+        loop=from_table(LoopSection, doc.get("loop"), "loop"),
+        pose=from_table(PoseSection, doc.get("pose"), "pose"),
+        telemetry=from_table(TelemetrySection, doc.get("telemetry"), "telemetry"),
+        base_dir=Path(base_dir),
+    )
+
+
+def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None) -> DaemonConfig:
+    """Read and validate a TOML config file; ``overrides`` are merged per section first."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"config file {path} not found") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from exc
+    if overrides:
+        doc = merge(doc, overrides)
+    return parse_config(doc, base_dir=path.parent)
+
+
+def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Recursive merge of two TOML documents (``over`` wins)."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out

@@ -1,0 +1,74 @@
+"""The daemon's config files load, and bad ones are refused with the key named."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from diffbot_hw.config import ConfigError, load_config, parse_config
+
+ROOT = Path(__file__).resolve().parents[1]
+MINIMAL = {"axes": {"left": {"node_id": 0}, "right": {"node_id": 1, "direction": -1}}}
+
+
+@pytest.mark.parametrize("name", ["robot.toml", "robot-sim.toml"])
+def test_shipped_configs_load(name: str) -> None:
+    cfg = load_config(ROOT / "config" / name)
+    assert cfg.left.node_id != cfg.right.node_id
+    assert cfg.path_file() is not None and cfg.path_file().exists()
+    # The wheel positions given to the controller come from the track.
+    assert cfg.controller.y_left == pytest.approx(cfg.robot.track / 2)
+    assert cfg.controller.y_right == pytest.approx(-cfg.robot.track / 2)
+
+
+def test_minimal_config_gets_documented_defaults() -> None:
+    cfg = parse_config(MINIMAL)
+    assert cfg.bus.interface == "socketcan" and cfg.bus.channel == "can0"
+    assert cfg.loop.sync == "feedback" and cfg.loop.rate_hz == 100.0
+    assert cfg.path_file() is None  # built-in figure-eight
+    assert cfg.controller.L == 0.5 and cfg.controller.K_c == 1.2  # Table I
+
+
+@pytest.mark.parametrize(
+    ("doc", "fragment"),
+    [
+        ({}, "'axes.left' is required"),
+        ({"axes": {"left": {"node_id": 0}}}, "'axes.right' is required"),
+        (
+            {"axes": {"left": {"node_id": 2}, "right": {"node_id": 2}}},
+            "are both 2: each drive needs its own node id",
+        ),
+        ({**MINIMAL, "loop": {"sync": "sometimes"}}, "'loop.sync' = 'sometimes'"),
+        ({**MINIMAL, "loop": {"rate_hz": 0}}, "'loop.rate_hz' = 0.0: must be at least 1.0"),
+        ({**MINIMAL, "bus": {"interface": "pcan"}}, "'bus.interface' = 'pcan': must be one of"),
+        ({**MINIMAL, "controller": {"K_c": 2.0}}, "critically damped"),
+        ({**MINIMAL, "controller": {"kind": "mpc"}}, "'controller.kind' = 'mpc'"),
+        ({**MINIMAL, "controller": {"y_left": 0.4}}, "derived from 'robot.track'"),
+        ({**MINIMAL, "controller": {"Kc": 1.0}}, "unknown key(s) Kc"),
+        ({**MINIMAL, "robot": {"mass": -1}}, "'robot.mass' = -1.0: must be greater than 0"),
+        ({**MINIMAL, "lopo": {}}, "unknown config section(s) lopo"),
+        (
+            {"axes": {"left": {"node_id": 0, "direction": 0}, "right": {"node_id": 1}}},
+            "'axes.left.direction' = 0",
+        ),
+    ],
+)
+def test_bad_configs_name_the_key(doc: dict, fragment: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_config(doc)
+    assert fragment in str(info.value)
+
+
+def test_missing_and_malformed_files(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[bus\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(bad)
+
+
+def test_overrides_merge_per_key(tmp_path: Path) -> None:
+    cfg = load_config(ROOT / "config" / "robot.toml", {"bus": {"channel": "vcan0"}})
+    assert cfg.bus.channel == "vcan0" and cfg.bus.interface == "socketcan"
