@@ -14,6 +14,7 @@ import time
 from contextlib import contextmanager
 
 import can
+import pytest
 
 from diffbot_hw.protocol.codec import (
     BusVoltageCurrent,
@@ -51,6 +52,7 @@ class ScriptedDrive:
         enc_period: float = 0.01,
         gain: float = 10.0,
         watchdog: float = 0.3,
+        ignore_idle: bool = False,
     ) -> None:
         self.node = node
         self.codec = CanSimpleCodec()
@@ -58,6 +60,7 @@ class ScriptedDrive:
         self.hb_period, self.enc_period = hb_period, enc_period
         self.gain = gain  # rev/s per Nm at steady state
         self.watchdog = watchdog
+        self.ignore_idle = ignore_idle  # a broken drive that never leaves closed loop
         self.state = int(AxisState.IDLE)
         self.errors = 0
         self.torque = 0.0
@@ -91,7 +94,7 @@ class ScriptedDrive:
                 self._handle(frame, now)
             dt, last = now - last, now
             closed = self.state == AxisState.CLOSED_LOOP_CONTROL
-            if closed and now - self.last_torque > self.watchdog:
+            if closed and not self.ignore_idle and now - self.last_torque > self.watchdog:
                 self.state, self.torque = int(AxisState.IDLE), 0.0
                 self.errors |= int(AxisError.WATCHDOG_TIMER_EXPIRED)
             target = self.gain * self.torque if closed else 0.0
@@ -128,6 +131,8 @@ class ScriptedDrive:
         if isinstance(msg, SetAxisState):
             if msg.requested_state == AxisState.CLOSED_LOOP_CONTROL and self.errors:
                 return
+            if self.ignore_idle and self.state == AxisState.CLOSED_LOOP_CONTROL:
+                return
             self.state = int(msg.requested_state)
             if self.state == AxisState.CLOSED_LOOP_CONTROL:
                 self.last_torque = now
@@ -141,6 +146,34 @@ class ScriptedDrive:
             self.errors |= int(AxisError.ESTOP_REQUESTED)
         elif isinstance(msg, ClearErrors):
             self.errors = 0
+
+
+@contextmanager
+def plant_on_virtual_bus():
+    """sim's PyBullet plant (realtime mode) with its two emulated drives, nodes 0 and 1, on
+    a fresh virtual channel; yields (channel, plant)."""
+    from sim.plant import Plant
+    from sim.scenario import SimConfig
+
+    channel = fresh_channel("plant")
+    bus = can.Bus(interface="virtual", channel=channel)
+    plant = Plant(SimConfig(mode="realtime"), bus)
+    plant.start()
+    try:
+        yield channel, plant
+    finally:
+        plant.stop()
+        plant.close()
+        bus.shutdown()
+        if plant.error is not None:
+            raise plant.error
+
+
+@pytest.fixture(scope="module")
+def plant():
+    """Module-wide plant: (channel, plant). Tests leave its drives IDLE and error-free."""
+    with plant_on_virtual_bus() as value:
+        yield value
 
 
 @contextmanager

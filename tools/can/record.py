@@ -10,12 +10,14 @@ torque and IDLE when the replay ends, however it ends.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import sys
 import time
 from typing import TextIO
 
 import can
+import can.util
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState, SetInputTorque
 from diffbot_hw.protocol.enums import AxisState
@@ -109,7 +111,12 @@ def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         count = 0
         t0 = time.monotonic()
         try:
+            binary_channel = not args.file.lower().endswith(".log")
             for frame in iter_live(bus, args.duration):
+                if binary_channel and not _small_channel(frame.channel):
+                    # BLF/ASC store a small channel number; a virtual channel's name
+                    # ("sim-42-1234") would overflow it. The writer's default is used.
+                    frame.channel = None
                 writer.on_message_received(frame)
                 count += 1
                 if args.count is not None and count >= args.count:
@@ -122,6 +129,11 @@ def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     return 0
 
 
+def _small_channel(channel) -> bool:
+    number = can.util.channel2int(channel)
+    return number is not None and 0 <= number < 256
+
+
 def is_host_frame(frame: can.Message) -> bool:
     """True for what only the host sends: commands and RTR requests."""
     if frame.is_error_frame or frame.is_extended_id:
@@ -132,12 +144,19 @@ def is_host_frame(frame: can.Message) -> bool:
 def run_replay(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     codec = CanSimpleCodec()
     frames = _selected(iter_log(args.file), args)
+    # MessageSync times every frame from the moment iteration starts: read the first one
+    # (opening and parsing the log) before, or the whole replay runs that much early.
+    first = next(frames, None)
+    if first is None:
+        raise ToolError(f"no frames to replay in {args.file}")
     commanded: set[int] = set()
     sent = skipped = failed = 0
     t0 = time.monotonic()
     with opened_bus(args) as bus:
         try:
-            for frame in can.MessageSync(frames, timestamps=True, skip=args.skip):
+            for frame in can.MessageSync(
+                itertools.chain([first], frames), timestamps=True, skip=args.skip
+            ):
                 if frame.is_error_frame:
                     skipped += 1  # an error frame is the controller's report, not a frame
                     continue

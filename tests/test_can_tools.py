@@ -1,0 +1,397 @@
+"""diffbot-can scan, dump, busload, record, replay and latency through the entry point.
+
+Live tests run against sim's plant (PyBullet robot with emulated ODrive drives, nodes 0
+and 1) on a python-can virtual channel in this process; log tests use hand-written
+candump logs whose expected figures are worked out in the docstrings.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+import threading
+import time
+
+import can
+import pytest
+from test_can_peer import fresh_channel, plant  # noqa: F401  (fixture)
+
+from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, Heartbeat, SetInputTorque
+from tools.can_cli import build_parser, main
+
+SUBCOMMANDS = ["dump", "monitor", "busload", "scan", "send", "record", "replay", "latency"]
+
+
+def bus_args(channel: str) -> list[str]:
+    return ["-i", "virtual", "-c", channel]
+
+
+def write_log(path, lines: list[str]) -> str:
+    path.write_text("".join(line + "\n" for line in lines))
+    return str(path)
+
+
+def f32hex(*values: float) -> str:
+    return struct.pack(f"<{len(values)}f", *values).hex().upper()
+
+
+# ---- help and errors --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("command", SUBCOMMANDS)
+def test_every_command_has_help_with_examples(command, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"] if command != "send" else ["send", "torque", "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "examples:" in out
+    assert f"diffbot-can {command}" in out
+
+
+def test_top_level_help_lists_every_command():
+    text = build_parser().format_help()
+    for command in SUBCOMMANDS:
+        assert command in text
+
+
+SOCKETCAN = ["-i", "socketcan", "-c", "can0"]
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["scan", *SOCKETCAN],
+        ["dump", *SOCKETCAN, "--duration", "0.1"],
+        ["monitor", *SOCKETCAN, "--once"],
+        ["busload", *SOCKETCAN],
+        ["latency", *SOCKETCAN],
+        ["record", *SOCKETCAN, "x.log"],
+        ["replay", *SOCKETCAN, "x.log"],
+        ["send", "get", *SOCKETCAN, "--node", "0", "error"],
+        ["send", "torque", *SOCKETCAN, "--node", "0", "--torque", "0.1", "--duration", "1"],
+    ],
+)
+def test_unopenable_bus_gives_one_line_and_status_1(argv, capsys, tmp_path, monkeypatch):
+    """No SocketCAN in this kernel: socketcan can0 cannot be opened."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "x.log").write_text("(1.0) can0 001#0000000001000000\n")
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "cannot open" in err and "socketcan" in err
+
+
+def test_remote_channel_must_be_a_url(capsys):
+    assert main(["scan", "-i", "remote", "-c", "can0"]) == 1
+    assert "ws://" in capsys.readouterr().err
+
+
+# ---- scan ---------------------------------------------------------------------------------
+
+
+def test_scan_lists_the_plant_drives(plant, capsys):  # noqa: F811
+    channel, _ = plant
+    assert main(["scan", *bus_args(channel)]) == 0
+    out = capsys.readouterr().out
+    rows = {int(m.group(1)): m.group(2) for m in re.finditer(r"^\s+(\d+)\s+(\S+)", out, re.M)}
+    assert rows == {0: "IDLE", 1: "IDLE"}
+    assert "2 drive(s)" in out
+
+
+def test_scan_reports_errors_by_name(plant, capsys):  # noqa: F811
+    channel, _ = plant
+    codec = CanSimpleCodec()
+    from diffbot_hw.protocol.codec import ClearErrors, Estop
+
+    with can.Bus(interface="virtual", channel=channel) as bus:
+        bus.send(codec.encode(1, Estop()))
+        time.sleep(0.05)
+        try:
+            assert main(["scan", *bus_args(channel)]) == 0
+        finally:
+            bus.send(codec.encode(1, ClearErrors()))
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if re.match(r"\s+1\s", ln))
+    assert "ESTOP_REQUESTED" in line
+    assert "ESTOP_REQUESTED / ESTOP_REQUESTED" in line  # from the Get_Error answer
+
+
+def test_scan_with_no_drive_fails(capsys):
+    assert main(["scan", *bus_args(fresh_channel()), "--timeout", "0.2"]) == 1
+    err = capsys.readouterr().err
+    assert "no drive answered" in err and err.count("\n") == 1
+
+
+def test_scan_of_a_log(tmp_path, capsys):
+    hb = "0000000208010100"  # axis_error 0x02000000 ESTOP_REQUESTED, state 8, result 1
+    log = write_log(
+        tmp_path / "hb.log",
+        [f"(1.000000) can0 061#{hb}", f"(1.100000) can0 061#{hb}"],
+    )
+    assert main(["scan", "--log", log]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"^\s+3\s+CLOSED_LOOP_CONTROL\s+ESTOP_REQUESTED\s+BUSY\s+100\b", out, re.M)
+
+
+# ---- dump -----------------------------------------------------------------------------------
+
+
+def test_dump_decodes_a_hand_written_log(tmp_path, capsys):
+    """0x009 = node 0 << 5 | 0x09 encoder estimates; 00 00 80 3F is 1.0f, 00 00 00 C0 -2.0f.
+    0x021 = node 1 heartbeat: errors 0, state 8, procedure 0, trajectory done 1."""
+    log = write_log(
+        tmp_path / "a.log",
+        [
+            "(10.000000) can0 009#0000803F000000C0",
+            "(10.002500) can0 021#0000000008000100",
+            "(10.003000) can0 03C#R8",
+            "(10.004000) can0 02E#00002040",
+            "(10.005000) can0 009#0000803F",
+        ],
+    )
+    assert main(["dump", "--log", log]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 5
+    assert re.fullmatch(
+        r"\s+0\.000000\s+0x009\s+node 0\s+Get_Encoder_Estimates\s+"
+        r"Pos_Estimate=1 rev\s+Vel_Estimate=-2 rev/s",
+        lines[0],
+    )
+    assert "0.002500" in lines[1] and "node 1" in lines[1]
+    assert "Axis_Error=none" in lines[1] and "Axis_State=CLOSED_LOOP_CONTROL" in lines[1]
+    assert "Get_Torques" in lines[2] and "RTR request" in lines[2] and "node 1" in lines[2]
+    assert "Set_Input_Torque" in lines[3] and "Input_Torque=2.5 Nm" in lines[3]
+    assert "BAD DLC" in lines[4]
+
+
+def test_dump_filters_by_node_and_message(tmp_path, capsys):
+    log = write_log(
+        tmp_path / "b.log",
+        [
+            "(1.0) can0 009#0000803F000000C0",
+            "(1.1) can0 001#0000000001000000",
+            "(1.2) can0 029#0000803F000000C0",
+            "(1.3) can0 021#0000000001000000",
+        ],
+    )
+    assert main(["dump", "--log", log, "--node", "1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and all("node 1" in ln for ln in lines)
+    assert main(["dump", "--log", log, "--message", "heartbeat"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and all("Heartbeat" in ln for ln in lines)
+    assert main(["dump", "--log", log, "-n", "0", "-m", "Axis0_Get_Encoder_Estimates"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 1 and "0x009" in lines[0]
+    assert main(["dump", "--log", log, "-m", "nonsense"]) == 2
+
+
+def test_dump_live_from_the_plant_shows_error_frames_and_raw_round_trips(
+    plant,  # noqa: F811
+    tmp_path,
+    capsys,
+):
+    channel, _ = plant
+    injected = threading.Event()
+
+    def inject():
+        # Repeated: the dump opens its bus only after loading the DBC.
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            for _ in range(12):
+                time.sleep(0.05)
+                bus.send(can.Message(is_error_frame=True, arbitration_id=0x020, dlc=8))
+            injected.set()
+
+    t = threading.Thread(target=inject)
+    t.start()
+    assert main(["dump", *bus_args(channel), "--duration", "0.5"]) == 0
+    t.join()
+    out = capsys.readouterr().out.splitlines()
+    assert injected.is_set()
+    assert any("ERROR FRAME" in ln and "NO_ACK" in ln for ln in out)
+    enc = [ln for ln in out if "Get_Encoder_Estimates" in ln]
+    assert {re.search(r"node (\d)", ln).group(1) for ln in enc} == {"0", "1"}
+    assert all("Pos_Estimate=" in ln and "rev/s" in ln for ln in enc)
+
+    assert main(["dump", *bus_args(channel), "--duration", "0.3", "--raw"]) == 0
+    raw = capsys.readouterr().out
+    path = tmp_path / "raw.log"
+    path.write_text(raw)
+    frames = list(can.LogReader(str(path)))
+    assert len(frames) == len(raw.splitlines()) > 20
+    codec = CanSimpleCodec()
+    decoded = [codec.decode(f) for f in frames]
+    assert {d.cmd for d in decoded} >= {Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES}
+    assert all(d.kind.value == "ok" for d in decoded)
+
+
+def test_dump_count_and_absolute_time(tmp_path, capsys):
+    log = write_log(
+        tmp_path / "c.log", [f"(5.{i}00000) can0 001#0000000001000000" for i in range(5)]
+    )
+    assert main(["dump", "--log", log, "--count", "2", "--absolute"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and lines[1].split()[0] == "5.100000"
+
+
+# ---- busload ----------------------------------------------------------------------------------
+
+
+def test_busload_of_a_hand_written_log(tmp_path, capsys):
+    """Ten frames id 0x001 DLC 0, 0.1 s apart (0.9 s span), at 1000 bit/s.
+
+    That frame is 50 bits on the wire exactly and 55 in the worst case (see
+    test_can_bits.py), so load = 10 * 50 / (1000 * 0.9) = 55.56 % and the worst case
+    10 * 55 / 900 = 61.11 %. Its message is node 0's Heartbeat, cut to DLC 0.
+    """
+    log = write_log(tmp_path / "l.log", [f"(0.{i}00000) can0 001#" for i in range(10)])
+    assert main(["busload", "--log", log, "--bitrate", "1000"]) == 0
+    out = capsys.readouterr().out
+    row = next(ln for ln in out.splitlines() if ln.strip().startswith("0x001"))
+    fields = row.split()
+    assert fields[:3] == ["0x001", "0", "Heartbeat"]
+    assert int(fields[3]) == 10
+    assert float(fields[5]) == 50.0 and float(fields[6]) == 55.0
+    assert float(fields[7]) == pytest.approx(55.56, abs=0.01)
+    assert float(fields[8]) == pytest.approx(61.11, abs=0.01)
+    assert "over 0.900 s" in out
+
+
+def test_busload_live_on_the_plant(plant, capsys):  # noqa: F811
+    """Two drives, each encoder 100 Hz + heartbeat 10 Hz: 8-byte frames of at most 135
+    bits, so the load at 1 Mbit/s is at most 220 * 135 / 1e6 = 2.97 % (a little more
+    over a window that catches an extra frame) and at least 220 * 111 / 1e6 = 2.44 %."""
+    channel, _ = plant
+    assert main(["busload", *bus_args(channel), "--duration", "1", "-b", "1000000"]) == 0
+    out = capsys.readouterr().out
+    total = next(ln for ln in out.splitlines() if ln.strip().startswith("total"))
+    fields = total.split()
+    load, worst = float(fields[-2]), float(fields[-1])
+    frames = int(fields[1])
+    assert 150 <= frames <= 260
+    assert load <= worst
+    assert frames * 111 / 1e6 * 100 / 1.1 <= load <= frames * 135 / 1e6 * 100
+
+
+# ---- record / replay --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_record_from_the_plant_reads_back(plant, tmp_path, capsys, suffix):  # noqa: F811
+    channel, _ = plant
+    path = tmp_path / f"rec{suffix}"
+    assert main(["record", *bus_args(channel), "--duration", "0.3", str(path)]) == 0
+    m = re.search(r"recorded (\d+) frames", capsys.readouterr().out)
+    frames = list(can.LogReader(str(path)))
+    assert int(m.group(1)) == len(frames) > 20
+    ids = {f.arbitration_id for f in frames}
+    assert ids <= {0x001, 0x009, 0x021, 0x029} and {0x009, 0x029} <= ids
+    assert main(["dump", "--log", str(path), "--message", "heartbeat"]) == 0
+    assert "Axis_State=" in capsys.readouterr().out
+
+
+def _listen(channel: str, seconds: float, into: list, ready: threading.Event):
+    with can.Bus(interface="virtual", channel=channel) as bus:
+        ready.set()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            f = bus.recv(0.02)
+            if f is not None:
+                into.append((time.monotonic(), f))
+
+
+def test_replay_keeps_timing_and_skips_host_commands(tmp_path, capsys):
+    """Heartbeats at 0, 0.1, 0.25 s and a torque command between: only the heartbeats go
+    out (a replay must not command motors), never earlier than their recorded offsets."""
+    codec = CanSimpleCodec()
+    hb = codec.encode(0, Heartbeat(0, 1, 0, True)).data.hex().upper()
+    torque = codec.encode(0, SetInputTorque(1.0)).data.hex().upper()
+    log = write_log(
+        tmp_path / "r.log",
+        [
+            f"(100.000000) can0 001#{hb}",
+            f"(100.050000) can0 00E#{torque}",
+            f"(100.100000) can0 001#{hb}",
+            f"(100.250000) can0 001#{hb}",
+        ],
+    )
+    channel = fresh_channel()
+    got: list = []
+    ready = threading.Event()
+    t = threading.Thread(target=_listen, args=(channel, 1.0, got, ready))
+    t.start()
+    ready.wait()
+    assert main(["replay", *bus_args(channel), log]) == 0
+    t.join()
+    assert "replayed 3 frames" in capsys.readouterr().out
+    assert [f.arbitration_id for _, f in got] == [0x001, 0x001, 0x001]
+    # The virtual bus stamps each frame when it is sent. Sleeping can only make a replay
+    # late, never early (1 ms for clock granularity); load may make it later still.
+    sent = [f.timestamp for _, f in got]
+    assert sent[1] - sent[0] >= 0.100 - 0.001
+    assert sent[2] - sent[0] >= 0.250 - 0.001
+
+
+def test_replay_with_commands_idles_the_commanded_node(tmp_path, capsys):
+    codec = CanSimpleCodec()
+    torque = codec.encode(2, SetInputTorque(1.0)).data.hex().upper()
+    log = write_log(tmp_path / "w.log", [f"(1.0) can0 04E#{torque}", "(1.01) can0 047#08000000"])
+    channel = fresh_channel()
+    got: list = []
+    ready = threading.Event()
+    t = threading.Thread(target=_listen, args=(channel, 0.5, got, ready))
+    t.start()
+    ready.wait()
+    assert main(["replay", *bus_args(channel), log, "--with-commands"]) == 0
+    t.join()
+    decoded = [codec.decode(f) for _, f in got]
+    msgs = [type(d.msg).__name__ for d in decoded]
+    assert msgs == ["SetInputTorque", "SetAxisState", "SetInputTorque", "SetAxisState"]
+    assert decoded[2].msg.torque == 0.0 and decoded[3].msg.requested_state == 1
+    assert "idled node(s) [2]" in capsys.readouterr().out
+
+
+# ---- latency ------------------------------------------------------------------------------------
+
+
+def test_latency_of_a_hand_written_log(tmp_path, capsys):
+    """Encoder frames of node 0 every 10 ms, each answered 2 ms later by a torque command:
+    feedback -> command 2 ms, command -> feedback 8 ms, encoder period 10 ms. One RTR for
+    Get_Torques answered 0.5 ms later."""
+    enc = f32hex(0.0, 0.0)
+    tq = f32hex(0.1)
+    lines = []
+    for k in range(20):
+        t = 1.0 + 0.01 * k
+        lines.append(f"({t:.6f}) can0 009#{enc}")
+        lines.append(f"({t + 0.002:.6f}) can0 00E#{tq}")
+    lines.append("(1.300000) can0 01C#R8")
+    lines.append(f"(1.300500) can0 01C#{f32hex(0.1, 0.1)}")
+    log = write_log(tmp_path / "lat.log", lines)
+    assert main(["latency", "--log", log]) == 0
+    out = capsys.readouterr().out
+    rows = {}
+    for ln in out.splitlines()[1:]:
+        m = re.match(r"\s*0\s+(.+?)\s{2,}(\d+)\s+(\S+)\s+(\S+)\s+(\S+)", ln)
+        rows[m.group(1)] = (int(m.group(2)), *map(float, m.groups()[2:]))
+    assert rows["encoder period"][0] == 19
+    assert rows["encoder period"][1:] == pytest.approx((10.0, 10.0, 10.0), abs=1e-3)
+    assert rows["feedback -> command"][0] == 20
+    assert rows["feedback -> command"][1] == pytest.approx(2.0, abs=1e-3)
+    assert rows["command -> feedback"][0] == 19
+    assert rows["command -> feedback"][1] == pytest.approx(8.0, abs=1e-3)
+    assert rows["request -> answer"] == pytest.approx((1, 0.5, 0.5, 0.5), abs=1e-3)
+
+
+def test_latency_live_on_the_plant(plant, capsys):  # noqa: F811
+    channel, _ = plant
+    assert main(["latency", *bus_args(channel), "--duration", "0.6", "--probe", "20"]) == 0
+    out = capsys.readouterr().out
+    for node in (0, 1):
+        for label in ("encoder period", "heartbeat period", "request -> answer"):
+            assert re.search(rf"^\s+{node}\s+{re.escape(label)}\s+\d+", out, re.M), (node, label)
+
+
+def test_latency_without_drives_fails(capsys):
+    assert main(["latency", *bus_args(fresh_channel()), "--duration", "0.2"]) == 1
+    assert "no drive feedback" in capsys.readouterr().err
