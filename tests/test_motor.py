@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 import time
 
 import can
@@ -368,3 +369,34 @@ def test_corrupt_frame_of_own_node_is_a_fault(rig):
     assert before is not None
     axis.clear_bad_frames()
     assert axis.fault() is None
+
+
+def test_feedback_reads_are_consistent_under_concurrent_updates():
+    # The reader thread swaps whole snapshots: a reader never sees pos of one frame with
+    # vel of another. Frames carry (k, -k); every read must satisfy pos == -vel.
+    channel = f"consistency-{next(_channels)}"
+    drive_bus = DriveBus(can.Bus(interface="virtual", channel=channel), CODEC).start()
+    peer = can.Bus(interface="virtual", channel=channel)
+    axis = Axis(drive_bus, AxisConfig(node_id=1))
+    try:
+        frames = [CODEC.encode(1, C.EncoderEstimates(float(k), float(-k))) for k in range(3000)]
+        sender = threading.Thread(target=lambda: [peer.send(f) for f in frames])
+        sender.start()
+        reads = 0
+        last_pos = -1.0
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            fb = axis.feedback()
+            if fb.encoder is not None:
+                assert fb.encoder.value.pos == -fb.encoder.value.vel
+                assert fb.wheel_speed == pytest.approx(-axis.turns_to_metres(fb.encoder.value.pos))
+                assert fb.encoder.value.pos >= last_pos  # in order, never from the past
+                last_pos = fb.encoder.value.pos
+                reads += 1
+            if not sender.is_alive() and drive_bus.counters()["routed"] >= 3000:
+                break
+        sender.join()
+        assert reads > 10 and axis.encoder.value.pos == 2999.0
+    finally:
+        drive_bus.close()
+        peer.shutdown()
