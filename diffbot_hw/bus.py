@@ -39,6 +39,7 @@ __all__ = [
     "FrameHandler",
     "RemoteServerHandle",
     "open_bus",
+    "remote_server",
     "serve_remote",
 ]
 
