@@ -20,8 +20,9 @@ so no closure is rebuilt each cycle.
 Speed: filterpy's generic code costs about 330 us a cycle on the development machine,
 mostly scipy's Cholesky wrapper, per-point Python loops and ``np.outer``. For this
 2-state, 2-measurement filter the subclasses below replace exactly those pieces with
-closed-form 2x2 algebra (Cholesky, inverse, weighted sums); predict/update, the weights
-and the filter equations remain filterpy's. ``tests/test_ukf.py`` checks the result
+closed-form 2x2 algebra (Cholesky, inverse, weighted sums) and write the predict step of
+the identity process model in closed form (``P += Q``); the update, the weights and the
+filter equations remain filterpy's. ``tests/test_ukf.py`` checks the result
 against the stock filterpy objects.
 """
 
@@ -99,7 +100,18 @@ class _MerwePoints2(MerweScaledSigmaPoints):
 
 
 class _UKF2(UnscentedKalmanFilter):
-    """filterpy's UKF with a vectorised cross covariance (plain residuals)."""
+    """filterpy's UKF with a vectorised cross covariance (plain residuals) and the
+    closed form of its predict step for the identity (random-walk) process model."""
+
+    def predict(self, dt=None, UT=None, fx=None, **fx_args):
+        if fx is not None and fx is not _fx:
+            return super().predict(dt, UT, fx, **fx_args)
+        # The unscented transform of the sigma points of (x, P) through the identity is
+        # (x, P) exactly; filterpy then adds Q and redraws the sigma points.
+        self.P = self.P + self.Q
+        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+        self.x_prior = self.x.copy()
+        self.P_prior = self.P.copy()
 
     def cross_variance(self, x, z, sigmas_f, sigmas_h):
         return ((sigmas_f - x).T * self.Wc) @ (sigmas_h - z)
@@ -111,14 +123,15 @@ def _fx(x: np.ndarray, dt: float) -> np.ndarray:
 
 def _hx_constrained(
     w: np.ndarray, u_tau: float, u_fx: float, u_fy: float, inertia: Inertia
-) -> np.ndarray:
-    return np.array(forward_dynamics_scalar(u_tau + w[0], u_fx + w[1], inertia))
+) -> tuple[float, float]:
+    # A tuple: filterpy stacks the five sigma-point results with np.atleast_2d anyway.
+    return forward_dynamics_scalar(u_tau + w[0], u_fx + w[1], inertia)
 
 
 def _hx_paper(
     w: np.ndarray, u_tau: float, u_fx: float, u_fy: float, inertia: Inertia
-) -> np.ndarray:
-    return np.array(forward_dynamics_paper_scalar(u_tau + w[0], u_fx + w[1], u_fy, inertia))
+) -> tuple[float, float]:
+    return forward_dynamics_paper_scalar(u_tau + w[0], u_fx + w[1], u_fy, inertia)
 
 
 class EnvironmentUKF:

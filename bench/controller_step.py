@@ -1,0 +1,75 @@
+"""Median and p99 wall time of PathFollower.step and of the UKF alone.
+
+Runs the follower in closed loop on the rigid-body plant (setup A, corrupted inertia) so
+the timed calls see realistic states, feasibility cases and UKF inputs; only the
+controller calls are timed. Usage: ``python bench/controller_step.py [--cycles N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import math
+import statistics
+import time
+
+from controller.follower import PathFollower, RobotState, WheelLimits
+from controller.params import FollowerParams
+from controller.path import figure_eight
+from controller.spatial import TABLE_I_INERTIA, corrupted
+from controller.ukf import EnvironmentUKF
+from sim.rigid_body import PlantParams, RigidBodyPlant
+
+
+def percentile(xs: list[float], q: float) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(math.ceil(q / 100.0 * len(xs))) - 1)]
+
+
+def report(name: str, samples: list[float]) -> None:
+    us = [s * 1e6 for s in samples]
+    print(
+        f"{name:<22} n={len(us):6d}  median {statistics.median(us):7.1f} us"
+        f"  p99 {percentile(us, 99):7.1f} us  max {max(us):8.1f} us"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--cycles", type=int, default=3000)
+    args = ap.parse_args()
+
+    path = figure_eight()
+    plant = RigidBodyPlant(PlantParams(rolling_coeff=0.01), heading=math.pi / 4)
+    follower = PathFollower(path, FollowerParams(), corrupted(0))
+    dt = 0.01
+    step_t: list[float] = []
+    ukf_inputs = []
+    gc.disable()
+    try:
+        st = plant.state
+        for _ in range(args.cycles):
+            (l1, h1), (l2, h2) = plant.motor_limits()
+            rs = RobotState(st.t, st.x, st.y, st.heading, st.v, st.omega)
+            lim = WheelLimits(l1, h1, l2, h2)
+            t0 = time.perf_counter()
+            cmd = follower.step(rs, lim, dt)
+            step_t.append(time.perf_counter() - t0)
+            ukf_inputs.append((st.omega, st.v, cmd.f_left, cmd.f_right))
+            st = plant.step(cmd.f_left, cmd.f_right, dt)
+
+        ukf = EnvironmentUKF()
+        ukf_t: list[float] = []
+        inertia = TABLE_I_INERTIA
+        for w, v, f1, f2 in ukf_inputs:
+            t0 = time.perf_counter()
+            ukf.step(0.01 * w, 0.01 * v, -0.3 * f1 + 0.3 * f2, f1 + f2, 0.0, inertia)
+            ukf_t.append(time.perf_counter() - t0)
+    finally:
+        gc.enable()
+    report("PathFollower.step", step_t[10:])
+    report("EnvironmentUKF.step", ukf_t[10:])
+
+
+if __name__ == "__main__":
+    main()

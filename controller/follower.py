@@ -1,0 +1,365 @@
+"""The path follower: steps 1-9 of Section III in one stateful object.
+
+Each :meth:`PathFollower.step` (one control cycle):
+
+1. (III.A) advance the target, ``s += v_T dt`` (``v_T`` of the previous cycle), wrap on
+   closed paths and count laps; interpolate the path at ``s``.
+9. (III.H) update the UKF with the acceleration measured over the last cycle and the force
+   that was commanded during it (see *Measurement* below). The paper runs this last, "for
+   the next control cycle"; here it runs as soon as its measurement exists, which is the
+   same estimate one cycle sooner.
+2. (III.B) the target's path speed ``v_T`` (eqs. 9-12).
+3. (III.D) the low-priority accelerations (eqs. 14-16).
+4. (III.E) the high-priority accelerations (eqs. 17-23).
+5. (III.F) the high-priority spatial force (eq. 24) and its wheel forces (eq. 25).
+6.-7. (III.G) the shifted window and the feasible low-priority wheel forces (eqs. 26-28).
+8. (III.G) the wheel force commands (eqs. 29-31), clipped once more to the given limits.
+
+Measurement. ``z = [alpha_ddot_B, a_B]`` is the backward difference of the measured
+``omega`` and ``v`` over the last cycle, i.e. the mean acceleration over the interval in
+which the previous command was held; it is paired with that command and with the bias
+force at the interval's mean velocity. Differencing at 100 Hz amplifies speed noise by
+``sqrt(2)/dt``; with ``FollowerParams.accel_filter_tau > 0`` the same first-order low-pass
+filters both ``z`` and the model input ``f_cl - b`` ("matched" filtering). Because the
+model is linear in the force, the filtered measurement then still matches the filtered
+input and the estimate stays unbiased for slowly varying environmental forces; only its
+bandwidth drops. Default off: on the noise-free rigid-body plant it only adds lag.
+
+Time. ``v_B,cl(t)`` is evaluated at ``t`` since the first :meth:`step`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from controller.accelerations import (
+    curvature_change_accel,
+    forward_accel_command,
+    low_priority,
+    orientation_spring,
+    orientation_target,
+    orientation_target_rate,
+    wrap_angle,
+)
+from controller.allocation import resultant, wheel_forces
+from controller.feasibility import FeasibilityCase, Window, fit_forces, saturate
+from controller.params import FollowerParams
+from controller.path import BezierPath
+from controller.spatial import TABLE_I_INERTIA, Inertia, bias_force_scalar
+from controller.target import target_speed
+from controller.ukf import EnvironmentUKF
+
+__all__ = ["RobotState", "WheelLimits", "Command", "PathFollower"]
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """Measured robot state: time ``t`` [s], pose of {B} ``(x, y)`` [m] and ``heading`` [rad]
+    in {G}, forward speed ``v`` [m/s] and yaw rate ``omega`` [rad/s]."""
+
+    t: float
+    x: float
+    y: float
+    heading: float
+    v: float
+    omega: float
+
+
+@dataclass(frozen=True)
+class WheelLimits:
+    """Available wheel force windows [N] at the current wheel speeds (eq. 33, from the
+    driver's torque model). Left is wheel 1 (``y > 0``)."""
+
+    left_lo: float
+    left_hi: float
+    right_lo: float
+    right_hi: float
+
+    def __post_init__(self) -> None:
+        vals = (self.left_lo, self.left_hi, self.right_lo, self.right_hi)
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"wheel limits must be finite, got {vals}")
+        if self.left_lo > self.left_hi or self.right_lo > self.right_hi:
+            raise ValueError(f"wheel limits need lo <= hi, got {vals}")
+
+
+@dataclass(slots=True)
+class Command:
+    """Output of one cycle: wheel forces ``f_left``, ``f_right`` [N] (always finite and
+    inside the given :class:`WheelLimits`) and diagnostics.
+
+    ``target_*``: pose of {T}; ``s`` [m] its path distance; ``v_t`` [m/s] its speed (eq. 9);
+    ``v_cmd`` [m/s] the commanded ``v_B,cl``; ``position_error`` [m] distance {B}-{T};
+    ``heading_error`` [rad] ``alpha_B - alpha_T`` wrapped; ``tau_env`` [Nm], ``fx_env`` [N]
+    the environmental force used this cycle (eq. 32); ``case`` the III.G branch;
+    ``window`` the shifted window (eq. 25 shift) [N]; ``scale`` the low-priority scale
+    ``k`` (NaN when not on the line); ``laps`` completed laps of a closed path.
+    """
+
+    f_left: float
+    f_right: float
+    target_x: float
+    target_y: float
+    target_heading: float
+    s: float
+    v_t: float
+    v_cmd: float
+    position_error: float
+    heading_error: float
+    tau_env: float
+    fx_env: float
+    case: FeasibilityCase
+    window: Window
+    scale: float
+    laps: int
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+class PathFollower:
+    """Path follower of Pitkänen et al. for a differential-drive robot (Section III).
+
+    ``path``: a :class:`controller.path.BezierPath`; ``params``: :class:`FollowerParams`;
+    ``inertia``: the (possibly wrong) inertia estimate, replaceable with
+    :meth:`set_inertia`. The target starts at the path point nearest to the first state.
+    """
+
+    def __init__(
+        self,
+        path: BezierPath,
+        params: FollowerParams | None = None,
+        inertia: Inertia = TABLE_I_INERTIA,
+    ) -> None:
+        self.path = path
+        self.params = params if params is not None else FollowerParams()
+        self._inertia = inertia
+        p = self.params
+        self._ukf = EnvironmentUKF(
+            p_init=p.p_init,
+            pnc=p.pnc,
+            mnc=p.mnc,
+            alpha=p.ukf_alpha,
+            beta=p.ukf_beta,
+            kappa=p.ukf_kappa,
+            model=p.ukf_model,
+        )
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the target, the laps, the UKF estimate and the measurement history."""
+        self._s: float | None = None
+        self._v_t = 0.0
+        self._laps = 0
+        self._t0 = 0.0
+        self._prev: RobotState | None = None
+        self._prev_cl = (0.0, 0.0)  # (tau, f_x) commanded in the last cycle
+        self._zf: tuple[float, float] | None = None  # filtered measurement
+        self._uf: tuple[float, float, float] | None = None  # filtered model input
+        self._env = (0.0, 0.0)
+        self._ukf.reset()
+
+    @property
+    def inertia(self) -> Inertia:
+        return self._inertia
+
+    def set_inertia(self, inertia: Inertia) -> None:
+        """Replace the inertia estimate used from the next cycle on (e.g. Section IV.A)."""
+        if not isinstance(inertia, Inertia):
+            raise TypeError(f"expected Inertia, got {type(inertia).__name__}")
+        self._inertia = inertia
+
+    @property
+    def laps(self) -> int:
+        return self._laps
+
+    @property
+    def environment_estimate(self) -> tuple[float, float]:
+        """``(tau_env [Nm], f_x,env [N])`` that the next cycle will compensate."""
+        return self._env
+
+    # ------------------------------------------------------------------ cycle
+    def _advance_target(self, state: RobotState, dt: float) -> None:
+        path = self.path
+        if self._s is None:
+            self._s, _ = path.nearest(state.x, state.y)
+            self._t0 = state.t
+            return
+        s = self._s + self._v_t * dt
+        length = path.length
+        if path.closed:
+            while s >= length:
+                s -= length
+                self._laps += 1
+        elif s > length:
+            s = length
+        self._s = s
+
+    def _update_environment(self, state: RobotState) -> None:
+        prev = self._prev
+        if prev is None:
+            return
+        h = state.t - prev.t
+        if not h > 0.0:
+            return
+        inertia = self._inertia
+        z0 = (state.omega - prev.omega) / h
+        z1 = (state.v - prev.v) / h
+        bt, bx, by = bias_force_scalar(
+            0.5 * (state.v + prev.v), 0.5 * (state.omega + prev.omega), inertia
+        )
+        u = (self._prev_cl[0] - bt, self._prev_cl[1] - bx, -by)
+        tau_f = self.params.accel_filter_tau
+        if tau_f > 0.0 and self._zf is not None and self._uf is not None:
+            beta = h / (tau_f + h)
+            zf, uf = self._zf, self._uf
+            z0 = zf[0] + beta * (z0 - zf[0])
+            z1 = zf[1] + beta * (z1 - zf[1])
+            u = (
+                uf[0] + beta * (u[0] - uf[0]),
+                uf[1] + beta * (u[1] - uf[1]),
+                uf[2] + beta * (u[2] - uf[2]),
+            )
+        self._zf, self._uf = (z0, z1), u
+        if not (math.isfinite(z0) and math.isfinite(z1)):
+            return
+        self._env = self._ukf.step(z0, z1, u[0], u[1], u[2], inertia)
+
+    def step(self, state: RobotState, limits: WheelLimits, dt: float) -> Command:
+        """One control cycle (steps 1-9); ``dt`` [s] is the control period."""
+        p = self.params
+        inertia = self._inertia
+        isfinite = math.isfinite
+        if not (
+            isfinite(state.t)
+            and isfinite(state.x)
+            and isfinite(state.y)
+            and isfinite(state.heading)
+            and isfinite(state.v)
+            and isfinite(state.omega)
+            and isfinite(dt)
+            and dt > 0.0
+        ):
+            return self._safe_command(limits)
+
+        # Step 1 (III.A)
+        self._advance_target(state, dt)
+        s = self._s
+        assert s is not None
+        pt = self.path.at(s)
+        # Step 9 of the previous cycle (III.H): its measurement is available now.
+        if p.estimate_environment:
+            self._update_environment(state)
+        tau_env, fx_env = self._env if p.estimate_environment else (0.0, 0.0)
+
+        xb, yb, ab, v, w = state.x, state.y, state.heading, state.v, state.omega
+        L = p.L
+        ca, sa = math.cos(pt.alpha), math.sin(pt.alpha)
+        cb, sb = math.cos(ab), math.sin(ab)
+        x_h, y_h = pt.x + L * ca, pt.y + L * sa  # eq. (11)
+        x_c, y_c = xb + L * cb, yb + L * sb  # eq. (12)
+
+        # Step 2 (III.B, eqs. 9-10)
+        hxc = (x_c - x_h) * ca + (y_c - y_h) * sa
+        v_t = target_speed(v, hxc, p.k_tv)
+        at_end = not self.path.closed and s >= self.path.length
+        if at_end:
+            v_t = 0.0
+        self._v_t = v_t
+
+        # Step 3 (III.D)
+        dist = math.hypot(xb - pt.x, yb - pt.y)
+        v_cl = 0.0 if at_end else p.speed(state.t - self._t0)
+        a_vc = forward_accel_command(v_cl, v, p.a_max, p.k_bv)
+        add_lp, a_lp = low_priority(a_vc, pt.c, dist)
+
+        # Step 4 (III.E)
+        add_cc = curvature_change_accel(pt.dc, v, dist)
+        a_trgt = orientation_target(xb, yb, x_h, y_h)
+        rate = orientation_target_rate(
+            xb, yb, ab, v, x_h, y_h, pt.dx, pt.dy, pt.c, pt.alpha, v_t, L
+        )
+        add_ec = orientation_spring(ab, w, a_trgt, rate, p.K_c, p.K_K, p.K_M)
+        add_hp = add_cc + add_ec
+
+        # Step 5 (III.F, eqs. 24-25)
+        m, yo = inertia.m, inertia.y_o
+        i_b = inertia.I_b
+        bt, bx, _ = bias_force_scalar(v, w, inertia)
+        tau_hp = -tau_env + bt + i_b * add_hp
+        fx_hp = -fx_env + bx - m * yo * add_hp
+        y1, y2 = p.y_left, p.y_right
+        f1_hp, f2_hp = wheel_forces(tau_hp, fx_hp, y1, y2)
+
+        # Steps 6-7 (III.G, eqs. 26-28)
+        tau_lp = i_b * add_lp - m * yo * a_lp
+        fx_lp = -m * yo * add_lp + m * a_lp
+        f1_lp, f2_lp = wheel_forces(tau_lp, fx_lp, y1, y2)
+        lo1, hi1, lo2, hi2 = limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi
+        window = Window(lo1 - f1_hp, hi1 - f1_hp, lo2 - f2_hp, hi2 - f2_hp)
+
+        # Step 8 (eqs. 29-31)
+        if p.feasibility:
+            fit = fit_forces(f1_lp, f2_lp, window, p.feasibility_rule)
+            f1, f2 = f1_hp + fit.f1, f2_hp + fit.f2
+            case, scale = fit.case, fit.scale
+        else:
+            f1, f2 = f1_hp + f1_lp, f2_hp + f2_lp
+            case = (
+                FeasibilityCase.INSIDE
+                if window.contains(f1_lp, f2_lp)
+                else FeasibilityCase.SATURATED
+            )
+            scale = 1.0
+        if not (math.isfinite(f1) and math.isfinite(f2)):
+            f1 = f2 = 0.0
+        f1, f2 = saturate(f1, f2, lo1, hi1, lo2, hi2)
+        self._prev_cl = resultant(f1, f2, y1, y2)
+        self._prev = state
+
+        return Command(
+            f_left=f1,
+            f_right=f2,
+            target_x=pt.x,
+            target_y=pt.y,
+            target_heading=pt.alpha,
+            s=s,
+            v_t=v_t,
+            v_cmd=v_cl,
+            position_error=dist,
+            heading_error=wrap_angle(ab - pt.alpha),
+            tau_env=tau_env,
+            fx_env=fx_env,
+            case=case,
+            window=window,
+            scale=scale,
+            laps=self._laps,
+        )
+
+    def _safe_command(self, limits: WheelLimits) -> Command:
+        """Zero force (clipped into the window) for a non-finite state or period."""
+        f1 = _clamp(0.0, limits.left_lo, limits.left_hi)
+        f2 = _clamp(0.0, limits.right_lo, limits.right_hi)
+        nan = math.nan
+        self._prev = None  # the next difference would span the bad sample
+        return Command(
+            f1,
+            f2,
+            nan,
+            nan,
+            nan,
+            self._s if self._s is not None else nan,
+            0.0,
+            0.0,
+            nan,
+            nan,
+            self._env[0],
+            self._env[1],
+            FeasibilityCase.SATURATED,
+            Window(limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi),
+            nan,
+            self._laps,
+        )

@@ -1,0 +1,115 @@
+"""Parameters of the path follower: Table I of the paper plus what the paper leaves open."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+from controller.feasibility import RULES
+
+__all__ = ["SpeedProfile", "FollowerParams", "SETUP_A_SPEED", "SETUP_B_SPEED", "UKF_MODELS"]
+
+UKF_MODELS = ("constrained", "paper")
+
+
+@dataclass(frozen=True)
+class SpeedProfile:
+    """Commanded forward speed ``v_B,cl(t) = base + amplitude cos(rate t)`` [m/s] (Table I)."""
+
+    base: float = 1.0
+    amplitude: float = 0.5
+    rate: float = 1.0  # [rad/s]
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if not math.isfinite(getattr(self, f.name)):
+                raise ValueError(f"SpeedProfile.{f.name} must be finite")
+
+    def __call__(self, t: float) -> float:
+        return self.base + self.amplitude * math.cos(self.rate * t)
+
+
+SETUP_A_SPEED = SpeedProfile(1.0, 0.5)
+SETUP_B_SPEED = SpeedProfile(1.5, 0.5)
+
+
+@dataclass(frozen=True)
+class FollowerParams:
+    """Tuning of :class:`controller.follower.PathFollower`.
+
+    Table I: ``L`` [m], ``k_tv`` (eq. 9), ``k_bv`` [s/m] (eq. 14), ``K_c, K_M, K_K``
+    (eq. 22, critically damped: ``K_c^2 = 4 K_M K_K``), ``mnc``, ``pnc``, ``p_init`` and
+    the UKF's sigma-point ``alpha, beta, kappa`` (III.H).
+
+    Not in Table I:
+    - ``a_max`` = 2 m/s^2, the forward acceleration bound of eq. (14) (worked on the
+      rigid-body plant of issue 2 with both setups);
+    - ``y_left`` / ``y_right`` [m], the wheel y-positions in {B} (track 0.6 m);
+    - ``accel_filter_tau`` [s]: time constant of the matched first-order low-pass applied
+      to the finite-difference accelerations and, identically, to the UKF's model input
+      (see :mod:`controller.follower`); 0 disables it.
+
+    Switches (the paper's ablations): ``estimate_environment`` (False: ``f_env = 0``),
+    ``feasibility`` (False: plain per-wheel saturation, Fig. 8 right), ``feasibility_rule``
+    (``"robust"`` | ``"paper"``), ``ukf_model`` (``"constrained"`` | ``"paper"``).
+    """
+
+    L: float = 0.5
+    k_tv: float = 1.0
+    k_bv: float = 2.0
+    K_c: float = 1.2
+    K_M: float = 0.25
+    K_K: float = 1.44
+    a_max: float = 2.0
+    mnc: float = 0.5
+    pnc: float = 100.0
+    p_init: float = 50.0
+    ukf_alpha: float = 0.1
+    ukf_beta: float = 2.0
+    ukf_kappa: float = 0.0
+    y_left: float = 0.3
+    y_right: float = -0.3
+    speed: SpeedProfile = field(default_factory=lambda: SETUP_A_SPEED)
+    accel_filter_tau: float = 0.0
+    estimate_environment: bool = True
+    feasibility: bool = True
+    feasibility_rule: str = "robust"
+    ukf_model: str = "constrained"
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            val = getattr(self, f.name)
+            if isinstance(val, float | int) and not isinstance(val, bool):
+                if not math.isfinite(val):
+                    raise ValueError(f"FollowerParams.{f.name} must be finite, got {val!r}")
+        positive = ("L", "k_tv", "k_bv", "K_c", "K_M", "K_K", "a_max", "mnc", "pnc", "p_init")
+        for name in positive:
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"FollowerParams.{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 < self.ukf_alpha <= 1.0:
+            raise ValueError(f"FollowerParams.ukf_alpha must be in (0, 1], got {self.ukf_alpha}")
+        if self.ukf_beta < 0.0:
+            raise ValueError(f"FollowerParams.ukf_beta must be >= 0, got {self.ukf_beta}")
+        if self.accel_filter_tau < 0.0:
+            raise ValueError(
+                f"FollowerParams.accel_filter_tau must be >= 0 s, got {self.accel_filter_tau}"
+            )
+        if not self.y_left > self.y_right:
+            raise ValueError(
+                f"left wheel must be left of the right one: y_left={self.y_left} "
+                f"<= y_right={self.y_right}"
+            )
+        spring = self.K_c**2
+        if not math.isclose(spring, 4.0 * self.K_M * self.K_K, rel_tol=1e-6):
+            raise ValueError(
+                "orientation spring must be critically damped (eq. 22): "
+                f"K_c^2 = {spring:.6g} != 4 K_M K_K = {4.0 * self.K_M * self.K_K:.6g}"
+            )
+        if self.feasibility_rule not in RULES:
+            raise ValueError(
+                f"feasibility_rule must be one of {RULES}, got {self.feasibility_rule!r}"
+            )
+        if self.ukf_model not in UKF_MODELS:
+            raise ValueError(f"ukf_model must be one of {UKF_MODELS}, got {self.ukf_model!r}")
+        if not callable(self.speed):
+            raise ValueError("FollowerParams.speed must be callable t -> v_B,cl [m/s]")
