@@ -51,7 +51,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right
 from collections.abc import Sequence
 from dataclasses import dataclass
 from os import PathLike
@@ -133,8 +133,9 @@ def _eval(coef: NDArray[np.float64], t: NDArray[np.float64]) -> tuple[NDArray, .
 
 
 def _speed(coef: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
-    _, d1, _, _ = _eval(coef, t)
-    return np.hypot(d1[:, 0], d1[:, 1])
+    """|B'(t)| of one segment (the quadrature integrand, so kept lean)."""
+    (_, _), (bx, by), (cx, cy), (dx, dy) = coef.tolist()
+    return np.hypot(bx + t * (2.0 * cx + 3.0 * dx * t), by + t * (2.0 * cy + 3.0 * dy * t))
 
 
 class _ArcLength:
@@ -348,15 +349,18 @@ class BezierPath:
                 self._knots.append(float(a[0]))
                 self._iv.append((float(a[0]), 1.0 / float(b_[0] - a[0]), *vals))
 
-        # nearest(): the distinct knots (a joint once), with |B'| for s(u) interpolation.
-        keep = np.ones(len(self._table), bool)
-        starts = np.cumsum([0] + [len(r) for r in rows[:-1]])
-        keep[starts[1:]] = False
-        k = self._table[keep]
-        self._ks, self._ku, self._kx, self._ky = k[:, 0], k[:, 1], k[:, 2], k[:, 3]
-        self._kspeed = np.hypot(k[:, 4], k[:, 5])
+        # nearest(): the distinct knots (a joint once) and, per knot interval, |B'| at
+        # both ends as seen from the interval's own segment (for Hermite s(u)).
+        speeds = [np.hypot(r[:, 4], r[:, 5]) for r in rows]
+        k = np.concatenate([rows[0]] + [r[1:] for r in rows[1:]])
+        self._ks, self._ku, self._kx, self._ky = (np.ascontiguousarray(k[:, j]) for j in range(4))
         self._max_spacing = float(np.max(np.diff(self._ks)))
-        self._ks[-1] = self._length
+        self._ks_l: list[float] = self._ks.tolist()
+        self._ku_l: list[float] = self._ku.tolist()
+        self._kx_l: list[float] = self._kx.tolist()
+        self._ky_l: list[float] = self._ky.tolist()
+        self._kv0: list[float] = np.concatenate([v[:-1] for v in speeds]).tolist()
+        self._kv1: list[float] = np.concatenate([v[1:] for v in speeds]).tolist()
         self._pcoef = [tuple(map(float, c.ravel())) for c in coefs]
 
     # ------------------------------------------------------------------ construction
@@ -461,52 +465,41 @@ class BezierPath:
     ) -> tuple[float, float]:
         """Arc length s [m] of the exact path point nearest to (x, y), and its distance [m].
 
-        Without ``window`` the whole path is searched (ties broken towards ``s_hint`` if
-        given). With ``window`` [m] only s ∈ [s_hint - window, s_hint + window] is searched
-        (wrapping on closed paths), e.g. to stay on one branch at a figure-eight crossing.
-        The table gives candidates; each is refined on the exact Bézier by safeguarded
-        Newton steps on (B(u) - p)·B'(u) = 0.
+        Without ``window`` the whole path is searched (exact ties broken towards
+        ``s_hint`` if given). With ``window`` [m] only s ∈ [s_hint - window,
+        s_hint + window] is searched (wrapping on closed paths, clamped on open ones),
+        e.g. to stay on one branch at a figure-eight crossing. Table rows give the
+        candidates; each is refined on the exact Bézier by Newton steps on
+        g(u) = (B(u) - p)·B'(u) = 0 kept inside a bracket, and s(u) is the cubic Hermite
+        interpolant of the table with ds/du = |B'| (error far below 1 µm at 30 rows/m).
         """
         px, py = float(x), float(y)
         if not (math.isfinite(px) and math.isfinite(py)):
             raise ValueError(f"point must be finite, got ({x}, {y})")
         length = self._length
+        if s_hint is not None:
+            s_hint = float(s_hint)
+            if not math.isfinite(s_hint):
+                raise ValueError(f"s_hint must be finite, got {s_hint}")
+            s_hint = self.wrap(s_hint)
         if window is not None:
             if s_hint is None:
                 raise ValueError("window needs s_hint")
             window = float(window)
             if not window >= 0.0:
                 raise ValueError(f"window must be >= 0, got {window}")
-        if s_hint is not None:
-            s_hint = float(s_hint)
-            if not math.isfinite(s_hint):
-                raise ValueError(f"s_hint must be finite, got {s_hint}")
-            s_hint = self.wrap(s_hint)
 
         if window is None or (self._closed and 2.0 * window >= length):
-            lo_s, hi_s = 0.0, length
+            brackets = self._global_brackets(px, py)
         elif self._closed:
-            lo_s, hi_s = s_hint - window, s_hint + window
+            brackets = self._window_brackets(px, py, s_hint - window, s_hint + window)
         else:
             lo_s, hi_s = max(0.0, s_hint - window), min(length, s_hint + window)
+            brackets = self._window_brackets(px, py, lo_s, hi_s)
 
-        s_seq, u_seq, x_seq, y_seq = self._search_knots(lo_s, hi_s)
-        d = np.hypot(x_seq - px, y_seq - py)
-        m = len(d)
-        # Local minima of the sampled distance; a sample spacing h away from the best
-        # one can still hide a closer point between samples, so keep those too.
-        local_min = np.empty(m, bool)
-        local_min[0] = True
-        local_min[1:] = d[1:] <= d[:-1]
-        local_min[:-1] &= d[:-1] <= d[1:]
-        cands = np.flatnonzero(local_min & (d <= d.min() + self._max_spacing))
-        if len(cands) > 8:
-            cands = cands[np.argsort(d[cands])[:8]]
-
-        best: tuple[float, float, float] | None = None  # (distance, s, |s - hint|)
-        for j in cands:
-            u_lo, u_hi = u_seq[max(j - 1, 0)], u_seq[min(j + 1, m - 1)]
-            u, dist = self._refine(px, py, float(u_lo), float(u_seq[j]), float(u_hi))
+        best_d, best_s, best_gap = math.inf, 0.0, math.inf
+        for u_lo, u0, u_hi in brackets:
+            u, dist = self._refine(px, py, u_lo, u0, u_hi)
             s = self._s_of_u(u)
             if self._closed:
                 s %= length
@@ -517,71 +510,84 @@ class BezierPath:
                 gap = abs(s - s_hint)
                 if self._closed:
                     gap = min(gap, length - gap)
-            if best is None or dist < best[0] - 1e-9 or (dist <= best[0] + 1e-9 and gap < best[2]):
-                best = (dist, s, gap)
-        assert best is not None
-        return best[1], best[0]
+            if dist < best_d - 1e-9 or (dist <= best_d + 1e-9 and gap < best_gap):
+                best_d, best_s, best_gap = dist, s, gap
+        return best_s, best_d
 
     # ------------------------------------------------------------------ nearest() helpers
-    def _search_knots(self, lo_s: float, hi_s: float) -> tuple[NDArray, ...]:
-        """Knot s, unwrapped u, x, y in [lo_s, hi_s], both ends included, in order of s.
+    def _global_brackets(self, px: float, py: float) -> list[tuple[float, float, float]]:
+        dx, dy = self._kx - px, self._ky - py
+        return self._brackets(dx * dx + dy * dy, self._ku)
 
-        On a closed path the range may leave [0, length]; knots of the neighbouring laps
-        are then shifted by ±length (and u by ±n).
-        """
-        ks, length, n = self._ks, self._length, len(self._segments)
-        if lo_s <= 0.0 and hi_s >= length:
-            return ks, self._ku, self._kx, self._ky
-        parts = []
+    def _window_brackets(
+        self, px: float, py: float, lo_s: float, hi_s: float
+    ) -> list[tuple[float, float, float]]:
+        """Brackets over s ∈ [lo_s, hi_s], both ends included. On a closed path the range
+        may leave [0, length]; knots of the neighbouring laps are then shifted by ±n in u."""
+        ks, length, last = self._ks_l, self._length, len(self._ks_l) - 1
+        n = float(len(self._segments))
+        u_lo, u_hi = self._u_of_s(lo_s), self._u_of_s(hi_s)
+        d_parts = [np.array([self._dist_at(u_lo, px, py) ** 2])]
+        u_parts = [np.array([u_lo])]
         for lap in (-1, 0, 1) if self._closed else (0,):
             a, b = lo_s - lap * length, hi_s - lap * length
-            i0 = int(np.searchsorted(ks, a, side="right"))
-            i1 = int(np.searchsorted(ks, b, side="left"))
+            i0, i1 = bisect_right(ks, a), bisect_left(ks, b)
             # s = length of one lap is s = 0 of the next: keep it once (in lap 0).
             if lap == -1:
-                i1 = min(i1, len(ks) - 1)
+                i1 = min(i1, last)
             elif lap == 1:
                 i0 = max(i0, 1)
             if i1 > i0:
-                parts.append((lap, i0, i1))
-        ends = []
-        for s_end in (lo_s, hi_s):
-            u_end = self._u_of_s(s_end)
-            i, t = self._local(u_end)
-            ax0, ay0, ax1, ay1, ax2, ay2, ax3, ay3 = self._pcoef[i]
-            x_end = ax0 + t * (ax1 + t * (ax2 + t * ax3))
-            y_end = ay0 + t * (ay1 + t * (ay2 + t * ay3))
-            ends.append((s_end, u_end, x_end, y_end))
-        cols = []
-        for c, (src, shift) in enumerate(
-            ((ks, length), (self._ku, float(n)), (self._kx, 0.0), (self._ky, 0.0))
-        ):
-            pieces = [np.array([ends[0][c]])]
-            pieces += [src[i0:i1] + lap * shift for lap, i0, i1 in parts]
-            pieces.append(np.array([ends[1][c]]))
-            cols.append(np.concatenate(pieces))
-        return tuple(cols)
+                dx, dy = self._kx[i0:i1] - px, self._ky[i0:i1] - py
+                d_parts.append(dx * dx + dy * dy)
+                u_parts.append(self._ku[i0:i1] + lap * n)
+        d_parts.append(np.array([self._dist_at(u_hi, px, py) ** 2]))
+        u_parts.append(np.array([u_hi]))
+        return self._brackets(np.concatenate(d_parts), np.concatenate(u_parts))
+
+    def _brackets(self, d: NDArray, u: NDArray) -> list[tuple[float, float, float]]:
+        """(u_lo, u_start, u_hi) around each sample that is a local minimum of the squared
+        distance d."""
+        m = len(d)
+        local_min = np.empty(m, bool)
+        local_min[0] = True
+        local_min[1:] = d[1:] <= d[:-1]
+        local_min[:-1] &= d[:-1] <= d[1:]
+        # A closer point may hide between samples up to one spacing beyond the best one.
+        limit = (math.sqrt(float(d.min())) + self._max_spacing) ** 2
+        cands = np.flatnonzero(local_min & (d <= limit))
+        if len(cands) > 8:
+            cands = cands[np.argsort(d[cands])[:8]]
+        ul = u.tolist()
+        return [(ul[max(j - 1, 0)], ul[j], ul[min(j + 1, m - 1)]) for j in cands.tolist()]
 
     def _u_of_s(self, s: float) -> float:
-        """Unwrapped global u at (possibly unwrapped) s, linear in the knots."""
-        if not self._closed:
-            return float(np.interp(s, self._ks, self._ku))
-        lap = math.floor(s / self._length)
-        return float(np.interp(s - lap * self._length, self._ks, self._ku)) + lap * len(
-            self._segments
-        )
+        """Unwrapped global u at (possibly unwrapped) s, linear between knots."""
+        lap = math.floor(s / self._length) if self._closed else 0
+        sw = min(max(s - lap * self._length, 0.0), self._length)
+        ks, ku = self._ks_l, self._ku_l
+        k = min(max(bisect_right(ks, sw) - 1, 0), len(ks) - 2)
+        w = (sw - ks[k]) / (ks[k + 1] - ks[k])
+        return ku[k] + w * (ku[k + 1] - ku[k]) + lap * len(self._segments)
 
-    def _local(self, u: float) -> tuple[int, float]:
+    def _local(self, u: float) -> tuple[tuple[float, ...], float]:
         n = len(self._segments)
         if self._closed:
             u %= n
+        elif u < 0.0:
+            u = 0.0
         i = min(int(u), n - 1)
-        return i, u - i
+        return self._pcoef[i], u - i
+
+    def _dist_at(self, u: float, px: float, py: float) -> float:
+        (ax0, ay0, ax1, ay1, ax2, ay2, ax3, ay3), t = self._local(u)
+        return math.hypot(
+            ax0 + t * (ax1 + t * (ax2 + t * ax3)) - px, ay0 + t * (ay1 + t * (ay2 + t * ay3)) - py
+        )
 
     def _geom(self, u: float, px: float, py: float) -> tuple[float, float, float, float]:
         """(g, g', distance, |B'|) for g(u) = (B(u) - p)·B'(u), the half-derivative of d²."""
-        i, t = self._local(u)
-        ax0, ay0, ax1, ay1, ax2, ay2, ax3, ay3 = self._pcoef[i]
+        (ax0, ay0, ax1, ay1, ax2, ay2, ax3, ay3), t = self._local(u)
         ex = ax0 + t * (ax1 + t * (ax2 + t * ax3)) - px
         ey = ay0 + t * (ay1 + t * (ay2 + t * ay3)) - py
         d1x = ax1 + t * (2.0 * ax2 + 3.0 * t * ax3)
@@ -602,55 +608,42 @@ class BezierPath:
             return lo, d_lo
         if g_hi <= 0.0:
             return hi, d_hi
+        dist = d_lo
         for _ in range(60):
             g, dg, dist, speed = self._geom(u, px, py)
             if g < 0.0:
                 lo = u
             else:
                 hi = u
-            u_new = u - g / dg if dg > 0.0 else 0.5 * (lo + hi)
-            if not lo < u_new < hi:
+            step = g / dg if dg > 0.0 else math.inf
+            u_new = u - step
+            if not lo < u_new < hi:  # outside the bracket (or g' <= 0): bisect instead
                 u_new = 0.5 * (lo + hi)
-            if abs(u_new - u) * speed < 1e-12 or hi - lo < 1e-15:
-                u = u_new
-                break
+            done = abs(u_new - u) * speed < 1e-10 or hi - lo < 1e-14
             u = u_new
-        _, _, dist, _ = self._geom(u, px, py)
-        return u, dist
+            if done:
+                break
+        # The last step is far below 1e-10 m; its effect on the distance is second order.
+        return u, self._dist_at(u, px, py)
 
     def _s_of_u(self, u: float) -> float:
         """Arc length at unwrapped u by cubic Hermite interpolation of s(u), ds/du = |B'|."""
         n = len(self._segments)
         lap = math.floor(u / n) if self._closed else 0
         uw = min(max(u - lap * n, 0.0), float(n))
-        ku = self._ku
-        k = int(np.searchsorted(ku, uw, side="right")) - 1
-        k = min(max(k, 0), len(ku) - 2)
-        u0, u1 = ku[k], ku[k + 1]
-        h = u1 - u0
-        tau = (uw - u0) / h
-        s0, s1 = self._ks[k], self._ks[k + 1]
-        m0, m1 = self._kspeed[k] * h, self._kspeed[k + 1] * h
-        # A joint knot keeps the end row of the earlier segment; the interval after it
-        # belongs to the later segment, whose |B'| may start differently.
-        if self._is_joint(k):
-            m0 = self._start_speed(int(round(ku[k]))) * h
-        t2, t3 = tau * tau, tau * tau * tau
+        ku, ks = self._ku_l, self._ks_l
+        k = min(max(bisect_right(ku, uw) - 1, 0), len(ku) - 2)
+        h = ku[k + 1] - ku[k]
+        tau = (uw - ku[k]) / h
+        t2 = tau * tau
+        t3 = t2 * tau
         s = (
-            (2 * t3 - 3 * t2 + 1) * s0
-            + (t3 - 2 * t2 + tau) * m0
-            + (-2 * t3 + 3 * t2) * s1
-            + (t3 - t2) * m1
+            (2.0 * t3 - 3.0 * t2 + 1.0) * ks[k]
+            + (t3 - 2.0 * t2 + tau) * self._kv0[k] * h
+            + (3.0 * t2 - 2.0 * t3) * ks[k + 1]
+            + (t3 - t2) * self._kv1[k] * h
         )
-        return float(s) + lap * self._length
-
-    def _is_joint(self, k: int) -> bool:
-        u = self._ku[k]
-        return 0.0 < u < len(self._segments) and u == round(u)
-
-    def _start_speed(self, i: int) -> float:
-        d = self._coef[i][1]
-        return float(math.hypot(d[0], d[1]))
+        return s + lap * self._length
 
     # ------------------------------------------------------------------ serialisation
     def to_dict(self) -> dict[str, Any]:

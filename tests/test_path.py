@@ -64,7 +64,12 @@ def bern_d2(p: np.ndarray, t: float | np.ndarray) -> np.ndarray:
 
 
 def speed(p: np.ndarray, t: float) -> float:
-    return float(np.linalg.norm(bern_d1(p, t)))
+    """|B'(t)| as scalar arithmetic (quad calls it thousands of times)."""
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = p.tolist() if hasattr(p, "tolist") else p
+    a, b, c = (1 - t) * (1 - t), 2 * (1 - t) * t, t * t
+    dx = a * (x1 - x0) + b * (x2 - x1) + c * (x3 - x2)
+    dy = a * (y1 - y0) + b * (y2 - y1) + c * (y3 - y2)
+    return 3.0 * math.hypot(dx, dy)
 
 
 class Reference:
@@ -79,7 +84,8 @@ class Reference:
 
     @staticmethod
     def arc(p: np.ndarray, t: float) -> float:
-        return quad(lambda v: speed(p, v), 0.0, t, epsabs=1e-14, epsrel=1e-13, limit=200)[0]
+        pts = np.asarray(p, float).tolist()
+        return quad(lambda v: speed(pts, v), 0.0, t, epsabs=1e-14, epsrel=1e-13, limit=200)[0]
 
     def locate(self, s: float) -> tuple[int, float]:
         if self.closed:
