@@ -19,6 +19,7 @@ import math
 import signal
 import sys
 import threading
+import time
 import uuid
 from dataclasses import replace
 from pathlib import Path
@@ -238,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         plant.close()
         if remote is not None:
+            time.sleep(0.2)  # let the server forward the final IDLE heartbeats
             remote.close()
         bus.shutdown()
     s = plant.stats

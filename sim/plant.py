@@ -232,7 +232,8 @@ class Plant:
     def _send(self, frames: list[can.Message], now: float) -> None:
         if self.bus is None:
             return
-        for frame in self.bus_faults.tx(frames, now) if frames or self.bus_faults.active else []:
+        # tx() also releases delayed frames that are due, so it runs even with no frames.
+        for frame in self.bus_faults.tx(frames, now):
             try:
                 self.bus.send(frame)
                 self.stats.frames_tx += 1
@@ -274,19 +275,18 @@ class Plant:
             deadline = time.perf_counter() + self.config.lockstep_timeout
             while waiting and not self._stop.is_set():
                 remaining = deadline - time.perf_counter()
-                if remaining <= 0:
-                    got_all = False
-                    self.stats.lockstep_timeouts += 1
-                    break
-                frame = self.bus.recv(remaining)
+                # recv(0) still hands out frames already queued: a zero timeout means
+                # "act on what has arrived", which single-threaded tests rely on.
+                frame = self.bus.recv(max(remaining, 0.0))
                 if frame is None:
+                    if remaining <= 0:
+                        got_all = False
+                        self.stats.lockstep_timeouts += 1
+                        break
                     continue
-                node = self._receive(frame, now)
-                waiting.discard(node)
+                waiting.discard(self._receive(frame, now))
         for _ in range(self.config.substeps):
             self.step_physics()
-        if self.bus_faults.active:
-            self._send([], self.time)
         self._end_cycle()
         return got_all
 

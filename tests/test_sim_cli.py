@@ -1,0 +1,140 @@
+"""`diffbot-sim` as a process: remote interface on 127.0.0.1, clean exit on signals."""
+
+from __future__ import annotations
+
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState, SetInputTorque
+from diffbot_hw.protocol.enums import AxisState
+
+CODEC = CanSimpleCodec()
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _command() -> list[str]:
+    script = Path(sys.executable).parent / "diffbot-sim"
+    return [str(script)] if script.exists() else [sys.executable, "-m", "sim.cli"]
+
+
+def _heartbeats(bus: can.BusABC, seconds: float, send=None) -> list:
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            frame = bus.recv(0.05)
+        except Exception:  # the server closed the websocket: nothing more will come
+            break
+        if frame is None:
+            continue
+        d = CODEC.decode(frame)
+        if d.cmd == Cmd.GET_ENCODER_ESTIMATES and send is not None:
+            send(d.node_id)
+        if d.cmd == Cmd.HEARTBEAT and d.msg is not None:
+            out.append((d.node_id, d.msg.axis_state))
+    return out
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_cli_remote_serves_and_stops_cleanly(signum):
+    port = _free_port()
+    proc = subprocess.Popen(
+        [
+            *_command(),
+            "--interface",
+            "remote",
+            "--port",
+            str(port),
+            "--lockstep",
+            "--lockstep-timeout",
+            "0.02",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+    bus = None
+    try:
+        ready = lines.get(timeout=30)
+        assert ready.startswith("diffbot-sim ready remote ws://127.0.0.1:")
+        bus = can.Bus(interface="remote", channel=f"ws://127.0.0.1:{port}/")
+        bus.send(CODEC.encode(0, SetAxisState(AxisState.CLOSED_LOOP_CONTROL)))
+
+        def feed(node: int) -> None:
+            if node == 0:
+                bus.send(CODEC.encode(0, SetInputTorque(0.2)))
+
+        armed = _heartbeats(bus, 1.5, send=feed)
+        assert (0, AxisState.CLOSED_LOOP_CONTROL) in armed
+        proc.send_signal(signum)
+        after = _heartbeats(bus, 1.0)
+        assert proc.wait(timeout=15) == 0
+        # The drives went to IDLE and said so before the server stopped.
+        assert (0, AxisState.IDLE) in after
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except OSError:
+                # The server is gone and the client's close fails on the dead socket;
+                # mark it shut down so its __del__ does not try again.
+                bus._is_shutdown = True
+
+
+def test_cli_rejects_bad_config(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[robot]\nwheel_radiuss = 0.2\n")
+    res = subprocess.run(
+        [*_command(), "--config", str(bad), "--interface", "virtual", "--duration", "0.1"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 2
+    assert "wheel_radiuss" in res.stderr
+
+
+def test_cli_virtual_runs_for_a_duration_and_exits():
+    res = subprocess.run(
+        [
+            *_command(),
+            "--interface",
+            "virtual",
+            "--duration",
+            "0.2",
+            "--lockstep-timeout",
+            "0",
+            "--disarm",
+            "0@0.1:DRV_FAULT",
+            "--loss",
+            "5",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "ready virtual" in res.stdout
