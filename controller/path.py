@@ -523,12 +523,12 @@ class BezierPath:
         self, px: float, py: float, lo_s: float, hi_s: float
     ) -> list[tuple[float, float, float]]:
         """Brackets over s ∈ [lo_s, hi_s], both ends included. On a closed path the range
-        may leave [0, length]; knots of the neighbouring laps are then shifted by ±n in u."""
-        ks, length, last = self._ks_l, self._length, len(self._ks_l) - 1
-        n = float(len(self._segments))
+        may leave [0, length]; knots of the neighbouring laps are then shifted by ±n in u.
+        Plain Python: a window holds tens of knots, too few for numpy to pay off."""
+        ks, ku, kx, ky = self._ks_l, self._ku_l, self._kx_l, self._ky_l
+        length, last, n = self._length, len(ks) - 1, float(len(self._segments))
         u_lo, u_hi = self._u_of_s(lo_s), self._u_of_s(hi_s)
-        d_parts = [np.array([self._dist_at(u_lo, px, py) ** 2])]
-        u_parts = [np.array([u_lo])]
+        seq_u, seq_d = [u_lo], [self._dist_at(u_lo, px, py) ** 2]
         for lap in (-1, 0, 1) if self._closed else (0,):
             a, b = lo_s - lap * length, hi_s - lap * length
             i0, i1 = bisect_right(ks, a), bisect_left(ks, b)
@@ -538,12 +538,24 @@ class BezierPath:
             elif lap == 1:
                 i0 = max(i0, 1)
             if i1 > i0:
-                dx, dy = self._kx[i0:i1] - px, self._ky[i0:i1] - py
-                d_parts.append(dx * dx + dy * dy)
-                u_parts.append(self._ku[i0:i1] + lap * n)
-        d_parts.append(np.array([self._dist_at(u_hi, px, py) ** 2]))
-        u_parts.append(np.array([u_hi]))
-        return self._brackets(np.concatenate(d_parts), np.concatenate(u_parts))
+                shift = lap * n
+                seq_u += [v + shift for v in ku[i0:i1]] if shift else ku[i0:i1]
+                seq_d += [
+                    (x - px) * (x - px) + (y - py) * (y - py)
+                    for x, y in zip(kx[i0:i1], ky[i0:i1], strict=True)
+                ]
+        seq_u.append(u_hi)
+        seq_d.append(self._dist_at(u_hi, px, py) ** 2)
+        m = len(seq_d)
+        limit = (math.sqrt(min(seq_d)) + self._max_spacing) ** 2
+        cands = [
+            j
+            for j in range(m)
+            if seq_d[j] <= limit
+            and (j == 0 or seq_d[j] <= seq_d[j - 1])
+            and (j == m - 1 or seq_d[j] <= seq_d[j + 1])
+        ]
+        return self._parabola_starts(cands, seq_d, seq_u)
 
     def _brackets(self, d: NDArray, u: NDArray) -> list[tuple[float, float, float]]:
         """(u_lo, u_start, u_hi) around each sample that is a local minimum of the squared
@@ -554,12 +566,34 @@ class BezierPath:
         local_min[1:] = d[1:] <= d[:-1]
         local_min[:-1] &= d[:-1] <= d[1:]
         # A closer point may hide between samples up to one spacing beyond the best one.
-        limit = (math.sqrt(float(d.min())) + self._max_spacing) ** 2
+        limit = (math.sqrt(float(d[d.argmin()])) + self._max_spacing) ** 2
         cands = np.flatnonzero(local_min & (d <= limit))
+        return self._parabola_starts(cands.tolist(), d, u)
+
+    @staticmethod
+    def _parabola_starts(
+        cands: list[int], d: Sequence[float] | NDArray, u: Sequence[float] | NDArray
+    ) -> list[tuple[float, float, float]]:
+        """(u_lo, u_start, u_hi) per candidate sample j: the neighbours' u and the vertex
+        of the parabola through the three squared distances (Newton then needs 1-2 steps).
+        At most 8 candidates: the nearest ones if there are more."""
         if len(cands) > 8:
-            cands = cands[np.argsort(d[cands])[:8]]
-        ul = u.tolist()
-        return [(ul[max(j - 1, 0)], ul[j], ul[min(j + 1, m - 1)]) for j in cands.tolist()]
+            cands = sorted(cands, key=lambda j: d[j])[:8]
+        m = len(d)
+        out = []
+        for j in cands:
+            a, c = max(j - 1, 0), min(j + 1, m - 1)
+            ua, ub, uc = float(u[a]), float(u[j]), float(u[c])
+            start = ub
+            if a < j < c:
+                da, db, dc = float(d[a]), float(d[j]), float(d[c])
+                p, q = (ub - ua) * (db - dc), (ub - uc) * (db - da)
+                if p != q:
+                    v = ub - 0.5 * ((ub - ua) * p - (ub - uc) * q) / (p - q)
+                    if ua < v < uc:
+                        start = v
+            out.append((ua, start, uc))
+        return out
 
     def _u_of_s(self, s: float) -> float:
         """Unwrapped global u at (possibly unwrapped) s, linear between knots."""
@@ -599,31 +633,43 @@ class BezierPath:
         return g, dg, math.hypot(ex, ey), math.hypot(d1x, d1y)
 
     def _refine(self, px: float, py: float, lo: float, u: float, hi: float) -> tuple[float, float]:
-        """Local minimum of |B(u) - p| on [lo, hi] by Newton steps kept inside a bracket."""
-        g_lo, _, d_lo, _ = self._geom(lo, px, py)
-        g_hi, _, d_hi, _ = self._geom(hi, px, py)
-        if g_lo >= 0.0 and g_hi <= 0.0:  # a maximum inside: the nearer end wins
-            return (lo, d_lo) if d_lo <= d_hi else (hi, d_hi)
-        if g_lo >= 0.0:
-            return lo, d_lo
-        if g_hi <= 0.0:
-            return hi, d_hi
-        dist = d_lo
-        for _ in range(60):
-            g, dg, dist, speed = self._geom(u, px, py)
+        """Local minimum of |B(u) - p| on [lo, hi] by Newton steps on g = 0 from u.
+
+        The ends are looked at only when a step would leave the bracket: then a minimum
+        at an end is returned, otherwise the step falls back to bisection.
+        """
+        ends_checked = False
+        for _ in range(80):
+            g, dg, _, speed = self._geom(u, px, py)
             if g < 0.0:
                 lo = u
             else:
                 hi = u
-            step = g / dg if dg > 0.0 else math.inf
-            u_new = u - step
-            if not lo < u_new < hi:  # outside the bracket (or g' <= 0): bisect instead
+            if dg > 0.0:
+                step = g / dg
+                # Quadratic convergence: after a step of 1e-8 m the error is ~1e-16 m.
+                if abs(step) * speed < 1e-8:
+                    u -= step
+                    break
+                u_new = u - step
+            else:
+                u_new = math.inf
+            if not lo < u_new < hi:
+                if not ends_checked:
+                    ends_checked = True
+                    g_lo, _, d_lo, _ = self._geom(lo, px, py)
+                    g_hi, _, d_hi, _ = self._geom(hi, px, py)
+                    if g_lo >= 0.0 and g_hi <= 0.0:  # a maximum inside: nearer end wins
+                        return (lo, d_lo) if d_lo <= d_hi else (hi, d_hi)
+                    if g_lo >= 0.0:
+                        return lo, d_lo
+                    if g_hi <= 0.0:
+                        return hi, d_hi
                 u_new = 0.5 * (lo + hi)
-            done = abs(u_new - u) * speed < 1e-10 or hi - lo < 1e-14
+                if hi - lo < 1e-14:
+                    u = u_new
+                    break
             u = u_new
-            if done:
-                break
-        # The last step is far below 1e-10 m; its effect on the distance is second order.
         return u, self._dist_at(u, px, py)
 
     def _s_of_u(self, u: float) -> float:
