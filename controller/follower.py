@@ -19,11 +19,16 @@ Measurement. ``z = [alpha_ddot_B, a_B]`` is the backward difference of the measu
 ``omega`` and ``v`` over the last cycle, i.e. the mean acceleration over the interval in
 which the previous command was held; it is paired with that command and with the bias
 force at the interval's mean velocity. Differencing at 100 Hz amplifies speed noise by
-``sqrt(2)/dt``; with ``FollowerParams.accel_filter_tau > 0`` the same first-order low-pass
-filters both ``z`` and the model input ``f_cl - b`` ("matched" filtering). Because the
-model is linear in the force, the filtered measurement then still matches the filtered
-input and the estimate stays unbiased for slowly varying environmental forces; only its
-bandwidth drops. Default off: on the noise-free rigid-body plant it only adds lag.
+``sqrt(2)/dt``. With ``FollowerParams.accel_filter_tau > 0`` the same first-order low-pass
+filters both ``z`` and the model input ``f_cl - b`` ("matched" filtering): the model is
+linear in the force, so the filtered measurement still matches the filtered input and
+the estimate stays unbiased for slowly varying environmental forces; only its bandwidth
+drops. Measured on the rigid-body plant with speed noise of 0.01 m/s and 0.02 rad/s:
+tau = 0.05 s cuts the estimate's standard deviation from 24 Nm / 13 N to 4 Nm / 3 N and
+the cycle-to-cycle wheel-force jitter from 74 N to 14 N, with unchanged tracking. The
+price is a slower absorption of inertia errors (setup B with the corrupted inertia: worst
+lap 10 cm at tau = 0, 14 cm at 0.02 s). Default 0 (the paper's unfiltered estimate, best
+on a noise-free plant); set 0.02-0.05 s for noisy encoders.
 
 Time. ``v_B,cl(t)`` is evaluated at ``t`` since the first :meth:`step`.
 """

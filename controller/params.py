@@ -47,7 +47,8 @@ class FollowerParams:
     - ``y_left`` / ``y_right`` [m], the wheel y-positions in {B} (track 0.6 m);
     - ``accel_filter_tau`` [s]: time constant of the matched first-order low-pass applied
       to the finite-difference accelerations and, identically, to the UKF's model input
-      (see :mod:`controller.follower`); 0 disables it.
+      (see :mod:`controller.follower`); 0 (default) disables it, 0.02-0.05 s suits
+      noisy encoder speeds.
 
     Switches (the paper's ablations): ``estimate_environment`` (False: ``f_env = 0``),
     ``feasibility`` (False: plain per-wheel saturation, Fig. 8 right), ``feasibility_rule``

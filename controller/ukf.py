@@ -201,7 +201,7 @@ class EnvironmentUKF:
         try:
             ukf.predict(UT=self._ut)
             ukf.update(
-                np.array((z_alpha_ddot, z_a)),
+                (z_alpha_ddot, z_a),  # a tuple: filterpy deep-copies z
                 UT=self._ut,
                 u_tau=u_tau,
                 u_fx=u_fx,

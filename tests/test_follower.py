@@ -360,3 +360,33 @@ def test_environment_estimate_converges_and_reduces_error(path):
     rms_off = float(np.sqrt(np.mean(np.array(off.err)[np.array(off.t) > 10.0] ** 2)))
     assert rms_on < 0.002
     assert rms_off > 5.0 * rms_on
+
+
+def test_matched_filter_cuts_estimate_noise_without_bias(path):
+    """Noisy speed measurements (sigma 0.01 m/s, 0.02 rad/s, white, 100 Hz), constant
+    wrench (15 Nm, -60 N), true inertia, 15 s. Differencing makes the raw acceleration
+    noisy; ``accel_filter_tau`` filters it and the model input alike.
+
+    Measured (7-15 s): unfiltered estimate std 24 Nm / 13 N; with tau = 0.05 s 4 Nm / 3 N,
+    mean within 0.03 of the truth both times. Bounds: std at least 3x smaller with the
+    filter, mean within 1.5 Nm / 1.5 N (about 3 standard errors of the unfiltered mean).
+    """
+    env = (15.0, -60.0)
+    stats = {}
+    for tau in (0.0, 0.05):
+        rng = np.random.default_rng(3)
+        plant = RigidBodyPlant(PlantParams(env_body=env), heading=math.pi / 4)
+        f = PathFollower(path, FollowerParams(accel_filter_tau=tau), TABLE_I_INERTIA)
+        s, est = plant.state, []
+        while s.t < 15.0:
+            (l1, h1), (l2, h2) = plant.motor_limits()
+            nv, nw = rng.normal(0.0, (0.01, 0.02))
+            meas = RobotState(s.t, s.x, s.y, s.heading, s.v + nv, s.omega + nw)
+            cmd = f.step(meas, WheelLimits(l1, h1, l2, h2), DT)
+            s = plant.step(cmd.f_left, cmd.f_right, DT)
+            if s.t > 7.0:
+                est.append((cmd.tau_env, cmd.fx_env))
+        e = np.array(est)
+        stats[tau] = (e.mean(axis=0), e.std(axis=0))
+        np.testing.assert_allclose(e.mean(axis=0), env, atol=1.5)
+    assert np.all(stats[0.05][1] * 3.0 < stats[0.0][1])
