@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import assume, given
+from hypothesis import assume, example, given
 from hypothesis import strategies as st
 from scipy.integrate import quad
 from scipy.optimize import brentq
@@ -216,7 +216,7 @@ def test_short_segment_gets_min_samples():
 
 # ---------------------------------------------------------------- at() vs reference
 @pytest.mark.parametrize(
-    ("make", "n"), [(figure_eight, 70), (s_curve, 50)], ids=["eight", "s_curve"]
+    ("make", "n"), [(figure_eight, 150), (s_curve, 120)], ids=["eight", "s_curve"]
 )
 def test_at_matches_arc_length_reparametrisation(make, n):
     path = make()
@@ -513,6 +513,28 @@ def test_nearest_open_path_ends_and_errors():
         path.nearest(math.nan, 0.0)
     with pytest.raises(ValueError):
         path.nearest(0.0, 0.0, s_hint=1.0, window=-1.0)
+
+
+@example(k=3, offset=0.4, hint_error=0.0)  # at the crossing
+@example(k=508, offset=-0.4, hint_error=0.2)  # half-way row: the second crossing
+@given(st.integers(0, 10_000), st.floats(-0.4, 0.4), st.floats(-0.2, 0.2))
+def test_nearest_finds_the_foot_of_a_normal(eight, k, offset, hint_error):
+    """A point moved off an exact curve point along the normal has that point as its
+    foot while |offset| is below the radius of curvature (> 1 m here)."""
+    row = eight.table[k % len(eight.table)]
+    i = min(int(row[1]), eight.n_segments - 1)
+    p, t = eight.segments[i], row[1] - i
+    tangent = bern_d1(p, t)
+    normal = np.array([-tangent[1], tangent[0]]) / np.linalg.norm(tangent)
+    x, y = bern(p, t) + offset * normal
+    s_ref = row[0] % eight.length
+    results = [eight.nearest(x, y, s_hint=s_ref + hint_error, window=1.0)]
+    if math.hypot(x, y) > 1.0:  # near the crossing the other branch may be nearer
+        results.append(eight.nearest(x, y, s_hint=s_ref + hint_error))
+    for s, dist in results:
+        gap = abs(s - s_ref)
+        assert min(gap, eight.length - gap) < 1e-6
+        assert dist == pytest.approx(abs(offset), abs=1e-9)
 
 
 # ---------------------------------------------------------------- bad input
