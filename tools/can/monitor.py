@@ -195,9 +195,11 @@ class MonitorModel:
                 lines.append("  (no drive seen: no heartbeat yet)")
             for node in sorted(self.axes):
                 lines.extend(self._axis_lines(self.axes[node], now))
-            fps = len(self._frames) / RATE_WINDOW
-            exact = sum(f[1] for f in self._frames) / RATE_WINDOW
-            worst = sum(f[2] for f in self._frames) / RATE_WINDOW
+            fps = _rate([f[0] for f in self._frames], now)
+            # Load: bits per second at the measured frame rate, with the mean frame length.
+            n = len(self._frames)
+            exact = fps * sum(f[1] for f in self._frames) / n if n else 0.0
+            worst = fps * sum(f[2] for f in self._frames) / n if n else 0.0
             lines.append(
                 f"bus: {fps:7.1f} frames/s  load {100 * exact / self.bitrate:5.1f} % "
                 f"(worst-case stuffing {100 * worst / self.bitrate:5.1f} %) of "
@@ -229,7 +231,7 @@ class MonitorModel:
         age = f"{now - view.heartbeat_time:6.2f}s" if view.heartbeat_time is not None else "-"
 
         def rate(cmd: int) -> float:
-            return len(view.rates.get(cmd, ())) / RATE_WINDOW
+            return _rate(view.rates.get(cmd, ()), now)
 
         rtr = sum(rate(c) for c in _POLLED)
         out = [
@@ -243,6 +245,17 @@ class MonitorModel:
                 f"disarm reason: {errors_text(view.error.disarm_reason)}"
             )
         return out
+
+
+def _rate(times, now: float) -> float:
+    """Frames per second from the receive times in the window: intervals over the time they
+    span, or over the time since the last frame once that is longer (a stream that stops
+    decays to 0 instead of showing its old rate)."""
+    n = len(times)
+    if n < 2:
+        return 0.0
+    span = max(times[-1] - times[0], now - times[-1])
+    return (n - 1) / span if span > 0 else 0.0
 
 
 @contextmanager

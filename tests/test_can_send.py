@@ -1,0 +1,325 @@
+"""diffbot-can send through the entry point, against sim's plant (and one broken drive).
+
+What the tool put on the bus is checked by an independent listener on the same virtual
+channel; the plant's ground truth says what the drives did.
+"""
+
+from __future__ import annotations
+
+import _thread
+import math
+import os
+import re
+import signal
+import threading
+import time
+
+import can
+import pytest
+from test_can_peer import fresh_channel, plant, scripted_drives  # noqa: F401  (fixture)
+
+from diffbot_hw.protocol.codec import (
+    CanSimpleCodec,
+    ClearErrors,
+    Estop,
+    SetAxisState,
+    SetControllerMode,
+    SetInputTorque,
+)
+from diffbot_hw.protocol.enums import AxisState
+from tools.can_cli import main
+
+CODEC = CanSimpleCodec()
+
+
+class Listener:
+    """Collects the host commands seen on a channel while the test runs."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.frames: list[can.Message] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            f = self.bus.recv(0.01)
+            if f is not None:
+                self.frames.append(f)
+
+    def __enter__(self) -> Listener:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        time.sleep(0.05)  # frames in flight
+        self._stop.set()
+        self._thread.join()
+        self.bus.shutdown()
+
+    def send(self, node: int, msg) -> None:
+        self.bus.send(CODEC.encode(node, msg))
+
+    def commands(self, node: int) -> list:
+        out = []
+        for f in self.frames:
+            d = CODEC.decode(f)
+            if d.node_id == node and isinstance(
+                d.msg, SetInputTorque | SetAxisState | SetControllerMode | Estop | ClearErrors
+            ):
+                out.append(d.msg)
+        return out
+
+
+def bus_args(channel: str) -> list[str]:
+    return ["-i", "virtual", "-c", channel]
+
+
+def assert_ends_idle(cmds: list) -> None:
+    """After the last non-zero torque or closed-loop request: zero torque, then IDLE."""
+    last_active = max(
+        (
+            i
+            for i, m in enumerate(cmds)
+            if (isinstance(m, SetInputTorque) and m.torque != 0.0)
+            or (isinstance(m, SetAxisState) and m.requested_state == AxisState.CLOSED_LOOP_CONTROL)
+        ),
+        default=-1,
+    )
+    tail = cmds[last_active + 1 :]
+    zero = next(i for i, m in enumerate(tail) if isinstance(m, SetInputTorque))
+    assert tail[zero].torque == 0.0
+    assert any(
+        isinstance(m, SetAxisState) and m.requested_state == AxisState.IDLE for m in tail[zero:]
+    )
+
+
+def wait_idle(plant_obj, timeout: float = 1.0) -> tuple[int, int]:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and plant_obj.truth.axis_state != (1, 1):
+        time.sleep(0.01)
+    return plant_obj.truth.axis_state
+
+
+def clear_all(channel: str) -> None:
+    with can.Bus(interface="virtual", channel=channel) as bus:
+        for node in (0, 1):
+            bus.send(CODEC.encode(node, ClearErrors()))
+    time.sleep(0.15)
+
+
+def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
+    channel, sim = plant
+    with Listener(channel) as listener:
+        status = main(
+            ["send", "torque", *bus_args(channel), "-n", "0", "-n", "1"]
+            + ["--torque", "0.3", "--duration", "0.5"]
+        )
+    assert status == 0
+    out = capsys.readouterr().out
+    assert wait_idle(sim) == (1, 1)
+    for node in (0, 1):
+        cmds = listener.commands(node)
+        assert cmds[0] == SetControllerMode(1, 1)
+        torques = [m.torque for m in cmds if isinstance(m, SetInputTorque)]
+        assert all(math.isfinite(t) and abs(t) <= 0.3 + 1e-6 for t in torques)
+        # 0.5 s at 100 Hz: about 50 commands of 0.3 Nm (fewer if the host is slow).
+        assert 20 <= sum(1 for t in torques if t > 0.29) <= 55
+        assert_ends_idle(cmds)
+        assert f"node {node}: zero torque, IDLE confirmed" in out
+    # Node 0's motor turns forward under a positive torque; the robot moved.
+    moved = float(re.search(r"node 0: \+0\.3000 Nm for 0\.5 s moved ([-+\d.]+) rev", out)[1])
+    assert moved > 0.05
+
+
+def test_torque_is_clamped_to_the_limit(plant, capsys):  # noqa: F811
+    channel, sim = plant
+    with Listener(channel) as listener:
+        status = main(
+            ["send", "torque", *bus_args(channel), "-n", "1", "--torque", "-5"]
+            + ["--duration", "0.2", "--torque-limit", "0.2"]
+        )
+    assert status == 0
+    torques = [m.torque for m in listener.commands(1) if isinstance(m, SetInputTorque)]
+    assert min(torques) == pytest.approx(-0.2, abs=1e-6)
+    assert all(abs(t) <= 0.2 + 1e-6 for t in torques)
+    assert wait_idle(sim) == (1, 1)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--torque", "0.1", "--duration", "11"], "--duration must be in"),
+        (["--torque", "0.1", "--duration", "0"], "--duration must be in"),
+        (["--torque", "nan", "--duration", "1"], "--torque must be finite"),
+    ],
+)
+def test_unbounded_or_bad_torque_is_refused_before_anything_is_sent(
+    plant,  # noqa: F811
+    capsys,
+    extra,
+    message,
+):
+    channel, _ = plant
+    with Listener(channel) as listener:
+        status = main(["send", "torque", *bus_args(channel), "-n", "0", *extra])
+    assert status == 2
+    assert message in capsys.readouterr().err
+    assert listener.commands(0) == []
+
+
+def test_torque_needs_a_duration(plant):  # noqa: F811
+    channel, _ = plant
+    with pytest.raises(SystemExit) as exc:
+        main(["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.1"])
+    assert exc.value.code == 2
+
+
+def test_ctrl_c_during_torque_idles_the_drive(plant, capsys):  # noqa: F811
+    channel, sim = plant
+    timer = threading.Timer(0.4, _thread.interrupt_main)
+    with Listener(channel) as listener:
+        timer.start()
+        status = main(
+            ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.2"]
+            + ["--duration", "5"]
+        )
+    timer.cancel()  # in case the command ended before the timer fired
+    assert status == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert wait_idle(sim) == (1, 1)
+    assert_ends_idle(listener.commands(0))
+
+
+def test_sigterm_during_hold_idles_the_drive(plant, capsys):  # noqa: F811
+    channel, sim = plant
+    previous = signal.getsignal(signal.SIGTERM)
+    timer = threading.Timer(0.4, os.kill, (os.getpid(), signal.SIGTERM))
+    with Listener(channel) as listener:
+        timer.start()
+        status = main(
+            ["send", "state", *bus_args(channel), "-n", "1", "closed_loop", "--hold", "5"]
+        )
+    timer.cancel()
+    assert status == 130
+    assert signal.getsignal(signal.SIGTERM) is previous
+    assert wait_idle(sim) == (1, 1)
+    assert_ends_idle(listener.commands(1))
+
+
+def test_drive_that_disarms_during_torque_fails_the_command_and_is_idled(
+    plant,  # noqa: F811
+    capsys,
+):
+    channel, sim = plant
+
+    def estop(listener: Listener) -> None:
+        time.sleep(0.4)
+        listener.send(0, Estop())
+
+    try:
+        with Listener(channel) as listener:
+            t = threading.Thread(target=estop, args=(listener,))
+            t.start()
+            status = main(
+                ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.2"]
+                + ["--duration", "3"]
+            )
+            t.join()
+        err = capsys.readouterr().err
+        assert status == 1
+        assert "node 0 left closed loop" in err and "ESTOP_REQUESTED" in err
+        assert_ends_idle(listener.commands(0))
+    finally:
+        clear_all(channel)
+
+
+def test_closed_loop_state_needs_a_hold_and_ends_idle(plant, capsys):  # noqa: F811
+    channel, sim = plant
+    with Listener(channel) as listener:
+        assert main(["send", "state", *bus_args(channel), "-n", "0", "closed_loop_control"]) == 2
+    assert "--hold" in capsys.readouterr().err
+    assert listener.commands(0) == []
+    with Listener(channel) as listener:
+        status = main(
+            ["send", "state", *bus_args(channel), "-n", "0", "closed_loop", "--hold", "0.3"]
+        )
+    assert status == 0
+    cmds = listener.commands(0)
+    assert SetAxisState(int(AxisState.CLOSED_LOOP_CONTROL)) in cmds
+    assert all(m.torque == 0.0 for m in cmds if isinstance(m, SetInputTorque))
+    assert_ends_idle(cmds)
+    assert wait_idle(sim) == (1, 1)
+
+
+def test_calibration_state_reports_its_result(plant, capsys):  # noqa: F811
+    channel, _ = plant
+    status = main(["send", "state", *bus_args(channel), "-n", "1", "motor_calibration"])
+    out = capsys.readouterr().out
+    assert status == 0
+    assert "MOTOR_CALIBRATION finished; now state IDLE" in out and "SUCCESS" in out
+
+
+@pytest.mark.parametrize(
+    "what, pattern",
+    [
+        ("bus_voltage", r"Get_Bus_Voltage_Current: Bus_Voltage=24 V  Bus_Current=\S+ A"),
+        ("error", r"Get_Error: Active_Errors=none  Disarm_Reason=\S+"),
+        ("torques", r"Get_Torques: Torque_Target=0 Nm  Torque_Estimate=0 Nm"),
+        ("encoder", r"Get_Encoder_Estimates: Pos_Estimate=\S+ rev  Vel_Estimate=\S+ rev/s"),
+        ("heartbeat", r"Heartbeat: Axis_Error=none  Axis_State=IDLE"),
+    ],
+)
+def test_get_reads_a_message_by_rtr(plant, capsys, what, pattern):  # noqa: F811
+    channel, _ = plant
+    assert main(["send", "get", *bus_args(channel), "-n", "1", what]) == 0
+    assert re.search(r"node 1 " + pattern, capsys.readouterr().out)
+
+
+def test_estop_then_clear(plant, capsys):  # noqa: F811
+    channel, _ = plant
+    try:
+        assert main(["send", "estop", *bus_args(channel), "-n", "0"]) == 0
+        assert "errors ESTOP_REQUESTED" in capsys.readouterr().out
+    finally:
+        assert main(["send", "clear", *bus_args(channel), "-n", "0"]) == 0
+    assert "errors cleared; now state IDLE, errors none" in capsys.readouterr().out
+
+
+def test_idle(plant, capsys):  # noqa: F811
+    channel, _ = plant
+    assert main(["send", "idle", *bus_args(channel), "-n", "0", "-n", "1"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("state IDLE") == 2
+
+
+def test_absent_node_fails_without_commanding(plant, capsys):  # noqa: F811
+    channel, _ = plant
+    with Listener(channel) as listener:
+        status = main(
+            ["send", "torque", *bus_args(channel), "-n", "5", "--torque", "0.1"]
+            + ["--duration", "1", "--timeout", "0.3"]
+        )
+    assert status == 1
+    err = capsys.readouterr().err
+    assert "no heartbeat from node 5" in err and err.count("\n") == 1
+    assert listener.commands(5) == []
+
+
+def test_a_drive_that_will_not_idle_is_reported_loudly(capsys):
+    """Scripted peer that ignores IDLE while in closed loop: the tool must say so."""
+    channel = fresh_channel()
+    with scripted_drives(channel, nodes=(0,), ignore_idle=True) as (drive,):
+        status = main(
+            ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.1"]
+            + ["--duration", "0.2", "--timeout", "0.3"]
+        )
+        assert drive.state == AxisState.CLOSED_LOOP_CONTROL
+        idles = [
+            m
+            for _, m in drive.received
+            if isinstance(m, SetAxisState) and m.requested_state == AxisState.IDLE
+        ]
+    assert status == 1
+    assert "could not confirm IDLE on node 0" in capsys.readouterr().err
+    assert len(idles) >= 3  # retried
