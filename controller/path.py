@@ -25,6 +25,17 @@ dx/du, dy/du [m], d²x/du², d²y/du² [m], c [1/m], dc/du [1/m]. Each segment c
 own rows, both end rows included, so the s of a joint appears twice (once for each side;
 c and |B'| may differ there). s is strictly increasing within a segment.
 
+Accuracy of at(). Linear interpolation between rows h <= 1/30 m apart errs by at most
+h²/8 · max|f''(s)| for a tabulated f; for the position that is the sagitta c_max h²/8.
+On the default figure eight (h = 0.0332 m, |c| <= 0.96 1/m) the measured worst errors
+against the exact curve are 1.3e-4 m in position, 3.6e-5 rad in α_T, 2.7e-4 1/m in c_T
+and 5.8e-4 1/m² in c_T' (tests/test_path.py). Table rows themselves are exact. The
+unit tangent (dx, dy) has norm 1 to rounding. :meth:`BezierPath.nearest` works on the
+exact curve, not the interpolated one.
+
+Cost (bench/path_at.py, shared 2-core machine): at() median 4.9 µs, p99 7 µs;
+nearest() median 50-60 µs.
+
 Path files (:func:`load_path`, ``.json`` or ``.toml``), units metres::
 
     {"closed": true, "segments": [[[x0, y0], [x1, y1], [x2, y2], [x3, y3]], ...]}
