@@ -129,7 +129,9 @@ class PathFollower:
 
     ``path``: a :class:`controller.path.BezierPath`; ``params``: :class:`FollowerParams`;
     ``inertia``: the (possibly wrong) inertia estimate, replaceable with
-    :meth:`set_inertia`. The target starts at the path point nearest to the first state.
+    :meth:`set_inertia`. The target starts at ``start_s`` [m] if given, else at the path
+    point nearest to the first state (give ``start_s`` where branches cross, as at the
+    middle of a figure-eight).
     """
 
     def __init__(
@@ -137,6 +139,7 @@ class PathFollower:
         path: BezierPath,
         params: FollowerParams | None = None,
         inertia: Inertia = TABLE_I_INERTIA,
+        start_s: float | None = None,
     ) -> None:
         self.path = path
         self.params = params if params is not None else FollowerParams()
@@ -151,11 +154,18 @@ class PathFollower:
             kappa=p.ukf_kappa,
             model=p.ukf_model,
         )
-        self.reset()
+        self.reset(start_s)
 
     # ------------------------------------------------------------------ state
-    def reset(self) -> None:
-        """Forget the target, the laps, the UKF estimate and the measurement history."""
+    def reset(self, start_s: float | None = None) -> None:
+        """Forget the target, the laps, the UKF estimate and the measurement history.
+
+        The next :meth:`step` starts the target at ``start_s`` [m] (wrapped/clamped to the
+        path), or at the path point nearest to that step's state when None.
+        """
+        if start_s is not None and not math.isfinite(start_s):
+            raise ValueError(f"start_s must be finite, got {start_s!r}")
+        self._start_s = None if start_s is None else self.path.wrap(start_s)
         self._s: float | None = None
         self._v_t = 0.0
         self._laps = 0
@@ -190,7 +200,10 @@ class PathFollower:
     def _advance_target(self, state: RobotState, dt: float) -> None:
         path = self.path
         if self._s is None:
-            self._s, _ = path.nearest(state.x, state.y)
+            if self._start_s is not None:
+                self._s = self._start_s
+            else:
+                self._s, _ = path.nearest(state.x, state.y)
             self._t0 = state.t
             return
         s = self._s + self._v_t * dt

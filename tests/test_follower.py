@@ -211,6 +211,21 @@ def test_first_cycle_from_rest_drives_forward(path):
     assert cmd.position_error == pytest.approx(0.0, abs=1e-6)
 
 
+def test_start_s_and_lap_counting(path):
+    f = PathFollower(path, start_s=path.length - 0.05)
+    limits = WheelLimits(-300.0, 300.0, -300.0, 300.0)
+    pt = path.at(path.length - 0.05)
+    cmd = f.step(RobotState(0.0, pt.x, pt.y, pt.alpha, 1.0, 0.0), limits, DT)
+    assert cmd.s == pytest.approx(path.length - 0.05) and cmd.laps == 0
+    assert cmd.v_t == pytest.approx(1.0, rel=1e-3)  # on the target: v_T = v_B
+    cmd = f.step(RobotState(0.1, pt.x, pt.y, pt.alpha, 1.0, 0.0), limits, 0.1)
+    assert cmd.laps == 1 and cmd.s == pytest.approx(0.05, abs=1e-3)
+    f.reset()
+    assert f.laps == 0
+    with pytest.raises(ValueError):
+        PathFollower(path, start_s=math.nan)
+
+
 def test_set_inertia_changes_the_forces(path):
     limits = WheelLimits(-300.0, 300.0, -300.0, 300.0)
     state = RobotState(0.0, 0.0, 0.0, math.pi / 4, 0.0, 0.0)
