@@ -405,3 +405,16 @@ def test_matched_filter_cuts_estimate_noise_without_bias(path):
         stats[tau] = (e.mean(axis=0), e.std(axis=0))
         np.testing.assert_allclose(e.mean(axis=0), env, atol=1.5)
     assert np.all(stats[0.05][1] * 3.0 < stats[0.0][1])
+
+
+def test_feasibility_switch_saturates_per_wheel(path):
+    """Tight limits: with feasibility the low-priority part is fitted into the window;
+    without it the total is clipped per wheel (Fig. 8 right) and flagged SATURATED."""
+    state = RobotState(0.0, 0.0, 0.0, math.pi / 4, 0.0, 0.3)
+    limits = WheelLimits(-5.0, 5.0, -5.0, 5.0)
+    on = PathFollower(path, FollowerParams()).step(state, limits, DT)
+    off = PathFollower(path, FollowerParams(feasibility=False)).step(state, limits, DT)
+    assert on.case in (FeasibilityCase.SCALED, FeasibilityCase.NO_INTERSECTION)
+    assert off.case is FeasibilityCase.SATURATED
+    for c in (on, off):
+        assert -5.0 <= c.f_left <= 5.0 and -5.0 <= c.f_right <= 5.0
