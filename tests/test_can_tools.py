@@ -395,3 +395,44 @@ def test_latency_live_on_the_plant(plant, capsys):  # noqa: F811
 def test_latency_without_drives_fails(capsys):
     assert main(["latency", *bus_args(fresh_channel()), "--duration", "0.2"]) == 1
     assert "no drive feedback" in capsys.readouterr().err
+
+
+def test_busload_live_windows(plant, capsys):  # noqa: F811
+    channel, _ = plant
+    status = main(["busload", *bus_args(channel), "--duration", "1.3", "--window", "0.5"])
+    assert status == 0
+    reports = capsys.readouterr().out.split("bus load over ")
+    # two full windows, then the total over the whole run
+    assert len(reports) == 4
+    assert re.match(r"1\.[23]\d\d s", reports[-1])
+    for report in reports[1:]:
+        assert re.search(r"Get_Encoder_Estimates", report)
+
+
+def test_dump_shows_foreign_and_corrupt_frames(tmp_path, capsys):
+    """An extended-id frame, a non-finite float (00 00 C0 7F is a float32 NaN) and an
+    unknown command 0x1F are printed, never dropped."""
+    log = write_log(
+        tmp_path / "x.log",
+        [
+            "(1.0) can0 18FF0001#0102",
+            "(1.1) can0 009#0000C07F00000000",
+            "(1.2) can0 01F#00",
+        ],
+    )
+    assert main(["dump", "--log", log]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "0x18FF0001" in lines[0] and "extended id" in lines[0]
+    assert "Pos_Estimate=nan rev" in lines[1] and "NON-FINITE" in lines[1]
+    assert "unknown command" in lines[2] and "cmd_0x1f" in lines[2]
+
+
+def test_record_refuses_an_unknown_format(plant, tmp_path, capsys):  # noqa: F811
+    channel, _ = plant
+    assert main(["record", *bus_args(channel), "--duration", "0.1", str(tmp_path / "x.xyz")]) == 1
+    assert "cannot write" in capsys.readouterr().err
+
+
+def test_missing_log_is_one_line(capsys, tmp_path):
+    assert main(["dump", "--log", str(tmp_path / "none.log")]) == 1
+    assert "log file not found" in capsys.readouterr().err
