@@ -429,7 +429,12 @@ class BezierPath:
         return min(max(s, 0.0), self._length)
 
     def at(self, s: float) -> PathPoint:
-        """{T} at arc length s [m]: linear interpolation of the table in s, then eq. (8)."""
+        """{T} at arc length s [m]: linear interpolation of the table in s, then eq. (8).
+
+        s wraps modulo :attr:`length` on a closed path and is clamped to [0, length] on
+        an open one; the returned ``PathPoint.s`` is the wrapped/clamped value. At a joint
+        the later segment's row applies. Non-finite s raises ValueError.
+        """
         s = float(s)
         if s - s != 0.0:
             raise ValueError(f"s must be finite, got {s}")
