@@ -208,6 +208,38 @@ def test_table_layout(eight):
         np.testing.assert_allclose(row[6:8], bern_d2(p, t), atol=1e-12)
 
 
+def test_rows_evenly_spaced_within_segments(eight):
+    s = eight.table[:, 0]
+    joints = np.flatnonzero(np.diff(s) == 0.0) + 1  # a joint's s appears twice
+    pieces = np.split(s, joints)
+    assert len(pieces) == eight.n_segments
+    for piece in pieces:
+        ds = np.diff(piece)
+        assert len(ds) >= 4
+        np.testing.assert_allclose(ds, ds.mean(), rtol=1e-9)
+
+
+def test_sagitta_shrinks_with_h_squared():
+    """Distance of interval midpoints of at() from the exact curve: c h²/8, so 4x smaller
+    at twice the sampling density."""
+
+    def worst(path: BezierPath) -> float:
+        s = path.table[:, 0]
+        mids = 0.5 * (s[1:] + s[:-1])[np.diff(s) > 0]
+        return max(
+            path.nearest(pt.x, pt.y, s_hint=m, window=0.2)[1]
+            for m in mids[::3]
+            for pt in (path.at(m),)
+        )
+
+    coarse, fine = worst(figure_eight()), worst(figure_eight(samples_per_metre=60.0))
+    h = 1 / 30
+    c_max = second_derivative_maxima(figure_eight().segments)["cmax"]
+    assert coarse <= c_max * h * h / 8 * (1 + 1e-6)
+    assert coarse > 0.5 * c_max * h * h / 8  # and it is really there, near the maximum
+    assert 3.5 < coarse / fine < 4.5
+
+
 def test_short_segment_gets_min_samples():
     path = BezierPath([[[0, 0], [0.01, 0], [0.02, 0], [0.03, 0]]], False, min_samples_per_segment=4)
     assert len(path.table) == 5
@@ -575,6 +607,20 @@ def test_bad_segments_name_the_segment(segments, closed, index, words):
         BezierPath(segments, closed)
     assert err.value.segment == index
     assert f"segment {index}" in str(err.value)
+
+
+def test_closed_single_segment_with_cusps():
+    # B' stays parallel to (2, 1) and vanishes twice: the "loop" is a doubled-back line.
+    with pytest.raises(PathError, match="vanishes") as err:
+        BezierPath([[[0, 0], [2, 1], [-2, -1], [0, 0]]], True)
+    assert err.value.segment == 0
+    # A single closed cubic cannot be G1 at its start without degenerating like that;
+    # with a 60 deg corner there it is a valid loop once max_kink allows the corner.
+    tear = [[0, 0], [2, 0], [-1, -math.sqrt(3)], [0, 0]]
+    with pytest.raises(PathError, match="corner"):
+        BezierPath([tear], True)
+    loop = BezierPath([tear], True, max_kink=math.radians(61))
+    assert loop.closed and loop.n_segments == 1 and loop.length > 2.0
 
 
 def test_other_bad_input():
