@@ -61,6 +61,7 @@ class ScriptedDrive:
         self.gain = gain  # rev/s per Nm at steady state
         self.watchdog = watchdog
         self.ignore_idle = ignore_idle  # a broken drive that never leaves closed loop
+        self.silent = False  # True: still listens, sends nothing (a cut feedback line)
         self.state = int(AxisState.IDLE)
         self.errors = 0
         self.torque = 0.0
@@ -82,7 +83,8 @@ class ScriptedDrive:
         self.bus.shutdown()
 
     def _send(self, msg) -> None:
-        self.bus.send(self.codec.encode(self.node, msg))
+        if not self.silent:
+            self.bus.send(self.codec.encode(self.node, msg))
 
     def _run(self) -> None:
         now = time.monotonic()
@@ -102,6 +104,9 @@ class ScriptedDrive:
             self.pos += self.vel * dt
             while self.extra_frames:
                 self.bus.send(self.extra_frames.pop(0))
+            if self.silent:
+                next_hb = next_enc = now
+                continue
             if now >= next_enc:
                 self._send(EncoderEstimates(self.pos, self.vel))
                 next_enc += self.enc_period

@@ -323,3 +323,23 @@ def test_a_drive_that_will_not_idle_is_reported_loudly(capsys):
     assert status == 1
     assert "could not confirm IDLE on node 0" in capsys.readouterr().err
     assert len(idles) >= 3  # retried
+
+
+def test_lost_feedback_stops_the_torque_and_says_why(capsys):
+    """Scripted peer that goes silent mid-run (it still hears commands): the tool stops
+    within the feedback timeout, sends zero torque and IDLE, and reports both the cause
+    and that IDLE could not be confirmed."""
+    channel = fresh_channel()
+    with scripted_drives(channel, nodes=(0,)) as (drive,):
+        threading.Timer(0.3, setattr, (drive, "silent", True)).start()
+        status = main(
+            ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.1"]
+            + ["--duration", "5", "--feedback-timeout", "0.25", "--timeout", "0.3"]
+        )
+        cmds = [m for _, m in drive.received]
+    err = capsys.readouterr().err
+    assert status == 1
+    assert err.count("\n") == 1
+    assert "stopped: node 0:" in err and "s old (> 0.25 s)" in err
+    assert "could not confirm IDLE on node 0" in err
+    assert_ends_idle(cmds)

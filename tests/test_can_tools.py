@@ -14,7 +14,7 @@ import time
 
 import can
 import pytest
-from test_can_peer import fresh_channel, plant  # noqa: F401  (fixture)
+from test_can_peer import fresh_channel, plant, scripted_drives  # noqa: F401  (fixture)
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, Heartbeat, SetInputTorque
 from tools.can_cli import build_parser, main
@@ -120,6 +120,19 @@ def test_scan_with_no_drive_fails(capsys):
     assert main(["scan", *bus_args(fresh_channel()), "--timeout", "0.2"]) == 1
     err = capsys.readouterr().err
     assert "no drive answered" in err and err.count("\n") == 1
+
+
+def test_scan_probe_finds_drives_with_slow_heartbeats(capsys):
+    """Scripted drives with a 30 s heartbeat: after their first one, only a heartbeat RTR
+    to every node id finds them."""
+    channel = fresh_channel()
+    with scripted_drives(channel, nodes=(4, 9), hb_period=30.0):
+        time.sleep(0.2)
+        assert main(["scan", *bus_args(channel), "--timeout", "0.3"]) == 1
+        capsys.readouterr()
+        assert main(["scan", *bus_args(channel), "--timeout", "0.3", "--probe"]) == 0
+    out = capsys.readouterr().out
+    assert re.findall(r"^\s+(\d+)\s+IDLE", out, re.M) == ["4", "9"]
 
 
 def test_scan_of_a_log(tmp_path, capsys):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import TextIO
@@ -169,8 +170,6 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
 def _live(
     args: argparse.Namespace, bitrate: int, bus: can.BusABC, text: FrameText, out: TextIO
 ) -> int:
-    import time
-
     window = args.window or args.duration
     meter = LoadMeter(text, bitrate)
     total = LoadMeter(text, bitrate)

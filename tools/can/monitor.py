@@ -262,12 +262,12 @@ def _rate(times, now: float) -> float:
 def _quiet_bus_log() -> Iterator[None]:
     """The bus logs malformed frames as warnings; the table counts them instead."""
     logger = logging.getLogger("diffbot_hw.bus")
-    old = logger.level, logger.propagate
+    old = logger.level
     logger.setLevel(logging.CRITICAL)
     try:
         yield
     finally:
-        logger.setLevel(old[0])
+        logger.setLevel(old)
 
 
 class _Keys:

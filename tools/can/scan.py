@@ -11,6 +11,7 @@ from typing import TextIO
 import can
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, FrameKind, GetError, Heartbeat
+from diffbot_hw.protocol.enums import ProcedureResult
 from tools.can.format import errors_text, state_name
 from tools.can.source import ToolError, add_bus_args, add_log_arg, iter_log, opened_bus
 
@@ -125,8 +126,6 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         hb_period = seen.period_ms(seen.heartbeats)
         enc = seen.period_ms(seen.encoder_frames)
         try:
-            from diffbot_hw.protocol.enums import ProcedureResult
-
             proc = ProcedureResult(hb.procedure_result).name
         except ValueError:
             proc = str(hb.procedure_result)

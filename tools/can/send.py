@@ -22,7 +22,7 @@ from typing import TextIO
 
 from diffbot_hw.bus import DriveBus
 from diffbot_hw.motor import Axis, AxisConfig, AxisFault
-from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd
+from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState
 from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode, ProcedureResult
 from tools.can.format import FrameText, errors_text, state_name
 from tools.can.source import ToolError, add_bus_args, open_bus_from_args
@@ -105,6 +105,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"closed loop only: hold it at zero torque this long [s] (required, <= "
         f"{MAX_HOLD:g}), then IDLE",
     )
+    a.add_argument(
+        "--feedback-timeout",
+        type=float,
+        default=0.5,
+        help="stop (and IDLE) when heartbeat or encoder is older than this [s] (default 0.5)",
+    )
     a = action("torque", "apply a motor torque [Nm] for a bounded time, then IDLE")
     a.add_argument("--torque", type=float, required=True, help="motor torque [Nm]")
     a.add_argument(
@@ -114,6 +120,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"how long [s] to hold it (required, <= {MAX_TORQUE_DURATION:g})",
     )
     a.add_argument("--rate", type=float, default=100.0, help="command rate [Hz] (default 100)")
+    a.add_argument(
+        "--feedback-timeout",
+        type=float,
+        default=0.5,
+        help="stop (and IDLE) when heartbeat or encoder is older than this [s] (default 0.5)",
+    )
     a.add_argument(
         "--torque-limit",
         type=float,
@@ -164,6 +176,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     axes: list[Axis] = []
     commanded: set[int] = set()
     status = 0
+    cause: BaseException | None = None
     with _sigterm_as_interrupt():
         try:
             drive_bus.start()
@@ -173,10 +186,19 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
             _wait_heartbeats(axes, args.timeout, where)
             status = _ACTIONS[args.action](args, axes, commanded, codec, out)
         except AxisFault as exc:
-            raise ToolError(str(exc)) from None
+            cause = ToolError(str(exc))
+            raise cause from None
+        except (ToolError, KeyboardInterrupt) as exc:
+            cause = exc
+            raise
         finally:
             try:
                 _leave_safe(axes, commanded, args.timeout, out)
+            except ToolError as stuck:
+                # Both matter: why the command stopped, and that a drive may still be armed.
+                if isinstance(cause, ToolError):
+                    raise ToolError(f"{cause}; then {stuck}") from None
+                raise
             finally:
                 drive_bus.close()
     return status
@@ -188,6 +210,8 @@ def _check_args(args: argparse.Namespace) -> None:
             raise ToolError(f"node id {node} outside 0..63", status=2)
     if args.timeout <= 0:
         raise ToolError("--timeout must be positive", status=2)
+    if getattr(args, "feedback_timeout", 1.0) <= 0:
+        raise ToolError("--feedback-timeout must be positive", status=2)
     if args.action == "torque":
         if not math.isfinite(args.torque):
             raise ToolError("--torque must be finite", status=2)
@@ -295,7 +319,7 @@ def _do_state(args, axes, commanded, codec, out) -> int:
             axis.set_torque(0.0)
             hb = axis.request_state(state, args.timeout)
             out.write(f"node {axis.node_id}: {_hb_text(hb)}; holding {args.hold:g} s\n")
-        _hold(axes, lambda axis: 0.0, args.hold, 100.0, None)
+        _hold(axes, lambda axis: 0.0, args.hold, 100.0, None, args.feedback_timeout)
         return 0
     failures = []
     for axis in axes:
@@ -333,9 +357,7 @@ def _do_state(args, axes, commanded, codec, out) -> int:
     return 0
 
 
-def _set_state(state: int):
-    from diffbot_hw.protocol.codec import SetAxisState
-
+def _set_state(state: int) -> SetAxisState:
     return SetAxisState(int(state))
 
 
@@ -348,19 +370,32 @@ def _wait_encoder(axis: Axis, timeout: float) -> None:
         raise ToolError(f"node {axis.node_id}: no encoder estimate within {timeout:g} s")
 
 
-def _hold(axes, torque_of, duration: float, rate: float, out: TextIO | None) -> None:
-    """Send torque_of(axis) to every axis at `rate` for `duration` s (feeds the watchdog),
-    checking each cycle that the drives stay in closed loop without errors."""
+def _hold(
+    axes, torque_of, duration: float, rate: float, out: TextIO | None, max_age: float
+) -> None:
+    """Send torque_of(axis) to every axis at `rate` for `duration` s (feeds the watchdog).
+
+    Before each command, the axis must still be in closed loop without errors, with a
+    heartbeat and an encoder estimate younger than `max_age` s and no corrupt frame
+    (diffbot_hw's Axis.fault): otherwise the command stops and the drives are idled.
+    """
     period = 1.0 / rate
+    for axis in axes:
+        axis.clear_bad_frames()
     start = time.monotonic()
     next_t = start
     next_print = start
     while (now := time.monotonic()) - start < duration:
         for axis in axes:
-            cmd = axis.set_torque(torque_of(axis))
             hb = axis.heartbeat.value
             if hb.axis_state != AxisState.CLOSED_LOOP_CONTROL or hb.axis_error:
                 raise ToolError(f"node {axis.node_id} left closed loop: {_hb_text(hb)}")
+            why = axis.fault(max_age=max_age)
+            if why is not None:
+                raise ToolError(f"stopped: {why}")
+            cmd = axis.set_torque(torque_of(axis))
+            if not cmd.sent:
+                raise ToolError(f"node {axis.node_id}: torque command could not be sent")
             if out is not None and now >= next_print:
                 enc = axis.encoder.value
                 out.write(
@@ -384,7 +419,7 @@ def _do_torque(args, axes, commanded, codec, out) -> int:
         hb = axis.request_state(AxisState.CLOSED_LOOP_CONTROL, args.timeout)
         out.write(f"node {axis.node_id}: {_hb_text(hb)}\n")
     start = {a.node_id: a.encoder.value.pos for a in axes}
-    _hold(axes, lambda axis: args.torque, args.duration, args.rate, out)
+    _hold(axes, lambda axis: args.torque, args.duration, args.rate, out, args.feedback_timeout)
     for axis in axes:
         enc = axis.encoder.value
         out.write(
