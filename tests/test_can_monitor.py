@@ -223,3 +223,20 @@ def test_monitor_of_a_log(tmp_path, capsys):
     fields = row.group(0).split()
     assert float(fields[3]) == 1.5 and float(fields[4]) == -0.25
     assert "0.50s" in fields
+
+
+def test_monitor_cuts_lines_to_the_terminal_width(plant, terminal):  # noqa: F811
+    import fcntl
+    import struct
+
+    channel, _ = plant
+    fcntl.ioctl(terminal.slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 60, 0, 0))
+    t = run_in_thread_when(terminal, both_rows, lambda: terminal.type(b"q"))
+    status = main_on(terminal, ["monitor", *bus_args(channel), "--duration", "10"])
+    t.join()
+    assert status == 0
+    assert terminal.wait_for(finished)
+    screen = terminal.text().split("\x1b[?1049l")[0]
+    drawn = [ln.split("\x1b[K")[0].split("\x1b[H")[-1] for ln in screen.split("\n")]
+    assert max(len(ln) for ln in drawn if "\x1b" not in ln) <= 60
+    assert any(len(ln) == 60 for ln in drawn)

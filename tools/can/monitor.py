@@ -338,6 +338,14 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     return status
 
 
+def _columns(out: TextIO) -> int:
+    """Terminal width (0 when unknown, e.g. a pty nobody sized)."""
+    try:
+        return os.get_terminal_size(out.fileno()).columns
+    except (AttributeError, OSError, ValueError):
+        return 0
+
+
 def _is_tty(out: TextIO) -> bool:
     try:
         return os.isatty(out.fileno())
@@ -404,6 +412,10 @@ def _interactive(args, drive_bus, model, where, duration, out: TextIO) -> int:
                 lines = model.render(
                     now, _header(where, model, now - start, "(q quits)"), drive_bus.counters()
                 )
+                # Wrapped lines would scroll the table: cut them to the terminal's width.
+                width = _columns(out)
+                if width:
+                    lines = [line[:width] for line in lines]
                 out.write("\x1b[H" + "".join(line + "\x1b[K\n" for line in lines) + "\x1b[J")
                 out.flush()
                 next_draw = now + refresh
