@@ -17,9 +17,10 @@ realtime (for testing the daemon's timing as on hardware)
     are acted on as they arrive and the latest torque is held (zero-order hold) until the
     next step; feedback is published on its own simulated-time schedule.
 
-Ground truth is snapshotted by the stepping thread after every cycle into an immutable
-`GroundTruth` (`Plant.truth`), and optionally handed to `on_cycle`; experiments read it
-without the bus and without touching PyBullet from another thread.
+Ground truth is captured by the stepping thread after every cycle (PyBullet's raw
+numbers, swapped in atomically) and turned into an immutable `GroundTruth` on first
+access of `Plant.truth` (or handed to `on_cycle`, called on the stepping thread);
+experiments read it without the bus and without touching PyBullet from another thread.
 
 In-process use (daemon and plant in one process, python-can virtual bus):
 
@@ -45,7 +46,7 @@ from diffbot_hw.protocol.codec import CanSimpleCodec, FrameKind, SetInputTorque
 from diffbot_hw.protocol.enums import AxisError, AxisState
 from sim.drive import DriveAxis
 from sim.faults import BusFaults, Disarm, EncoderFreeze, PayloadShift, TimedFaults
-from sim.robot import PayloadSpec, SimRobot
+from sim.robot import PayloadSpec, SimRobot, state_from_raw
 from sim.scenario import SimConfig
 from sim.world import World
 
@@ -131,6 +132,7 @@ class Plant:
             fixedTimeStep=config.physics_dt,
             numSolverIterations=config.solver_iterations,
             deterministicOverlappingPairs=1,
+            enableConeFriction=int(config.cone_friction),
             physicsClientId=self.client,
         )
         self.world = World(self.client, config.world, path, closed, draw=gui)
@@ -149,7 +151,7 @@ class Plant:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self._observe()
-        self.truth = self._snapshot()
+        self._truth_cache: tuple = (self._capture(), None)
 
     # -- time ---------------------------------------------------------------------------
 
@@ -174,28 +176,33 @@ class Plant:
         self.stats.physics_steps += 1
         self._observe()
 
-    def _snapshot(self) -> GroundTruth:
-        s = self.robot.state()
+    def _capture(self) -> tuple:
+        """Everything ground truth needs, as PyBullet and the drives report it now."""
         a0, a1 = self.axes
-        return GroundTruth(
-            t=self.time,
-            x=s.x,
-            y=s.y,
-            heading=s.heading,
-            v=s.v,
-            omega=s.omega,
-            lateral=s.lateral,
-            wheel_speed=s.wheel_speed,
-            wheel_force=(a0.applied_force, a1.applied_force),
-            torque_command=(a0.input_torque, a1.input_torque),
-            axis_state=(int(a0.state), int(a1.state)),
-            caster_angle=s.caster_angle,
-            z=s.z,
+        return (
+            self.time,
+            self.robot.raw_state(),
+            (a0.applied_force, a1.applied_force),
+            (a0.input_torque, a1.input_torque),
+            (int(a0.state), int(a1.state)),
         )
+
+    @property
+    def truth(self) -> GroundTruth:
+        """Ground truth at the end of the latest cycle. Safe from any thread: it is built
+        (once, on first access) from an immutable capture the stepping thread swapped in."""
+        cache = self._truth_cache
+        if cache[1] is None:
+            cache = (cache[0], _truth_from_capture(cache[0]))
+            self._truth_cache = cache
+        return cache[1]
+
+    def _snapshot(self) -> None:
+        self._truth_cache = (self._capture(), None)
 
     def _end_cycle(self) -> None:
         self.stats.cycles += 1
-        self.truth = self._snapshot()
+        self._snapshot()
         if self.on_cycle is not None:
             self.on_cycle(self.truth)
 
@@ -373,7 +380,7 @@ class Plant:
                     self.bus.send(frame)
                 except can.CanError:
                     self.stats.send_errors += 1
-        self.truth = self._snapshot()
+        self._snapshot()
 
     def close(self) -> None:
         """Stop if running and disconnect PyBullet (the bus belongs to the caller)."""
@@ -390,3 +397,23 @@ class Plant:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _truth_from_capture(capture: tuple) -> GroundTruth:
+    t, raw, force, command, state = capture
+    s = state_from_raw(raw)
+    return GroundTruth(
+        t=t,
+        x=s.x,
+        y=s.y,
+        heading=s.heading,
+        v=s.v,
+        omega=s.omega,
+        lateral=s.lateral,
+        wheel_speed=s.wheel_speed,
+        wheel_force=force,
+        torque_command=command,
+        axis_state=state,
+        caster_angle=s.caster_angle,
+        z=s.z,
+    )

@@ -19,6 +19,12 @@ inertia only, and a single axisymmetric link can carry that only while it keeps 
 triangle inequality (2 I_side >= I_spin); `RobotParams` refuses larger values rather
 than silently distorting the wheel's yaw inertia.
 
+Collision shapes: the driven wheels and the caster wheel (spheres, see `_wheel`) only.
+The frame rides 0.31 m above the floor, clear of 10 cm obstacles even when a climb
+pitches it by ~9 deg; housings, fork and payload are inside or above it. Leaving the frame
+without a collision shape halves the cost of a physics step; a robot that tips over is
+outside this plant's envelope (it would sink through the floor: watch GroundTruth.z).
+
 Obstacle crossing (paper Fig. 8, 10 cm cuboids). A driven wheel of radius r touching a
 step edge of height h < r pivots about the edge; the contact normal passes through the
 axle at angle theta from vertical with sin(theta) = sqrt(2 r h - h^2) / r. Quasi-static
@@ -45,6 +51,7 @@ import numpy as np
 __all__ = [
     "BodyState",
     "SimRobot",
+    "state_from_raw",
     "CasterParams",
     "InertiaSummary",
     "PayloadSpec",
@@ -313,7 +320,7 @@ def build_urdf(p: RobotParams, payload: PayloadSpec | None = None) -> str:
         # The root link is {B}; the chassis's inertial sits at the frame's centre.
         '<link name="base">'
         + _inertial(ch.mass, ch.com, ch.inertia)
-        + _box(p.frame_center, p.frame_size, "frame", collide=True)
+        + _box(p.frame_center, p.frame_size, "frame", collide=False)
         + "</link>"
     ]
     joints = []
@@ -541,48 +548,22 @@ class SimRobot:
         rot = np.array(pb.getMatrixFromQuaternion(orn), dtype=float).reshape(3, 3)
         return np.asarray(pos) - rot @ self._base_offset, rot
 
-    def state(self) -> BodyState:
-        """Ground truth of {B} (see BodyState). Plain float arithmetic: this runs every
-        control cycle and numpy's per-call overhead would dominate it."""
+    def raw_state(self) -> tuple:
+        """What PyBullet reports, untouched: (base COM pose, base velocity, joint states of
+        the wheels and swivel, the base's COM offset). Cheap to take every cycle;
+        `state_from_raw` turns it into a BodyState later, on any thread."""
         pb = self._pb
         cid = self.client
-        (cx, cy, cz), (qx, qy, qz, qw) = pb.getBasePositionAndOrientation(
-            self.body, physicsClientId=cid
+        return (
+            pb.getBasePositionAndOrientation(self.body, physicsClientId=cid),
+            pb.getBaseVelocity(self.body, physicsClientId=cid),
+            pb.getJointStates(self.body, self._read_joints, physicsClientId=cid),
+            self._base_offset_t,
         )
-        (vx, vy, vz), (wx, wy, wz) = pb.getBaseVelocity(self.body, physicsClientId=cid)
-        # Rotation matrix of the base from its quaternion (columns: body x, y, z in world).
-        r00 = 1 - 2 * (qy * qy + qz * qz)
-        r10 = 2 * (qx * qy + qz * qw)
-        r20 = 2 * (qx * qz - qy * qw)
-        r01 = 2 * (qx * qy - qz * qw)
-        r11 = 1 - 2 * (qx * qx + qz * qz)
-        r21 = 2 * (qy * qz + qx * qw)
-        r02 = 2 * (qx * qz + qy * qw)
-        r12 = 2 * (qy * qz - qx * qw)
-        r22 = 1 - 2 * (qx * qx + qy * qy)
-        ox, oy, oz = self._base_offset_t
-        # {B} = COM - R * (COM offset in the base link frame).
-        dx = -(r00 * ox + r01 * oy + r02 * oz)
-        dy = -(r10 * ox + r11 * oy + r12 * oz)
-        dz = -(r20 * ox + r21 * oy + r22 * oz)
-        # v_B = v_COM + w x (p_B - p_COM).
-        ux = vx + wy * dz - wz * dy
-        uy = vy + wz * dx - wx * dz
-        uz = vz + wx * dy - wy * dx
-        js = pb.getJointStates(self.body, self._read_joints, physicsClientId=cid)
-        swivel = js[2][0]
-        return BodyState(
-            x=cx + dx,
-            y=cy + dy,
-            heading=math.atan2(r10, r00),
-            v=r00 * ux + r10 * uy + r20 * uz,
-            omega=r02 * wx + r12 * wy + r22 * wz,
-            lateral=r01 * ux + r11 * uy + r21 * uz,
-            wheel_angle=(js[0][0], js[1][0]),
-            wheel_speed=(js[0][1], js[1][1]),
-            caster_angle=math.atan2(math.sin(swivel), math.cos(swivel)),
-            z=cz + dz,
-        )
+
+    def state(self) -> BodyState:
+        """Ground truth of {B} now (see BodyState)."""
+        return state_from_raw(self.raw_state())
 
     def link_masses(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
         """(mass, COM world position, inertial-frame rotation, principal inertia) per link,
@@ -637,3 +618,41 @@ class SimRobot:
         pb.resetBaseVelocity(self.body, lin, ang, physicsClientId=cid)
         for j, s in zip(joints, js, strict=True):
             pb.resetJointState(self.body, j, s[0], s[1], physicsClientId=cid)
+
+
+def state_from_raw(raw: tuple) -> BodyState:
+    """BodyState from `SimRobot.raw_state()`. Plain float arithmetic: this runs every
+    control cycle and numpy's per-call overhead would dominate it."""
+    ((cx, cy, cz), (qx, qy, qz, qw)), ((vx, vy, vz), (wx, wy, wz)), js, offset = raw
+    # Rotation matrix of the base from its quaternion (columns: body x, y, z in world).
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r10 = 2 * (qx * qy + qz * qw)
+    r20 = 2 * (qx * qz - qy * qw)
+    r01 = 2 * (qx * qy - qz * qw)
+    r11 = 1 - 2 * (qx * qx + qz * qz)
+    r21 = 2 * (qy * qz + qx * qw)
+    r02 = 2 * (qx * qz + qy * qw)
+    r12 = 2 * (qy * qz - qx * qw)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    ox, oy, oz = offset
+    # {B} = COM - R * (COM offset in the base link frame).
+    dx = -(r00 * ox + r01 * oy + r02 * oz)
+    dy = -(r10 * ox + r11 * oy + r12 * oz)
+    dz = -(r20 * ox + r21 * oy + r22 * oz)
+    # v_B = v_COM + w x (p_B - p_COM).
+    ux = vx + wy * dz - wz * dy
+    uy = vy + wz * dx - wx * dz
+    uz = vz + wx * dy - wy * dx
+    swivel = js[2][0]
+    return BodyState(
+        x=cx + dx,
+        y=cy + dy,
+        heading=math.atan2(r10, r00),
+        v=r00 * ux + r10 * uy + r20 * uz,
+        omega=r02 * wx + r12 * wy + r22 * wz,
+        lateral=r01 * ux + r11 * uy + r21 * uz,
+        wheel_angle=(js[0][0], js[1][0]),
+        wheel_speed=(js[0][1], js[1][1]),
+        caster_angle=math.atan2(math.sin(swivel), math.cos(swivel)),
+        z=cz + dz,
+    )

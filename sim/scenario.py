@@ -8,7 +8,8 @@ is an error (a typo must not silently fall back to a default). Sections:
   [world], [[world.obstacles]]    WorldParams (slope in degrees as slope_deg), Obstacle
   [start]                         x, y [m], heading [rad] of {B}
   [stepping]                      physics_dt, cycle [s], lockstep_timeout [s wall],
-                                  solver_iterations, mode ("lockstep" | "realtime")
+                                  solver_iterations, cone_friction,
+                                  mode ("lockstep" | "realtime")
   [faults] (+ [[faults.encoder_freeze]], [[faults.disarm]], [[faults.payload_shift]])
   [path]                          file: Bezier control-point JSON drawn on the floor
 """
@@ -42,7 +43,11 @@ class SimConfig:
     """A whole simulated run. physics_dt [s] is PyBullet's step (paper: 5 ms), cycle [s]
     the control period the lockstep loop advances per command (paper: 10 ms),
     lockstep_timeout [s of wall time] how long lockstep waits for both torque commands
-    before holding the previous ones."""
+    before holding the previous ones. cone_friction: Bullet's exact Coulomb cone (default).
+    Off, Bullet limits two friction directions to mu N each, a pyramid that lets a
+    sticking contact carry up to sqrt(2) mu N: 25 % cheaper per step and the same
+    flat-floor trajectories to 1e-4, but a wheel pressed against an obstacle's edge then
+    creeps over it, which the paper's obstacle test must not allow."""
 
     robot: RobotParams = field(default_factory=RobotParams)
     left: DriveParams = field(default_factory=_default_left)
@@ -54,6 +59,7 @@ class SimConfig:
     cycle: float = 0.01
     lockstep_timeout: float = 0.05
     solver_iterations: int = 50
+    cone_friction: bool = True
     mode: str = "lockstep"
     path_file: str | None = None
 
@@ -128,7 +134,14 @@ def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> Sim
             float(s.get("heading", 0.0)),
         )
     if "stepping" in data:
-        allowed = {"physics_dt", "cycle", "lockstep_timeout", "solver_iterations", "mode"}
+        allowed = {
+            "physics_dt",
+            "cycle",
+            "lockstep_timeout",
+            "solver_iterations",
+            "cone_friction",
+            "mode",
+        }
         extra = set(data["stepping"]) - allowed
         if extra:
             raise ValueError(f"[stepping]: unknown keys {sorted(extra)}")

@@ -23,7 +23,13 @@ G = 9.81
 def client():
     cid = pb.connect(pb.DIRECT)
     pb.setGravity(0, 0, -G, physicsClientId=cid)
-    pb.setPhysicsEngineParameter(fixedTimeStep=0.005, physicsClientId=cid)
+    cfg = SimConfig()  # the engine settings the plant uses
+    pb.setPhysicsEngineParameter(
+        fixedTimeStep=cfg.physics_dt,
+        numSolverIterations=cfg.solver_iterations,
+        enableConeFriction=int(cfg.cone_friction),
+        physicsClientId=cid,
+    )
     plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
     pb.createMultiBody(0, plane, physicsClientId=cid)
     yield cid
