@@ -128,6 +128,25 @@ def test_stuffed_frames_are_valid_and_bounded(ident, data, extended, remote):
     assert lengths.nominal <= lengths.exact <= lengths.worst
 
 
+@given(
+    st.integers(0, 0x1FFFFFFF),
+    st.binary(max_size=8),
+    st.booleans(),
+    st.booleans(),
+    st.integers(0, 15),
+)
+def test_fast_length_equals_the_bit_by_bit_reference(ident, data, extended, remote, dlc):
+    """frame_bits_of (strings, byte-wise CRC) against frame_bits + stuff (lists, shift
+    register), for data and remote frames of any DLC."""
+    if not extended:
+        ident &= 0x7FF
+    if not remote:
+        dlc = len(data)
+    bits = frame_bits(ident, data, extended=extended, remote=remote, dlc=dlc)
+    fast = frame_bits_of(ident, data, extended=extended, remote=remote, dlc=dlc)
+    assert fast.exact == len(stuff(bits)) + TAIL_BITS
+
+
 def test_worst_case_stuffing_bound_is_exact_for_short_sequences():
     """Exhaustive: the most stuff bits any sequence of L bits needs is floor((L - 1) / 4)."""
     for length in range(1, 17):

@@ -168,6 +168,41 @@ class FrameBits:
     nominal: int  # without stuffing
 
 
+def _crc15_table() -> tuple[int, ...]:
+    """T[x]: register after shifting 8 zero bits into the register (x << 7) (byte-wise CRC)."""
+    table = []
+    for x in range(256):
+        reg = x << 7
+        for _ in range(8):
+            top = (reg >> 14) & 1
+            reg = (reg << 1) & 0x7FFF
+            if top:
+                reg ^= CRC15_POLY
+        table.append(reg)
+    return tuple(table)
+
+
+_CRC_TABLE = _crc15_table()
+
+
+def _stuff_bits_in(text: str) -> int:
+    """Stuff bits a transmitter inserts into `text` ('0'/'1'); same rule as stuff()."""
+    count = 0
+    run = 0
+    last = ""
+    for c in text:
+        if c == last:
+            run += 1
+            if run == 5:
+                count += 1
+                last = "1" if c == "0" else "0"  # the stuff bit starts the next run
+                run = 1
+        else:
+            last = c
+            run = 1
+    return count
+
+
 def frame_bits_of(
     arbitration_id: int,
     data: bytes,
@@ -176,11 +211,53 @@ def frame_bits_of(
     remote: bool = False,
     dlc: int | None = None,
 ) -> FrameBits:
-    """Exact, worst-case and unstuffed on-wire lengths of one frame."""
-    bits = frame_bits(arbitration_id, data, extended=extended, remote=remote, dlc=dlc)
-    n = 0 if remote else len(data)
+    """Exact, worst-case and unstuffed on-wire lengths of one frame.
+
+    The same bits as frame_bits() and the same stuffing as stuff(), computed on strings
+    with a byte-wise CRC so that the monitor can afford it for every frame of a busy bus
+    (tests check it against the bit-by-bit reference).
+    """
+    if dlc is None:
+        dlc = len(data)
+    if not 0 <= dlc <= 15:
+        raise ValueError(f"DLC {dlc} outside 0..15")
+    if remote:
+        data = b""
+    elif len(data) > 8:
+        raise ValueError("classic CAN carries at most 8 data bytes")
+    rtr = 1 if remote else 0
+    if extended:
+        if not 0 <= arbitration_id < 1 << 29:
+            raise ValueError(f"extended id 0x{arbitration_id:x} out of range")
+        # SOF 0, ID-A, SRR 1, IDE 1, ID-B, RTR, r1 0, r0 0, DLC
+        head = (
+            (arbitration_id >> 18) << 27
+            | 0b11 << 25
+            | (arbitration_id & 0x3FFFF) << 7
+            | rtr << 6
+            | dlc
+        )
+        n_head = 39
+    else:
+        if not 0 <= arbitration_id < 1 << 11:
+            raise ValueError(f"standard id 0x{arbitration_id:x} out of range")
+        head = arbitration_id << 7 | rtr << 6 | dlc  # SOF 0 on top, IDE 0, r0 0
+        n_head = 19
+    reg = 0
+    for i in range(n_head - 1, -1, -1):
+        top = ((head >> i) & 1) ^ ((reg >> 14) & 1)
+        reg = (reg << 1) & 0x7FFF
+        if top:
+            reg ^= CRC15_POLY
+    for byte in data:
+        reg = ((reg << 8) & 0x7FFF) ^ _CRC_TABLE[((reg >> 7) ^ byte) & 0xFF]
+    n = len(data)
+    text = format(head, f"0{n_head}b")
+    if n:
+        text += format(int.from_bytes(data, "big"), f"0{8 * n}b")
+    text += format(reg, "015b")
     return FrameBits(
-        exact=len(stuff(bits)) + TAIL_BITS,
+        exact=len(text) + _stuff_bits_in(text) + TAIL_BITS,
         worst=worst_case_length(n, extended=extended),
         nominal=unstuffed_length(n, extended=extended),
     )
