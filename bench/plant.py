@@ -42,7 +42,7 @@ def _report(name: str, sim_seconds: float, per_cycle: list[float]) -> None:
     wall = sum(per_cycle)
     q = statistics.quantiles(per_cycle, n=100)
     print(
-        f"{name:<28} real-time factor {sim_seconds / wall:6.1f}x   "
+        f"{name:<34} real-time factor {sim_seconds / wall:6.1f}x   "
         f"cycle median {statistics.median(per_cycle) * 1e6:7.1f} us   p99 {q[98] * 1e6:7.1f} us"
     )
 
@@ -70,7 +70,7 @@ def physics_only(seconds: float) -> None:
         plant.close()
 
 
-def lockstep(seconds: float, decode: bool) -> None:
+def lockstep(seconds: float, decode: bool, config: SimConfig | None = None) -> None:
     """decode=True: the responder decodes the encoder frames and runs the speed loop, as
     a daemon would; decode=False: it only matches frame ids and answers with prebuilt
     frames (forward/back every 0.5 s), the least a host can do per cycle."""
@@ -78,7 +78,8 @@ def lockstep(seconds: float, decode: bool) -> None:
     plant_bus = can.Bus(interface="virtual", channel="bench-plant")
     host = can.Bus(interface="virtual", channel="bench-plant")
     stamps: list[float] = []
-    plant = Plant(SimConfig(), plant_bus, on_cycle=lambda _t: stamps.append(time.perf_counter()))
+    cfg = config or SimConfig()
+    plant = Plant(cfg, plant_bus, on_cycle=lambda _t: stamps.append(time.perf_counter()))
     done = threading.Event()
     enc_ids = {arbitration_id(n, Cmd.GET_ENCODER_ESTIMATES): n for n in (0, 1)}
     prebuilt = [
@@ -128,6 +129,8 @@ def lockstep(seconds: float, decode: bool) -> None:
         host.shutdown()
     per_cycle = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
     name = "lockstep, decoding host" if decode else "lockstep, trivial host"
+    if not cfg.cone_friction:
+        name += " (pyramid)"
     _report(name, seconds, per_cycle)
     if timeouts:
         print(f"  ({timeouts} lockstep timeouts)")
@@ -138,6 +141,8 @@ def main() -> None:
     physics_only(seconds)
     lockstep(seconds, decode=False)
     lockstep(seconds, decode=True)
+    # The friction pyramid instead of the exact cone (see SimConfig.cone_friction).
+    lockstep(seconds, decode=False, config=SimConfig(cone_friction=False))
 
 
 if __name__ == "__main__":

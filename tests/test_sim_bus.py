@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 import math
 import threading
+import time
 from dataclasses import replace
 
 import can
@@ -344,3 +345,40 @@ def test_lockstep_is_deterministic():
     assert a == b  # every field of every cycle, bit for bit
     assert frames_a == frames_b
     assert a[-1].v > 0.2 and abs(a[-1].omega) > 0.1  # it did move and turn
+
+
+def test_realtime_mode_holds_commands_and_publishes_on_schedule():
+    """Real time: the plant paces itself; a command is held (zero-order hold) until the
+    next one, and the watchdog still works on simulated time. Nothing here asserts wall
+    time: only what arrived, in which order, and what the plant did with it."""
+    channel = f"test-sim-rt-{next(_channels)}"
+    plant_bus = can.Bus(interface="virtual", channel=channel)
+    host = Host(channel)
+    plant = Plant(SimConfig(mode="realtime"), plant_bus)
+    try:
+        plant.start()
+        for node in (0, 1):
+            host.send(node, SetAxisState(CLOSED))
+        for _ in range(30):
+            host.send(0, SetInputTorque(1.0))
+            host.send(1, SetInputTorque(-1.0))
+            time.sleep(0.01)
+        held = plant.truth
+        time.sleep(0.5)  # no more commands: the 0.2 s watchdog must fire
+        frames = host.drain()
+        plant.stop()
+        assert plant.error is None
+        assert held.axis_state == (CLOSED, CLOSED)
+        assert held.wheel_force == pytest.approx((100.0, 100.0), rel=0.05)
+        enc = [d.msg for d in frames if d.node_id == 0 and d.cmd == Cmd.GET_ENCODER_ESTIMATES]
+        assert len(enc) > 20 and enc[-1].pos > enc[0].pos
+        hb = [d.msg for d in frames if d.node_id == 1 and d.cmd == Cmd.HEARTBEAT]
+        assert hb[-1].axis_state == AxisState.IDLE
+        assert any(m.axis_error & AxisError.WATCHDOG_TIMER_EXPIRED for m in hb)
+        # Feedback follows simulated time: ~10 encoder frames per heartbeat.
+        hb0 = [d for d in frames if d.node_id == 0 and d.cmd == Cmd.HEARTBEAT]
+        assert 7 <= len(enc) / max(len(hb0), 1) <= 13
+    finally:
+        plant.close()
+        host.close()
+        plant_bus.shutdown()
