@@ -343,3 +343,25 @@ def test_lost_feedback_stops_the_torque_and_says_why(capsys):
     assert "stopped: node 0:" in err and "s old (> 0.25 s)" in err
     assert "could not confirm IDLE on node 0" in err
     assert_ends_idle(cmds)
+
+
+def test_torque_on_a_drive_in_error_is_refused_by_the_drive(plant, capsys):  # noqa: F811
+    """An estopped axis does not enter closed loop; the tool says why and idles it."""
+    channel, sim = plant
+    try:
+        with Listener(channel) as listener:
+            listener.send(0, Estop())
+            time.sleep(0.05)
+            status = main(
+                ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.2"]
+                + ["--duration", "1"]
+            )
+        err = capsys.readouterr().err
+        assert status == 1
+        assert "requested CLOSED_LOOP_CONTROL" in err and "ESTOP_REQUESTED" in err
+        torques = [m.torque for m in listener.commands(0) if isinstance(m, SetInputTorque)]
+        assert all(t == 0.0 for t in torques)
+        assert_ends_idle(listener.commands(0))
+        assert wait_idle(sim) == (1, 1)
+    finally:
+        clear_all(channel)

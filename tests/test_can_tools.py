@@ -449,3 +449,24 @@ def test_record_refuses_an_unknown_format(plant, tmp_path, capsys):  # noqa: F81
 def test_missing_log_is_one_line(capsys, tmp_path):
     assert main(["dump", "--log", str(tmp_path / "none.log")]) == 1
     assert "log file not found" in capsys.readouterr().err
+
+
+def test_raw_lines_read_back_with_python_can(tmp_path):
+    """candump -L text of an error frame (class NO_ACK), an RTR with DLC 8 and a data
+    frame parses back with python-can's LogReader to the same frames."""
+    from tools.can.format import raw_line
+
+    frames = [
+        can.Message(timestamp=1.5, is_error_frame=True, arbitration_id=0x020, dlc=8),
+        can.Message(timestamp=1.6, arbitration_id=0x01C, is_extended_id=False,
+                    is_remote_frame=True, dlc=8),
+        can.Message(timestamp=1.7, arbitration_id=0x009, is_extended_id=False,
+                    data=bytes.fromhex("0000803F000000C0")),
+    ]  # fmt: skip
+    lines = [raw_line(f, "can0") for f in frames]
+    assert lines[1] == "(1.600000) can0 01C#R8"
+    assert lines[2] == "(1.700000) can0 009#0000803F000000C0"
+    back = list(can.LogReader(write_log(tmp_path / "raw.log", lines)))
+    assert back[0].is_error_frame
+    assert back[1].is_remote_frame and back[1].dlc == 8 and back[1].arbitration_id == 0x01C
+    assert bytes(back[2].data) == bytes(frames[2].data) and back[2].timestamp == 1.7

@@ -78,7 +78,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="A table per axis (state, errors by name, position, velocity, torque "
         "target/estimate, bus voltage, heartbeat age, message rates) and bus totals "
         "(frames/s, bus load, error counters), refreshed in place. Listen-only unless "
-        "--poll, which sends Get_Torques, Get_Bus_Voltage_Current and Get_Error RTRs.",
+        "--poll, which sends Get_Torques, Get_Bus_Voltage_Current and Get_Error RTRs. "
+        "When stdout is not a terminal it prints one plain table, as with --once.",
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
