@@ -289,3 +289,49 @@ def test_slope_pulls_the_idle_robot_downhill():
         assert s.v < -0.5 * 9.81 * math.sin(math.radians(5.0)) * 0.5
     finally:
         plant.close()
+
+
+def test_static_wheel_loads_match_statics(client):
+    """Contact normal forces at rest against the three-point statics of the Table I COM:
+    caster N_c = W x_o / x_c, wheels N_l + N_r = W - N_c, (N_l - N_r) w/2 = W y_o.
+    (These are also the traction limits mu N: the right wheel carries only ~146 N.)"""
+    p = RobotParams()
+    robot = _fresh_robot(client, p)
+    for _ in range(200):
+        pb.stepSimulation(physicsClientId=client)
+    loads = []
+    for link in (robot.wheels[0], robot.wheels[1], robot.caster_wheel):
+        cps = pb.getContactPoints(robot.body, linkIndexA=link, physicsClientId=client)
+        loads.append(sum(c[9] for c in cps))
+    w = 70.0 * G
+    x_contact = p.caster.x - p.caster.trail
+    n_c = w * -0.17 / x_contact
+    diff = w * 0.10 / (p.track / 2)
+    n_l = (w - n_c + diff) / 2
+    n_r = (w - n_c - diff) / 2
+    assert loads == pytest.approx([n_l, n_r, n_c], rel=0.01)
+
+
+def test_free_caster_swings_round_to_trail_its_swivel():
+    plant = Plant(SimConfig(), None)
+    try:
+        pb.resetJointState(
+            plant.robot.body, plant.robot.swivel, math.pi / 2, 0.0, physicsClientId=plant.client
+        )
+        for a in plant.axes:
+            a.request_state(8, 0.0)
+        plant.axes[0].input_torque = 0.5  # 50 N forward on each wheel
+        plant.axes[1].input_torque = -0.5
+        assert abs(plant.robot.state().caster_angle - math.pi / 2) < 1e-9
+        for _ in range(300):
+            for a in plant.axes:
+                a.last_torque_time = plant.time
+            plant.step_physics()
+        s = plant.robot.state()
+        # The (offset-COM) robot is turning; a free caster trails its swivel point, whose
+        # velocity in {B} is (v, omega x_swivel).
+        swivel_x = plant.config.robot.caster.x
+        assert abs(s.omega) > 0.3
+        assert s.caster_angle == pytest.approx(math.atan2(s.omega * swivel_x, s.v), abs=0.05)
+    finally:
+        plant.close()
