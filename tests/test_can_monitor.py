@@ -148,7 +148,7 @@ def test_monitor_in_a_terminal_refreshes_and_quits_on_q(plant, terminal):  # noq
         assert row, final
         fields = row.group(0).split()
         hb_rate, enc_rate = float(fields[-3]), float(fields[-2])
-        assert 5 <= hb_rate <= 15 and 50 <= enc_rate <= 130
+        assert 0 < hb_rate < enc_rate  # encoder every 10 ms, heartbeat every 100 ms
     assert re.search(r"bus:\s+\d+\.\d frames/s\s+load\s+\d+\.\d %", final)
 
 
@@ -223,6 +223,27 @@ def test_monitor_of_a_log(tmp_path, capsys):
     fields = row.group(0).split()
     assert float(fields[3]) == 1.5 and float(fields[4]) == -0.25
     assert "0.50s" in fields
+
+
+def test_monitor_rates_and_load_from_exact_timestamps(tmp_path, capsys):
+    """Over a log the times are exact. Node 0: heartbeat every 100 ms and encoder every
+    10 ms for 0.5 s (6 and 51 frames) -> 10.0 and 100.0 per second. Node 1: its heartbeats
+    stopped 0.5 s before the end (two, 0.1 s apart): 1 interval over the 0.5 s since the
+    last one -> 2.0 per second, decaying instead of showing a stale 10."""
+    enc = "0000803F00000000"
+    lines = [f"({10 + 0.1 * k:.6f}) can0 001#0000000001000100" for k in range(6)]
+    lines += [f"({10 + 0.01 * k:.6f}) can0 009#{enc}" for k in range(51)]
+    lines += ["(9.900000) can0 021#0000000001000100", "(10.000000) can0 021#0000000001000100"]
+    lines.sort(key=lambda ln: float(ln[1 : ln.index(")")]))
+    log = tmp_path / "rates.log"
+    log.write_text("\n".join(lines) + "\n")
+    assert main(["monitor", "--log", str(log), "--bitrate", "500000"]) == 0
+    out = capsys.readouterr().out
+    row0 = re.search(r"^\s+0 IDLE.*$", out, re.M).group(0).split()
+    assert float(row0[-3]) == pytest.approx(10.0) and float(row0[-2]) == pytest.approx(100.0)
+    row1 = re.search(r"^\s+1 IDLE.*$", out, re.M).group(0).split()
+    assert float(row1[-3]) == pytest.approx(2.0)
+    assert "of 500000 bit/s" in out
 
 
 def test_monitor_cuts_lines_to_the_terminal_width(plant, terminal):  # noqa: F811

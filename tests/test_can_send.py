@@ -123,8 +123,8 @@ def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
         assert cmds[0] == SetControllerMode(1, 1)
         torques = [m.torque for m in cmds if isinstance(m, SetInputTorque)]
         assert all(math.isfinite(t) and abs(t) <= 0.3 + 1e-6 for t in torques)
-        # 0.5 s at 100 Hz: about 50 commands of 0.3 Nm (fewer if the host is slow).
-        assert 20 <= sum(1 for t in torques if t > 0.29) <= 55
+        # 0.5 s at 100 Hz: at most 51 commands of 0.3 Nm (fewer if the host is slow).
+        assert 5 <= sum(1 for t in torques if t > 0.29) <= 51
         assert_ends_idle(cmds)
         assert f"node {node}: zero torque, IDLE confirmed" in out
     # Node 0's motor turns forward under a positive torque; the robot moved.

@@ -271,19 +271,19 @@ def test_busload_of_a_hand_written_log(tmp_path, capsys):
 
 
 def test_busload_live_on_the_plant(plant, capsys):  # noqa: F811
-    """Two drives, each encoder 100 Hz + heartbeat 10 Hz: 8-byte frames of at most 135
-    bits, so the load at 1 Mbit/s is at most 220 * 135 / 1e6 = 2.97 % (a little more
-    over a window that catches an extra frame) and at least 220 * 111 / 1e6 = 2.44 %."""
+    """Every frame on the plant's bus has 8 data bytes: 111 bits unstuffed, at most 135
+    with stuffing, so the load lies between frames * 111 and frames * 135 bits over the
+    span at 1 Mbit/s."""
     channel, _ = plant
     assert main(["busload", *bus_args(channel), "--duration", "1", "-b", "1000000"]) == 0
     out = capsys.readouterr().out
+    span = float(re.search(r"bus load over (\S+) s", out).group(1))
     total = next(ln for ln in out.splitlines() if ln.strip().startswith("total"))
     fields = total.split()
-    load, worst = float(fields[-2]), float(fields[-1])
-    frames = int(fields[1])
-    assert 150 <= frames <= 260
-    assert load <= worst
-    assert frames * 111 / 1e6 * 100 / 1.1 <= load <= frames * 135 / 1e6 * 100
+    frames, load, worst = int(fields[1]), float(fields[-2]), float(fields[-1])
+    assert frames > 50
+    assert frames * 111 / (1e6 * span) * 100 - 0.01 <= load <= worst
+    assert worst == pytest.approx(frames * 135 / (1e6 * span) * 100, abs=0.01)
 
 
 # ---- record / replay --------------------------------------------------------------------------

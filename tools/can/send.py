@@ -405,7 +405,9 @@ def _hold(
                 )
         if out is not None and now >= next_print:
             next_print = now + 0.25
-        next_t += period
+        # Absolute deadlines without drift; after a stall, resume the rate rather than
+        # sending the missed commands in a burst.
+        next_t = max(next_t + period, time.monotonic() - period)
         time.sleep(max(0.0, next_t - time.monotonic()))
 
 
