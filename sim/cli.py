@@ -28,7 +28,7 @@ import can
 
 from sim.faults import Disarm, EncoderFreeze, PayloadShift
 from sim.scenario import SimConfig, load_config
-from sim.world import Obstacle, load_path_json
+from sim.world import Obstacle, load_path_json, obstacles_on_path
 
 __all__ = ["main", "parse_args", "config_from_args"]
 
@@ -82,7 +82,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     sc = ap.add_argument_group("scenario")
     sc.add_argument("--start", type=_floats, default=None, help="X,Y,HEADING of {B}")
     sc.add_argument("--obstacle", type=_floats, action="append", default=[], help="X,Y[,YAW]")
+    sc.add_argument(
+        "--obstacles-on-path",
+        type=_floats,
+        default=None,
+        metavar="F1,F2,...",
+        help="10 cm cuboids across the drawn path at these fractions of its length",
+    )
     sc.add_argument("--slope-deg", type=float, default=None)
+    sc.add_argument(
+        "--setup",
+        choices=("A", "B"),
+        default=None,
+        help="the paper's true motors: A = 300 N, B = 150 N stall force (5 m/s no-load)",
+    )
     sc.add_argument("--stall-force", type=float, default=None, help="true motors' stall force N")
     sc.add_argument("--no-load-speed", type=float, default=None, help="true motors' m/s")
     fl = ap.add_argument_group("faults")
@@ -119,6 +132,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         world = replace(world, slope=math.radians(args.slope_deg))
     changes["world"] = world
     motor = {}
+    if args.setup is not None:
+        motor.update(stall_force=300.0 if args.setup == "A" else 150.0, no_load_speed=5.0)
     if args.stall_force is not None:
         motor["stall_force"] = args.stall_force
     if args.no_load_speed is not None:
@@ -193,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     points, closed = ([], False)
     if path_file:
         try:
-            points, closed = load_path_json(path_file)
+            points, closed = load_path_json(path_file, per_segment=12)
         except (OSError, ValueError, KeyError) as exc:
             log.warning("path %s not drawn: %s", path_file, exc)
 
@@ -219,6 +234,15 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         where = channel
 
+    if args.obstacles_on_path:
+        if not points:
+            print("diffbot-sim: --obstacles-on-path needs a path file", file=sys.stderr)
+            bus.shutdown()
+            if remote is not None:
+                remote.close()
+            return 2
+        extra = obstacles_on_path(points, args.obstacles_on_path)
+        cfg = replace(cfg, world=replace(cfg.world, obstacles=cfg.world.obstacles + extra))
     plant = Plant(cfg, bus, gui=args.gui, path=points, closed=closed)
     stop_requested = threading.Event()
 

@@ -23,6 +23,7 @@ __all__ = [
     "WorldParams",
     "bezier_points",
     "load_path_json",
+    "obstacles_on_path",
 ]
 
 Point = tuple[float, float]
@@ -69,6 +70,40 @@ def bezier_points(segments: Sequence[Sequence[Point]], per_segment: int = 40) ->
                 (b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3, b0 * y0 + b1 * y1 + b2 * y2 + b3 * y3)
             )
     return out
+
+
+def obstacles_on_path(
+    points: Sequence[Point],
+    fractions: Sequence[float],
+    length: float = 0.3,
+    width: float = 1.2,
+    height: float = 0.10,
+) -> tuple[Obstacle, ...]:
+    """Cuboids centred on the path at the given fractions of its arc length, their length
+    axis along the local tangent, so the robot meets them square (paper Fig. 8)."""
+    if len(points) < 2:
+        raise ValueError("need at least two path points")
+    cum = [0.0]
+    for (x0, y0), (x1, y1) in zip(points, points[1:], strict=False):
+        cum.append(cum[-1] + math.hypot(x1 - x0, y1 - y0))
+    out = []
+    for frac in fractions:
+        target = (frac % 1.0) * cum[-1]
+        i = next(k for k in range(1, len(cum)) if cum[k] >= target)
+        (x0, y0), (x1, y1) = points[i - 1], points[i]
+        seg = cum[i] - cum[i - 1]
+        u = 0.0 if seg == 0 else (target - cum[i - 1]) / seg
+        out.append(
+            Obstacle(
+                x0 + u * (x1 - x0),
+                y0 + u * (y1 - y0),
+                math.atan2(y1 - y0, x1 - x0),
+                length,
+                width,
+                height,
+            )
+        )
+    return tuple(out)
 
 
 def load_path_json(path: str | Path, per_segment: int = 40) -> tuple[list[Point], bool]:

@@ -3,6 +3,7 @@ the CLI's flags land in the SimConfig."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -98,3 +99,20 @@ def test_bezier_sampling_hits_the_end_points_and_a_known_midpoint():
     assert len(pts) == 21
     # B(1/2) = (P0 + 3 P1 + 3 P2 + P3) / 8
     assert pts[5] == pytest.approx((2.0, 1.5))
+
+
+def test_obstacles_on_path_sit_on_it_square_to_the_tangent():
+    from sim.world import obstacles_on_path
+
+    square = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (0.0, 4.0), (0.0, 0.0)]
+    obs = obstacles_on_path(square, [0.125, 0.375, 0.9])
+    assert (obs[0].x, obs[0].y, obs[0].yaw) == pytest.approx((2.0, 0.0, 0.0))
+    assert (obs[1].x, obs[1].y, obs[1].yaw) == pytest.approx((4.0, 2.0, math.pi / 2))
+    assert (obs[2].x, obs[2].y) == pytest.approx((0.0, 1.6))
+    assert obs[2].height == 0.10
+
+
+def test_setup_flag_sets_the_true_motors(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = config_from_args(parse_args(["--setup", "B"]))
+    assert cfg.left.stall_force == cfg.right.stall_force == 150.0
