@@ -34,6 +34,7 @@ In-process use (daemon and plant in one process, python-can virtual bus):
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -51,6 +52,8 @@ from sim.scenario import SimConfig
 from sim.world import World
 
 __all__ = ["GroundTruth", "Plant", "PlantStats"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -146,6 +149,7 @@ class Plant:
         self.bus_faults = BusFaults(config.faults)
         self.timed_faults = TimedFaults(config.faults)
         self._step_count = 0
+        self._armed_timeouts = 0
         self._wheel_torque = (0.0, 0.0)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -288,7 +292,7 @@ class Plant:
                 if frame is None:
                     if remaining <= 0:
                         got_all = False
-                        self.stats.lockstep_timeouts += 1
+                        self._note_timeout(now, waiting)
                         break
                     continue
                 waiting.discard(self._receive(frame, now))
@@ -296,6 +300,23 @@ class Plant:
             self.step_physics()
         self._end_cycle()
         return got_all
+
+    def _note_timeout(self, now: float, waiting: set[int]) -> None:
+        self.stats.lockstep_timeouts += 1
+        armed = [a.node_id for a in self.axes if a.state == AxisState.CLOSED_LOOP_CONTROL]
+        # With an axis armed a host is expected to answer every cycle: a timeout there
+        # holds the last command and makes the run depend on wall-clock timing.
+        if armed and (self._armed_timeouts % 100 == 0):
+            log.warning(
+                "t=%.2f s: no torque command from node(s) %s within %.3f s: holding the last "
+                "(lockstep determinism lost for this cycle; %d such cycles so far)",
+                now,
+                sorted(waiting),
+                self.config.lockstep_timeout,
+                self._armed_timeouts + 1,
+            )
+        if armed:
+            self._armed_timeouts += 1
 
     def run(self, duration: float | None = None, mode: str | None = None) -> None:
         """Advance until `duration` seconds of simulated time or `stop()`; then IDLE."""
