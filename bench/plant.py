@@ -54,16 +54,13 @@ def physics_only(seconds: float) -> None:
             axis.request_state(AxisState.CLOSED_LOOP_CONTROL, 0.0)
             axis.params  # noqa: B018  (the watchdog is fed below)
         per_cycle = []
-        steps = plant.config.substeps
         for _ in range(round(seconds / plant.config.cycle)):
             t0 = time.perf_counter()
             for axis, ref in zip(plant.axes, REF, strict=True):
                 vel = axis.encoder().vel
                 axis.input_torque = GAIN * (ref - vel)
                 axis.last_torque_time = plant.time
-            for _ in range(steps):
-                plant.step_physics()
-            plant._end_cycle()
+            plant.cycle_lockstep()  # no bus: no feedback, no waiting
             per_cycle.append(time.perf_counter() - t0)
         _report("physics only (no bus)", seconds, per_cycle)
     finally:

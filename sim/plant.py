@@ -252,6 +252,8 @@ class Plant:
                 self.stats.send_errors += 1
 
     def _publish(self, now: float) -> None:
+        if self.bus is None:
+            return
         frames = []
         for axis in self.axes:
             frames.extend(axis.feedback(now))

@@ -250,9 +250,7 @@ def _drive_at(speed: float, seconds: float, gain: float, max_force: float = 300.
             for axis, f in zip(plant.axes, (fl, fr), strict=True):
                 axis.input_torque = f * 0.2 / 20 * axis.params.direction
                 axis.last_torque_time = plant.time
-            for _ in range(cfg.substeps):
-                plant.step_physics()
-            plant._end_cycle()
+            plant.cycle_lockstep()  # no bus: feedback dropped, no waiting
             zmax = max(zmax, plant.truth.z)
         return plant.truth.x, zmax
     finally:
