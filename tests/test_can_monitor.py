@@ -173,8 +173,13 @@ def test_monitor_once_shows_polled_values_errors_and_counters(plant, capsys):  #
 
     def inject():
         with can.Bus(interface="virtual", channel=channel) as bus:
+            # The monitor's first poll (an RTR) says it is listening and knows the drives.
+            end = time.monotonic() + 10
+            while time.monotonic() < end:
+                f = bus.recv(0.05)
+                if f is not None and f.is_remote_frame:
+                    break
             bus.send(CODEC.encode(1, Estop()))
-            time.sleep(0.4)  # the monitor loads its DBC and opens the bus meanwhile
             for _ in range(3):
                 bus.send(bad_dlc_frame(0))
             bus.send(can.Message(is_error_frame=True, arbitration_id=0x040, dlc=8))

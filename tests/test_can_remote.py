@@ -70,15 +70,17 @@ def test_console_script_reports_a_dead_remote_in_one_line():
 def test_latency_sees_a_host_sending_torque(remote, capsys):
     """`send torque` in one process (the host), `latency` in this one: the host's
     reaction (encoder -> torque command) and the drive side (command -> encoder)."""
-    url, _ = remote
+    url, sim = remote
     host = threading.Thread(
         target=run_script,
         args=("send", "torque", "-i", "remote", "-c", url, "-n", "1", "--torque", "0.1")
-        + ("--duration", "1.5"),
+        + ("--duration", "1.2"),
     )
     host.start()
     try:
-        time.sleep(0.6)  # the host's closed loop is up
+        end = time.monotonic() + 20
+        while sim.truth.axis_state[1] != 8 and time.monotonic() < end:
+            time.sleep(0.01)  # until the host's closed loop is up
         status = main(["latency", "-i", "remote", "-c", url, "--duration", "0.6", "-n", "1"])
     finally:
         host.join()

@@ -108,6 +108,27 @@ def clear_all(channel: str) -> None:
     time.sleep(0.15)
 
 
+def when(predicate, action, delay: float = 0.1, timeout: float = 10.0) -> threading.Thread:
+    """Run `action` `delay` s after `predicate()` first holds (in a thread)."""
+
+    def target():
+        end = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > end:
+                return
+            time.sleep(0.005)
+        time.sleep(delay)
+        action()
+
+    t = threading.Thread(target=target, daemon=True)
+    t.start()
+    return t
+
+
+def closed_loop(sim, index: int):
+    return lambda: sim.truth.axis_state[index] == AxisState.CLOSED_LOOP_CONTROL
+
+
 def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
     channel, sim = plant
     with Listener(channel) as listener:
@@ -177,14 +198,13 @@ def test_torque_needs_a_duration(plant):  # noqa: F811
 
 def test_ctrl_c_during_torque_idles_the_drive(plant, capsys):  # noqa: F811
     channel, sim = plant
-    timer = threading.Timer(0.4, _thread.interrupt_main)
     with Listener(channel) as listener:
-        timer.start()
+        t = when(closed_loop(sim, 0), _thread.interrupt_main)
         status = main(
             ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.2"]
             + ["--duration", "5"]
         )
-    timer.cancel()  # in case the command ended before the timer fired
+        t.join()
     assert status == 130
     assert "interrupted" in capsys.readouterr().err
     assert wait_idle(sim) == (1, 1)
@@ -194,13 +214,12 @@ def test_ctrl_c_during_torque_idles_the_drive(plant, capsys):  # noqa: F811
 def test_sigterm_during_hold_idles_the_drive(plant, capsys):  # noqa: F811
     channel, sim = plant
     previous = signal.getsignal(signal.SIGTERM)
-    timer = threading.Timer(0.4, os.kill, (os.getpid(), signal.SIGTERM))
     with Listener(channel) as listener:
-        timer.start()
+        t = when(closed_loop(sim, 1), lambda: os.kill(os.getpid(), signal.SIGTERM))
         status = main(
             ["send", "state", *bus_args(channel), "-n", "1", "closed_loop", "--hold", "5"]
         )
-    timer.cancel()
+        t.join()
     assert status == 130
     assert signal.getsignal(signal.SIGTERM) is previous
     assert wait_idle(sim) == (1, 1)
@@ -213,14 +232,9 @@ def test_drive_that_disarms_during_torque_fails_the_command_and_is_idled(
 ):
     channel, sim = plant
 
-    def estop(listener: Listener) -> None:
-        time.sleep(0.4)
-        listener.send(0, Estop())
-
     try:
         with Listener(channel) as listener:
-            t = threading.Thread(target=estop, args=(listener,))
-            t.start()
+            t = when(closed_loop(sim, 0), lambda: listener.send(0, Estop()), delay=0.2)
             status = main(
                 ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.2"]
                 + ["--duration", "3"]
@@ -331,7 +345,15 @@ def test_lost_feedback_stops_the_torque_and_says_why(capsys):
     and that IDLE could not be confirmed."""
     channel = fresh_channel()
     with scripted_drives(channel, nodes=(0,)) as (drive,):
-        threading.Timer(0.3, setattr, (drive, "silent", True)).start()
+
+        def cut_when_running():
+            end = time.monotonic() + 10
+            while drive.state != AxisState.CLOSED_LOOP_CONTROL and time.monotonic() < end:
+                time.sleep(0.005)
+            time.sleep(0.2)
+            drive.silent = True
+
+        threading.Thread(target=cut_when_running, daemon=True).start()
         status = main(
             ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.1"]
             + ["--duration", "5", "--feedback-timeout", "0.25", "--timeout", "0.3"]

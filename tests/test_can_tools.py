@@ -205,22 +205,22 @@ def test_dump_live_from_the_plant_shows_error_frames_and_raw_round_trips(
     capsys,
 ):
     channel, _ = plant
-    injected = threading.Event()
+    done = threading.Event()
 
     def inject():
-        # Repeated: the dump opens its bus only after loading the DBC.
+        # Repeated until the dump ends: it opens its bus only after loading the DBC.
         with can.Bus(interface="virtual", channel=channel) as bus:
-            for _ in range(12):
-                time.sleep(0.05)
+            while not done.wait(0.05):
                 bus.send(can.Message(is_error_frame=True, arbitration_id=0x020, dlc=8))
-            injected.set()
 
     t = threading.Thread(target=inject)
     t.start()
-    assert main(["dump", *bus_args(channel), "--duration", "0.5"]) == 0
-    t.join()
+    try:
+        assert main(["dump", *bus_args(channel), "--duration", "0.5"]) == 0
+    finally:
+        done.set()
+        t.join()
     out = capsys.readouterr().out.splitlines()
-    assert injected.is_set()
     assert any("ERROR FRAME" in ln and "NO_ACK" in ln for ln in out)
     enc = [ln for ln in out if "Get_Encoder_Estimates" in ln]
     assert {re.search(r"node (\d)", ln).group(1) for ln in enc} == {"0", "1"}
