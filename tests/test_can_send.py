@@ -387,3 +387,46 @@ def test_torque_on_a_drive_in_error_is_refused_by_the_drive(plant, capsys):  # n
         assert wait_idle(sim) == (1, 1)
     finally:
         clear_all(channel)
+
+
+def write_config(tmp_path, channel: str, left_limit: float = 0.15) -> str:
+    path = tmp_path / "robot.toml"
+    path.write_text(
+        f'[bus]\ninterface = "virtual"\nchannel = "{channel}"\n\n'
+        f"[axes.left]\nnode_id = 0\ntorque_limit = {left_limit}\n\n"
+        "[axes.right]\nnode_id = 1\ndirection = -1\n"
+    )
+    return str(path)
+
+
+def test_config_gives_bus_and_axis_limits(plant, tmp_path, capsys):  # noqa: F811
+    """The daemon's config: bus from [bus], node 0's torque limit 0.15 Nm from
+    [axes.left]; --torque-limit may lower it, never raise it."""
+    channel, sim = plant
+    config = write_config(tmp_path, channel)
+    with Listener(channel) as listener:
+        status = main(
+            ["send", "torque", "--config", config, "-n", "0", "--torque", "1.0"]
+            + ["--duration", "0.2", "--torque-limit", "5"]
+        )
+    assert status == 0
+    torques = [m.torque for m in listener.commands(0) if isinstance(m, SetInputTorque)]
+    assert max(torques) == pytest.approx(0.15, abs=1e-6)
+    assert wait_idle(sim) == (1, 1)
+    assert main(["scan", "--config", config]) == 0
+    assert f"2 drive(s) on virtual:{channel}" in capsys.readouterr().out
+
+
+def test_command_line_bus_beats_the_config(plant, tmp_path, capsys):  # noqa: F811
+    channel, _ = plant
+    config = write_config(tmp_path, "nobody-here")
+    assert main(["scan", "--config", config, "--timeout", "0.2"]) == 1
+    assert main(["scan", "--config", config, "-c", channel]) == 0
+
+
+def test_bad_config_is_a_usage_error(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text("[axes.left]\nnode_id = 70\n[axes.right]\nnode_id = 1\n")
+    assert main(["scan", "--config", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "axes.left.node_id" in err

@@ -22,7 +22,7 @@ if __name__ == "__main__" and not __package__:
     sys.path.insert(0, os.path.dirname(_here))
 
 from tools.can import busload, dump, latency, monitor, record, scan, send  # noqa: E402
-from tools.can.source import ToolError  # noqa: E402
+from tools.can.source import ToolError, finalize_bus_args  # noqa: E402
 
 PROG = "diffbot-can"
 
@@ -39,13 +39,16 @@ commands:
 
 examples:
   diffbot-can scan                              # socketcan can0
+  diffbot-can scan --config config/robot.toml   # the daemon's bus
   diffbot-can -h; diffbot-can dump -h           # help with examples for each command
   diffbot-can monitor -i remote -c ws://127.0.0.1:54701/
   diffbot-can send torque --node 0 --torque 0.5 --duration 2
   diffbot-can record --duration 30 run.blf && diffbot-can latency --log run.blf
 
-environment: DIFFBOT_CAN_INTERFACE, DIFFBOT_CAN_CHANNEL, DIFFBOT_CAN_BITRATE set the bus
-defaults. Exit status: 0 ok, 1 failure (bus cannot be opened, no drive answers, ...),
+bus: -i/-c/-b on the command line, else the [bus] of --config (a diffbotd TOML), else
+$DIFFBOT_CAN_INTERFACE, $DIFFBOT_CAN_CHANNEL, $DIFFBOT_CAN_BITRATE, else socketcan can0.
+
+exit status: 0 ok, 1 failure (bus cannot be opened, no drive answers, ...),
 2 usage error, 130 interrupted before the command could finish.
 """
 
@@ -69,6 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
+        finalize_bus_args(args)
         return int(args.run(args, sys.stdout) or 0)
     except ToolError as exc:
         sys.stdout.flush()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import math
 import signal
 import sys
@@ -129,8 +130,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     a.add_argument(
         "--torque-limit",
         type=float,
-        default=AxisConfig.torque_limit,
-        help="absolute motor torque limit [Nm] on top of the torque model (default %(default)s)",
+        help="absolute motor torque limit [Nm] on top of the torque model (default: the "
+        f"axis's in --config, else {AxisConfig.torque_limit:g}; never above --config's)",
     )
     action("idle", "zero torque and IDLE")
     action("estop", "emergency stop (the drive disarms with ESTOP_REQUESTED)")
@@ -181,8 +182,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         try:
             drive_bus.start()
             for node in dict.fromkeys(args.node):
-                limit = getattr(args, "torque_limit", AxisConfig.torque_limit)
-                axes.append(Axis(drive_bus, AxisConfig(node_id=node, torque_limit=limit)))
+                axes.append(Axis(drive_bus, axis_config(args, node)))
             _wait_heartbeats(axes, args.timeout, where)
             status = _ACTIONS[args.action](args, axes, commanded, codec, out)
         except AxisFault as exc:
@@ -204,6 +204,30 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     return status
 
 
+def axis_config(args: argparse.Namespace, node: int) -> AxisConfig:
+    """The drive's AxisConfig: from --config's [axes] when one has this node id (the
+    daemon's direction, gearing, torque model and limit), else the robot defaults; an
+    explicit --torque-limit lowers the limit, never raises it above the config's."""
+    cfg = getattr(args, "daemon_config", None)
+    base = AxisConfig(node_id=node)
+    if cfg is not None:
+        for section in (cfg.left, cfg.right):
+            if section.node_id == node:
+                base = AxisConfig(
+                    node_id=node,
+                    direction=section.direction,
+                    gear_ratio=section.gear_ratio,
+                    wheel_radius=section.wheel_radius,
+                    stall_force=section.stall_force,
+                    no_load_speed=section.no_load_speed,
+                    torque_limit=section.torque_limit,
+                )
+    limit = getattr(args, "torque_limit", None)
+    if limit is not None and (cfg is None or limit < base.torque_limit):
+        base = dataclasses.replace(base, torque_limit=limit)
+    return base
+
+
 def _check_args(args: argparse.Namespace) -> None:
     for node in args.node:
         if not 0 <= node <= 63:
@@ -220,7 +244,9 @@ def _check_args(args: argparse.Namespace) -> None:
                 f"--duration must be in (0, {MAX_TORQUE_DURATION:g}] s, got {args.duration:g}",
                 status=2,
             )
-        if not (math.isfinite(args.torque_limit) and args.torque_limit > 0):
+        if args.torque_limit is not None and not (
+            math.isfinite(args.torque_limit) and args.torque_limit > 0
+        ):
             raise ToolError("--torque-limit must be positive", status=2)
         if not 1.0 <= args.rate <= 1000.0:
             raise ToolError("--rate must be in [1, 1000] Hz", status=2)

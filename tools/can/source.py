@@ -24,6 +24,7 @@ __all__ = [
     "add_bus_args",
     "add_log_arg",
     "bus_config_from_args",
+    "finalize_bus_args",
     "iter_live",
     "iter_log",
     "open_bus_from_args",
@@ -55,7 +56,12 @@ def _parse_kv(text: str) -> tuple[str, object]:
 
 def _env_int(name: str) -> int | None:
     value = os.environ.get(name)
-    return int(value) if value else None
+    if not value:
+        return None
+    try:
+        return int(value)
+    except ValueError:
+        raise ToolError(f"${name} must be an integer, got {value!r}", status=2) from None
 
 
 def reference_bitrate(args: argparse.Namespace) -> int:
@@ -64,30 +70,32 @@ def reference_bitrate(args: argparse.Namespace) -> int:
 
 
 def add_bus_args(parser: argparse.ArgumentParser) -> None:
-    """The python-can bus options every live command takes."""
+    """The python-can bus options every live command takes.
+
+    Precedence: the option on the command line, then the [bus] section of --config (the
+    daemon's TOML), then $DIFFBOT_CAN_INTERFACE / $DIFFBOT_CAN_CHANNEL /
+    $DIFFBOT_CAN_BITRATE, then socketcan can0. See finalize_bus_args.
+    """
     g = parser.add_argument_group("bus")
     g.add_argument(
         "-i",
         "--interface",
-        default=os.environ.get("DIFFBOT_CAN_INTERFACE", "socketcan"),
         help="python-can interface: socketcan, virtual, remote, ... "
-        "(default $DIFFBOT_CAN_INTERFACE or socketcan)",
+        "(default: --config's [bus], $DIFFBOT_CAN_INTERFACE, socketcan)",
     )
     g.add_argument(
         "-c",
         "--channel",
-        default=os.environ.get("DIFFBOT_CAN_CHANNEL", "can0"),
         help="channel: can0, vcan0, a virtual channel name, ws://127.0.0.1:54701/ for remote "
-        "(default $DIFFBOT_CAN_CHANNEL or can0)",
+        "(default: --config's [bus], $DIFFBOT_CAN_CHANNEL, can0)",
     )
     g.add_argument(
         "-b",
         "--bitrate",
         type=int,
-        default=_env_int("DIFFBOT_CAN_BITRATE"),
         help="nominal bitrate [bit/s] passed to the interface (socketcan takes it from "
-        "`ip link`) and the reference for bus load (default $DIFFBOT_CAN_BITRATE, else "
-        f"{DEFAULT_BITRATE} for load figures)",
+        "`ip link`) and the reference for bus load (default: --config's [bus], "
+        f"$DIFFBOT_CAN_BITRATE, else {DEFAULT_BITRATE} for load figures)",
     )
     g.add_argument(
         "--bus-arg",
@@ -97,6 +105,45 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="extra keyword argument for the python-can bus (repeatable)",
     )
+    g.add_argument(
+        "--config",
+        metavar="TOML",
+        help="take the bus (and, for send, the axes) from a diffbotd config file",
+    )
+
+
+def finalize_bus_args(args: argparse.Namespace) -> None:
+    """Fill interface/channel/bitrate/bus_arg by precedence; args.daemon_config is the
+    parsed --config (or None). ToolError (status 2) for a config that cannot be used."""
+    if not hasattr(args, "interface"):
+        return
+    cfg = None
+    if getattr(args, "config", None):
+        from diffbot_hw.config import load_config
+        from diffbot_hw.settings import ConfigError
+
+        try:
+            cfg = load_config(args.config)
+        except ConfigError as exc:
+            raise ToolError(str(exc), status=2) from None
+        except OSError as exc:
+            raise ToolError(f"cannot read config {args.config}: {exc}", status=2) from None
+    args.daemon_config = cfg
+    bus = cfg.bus if cfg is not None else None
+    env = os.environ
+    args.interface = (
+        args.interface
+        or (bus.interface if bus else None)
+        or env.get("DIFFBOT_CAN_INTERFACE")
+        or "socketcan"
+    )
+    args.channel = (
+        args.channel or (bus.channel if bus else None) or env.get("DIFFBOT_CAN_CHANNEL") or "can0"
+    )
+    if args.bitrate is None:
+        args.bitrate = (bus.bitrate if bus else None) or _env_int("DIFFBOT_CAN_BITRATE")
+    if bus is not None and bus.kwargs:
+        args.bus_arg = [*bus.kwargs.items(), *args.bus_arg]
 
 
 def add_log_arg(parser: argparse.ArgumentParser, *, required: bool = False) -> None:
