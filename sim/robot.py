@@ -31,12 +31,21 @@ axle at angle theta from vertical with sin(theta) = sqrt(2 r h - h^2) / r. Quasi
 balance of the wheel (weight W on the axle, normal N and tangential traction F_t at the
 edge, no horizontal push from the chassis because both driven wheels meet the step
 together) gives F_t = N tan(theta), so climbing needs friction mu >= tan(theta). With
-r = 0.2 m and h = 0.1 m, tan(theta) = 0.173 / 0.1 = 1.73, far above the rubber-on-floor
-mu = 0.9 used here: the wheels cannot creep over the obstacle; they need kinetic energy
-(70 kg at 1.5 m/s carries 79 J against m g h = 69 J for lifting the whole robot 10 cm).
-The caster (radius 0.15 m, undriven so its edge force points through its axle) needs a
-horizontal push W_c tan(theta_c) = 2.8 W_c, about 510 N at its static load, more than
-the driven wheels' traction mu (W - W_c), about 460 N: it too crosses only with momentum.
+r = 0.2 m and h = 0.1 m, tan(theta) = 0.173 / 0.1 = 1.73, above the mu = 0.9 at the
+obstacle's edge (the tyre's 1.7 times the cuboid's 0.53, WorldParams.obstacle_friction):
+the driven wheels, which meet the step first, cannot creep over the
+obstacle; they need kinetic energy (70 kg at 1.5 m/s carries 79 J against m g h = 69 J
+for lifting the whole robot 10 cm). The caster (radius 0.15 m, undriven so its edge force
+points through its axle) then needs a horizontal push W_c tan(theta_c) = 2.8 W_c, about
+510 N at its static load.
+
+Wheel friction. mu = 1.7 is a high-grip tyre, more than rubber on concrete (about 0.9).
+It is chosen because the paper's robot is torque-limited, not traction-limited: with the
+COM 0.10 m left of centre the right wheel carries only 146 N, so at mu = 0.9 it slips
+above 131 N, far below setup A's 300 N stall force, and a slipping wheel's encoder feeds
+the UKF accelerations that the rigid body never had (measured: the closed loop then
+oscillates at the Nyquist rate and spins out on the first lobe). At 1.7 the right wheel
+holds 248 N, above every force setup A commands on this path; setup B's 150 N fits.
 """
 
 from __future__ import annotations
@@ -104,7 +113,7 @@ class RobotParams:
 
     Defaults reproduce Table I; wheel radius 0.2 m and track 0.6 m are the project's
     shared facts (DESIGN.md). wheel_friction is the Coulomb coefficient wheel-ground
-    (rubber on a concrete floor), used for the driven wheels and the caster.
+    (a high-grip tyre, see the module docstring), used for the driven wheels and the caster.
     """
 
     wheel_radius: float = 0.2
@@ -125,7 +134,7 @@ class RobotParams:
     payload_mass: float = 28.0
     payload_z: float = 0.50
     payload_section: tuple[float, float] = (0.30, 0.10)  # width (y), height (z) of the load
-    wheel_friction: float = 0.9
+    wheel_friction: float = 1.7
     caster: CasterParams = field(default_factory=CasterParams)
 
     def __post_init__(self) -> None:

@@ -54,7 +54,7 @@ class SimConfig:
     right: DriveParams = field(default_factory=_default_right)
     world: WorldParams = field(default_factory=WorldParams)
     faults: FaultConfig = field(default_factory=FaultConfig)
-    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start: tuple[float, float, float] = (0.0, 0.0, math.pi / 4)  # figure-eight start
     physics_dt: float = 0.005
     cycle: float = 0.01
     lockstep_timeout: float = 0.05

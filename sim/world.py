@@ -47,12 +47,16 @@ class Obstacle:
 class WorldParams:
     """gravity [m/s^2]; slope [rad] of the floor and slope_azimuth [rad], the world
     direction of the uphill; ground_friction is multiplied by the wheels' coefficient
-    (Bullet combines friction as the product), so 1.0 keeps the wheels' mu."""
+    (Bullet combines friction as the product), so 1.0 keeps the wheels' mu.
+    obstacle_friction likewise for the cuboids: 0.53 gives mu = 0.9 at their edges with
+    the default tyre (painted wood or steel has less grip than the floor), below the
+    tan(theta) = 1.73 a wheel needs to creep over a 10 cm step (sim/robot.py)."""
 
     gravity: float = 9.81
     slope: float = 0.0
     slope_azimuth: float = 0.0
     ground_friction: float = 1.0
+    obstacle_friction: float = 0.53
     obstacles: tuple[Obstacle, ...] = field(default_factory=tuple)
 
 
@@ -165,7 +169,7 @@ class World:
                 physicsClientId=client,
             )
             pb.changeDynamics(
-                body, -1, lateralFriction=params.ground_friction, physicsClientId=client
+                body, -1, lateralFriction=params.obstacle_friction, physicsClientId=client
             )
             self.obstacles.append(body)
         points = list(path() if callable(path) else (path or []))
