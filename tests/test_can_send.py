@@ -430,3 +430,24 @@ def test_bad_config_is_a_usage_error(tmp_path, capsys):
     assert main(["scan", "--config", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "axes.left.node_id" in err
+
+
+def test_axis_armed_first_is_fed_while_the_other_is_confirmed(capsys):
+    """Node 1 confirms slowly (heartbeat every 0.4 s); node 0 has a 0.15 s watchdog. Zero
+    torque keeps node 0 armed while node 1's closed loop is being confirmed."""
+    from test_can_peer import ScriptedDrive
+
+    channel = fresh_channel()
+    fast = ScriptedDrive(channel, 0, watchdog=0.15).start()
+    slow = ScriptedDrive(channel, 1, hb_period=0.4, watchdog=1.0).start()
+    try:
+        time.sleep(0.05)
+        status = main(
+            ["send", "torque", *bus_args(channel), "-n", "0", "-n", "1", "--torque", "0.1"]
+            + ["--duration", "0.3", "--timeout", "1.5", "--feedback-timeout", "1.0"]
+        )
+    finally:
+        fast.stop()
+        slow.stop()
+    assert status == 0, capsys.readouterr().err
+    assert fast.errors == 0 and slow.errors == 0

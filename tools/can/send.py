@@ -338,13 +338,8 @@ def _do_clear(args, axes, commanded, codec, out) -> int:
 def _do_state(args, axes, commanded, codec, out) -> int:
     state = parse_state(args.state)
     if state == AxisState.CLOSED_LOOP_CONTROL:
-        for axis in axes:
-            commanded.add(axis.node_id)
-            _wait_encoder(axis, args.timeout)
-            axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
-            axis.set_torque(0.0)
-            hb = axis.request_state(state, args.timeout)
-            out.write(f"node {axis.node_id}: {_hb_text(hb)}; holding {args.hold:g} s\n")
+        _enter_closed_loop(axes, commanded, args.timeout, out)
+        out.write(f"holding closed loop at zero torque for {args.hold:g} s\n")
         _hold(axes, lambda axis: 0.0, args.hold, 100.0, None, args.feedback_timeout)
         return 0
     failures = []
@@ -385,6 +380,40 @@ def _do_state(args, axes, commanded, codec, out) -> int:
 
 def _set_state(state: int) -> SetAxisState:
     return SetAxisState(int(state))
+
+
+def _enter_closed_loop(axes: list[Axis], commanded: set[int], timeout: float, out: TextIO):
+    """Torque mode, then CLOSED_LOOP_CONTROL on every axis, confirmed by heartbeat.
+
+    The requests wait in parallel while this thread feeds zero torque to all axes, so an
+    axis armed early does not trip its watchdog while another is still being confirmed.
+    """
+    for axis in axes:
+        _wait_encoder(axis, timeout)
+    results: dict[int, object] = {}
+
+    def request(axis: Axis) -> None:
+        try:
+            results[axis.node_id] = axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout)
+        except Exception as exc:  # noqa: BLE001 - re-raised in the calling thread
+            results[axis.node_id] = exc
+
+    for axis in axes:
+        commanded.add(axis.node_id)
+        axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
+        axis.set_torque(0.0)
+    threads = [threading.Thread(target=request, args=(a,), daemon=True) for a in axes]
+    for t in threads:
+        t.start()
+    while any(t.is_alive() for t in threads):
+        for axis in axes:
+            axis.set_torque(0.0)
+        time.sleep(0.01)
+    for axis in axes:
+        result = results[axis.node_id]
+        if isinstance(result, BaseException):
+            raise result
+        out.write(f"node {axis.node_id}: {_hb_text(result)}\n")
 
 
 def _wait_encoder(axis: Axis, timeout: float) -> None:
@@ -438,14 +467,7 @@ def _hold(
 
 
 def _do_torque(args, axes, commanded, codec, out) -> int:
-    for axis in axes:
-        _wait_encoder(axis, args.timeout)
-    for axis in axes:
-        commanded.add(axis.node_id)
-        axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
-        axis.set_torque(0.0)
-        hb = axis.request_state(AxisState.CLOSED_LOOP_CONTROL, args.timeout)
-        out.write(f"node {axis.node_id}: {_hb_text(hb)}\n")
+    _enter_closed_loop(axes, commanded, args.timeout, out)
     start = {a.node_id: a.encoder.value.pos for a in axes}
     _hold(axes, lambda axis: args.torque, args.duration, args.rate, out, args.feedback_timeout)
     for axis in axes:
