@@ -176,6 +176,47 @@ class PathFollower:
         self._uf: tuple[float, float, float] | None = None  # filtered model input
         self._env = (0.0, 0.0)
         self._ukf.reset()
+        self._stop_at: float | None = None
+        self._stop_decel = 0.5
+
+    def set_stop(self, distance: float | None, decel: float = 0.5) -> None:
+        """Come to rest after ``distance`` [m] of travel along the path (laps included).
+
+        ``v_B,cl`` is capped by the speed from which a deceleration ``decel`` [m/s^2]
+        through the lag of eq. (14) stops at the end (:meth:`_stop_speed`); it acts on
+        the low-priority forward command, so the feasibility scaling still keeps the robot
+        on the path while it brakes. None removes the stop.
+        """
+        if distance is not None and not math.isfinite(distance):
+            raise ValueError(f"stop distance must be finite, got {distance!r}")
+        if not (math.isfinite(decel) and decel > 0.0):
+            raise ValueError(f"stop deceleration must be > 0 m/s^2, got {decel!r}")
+        self._stop_at = distance
+        self._stop_decel = decel
+
+    def _stop_speed(self, remaining: float) -> float:
+        """Largest v_B,cl [m/s] from which the robot still stops within ``remaining`` [m].
+
+        Eq. (14) tracks v_B,cl like a first-order lag of time constant
+        ``tau = 2 / (a_max k_bv)`` (its slope at zero error is ``a_max k_bv / 2``): while
+        v_B,cl falls at ``d`` [m/s^2] the robot runs ``tau d`` faster than it, and once
+        v_B,cl is zero it coasts another ``tau^2 d``. Braking from ``v_B,cl + tau d`` thus
+        takes ``(v_B,cl + tau d)^2 / (2 d) + tau^2 d / 2`` metres; solved for v_B,cl:
+        ``d (sqrt(2 remaining / d - tau^2) - tau)``, zero where that is negative.
+        """
+        p = self.params
+        tau = 2.0 / (p.a_max * p.k_bv)
+        d = self._stop_decel
+        q = 2.0 * remaining / d - tau * tau
+        if q <= tau * tau:
+            return 0.0
+        return d * (math.sqrt(q) - tau)
+
+    @property
+    def travelled(self) -> float:
+        """Distance of the target along the path since the start [m] (laps included)."""
+        s = 0.0 if self._s is None else self._s
+        return self._laps * self.path.length + s if self.path.closed else s
 
     @property
     def inertia(self) -> Inertia:
@@ -291,6 +332,10 @@ class PathFollower:
         # Step 3 (III.D)
         dist = math.hypot(xb - pt.x, yb - pt.y)
         v_cl = 0.0 if at_end else p.speed(state.t - self._t0)
+        if self._stop_at is not None:
+            # The robot is hxc [m] ahead of the target along the path (eq. 10): stop it,
+            # not the target, at the end.
+            v_cl = min(v_cl, self._stop_speed(self._stop_at - self.travelled - hxc))
         a_vc = forward_accel_command(v_cl, v, p.a_max, p.k_bv)
         add_lp, a_lp = low_priority(a_vc, pt.c, dist)
 

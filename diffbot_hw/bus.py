@@ -226,6 +226,7 @@ class DriveBus:
         self._clock = clock
         self._handlers: dict[int, FrameHandler] = {}
         self._frame_listeners: tuple[Callable[[can.Message, Decoded, float], None], ...] = ()
+        self._send_listeners: tuple[Callable[[can.Message], None], ...] = ()
         # Keys fixed up front so that snapshots never race a growing dict.
         self._rx_counts: dict[str, int] = dict.fromkeys(
             ["frames", "routed"] + [k.value for k in BusEventKind], 0
@@ -272,6 +273,10 @@ class DriveBus:
     def add_frame_listener(self, listener: Callable[[can.Message, Decoded, float], None]) -> None:
         """Also call `listener(frame, decoded, rx_time)` for every received frame (tools)."""
         self._frame_listeners = (*self._frame_listeners, listener)
+
+    def add_send_listener(self, listener: Callable[[can.Message], None]) -> None:
+        """Also call `listener(frame)` for every frame that went out (raw CAN logs)."""
+        self._send_listeners = (*self._send_listeners, listener)
 
     # ---- lifecycle -----------------------------------------------------------------------
 
@@ -346,6 +351,11 @@ class DriveBus:
                 failure = (BusEventKind.SEND_FAILED, f"{type(exc).__name__}: {exc}")
             if failure is None:
                 self._tx_counts["sent"] += 1
+                for listener in self._send_listeners:
+                    try:
+                        listener(frame)
+                    except Exception as exc:  # a logger must never stop a torque frame
+                        log.warning("%s: send listener failed: %s", self.name, exc)
                 return True
             self._tx_counts["failed"] += 1
             self._tx_counts[failure[0].value] += 1

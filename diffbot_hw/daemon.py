@@ -1,0 +1,458 @@
+"""diffbotd: the control daemon that runs on the robot computer.
+
+Lifecycle:
+
+1. open the bus from ``[bus]`` (exit 3 with the cause when it cannot be opened);
+2. wait for both drives' heartbeats (``loop.startup_timeout``; exit 4 naming the node);
+3. clear errors, torque control with passthrough input, request CLOSED_LOOP_CONTROL and
+   wait for the heartbeat to confirm it on both axes (exit 4 naming node and state);
+4. run the control loop (:mod:`diffbot_hw.loop`) until the path ends, a fault, or a signal;
+5. always: zero torque to both axes, then IDLE, flush telemetry, close the bus.
+
+Exit status: 0 finished / stopped by SIGINT or SIGTERM / ``max_duration`` reached; 1 a fault
+stopped the run (feedback lost, axis error or unexpected state, corrupt frame, failed send,
+controller exception); 2 bad config or arguments; 3 bus not available; 4 drives did not come
+up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+from controller.follower import Command, PathFollower
+from controller.path import BezierPath, figure_eight, load_path
+from controller.spatial import Inertia, corrupted
+from diffbot_hw import realtime
+from diffbot_hw.bus import BusConfig, BusOpenError, DriveBus
+from diffbot_hw.canlog import CanLogWriter
+from diffbot_hw.config import ConfigError, DaemonConfig, load_config, parse_config
+from diffbot_hw.loop import ControlLoop, LoopOptions, PoseSource, StopKind, StopReason
+from diffbot_hw.motor import Axis, AxisConfig, AxisFault
+from diffbot_hw.odometry import Pose
+from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode
+from diffbot_hw.telemetry import TelemetryWriter
+
+log = logging.getLogger("diffbotd")
+
+EXIT_OK = 0
+EXIT_FAULT = 1
+EXIT_CONFIG = 2
+EXIT_BUS = 3
+EXIT_STARTUP = 4
+
+
+class StartupError(RuntimeError):
+    """The drives did not come up (no heartbeat, state not confirmed)."""
+
+
+@dataclasses.dataclass
+class RunResult:
+    """What a run ended with, for the caller and the tests."""
+
+    exit_code: int
+    reason: StopReason | None
+    cycles: int = 0
+    laps: int = 0
+    loop: ControlLoop | None = None
+    messages: list[str] = dataclasses.field(default_factory=list)
+
+
+def _axis_config(section) -> AxisConfig:
+    return AxisConfig(**dataclasses.asdict(section))
+
+
+def build_path(cfg: DaemonConfig) -> BezierPath:
+    file = cfg.path_file()
+    return figure_eight() if file is None else load_path(file)
+
+
+def build_follower(cfg: DaemonConfig, path: BezierPath) -> PathFollower:
+    r = cfg.robot
+    inertia = Inertia(m=r.mass, I_o=r.inertia, x_o=r.com_x, y_o=r.com_y)
+    if r.inertia_schedule == "paper":
+        inertia = corrupted(0, inertia)
+    return PathFollower(path, cfg.controller, inertia)
+
+
+class Daemon:
+    """One run of the daemon against a bus. ``run()`` returns a :class:`RunResult`.
+
+    For simulation and tests: ``pose_source`` replaces odometry as the pose,
+    ``truth_source`` fills the telemetry's true-pose columns, ``on_cycle`` sees every
+    cycle (progress), and ``drive_bus`` injects an already opened bus.
+    """
+
+    def __init__(
+        self,
+        cfg: DaemonConfig,
+        *,
+        pose_source: PoseSource | None = None,
+        truth_source: PoseSource | None = None,
+        on_cycle: Callable[[float, Command, float], None] | None = None,
+        drive_bus: DriveBus | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.pose_source = pose_source
+        self.truth_source = truth_source
+        self.on_cycle = on_cycle
+        self._drive_bus = drive_bus
+        self._loop: ControlLoop | None = None
+        self._stop_requested = threading.Event()
+        self._stop_detail = ""
+
+    def request_stop(self, detail: str = "stop requested") -> None:
+        """Signal-safe: end the run after the current cycle."""
+        self._stop_detail = detail
+        self._stop_requested.set()
+        if self._loop is not None:
+            self._loop.stop(detail)
+
+    # ---- run --------------------------------------------------------------------------
+
+    def run(self) -> RunResult:
+        cfg = self.cfg
+        try:
+            bus = self._drive_bus or DriveBus.open(
+                BusConfig(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, cfg.bus.kwargs)
+            )
+        except BusOpenError as exc:
+            log.error("%s", exc)
+            return RunResult(EXIT_BUS, None, messages=[str(exc)])
+        can_log = None
+        telemetry = None
+        axes: list[Axis] = []
+        result = RunResult(EXIT_FAULT, None)
+        rt_request = realtime.RealtimeRequest(
+            priority=cfg.loop.priority,
+            cpus=cfg.loop.cpus,
+            lock_memory=cfg.loop.lock_memory,
+            freeze_gc=cfg.loop.freeze_gc,
+        )
+        rt_applied = False
+        try:
+            if cfg.telemetry.can_log:
+                can_log = CanLogWriter(cfg.telemetry.can_log)
+                bus.add_frame_listener(can_log.on_rx)
+                bus.add_send_listener(can_log.on_tx)
+            bus.start()
+            left = Axis(bus, _axis_config(cfg.left))
+            right = Axis(bus, _axis_config(cfg.right))
+            axes = [left, right]
+            self._startup(left, right)
+            if self._stop_requested.is_set():
+                result = RunResult(EXIT_OK, StopReason(StopKind.REQUESTED, self._stop_detail, 0))
+                return result
+            path = build_path(cfg)
+            follower = build_follower(cfg, path)
+            start = path.at(0.0)
+            heading = cfg.pose.heading if cfg.pose.heading is not None else start.alpha
+            has_xy = cfg.pose.x != 0.0 or cfg.pose.y != 0.0
+            initial = (
+                Pose(cfg.pose.x, cfg.pose.y, heading) if has_xy else Pose(start.x, start.y, heading)
+            )
+            if cfg.telemetry.csv:
+                telemetry = TelemetryWriter(cfg.telemetry.csv)
+            loop = ControlLoop(
+                left,
+                right,
+                follower,
+                cfg.robot.track,
+                LoopOptions(
+                    rate_hz=cfg.loop.rate_hz,
+                    sync=cfg.loop.sync,
+                    feedback_timeout=cfg.loop.feedback_timeout,
+                    max_duration=cfg.loop.max_duration,
+                    laps=cfg.path.laps,
+                    stop_decel=cfg.path.stop_decel,
+                ),
+                initial_pose=initial,
+                pose_source=self.pose_source if cfg.pose.source == "external" else None,
+                truth_source=self.truth_source,
+                telemetry=telemetry,
+                on_cycle=self._cycle_hook(follower),
+            )
+            self._loop = loop
+            if self._stop_requested.is_set():
+                loop.stop(self._stop_detail)
+            report = realtime.apply(rt_request)
+            rt_applied = True
+            for line in report.lines():
+                log.info("real-time: %s", line)
+            log.info(
+                "running: %s path %.2f m, %s, sync=%s at %g Hz",
+                "closed" if path.closed else "open",
+                path.length,
+                f"{cfg.path.laps} lap(s)" if path.closed else "to its end",
+                cfg.loop.sync,
+                cfg.loop.rate_hz,
+            )
+            reason = loop.run()
+            result = RunResult(
+                EXIT_OK if reason.clean else EXIT_FAULT,
+                reason,
+                cycles=loop.cycles,
+                laps=follower.laps,
+                loop=loop,
+            )
+            log_fn = log.info if reason.clean else log.error
+            log_fn("stopped at t=%.2f s: %s: %s", reason.t, reason.kind.value, reason.detail)
+            return result
+        except StartupError as exc:
+            log.error("start-up failed: %s", exc)
+            result = RunResult(EXIT_STARTUP, None, messages=[str(exc)])
+            return result
+        except Exception as exc:  # noqa: BLE001 - log it, make the motors safe, exit non-zero
+            log.exception("daemon failed")
+            result = RunResult(EXIT_FAULT, None, messages=[f"{type(exc).__name__}: {exc}"])
+            return result
+        finally:
+            self._safe_stop(axes)
+            if rt_applied:
+                realtime.release(rt_request)
+            self._close(telemetry, can_log, bus, result)
+
+    def _cycle_hook(self, follower: PathFollower) -> Callable[[float, Command, float], None]:
+        schedule = self.cfg.robot.inertia_schedule == "paper"
+        base = Inertia(
+            self.cfg.robot.mass, self.cfg.robot.inertia, self.cfg.robot.com_x, self.cfg.robot.com_y
+        )
+        user = self.on_cycle
+        last_lap = [0]
+
+        def hook(t: float, cmd: Command, travelled: float) -> None:
+            if schedule and cmd.laps != last_lap[0]:
+                # IV.A: the estimate is replaced after each lap.
+                last_lap[0] = cmd.laps
+                follower.set_inertia(corrupted(cmd.laps, base))
+                log.info("lap %d: inertia estimate now %s", cmd.laps, follower.inertia)
+            if user is not None:
+                user(t, cmd, travelled)
+
+        return hook
+
+    def _startup(self, left: Axis, right: Axis) -> None:
+        lc = self.cfg.loop
+        # Until the loop takes over, answer every encoder pair with zero torque: it feeds
+        # the drives' watchdogs while the states are confirmed one after the other, and a
+        # lockstep plant advances at full speed instead of timing out each cycle.
+        hold = _ZeroHold(left, right)
+        left.on_encoder = hold
+        right.on_encoder = hold
+        deadline = time.monotonic() + lc.startup_timeout
+        while time.monotonic() < deadline and not self._stop_requested.is_set():
+            if left.heartbeat is not None and right.heartbeat is not None:
+                break
+            time.sleep(0.005)
+        missing = [a.node_id for a in (left, right) if a.heartbeat is None]
+        if self._stop_requested.is_set():
+            return
+        if missing:
+            raise StartupError(
+                f"no heartbeat from node(s) {', '.join(map(str, missing))} within "
+                f"{lc.startup_timeout:g} s on {self.cfg.bus.interface}:{self.cfg.bus.channel}"
+            )
+        for axis in (left, right):
+            if not (
+                axis.clear_errors()
+                and axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
+                and axis.set_torque(0.0).sent
+            ):
+                raise StartupError(f"node {axis.node_id}: could not send the start-up commands")
+        for axis in (left, right):
+            try:
+                axis.request_state(AxisState.CLOSED_LOOP_CONTROL, lc.state_timeout)
+            except AxisFault as exc:
+                raise StartupError(str(exc)) from exc
+            axis.clear_bad_frames()
+        log.info("both axes in CLOSED_LOOP_CONTROL (torque mode, passthrough)")
+
+    def _safe_stop(self, axes: Sequence[Axis]) -> None:
+        """Zero torque to every axis, then IDLE; never raises."""
+        for axis in axes:
+            try:
+                axis.set_torque(0.0)
+            except Exception:  # noqa: BLE001
+                log.exception("node %d: zero torque failed", axis.node_id)
+        for axis in axes:
+            try:
+                if not axis.idle():
+                    log.error("node %d: IDLE request could not be sent", axis.node_id)
+            except Exception:  # noqa: BLE001
+                log.exception("node %d: IDLE request failed", axis.node_id)
+        # Confirmation is reported, not waited on for long: the frames are already out.
+        deadline = time.monotonic() + 0.3
+        for axis in axes:
+            while axis.state not in (AxisState.IDLE, None) and time.monotonic() < deadline:
+                time.sleep(0.005)
+            if axis.state != AxisState.IDLE:
+                log.warning("node %d: IDLE not confirmed by heartbeat yet", axis.node_id)
+        if axes:
+            log.info("axes %s: zero torque, IDLE", ", ".join(str(a.node_id) for a in axes))
+
+    def _close(self, telemetry, can_log, bus: DriveBus, result: RunResult) -> None:
+        loop = self._loop
+        if loop is not None and loop.cycles:
+            log.info("%s", loop.stats.period_summary().line("period"))
+            log.info("%s", loop.stats.jitter_summary().line("jitter"))
+            log.info("%s", loop.stats.latency_summary().line("latency"))
+            log.info("late cycles: %d of %d", loop.stats.late, loop.stats.cycles)
+        for closer, what in ((telemetry, "telemetry"), (can_log, "CAN log")):
+            if closer is None:
+                continue
+            try:
+                closer.close()
+            except Exception as exc:  # noqa: BLE001
+                log.error("%s could not be written: %s", what, exc)
+                if result.exit_code == EXIT_OK:
+                    result.exit_code = EXIT_FAULT
+        if self._drive_bus is None:
+            bus.close()
+        else:
+            for node in (self.cfg.left.node_id, self.cfg.right.node_id):
+                bus.unregister(node)
+
+
+class _ZeroHold:
+    """Encoder-pair responder that sends zero torque to both axes (start-up keep-alive)."""
+
+    def __init__(self, left: Axis, right: Axis) -> None:
+        self.left = left
+        self.right = right
+        self._fresh = {left.node_id: False, right.node_id: False}
+
+    def __call__(self, axis: Axis, _stamped: object) -> None:
+        fresh = self._fresh
+        fresh[axis.node_id] = True
+        if all(fresh.values()):
+            fresh[self.left.node_id] = fresh[self.right.node_id] = False
+            self.left.set_torque(0.0)
+            self.right.set_torque(0.0)
+
+
+# ---- command line ------------------------------------------------------------------------
+
+
+class Progress:
+    """One status line on stderr: lap, distance, cross-track proxy and speed."""
+
+    def __init__(self, total: float, laps: int, stream=sys.stderr, interval: float = 0.5):
+        self.total = total
+        self.laps = laps
+        self.stream = stream
+        self.interval = interval
+        self._next = 0.0
+        self._tty = bool(getattr(stream, "isatty", lambda: False)())
+
+    def __call__(self, t: float, cmd: Command, travelled: float) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = now + (self.interval if self._tty else 5.0)
+        frac = min(1.0, travelled / self.total) if self.total > 0 else 1.0
+        bar = "#" * int(frac * 30)
+        line = (
+            f"[{bar:<30}] {frac * 100:5.1f}%  t={t:7.2f} s  lap {cmd.laps + 1}/{self.laps}  "
+            f"s={cmd.s:6.2f} m  |e|={cmd.position_error:5.3f} m  v_cmd={cmd.v_cmd:4.2f} m/s"
+        )
+        self.stream.write(("\r" + line) if self._tty else (line + "\n"))
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self._tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="diffbotd",
+        description="Path-following control daemon for a differential-drive robot on CAN.",
+        epilog=(
+            "examples:\n"
+            "  diffbotd --config config/robot.toml                 # the robot on can0\n"
+            "  diffbotd --config config/sim.toml --channel ws://127.0.0.1:54701/ --progress\n"
+            "  diffbotd --config config/sim.toml --interface socketcan --channel vcan0\n"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--config", "-c", required=True, help="TOML config file")
+    p.add_argument("--interface", help="override bus.interface")
+    p.add_argument("--channel", help="override bus.channel")
+    p.add_argument("--laps", type=int, help="override path.laps")
+    p.add_argument("--csv", help="override telemetry.csv")
+    p.add_argument("--can-log", help="override telemetry.can_log (.log, .asc, .blf)")
+    p.add_argument("--sync", choices=("feedback", "timer"), help="override loop.sync")
+    p.add_argument("--duration", type=float, help="override loop.max_duration [s]")
+    p.add_argument("--progress", action="store_true", help="show a progress line on stderr")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    return p.parse_args(argv)
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    over: dict = {}
+
+    def put(section: str, key: str, value) -> None:
+        if value is not None:
+            over.setdefault(section, {})[key] = value
+
+    put("bus", "interface", args.interface)
+    put("bus", "channel", args.channel)
+    put("path", "laps", args.laps)
+    put("telemetry", "csv", args.csv)
+    put("telemetry", "can_log", args.can_log)
+    put("loop", "sync", args.sync)
+    put("loop", "max_duration", args.duration)
+    return over
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        cfg = load_config(args.config, _overrides(args))
+        path = build_path(cfg)
+    except (ConfigError, ValueError, OSError) as exc:
+        print(f"diffbotd: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    progress = None
+    if args.progress:
+        total = path.length * cfg.path.laps if path.closed else path.length
+        progress = Progress(total, cfg.path.laps if path.closed else 1)
+    daemon = Daemon(cfg, on_cycle=progress)
+
+    def on_signal(signum: int, _frame: object) -> None:
+        daemon.request_stop(f"{signal.Signals(signum).name} received")
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        result = daemon.run()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if progress is not None:
+            progress.done()
+    for message in result.messages:
+        print(f"diffbotd: {message}", file=sys.stderr)
+    return result.exit_code
+
+
+__all__ = [
+    "Daemon",
+    "RunResult",
+    "StartupError",
+    "build_follower",
+    "build_path",
+    "main",
+    "parse_config",
+]

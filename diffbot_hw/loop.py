@@ -1,0 +1,380 @@
+"""The real-time control loop: read → update → write, as in DESIGN.md.
+
+One cycle:
+
+1. read: the latest encoder estimates of both axes (kept by the bus reader thread);
+2. state: wheel speeds → v_B, ω_B; wheel odometry (or an external pose source) → pose;
+3. limits: each axis's torque model turns its wheel speed into a force window (eq. 33);
+4. update: ``PathFollower.step(state, limits, dt)``;
+5. write: one Set_Input_Torque frame per axis, clamped once more by the axis;
+6. telemetry: one record, handed to a background writer.
+
+Trigger. ``sync = "feedback"``: the cycle starts when both axes have sent an encoder frame
+since the last cycle (what a drive's cyclic encoder message gives, and what the lockstep
+plant waits on). The control time then advances by exactly one nominal period per cycle:
+the drives' feedback period is the time base, so host scheduling jitter does not leak into
+the controller's v_B,cl(t) or its finite differences. ``sync = "timer"``: an absolute-
+deadline timer on the monotonic clock, the control time is the measured time.
+
+Safety. Before every update the loop checks both axes: encoder feedback older than
+``feedback_timeout``, heartbeat older than ``heartbeat_timeout``, an axis error, a state
+other than CLOSED_LOOP_CONTROL, a corrupt (non-finite or short) frame, a failed send, an
+exception in the controller. Any of them ends the loop with a :class:`StopReason`; the
+caller (the daemon) then sends zero torque and IDLE to both axes. A fault is acted on in
+the cycle in which it is first detectable, or at the latest when the feedback wait times
+out, so the stop follows within one control period plus the timeout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+
+from controller.follower import Command, PathFollower, RobotState, WheelLimits
+from diffbot_hw.motor import Axis, Stamped
+from diffbot_hw.odometry import Pose, WheelOdometry
+from diffbot_hw.telemetry import TelemetryWriter
+from diffbot_hw.timing import CycleStats
+
+log = logging.getLogger(__name__)
+
+PoseSource = Callable[[], tuple[float, float, float]]
+"""Returns (x, y, heading) of {B} in the world [m, m, rad]; e.g. the plant's ground truth."""
+
+
+class StopKind(enum.Enum):
+    FINISHED = "finished"  # end of the path / configured laps reached, robot stopped
+    REQUESTED = "requested"  # SIGINT/SIGTERM or stop() from another thread
+    FEEDBACK_LOST = "feedback_lost"
+    AXIS_FAULT = "axis_fault"  # axis error, unexpected state, corrupt frame
+    SEND_FAILED = "send_failed"
+    CONTROLLER_ERROR = "controller_error"
+    DURATION = "duration"  # max_duration reached
+
+
+#: Stops after which the run counts as successful (exit status 0).
+CLEAN_STOPS = frozenset({StopKind.FINISHED, StopKind.REQUESTED, StopKind.DURATION})
+
+
+@dataclasses.dataclass(frozen=True)
+class StopReason:
+    kind: StopKind
+    detail: str
+    t: float  # control time [s] of the cycle that stopped
+
+    @property
+    def clean(self) -> bool:
+        return self.kind in CLEAN_STOPS
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopOptions:
+    rate_hz: float = 100.0
+    sync: str = "feedback"
+    feedback_timeout: float = 0.05
+    heartbeat_timeout: float = 0.35
+    max_duration: float = 0.0
+    laps: int = 1  # closed paths: stop after this many laps
+    stop_decel: float = 0.5  # [m/s^2] for the final stop
+    stop_speed: float = 0.02  # [m/s] both wheels below this at the end → finished
+    finish_distance: float = 0.05  # [m] of path left that counts as the end
+
+    def __post_init__(self) -> None:
+        if self.sync not in ("feedback", "timer"):
+            raise ValueError(f"sync must be 'feedback' or 'timer', got {self.sync!r}")
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+def _force_limits(axis: Axis) -> tuple[float, float]:
+    """The wheel force window the axis will actually apply: the torque model's window at
+    the measured speed (eq. 33) intersected with the absolute torque limit."""
+    lo_t, hi_t = axis.torque_window()
+    a, b = axis.torque_to_force(lo_t), axis.torque_to_force(hi_t)
+    return (a, b) if a <= b else (b, a)
+
+
+class ControlLoop:
+    """Runs the path follower against two axes until the path ends, a fault, or stop().
+
+    ``track`` is the wheel separation [m]. With ``pose_source`` the pose comes from it
+    (the plant's ground truth in simulation), otherwise from wheel odometry.
+    ``truth_source``, where the embedding program has one, only fills the telemetry's
+    true-pose columns. ``on_cycle(t, command, travelled)`` is called after each cycle's
+    write (progress display); it must be quick.
+    """
+
+    def __init__(
+        self,
+        left: Axis,
+        right: Axis,
+        follower: PathFollower,
+        track: float,
+        options: LoopOptions,
+        *,
+        initial_pose: Pose | None = None,
+        pose_source: PoseSource | None = None,
+        truth_source: PoseSource | None = None,
+        telemetry: TelemetryWriter | None = None,
+        on_cycle: Callable[[float, Command, float], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.left = left
+        self.right = right
+        self.follower = follower
+        self.track = track
+        self.options = options
+        self.pose_source = pose_source
+        self.truth_source = truth_source
+        self.telemetry = telemetry
+        self.on_cycle = on_cycle
+        self.clock = clock
+        self.odometry = WheelOdometry(track, initial_pose or Pose())
+        self.stats = CycleStats(options.period)
+        self.cycles = 0
+        self.saturated = [0, 0]  # cycles with each wheel's command at a window bound
+        self._stop = threading.Event()
+        self._stop_detail = ""
+        self._trigger = threading.Event()
+        self._seen = {left.node_id: 0.0, right.node_id: 0.0}
+        self._fresh = {left.node_id: False, right.node_id: False}
+        self._trigger_time = 0.0
+        self._t_prev = 0.0
+        self._last_cmd: Command | None = None
+
+    # ---- trigger (bus reader thread) --------------------------------------------------
+
+    def _on_encoder(self, axis: Axis, stamped: Stamped) -> None:
+        fresh = self._fresh
+        fresh[axis.node_id] = True
+        if all(fresh.values()):
+            self._trigger_time = stamped.time
+            for key in fresh:
+                fresh[key] = False
+            self._trigger.set()
+
+    def stop(self, detail: str = "stop requested") -> None:
+        """Ask the loop to end after the current cycle (thread- and signal-safe)."""
+        self._stop_detail = detail
+        self._stop.set()
+        self._trigger.set()
+
+    # ---- run ----------------------------------------------------------------------------
+
+    def run(self) -> StopReason:
+        """Run cycles until a stop; returns why. Never raises for faults it can name."""
+        opts = self.options
+        period = opts.period
+        left, right = self.left, self.right
+        left.on_encoder = self._on_encoder
+        right.on_encoder = self._on_encoder
+        path = self.follower.path
+        total = path.length * opts.laps if path.closed else path.length
+        self.follower.set_stop(total, opts.stop_decel)
+        clock = self.clock
+        t_ctrl = 0.0
+        next_deadline = clock() + period
+        # Wait for a first encoder pair so that odometry has its baseline.
+        try:
+            while True:
+                if self._stop.is_set():
+                    return StopReason(StopKind.REQUESTED, self._stop_detail, 0.0)
+                if opts.sync == "feedback":
+                    if not self._trigger.wait(opts.feedback_timeout):
+                        reason = self._check_feedback(clock())
+                        if reason is not None:
+                            return StopReason(StopKind.FEEDBACK_LOST, reason, t_ctrl)
+                        continue
+                    self._trigger.clear()
+                    if self._stop.is_set():
+                        continue
+                    now = clock()
+                    t_trigger = self._trigger_time
+                else:
+                    now = clock()
+                    delay = next_deadline - now
+                    if delay > 0:
+                        self._stop.wait(delay)
+                        if self._stop.is_set():
+                            continue
+                    now = clock()
+                    # Absolute deadlines: a late cycle is not followed by a burst.
+                    next_deadline += period
+                    if next_deadline < now:
+                        next_deadline = now + period
+                    enc_l, enc_r = left.encoder, right.encoder
+                    t_trigger = max(
+                        enc_l.time if enc_l is not None else now,
+                        enc_r.time if enc_r is not None else now,
+                    )
+                measured = self.stats.start(now)
+                if self.cycles:
+                    t_ctrl += period if opts.sync == "feedback" else (now - self._t_prev)
+                self._t_prev = now
+                reason = self._cycle(t_ctrl, now, t_trigger, total, measured)
+                if reason is not None:
+                    return reason
+                if opts.max_duration and t_ctrl >= opts.max_duration:
+                    return StopReason(
+                        StopKind.DURATION, f"max_duration {opts.max_duration:g} s", t_ctrl
+                    )
+        finally:
+            left.on_encoder = None
+            right.on_encoder = None
+
+    def _check_feedback(self, now: float) -> str | None:
+        for axis in (self.left, self.right):
+            age = axis.encoder_age(now)
+            if age > self.options.feedback_timeout:
+                if math.isinf(age):
+                    return f"node {axis.node_id}: no encoder estimate received"
+                return (
+                    f"node {axis.node_id}: encoder feedback {age * 1e3:.0f} ms old "
+                    f"(timeout {self.options.feedback_timeout * 1e3:.0f} ms)"
+                )
+        return None
+
+    def _axis_fault(self, now: float) -> str | None:
+        for axis in (self.left, self.right):
+            fault = axis.fault(max_age=None, now=now)
+            if fault is not None:
+                return fault
+            age = axis.heartbeat_age(now)
+            if age > self.options.heartbeat_timeout:
+                return (
+                    f"node {axis.node_id}: heartbeat {age * 1e3:.0f} ms old "
+                    f"(timeout {self.options.heartbeat_timeout * 1e3:.0f} ms)"
+                )
+        return None
+
+    def _cycle(
+        self, t: float, now: float, t_trigger: float, total: float, period: float
+    ) -> StopReason | None:
+        left, right = self.left, self.right
+        opts = self.options
+        reason = self._check_feedback(now)
+        if reason is not None:
+            return StopReason(StopKind.FEEDBACK_LOST, reason, t)
+        reason = self._axis_fault(now)
+        if reason is not None:
+            return StopReason(StopKind.AXIS_FAULT, reason, t)
+
+        # 1-2. read, state
+        enc_l, enc_r = left.encoder, right.encoder
+        assert enc_l is not None and enc_r is not None  # _check_feedback saw both
+        v_l = left.turns_to_metres(enc_l.value.vel)
+        v_r = right.turns_to_metres(enc_r.value.vel)
+        pose = self.odometry.update(
+            left.turns_to_metres(enc_l.value.pos), right.turns_to_metres(enc_r.value.pos)
+        )
+        if self.pose_source is not None:
+            x, y, heading = self.pose_source()
+        else:
+            x, y, heading = pose.x, pose.y, pose.heading
+        v = 0.5 * (v_l + v_r)
+        omega = (v_r - v_l) / self.track
+        # 3. limits
+        lo_l, hi_l = _force_limits(left)
+        lo_r, hi_r = _force_limits(right)
+        try:
+            limits = WheelLimits(lo_l, hi_l, lo_r, hi_r)
+            state = RobotState(t, x, y, heading, v, omega)
+            # 4. update
+            cmd = self.follower.step(state, limits, opts.period)
+            f_l, f_r = cmd.f_left, cmd.f_right
+            if not (math.isfinite(f_l) and math.isfinite(f_r)):
+                raise ValueError(f"controller returned non-finite forces ({f_l}, {f_r})")
+        except Exception as exc:  # noqa: BLE001 - any controller failure stops the robot
+            log.exception("controller failed at t=%.3f s", t)
+            return StopReason(StopKind.CONTROLLER_ERROR, f"{type(exc).__name__}: {exc}", t)
+        # 5. write
+        sent_l = left.set_force(f_l)
+        sent_r = right.set_force(f_r)
+        t_sent = self.clock()
+        latency = t_sent - t_trigger
+        self.stats.latency(latency)
+        self.cycles += 1
+        self._last_cmd = cmd
+        if not (sent_l.sent and sent_r.sent):
+            which = ", ".join(
+                f"node {a.node_id}" for a, c in ((left, sent_l), (right, sent_r)) if not c.sent
+            )
+            return StopReason(StopKind.SEND_FAILED, f"torque frame not sent to {which}", t)
+        sat_l = f_l <= lo_l + 1e-6 or f_l >= hi_l - 1e-6
+        sat_r = f_r <= lo_r + 1e-6 or f_r >= hi_r - 1e-6
+        self.saturated[0] += sat_l
+        self.saturated[1] += sat_r
+        # 6. telemetry (after the frames are out: none of this delays the write)
+        if self.telemetry is not None:
+            window = (lo_l, hi_l, lo_r, hi_r)
+            self._record(t, x, y, heading, v, omega, cmd, window, sat_l, sat_r, period, latency)
+        if self.on_cycle is not None:
+            self.on_cycle(t, cmd, self._travelled(cmd))
+        if (
+            total - self._travelled(cmd) < opts.finish_distance
+            and max(abs(v_l), abs(v_r)) < opts.stop_speed
+        ):
+            return StopReason(StopKind.FINISHED, f"path end reached after {t:.2f} s", t)
+        return None
+
+    def _travelled(self, cmd: Command) -> float:
+        path = self.follower.path
+        return cmd.laps * path.length + cmd.s if path.closed else cmd.s
+
+    def _record(
+        self,
+        t: float,
+        x: float,
+        y: float,
+        heading: float,
+        v: float,
+        omega: float,
+        cmd: Command,
+        window: tuple[float, float, float, float],
+        sat_l: bool,
+        sat_r: bool,
+        period: float,
+        latency: float,
+    ) -> None:
+        # Cross-track error: distance to the nearest path point on the target's branch
+        # (the window keeps the figure-eight's crossing from switching branches).
+        _, cross = self.follower.path.nearest(x, y, s_hint=cmd.s, window=2.0)
+        truth = self.truth_source() if self.truth_source is not None else (math.nan,) * 3
+        self.telemetry.put(  # type: ignore[union-attr]
+            (
+                round(t, 6),
+                x,
+                y,
+                heading,
+                v,
+                omega,
+                cmd.target_x,
+                cmd.target_y,
+                cmd.target_heading,
+                cmd.s,
+                cmd.v_cmd,
+                cross,
+                cmd.heading_error,
+                cmd.f_left,
+                cmd.f_right,
+                *window,
+                cmd.tau_env,
+                cmd.fx_env,
+                cmd.case.name,
+                int(sat_l),
+                int(sat_r),
+                cmd.laps,
+                period,
+                latency,
+                *truth,
+            )
+        )
