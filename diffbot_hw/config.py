@@ -10,8 +10,10 @@ bad key or value is reported with its dotted name, the value and what is allowed
 ``[axes.left]`` / ``[axes.right]``  one drive each: node id, direction, gearing, motor curve.
 ``[path]``       control-point file (relative to the config file) or the built-in figure-eight,
                  number of laps of a closed path.
-``[controller]`` ``kind`` and any :class:`controller.params.FollowerParams` field
-                 (``[controller.speed]`` for v_B,cl(t)).
+``[controller]`` ``kind`` ("pitkanen", the paper's follower, or "pure_pursuit", the
+                 baseline) and any field of that kind's parameter dataclass
+                 (:class:`controller.params.FollowerParams`; ``[controller.speed]`` for
+                 v_B,cl(t)).
 ``[loop]``       rate, sync mode, timeouts, real-time settings.
 ``[pose]``       pose source: wheel odometry or an external source.
 ``[telemetry]``  CSV path, optional raw CAN log.
@@ -131,7 +133,7 @@ class DaemonConfig:
     right: AxisSection
     path: PathSection
     controller_kind: str
-    controller: FollowerParams
+    controller: Any  # FollowerParams, or the baseline's parameters (controller_params_class)
     loop: LoopSection
     pose: PoseSection
     telemetry: TelemetrySection
@@ -141,7 +143,16 @@ class DaemonConfig:
         return (self.base_dir / self.path.file) if self.path.file else None
 
 
-CONTROLLER_KINDS = ("pitkanen",)
+CONTROLLER_KINDS = ("pitkanen", "pure_pursuit")
+
+
+def controller_params_class(kind: str) -> type:
+    """The parameter dataclass of a controller kind (imported only when used)."""
+    if kind == "pure_pursuit":
+        from controller.pure_pursuit import PurePursuitParams
+
+        return PurePursuitParams
+    return FollowerParams
 _SECTIONS = ("bus", "robot", "axes", "path", "controller", "loop", "pose", "telemetry")
 
 
@@ -183,7 +194,7 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
             )
     ctrl_table["y_left"] = robot.track / 2
     ctrl_table["y_right"] = -robot.track / 2
-    controller = from_table(FollowerParams, ctrl_table, "controller")
+    controller = from_table(controller_params_class(kind), ctrl_table, "controller")
     return DaemonConfig(
         bus=from_table(BusSection, doc.get("bus"), "bus"),
         robot=robot,

@@ -74,10 +74,16 @@ def build_path(cfg: DaemonConfig) -> BezierPath:
 
 
 def build_follower(cfg: DaemonConfig, path: BezierPath) -> PathFollower:
+    """The configured controller. Every kind offers PathFollower's interface: step(state,
+    limits, dt) -> Command, set_stop, set_inertia, travelled, laps, path."""
     r = cfg.robot
     inertia = Inertia(m=r.mass, I_o=r.inertia, x_o=r.com_x, y_o=r.com_y)
     if r.inertia_schedule == "paper":
         inertia = corrupted(0, inertia)
+    if cfg.controller_kind == "pure_pursuit":
+        from controller.pure_pursuit import PurePursuitFollower
+
+        return PurePursuitFollower(path, cfg.controller, inertia)
     return PathFollower(path, cfg.controller, inertia)
 
 
