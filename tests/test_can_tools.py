@@ -367,7 +367,8 @@ def test_replay_with_commands_idles_the_commanded_node(tmp_path, capsys):
 # ---- latency ------------------------------------------------------------------------------------
 
 
-def test_latency_of_a_hand_written_log(tmp_path, capsys):
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_latency_of_a_hand_written_log(tmp_path, capsys, shuffled):
     """Encoder frames of node 0 every 10 ms, each answered 2 ms later by a torque command:
     feedback -> command 2 ms, command -> feedback 8 ms, encoder period 10 ms. One RTR for
     Get_Torques answered 0.5 ms later."""
@@ -380,6 +381,10 @@ def test_latency_of_a_hand_written_log(tmp_path, capsys):
         lines.append(f"({t + 0.002:.6f}) can0 00E#{tq}")
     lines.append("(1.300000) can0 01C#R8")
     lines.append(f"(1.300500) can0 01C#{f32hex(0.1, 0.1)}")
+    if shuffled:
+        # As a daemon's log may be: what it sent written before what it had received.
+        for k in range(0, 40, 2):
+            lines[k], lines[k + 1] = lines[k + 1], lines[k]
     log = write_log(tmp_path / "lat.log", lines)
     assert main(["latency", "--log", log]) == 0
     out = capsys.readouterr().out
@@ -470,3 +475,15 @@ def test_raw_lines_read_back_with_python_can(tmp_path):
     assert back[0].is_error_frame
     assert back[1].is_remote_frame and back[1].dlc == 8 and back[1].arbitration_id == 0x01C
     assert bytes(back[2].data) == bytes(frames[2].data) and back[2].timestamp == 1.7
+
+
+def test_message_names_by_unique_part(tmp_path, capsys):
+    log = write_log(
+        tmp_path / "n.log", ["(1.0) can0 009#0000803F000000C0", "(1.1) can0 00E#00002040"]
+    )
+    assert main(["dump", "--log", log, "-m", "encoder"]) == 0
+    assert "Get_Encoder_Estimates" in capsys.readouterr().out
+    assert main(["dump", "--log", log, "-m", "input_torque"]) == 0
+    assert "Set_Input_Torque" in capsys.readouterr().out
+    assert main(["dump", "--log", log, "-m", "torque"]) == 2
+    assert "ambiguous: Set_Input_Torque, Get_Torques" in capsys.readouterr().err

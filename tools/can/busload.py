@@ -25,7 +25,7 @@ from tools.can.source import (
     add_bus_args,
     add_log_arg,
     iter_live,
-    iter_log,
+    iter_log_sorted,
     opened_bus,
     reference_bitrate,
 )
@@ -200,7 +200,7 @@ def _from_log(args: argparse.Namespace, bitrate: int, text: FrameText, out: Text
     recent: deque[tuple[float, int]] = deque()
     bits_in_window = 0
     peak = (0, 0.0)
-    for frame in iter_log(args.log):
+    for frame in iter_log_sorted(args.log):
         bits = meter.add(frame)
         if window:
             ts = frame.timestamp or 0.0

@@ -148,8 +148,17 @@ class FrameText:
         try:
             return int(key, 0)
         except ValueError:
-            known = ", ".join(self._names.values())
-            raise ValueError(f"unknown message {name!r}; known: {known}") from None
+            pass
+        # A unique part of a name is enough ("encoder"); an ambiguous one ("torque") is an
+        # error that names the candidates.
+        hits = [cmd for cmd, n in self._names.items() if key and key in n.lower()]
+        if len(hits) == 1:
+            return hits[0]
+        if hits:
+            names = ", ".join(self._names[c] for c in hits)
+            raise ValueError(f"message {name!r} is ambiguous: {names}")
+        known = ", ".join(self._names.values())
+        raise ValueError(f"unknown message {name!r}; known: {known}")
 
     def signals(self, frame: can.Message, cmd: int) -> list[tuple[str, str]]:
         """(signal name, value with unit) of a data frame of `cmd`, decoded by the DBC."""

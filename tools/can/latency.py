@@ -25,7 +25,14 @@ import can
 import numpy as np
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd
-from tools.can.source import ToolError, add_bus_args, add_log_arg, iter_live, iter_log, opened_bus
+from tools.can.source import (
+    ToolError,
+    add_bus_args,
+    add_log_arg,
+    iter_live,
+    iter_log_sorted,
+    opened_bus,
+)
 
 EXAMPLES = """\
 examples:
@@ -157,7 +164,7 @@ def summary_ms(values: list[float]) -> tuple[float, float, float]:
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     stats = LatencyStats(nodes=set(args.node) if args.node else None)
     if args.log:
-        for frame in iter_log(args.log):
+        for frame in iter_log_sorted(args.log):
             stats.add(frame)
         where = args.log
     else:

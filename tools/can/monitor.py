@@ -41,7 +41,7 @@ from tools.can.source import (
     ToolError,
     add_bus_args,
     add_log_arg,
-    iter_log,
+    iter_log_sorted,
     open_bus_from_args,
     reference_bitrate,
 )
@@ -316,7 +316,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     model = MonitorModel(bitrate)
     if args.log:
         last = None
-        for frame in iter_log(args.log):
+        for frame in iter_log_sorted(args.log):
             last = frame.timestamp or 0.0
             model.add(frame, codec.decode(frame), last)
         if last is None:

@@ -21,7 +21,7 @@ import can.util
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState, SetInputTorque
 from diffbot_hw.protocol.enums import AxisState
-from tools.can.source import ToolError, add_bus_args, iter_live, iter_log, opened_bus
+from tools.can.source import ToolError, add_bus_args, iter_live, iter_log_sorted, opened_bus
 
 RECORD_EXAMPLES = """\
 examples:
@@ -143,7 +143,7 @@ def is_host_frame(frame: can.Message) -> bool:
 
 def run_replay(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     codec = CanSimpleCodec()
-    frames = _selected(iter_log(args.file), args)
+    frames = _selected(iter_log_sorted(args.file), args)
     # MessageSync times every frame from the moment iteration starts: read the first one
     # (opening and parsing the log) before, or the whole replay runs that much early.
     first = next(frames, None)

@@ -13,7 +13,7 @@ import can
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, FrameKind, GetError, Heartbeat
 from diffbot_hw.protocol.enums import ProcedureResult
 from tools.can.format import errors_text, state_name
-from tools.can.source import ToolError, add_bus_args, add_log_arg, iter_log, opened_bus
+from tools.can.source import ToolError, add_bus_args, add_log_arg, iter_log_sorted, opened_bus
 
 EXAMPLES = """\
 examples:
@@ -93,7 +93,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     codec = CanSimpleCodec()
     drives: dict[int, DriveSeen] = {}
     if args.log:
-        collect(codec, iter_log(args.log), drives)
+        collect(codec, iter_log_sorted(args.log), drives)
         where = args.log
     else:
         where = f"{args.interface}:{args.channel}"

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import heapq
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -27,6 +28,7 @@ __all__ = [
     "finalize_bus_args",
     "iter_live",
     "iter_log",
+    "iter_log_sorted",
     "open_bus_from_args",
     "reference_bitrate",
     "opened_bus",
@@ -209,6 +211,26 @@ def iter_log(path: str) -> Iterator[can.Message]:
         raise ToolError(f"cannot read log {path}: {type(exc).__name__}: {exc}") from None
     finally:
         reader.stop()
+
+
+def iter_log_sorted(path: str, horizon: float = 1.0) -> Iterator[can.Message]:
+    """Frames of a log in timestamp order.
+
+    A log written by several threads (a daemon logging what it receives and what it
+    sends) may hold frames slightly out of order; interval statistics need them sorted.
+    Frames are held back until one more than `horizon` seconds newer has been read, so
+    memory stays bounded; disorder beyond the horizon is passed on as it is.
+    """
+    heap: list[tuple[float, int, can.Message]] = []
+    seq = 0
+    for frame in iter_log(path):
+        ts = frame.timestamp or 0.0
+        heapq.heappush(heap, (ts, seq, frame))
+        seq += 1
+        while heap and heap[0][0] < ts - horizon:
+            yield heapq.heappop(heap)[2]
+    while heap:
+        yield heapq.heappop(heap)[2]
 
 
 def iter_live(
