@@ -22,7 +22,7 @@ if __name__ == "__main__" and not __package__:
     sys.path.insert(0, os.path.dirname(_here))
 
 from tools.can import busload, dump, latency, monitor, record, scan, send  # noqa: E402
-from tools.can.source import ToolError, finalize_bus_args  # noqa: E402
+from tools.can.source import HelpFormatter, ToolError, finalize_bus_args  # noqa: E402
 
 PROG = "diffbot-can"
 
@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description="CAN bus diagnostics for diffbot's ODrive CANSimple drives.",
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True

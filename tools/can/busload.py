@@ -21,6 +21,7 @@ from diffbot_hw.protocol.codec import CanSimpleCodec
 from tools.can.bits import frame_bits_of
 from tools.can.format import FrameText
 from tools.can.source import (
+    HelpFormatter,
     ToolError,
     add_bus_args,
     add_log_arg,
@@ -47,7 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "delimiter, ACK, EOF and intermission; also with worst-case stuffing. Relative to "
         "--bitrate, per message and in total, over a window of the live bus or over a log.",
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_bus_args(p)
     add_log_arg(p)

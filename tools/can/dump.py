@@ -10,7 +10,14 @@ import can
 
 from diffbot_hw.protocol.codec import CanSimpleCodec
 from tools.can.format import FrameText, raw_line
-from tools.can.source import add_bus_args, add_log_arg, iter_live, iter_log, opened_bus
+from tools.can.source import (
+    HelpFormatter,
+    add_bus_args,
+    add_log_arg,
+    iter_live,
+    iter_log,
+    opened_bus,
+)
 
 EXAMPLES = """\
 examples:
@@ -29,7 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "DBC: time, id, node, message, signals with units. Error frames and malformed "
         "frames are shown, never dropped.",
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_bus_args(p)
     add_log_arg(p)

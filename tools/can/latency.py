@@ -26,6 +26,7 @@ import numpy as np
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd
 from tools.can.source import (
+    HelpFormatter,
     ToolError,
     add_bus_args,
     add_log_arg,
@@ -58,7 +59,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "(host reaction), torque-command-to-encoder and RTR request-to-answer delays, as "
         "count, median, p99 and max in ms, from the live bus or a log.",
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_bus_args(p)
     add_log_arg(p)

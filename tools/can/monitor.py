@@ -38,6 +38,7 @@ from diffbot_hw.protocol.codec import (
 from tools.can.bits import frame_bits_of
 from tools.can.format import errors_text, state_name
 from tools.can.source import (
+    HelpFormatter,
     ToolError,
     add_bus_args,
     add_log_arg,
@@ -81,7 +82,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--poll, which sends Get_Torques, Get_Bus_Voltage_Current and Get_Error RTRs. "
         "When stdout is not a terminal it prints one plain table, as with --once.",
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_bus_args(p)
     add_log_arg(p)

@@ -21,7 +21,14 @@ import can.util
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState, SetInputTorque
 from diffbot_hw.protocol.enums import AxisState
-from tools.can.source import ToolError, add_bus_args, iter_live, iter_log_sorted, opened_bus
+from tools.can.source import (
+    HelpFormatter,
+    ToolError,
+    add_bus_args,
+    iter_live,
+    iter_log_sorted,
+    opened_bus,
+)
 
 RECORD_EXAMPLES = """\
 examples:
@@ -59,7 +66,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "its extension (.log candump -L, .asc, .blf, .csv, .trc, ...), until --duration or "
         "Ctrl-C. Frames this process sends are not seen on some interfaces (virtual).",
         epilog=RECORD_EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_bus_args(p)
     p.add_argument("file", help="output log file; the extension selects the format")
@@ -75,7 +82,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--with-commands; after a replay with commands every commanded node gets zero "
         "torque and IDLE.",
         epilog=REPLAY_EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_bus_args(p)
     p.add_argument("file", help="log file to replay (.log, .asc, .blf, ...)")

@@ -13,7 +13,14 @@ import can
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, FrameKind, GetError, Heartbeat
 from diffbot_hw.protocol.enums import ProcedureResult
 from tools.can.format import errors_text, state_name
-from tools.can.source import ToolError, add_bus_args, add_log_arg, iter_log_sorted, opened_bus
+from tools.can.source import (
+    HelpFormatter,
+    ToolError,
+    add_bus_args,
+    add_log_arg,
+    iter_log_sorted,
+    opened_bus,
+)
 
 EXAMPLES = """\
 examples:
@@ -34,7 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "also asks each drive found for Get_Error (RTR) to show active errors and the "
         "disarm reason. Exits non-zero when no drive answers.",
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     add_bus_args(p)
     add_log_arg(p)

@@ -26,7 +26,7 @@ from diffbot_hw.motor import Axis, AxisConfig, AxisFault
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState
 from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode, ProcedureResult
 from tools.can.format import FrameText, errors_text, state_name
-from tools.can.source import ToolError, add_bus_args, open_bus_from_args
+from tools.can.source import HelpFormatter, ToolError, add_bus_args, open_bus_from_args
 
 MAX_TORQUE_DURATION = 10.0  # s: longest a torque is ever held by this tool
 MAX_HOLD = 10.0  # s: longest closed loop (at zero torque) is held by `send state`
@@ -62,7 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Send one command to the addressed drives and report what they answer. "
         "Drives are always left out of closed loop when the command ends.",
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     actions = p.add_subparsers(dest="action", metavar="ACTION")
     actions.required = True
@@ -73,7 +73,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             help=help_text,
             description=help_text,
             epilog=EXAMPLES,
-            formatter_class=argparse.RawDescriptionHelpFormatter,
+            formatter_class=HelpFormatter,
         )
         add_bus_args(a)
         a.add_argument(

@@ -11,6 +11,7 @@ import argparse
 import ast
 import heapq
 import os
+import textwrap
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -21,6 +22,7 @@ from diffbot_hw.bus import BusConfig, BusOpenError, open_bus
 
 __all__ = [
     "DEFAULT_BITRATE",
+    "HelpFormatter",
     "ToolError",
     "add_bus_args",
     "add_log_arg",
@@ -35,6 +37,21 @@ __all__ = [
 ]
 
 DEFAULT_BITRATE = 1_000_000
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Wraps the prose of descriptions and epilogs; keeps indented example lines as typed."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        lines = []
+        for line in text.splitlines():
+            if not line or line.startswith(" "):
+                lines.append(indent + line)
+            else:
+                lines.append(
+                    textwrap.fill(line, width, initial_indent=indent, subsequent_indent=indent)
+                )
+        return "\n".join(lines)
 
 
 class ToolError(Exception):
