@@ -293,12 +293,20 @@ class Daemon:
             except Exception:  # noqa: BLE001
                 log.exception("node %d: IDLE request failed", axis.node_id)
         # Confirmation is reported, not waited on for long: the frames are already out.
+        # Zero torque keeps answering the encoder frames meanwhile (ignored in IDLE), so a
+        # lockstep plant keeps stepping and its next heartbeat comes at once.
+        if len(axes) == 2:
+            hold = _ZeroHold(axes[0], axes[1])
+            for axis in axes:
+                axis.on_encoder = hold
         deadline = time.monotonic() + 0.3
         for axis in axes:
             while axis.state not in (AxisState.IDLE, None) and time.monotonic() < deadline:
                 time.sleep(0.005)
             if axis.state != AxisState.IDLE:
                 log.warning("node %d: IDLE not confirmed by heartbeat yet", axis.node_id)
+        for axis in axes:
+            axis.on_encoder = None
         if axes:
             log.info("axes %s: zero torque, IDLE", ", ".join(str(a.node_id) for a in axes))
 
@@ -462,3 +470,7 @@ __all__ = [
     "main",
     "parse_config",
 ]
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,208 +1,138 @@
-"""Closed-loop demo: the path follower on the rigid-body plant (``make demo``).
+"""The main job on the simulated plant (``make demo``).
 
-Reproduces the paper's Section IV experiment without PyBullet: the figure-eight, setup A
-or B, the inertia estimate corrupted by the lap schedule of IV.A, five laps by default.
-Prints a progress line and a per-lap summary, writes ``telemetry.csv`` (the daemon's
-column set, :data:`diffbot_hw.telemetry.COLUMNS`) and ``demo.png`` into ``--out``.
+Starts ``diffbot-sim`` headless in lockstep, hosting a python-can-remote bridge on
+127.0.0.1, and ``diffbotd`` with ``config/robot-sim.toml`` as a second process on that
+bridge, exactly as the daemon would run against the robot. The robot follows the
+figure-eight with setup A for two laps (``--laps``) and stops; the daemon shows its
+progress, then this prints a per-lap summary (lap time, RMS and max cross-track error,
+saturation share) and writes the telemetry and a plot of the driven path.
 
-    python -m tools.demo [--setup A|B] [--laps N] [--out DIR] [--rule robust|paper]
-                         [--no-env] [--no-feasibility] [--no-corruption]
+    python -m tools.demo [--laps N] [--out DIR] [--realtime]
+
+Exit status: the daemon's (0 when the laps were driven and both drives ended in IDLE).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
+import contextlib
+import os
+import signal
+import socket
+import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-from controller.follower import PathFollower, RobotState, WheelLimits
-from controller.params import SETUP_A_SPEED, SETUP_B_SPEED, FollowerParams
-from controller.path import figure_eight
-from controller.spatial import TABLE_I_INERTIA, corrupted
-from diffbot_hw.telemetry import COLUMNS, TelemetryWriter
-from diffbot_hw.torque_model import TorqueModel
-from sim.rigid_body import PlantParams, RigidBodyPlant
+from controller.path import load_path
+from tools.runs import format_laps, lap_summary, plot_run, read_telemetry
 
-DT = 0.01
-SETUPS = {
-    # stall force [N], speed profile, the paper's lap time [s]
-    "A": (300.0, SETUP_A_SPEED, 29.0),
-    "B": (150.0, SETUP_B_SPEED, 22.0),
-}
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config" / "robot-sim.toml"
+PATH_FILE = ROOT / "config" / "paths" / "figure_eight.json"
+PAPER_LAP_A = 29.0  # [s], Section IV.B
 
 
-@dataclass
-class LapStats:
-    lap: int
-    time: float
-    rms: float
-    max: float
-    saturated: float
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__.split("\n")[0])
-    ap.add_argument("--setup", choices=sorted(SETUPS), default="A")
-    ap.add_argument("--laps", type=int, default=5)
-    ap.add_argument("--out", type=Path, default=Path("out/demo"))
-    ap.add_argument("--rule", choices=["robust", "paper"], default="robust")
-    ap.add_argument("--no-env", action="store_true", help="no environmental-force estimate")
-    ap.add_argument(
-        "--no-feasibility", action="store_true", help="plain per-wheel saturation (Fig. 8)"
+def start_sim(port: int, mode: str, log_file: Path) -> subprocess.Popen:
+    """diffbot-sim as a child process; returns once it says it is ready."""
+    log = log_file.open("w")
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sim.cli",
+            "--interface",
+            "remote",
+            "--port",
+            str(port),
+            f"--{mode}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=log,
+        text=True,
+        cwd=ROOT,
     )
-    ap.add_argument("--no-corruption", action="store_true", help="true inertia estimate")
-    ap.add_argument("--rolling", type=float, default=0.01, help="plant rolling coefficient")
-    ap.add_argument("--no-plot", action="store_true")
-    args = ap.parse_args(argv)
-    if args.laps < 1:
-        ap.error("--laps must be >= 1")
-    return args
+    deadline = time.monotonic() + 60.0
+    assert proc.stdout is not None
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if "ready" in line:
+            return proc
+        if not line and proc.poll() is not None:
+            break
+    stop(proc)
+    raise RuntimeError(f"diffbot-sim did not come up; see {log_file}")
 
 
-def run(args: argparse.Namespace) -> tuple[list[LapStats], dict[str, list[float]], bool]:
-    stall, speed, lap_nominal = SETUPS[args.setup]
-    path = figure_eight()
-    plant = RigidBodyPlant(
-        PlantParams(f_stall=stall, v_max=5.0, rolling_coeff=args.rolling), heading=math.pi / 4
-    )
-    motor = TorqueModel(stall_force=stall, no_load_speed=5.0)
-    params = FollowerParams(
-        speed=speed,
-        feasibility_rule=args.rule,
-        estimate_environment=not args.no_env,
-        feasibility=not args.no_feasibility,
-    )
-    schedule = not args.no_corruption
-    follower = PathFollower(path, params, corrupted(0) if schedule else TABLE_I_INERTIA)
-    t_max = 2.0 * lap_nominal * args.laps
-    series: dict[str, list[float]] = {
-        k: [] for k in ("t", "x", "y", "err", "fl", "fr", "fl_lo", "fl_hi", "fr_lo", "fr_hi")
-    }
-    laps: list[LapStats] = []
-    out = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    y1 = params.y_left
-    s = plant.state
-    lap_start, sq, mx, n, n_sat, done = 0.0, 0.0, 0.0, 0, 0, 0
-    next_progress = 0.0
-    with TelemetryWriter(out / "telemetry.csv") as tel:
-        while s.t < t_max and done < args.laps:
-            v1, v2 = s.v - s.omega * y1, s.v + s.omega * y1
-            (l1, h1), (l2, h2) = motor.window(v1), motor.window(v2)
-            state = RobotState(s.t, s.x, s.y, s.heading, s.v, s.omega)
-            cmd = follower.step(state, WheelLimits(l1, h1, l2, h2), DT)
-            if cmd.laps != done:
-                laps.append(LapStats(done + 1, s.t - lap_start, math.sqrt(sq / n), mx, n_sat / n))
-                done, lap_start, sq, mx, n, n_sat = cmd.laps, s.t, 0.0, 0.0, 0, 0
-                if schedule:
-                    follower.set_inertia(corrupted(done))
-                if done >= args.laps:
-                    break
-            err = path.nearest(s.x, s.y)[1]
-            sat_l = cmd.f_left in (l1, h1)
-            sat_r = cmd.f_right in (l2, h2)
-            n += 1
-            n_sat += sat_l or sat_r
-            sq += err * err
-            mx = max(mx, err)
-            tel.put(
-                (
-                    s.t, s.x, s.y, s.heading, s.v, s.omega,
-                    cmd.target_x, cmd.target_y, cmd.target_heading, cmd.s, cmd.v_cmd,
-                    err, cmd.heading_error, cmd.f_left, cmd.f_right, l1, h1, l2, h2,
-                    cmd.tau_env, cmd.fx_env, cmd.case.value, int(sat_l), int(sat_r),
-                    cmd.laps, DT, 0.0, s.x, s.y, s.heading,
-                )
-            )  # fmt: skip
-            for k, val in zip(
-                series, (s.t, s.x, s.y, err, cmd.f_left, cmd.f_right, l1, h1, l2, h2), strict=True
-            ):
-                series[k].append(val)
-            if s.t >= next_progress:
-                print(
-                    f"\r  t {s.t:6.1f} s  lap {done + 1}/{args.laps}  v {s.v:4.2f} m/s"
-                    f"  cross-track {1000 * err:6.1f} mm",
-                    end="",
-                    file=sys.stderr,
-                    flush=True,
-                )
-                next_progress += 1.0
-            s = plant.step(cmd.f_left, cmd.f_right, DT)
-    print(file=sys.stderr)
-    if len(COLUMNS) != 30:  # the record above is written in COLUMNS order
-        raise RuntimeError("telemetry columns changed; update tools/demo.py")
-    return laps, series, done >= args.laps
-
-
-def plot(series: dict[str, list[float]], out: Path, title: str) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    path = figure_eight()
-    n = 600
-    ref = [path.at(path.length * i / n) for i in range(n + 1)]
-    fig, ax = plt.subplots(2, 2, figsize=(12, 8))
-    a = ax[0, 0]
-    a.plot([p.x for p in ref], [p.y for p in ref], color="tab:orange", lw=3, label="reference")
-    a.plot(series["x"], series["y"], color="k", lw=0.8, label="driven ({B})")
-    a.set_aspect("equal")
-    a.set_xlabel("x [m]")
-    a.set_ylabel("y [m]")
-    a.legend(loc="upper right")
-    fig.suptitle(title)
-    a = ax[0, 1]
-    a.plot(series["t"], [1000 * e for e in series["err"]], lw=0.8)
-    a.set_xlabel("t [s]")
-    a.set_ylabel("cross-track error [mm]")
-    for a, side, name in ((ax[1, 0], "fl", "left"), (ax[1, 1], "fr", "right")):
-        t = series["t"]
-        a.plot(t, series[side + "_hi"], color="tab:red", lw=0.8, label="limits")
-        a.plot(t, series[side + "_lo"], color="tab:red", lw=0.8)
-        a.plot(t, series[side], color="tab:blue", lw=0.6, label="command")
-        a.set_xlabel("t [s]")
-        a.set_ylabel(f"{name} wheel force [N]")
-        a.legend(loc="lower right")
-    fig.tight_layout()
-    png = out / "demo.png"
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
-    return png
+def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    stall, speed, lap_nominal = SETUPS[args.setup]
-    label = (
-        f"setup {args.setup}: stall {stall:.0f} N, v_cl = {speed.base:g} + "
-        f"{speed.amplitude:g} cos t, rule {args.rule}"
-        + (", no env estimate" if args.no_env else "")
-        + (", no feasibility" if args.no_feasibility else "")
-        + ("" if args.no_corruption else ", inertia corrupted per IV.A")
+    ap = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__.split("\n")[0])
+    ap.add_argument("--laps", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "demo")
+    ap.add_argument("--realtime", action="store_true", help="plant paced by the wall clock")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    csv_path = args.out / "telemetry.csv"
+    port = free_port()
+    mode = "realtime" if args.realtime else "lockstep"
+    print(
+        f"diffbot demo: diffbot-sim ({mode}, headless) and diffbotd as two processes over "
+        f"ws://127.0.0.1:{port}/; figure-eight, setup A, {args.laps} laps"
     )
-    print(f"diffbot demo — rigid-body plant, {label}, {args.laps} laps")
+    sim = start_sim(port, mode, args.out / "sim.log")
     wall = time.perf_counter()
-    laps, series, finished = run(args)
-    wall = time.perf_counter() - wall
-    print(f"{'lap':>3} {'time [s]':>9} {'RMS [mm]':>9} {'max [mm]':>9} {'saturated':>10}")
-    for lap in laps:
-        print(
-            f"{lap.lap:3d} {lap.time:9.2f} {1000 * lap.rms:9.1f} {1000 * lap.max:9.1f}"
-            f" {100 * lap.saturated:9.1f}%"
-        )
-    print(f"(paper: lap time about {lap_nominal:.0f} s; simulated {series['t'][-1]:.1f} s "
-          f"in {wall:.1f} s wall)")  # fmt: skip
-    print(f"telemetry: {args.out / 'telemetry.csv'}")
-    if not args.no_plot:
-        print(f"plot:      {plot(series, args.out, label)}")
-    if not finished:
-        print(f"did not finish {args.laps} laps within {2 * lap_nominal * args.laps:.0f} s")
-        return 1
-    return 0
+    try:
+        daemon = subprocess.run(
+            [
+                sys.executable, "-m", "diffbot_hw.daemon",
+                "--config", str(CONFIG),
+                "--channel", f"ws://127.0.0.1:{port}/",
+                "--laps", str(args.laps),
+                "--csv", str(csv_path),
+                "--progress",
+            ],
+            cwd=ROOT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
+    finally:
+        wall = time.perf_counter() - wall
+        with contextlib.suppress(Exception):
+            stop(sim)
+    if not csv_path.exists():
+        print(f"no telemetry written; diffbotd exited {daemon.returncode}")
+        return daemon.returncode or 1
+    tel = read_telemetry(csv_path)
+    path = load_path(PATH_FILE)
+    laps = lap_summary(tel, path)
+    print()
+    print(format_laps(laps))
+    sim_time = float(tel["t"][-1]) if tel["t"].size else 0.0
+    print(
+        f"(paper, setup A: lap about {PAPER_LAP_A:.0f} s; {sim_time:.1f} s simulated in "
+        f"{wall:.1f} s wall; the cross-track error is of the daemon's odometry pose: the "
+        "plant's truth stays in its own process)"
+    )
+    png = plot_run(tel, path, args.out / "demo.png", "diffbotd on the PyBullet plant, setup A")
+    print(f"telemetry: {csv_path}\nplot:      {png}\nsim log:   {args.out / 'sim.log'}")
+    if daemon.returncode != 0:
+        print(f"diffbotd exited {daemon.returncode}")
+    return daemon.returncode
 
 
 if __name__ == "__main__":
