@@ -72,3 +72,27 @@ def test_missing_and_malformed_files(tmp_path: Path) -> None:
 def test_overrides_merge_per_key(tmp_path: Path) -> None:
     cfg = load_config(ROOT / "config" / "robot.toml", {"bus": {"channel": "vcan0"}})
     assert cfg.bus.channel == "vcan0" and cfg.bus.interface == "socketcan"
+
+
+def test_readme_documents_every_config_key() -> None:
+    import dataclasses
+
+    from diffbot_hw import config as c
+
+    readme = (ROOT / "README.md").read_text()
+    sections = {
+        "bus": c.BusSection,
+        "robot": c.RobotSection,
+        "axes.left": c.AxisSection,
+        "path": c.PathSection,
+        "loop": c.LoopSection,
+        "pose": c.PoseSection,
+        "telemetry": c.TelemetrySection,
+    }
+    missing = [
+        f"{name}.{f.name}"
+        for name, cls in sections.items()
+        for f in dataclasses.fields(cls)
+        if f"| `{name}`" not in readme or f"| `{f.name}` |" not in readme
+    ]
+    assert not missing, f"README config table lacks {missing}"
