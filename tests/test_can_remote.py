@@ -16,6 +16,12 @@ from test_can_peer import plant  # noqa: F401  (fixture)
 from diffbot_hw.bus import remote_server
 from tools.can_cli import main
 
+# python-can-remote's server thread for a client that has exited (the child process)
+# dies on a broken pipe; that is the library's way to notice, not a failure of ours.
+pytestmark = pytest.mark.filterwarnings(
+    r"ignore:Exception in thread .*\(_send_to_client\):pytest.PytestUnhandledThreadExceptionWarning"
+)
+
 SCRIPT = os.path.join(os.path.dirname(sys.executable), "diffbot-can")
 
 

@@ -45,11 +45,11 @@ examples:
   diffbot-can send torque --node 0 --torque 0.5 --duration 2
   diffbot-can record --duration 30 run.blf && diffbot-can latency --log run.blf
 
-bus: -i/-c/-b on the command line, else the [bus] of --config (a diffbotd TOML), else
-$DIFFBOT_CAN_INTERFACE, $DIFFBOT_CAN_CHANNEL, $DIFFBOT_CAN_BITRATE, else socketcan can0.
+bus: -i/-c/-b on the command line, else the [bus] of --config (a diffbotd TOML), \
+else $DIFFBOT_CAN_INTERFACE, $DIFFBOT_CAN_CHANNEL, $DIFFBOT_CAN_BITRATE, else socketcan can0.
 
-exit status: 0 ok, 1 failure (bus cannot be opened, no drive answers, ...),
-2 usage error, 130 interrupted before the command could finish.
+exit status: 0 ok, 1 failure (bus cannot be opened, no drive answers, ...), 2 usage \
+error, 130 interrupted before the command could finish.
 """
 
 
