@@ -12,6 +12,7 @@ from diffbot_hw.protocol.codec import CanSimpleCodec
 from tools.can.format import FrameText, raw_line
 from tools.can.source import (
     HelpFormatter,
+    ToolError,
     add_bus_args,
     add_log_arg,
     iter_live,
@@ -83,8 +84,6 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     try:
         keep = frame_filter(text, args.node, args.message)
     except ValueError as exc:
-        from tools.can.source import ToolError
-
         raise ToolError(str(exc), status=2) from None
     if args.log:
         _dump(iter_log(args.log), text, keep, args, out)

@@ -371,7 +371,7 @@ def _poller(args: argparse.Namespace, drive_bus: DriveBus, model: MonitorModel):
     return tick
 
 
-def _header(where: str, model: MonitorModel, t: float, hint: str) -> str:
+def _header(where: str, t: float, hint: str) -> str:
     return f"diffbot-can monitor  {where}  t={t:6.1f} s  {hint}"
 
 
@@ -387,7 +387,7 @@ def _plain(args, drive_bus, model, where, duration, out: TextIO) -> int:
     except KeyboardInterrupt:
         pass
     now = time.monotonic()
-    lines = model.render(now, _header(where, model, now - start, ""), drive_bus.counters())
+    lines = model.render(now, _header(where, now - start, ""), drive_bus.counters())
     out.write("\n".join(lines) + "\n")
     out.flush()
     if not model.nodes():
@@ -400,10 +400,10 @@ def _interactive(args, drive_bus, model, where, duration, out: TextIO) -> int:
     tick = _poller(args, drive_bus, model)
     refresh = 1.0 / max(0.5, min(args.refresh, 50.0))
     start = time.monotonic()
-    # Alternate screen and hidden cursor, restored whatever happens.
-    out.write("\x1b[?1049h\x1b[?25l\x1b[H\x1b[2J")
     quit_by = "duration"
     try:
+        # Alternate screen and hidden cursor, restored whatever happens.
+        out.write("\x1b[?1049h\x1b[?25l\x1b[H\x1b[2J")
         next_draw = start
         while True:
             now = time.monotonic()
@@ -412,7 +412,7 @@ def _interactive(args, drive_bus, model, where, duration, out: TextIO) -> int:
             tick(now)
             if now >= next_draw:
                 lines = model.render(
-                    now, _header(where, model, now - start, "(q quits)"), drive_bus.counters()
+                    now, _header(where, now - start, "(q quits)"), drive_bus.counters()
                 )
                 # Wrapped lines would scroll the table: cut them to the terminal's width.
                 width = _columns(out)
@@ -434,7 +434,7 @@ def _interactive(args, drive_bus, model, where, duration, out: TextIO) -> int:
     now = time.monotonic()
     # Leave the last table on the normal screen so that it can be read after quitting.
     lines = model.render(
-        now, _header(where, model, now - start, f"(ended: {quit_by})"), drive_bus.counters()
+        now, _header(where, now - start, f"(ended: {quit_by})"), drive_bus.counters()
     )
     out.write("\n".join(lines) + "\n")
     out.flush()
