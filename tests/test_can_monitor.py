@@ -213,7 +213,8 @@ def test_monitor_without_drives_fails(capsys):
 
 def test_monitor_of_a_log(tmp_path, capsys):
     """Node 2 heartbeat (closed loop) then its encoder: pos 1.5 rev, vel -0.25 rev/s;
-    at the log's end the heartbeat is 0.5 s old."""
+    at the log's end the heartbeat is 0.5 s old. A controller error frame with the error
+    counters (class 0x204) shows them."""
     import struct
 
     enc = struct.pack("<ff", 1.5, -0.25).hex().upper()
@@ -221,10 +222,13 @@ def test_monitor_of_a_log(tmp_path, capsys):
     log.write_text(
         "(1.000000) can0 041#0000000008000100\n"
         f"(1.010000) can0 049#{enc}\n"
+        "(1.200000) can0 20000204#0010000000006081\n"  # controller: RX passive, tec 96 rec 129
         f"(1.500000) can0 049#{enc}\n"
     )
     assert main(["monitor", "--log", str(log)]) == 0
-    row = re.search(r"^\s+2 CLOSED_LOOP_CONTROL\s+none\s+.*$", capsys.readouterr().out, re.M)
+    out = capsys.readouterr().out
+    assert re.search(r"error frames 1\b.*tec 96 rec 129", out)
+    row = re.search(r"^\s+2 CLOSED_LOOP_CONTROL\s+none\s+.*$", out, re.M)
     fields = row.group(0).split()
     assert float(fields[3]) == 1.5 and float(fields[4]) == -0.25
     assert "0.50s" in fields

@@ -238,6 +238,15 @@ def test_dump_live_from_the_plant_shows_error_frames_and_raw_round_trips(
     assert all(d.kind.value == "ok" for d in decoded)
 
 
+def test_dump_shows_controller_error_counters(tmp_path, capsys):
+    """SocketCAN error frame: class CONTROLLER|COUNTERS (0x204), data[1] 0x10 (RX passive),
+    TX error counter 0x60 = 96 and RX error counter 0x81 = 129 in data[6], data[7]."""
+    log = write_log(tmp_path / "e.log", ["(2.0) can0 20000284#0010000000006081"])
+    assert main(["dump", "--log", log]) == 0
+    line = capsys.readouterr().out.strip()
+    assert "ERROR FRAME  CONTROLLER,BUS_ERROR,COUNTERS  tec=96 rec=129" in line
+
+
 def test_dump_count_and_absolute_time(tmp_path, capsys):
     log = write_log(
         tmp_path / "c.log", [f"(5.{i}00000) can0 001#0000000001000000" for i in range(5)]
@@ -458,8 +467,10 @@ def test_missing_log_is_one_line(capsys, tmp_path):
 
 def test_raw_lines_read_back_with_python_can(tmp_path):
     """candump -L text of an error frame (class NO_ACK), an RTR with DLC 8 and a data
-    frame parses back with python-can's LogReader to the same frames."""
+    frame reads back to the same frames (python-can's LogReader, error frames rebuilt
+    from their candump line)."""
     from tools.can.format import raw_line
+    from tools.can.source import iter_log
 
     frames = [
         can.Message(timestamp=1.5, is_error_frame=True, arbitration_id=0x020, dlc=8),
@@ -471,8 +482,9 @@ def test_raw_lines_read_back_with_python_can(tmp_path):
     lines = [raw_line(f, "can0") for f in frames]
     assert lines[1] == "(1.600000) can0 01C#R8"
     assert lines[2] == "(1.700000) can0 009#0000803F000000C0"
-    back = list(can.LogReader(write_log(tmp_path / "raw.log", lines)))
-    assert back[0].is_error_frame
+    assert lines[0] == "(1.500000) can0 20000020#"
+    back = list(iter_log(write_log(tmp_path / "raw.log", lines)))
+    assert back[0].is_error_frame and back[0].arbitration_id == 0x020
     assert back[1].is_remote_frame and back[1].dlc == 8 and back[1].arbitration_id == 0x01C
     assert bytes(back[2].data) == bytes(frames[2].data) and back[2].timestamp == 1.7
 

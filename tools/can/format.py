@@ -27,6 +27,7 @@ __all__ = [
     "CAN_ERR_BUSERROR",
     "CAN_ERR_FLAG",
     "FrameText",
+    "error_counters",
     "error_frame_classes",
     "errors_text",
     "raw_line",
@@ -47,7 +48,9 @@ _ERROR_CLASSES = (
     (0x040, "BUS_OFF"),
     (0x080, "BUS_ERROR"),
     (0x100, "RESTARTED"),
+    (0x200, "COUNTERS"),
 )
+CAN_ERR_CNT = 0x200  # data[6], data[7] carry the controller's TX/RX error counters
 
 _ENUM_SIGNALS: dict[str, type[IntEnum]] = {
     "Axis_State": AxisState,
@@ -84,12 +87,19 @@ def error_frame_classes(frame: can.Message) -> list[str]:
     return [name for bit, name in _ERROR_CLASSES if fid & bit]
 
 
+def error_counters(frame: can.Message) -> tuple[int, int] | None:
+    """(TX, RX) error counters of the controller when the error frame carries them."""
+    if frame.arbitration_id & CAN_ERR_CNT and len(frame.data) >= 8:
+        return frame.data[6], frame.data[7]
+    return None
+
+
 def raw_line(frame: can.Message, channel: str | None = None) -> str:
     """One frame as `candump -L` prints it: `(sec.usec) chan ID#DATA`.
 
-    Remote frames are `ID#R<dlc>`; error frames carry CAN_ERR_FLAG | CAN_ERR_BUSERROR | their
-    class bits, so that python-can's LogReader (which only recognises error frames with the
-    bus-error bit) reads them back as error frames.
+    Remote frames are `ID#R<dlc>`; error frames are CAN_ERR_FLAG | their class bits with
+    their data, as candump writes them (tools.can.source.iter_log reads them back; plain
+    python-can recognises only those with the bus-error bit).
     """
     chan = channel or frame.channel or "can0"
     if isinstance(chan, int) or (isinstance(chan, str) and chan.isdigit()):
@@ -97,7 +107,7 @@ def raw_line(frame: can.Message, channel: str | None = None) -> str:
     chan = str(chan).replace(" ", "_")
     ts = frame.timestamp or 0.0
     if frame.is_error_frame:
-        fid = CAN_ERR_FLAG | CAN_ERR_BUSERROR | (frame.arbitration_id & 0x1FFFFFFF)
+        fid = CAN_ERR_FLAG | (frame.arbitration_id & 0x1FFFFFFF)
         return f"({ts:.6f}) {chan} {fid:08X}#{bytes(frame.data).hex().upper()}"
     ident = f"{frame.arbitration_id:08X}" if frame.is_extended_id else f"{frame.arbitration_id:03X}"
     if frame.is_remote_frame:
@@ -191,7 +201,9 @@ class FrameText:
         if frame.is_error_frame:
             classes = ",".join(error_frame_classes(frame)) or "unspecified"
             data = bytes(frame.data).hex(" ").upper()
-            return f"{t:12.6f}  ERROR FRAME  {classes}  data={data or '-'}"
+            counters = error_counters(frame)
+            tec_rec = f"  tec={counters[0]} rec={counters[1]}" if counters else ""
+            return f"{t:12.6f}  ERROR FRAME  {classes}{tec_rec}  data={data or '-'}"
         d = self.codec.decode(frame)
         ident = (
             f"0x{frame.arbitration_id:08X}"

@@ -36,7 +36,7 @@ from diffbot_hw.protocol.codec import (
     Torques,
 )
 from tools.can.bits import frame_bits_of
-from tools.can.format import errors_text, state_name
+from tools.can.format import error_counters, errors_text, state_name
 from tools.can.source import (
     HelpFormatter,
     ToolError,
@@ -128,6 +128,7 @@ class MonitorModel:
         self.total_frames = 0
         self.error_frames = 0
         self.kinds: dict[str, int] = defaultdict(int)
+        self.tec_rec: tuple[int, int] | None = None  # controller error counters, last seen
         self._lock = threading.Lock()
 
     def add(self, frame: can.Message, decoded: Decoded, t: float) -> None:
@@ -136,6 +137,9 @@ class MonitorModel:
             if decoded.kind is FrameKind.ERROR_FRAME:
                 self.error_frames += 1
                 self.kinds["error_frame"] += 1
+                counters = error_counters(frame)
+                if counters is not None:
+                    self.tec_rec = counters
                 return
             bits = frame_bits_of(
                 frame.arbitration_id,
@@ -211,6 +215,8 @@ class MonitorModel:
             if health is not None:
                 counts.update({k: health.get(k, 0) for k, _ in _HEALTH_KEYS})
             errs = "  ".join(f"{label} {counts.get(k, 0)}" for k, label in _HEALTH_KEYS)
+            if self.tec_rec is not None:
+                errs += f"  tec {self.tec_rec[0]} rec {self.tec_rec[1]}"
             lines.append(f"errors: {errs}")
             if health is not None:
                 lines.append(

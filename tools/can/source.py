@@ -212,8 +212,17 @@ def opened_bus(args: argparse.Namespace) -> Iterator[can.BusABC]:
             pass
 
 
+_CAN_ERR_FLAG = 0x20000000
+
+
 def iter_log(path: str) -> Iterator[can.Message]:
-    """Frames of a recorded log, in file order, with their recorded timestamps."""
+    """Frames of a recorded log, in file order, with their recorded timestamps.
+
+    python-can's LogReader reads every format. For candump logs (.log) it keeps an error
+    frame's class and data only when the bus-error bit is set, and reads any other error
+    frame as an extended data frame; the candump line itself says which it was, so those
+    frames are rebuilt from it (the reader yields one frame per non-empty line).
+    """
     if not os.path.exists(path):
         raise ToolError(f"log file not found: {path}")
     try:
@@ -221,13 +230,44 @@ def iter_log(path: str) -> Iterator[can.Message]:
     except Exception as exc:  # noqa: BLE001
         raise ToolError(f"cannot read log {path}: {exc}") from None
     try:
-        yield from reader
+        if path.lower().endswith(".log"):
+            with open(path, encoding="utf-8", errors="replace") as text:
+                lines = (line for line in text if line.strip())
+                for frame in reader:
+                    yield _candump_error_frame(frame, next(lines, ""))
+        else:
+            yield from reader
     except ToolError:
         raise
     except Exception as exc:  # noqa: BLE001 - a corrupt line ends the log with a message
         raise ToolError(f"cannot read log {path}: {type(exc).__name__}: {exc}") from None
     finally:
         reader.stop()
+
+
+def _candump_error_frame(frame: can.Message, line: str) -> can.Message:
+    """`frame` as python-can read it, or the error frame its candump line describes."""
+    parts = line.split()
+    if len(parts) < 3 or "#" not in parts[2]:
+        return frame
+    ident, data = parts[2].split("#", 1)
+    if len(ident) != 8:
+        return frame
+    try:
+        can_id = int(ident, 16)
+        payload = bytes.fromhex(data)
+    except ValueError:
+        return frame
+    if not can_id & _CAN_ERR_FLAG:
+        return frame
+    return can.Message(
+        timestamp=frame.timestamp,
+        is_error_frame=True,
+        arbitration_id=can_id & 0x1FFFFFFF,
+        data=payload,
+        dlc=len(payload),
+        channel=frame.channel,
+    )
 
 
 def iter_log_sorted(path: str, horizon: float = 1.0) -> Iterator[can.Message]:
