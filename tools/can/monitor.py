@@ -57,19 +57,22 @@ examples:
 
 RATE_WINDOW = 1.0  # s over which message rates and bus load are averaged
 _POLLED = (Cmd.GET_TORQUES, Cmd.GET_BUS_VOLTAGE_CURRENT, Cmd.GET_ERROR)
-_HEALTH_KEYS = (
+_BUS_ERROR_KEYS = (
     ("error_frame", "error frames"),
     ("bus_off", "bus-off"),
     ("error_passive", "passive"),
     ("error_warning", "warning"),
     ("no_ack", "no-ack"),
     ("rx_overflow", "overflow"),
+)
+_BAD_FRAME_KEYS = (
     ("bad_dlc", "bad dlc"),
     ("non_finite", "non-finite"),
     ("unknown_cmd", "unknown"),
     ("malformed", "malformed"),
     ("extended_id", "extended"),
 )
+_HEALTH_KEYS = _BUS_ERROR_KEYS + _BAD_FRAME_KEYS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -214,10 +217,12 @@ class MonitorModel:
             counts = dict(self.kinds)
             if health is not None:
                 counts.update({k: health.get(k, 0) for k, _ in _HEALTH_KEYS})
-            errs = "  ".join(f"{label} {counts.get(k, 0)}" for k, label in _HEALTH_KEYS)
+            errs = "  ".join(f"{label} {counts.get(k, 0)}" for k, label in _BUS_ERROR_KEYS)
             if self.tec_rec is not None:
                 errs += f"  tec {self.tec_rec[0]} rec {self.tec_rec[1]}"
-            lines.append(f"errors: {errs}")
+            lines.append(f"bus errors: {errs}")
+            bad = "  ".join(f"{label} {counts.get(k, 0)}" for k, label in _BAD_FRAME_KEYS)
+            lines.append(f"bad frames: {bad}")
             if health is not None:
                 lines.append(
                     f"tx: {health.get('tx_sent', 0)} sent, {health.get('tx_failed', 0)} failed"
