@@ -499,3 +499,26 @@ def test_message_names_by_unique_part(tmp_path, capsys):
     assert "Set_Input_Torque" in capsys.readouterr().out
     assert main(["dump", "--log", log, "-m", "torque"]) == 2
     assert "ambiguous: Set_Input_Torque, Get_Torques" in capsys.readouterr().err
+
+
+@pytest.mark.socketcan
+def test_scan_and_dump_on_vcan0(capsys):
+    """The plant's drives on SocketCAN vcan0 (skipped where the kernel has none)."""
+    try:
+        bus = can.Bus(interface="socketcan", channel="vcan0")
+    except Exception as exc:  # noqa: BLE001 - any failure means no vcan0 here
+        pytest.skip(f"no SocketCAN vcan0: {exc}")
+    from sim.plant import Plant
+    from sim.scenario import SimConfig
+
+    plant_obj = Plant(SimConfig(mode="realtime"), bus)
+    plant_obj.start()
+    try:
+        assert main(["scan", "-i", "socketcan", "-c", "vcan0"]) == 0
+        assert "2 drive(s) on socketcan:vcan0" in capsys.readouterr().out
+        assert main(["dump", "-i", "socketcan", "-c", "vcan0", "--count", "10"]) == 0
+        assert len(capsys.readouterr().out.splitlines()) == 10
+    finally:
+        plant_obj.stop()
+        plant_obj.close()
+        bus.shutdown()
