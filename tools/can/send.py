@@ -60,7 +60,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "send",
         help="request a state, clear errors, torque for a bounded time, estop, read a Get_",
         description="Send one command to the addressed drives and report what they answer. "
-        "Drives are always left out of closed loop when the command ends.",
+        "Drives are always left out of closed loop when the command ends: also one that "
+        "another host (a running diffbotd) had armed. To watch a running robot without "
+        "touching it use dump, monitor or scan.",
         epilog=EXAMPLES,
         formatter_class=HelpFormatter,
     )
