@@ -451,3 +451,32 @@ def test_axis_armed_first_is_fed_while_the_other_is_confirmed(capsys):
         slow.stop()
     assert status == 0, capsys.readouterr().err
     assert fast.errors == 0 and slow.errors == 0
+
+
+def test_get_idles_a_drive_another_host_armed(plant, capsys):  # noqa: F811
+    """Another host arms node 0 and keeps feeding zero torque; `send get` reads the
+    encoder and still leaves the drive idle, as its help says."""
+    channel, sim = plant
+    stop = threading.Event()
+
+    def other_host():
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            bus.send(CODEC.encode(0, SetControllerMode(1, 1)))
+            bus.send(CODEC.encode(0, SetAxisState(int(AxisState.CLOSED_LOOP_CONTROL))))
+            while not stop.wait(0.01):
+                bus.send(CODEC.encode(0, SetInputTorque(0.0)))
+
+    host = threading.Thread(target=other_host, daemon=True)
+    host.start()
+    try:
+        end = time.monotonic() + 5
+        while not closed_loop(sim, 0)() and time.monotonic() < end:
+            time.sleep(0.01)
+        assert closed_loop(sim, 0)()
+        assert main(["send", "get", *bus_args(channel), "-n", "0", "encoder"]) == 0
+        assert sim.truth.axis_state[0] == AxisState.IDLE
+    finally:
+        stop.set()
+        host.join()
+    out = capsys.readouterr().out
+    assert "Get_Encoder_Estimates" in out and "node 0: zero torque, IDLE confirmed" in out
