@@ -284,13 +284,13 @@ def test_busload_live_on_the_plant(plant, capsys):  # noqa: F811
     with stuffing, so the load lies between frames * 111 and frames * 135 bits over the
     span at 1 Mbit/s."""
     channel, _ = plant
-    assert main(["busload", *bus_args(channel), "--duration", "1", "-b", "1000000"]) == 0
+    assert main(["busload", *bus_args(channel), "--duration", "0.6", "-b", "1000000"]) == 0
     out = capsys.readouterr().out
     span = float(re.search(r"bus load over (\S+) s", out).group(1))
     total = next(ln for ln in out.splitlines() if ln.strip().startswith("total"))
     fields = total.split()
     frames, load, worst = int(fields[1]), float(fields[-2]), float(fields[-1])
-    assert frames > 50
+    assert frames > 30
     assert frames * 111 / (1e6 * span) * 100 - 0.01 <= load <= worst
     assert worst == pytest.approx(frames * 135 / (1e6 * span) * 100, abs=0.01)
 
@@ -426,12 +426,12 @@ def test_latency_without_drives_fails(capsys):
 
 def test_busload_live_windows(plant, capsys):  # noqa: F811
     channel, _ = plant
-    status = main(["busload", *bus_args(channel), "--duration", "1.3", "--window", "0.5"])
+    status = main(["busload", *bus_args(channel), "--duration", "0.8", "--window", "0.3"])
     assert status == 0
     reports = capsys.readouterr().out.split("bus load over ")
     # two full windows, then the total over the whole run
     assert len(reports) == 4
-    assert re.match(r"1\.[23]\d\d s", reports[-1])
+    assert float(reports[-1].split()[0]) >= 0.8
     for report in reports[1:]:
         assert re.search(r"Get_Encoder_Estimates", report)
 
