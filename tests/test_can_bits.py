@@ -1,4 +1,4 @@
-"""CAN frame bit lengths: CRC-15, bit stuffing and the worst-case bound (tools/can/bits.py).
+"""CAN frame bit lengths: CRC-15, bit stuffing and the worst-case bound (tools/candiag/bits.py).
 
 References independent of the implementation: frames worked by hand (below), CRC by
 polynomial long division over GF(2) (not the shift register), the codeword property of a
@@ -12,7 +12,7 @@ import itertools
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tools.can.bits import (
+from tools.candiag.bits import (
     TAIL_BITS,
     crc15,
     destuff,

@@ -469,8 +469,8 @@ def test_raw_lines_read_back_with_python_can(tmp_path):
     """candump -L text of an error frame (class NO_ACK), an RTR with DLC 8 and a data
     frame reads back to the same frames (python-can's LogReader, error frames rebuilt
     from their candump line)."""
-    from tools.can.format import raw_line
-    from tools.can.source import iter_log
+    from tools.candiag.format import raw_line
+    from tools.candiag.source import iter_log
 
     frames = [
         can.Message(timestamp=1.5, is_error_frame=True, arbitration_id=0x020, dlc=8),

@@ -12,17 +12,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-if __name__ == "__main__" and not __package__:
-    # Run as a file (python tools/can_cli.py): its folder would come first on sys.path and
-    # tools/can would shadow python-can. Put the repository root there instead.
-    import os
-
-    _here = os.path.dirname(os.path.abspath(__file__))
-    sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _here]
-    sys.path.insert(0, os.path.dirname(_here))
-
-from tools.can import busload, dump, latency, monitor, record, scan, send  # noqa: E402
-from tools.can.source import HelpFormatter, ToolError, finalize_bus_args  # noqa: E402
+from tools.candiag import busload, dump, latency, monitor, record, scan, send
+from tools.candiag.source import HelpFormatter, ToolError, finalize_bus_args
 
 PROG = "diffbot-can"
 

@@ -1,4 +1,4 @@
-"""`diffbot-can busload`: bus load from the on-wire length of each frame (see tools.can.bits).
+"""`diffbot-can busload`: bus load from the on-wire length of each frame (see tools.candiag.bits).
 
 Load = bits on the wire / (bitrate x time). Each frame counts with its exact length (its
 actual stuff bits) and with the worst-case length for its size; the nominal (unstuffed)
@@ -18,9 +18,9 @@ from typing import TextIO
 import can
 
 from diffbot_hw.protocol.codec import CanSimpleCodec
-from tools.can.bits import frame_bits_of
-from tools.can.format import FrameText
-from tools.can.source import (
+from tools.candiag.bits import frame_bits_of
+from tools.candiag.format import FrameText
+from tools.candiag.source import (
     HelpFormatter,
     ToolError,
     add_bus_args,

@@ -1,4 +1,4 @@
 """`diffbot-can` commands, one module each, and their shared pieces (bits, format, source).
 
-Imported as tools.can; run through the console script or `python -m tools.can_cli`.
+Imported as tools.candiag; run through the console script or `python -m tools.can_cli`.
 """

@@ -25,7 +25,7 @@ import can
 import numpy as np
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd
-from tools.can.source import (
+from tools.candiag.source import (
     HelpFormatter,
     ToolError,
     add_bus_args,

@@ -35,9 +35,9 @@ from diffbot_hw.protocol.codec import (
     Heartbeat,
     Torques,
 )
-from tools.can.bits import frame_bits_of
-from tools.can.format import error_counters, errors_text, state_name
-from tools.can.source import (
+from tools.candiag.bits import frame_bits_of
+from tools.candiag.format import error_counters, errors_text, state_name
+from tools.candiag.source import (
     HelpFormatter,
     ToolError,
     add_bus_args,

@@ -21,7 +21,7 @@ import can.util
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState, SetInputTorque
 from diffbot_hw.protocol.enums import AxisState
-from tools.can.source import (
+from tools.candiag.source import (
     HelpFormatter,
     ToolError,
     add_bus_args,

@@ -98,7 +98,7 @@ def raw_line(frame: can.Message, channel: str | None = None) -> str:
     """One frame as `candump -L` prints it: `(sec.usec) chan ID#DATA`.
 
     Remote frames are `ID#R<dlc>`; error frames are CAN_ERR_FLAG | their class bits with
-    their data, as candump writes them (tools.can.source.iter_log reads them back; plain
+    their data, as candump writes them (tools.candiag.source.iter_log reads them back; plain
     python-can recognises only those with the bus-error bit).
     """
     chan = channel or frame.channel or "can0"

@@ -12,8 +12,8 @@ import can
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, FrameKind, GetError, Heartbeat
 from diffbot_hw.protocol.enums import ProcedureResult
-from tools.can.format import errors_text, state_name
-from tools.can.source import (
+from tools.candiag.format import errors_text, state_name
+from tools.candiag.source import (
     HelpFormatter,
     ToolError,
     add_bus_args,

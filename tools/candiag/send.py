@@ -25,8 +25,8 @@ from diffbot_hw.bus import DriveBus
 from diffbot_hw.motor import Axis, AxisConfig, AxisFault
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState
 from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode, ProcedureResult
-from tools.can.format import FrameText, errors_text, state_name
-from tools.can.source import HelpFormatter, ToolError, add_bus_args, open_bus_from_args
+from tools.candiag.format import FrameText, errors_text, state_name
+from tools.candiag.source import HelpFormatter, ToolError, add_bus_args, open_bus_from_args
 
 MAX_TORQUE_DURATION = 10.0  # s: longest a torque is ever held by this tool
 MAX_HOLD = 10.0  # s: longest closed loop (at zero torque) is held by `send state`

@@ -9,8 +9,8 @@ from typing import TextIO
 import can
 
 from diffbot_hw.protocol.codec import CanSimpleCodec
-from tools.can.format import FrameText, raw_line
-from tools.can.source import (
+from tools.candiag.format import FrameText, raw_line
+from tools.candiag.source import (
     HelpFormatter,
     ToolError,
     add_bus_args,
