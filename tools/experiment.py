@@ -1,0 +1,155 @@
+"""diffbot-experiment: the paper's experiments (Section IV), the baseline, and a results page.
+
+    diffbot-experiment list
+    diffbot-experiment run SCENARIO --out DIR [--laps N] [--duration S] [--pose truth|odometry]
+    diffbot-experiment figures DIR
+    diffbot-experiment report [--laps N] [--quick] [--work DIR] [--results FILE]
+
+``run`` drives the daemon against the PyBullet plant in lockstep over a virtual bus
+(:mod:`tools.experiments.scenarios`) and writes ``telemetry.csv``, ``config.json`` and
+``summary.json`` (per lap: lap time, RMS/max cross-track error from the plant's truth and
+from the daemon's pose, RMS heading error, saturation share) into DIR, with a progress bar
+on stderr. ``figures`` draws Figs. 3-7 of one run, or the paper's Figs. 3-8 plus the
+baseline comparison from a report directory. ``report`` runs the whole set
+(:data:`tools.experiments.report.REPORT_SET`) and writes ``docs/results.md`` with the
+figures in ``docs/figures``; ``--quick`` is one lap per scenario.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from tools.experiments.scenarios import ROOT, SCENARIOS, Scenario, run_scenario
+
+
+def _progress(sc: Scenario, laps: int, duration: float, stream=sys.stderr):
+    from controller.path import load_path
+    from diffbot_hw.daemon import Progress
+    from tools.experiments.scenarios import FIGURE_EIGHT
+
+    length = load_path(FIGURE_EIGHT).length
+    total = length * laps
+    if duration > 0:
+        total = min(total, duration * sc.speed_profile[0])
+    return Progress(total, laps, stream=stream)
+
+
+def run_one(
+    name: str, out: Path, laps: int, duration: float = 0.0, pose: str = "truth",
+    progress: bool = True,
+) -> dict:  # fmt: skip
+    """Run one scenario and write its summary; returns the summary."""
+    from tools.experiments.report import summarize
+
+    sc = SCENARIOS[name]
+    bar = _progress(sc, laps, duration) if progress else None
+    print(f"{name}: {sc.title} [{sc.controller_label}]", file=sys.stderr)
+    res = run_scenario(sc, out, laps=laps, duration=duration, pose=pose, on_cycle=bar)
+    if bar is not None:
+        bar.done()
+    summary = summarize(sc, res, laps, duration)
+    ov = summary["overall"]
+    print(
+        f"{name}: {res.reason or 'no reason'}; {res.cycles} cycles in {res.wall:.1f} s wall; "
+        f"RMS CTE {ov['rms_cte']:.3f} m, max {ov['max_cte']:.3f} m, "
+        f"saturation {100 * ov['saturation']:.1f} %",
+        file=sys.stderr,
+    )
+    return summary
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    summary = run_one(args.scenario, args.out, args.laps, args.duration, args.pose)
+    print(json.dumps({"laps": summary["laps"], "overall": summary["overall"]}, indent=1))
+    return 0 if summary["exit_code"] == 0 else 1
+
+
+def _cmd_figures(args: argparse.Namespace) -> int:
+    from tools.experiments.figures import report_figures, run_figures
+
+    d: Path = args.dir
+    if (d / "telemetry.csv").exists():
+        files = run_figures(d)
+    elif d.is_dir():
+        files = report_figures(d, args.out or d)
+    else:
+        print(f"diffbot-experiment: {d} is neither a run nor a report directory", file=sys.stderr)
+        return 2
+    for f in files:
+        print(f)
+    return 0 if files else 1
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from tools.experiments.figures import report_figures
+    from tools.experiments.report import REPORT_SET, write_results
+
+    laps = 1 if args.quick else args.laps
+    names = args.only or list(REPORT_SET)
+    work: Path = args.work
+    wall = time.perf_counter()
+    sums = {}
+    for name in names:
+        sums[name] = run_one(name, work / name, laps, args.duration, progress=not args.no_progress)
+    figs = report_figures(work, args.figures)
+    wall = time.perf_counter() - wall
+    file = write_results(sums, figs, args.results, laps, args.quick, wall)
+    print(file)
+    return 0
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="diffbot-experiment",
+        description="The paper's experiments over the bus: run, figures, report.",
+    )
+    sub = p.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list", help="list the scenarios")
+    r = sub.add_parser("run", help="run one scenario")
+    r.add_argument("scenario", choices=sorted(SCENARIOS))
+    r.add_argument("--out", type=Path, required=True, help="output directory")
+    r.add_argument("--laps", type=int, default=5)
+    r.add_argument(
+        "--duration", type=float, default=0.0, help="stop after S s of simulated time (0: none)"
+    )
+    r.add_argument("--pose", choices=("truth", "odometry"), default="truth")
+    f = sub.add_parser("figures", help="figures from a run or a report directory")
+    f.add_argument("dir", type=Path)
+    f.add_argument("--out", type=Path, help="where the report figures go (default: DIR)")
+    rep = sub.add_parser("report", help="run the set and write docs/results.md")
+    rep.add_argument("--laps", type=int, default=5)
+    rep.add_argument("--quick", action="store_true", help="one lap per scenario")
+    rep.add_argument("--duration", type=float, default=0.0, help=argparse.SUPPRESS)
+    rep.add_argument("--only", nargs="+", choices=sorted(SCENARIOS), help="a subset")
+    rep.add_argument("--work", type=Path, default=ROOT / "out" / "experiments")
+    rep.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
+    rep.add_argument("--results", type=Path, default=ROOT / "docs" / "results.md")
+    rep.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    if getattr(args, "laps", 1) < 1:
+        p.error("--laps must be >= 1")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(name)s %(levelname)s: %(message)s")
+    if args.cmd == "list":
+        for name, sc in SCENARIOS.items():
+            print(f"{name:18s} {sc.controller_label:18s} {sc.title}")
+        return 0
+    if args.cmd == "run":
+        return _cmd_run(args)
+    if args.cmd == "figures":
+        return _cmd_figures(args)
+    return _cmd_report(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

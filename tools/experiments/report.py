@@ -1,0 +1,253 @@
+"""summary.json of a run and docs/results.md of the whole set.
+
+``summarize(scenario, run_output, laps, duration)`` turns a run's telemetry into its
+summary (metrics of :mod:`tools.experiments.metrics`); ``write_results(...)`` renders the
+table (scenario x controller x metric), per-lap tables, the paper's expectations checked
+against the numbers, and the figures, stating machine and commit.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+from controller.path import load_path
+from tools.experiments.metrics import lap_metrics, overall, read_telemetry
+from tools.experiments.scenarios import FIGURE_EIGHT, ROOT, RunOutput, Scenario, paper_lap
+
+#: Scenarios of the report in table order.
+REPORT_SET = (
+    "A",
+    "pp_A",
+    "B",
+    "pp_B",
+    "obstacles",
+    "pp_obstacles",
+    "no_env",
+    "B_lap2",
+    "no_feasibility",
+    "ukf_paper",
+    "payload_shift",
+    "pp_payload_shift",
+)
+
+
+def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[str, Any]:
+    """summary.json content of one run (also written to ``run.out / 'summary.json'``)."""
+    path = load_path(FIGURE_EIGHT)
+    tel = read_telemetry(run.csv)
+    finished = run.reason.startswith("finished")
+    per_lap, cte, head = lap_metrics(tel, path, finished)
+    summary = {
+        "scenario": sc.name,
+        "title": sc.title,
+        "controller": sc.controller_label,
+        "kind": sc.kind,
+        "setup": sc.setup,
+        "laps_requested": laps,
+        "duration_limit": duration,
+        "exit_code": run.exit_code,
+        "reason": run.reason,
+        "cycles": run.cycles,
+        "wall_s": run.wall,
+        "paper_lap_time": paper_lap(sc),
+        "plant_events": run.plant_events,
+        "laps": per_lap,
+        "overall": overall(tel, cte, head),
+    }
+    (run.out / "summary.json").write_text(json.dumps(_finite(summary), indent=2))
+    return summary
+
+
+def _finite(obj: Any) -> Any:
+    """JSON has no NaN: write None for non-finite floats."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def git_commit() -> str:
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+            check=True,
+        ).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "controller", "diffbot_hw", "sim", "tools"],
+            cwd=ROOT, capture_output=True, text=True, check=True,
+        ).stdout.strip()  # fmt: skip
+        return rev + (" (with uncommitted changes in the source tree)" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _f(v: Any, fmt: str = ".3f") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    return format(v, fmt)
+
+
+def _complete(s: dict) -> list[dict]:
+    return [lap for lap in s["laps"] if lap["complete"]] or s["laps"]
+
+
+def _mean(values: list[float]) -> float:
+    vals = [v for v in values if v is not None and math.isfinite(v)]
+    return sum(vals) / len(vals) if vals else math.nan
+
+
+def row_metrics(s: dict) -> dict[str, float]:
+    """The table's numbers of one run: means over its complete laps, worst lap, overall."""
+    laps = _complete(s)
+    return {
+        "laps": sum(1 for lap in s["laps"] if lap["complete"]),
+        "lap_time": _mean([lap["lap_time"] for lap in laps]),
+        "rms_cte": s["overall"]["rms_cte"],
+        "worst_lap_rms": max((lap["rms_cte"] for lap in laps), default=math.nan),
+        "max_cte": s["overall"]["max_cte"],
+        "rms_cte_daemon": s["overall"]["rms_cte_daemon"],
+        "rms_heading": s["overall"]["rms_heading"],
+        "saturation": s["overall"]["saturation"],
+    }
+
+
+def _lap_table(s: dict) -> list[str]:
+    lines = [
+        "| lap | time [s] | RMS CTE [m] | max CTE [m] | RMS CTE daemon [m] | RMS heading [rad] "
+        "| saturation [%] |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for lap in s["laps"]:
+        mark = "" if lap["complete"] else " (incomplete)"
+        lines.append(
+            f"| {lap['lap']}{mark} | {_f(lap['lap_time'], '.1f')} | {_f(lap['rms_cte'])} "
+            f"| {_f(lap['max_cte'])} | {_f(lap['rms_cte_daemon'])} | {_f(lap['rms_heading'])} "
+            f"| {_f(100 * lap['saturation'], '.1f')} |"
+        )
+    return lines
+
+
+def expectations(sums: dict[str, dict]) -> list[str]:
+    """The paper's claims (issue 7, Section IV.B) checked against the numbers."""
+    out: list[str] = []
+
+    def ok(flag: bool) -> str:
+        return "**yes**" if flag else "**no**"
+
+    m = {k: row_metrics(v) for k, v in sums.items()}
+    for setup, paper in (("A", 29.0), ("B", 22.0)):
+        if setup in m:
+            lt = m[setup]["lap_time"]
+            out.append(
+                f"- Setup {setup} lap time {_f(lt, '.1f')} s against the paper's ≈ {paper:.0f} s: "
+                f"within 10 %: {ok(abs(lt - paper) <= 0.1 * paper)}."
+            )
+    if "A" in sums:
+        laps = _complete(sums["A"])
+        early = [lap["rms_cte"] for lap in laps[:3]]
+        late = [lap["rms_cte"] for lap in laps[3:5]]
+        if early and late:
+            out.append(
+                f"- Setup A: RMS cross-track laps 1-3 {', '.join(_f(v) for v in early)} m, "
+                f"laps 4-5 {', '.join(_f(v) for v in late)} m; error larger in the corrupted "
+                f"laps 4-5 than in laps 1-3: {ok(min(late) > max(early))}."
+            )
+        out.append(
+            f"- Setup A saturation {_f(100 * m['A']['saturation'], '.1f')} % of cycles "
+            f"(paper: no saturation): below 1 %: {ok(m['A']['saturation'] < 0.01)}."
+        )
+    if "B" in m:
+        out.append(
+            f"- Setup B saturates ({_f(100 * m['B']['saturation'], '.1f')} % of cycles) yet stays "
+            f"on the path (max cross-track {_f(m['B']['max_cte'])} m): saturation > 5 % and "
+            f"max below 0.5 m: {ok(m['B']['saturation'] > 0.05 and m['B']['max_cte'] < 0.5)}."
+        )
+    for abl, ref in (("no_env", "B_lap2"), ("no_feasibility", "B"), ("ukf_paper", "B")):
+        if abl in m and ref in m:
+            a, r = m[abl], m[ref]
+            out.append(
+                f"- Ablation `{abl}` against `{ref}`: RMS cross-track {_f(a['rms_cte'])} vs "
+                f"{_f(r['rms_cte'])} m, max {_f(a['max_cte'])} vs {_f(r['max_cte'])} m; "
+                f"worse than the full controller: {ok(a['rms_cte'] > r['rms_cte'])}."
+            )
+    for n in ("A", "B", "obstacles", "payload_shift"):
+        if n in m and f"pp_{n}" in m:
+            a, b = m[n], m[f"pp_{n}"]
+            out.append(
+                f"- `{n}`: Pitkänen RMS / max cross-track {_f(a['rms_cte'])} / "
+                f"{_f(a['max_cte'])} m "
+                f"in {_f(a['lap_time'], '.1f')} s laps; pure pursuit + PI {_f(b['rms_cte'])} / "
+                f"{_f(b['max_cte'])} m in {_f(b['lap_time'], '.1f')} s laps; Pitkänen lower RMS: "
+                f"{ok(a['rms_cte'] < b['rms_cte'])}."
+            )
+    return out
+
+
+def write_results(
+    sums: dict[str, dict],
+    figures: list[Path],
+    file: Path,
+    laps: int,
+    quick: bool,
+    wall: float,
+) -> Path:
+    """Render docs/results.md."""
+    file.parent.mkdir(parents=True, exist_ok=True)
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [
+        "# Results: the paper's experiments over the bus",
+        "",
+        f"Generated by `diffbot-experiment report --laps {laps}{' --quick' if quick else ''}` "
+        f"on {now}.",
+        "",
+        f"- Machine: {platform.platform()}, {platform.machine()}, {os.cpu_count()} CPUs, "
+        f"Python {platform.python_version()}.",
+        f"- Commit: {git_commit()}.",
+        f"- Wall time of the whole set: {wall:.0f} s.",
+        "- Every run: the unchanged daemon (`diffbotd`'s `Daemon`) and the PyBullet plant in "
+        "lockstep on an in-process python-can virtual bus, 100 Hz; the daemon's pose is the "
+        "plant's ground truth (ideal localisation, as in the paper's V-REP runs).",
+        "- Cross-track error (CTE) is the distance of the plant's true pose to the nearest "
+        "path point; *daemon* is the same from the pose the daemon used. Heading error is "
+        "against the tangent at that nearest point. Saturation: share of cycles with a wheel "
+        "force at its limit. Lap time: mean over complete laps.",
+        "",
+        "## Table",
+        "",
+        "| scenario | controller | laps | lap time [s] | RMS CTE [m] | worst-lap RMS [m] "
+        "| max CTE [m] | RMS CTE daemon [m] | RMS heading [rad] | saturation [%] | end |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for name, s in sums.items():
+        m = row_metrics(s)
+        lines.append(
+            f"| `{name}` | {s['controller']} | {m['laps']} | {_f(m['lap_time'], '.1f')} "
+            f"| {_f(m['rms_cte'])} | {_f(m['worst_lap_rms'])} | {_f(m['max_cte'])} "
+            f"| {_f(m['rms_cte_daemon'])} | {_f(m['rms_heading'])} "
+            f"| {_f(100 * m['saturation'], '.1f')} | {s['reason'].split(':')[0] or '?'} |"
+        )
+    lines += ["", "Scenarios:", ""]
+    lines += [f"- `{name}`: {s['title']}." for name, s in sums.items()]
+    lines += ["", "## The paper's expectations, checked", ""]
+    lines += expectations(sums)
+    lines += ["", "## Per lap", ""]
+    for name in ("A", "B", "pp_A", "pp_B", "obstacles", "payload_shift", "pp_payload_shift"):
+        if name in sums:
+            lines += [f"### `{name}` ({sums[name]['controller']})", ""]
+            lines += _lap_table(sums[name]) + [""]
+    lines += ["## Figures", ""]
+    for fig in figures:
+        rel = os.path.relpath(fig, file.parent)
+        lines += [f"![{fig.stem}]({rel})", ""]
+    file.write_text("\n".join(lines) + "\n")
+    return file

@@ -1,0 +1,318 @@
+"""The experiment scenarios of issue 7 and one lockstep run of each over the bus.
+
+Every run is the unchanged daemon (:class:`diffbot_hw.daemon.Daemon`) against the PyBullet
+plant (:class:`sim.plant.Plant`) on an in-process python-can ``virtual`` channel, the plant
+stepping in lockstep with the daemon's torque commands. The daemon's pose comes from the
+plant's ground truth by default (``pose = "truth"``, an ideal localisation as in the
+paper's V-REP runs; wheel odometry drifts by ~0.02 rad per lap on this plant) or from its
+own odometry (``pose = "odometry"``). The truth is always logged in the telemetry's
+``true_*`` columns.
+
+Scenarios (Section IV; "B" means stall force 150 N on the plant's true motors *and* in the
+daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
+
+===================  =========================================================================
+``A``, ``B``         Table I setups, five laps, inertia estimate corrupted per lap (IV.A)
+``obstacles``        setup A, v_B,cl = 1.5 constant, fixed 10 cm cuboids across the path
+``no_env``           setup B, ``estimate_environment = false``, the second lap's estimate
+                     (``corrupted(1)``) held for every lap (Fig. 8 middle)
+``B_lap2``           the control for ``no_env``: setup B with ``corrupted(1)`` held, full
+                     controller
+``no_feasibility``   setup B, ``feasibility = false`` (Fig. 8 right)
+``ukf_paper``        setup B, the paper's literal UKF measurement model
+``payload_shift``    setup A speed and motors, true inertia estimate, the 28 kg payload
+                     moved by (+0.4, -0.4) m and made 48 kg at t = 12 s
+``pp_*``             the pure-pursuit baseline on the same plant and bus (A, B, obstacles,
+                     payload_shift)
+===================  =========================================================================
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import can
+
+from controller.spatial import TABLE_I_INERTIA, Inertia, corrupted
+from diffbot_hw.config import parse_config
+from diffbot_hw.daemon import Daemon
+from sim.drive import DriveParams
+from sim.faults import FaultConfig, PayloadShift
+from sim.plant import Plant
+from sim.scenario import SimConfig
+from sim.world import Obstacle, WorldParams, load_path_json, obstacles_on_path
+
+ROOT = Path(__file__).resolve().parents[2]
+FIGURE_EIGHT = ROOT / "config" / "paths" / "figure_eight.json"
+
+#: Arc-length fractions of the figure-eight where the obstacles sit: on both diagonals,
+#: about 2 m past the crossing, where the path is nearly straight.
+OBSTACLE_FRACTIONS = (0.07, 0.57)
+
+SETUPS: dict[str, tuple[float, tuple[float, float]]] = {
+    # stall force [N], v_B,cl = base + amplitude cos t [m/s]
+    "A": (300.0, (1.0, 0.5)),
+    "B": (150.0, (1.5, 0.5)),
+}
+
+#: Where the runs start along the path [m]. Not at s = 0: that is the figure-eight's
+#: crossing, where the follower (built by the daemon without ``start_s``) picks the nearest
+#: path point and a pose a hair off (0, 0) can land it on the other branch, half a lap ahead.
+START_S = 0.5
+
+#: Wall seconds the lockstep plant waits for both torque commands of a cycle.
+LOCKSTEP_TIMEOUT = 0.5
+
+#: Lap times the paper reports (Section IV.B) [s].
+PAPER_LAP = {"A": 29.0, "B": 22.0}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One experiment: which setup, controller and changes to the nominal run.
+
+    ``estimate``: ``None`` = the IV.A schedule (``inertia_schedule = "paper"``), else a
+    fixed inertia estimate for the whole run. ``speed``: ``(base, amplitude)`` overriding
+    the setup's profile. ``controller``: extra ``[controller]`` keys.
+    """
+
+    name: str
+    title: str
+    setup: str = "A"
+    kind: str = "pitkanen"
+    estimate: Inertia | None = None
+    speed: tuple[float, float] | None = None
+    controller: dict[str, Any] = field(default_factory=dict)
+    obstacles: bool = False
+    payload_shift: tuple[PayloadShift, ...] = ()
+
+    @property
+    def stall_force(self) -> float:
+        return SETUPS[self.setup][0]
+
+    @property
+    def speed_profile(self) -> tuple[float, float]:
+        return self.speed if self.speed is not None else SETUPS[self.setup][1]
+
+    @property
+    def controller_label(self) -> str:
+        return "pure pursuit + PI" if self.kind == "pure_pursuit" else "Pitkänen"
+
+
+_SHIFT = (PayloadShift(at=12.0, dx=0.4, dy=-0.4, mass=48.0),)
+
+
+def _pp(s: Scenario) -> Scenario:
+    return replace(s, name=f"pp_{s.name}", kind="pure_pursuit", controller={})
+
+
+_BASE = [
+    Scenario("A", "setup A (300 N, v = 1 + 0.5 cos t), IV.A corruption", "A"),
+    Scenario("B", "setup B (150 N, v = 1.5 + 0.5 cos t), IV.A corruption", "B"),
+    Scenario(
+        "obstacles", "setup A, v = 1.5, 10 cm cuboids, IV.A corruption", "A",
+        speed=(1.5, 0.0), obstacles=True,
+    ),
+    Scenario(
+        "payload_shift", "setup A, true estimate, payload +20 kg and moved at t = 12 s", "A",
+        estimate=TABLE_I_INERTIA, payload_shift=_SHIFT,
+    ),
+]  # fmt: skip
+
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in _BASE}
+SCENARIOS.update(
+    {
+        "no_env": Scenario(
+            "no_env",
+            "setup B, no environmental force estimate, corrupted(1) estimate",
+            "B",
+            estimate=corrupted(1),
+            controller={"estimate_environment": False},
+        ),
+        "B_lap2": Scenario(
+            "B_lap2", "setup B, corrupted(1) estimate held (control for no_env)", "B",
+            estimate=corrupted(1),
+        ),
+        "no_feasibility": Scenario(
+            "no_feasibility", "setup B, no feasibility scaling (per-wheel clamp)", "B",
+            controller={"feasibility": False},
+        ),
+        "ukf_paper": Scenario(
+            "ukf_paper", "setup B, the paper's literal UKF model (top 2 of Phi(f - b))", "B",
+            controller={"ukf_model": "paper"},
+        ),
+    }
+)  # fmt: skip
+for _s in _BASE:
+    SCENARIOS[f"pp_{_s.name}"] = _pp(_s)
+
+
+@dataclass
+class RunOutput:
+    """What :func:`run_scenario` produced."""
+
+    out: Path
+    csv: Path
+    exit_code: int
+    reason: str
+    cycles: int
+    wall: float
+    plant_events: list[str]
+
+
+def daemon_doc(
+    sc: Scenario,
+    channel: str,
+    csv: Path,
+    laps: int,
+    duration: float,
+    pose: str,
+) -> dict[str, Any]:
+    """The daemon's config document (what a TOML file would hold) for a scenario."""
+    start = start_pose()
+    base, amp = sc.speed_profile
+    robot: dict[str, Any] = {"inertia_schedule": "paper" if sc.estimate is None else "fixed"}
+    if sc.estimate is not None:
+        robot.update(
+            mass=sc.estimate.m, inertia=sc.estimate.I_o, com_x=sc.estimate.x_o,
+            com_y=sc.estimate.y_o,
+        )  # fmt: skip
+    controller: dict[str, Any] = {"kind": sc.kind, "speed": {"base": base, "amplitude": amp}}
+    if sc.kind == "pitkanen":
+        # The plant's encoder speeds are noisy differences: the matched low-pass of
+        # controller.follower (0.02-0.05 s recommended for noisy encoders).
+        controller["accel_filter_tau"] = 0.03
+    controller.update(sc.controller)
+    axis = {"stall_force": sc.stall_force, "no_load_speed": 5.0}
+    return {
+        "bus": {"interface": "virtual", "channel": channel},
+        "robot": robot,
+        "axes": {
+            "left": {"node_id": 0, **axis},
+            "right": {"node_id": 1, "direction": -1, **axis},
+        },
+        "path": {"file": str(FIGURE_EIGHT), "laps": laps},
+        "controller": controller,
+        "loop": {
+            "feedback_timeout": 0.5,
+            "startup_timeout": 10.0,
+            "state_timeout": 5.0,
+            "max_duration": duration,
+            "freeze_gc": False,
+        },
+        "pose": {
+            "source": "external" if pose == "truth" else "odometry",
+            "x": start[0],
+            "y": start[1],
+            "heading": start[2],
+        },
+        "telemetry": {"csv": str(csv)},
+    }
+
+
+def sim_config(sc: Scenario) -> SimConfig:
+    """The plant for a scenario: true motors, obstacles, payload shift."""
+    world = WorldParams()
+    if sc.obstacles:
+        points, _ = load_path_json(FIGURE_EIGHT)
+        world = replace(world, obstacles=obstacles_on_path(points, OBSTACLE_FRACTIONS))
+    motor = {"stall_force": sc.stall_force, "no_load_speed": 5.0}
+    return SimConfig(
+        left=DriveParams(node_id=0, direction=1, **motor),
+        right=DriveParams(node_id=1, direction=-1, **motor),
+        world=world,
+        faults=FaultConfig(payload_shift=sc.payload_shift),
+        # A loaded machine must not make the plant hold a command (determinism), yet the
+        # cycles before the daemon answers and after it stops each wait this long.
+        lockstep_timeout=LOCKSTEP_TIMEOUT,
+        start=start_pose(),
+    )
+
+
+def start_pose() -> tuple[float, float, float]:
+    """Pose of {B} at the start: on the path at :data:`START_S`, along its tangent."""
+    from controller.path import load_path
+
+    pt = load_path(FIGURE_EIGHT).at(START_S)
+    return pt.x, pt.y, pt.alpha
+
+
+def run_scenario(
+    sc: Scenario,
+    out: Path,
+    laps: int = 5,
+    duration: float = 0.0,
+    pose: str = "truth",
+    on_cycle: Callable[[float, Any, float], None] | None = None,
+) -> RunOutput:
+    """Run one scenario in lockstep; writes ``telemetry.csv`` and ``config.json`` in ``out``.
+
+    ``duration`` [s of simulated time] > 0 stops the run early (short test versions).
+    """
+    import time
+
+    out.mkdir(parents=True, exist_ok=True)
+    csv = out / "telemetry.csv"
+    channel = f"diffbot-experiment-{uuid.uuid4().hex}"
+    doc = daemon_doc(sc, channel, csv, laps, duration, pose)
+    cfg = parse_config(doc)
+    simcfg = sim_config(sc)
+    (out / "config.json").write_text(
+        json.dumps(
+            {
+                "scenario": sc.name,
+                "daemon": doc,
+                "plant": {
+                    "stall_force": sc.stall_force,
+                    "obstacles": [_obstacle_json(o) for o in simcfg.world.obstacles],
+                    "payload_shift": [p.__dict__ for p in sc.payload_shift],
+                },
+            },
+            indent=2,
+        )
+    )
+    bus = can.Bus(interface="virtual", channel=channel)
+    plant = Plant(simcfg, bus)
+    wall = time.perf_counter()
+    try:
+        plant.start()
+
+        def truth() -> tuple[float, float, float]:
+            g = plant.truth
+            return g.x, g.y, g.heading
+
+        daemon = Daemon(cfg, pose_source=truth, truth_source=truth, on_cycle=on_cycle)
+        res = daemon.run()
+    finally:
+        plant.stop()
+        events = list(plant.stats.events)
+        plant.close()
+        bus.shutdown()
+    wall = time.perf_counter() - wall
+    reason = "" if res.reason is None else f"{res.reason.kind.value}: {res.reason.detail}"
+    if res.messages:
+        reason = (reason + "; " if reason else "") + "; ".join(res.messages)
+    return RunOutput(out, csv, res.exit_code, reason, res.cycles, wall, events)
+
+
+def _obstacle_json(o: Obstacle) -> dict[str, float]:
+    return {k: float(v) for k, v in o.__dict__.items()}
+
+
+def paper_lap(sc: Scenario) -> float | None:
+    """The paper's lap time for the scenario's setup when it reports one [s]."""
+    if sc.obstacles or sc.speed is not None:
+        return None
+    return PAPER_LAP.get(sc.setup)
+
+
+def nominal_lap(length: float, sc: Scenario) -> float:
+    """Path length over the mean commanded speed [s]."""
+    base, _ = sc.speed_profile
+    return length / base if base > 0 else math.inf

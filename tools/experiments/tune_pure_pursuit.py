@@ -1,0 +1,145 @@
+"""Grid search of the pure-pursuit baseline's gains on the rigid-body plant.
+
+``python -m tools.experiments.tune_pure_pursuit`` runs one lap of the figure-eight for
+each grid point and each of setup A and B (Table I: stall force 300 / 150 N, v_B,cl =
+1 + 0.5 cos t / 1.5 + 0.5 cos t) on :class:`sim.rigid_body.RigidBodyPlant` (rolling
+resistance 0.01, no model error: the baseline uses no inertia model), and prints a table
+sorted by the score
+
+    score = mean over A, B of RMS cross-track [m] + 0.01 * mean lap-time excess [s]
+
+where the excess is the lap time above the nominal (the path length over the mean
+commanded speed), so a controller cannot win by crawling. A run whose cross-track error
+exceeds 0.5 m or that does not finish the lap within twice the nominal is disqualified.
+The winner goes into :class:`controller.pure_pursuit.PurePursuitParams`' defaults.
+
+Result of this grid (48 points, ~8 min on 2 shared cores), best 15 and worst 4 rows::
+
+                kp             ki lookahead_time    score  A: lap   rms   max  B: lap   rms   max
+              2400           1500            0.6    0.021    31.1 0.014  0.05    20.6 0.021  0.06
+              2400              0            0.6    0.022    31.1 0.013  0.05    20.6 0.021  0.08
+              4800              0            0.6    0.022    31.1 0.014  0.05    20.6 0.020  0.05
+              4800           1500            0.6    0.022    31.1 0.015  0.05    20.6 0.020  0.06
+              4800           6000            0.6    0.022    31.1 0.015  0.05    20.6 0.021  0.06
+              2400           6000            0.6    0.023    31.1 0.015  0.05    20.6 0.021  0.06
+              1200           6000            0.6    0.023    31.1 0.016  0.05    20.6 0.022  0.06
+              4800          24000            0.6    0.023    31.1 0.016  0.05    20.6 0.022  0.06
+              2400          24000            0.6    0.023    31.1 0.016  0.05    20.6 0.022  0.06
+              1200          24000            0.6    0.023    31.1 0.016  0.05    20.6 0.022  0.06
+              1200           1500            0.6    0.024    31.1 0.013  0.05    20.6 0.025  0.11
+               600          24000            0.6    0.024    31.1 0.016  0.05    20.6 0.022  0.06
+               600           6000            0.6    0.024    31.1 0.016  0.05    20.6 0.023  0.06
+              2400              0              1    0.025    31.1 0.017  0.05    20.6 0.025  0.08
+              1200              0            0.6    0.026    31.2 0.011  0.04    20.7 0.030  0.15
+    ...
+              2400           1500            0.3      inf    31.1 0.002  0.01    20.1 0.053  0.51
+              2400           6000            0.3      inf    31.1 0.002  0.01    20.3 0.064  0.50
+              4800              0            0.3      inf    31.2 0.002  0.01    20.2 0.060  0.50
+              4800           1500            0.3      inf    31.1 0.002  0.01    20.3 0.064  0.50
+
+An earlier grid (kp 300-2400, lookahead_time 0.6-1.5 s) found the same best point at its
+smallest lookahead; ``kp = 300`` disqualified itself (B spins away, > 0.5 m).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import sys
+from dataclasses import dataclass, replace
+
+from controller.follower import RobotState, WheelLimits
+from controller.params import SETUP_A_SPEED, SETUP_B_SPEED
+from controller.path import load_path
+from controller.pure_pursuit import PurePursuitFollower, PurePursuitParams
+from sim.rigid_body import PlantParams, RigidBodyPlant
+from tools.experiments.scenarios import FIGURE_EIGHT
+
+DT = 0.01
+SETUPS = {"A": (300.0, SETUP_A_SPEED), "B": (150.0, SETUP_B_SPEED)}
+GRID = {
+    "kp": (600.0, 1200.0, 2400.0, 4800.0),
+    "ki": (0.0, 1500.0, 6000.0, 24000.0),
+    "lookahead_time": (0.3, 0.6, 1.0),
+}
+
+
+@dataclass
+class LapResult:
+    lap_time: float
+    rms: float
+    max: float
+    finished: bool
+
+
+def run_lap(params: PurePursuitParams, setup: str, rolling: float = 0.01) -> LapResult:
+    """One lap of the figure-eight on the rigid-body plant with the true motor."""
+    stall, speed = SETUPS[setup]
+    path = load_path(FIGURE_EIGHT)
+    start = path.at(0.0)
+    plant = RigidBodyPlant(
+        PlantParams(f_stall=stall, v_max=5.0, rolling_coeff=rolling),
+        x=start.x,
+        y=start.y,
+        heading=start.alpha,
+    )
+    follower = PurePursuitFollower(path, replace(params, speed=speed))
+    nominal = path.length / speed.base
+    sq, worst, n, t = 0.0, 0.0, 0, 0.0
+    while t < 2.0 * nominal:
+        st = plant.state
+        (lo1, hi1), (lo2, hi2) = plant.motor_limits()
+        cmd = follower.step(
+            RobotState(st.t, st.x, st.y, st.heading, st.v, st.omega),
+            WheelLimits(lo1, hi1, lo2, hi2),
+            DT,
+        )
+        if cmd.laps >= 1:
+            return LapResult(t, math.sqrt(sq / max(n, 1)), worst, True)
+        sq += cmd.position_error**2
+        worst = max(worst, cmd.position_error)
+        n += 1
+        if worst > 0.5:
+            break
+        plant.step(cmd.f_left, cmd.f_right, DT)
+        t = plant.state.t
+    return LapResult(t, math.sqrt(sq / max(n, 1)), worst, False)
+
+
+def score(results: dict[str, LapResult], path_length: float) -> float:
+    if not all(r.finished and r.max <= 0.5 for r in results.values()):
+        return math.inf
+    excess = [max(0.0, r.lap_time - path_length / SETUPS[k][1].base) for k, r in results.items()]
+    rms = [r.rms for r in results.values()]
+    return sum(rms) / len(rms) + 0.01 * sum(excess) / len(excess)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--top", type=int, default=15, help="rows of the table to print")
+    args = ap.parse_args(argv)
+    length = load_path(FIGURE_EIGHT).length
+    rows = []
+    keys = list(GRID)
+    combos = list(itertools.product(*GRID.values()))
+    for i, values in enumerate(combos, 1):
+        params = PurePursuitParams(**dict(zip(keys, values, strict=True)))
+        res = {k: run_lap(params, k) for k in SETUPS}
+        rows.append((score(res, length), values, res))
+        print(f"\r{i}/{len(combos)}", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    rows.sort(key=lambda r: r[0])
+    print(" ".join(f"{k:>14}" for k in keys), "   score  A: lap   rms   max  B: lap   rms   max")
+    for sc, values, res in rows[: args.top]:
+        a, b = res["A"], res["B"]
+        print(
+            " ".join(f"{v:14g}" for v in values),
+            f"{sc:8.3f}  {a.lap_time:6.1f} {a.rms:5.3f} {a.max:5.2f}"
+            f"  {b.lap_time:6.1f} {b.rms:5.3f} {b.max:5.2f}",
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
