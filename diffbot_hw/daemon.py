@@ -33,7 +33,14 @@ from diffbot_hw import realtime
 from diffbot_hw.bus import BusConfig, BusOpenError, DriveBus
 from diffbot_hw.canlog import CanLogWriter
 from diffbot_hw.config import ConfigError, DaemonConfig, load_config, parse_config
-from diffbot_hw.loop import ControlLoop, LoopOptions, PoseSource, StopKind, StopReason
+from diffbot_hw.loop import (
+    ControlLoop,
+    LoopOptions,
+    PoseSource,
+    StopKind,
+    StopReason,
+    cross_track_filler,
+)
 from diffbot_hw.motor import Axis, AxisConfig, AxisFault
 from diffbot_hw.odometry import Pose
 from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode
@@ -164,7 +171,7 @@ class Daemon:
                 Pose(cfg.pose.x, cfg.pose.y, heading) if has_xy else Pose(start.x, start.y, heading)
             )
             if cfg.telemetry.csv:
-                telemetry = TelemetryWriter(cfg.telemetry.csv)
+                telemetry = TelemetryWriter(cfg.telemetry.csv, transform=cross_track_filler(path))
             loop = ControlLoop(
                 left,
                 right,

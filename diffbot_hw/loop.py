@@ -18,8 +18,10 @@ deadline timer on the monotonic clock, the control time is the measured time.
 
 Safety. Before every update the loop checks both axes: encoder feedback older than
 ``feedback_timeout``, heartbeat older than ``heartbeat_timeout``, an axis error, a state
-other than CLOSED_LOOP_CONTROL, a corrupt (non-finite or short) frame, a failed send, an
-exception in the controller. Any of them ends the loop with a :class:`StopReason`; the
+other than CLOSED_LOOP_CONTROL, a corrupt (non-finite or short) frame, an implausible
+encoder estimate (a wheel faster than ``max_speed_factor`` times its no-load speed, or a
+position step no such speed can make between two samples: what a bit flip in a float's
+exponent delivers), a failed send, an exception in the controller. Any of them ends the loop with a :class:`StopReason`; the
 caller (the daemon) then sends zero torque and IDLE to both axes. A fault is acted on in
 the cycle in which it is first detectable, or at the latest when the feedback wait times
 out, so the stop follows within one control period plus the timeout.
@@ -36,9 +38,10 @@ import time
 from collections.abc import Callable
 
 from controller.follower import Command, PathFollower, RobotState, WheelLimits
+from controller.path import BezierPath
 from diffbot_hw.motor import Axis, Stamped
 from diffbot_hw.odometry import Pose, WheelOdometry
-from diffbot_hw.telemetry import TelemetryWriter
+from diffbot_hw.telemetry import COLUMNS, TelemetryWriter
 from diffbot_hw.timing import CycleStats
 
 log = logging.getLogger(__name__)
@@ -83,6 +86,9 @@ class LoopOptions:
     stop_decel: float = 0.5  # [m/s^2] for the final stop
     stop_speed: float = 0.02  # [m/s] both wheels below this at the end → finished
     finish_distance: float = 0.05  # [m] of path left that counts as the end
+    # Encoder plausibility: no wheel runs faster than this many times its no-load speed
+    # (eq. 33: beyond v_max the motor only brakes), nor jumps further between samples.
+    max_speed_factor: float = 1.5
 
     def __post_init__(self) -> None:
         if self.sync not in ("feedback", "timer"):
@@ -93,6 +99,24 @@ class LoopOptions:
     @property
     def period(self) -> float:
         return 1.0 / self.rate_hz
+
+
+def cross_track_filler(path: BezierPath) -> Callable[[tuple], tuple]:
+    """Telemetry transform that fills ``cross_track_error`` in the writer thread.
+
+    The distance of {B} to the nearest path point (on the target's branch: the search
+    window keeps the figure-eight's crossing from switching branches) costs about as much
+    as a controller step; computed here it overlaps with the wait for the next cycle
+    instead of lengthening this one.
+    """
+    ix, iy, i_s = COLUMNS.index("x"), COLUMNS.index("y"), COLUMNS.index("target_s")
+    i_e = COLUMNS.index("cross_track_error")
+
+    def fill(record: tuple) -> tuple:
+        _, cross = path.nearest(record[ix], record[iy], s_hint=record[i_s], window=1.0)
+        return record[:i_e] + (cross,) + record[i_e + 1 :]
+
+    return fill
 
 
 def _force_limits(axis: Axis) -> tuple[float, float]:
@@ -149,6 +173,7 @@ class ControlLoop:
         self._fresh = {left.node_id: False, right.node_id: False}
         self._trigger_time = 0.0
         self._t_prev = 0.0
+        self._used: dict[int, Stamped] = {}  # encoder sample each axis's last cycle used
         self._last_cmd: Command | None = None
 
     # ---- trigger (bus reader thread) --------------------------------------------------
@@ -187,7 +212,7 @@ class ControlLoop:
         try:
             while True:
                 if self._stop.is_set():
-                    return StopReason(StopKind.REQUESTED, self._stop_detail, 0.0)
+                    return StopReason(StopKind.REQUESTED, self._stop_detail, t_ctrl)
                 if opts.sync == "feedback":
                     if not self._trigger.wait(opts.feedback_timeout):
                         reason = self._check_feedback(clock())
@@ -243,6 +268,29 @@ class ControlLoop:
                 )
         return None
 
+    def _implausible(self, axis: Axis, enc: Stamped) -> str | None:
+        """Why an encoder sample cannot be a real wheel's, or None (and it becomes the
+        reference for the next one)."""
+        limit = self.options.max_speed_factor * axis.config.no_load_speed
+        speed = axis.turns_to_metres(enc.value.vel)
+        if abs(speed) > limit:
+            return (
+                f"node {axis.node_id}: implausible encoder estimate: wheel speed "
+                f"{speed:.4g} m/s beyond {limit:g} m/s (corrupt frame?)"
+            )
+        prev = self._used.get(axis.node_id)
+        if prev is not None and prev is not enc:
+            step = abs(axis.turns_to_metres(enc.value.pos - prev.value.pos))
+            span = max(self.options.period, enc.time - prev.time)
+            if step > limit * span:
+                return (
+                    f"node {axis.node_id}: implausible encoder estimate: wheel position "
+                    f"jumped {step:.4g} m in {span * 1e3:.0f} ms (> {limit:g} m/s; "
+                    f"corrupt frame?)"
+                )
+        self._used[axis.node_id] = enc
+        return None
+
     def _axis_fault(self, now: float) -> str | None:
         for axis in (self.left, self.right):
             fault = axis.fault(max_age=None, now=now)
@@ -271,6 +319,11 @@ class ControlLoop:
         # 1-2. read, state
         enc_l, enc_r = left.encoder, right.encoder
         assert enc_l is not None and enc_r is not None  # _check_feedback saw both
+        # Before odometry sees them: one absurd sample would wreck the pose for good, and
+        # a finite but huge speed sends the target (and its lap count) off to infinity.
+        reason = self._implausible(left, enc_l) or self._implausible(right, enc_r)
+        if reason is not None:
+            return StopReason(StopKind.AXIS_FAULT, reason, t)
         v_l = left.turns_to_metres(enc_l.value.vel)
         v_r = right.turns_to_metres(enc_r.value.vel)
         pose = self.odometry.update(
@@ -345,9 +398,8 @@ class ControlLoop:
         period: float,
         latency: float,
     ) -> None:
-        # Cross-track error: distance to the nearest path point on the target's branch
-        # (the window keeps the figure-eight's crossing from switching branches).
-        _, cross = self.follower.path.nearest(x, y, s_hint=cmd.s, window=2.0)
+        # The cross-track error is filled in by the writer thread (cross_track_filler).
+        cross = math.nan
         truth = self.truth_source() if self.truth_source is not None else (math.nan,) * 3
         self.telemetry.put(  # type: ignore[union-attr]
             (

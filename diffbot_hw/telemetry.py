@@ -9,7 +9,7 @@ and flushes before returning.
 from __future__ import annotations
 
 import csv
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -54,7 +54,8 @@ class TelemetryWriter(BackgroundWriter):
     """Background CSV writer for one record per control cycle.
 
     ``put`` is safe to call from the control thread at 1 kHz: it only appends the record
-    the caller already built (see :mod:`diffbot_hw.background`).
+    the caller already built (see :mod:`diffbot_hw.background`). ``transform``, if given,
+    completes each record in the writer thread (derived columns that cost time).
     """
 
     def __init__(
@@ -62,8 +63,10 @@ class TelemetryWriter(BackgroundWriter):
         path: str | Path,
         columns: Sequence[str] = COLUMNS,
         flush_interval: float = 0.2,
+        transform: Callable[[tuple], tuple] | None = None,
     ) -> None:
         super().__init__("telemetry", flush_interval)
+        self.transform = transform
         self.path = Path(path)
         self.columns = tuple(columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -77,6 +80,8 @@ class TelemetryWriter(BackgroundWriter):
         return self.written
 
     def write(self, record: tuple) -> None:
+        if self.transform is not None:
+            record = self.transform(record)
         if len(record) != len(self.columns):
             raise ValueError(
                 f"telemetry record has {len(record)} fields, the header has {len(self.columns)}"
