@@ -21,10 +21,11 @@ Safety. Before every update the loop checks both axes: encoder feedback older th
 other than CLOSED_LOOP_CONTROL, a corrupt (non-finite or short) frame, an implausible
 encoder estimate (a wheel faster than ``max_speed_factor`` times its no-load speed, or a
 position step no such speed can make between two samples: what a bit flip in a float's
-exponent delivers), a failed send, an exception in the controller. Any of them ends the loop with a :class:`StopReason`; the
-caller (the daemon) then sends zero torque and IDLE to both axes. A fault is acted on in
-the cycle in which it is first detectable, or at the latest when the feedback wait times
-out, so the stop follows within one control period plus the timeout.
+exponent delivers), a failed send, an exception in the controller. Any of them ends the
+loop with a :class:`StopReason`; the caller (the daemon) then sends zero torque and IDLE
+to both axes. A fault is acted on in the cycle in which it is first detectable, or at
+the latest when the feedback wait times out, so the stop follows within one control
+period plus the timeout.
 """
 
 from __future__ import annotations
