@@ -5,9 +5,9 @@
 ``velocities.png`` (Fig. 6) and ``env_force.png`` (Fig. 7). On a report directory (one
 sub-directory per scenario) it writes the paper's set: ``fig3_path.png`` (A | B),
 ``fig4_pose_error.png`` (A over B), ``fig5_wheel_forces.png``, ``fig6_velocities.png``,
-``fig7_env_force.png`` (B), ``fig8_ablations.png`` (obstacles | no environment estimate |
-no feasibility scaling) and ``fig9_baseline.png`` (pose error, Pitkänen against pure
-pursuit, A and B).
+``fig7_env_force.png`` (B), ``fig8_ablations.png`` (10 cm | 5 cm obstacles | no
+environment estimate | no feasibility scaling) and ``fig9_baseline.png`` (pose error,
+Pitkänen against pure pursuit, A and B).
 """
 
 from __future__ import annotations
@@ -206,14 +206,15 @@ def report_figures(root: Path, out: Path, path: BezierPath | None = None) -> lis
         fig, ax = plt.subplots(figsize=(9, 3))
         plot_env_force(ax, tel, "Fig. 7: estimated environmental force, setup B")
         files.append(_save(fig, out / "fig7_env_force.png"))
-    abl = [n for n in ("obstacles", "no_env", "no_feasibility") if n in runs]
+    abl = [n for n in ("obstacles", "obstacles_5cm", "no_env", "no_feasibility") if n in runs]
     if abl:
         titles = {
-            "obstacles": "low obstacles (setup A, v = 1.5)",
+            "obstacles": "10 cm obstacles (setup A, v = 1.5)",
+            "obstacles_5cm": "5 cm obstacles (setup A, v = 1.5)",
             "no_env": "no environmental force estimate (B)",
             "no_feasibility": "no feasibility estimation (B)",
         }
-        fig, axes = plt.subplots(1, len(abl), figsize=(5.5 * len(abl), 3.4), squeeze=False)
+        fig, axes = plt.subplots(1, len(abl), figsize=(5 * len(abl), 3.2), squeeze=False)
         for ax, n in zip(axes[0], abl, strict=True):
             tel, cfg, _, _ = get(n)
             obstacles = cfg.get("plant", {}).get("obstacles", [])

@@ -73,11 +73,18 @@ def _max(a: np.ndarray) -> float:
 
 
 def lap_metrics(
-    tel: dict[str, np.ndarray], path: BezierPath, finished: bool
+    tel: dict[str, np.ndarray], path: BezierPath, finished: bool, n_laps: int | None = None
 ) -> tuple[list[dict[str, Any]], np.ndarray, np.ndarray]:
-    """Metrics per lap; ``finished``: the run ended at the end of its last lap."""
+    """Metrics per lap; ``finished``: the run ended at the end of its last lap.
+
+    ``n_laps``: the laps the run was asked for; cycles counted beyond them (the target
+    wraps at the stop point when the run starts a little past s = 0, and the robot brakes
+    after it) belong to the last lap.
+    """
     cte, head = true_errors(tel, path)
     laps = tel["lap"].astype(int)
+    if n_laps is not None:
+        laps = np.minimum(laps, n_laps - 1)
     t = tel["t"]
     sat = (tel["sat_left"] > 0) | (tel["sat_right"] > 0)
     out = []

@@ -29,6 +29,8 @@ REPORT_SET = (
     "pp_B",
     "obstacles",
     "pp_obstacles",
+    "obstacles_5cm",
+    "pp_obstacles_5cm",
     "no_env",
     "B_lap2",
     "no_feasibility",
@@ -43,7 +45,7 @@ def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[
     path = load_path(FIGURE_EIGHT)
     tel = read_telemetry(run.csv)
     finished = run.reason.startswith("finished")
-    per_lap, cte, head = lap_metrics(tel, path, finished)
+    per_lap, cte, head = lap_metrics(tel, path, finished, laps)
     summary = {
         "scenario": sc.name,
         "title": sc.title,
@@ -180,7 +182,7 @@ def expectations(sums: dict[str, dict]) -> list[str]:
                 f"{_f(r['rms_cte'])} m, max {_f(a['max_cte'])} vs {_f(r['max_cte'])} m; "
                 f"worse than the full controller: {ok(a['rms_cte'] > r['rms_cte'])}."
             )
-    for n in ("A", "B", "obstacles", "payload_shift"):
+    for n in ("A", "B", "obstacles", "obstacles_5cm", "payload_shift"):
         if n in m and f"pp_{n}" in m:
             a, b = m[n], m[f"pp_{n}"]
             out.append(
@@ -238,10 +240,30 @@ def write_results(
         )
     lines += ["", "Scenarios:", ""]
     lines += [f"- `{name}`: {s['title']}." for name, s in sums.items()]
+    lines += [
+        "",
+        "## Set-up notes",
+        "",
+        "- Runs start 0.5 m along the path, not at the figure-eight's crossing: there the "
+        "daemon's follower (built without `start_s`) may pick the other branch from a pose a "
+        "hair off (0, 0) and end the run half a lap early. The first lap is 0.5 m short.",
+        "- The plant is PyBullet (issue 5): 0.2 m wheels with their rotating mass, a free "
+        "caster, tyre mu 1.7, obstacle edges mu 0.9; the paper used V-REP/Vortex. The "
+        "paper's Table I gains and UKF settings are used unchanged, with the matched "
+        "acceleration low-pass `accel_filter_tau = 0.03` s for the plant's encoder speeds.",
+        "- A 10 cm step is half the wheel radius: statically a wheel needs tan 60° = 1.73 "
+        "times its load to climb it, and the edge impact keeps only (r - h)/r = 1/2 of the "
+        "speed, so 1.5 m/s gives ~18 J of the ~69 J the climb needs. `obstacles_5cm` is the "
+        "same run with 5 cm cuboids. A run is cut at twice its nominal time plus 20 s "
+        "(end = `duration`).",
+        "- The baseline's gains: `controller/pure_pursuit.py` docstring and "
+        "`tools/experiments/tune_pure_pursuit.py`.",
+    ]
     lines += ["", "## The paper's expectations, checked", ""]
     lines += expectations(sums)
     lines += ["", "## Per lap", ""]
-    for name in ("A", "B", "pp_A", "pp_B", "obstacles", "payload_shift", "pp_payload_shift"):
+    for name in ("A", "B", "pp_A", "pp_B", "obstacles_5cm", "pp_obstacles_5cm", "payload_shift",
+                 "pp_payload_shift"):  # fmt: skip
         if name in sums:
             lines += [f"### `{name}` ({sums[name]['controller']})", ""]
             lines += _lap_table(sums[name]) + [""]

@@ -14,6 +14,7 @@ daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
 ===================  =========================================================================
 ``A``, ``B``         Table I setups, five laps, inertia estimate corrupted per lap (IV.A)
 ``obstacles``        setup A, v_B,cl = 1.5 constant, fixed 10 cm cuboids across the path
+``obstacles_5cm``    the same with 5 cm cuboids (on this plant 10 cm stop both controllers)
 ``no_env``           setup B, ``estimate_environment = false``, the second lap's estimate
                      (``corrupted(1)``) held for every lap (Fig. 8 middle)
 ``B_lap2``           the control for ``no_env``: setup B with ``corrupted(1)`` held, full
@@ -23,7 +24,7 @@ daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
 ``payload_shift``    setup A speed and motors, true inertia estimate, the 28 kg payload
                      moved by (+0.4, -0.4) m and made 48 kg at t = 12 s
 ``pp_*``             the pure-pursuit baseline on the same plant and bus (A, B, obstacles,
-                     payload_shift)
+                     obstacles_5cm, payload_shift)
 ===================  =========================================================================
 """
 
@@ -90,6 +91,7 @@ class Scenario:
     speed: tuple[float, float] | None = None
     controller: dict[str, Any] = field(default_factory=dict)
     obstacles: bool = False
+    obstacle_height: float = 0.10
     payload_shift: tuple[PayloadShift, ...] = ()
 
     @property
@@ -118,6 +120,10 @@ _BASE = [
     Scenario(
         "obstacles", "setup A, v = 1.5, 10 cm cuboids, IV.A corruption", "A",
         speed=(1.5, 0.0), obstacles=True,
+    ),
+    Scenario(
+        "obstacles_5cm", "setup A, v = 1.5, 5 cm cuboids, IV.A corruption", "A",
+        speed=(1.5, 0.0), obstacles=True, obstacle_height=0.05,
     ),
     Scenario(
         "payload_shift", "setup A, true estimate, payload +20 kg and moved at t = 12 s", "A",
@@ -221,7 +227,10 @@ def sim_config(sc: Scenario) -> SimConfig:
     world = WorldParams()
     if sc.obstacles:
         points, _ = load_path_json(FIGURE_EIGHT)
-        world = replace(world, obstacles=obstacles_on_path(points, OBSTACLE_FRACTIONS))
+        world = replace(
+            world,
+            obstacles=obstacles_on_path(points, OBSTACLE_FRACTIONS, height=sc.obstacle_height),
+        )
     motor = {"stall_force": sc.stall_force, "no_load_speed": 5.0}
     return SimConfig(
         left=DriveParams(node_id=0, direction=1, **motor),
@@ -253,13 +262,16 @@ def run_scenario(
 ) -> RunOutput:
     """Run one scenario in lockstep; writes ``telemetry.csv`` and ``config.json`` in ``out``.
 
-    ``duration`` [s of simulated time] > 0 stops the run early (short test versions).
+    ``duration`` [s of simulated time] > 0 stops the run early (short test versions);
+    otherwise a run stops after :func:`time_limit` (a robot stuck at an obstacle).
     """
     import time
 
     out.mkdir(parents=True, exist_ok=True)
     csv = out / "telemetry.csv"
     channel = f"diffbot-experiment-{uuid.uuid4().hex}"
+    if duration <= 0.0:
+        duration = time_limit(sc, laps)
     doc = daemon_doc(sc, channel, csv, laps, duration, pose)
     cfg = parse_config(doc)
     simcfg = sim_config(sc)
@@ -310,6 +322,14 @@ def paper_lap(sc: Scenario) -> float | None:
     if sc.obstacles or sc.speed is not None:
         return None
     return PAPER_LAP.get(sc.setup)
+
+
+def time_limit(sc: Scenario, laps: int) -> float:
+    """Simulated time after which a run is cut [s]: twice the nominal lap time per lap plus
+    20 s; a run cut this way ends with the reason "duration"."""
+    from controller.path import load_path
+
+    return 2.0 * laps * nominal_lap(load_path(FIGURE_EIGHT).length, sc) + 20.0
 
 
 def nominal_lap(length: float, sc: Scenario) -> float:

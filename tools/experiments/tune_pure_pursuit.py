@@ -47,7 +47,9 @@ import argparse
 import itertools
 import math
 import sys
+import tempfile
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 from controller.follower import RobotState, WheelLimits
 from controller.params import SETUP_A_SPEED, SETUP_B_SPEED
@@ -107,6 +109,29 @@ def run_lap(params: PurePursuitParams, setup: str, rolling: float = 0.01) -> Lap
     return LapResult(t, math.sqrt(sq / max(n, 1)), worst, False)
 
 
+PYBULLET_GRID = {
+    "kp": (300.0, 600.0, 1200.0, 2400.0),
+    "ki": (0.0, 1500.0, 6000.0),
+    "lookahead_time": (0.6, 1.0, 1.5),
+}
+
+
+def run_lap_pybullet(values: dict[str, float], setup: str, work: Path) -> LapResult:
+    """One lap over the bus: daemon (kind = "pure_pursuit") + PyBullet plant in lockstep."""
+    from tools.experiments.metrics import lap_metrics, read_telemetry
+    from tools.experiments.scenarios import Scenario, run_scenario
+
+    sc = Scenario("tune", "tuning", setup, kind="pure_pursuit", controller=dict(values))
+    path = load_path(FIGURE_EIGHT)
+    nominal = path.length / SETUPS[setup][1].base
+    res = run_scenario(sc, work, laps=1, duration=2.0 * nominal)
+    tel = read_telemetry(res.csv)
+    finished = res.reason.startswith("finished")
+    laps, _, _ = lap_metrics(tel, path, finished, 1)
+    lap = laps[0]
+    return LapResult(lap["lap_time"], lap["rms_cte"], lap["max_cte"], finished)
+
+
 def score(results: dict[str, LapResult], path_length: float) -> float:
     if not all(r.finished and r.max <= 0.5 for r in results.values()):
         return math.inf
@@ -118,14 +143,24 @@ def score(results: dict[str, LapResult], path_length: float) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--top", type=int, default=15, help="rows of the table to print")
+    ap.add_argument(
+        "--plant", choices=("rigid_body", "pybullet"), default="rigid_body",
+        help="rigid_body: sim.rigid_body in-process; pybullet: the daemon over the bus",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     length = load_path(FIGURE_EIGHT).length
     rows = []
-    keys = list(GRID)
-    combos = list(itertools.product(*GRID.values()))
+    grid = GRID if args.plant == "rigid_body" else PYBULLET_GRID
+    keys = list(grid)
+    combos = list(itertools.product(*grid.values()))
+    work = Path(tempfile.mkdtemp(prefix="diffbot-tune-"))
     for i, values in enumerate(combos, 1):
-        params = PurePursuitParams(**dict(zip(keys, values, strict=True)))
-        res = {k: run_lap(params, k) for k in SETUPS}
+        named = dict(zip(keys, values, strict=True))
+        if args.plant == "rigid_body":
+            params = PurePursuitParams(**named)
+            res = {k: run_lap(params, k) for k in SETUPS}
+        else:
+            res = {k: run_lap_pybullet(named, k, work / k) for k in SETUPS}
         rows.append((score(res, length), values, res))
         print(f"\r{i}/{len(combos)}", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
