@@ -1,4 +1,14 @@
 """The path follower of Pitkänen et al. as pure functions and one stateful PathFollower.
 
-Imports numpy, scipy and filterpy only: no CAN, no clocks, no files, no printing.
+Imports numpy, scipy and filterpy only: no CAN, no clocks, no printing. The one edge is
+:func:`controller.path.load_path`, which reads a control-point file; everything else takes
+and returns values.
+
+- :mod:`controller.path`: Bézier path, arc-length tables, run-time interpolation (III.A)
+- :mod:`controller.spatial`: planar spatial algebra and dynamics (eqs. 1-7, 24)
+- :mod:`controller.target`, :mod:`controller.accelerations`: eqs. 9-23
+- :mod:`controller.allocation`, :mod:`controller.feasibility`: eqs. 25-31 (III.F-G)
+- :mod:`controller.ukf`: environmental force estimate (III.H)
+- :mod:`controller.follower`: steps 1-9 each cycle; :mod:`controller.params`: Table I
+- :mod:`controller.pure_pursuit`: the baseline (regulated pure pursuit + wheel PI loops)
 """
