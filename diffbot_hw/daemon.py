@@ -43,6 +43,7 @@ from diffbot_hw.loop import (
 )
 from diffbot_hw.motor import Axis, AxisConfig, AxisFault
 from diffbot_hw.odometry import Pose
+from diffbot_hw.protocol.codec import SetInputTorque
 from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode
 from diffbot_hw.telemetry import TelemetryWriter
 
@@ -290,7 +291,7 @@ class Daemon:
         """Zero torque to every axis, then IDLE; never raises."""
         for axis in axes:
             try:
-                axis.set_torque(0.0)
+                _zero_torque(axis)
             except Exception:  # noqa: BLE001
                 log.exception("node %d: zero torque failed", axis.node_id)
         for axis in axes:
@@ -353,8 +354,15 @@ class _ZeroHold:
         fresh[axis.node_id] = True
         if all(fresh.values()):
             fresh[self.left.node_id] = fresh[self.right.node_id] = False
-            self.left.set_torque(0.0)
-            self.right.set_torque(0.0)
+            _zero_torque(self.left)
+            _zero_torque(self.right)
+
+
+def _zero_torque(axis: Axis) -> bool:
+    """A literal 0 N m frame. Not Axis.set_torque(0): that clamps into the torque model's
+    window at the measured speed, which at (a corrupt encoder's) over-speed excludes zero
+    and turns "stop" into full braking torque."""
+    return axis.bus.send_msg(axis.node_id, SetInputTorque(0.0))
 
 
 # ---- command line ------------------------------------------------------------------------
