@@ -44,6 +44,15 @@ smallest lookahead, hence this one); the rest at Nav2's defaults (min/max lookah
 
 ``lookahead_time = 0.3`` s tracks setup A to 2 mm but oscillates in setup B (max 0.5 m);
 every ``kp`` of 1200-4800 with ``lookahead_time = 0.6`` scores within 0.003 of the best.
+
+The same search over the bus on the PyBullet plant (``--plant pybullet``: caster, wheel
+inertia, tyre contact; 48 points in two grids) found *no* gains that keep setup B within
+0.5 m: with 150 N the PI outputs chatter between the limits and the robot loops off the
+path. The least bad by the same score, ``kp = 300``, ``ki = 0``, ``lookahead_time = 1.5``
+(setup A: RMS 0.088 m, max 0.31 m; setup B: RMS 0.19 m, max 0.62 m, lap 27.4 s), is
+chaotic in its neighbours (kp 450: B 14 m RMS). The defaults stay the rigid-body winner,
+which on PyBullet tracks setup A best (RMS 0.013 m); the experiments also run the soft
+PyBullet gains on setup B (``pp_B_soft``).
 """
 
 from __future__ import annotations

@@ -131,8 +131,10 @@ def test_report_page_and_figures(report):
     for name in REPORT_SET:
         assert f"`{name}`" in text
     assert "CPUs" in text and "Commit:" in text
-    for f in ("fig3_path", "fig4_pose_error", "fig5_wheel_forces", "fig6_velocities",
-              "fig7_env_force", "fig8_ablations", "fig9_baseline"):  # fmt: skip
+    names = ("fig3_path", "fig4_pose_error", "fig5_wheel_forces", "fig6_velocities",
+             "fig7_env_force", "fig8_ablations", "fig9_baseline",
+             "fig10_payload_shift")  # fmt: skip
+    for f in names:
         png = figs / f"{f}.png"
         assert png.exists() and png.stat().st_size > 5000, f
         assert f"{f}.png" in text

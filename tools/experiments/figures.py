@@ -238,4 +238,21 @@ def report_figures(root: Path, out: Path, path: BezierPath | None = None) -> lis
             tel, _, _, _ = get(f"pp_{n}")
             plot_path(ax, tel, path, f"pure pursuit + PI, setup {n}")
         files.append(_save(fig, out / "fig9_baseline_path.png"))
+    if "payload_shift" in runs:
+        tel, cfg, cte, _ = get("payload_shift")
+        shifts = [p["at"] for p in cfg.get("plant", {}).get("payload_shift", [])]
+        fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+        axes[0].plot(tel["t"], cte, lw=0.7, color="k", label="Pitkänen")
+        if "pp_payload_shift" in runs:
+            tel_pp, _, cte_pp, _ = get("pp_payload_shift")
+            axes[0].plot(tel_pp["t"], cte_pp, lw=0.7, color="tab:purple", label="pure pursuit + PI")
+        axes[0].set_ylabel("cross-track [m]")
+        plot_env_force(axes[1], tel, "Pitkänen: estimated environmental force")
+        for ax in axes:
+            for at in shifts:
+                ax.axvline(at, color="tab:red", lw=1.0, label="payload shift")
+        axes[0].set_title("payload +20 kg and moved (+0.4, -0.4) m during the run", fontsize=9)
+        axes[0].legend(fontsize=7, loc="upper right")
+        axes[0].grid(alpha=0.3)
+        files.append(_save(fig, out / "fig10_payload_shift.png"))
     return files

@@ -27,6 +27,7 @@ REPORT_SET = (
     "pp_A",
     "B",
     "pp_B",
+    "pp_B_soft",
     "obstacles",
     "pp_obstacles",
     "obstacles_5cm",
@@ -262,8 +263,9 @@ def write_results(
     lines += ["", "## The paper's expectations, checked", ""]
     lines += expectations(sums)
     lines += ["", "## Per lap", ""]
-    for name in ("A", "B", "pp_A", "pp_B", "obstacles_5cm", "pp_obstacles_5cm", "payload_shift",
-                 "pp_payload_shift"):  # fmt: skip
+    per_lap = ("A", "B", "pp_A", "pp_B", "pp_B_soft", "obstacles_5cm", "pp_obstacles_5cm",
+               "payload_shift", "pp_payload_shift")  # fmt: skip
+    for name in per_lap:
         if name in sums:
             lines += [f"### `{name}` ({sums[name]['controller']})", ""]
             lines += _lap_table(sums[name]) + [""]

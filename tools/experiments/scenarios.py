@@ -24,7 +24,8 @@ daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
 ``payload_shift``    setup A speed and motors, true inertia estimate, the 28 kg payload
                      moved by (+0.4, -0.4) m and made 48 kg at t = 12 s
 ``pp_*``             the pure-pursuit baseline on the same plant and bus (A, B, obstacles,
-                     obstacles_5cm, payload_shift)
+                     obstacles_5cm, payload_shift); ``pp_B_soft`` with the soft gains of
+                     the PyBullet search
 ===================  =========================================================================
 """
 
@@ -157,6 +158,13 @@ SCENARIOS.update(
 )  # fmt: skip
 for _s in _BASE:
     SCENARIOS[f"pp_{_s.name}"] = _pp(_s)
+#: The baseline with the least bad gains of the PyBullet search (tune_pure_pursuit.py).
+SCENARIOS["pp_B_soft"] = replace(
+    SCENARIOS["pp_B"],
+    name="pp_B_soft",
+    title=SCENARIOS["pp_B"].title + "; soft gains kp 300, ki 0, lookahead_time 1.5",
+    controller={"kp": 300.0, "ki": 0.0, "lookahead_time": 1.5},
+)
 
 
 @dataclass

@@ -1,3 +1,4 @@
+# ruff: noqa: E501 (the result tables in the docstring are wider than a line)
 """Grid search of the pure-pursuit baseline's gains on the rigid-body plant.
 
 ``python -m tools.experiments.tune_pure_pursuit`` runs one lap of the figure-eight for
@@ -39,6 +40,41 @@ Result of this grid (48 points, ~8 min on 2 shared cores), best 15 and worst 4 r
 
 An earlier grid (kp 300-2400, lookahead_time 0.6-1.5 s) found the same best point at its
 smallest lookahead; ``kp = 300`` disqualified itself (B spins away, > 0.5 m).
+
+``--plant pybullet`` runs the same laps over the bus (daemon with ``kind =
+"pure_pursuit"`` + PyBullet plant in lockstep, ~35 s wall a grid point). Its first grid
+(kp 300-2400, ki 0/1500/6000, lookahead_time 0.6/1/1.5) disqualified every point on
+setup B (rows with lookahead_time 0.6; scores are ``inf`` there, the old ranking)::
+
+                kp             ki lookahead_time    score  A: lap   rms   max  B: lap   rms   max
+               300              0            0.6      inf    41.0 0.111  0.37    40.6 2.114  9.23
+               300           1500            0.6      inf    61.0 20.240 28.59    40.6 1.311  3.22
+               300           6000            0.6      inf    38.1 0.074  0.32    40.6 0.421  1.46
+               600              0            0.6      inf    32.4 0.014  0.04    40.6 0.532  1.35
+               600           1500            0.6      inf    32.6 0.014  0.05    40.6 0.885  2.67
+               600           6000            0.6      inf    32.5 0.016  0.05    40.6 0.579  1.88
+              1200              0            0.6      inf    32.4 0.010  0.04    40.6 0.370  1.39
+              1200           1500            0.6      inf    32.5 0.012  0.05    40.6 6.352 19.41
+              1200           6000            0.6      inf    32.5 0.015  0.05    40.6 0.607  2.33
+              2400              0            0.6      inf    32.4 0.012  0.05    40.6 0.426  1.03
+              2400           1500            0.6      inf    32.5 0.013  0.05    40.6 0.390  1.06
+              2400           6000            0.6      inf    32.5 0.015  0.05    40.6 0.339  0.93
+
+and its second (columns as printed; DQ = disqualified, ranked by the plain score)::
+
+                kp             ki lookahead_time  max_lookahead    score DQ  A: lap   rms   max  B: lap   rms   max
+               300              0            1.5            0.9    0.188 DQ    32.7 0.088  0.31    27.4 0.194  0.62
+               150            500            1.5            1.5    0.691 DQ    61.0 0.711  2.22    40.6 0.163  0.42
+               300            500            1.5            0.9    0.885 DQ    33.0 0.047  0.14    40.6 1.493  3.19
+               300            500            1.5            1.5    1.727 DQ    32.8 0.065  0.16    40.6 3.162 12.14
+               150              0            1.5            1.5    1.830 DQ    51.2 0.939  2.76    40.6 2.310  3.63
+               150              0            1.5            0.9    3.612 DQ    61.0 0.951  2.69    40.6 5.765 18.26
+               450            500            1.5            0.9    7.175 DQ    32.7 0.029  0.08    40.6 14.096 33.12
+               450              0            1.5            0.9    7.311 DQ    32.2 0.033  0.08    40.6 14.369 33.52
+               150            500            1.5            0.9    8.028 DQ    61.0 15.254 34.36    40.6 0.293  0.60
+               450              0            1.5            1.5    9.594 DQ    31.9 0.065  0.15    40.6 18.906 40.37
+               300              0            1.5            1.5    9.813 DQ    32.0 0.109  0.29    40.6 19.298 40.94
+               450            500            1.5            1.5   10.193 DQ    32.5 0.054  0.15    40.6 20.109 42.04
 """
 
 from __future__ import annotations
@@ -110,9 +146,10 @@ def run_lap(params: PurePursuitParams, setup: str, rolling: float = 0.01) -> Lap
 
 
 PYBULLET_GRID = {
-    "kp": (300.0, 600.0, 1200.0, 2400.0),
-    "ki": (0.0, 1500.0, 6000.0),
-    "lookahead_time": (0.6, 1.0, 1.5),
+    "kp": (150.0, 300.0, 450.0),
+    "ki": (0.0, 500.0),
+    "lookahead_time": (1.5,),
+    "max_lookahead": (0.9, 1.5),
 }
 
 
@@ -132,9 +169,11 @@ def run_lap_pybullet(values: dict[str, float], setup: str, work: Path) -> LapRes
     return LapResult(lap["lap_time"], lap["rms_cte"], lap["max_cte"], finished)
 
 
+def qualified(results: dict[str, LapResult]) -> bool:
+    return all(r.finished and r.max <= 0.5 for r in results.values())
+
+
 def score(results: dict[str, LapResult], path_length: float) -> float:
-    if not all(r.finished and r.max <= 0.5 for r in results.values()):
-        return math.inf
     excess = [max(0.0, r.lap_time - path_length / SETUPS[k][1].base) for k, r in results.items()]
     rms = [r.rms for r in results.values()]
     return sum(rms) / len(rms) + 0.01 * sum(excess) / len(excess)
@@ -161,16 +200,16 @@ def main(argv: list[str] | None = None) -> int:
             res = {k: run_lap(params, k) for k in SETUPS}
         else:
             res = {k: run_lap_pybullet(named, k, work / k) for k in SETUPS}
-        rows.append((score(res, length), values, res))
+        rows.append((not qualified(res), score(res, length), values, res))
         print(f"\r{i}/{len(combos)}", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
-    rows.sort(key=lambda r: r[0])
-    print(" ".join(f"{k:>14}" for k in keys), "   score  A: lap   rms   max  B: lap   rms   max")
-    for sc, values, res in rows[: args.top]:
+    rows.sort(key=lambda r: (r[0], r[1]))
+    print(" ".join(f"{k:>14}" for k in keys), "   score DQ  A: lap   rms   max  B: lap   rms   max")
+    for dq, sc, values, res in rows[: args.top]:
         a, b = res["A"], res["B"]
         print(
             " ".join(f"{v:14g}" for v in values),
-            f"{sc:8.3f}  {a.lap_time:6.1f} {a.rms:5.3f} {a.max:5.2f}"
+            f"{sc:8.3f} {'DQ' if dq else '  '}  {a.lap_time:6.1f} {a.rms:5.3f} {a.max:5.2f}"
             f"  {b.lap_time:6.1f} {b.rms:5.3f} {b.max:5.2f}",
         )
     return 0
