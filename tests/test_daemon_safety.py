@@ -10,6 +10,7 @@ fault being detectable; the log says what happened; the exit status is 1.
 know; times are the daemon's own monotonic receive/send stamps, see tests/daemon_fixtures):
   feedback_lost     node 1's transmitter dies (no frame of it reaches the bus): its last
                     frame's arrival + loop.feedback_timeout (the timeout's expiry);
+                    feedback_lost_timer: the same with sync = "timer";
   axis_error        node 1 disarms with DRV_FAULT: arrival of its first heartbeat that
                     reports the error;
   drive_idle        node 0 drops to IDLE without an error: its first IDLE heartbeat;
@@ -26,8 +27,11 @@ know; times are the daemon's own monotonic receive/send stamps, see tests/daemon
 Reaction, for events inside the cycle stream: the number of control cycles whose torque
 frames still went out after detectability, plus one (the cycle slot of the zero torque),
 on the daemon's cycle timeline (one period of control time per lockstep cycle, so no
-wall-clock speed enters). For feedback_lost no cycle runs at all; there the bound is on
-the daemon's monotonic clock, from the timeout's expiry to the zero-torque frames.
+wall-clock speed enters). For feedback_lost no cycle runs at all (timer sync: none is
+allowed to); there the bound is on the daemon's monotonic clock, from the timeout's
+expiry to the zero-torque frames, the clock the timeout itself runs on.
+A bus whose writes fail for good cannot carry the zero torque and IDLE either: there the
+drives' own watchdogs stop them (test_send_failing_for_good_leaves_it_to_the_watchdog).
 SIGINT/SIGTERM: tests/test_daemon_e2e.py.
 """
 
@@ -71,10 +75,11 @@ FAULT_CYCLE = 120  # the same, in cycles (send failures)
 SPEED_BOUND = 1.5 * 5.0  # m/s: 1.5 x the configured no-load speed (see "corrupt" above)
 
 
-def run_case(tmp, **kwargs) -> Outcome:
+def run_case(tmp, loop: dict[str, Any] | None = None, **kwargs) -> Outcome:
     """One run; a fault the daemon misses ends it after max_duration (exit 0: the tests
     fail), a daemon that hangs fails after run_timeout."""
-    return run_in_process(tmp, sections={"loop": {"max_duration": 6.0}}, run_timeout=30.0, **kwargs)
+    sections = {"loop": {"max_duration": 6.0, **(loop or {})}}
+    return run_in_process(tmp, sections=sections, run_timeout=30.0, **kwargs)
 
 
 # ---- fault injectors ------------------------------------------------------------------------
@@ -146,13 +151,19 @@ def _first_heartbeat(out: Outcome, node: int, bad: Callable[[Heartbeat], bool]) 
 # feedback lost ----------------------------------------------------------------------------------
 
 
-def run_feedback_lost(tmp):
-    def cut(plant: Plant, gt: GroundTruth) -> None:
-        tap = plant.bus
-        assert isinstance(tap, PlantBusTap)
-        tap.cut(1, gt.t)
+def _cut(plant: Plant, gt: GroundTruth) -> None:
+    tap = plant.bus
+    assert isinstance(tap, PlantBusTap)
+    tap.cut(1, gt.t)
 
-    return run_case(tmp, plant_hook=when_driving(FAULT_AFTER, cut))
+
+def run_feedback_lost(tmp):
+    return run_case(tmp, plant_hook=when_driving(FAULT_AFTER, _cut))
+
+
+def run_feedback_lost_timer(tmp):
+    # sync = "timer": cycles go on without feedback, each checks its age.
+    return run_case(tmp, loop={"sync": "timer"}, plant_hook=when_driving(FAULT_AFTER, _cut))
 
 
 def detect_feedback_lost(out: Outcome) -> float:
@@ -345,6 +356,14 @@ CASES = {
             detect_feedback_lost,
         ),
         Case(
+            "feedback_lost_timer",
+            StopKind.FEEDBACK_LOST,
+            r"node 1: encoder feedback \d+ ms old",
+            1,
+            run_feedback_lost_timer,
+            detect_feedback_lost,
+        ),
+        Case(
             "axis_error",
             StopKind.AXIS_FAULT,
             r"node 1: axis error 0x[0-9a-f]+ \(.*DRV_FAULT",
@@ -430,11 +449,11 @@ def test_zero_torque_then_idle_within_three_periods(fault):
     reaction = out.trace.reaction(t_detect)
     for node in (0, 1):
         t_zero, t_idle = out.trace.stop_sequence(node)
-        assert t_zero >= t_detect - 1e-9 or case.name != "corrupt", (
-            "stopped before any detectable corruption: a plausible frame was rejected"
-        )
+        # A stop before detectability is a false alarm (in the corrupt case: the daemon
+        # rejected a plausible frame, which no real drive's data can be told from).
+        assert t_zero >= t_detect - 1e-9, "stopped before the fault was detectable"
         assert t_zero <= t_idle
-    if case.name == "feedback_lost":
+    if case.name.startswith("feedback_lost"):
         # No cycle can run without node 1's feedback: the reaction is the timeout's expiry
         # to the zero torque, on the daemon's monotonic clock.
         assert reaction.cycles_after == 0
@@ -443,11 +462,23 @@ def test_zero_torque_then_idle_within_three_periods(fault):
         assert reaction.periods <= 3, reaction
 
 
+@pytest.mark.parametrize(
+    "fault",
+    [
+        "feedback_lost",
+        "feedback_lost_timer",
+        "non_finite",
+        "send_failed",
+        "controller_error",
+        "controller_nan",
+    ],
+    indirect=True,
+)
 def test_no_cycle_ran_on_the_fault(fault):
-    """Cases the loop sees before its update must not produce one more torque command."""
+    """Faults that exist before the cycle's update (a frame already received, the write or
+    the step itself) must not let one more torque command out. (Heartbeat and encoder
+    faults may arrive while a cycle runs: one more cycle is allowed for them.)"""
     case, out = fault
-    if case.name not in ("non_finite", "send_failed", "controller_error", "controller_nan"):
-        pytest.skip("the fault may arrive mid-cycle: one more cycle is allowed")
     reaction = out.trace.reaction(case.detect(out))
     assert reaction.cycles_after == 0, reaction
 
@@ -476,13 +507,19 @@ def test_every_torque_sent_is_finite_and_inside_the_window(fault):
     assert assert_torques_inside_window(out.trace) > 50
 
 
-def test_corrupt_frames_before_the_stop_were_undetectable(fault):
-    """The daemon rides through bit flips that leave plausible values (no receiver can
-    tell them), and the first implausible one stops it."""
-    case, out = fault
-    if case.name != "corrupt":
-        pytest.skip("corrupt case only")
-    found = classify_corrupt(out)
-    assert found, "no corrupted frame reached the daemon"
-    first_bad = next(i for i, (_t, _w, bad) in enumerate(found) if bad)
-    assert all(not bad for _t, _w, bad in found[:first_bad])
+def test_send_failing_for_good_leaves_it_to_the_watchdog(tmp_path):
+    """Every write fails from some cycle on (a dead controller): the daemon cannot send
+    zero torque or IDLE; it says so, exits 1, and the drives' watchdogs (0.2 s without a
+    torque command) take both axes to IDLE."""
+    wrap, holder = _send_failing(persistent=True)
+    out = run_case(tmp_path, daemon_bus=wrap)
+    assert out.result.exit_code == 1
+    assert out.result.reason is not None and out.result.reason.kind is StopKind.SEND_FAILED
+    t_fail = holder[0].failures[0][0]
+    assert not [f for f in out.trace.tx() if f.t > t_fail], "a frame went out after all"
+    lines = out.logs.lines(40)
+    assert any("torque frame not sent to node 1" in line for line in lines), lines
+    assert any("IDLE request could not be sent" in line for line in lines), lines
+    assert out.drive_states_after == (IDLE, IDLE)
+    for err in out.drive_errors_after:
+        assert err & AxisError.WATCHDOG_TIMER_EXPIRED, hex(err)
