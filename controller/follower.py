@@ -250,9 +250,12 @@ class PathFollower:
         s = self._s + self._v_t * dt
         length = path.length
         if path.closed:
-            while s >= length:
-                s -= length
-                self._laps += 1
+            if s >= length:
+                # floor division, not a subtraction loop: an absurd (finite) speed must
+                # cost one step, not hang the cycle.
+                wraps = math.floor(s / length)
+                self._laps += wraps
+                s -= wraps * length
         elif s > length:
             s = length
         self._s = s

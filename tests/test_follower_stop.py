@@ -69,3 +69,16 @@ def test_set_stop_validates() -> None:
         follower.set_stop(float("nan"))
     with pytest.raises(ValueError, match="> 0"):
         follower.set_stop(10.0, decel=0.0)
+
+
+def test_absurd_target_speed_costs_one_step_not_a_hang() -> None:
+    path = figure_eight()
+    follower = PathFollower(path, FollowerParams(), start_s=0.0)
+    limits = WheelLimits(-300.0, 300.0, -300.0, 300.0)
+    follower.step(RobotState(0.0, 0.0, 0.0, math.pi / 4, 0.0, 0.0), limits, 0.01)
+    # A corrupt encoder frame can read 1e30 m/s; the target then jumps by laps at once.
+    follower.step(RobotState(0.01, 0.0, 0.0, math.pi / 4, 1e30, 0.0), limits, 0.01)
+    cmd = follower.step(RobotState(0.02, 0.0, 0.0, math.pi / 4, 1e30, 0.0), limits, 0.01)
+    assert follower.laps > 10**20
+    assert 0.0 <= cmd.s < path.length
+    assert math.isfinite(cmd.f_left) and math.isfinite(cmd.f_right)
