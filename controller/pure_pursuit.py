@@ -22,6 +22,10 @@ One cycle (:meth:`PurePursuitFollower.step`):
    (``v r / r_min`` when the arc radius ``r = 1/|kappa|`` is below ``r_min``) and, near a
    stop, by approach scaling (``v d_rem / approach_dist``, not below
    ``min_approach_speed``) and the braking cap ``sqrt(2 decel d_rem)``; ``omega = v kappa``.
+   Rotate to heading (Nav2's ``use_rotate_to_heading``): when the lookahead point lies more
+   than ``rotate_min_angle`` off the heading (e.g. behind the robot after it was thrown
+   off the path, where ``kappa`` of a point straight behind is 0 and pure pursuit would
+   drive away), ``v = 0`` and ``omega = +-rotate_speed`` towards it.
 5. diff_drive_controller: ``v`` and ``omega`` rate-limited to ``max_accel`` [m/s^2] and
    ``max_angular_accel`` [rad/s^2]; wheel speed references ``v_i = v - omega y_i``.
 6. drive PI per wheel: ``f_i = kp e_i + I_i``, ``e_i = v_i,ref - v_i``, clamped to the
@@ -76,6 +80,7 @@ class PurePursuitParams:
     Lookahead: ``lookahead_time`` [s], ``min_lookahead``/``max_lookahead`` [m].
     Regulation: ``min_radius`` [m] (``regulated_linear_scaling_min_radius``),
     ``min_regulated_speed`` [m/s], ``approach_dist`` [m], ``min_approach_speed`` [m/s].
+    Rotate to heading: ``rotate_min_angle`` [rad], ``rotate_speed`` [rad/s].
     diff_drive_controller limits: ``max_accel`` [m/s^2], ``max_angular_accel`` [rad/s^2].
     Drive PI per wheel: ``kp`` [N/(m/s)], ``ki`` [N/m] (force at the wheel from wheel speed
     error). ``progress_window`` [m]: nearest-point search around the last progress.
@@ -92,6 +97,8 @@ class PurePursuitParams:
     min_approach_speed: float = 0.05
     max_accel: float = 2.0
     max_angular_accel: float = 4.0
+    rotate_min_angle: float = 0.785
+    rotate_speed: float = 1.8
     kp: float = 2400.0
     ki: float = 1500.0
     progress_window: float = 1.0
@@ -113,6 +120,8 @@ class PurePursuitParams:
             "approach_dist",
             "max_accel",
             "max_angular_accel",
+            "rotate_min_angle",
+            "rotate_speed",
             "progress_window",
         )
         for name in positive:
@@ -342,6 +351,9 @@ class PurePursuitFollower:
         if math.isfinite(remaining):
             v = min(v, math.sqrt(2.0 * self._stop_decel * max(remaining, 0.0)))
         w = v * kappa
+        bearing = math.atan2(yr, xr)
+        if abs(bearing) > p.rotate_min_angle and v > 0.0:
+            v, w = 0.0, math.copysign(p.rotate_speed, bearing)
 
         # diff_drive_controller acceleration limits on the twist.
         dv_max, dw_max = p.max_accel * dt, p.max_angular_accel * dt

@@ -243,3 +243,15 @@ def test_params_validation():
         PurePursuitParams(y_left=-0.3, y_right=0.3)
     with pytest.raises(ValueError):
         PurePursuitParams(lookahead_time=math.inf)
+
+
+def test_turns_round_when_the_path_lies_behind():
+    # Facing away from the path direction: kappa of a point straight behind is 0, so plain
+    # pure pursuit would drive away; rotate-to-heading turns on the spot first.
+    params = PurePursuitParams(speed=SpeedProfile(1.0, 0.0))
+    plant = RigidBodyPlant(PlantParams(rolling_coeff=0.01), x=3.0, y=0.05, heading=math.pi)
+    _, rows = run(line(30.0), params, plant, 15.0, record=True)
+    st_ = plant.state
+    assert max(abs(r[0].x - 3.0) for r in rows[:100]) < 0.3  # turned near where it stood
+    assert st_.x > 12.0
+    assert abs(st_.y) < 0.02 and abs(st_.heading) < 0.02

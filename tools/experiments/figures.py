@@ -251,7 +251,7 @@ def report_figures(root: Path, out: Path, path: BezierPath | None = None) -> lis
         for ax in axes:
             for at in shifts:
                 ax.axvline(at, color="tab:red", lw=1.0, label="payload shift")
-        axes[0].set_title("payload +20 kg and moved (+0.4, -0.4) m during the run", fontsize=9)
+        axes[0].set_title("payload +10 kg and moved (+0.2, -0.2) m during the run", fontsize=9)
         axes[0].legend(fontsize=7, loc="upper right")
         axes[0].grid(alpha=0.3)
         files.append(_save(fig, out / "fig10_payload_shift.png"))

@@ -61,6 +61,8 @@ def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[
         "wall_s": run.wall,
         "paper_lap_time": paper_lap(sc),
         "plant_events": run.plant_events,
+        "z_range": list(run.z_range),
+        "tipped_over": run.tipped,
         "laps": per_lap,
         "overall": overall(tel, cte, head),
     }
@@ -122,6 +124,11 @@ def row_metrics(s: dict) -> dict[str, float]:
         "rms_heading": s["overall"]["rms_heading"],
         "saturation": s["overall"]["saturation"],
     }
+
+
+def _end(s: dict) -> str:
+    end = s["reason"].split(":")[0] or "?"
+    return end + (", tipped over" if s.get("tipped_over") else "")
 
 
 def _lap_table(s: dict) -> list[str]:
@@ -237,7 +244,7 @@ def write_results(
             f"| `{name}` | {s['controller']} | {m['laps']} | {_f(m['lap_time'], '.1f')} "
             f"| {_f(m['rms_cte'])} | {_f(m['worst_lap_rms'])} | {_f(m['max_cte'])} "
             f"| {_f(m['rms_cte_daemon'])} | {_f(m['rms_heading'])} "
-            f"| {_f(100 * m['saturation'], '.1f')} | {s['reason'].split(':')[0] or '?'} |"
+            f"| {_f(100 * m['saturation'], '.1f')} | {_end(s)} |"
         )
     lines += ["", "Scenarios:", ""]
     lines += [f"- `{name}`: {s['title']}." for name, s in sums.items()]
@@ -256,7 +263,7 @@ def write_results(
         "times its load to climb it, and the edge impact keeps only (r - h)/r = 1/2 of the "
         "speed, so 1.5 m/s gives ~18 J of the ~69 J the climb needs. `obstacles_5cm` is the "
         "same run with 5 cm cuboids. A run is cut at twice its nominal time plus 20 s "
-        "(end = `duration`).",
+        "(end = `duration`); *tipped over*: {B} left its ride height by > 0.15 m.",
         "- The baseline's gains: `controller/pure_pursuit.py` docstring and "
         "`tools/experiments/tune_pure_pursuit.py`.",
     ]

@@ -22,7 +22,7 @@ daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
 ``no_feasibility``   setup B, ``feasibility = false`` (Fig. 8 right)
 ``ukf_paper``        setup B, the paper's literal UKF measurement model
 ``payload_shift``    setup A speed and motors, true inertia estimate, the 28 kg payload
-                     moved by (+0.4, -0.4) m and made 48 kg at t = 12 s
+                     moved by (+0.2, -0.2) m and made 38 kg at t = 12 s
 ``pp_*``             the pure-pursuit baseline on the same plant and bus (A, B, obstacles,
                      obstacles_5cm, payload_shift); ``pp_B_soft`` with the soft gains of
                      the PyBullet search
@@ -108,7 +108,8 @@ class Scenario:
         return "pure pursuit + PI" if self.kind == "pure_pursuit" else "Pitkänen"
 
 
-_SHIFT = (PayloadShift(at=12.0, dx=0.4, dy=-0.4, mass=48.0),)
+#: Moderate on purpose: 48 kg moved (+0.4, -0.4) m tips the robot over in the next turn.
+_SHIFT = (PayloadShift(at=12.0, dx=0.2, dy=-0.2, mass=38.0),)
 
 
 def _pp(s: Scenario) -> Scenario:
@@ -127,7 +128,8 @@ _BASE = [
         speed=(1.5, 0.0), obstacles=True, obstacle_height=0.05,
     ),
     Scenario(
-        "payload_shift", "setup A, true estimate, payload +20 kg and moved at t = 12 s", "A",
+        "payload_shift",
+        "setup A, true estimate, payload +10 kg and moved (+0.2, -0.2) m at t = 12 s", "A",
         estimate=TABLE_I_INERTIA, payload_shift=_SHIFT,
     ),
 ]  # fmt: skip
@@ -178,6 +180,13 @@ class RunOutput:
     cycles: int
     wall: float
     plant_events: list[str]
+    z_range: tuple[float, float] = (math.nan, math.nan)
+
+    @property
+    def tipped(self) -> bool:
+        """{B} left its ride height by more than 0.15 m: the robot rolled over."""
+        lo, hi = self.z_range
+        return hi - lo > 0.15
 
 
 def daemon_doc(
@@ -298,7 +307,13 @@ def run_scenario(
         )
     )
     bus = can.Bus(interface="virtual", channel=channel)
-    plant = Plant(simcfg, bus)
+    z = [math.inf, -math.inf]
+
+    def watch(g: Any) -> None:
+        z[0] = min(z[0], g.z)
+        z[1] = max(z[1], g.z)
+
+    plant = Plant(simcfg, bus, on_cycle=watch)
     wall = time.perf_counter()
     try:
         plant.start()
@@ -318,7 +333,7 @@ def run_scenario(
     reason = "" if res.reason is None else f"{res.reason.kind.value}: {res.reason.detail}"
     if res.messages:
         reason = (reason + "; " if reason else "") + "; ".join(res.messages)
-    return RunOutput(out, csv, res.exit_code, reason, res.cycles, wall, events)
+    return RunOutput(out, csv, res.exit_code, reason, res.cycles, wall, events, (z[0], z[1]))
 
 
 def _obstacle_json(o: Obstacle) -> dict[str, float]:
