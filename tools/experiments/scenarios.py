@@ -68,6 +68,10 @@ SETUPS: dict[str, tuple[float, tuple[float, float]]] = {
 #: path point and a pose a hair off (0, 0) can land it on the other branch, half a lap ahead.
 START_S = 0.5
 
+#: A rise of {B} above its lowest height [m] that means the robot rolled over (a 10 cm
+#: obstacle lifts it by at most ~0.1 m); the run is stopped there.
+TIP_HEIGHT = 0.15
+
 #: Wall seconds the lockstep plant waits for both torque commands of a cycle.
 LOCKSTEP_TIMEOUT = 0.5
 
@@ -184,9 +188,9 @@ class RunOutput:
 
     @property
     def tipped(self) -> bool:
-        """{B} left its ride height by more than 0.15 m: the robot rolled over."""
+        """{B} left its ride height by more than :data:`TIP_HEIGHT`: the robot rolled over."""
         lo, hi = self.z_range
-        return hi - lo > 0.15
+        return hi - lo > TIP_HEIGHT
 
 
 def daemon_doc(
@@ -308,10 +312,14 @@ def run_scenario(
     )
     bus = can.Bus(interface="virtual", channel=channel)
     z = [math.inf, -math.inf]
+    holder: list[Daemon] = []
 
     def watch(g: Any) -> None:
         z[0] = min(z[0], g.z)
         z[1] = max(z[1], g.z)
+        if z[1] - z[0] > TIP_HEIGHT and holder:
+            # Rolled over: the rest of the run would be a robot driving on its back.
+            holder[0].request_stop(f"robot tipped over at t = {g.t:.2f} s")
 
     plant = Plant(simcfg, bus, on_cycle=watch)
     wall = time.perf_counter()
@@ -323,6 +331,7 @@ def run_scenario(
             return g.x, g.y, g.heading
 
         daemon = Daemon(cfg, pose_source=truth, truth_source=truth, on_cycle=on_cycle)
+        holder.append(daemon)
         res = daemon.run()
     finally:
         plant.stop()
