@@ -153,6 +153,8 @@ def controller_params_class(kind: str) -> type:
 
         return PurePursuitParams
     return FollowerParams
+
+
 _SECTIONS = ("bus", "robot", "axes", "path", "controller", "loop", "pose", "telemetry")
 
 
