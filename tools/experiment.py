@@ -3,7 +3,7 @@
     diffbot-experiment list
     diffbot-experiment run SCENARIO --out DIR [--laps N] [--duration S] [--pose truth|odometry]
     diffbot-experiment figures DIR
-    diffbot-experiment report [--laps N] [--quick] [--work DIR] [--results FILE]
+    diffbot-experiment report [--laps N] [--quick] [--work DIR] [--results FILE] [--reuse]
 
 ``run`` drives the daemon against the PyBullet plant in lockstep over a virtual bus
 (:mod:`tools.experiments.scenarios`) and writes ``telemetry.csv``, ``config.json`` and
@@ -93,10 +93,14 @@ def _cmd_report(args: argparse.Namespace) -> int:
     laps = 1 if args.quick else args.laps
     names = args.only or list(REPORT_SET)
     work: Path = args.work
-    wall = time.perf_counter()
     sums = {}
     for name in names:
+        done = work / name / "summary.json"
+        if args.reuse and done.exists():
+            sums[name] = json.loads(done.read_text())
+            continue
         sums[name] = run_one(name, work / name, laps, args.duration, progress=not args.no_progress)
+    wall = time.perf_counter()
     figs = report_figures(work, args.figures)
     wall = time.perf_counter() - wall
     file = write_results(sums, figs, args.results, laps, args.quick, wall)
@@ -131,6 +135,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     rep.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
     rep.add_argument("--results", type=Path, default=ROOT / "docs" / "results.md")
     rep.add_argument("--no-progress", action="store_true")
+    rep.add_argument(
+        "--reuse", action="store_true", help="keep runs whose summary.json exists (re-render)"
+    )
     args = p.parse_args(argv)
     if getattr(args, "laps", 1) < 1:
         p.error("--laps must be >= 1")

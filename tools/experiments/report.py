@@ -114,9 +114,10 @@ def _mean(values: list[float]) -> float:
 def row_metrics(s: dict) -> dict[str, float]:
     """The table's numbers of one run: means over its complete laps, worst lap, overall."""
     laps = _complete(s)
+    done = [lap for lap in s["laps"] if lap["complete"]]
     return {
-        "laps": sum(1 for lap in s["laps"] if lap["complete"]),
-        "lap_time": _mean([lap["lap_time"] for lap in laps]),
+        "laps": len(done),
+        "lap_time": _mean([lap["lap_time"] for lap in done]),
         "rms_cte": s["overall"]["rms_cte"],
         "worst_lap_rms": max((lap["rms_cte"] for lap in laps), default=math.nan),
         "max_cte": s["overall"]["max_cte"],
@@ -193,12 +194,13 @@ def expectations(sums: dict[str, dict]) -> list[str]:
     for n in ("A", "B", "obstacles", "obstacles_5cm", "payload_shift"):
         if n in m and f"pp_{n}" in m:
             a, b = m[n], m[f"pp_{n}"]
+            ends = f" (ends: {_end(sums[n])} / {_end(sums[f'pp_{n}'])})"
             out.append(
                 f"- `{n}`: Pitkänen RMS / max cross-track {_f(a['rms_cte'])} / "
                 f"{_f(a['max_cte'])} m "
                 f"in {_f(a['lap_time'], '.1f')} s laps; pure pursuit + PI {_f(b['rms_cte'])} / "
                 f"{_f(b['max_cte'])} m in {_f(b['lap_time'], '.1f')} s laps; Pitkänen lower RMS: "
-                f"{ok(a['rms_cte'] < b['rms_cte'])}."
+                f"{ok(a['rms_cte'] < b['rms_cte'])}{ends}."
             )
     return out
 
@@ -223,14 +225,16 @@ def write_results(
         f"- Machine: {platform.platform()}, {platform.machine()}, {os.cpu_count()} CPUs, "
         f"Python {platform.python_version()}.",
         f"- Commit: {git_commit()}.",
-        f"- Wall time of the whole set: {wall:.0f} s.",
+        f"- Wall time of the runs: {sum(v.get('wall_s') or 0.0 for v in sums.values()):.0f} s "
+        f"(this page and its figures: {wall:.0f} s).",
         "- Every run: the unchanged daemon (`diffbotd`'s `Daemon`) and the PyBullet plant in "
         "lockstep on an in-process python-can virtual bus, 100 Hz; the daemon's pose is the "
         "plant's ground truth (ideal localisation, as in the paper's V-REP runs).",
         "- Cross-track error (CTE) is the distance of the plant's true pose to the nearest "
         "path point; *daemon* is the same from the pose the daemon used. Heading error is "
         "against the tangent at that nearest point. Saturation: share of cycles with a wheel "
-        "force at its limit. Lap time: mean over complete laps.",
+        "force at its limit. Lap time: mean over complete laps (– when none completed; the "
+        "other columns then cover the part that was driven).",
         "",
         "## Table",
         "",
@@ -264,6 +268,12 @@ def write_results(
         "speed, so 1.5 m/s gives ~18 J of the ~69 J the climb needs. `obstacles_5cm` is the "
         "same run with 5 cm cuboids. A run is cut at twice its nominal time plus 20 s "
         "(end = `duration`); *tipped over*: {B} left its ride height by > 0.15 m.",
+        "- Runs are not bit-reproducible: how many plant cycles pass during the daemon's "
+        "start-up depends on wall-clock timing, and setup B amplifies the difference. Four "
+        "runs of `B` on this machine gave RMS CTE 0.170-0.192 m (three of `no_feasibility`: "
+        "0.172-0.196, `ukf_paper` 0.129-0.158, `no_env` 0.122-0.123 m); `pp_B` once "
+        "tipped over and once did not. Differences of a few centimetres between setup-B "
+        "rows are within that spread.",
         "- The baseline's gains: `controller/pure_pursuit.py` docstring and "
         "`tools/experiments/tune_pure_pursuit.py`.",
     ]
