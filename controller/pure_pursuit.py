@@ -50,13 +50,14 @@ smallest lookahead, hence this one); the rest at Nav2's defaults (min/max lookah
 every ``kp`` of 1200-4800 with ``lookahead_time = 0.6`` scores within 0.003 of the best.
 
 The same search over the bus on the PyBullet plant (``--plant pybullet``: caster, wheel
-inertia, tyre contact; 48 points in two grids) found *no* gains that keep setup B within
-0.5 m: with 150 N the PI outputs chatter between the limits and the robot loops off the
-path. The least bad by the same score, ``kp = 300``, ``ki = 0``, ``lookahead_time = 1.5``
-(setup A: RMS 0.088 m, max 0.31 m; setup B: RMS 0.19 m, max 0.62 m, lap 27.4 s), is
-chaotic in its neighbours (kp 450: B 14 m RMS). The defaults stay the rigid-body winner,
-which on PyBullet tracks setup A best (RMS 0.013 m); the experiments also run the soft
-PyBullet gains on setup B (``pp_B_soft``).
+inertia, tyre contact; 48 points in two grids, the second repeated after rotate-to-heading
+was added) found *no* gains that keep setup B within 0.5 m: with 150 N the PI outputs
+chatter between the limits and the robot loops round the path. The least bad by the same
+score, ``kp = 300``, ``ki = 0``, ``lookahead_time = 1.5`` s, ``max_lookahead = 1.5`` m
+(setup A: RMS 0.109 m, max 0.29 m; setup B: RMS 0.18 m, max 0.52 m, lap 30.5 s), is
+chaotic in its neighbours (max_lookahead 0.9 m: B max 0.83 m, no lap in 40 s). The
+defaults stay the rigid-body winner, which on PyBullet tracks setup A best (RMS 0.013 m);
+the experiments also run the soft PyBullet gains on setup B (``pp_B_soft``).
 """
 
 from __future__ import annotations

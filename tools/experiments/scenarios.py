@@ -168,8 +168,8 @@ for _s in _BASE:
 SCENARIOS["pp_B_soft"] = replace(
     SCENARIOS["pp_B"],
     name="pp_B_soft",
-    title=SCENARIOS["pp_B"].title + "; soft gains kp 300, ki 0, lookahead_time 1.5",
-    controller={"kp": 300.0, "ki": 0.0, "lookahead_time": 1.5},
+    title=SCENARIOS["pp_B"].title + "; soft gains kp 300, ki 0, lookahead 1.5 s / max 1.5 m",
+    controller={"kp": 300.0, "ki": 0.0, "lookahead_time": 1.5, "max_lookahead": 1.5},
 )
 
 

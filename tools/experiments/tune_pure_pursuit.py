@@ -60,7 +60,9 @@ setup B (rows with lookahead_time 0.6; scores are ``inf`` there, the old ranking
               2400           1500            0.6      inf    32.5 0.013  0.05    40.6 0.390  1.06
               2400           6000            0.6      inf    32.5 0.015  0.05    40.6 0.339  0.93
 
-and its second (columns as printed; DQ = disqualified, ranked by the plain score)::
+and its second (columns as printed; DQ = disqualified, ranked by the plain score), before
+the baseline had rotate-to-heading (a robot thrown off the path with the lookahead point
+behind it drove away: the 10-40 m rows)::
 
                 kp             ki lookahead_time  max_lookahead    score DQ  A: lap   rms   max  B: lap   rms   max
                300              0            1.5            0.9    0.188 DQ    32.7 0.088  0.31    27.4 0.194  0.62
@@ -75,6 +77,22 @@ and its second (columns as printed; DQ = disqualified, ranked by the plain score
                450              0            1.5            1.5    9.594 DQ    31.9 0.065  0.15    40.6 18.906 40.37
                300              0            1.5            1.5    9.813 DQ    32.0 0.109  0.29    40.6 19.298 40.94
                450            500            1.5            1.5   10.193 DQ    32.5 0.054  0.15    40.6 20.109 42.04
+
+The second grid again with rotate-to-heading (the defaults' code)::
+
+                kp             ki lookahead_time  max_lookahead    score DQ  A: lap   rms   max  B: lap   rms   max
+               300              0            1.5            1.5    0.203 DQ    32.0 0.109  0.29    30.5 0.180  0.52
+               450            500            1.5            0.9    0.252 DQ    32.7 0.029  0.08    40.6 0.249  0.77
+               450              0            1.5            1.5    0.254 DQ    31.9 0.065  0.15    39.6 0.236  0.52
+               450              0            1.5            0.9    0.267 DQ    32.2 0.033  0.08    40.6 0.279  0.78
+               300            500            1.5            1.5    0.303 DQ    32.8 0.065  0.16    40.6 0.315  0.91
+               450            500            1.5            1.5    0.311 DQ    32.5 0.054  0.15    40.6 0.344  0.85
+               300              0            1.5            0.9    0.332 DQ    32.7 0.088  0.31    40.6 0.349  0.83
+               300            500            1.5            0.9    0.409 DQ    33.0 0.047  0.14    40.6 0.541  1.08
+               150            500            1.5            0.9    0.487 DQ    19.7 0.273  0.72    40.6 0.497  0.90
+               150            500            1.5            1.5    0.502 DQ    61.0 0.380  1.05    25.0 0.272  0.64
+               150              0            1.5            0.9    0.674 DQ    61.0 0.363  0.68    40.6 0.477  0.79
+               150              0            1.5            1.5    0.756 DQ    61.0 0.430  1.13    40.6 0.573  1.29
 """
 
 from __future__ import annotations
