@@ -191,12 +191,14 @@ def expectations(sums: dict[str, dict]) -> list[str]:
                 f"{_f(r['rms_cte'])} m, max {_f(a['max_cte'])} vs {_f(r['max_cte'])} m; "
                 f"worse than the full controller: {ok(a['rms_cte'] > r['rms_cte'])}."
             )
-    for n in ("A", "B", "obstacles", "obstacles_5cm", "payload_shift"):
-        if n in m and f"pp_{n}" in m:
-            a, b = m[n], m[f"pp_{n}"]
-            ends = f" (ends: {_end(sums[n])} / {_end(sums[f'pp_{n}'])})"
+    pairs = [(n, f"pp_{n}") for n in ("A", "B", "obstacles", "obstacles_5cm", "payload_shift")]
+    pairs.insert(2, ("B", "pp_B_soft"))
+    for n, pp in pairs:
+        if n in m and pp in m:
+            a, b = m[n], m[pp]
+            ends = f" (ends: {_end(sums[n])} / {_end(sums[pp])})"
             out.append(
-                f"- `{n}`: Pitkänen RMS / max cross-track {_f(a['rms_cte'])} / "
+                f"- `{n}` vs `{pp}`: Pitkänen RMS / max cross-track {_f(a['rms_cte'])} / "
                 f"{_f(a['max_cte'])} m "
                 f"in {_f(a['lap_time'], '.1f')} s laps; pure pursuit + PI {_f(b['rms_cte'])} / "
                 f"{_f(b['max_cte'])} m in {_f(b['lap_time'], '.1f')} s laps; Pitkänen lower RMS: "
