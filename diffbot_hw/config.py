@@ -114,8 +114,8 @@ class PoseSection:
         choices=("odometry", "external"),
         doc="'external': a pose source given by the embedding program (the plant's truth)",
     )
-    x: float = spec(0.0, doc="initial x [m]")
-    y: float = spec(0.0, doc="initial y [m]")
+    x: float | None = spec(None, doc="initial x [m]; default: the path's start")
+    y: float | None = spec(None, doc="initial y [m]; default: the path's start")
     heading: float | None = spec(None, doc="initial heading [rad]; default: the path's start")
 
 

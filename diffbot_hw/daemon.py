@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import math
 import signal
 import sys
 import threading
@@ -42,7 +43,7 @@ from diffbot_hw.loop import (
     cross_track_filler,
 )
 from diffbot_hw.motor import Axis, AxisConfig, AxisFault
-from diffbot_hw.odometry import Pose
+from diffbot_hw.odometry import Pose, wrap_angle
 from diffbot_hw.protocol.codec import SetInputTorque
 from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode
 from diffbot_hw.telemetry import TelemetryWriter
@@ -81,9 +82,33 @@ def build_path(cfg: DaemonConfig) -> BezierPath:
     return figure_eight() if file is None else load_path(file)
 
 
-def build_follower(cfg: DaemonConfig, path: BezierPath) -> PathFollower:
-    """The configured controller. Every kind offers PathFollower's interface: step(state,
-    limits, dt) -> Command, set_stop, set_inertia, travelled, laps, path."""
+def start_on_path(path: BezierPath, pose: Pose, metres_per_radian: float = 0.5) -> float:
+    """Arc length [m] where a robot at ``pose`` joins the path.
+
+    The nearest point alone is ambiguous where branches cross (the figure-eight's centre
+    is both s = 0 and s = L/2, one heading +45 degrees, the other +135 degrees): candidates
+    every 5 cm are scored by distance plus heading disagreement (``metres_per_radian``),
+    and the best is refined on the exact curve within half a metre.
+    """
+    n = max(64, int(path.length / 0.05))
+    step = path.length / (n if path.closed else n - 1)
+    best_s, best_score = 0.0, math.inf
+    for i in range(n):
+        p = path.at(i * step)
+        score = math.hypot(p.x - pose.x, p.y - pose.y) + metres_per_radian * abs(
+            wrap_angle(p.alpha - pose.heading)
+        )
+        if score < best_score:
+            best_s, best_score = p.s, score
+    return path.nearest(pose.x, pose.y, s_hint=best_s, window=0.5)[0]
+
+
+def build_follower(
+    cfg: DaemonConfig, path: BezierPath, start_s: float | None = None
+) -> PathFollower:
+    """The configured controller, its target starting at ``start_s`` [m] (see
+    :func:`start_on_path`). Every kind offers PathFollower's interface: step(state, limits,
+    dt) -> Command, set_stop, set_inertia, travelled, laps, path."""
     r = cfg.robot
     inertia = Inertia(m=r.mass, I_o=r.inertia, x_o=r.com_x, y_o=r.com_y)
     if r.inertia_schedule == "paper":
@@ -91,8 +116,8 @@ def build_follower(cfg: DaemonConfig, path: BezierPath) -> PathFollower:
     if cfg.controller_kind == "pure_pursuit":
         from controller.pure_pursuit import PurePursuitFollower
 
-        return PurePursuitFollower(path, cfg.controller, inertia)
-    return PathFollower(path, cfg.controller, inertia)
+        return PurePursuitFollower(path, cfg.controller, inertia, start_s=start_s)
+    return PathFollower(path, cfg.controller, inertia, start_s=start_s)
 
 
 class Daemon:
@@ -164,13 +189,15 @@ class Daemon:
                 result = RunResult(EXIT_OK, StopReason(StopKind.REQUESTED, self._stop_detail, 0))
                 return result
             path = build_path(cfg)
-            follower = build_follower(cfg, path)
             start = path.at(0.0)
-            heading = cfg.pose.heading if cfg.pose.heading is not None else start.alpha
-            has_xy = cfg.pose.x != 0.0 or cfg.pose.y != 0.0
-            initial = (
-                Pose(cfg.pose.x, cfg.pose.y, heading) if has_xy else Pose(start.x, start.y, heading)
+            initial = Pose(
+                start.x if cfg.pose.x is None else cfg.pose.x,
+                start.y if cfg.pose.y is None else cfg.pose.y,
+                start.alpha if cfg.pose.heading is None else cfg.pose.heading,
             )
+            use_external = cfg.pose.source == "external" and self.pose_source is not None
+            where = Pose(*self.pose_source()) if use_external else initial
+            follower = build_follower(cfg, path, start_on_path(path, where))
             if cfg.telemetry.csv:
                 telemetry = TelemetryWriter(cfg.telemetry.csv, transform=cross_track_filler(path))
             loop = ControlLoop(
@@ -481,6 +508,7 @@ __all__ = [
     "RunResult",
     "StartupError",
     "build_follower",
+    "start_on_path",
     "build_path",
     "main",
     "parse_config",
