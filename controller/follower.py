@@ -55,7 +55,7 @@ from controller.spatial import TABLE_I_INERTIA, Inertia, bias_force_scalar
 from controller.target import target_speed
 from controller.ukf import EnvironmentUKF
 
-__all__ = ["RobotState", "WheelLimits", "Command", "PathFollower"]
+__all__ = ["RobotState", "WheelLimits", "Command", "PathFollower", "safe_command"]
 
 
 @dataclass(frozen=True)
@@ -407,25 +407,32 @@ class PathFollower:
 
     def _safe_command(self, limits: WheelLimits) -> Command:
         """Zero force (clipped into the window) for a non-finite state or period."""
-        f1 = _clamp(0.0, limits.left_lo, limits.left_hi)
-        f2 = _clamp(0.0, limits.right_lo, limits.right_hi)
-        nan = math.nan
         self._prev = None  # the next difference would span the bad sample
-        return Command(
-            f1,
-            f2,
-            nan,
-            nan,
-            nan,
-            self._s if self._s is not None else nan,
-            0.0,
-            0.0,
-            nan,
-            nan,
-            self._env[0],
-            self._env[1],
-            FeasibilityCase.SATURATED,
-            Window(limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi),
-            nan,
-            self._laps,
-        )
+        return safe_command(limits, self._s, self._env, self._laps)
+
+
+def safe_command(
+    limits: WheelLimits, s: float | None, env: tuple[float, float], laps: int
+) -> Command:
+    """The command for a cycle that cannot be computed (non-finite state or period): zero
+    force clipped into the window, diagnostics NaN where unknown. ``s`` [m] is the
+    target's path distance (None before the first cycle), ``env`` the estimate in use."""
+    nan = math.nan
+    return Command(
+        f_left=_clamp(0.0, limits.left_lo, limits.left_hi),
+        f_right=_clamp(0.0, limits.right_lo, limits.right_hi),
+        target_x=nan,
+        target_y=nan,
+        target_heading=nan,
+        s=nan if s is None else s,
+        v_t=0.0,
+        v_cmd=0.0,
+        position_error=nan,
+        heading_error=nan,
+        tau_env=env[0],
+        fx_env=env[1],
+        case=FeasibilityCase.SATURATED,
+        window=Window(limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi),
+        scale=nan,
+        laps=laps,
+    )

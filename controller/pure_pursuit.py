@@ -66,7 +66,7 @@ import math
 from dataclasses import dataclass, field, fields
 
 from controller.feasibility import FeasibilityCase, Window
-from controller.follower import Command, RobotState, WheelLimits
+from controller.follower import Command, RobotState, WheelLimits, safe_command
 from controller.params import SETUP_A_SPEED, SpeedProfile
 from controller.path import BezierPath
 from controller.spatial import Inertia
@@ -397,24 +397,4 @@ class PurePursuitFollower:
 
     def _safe_command(self, limits: WheelLimits) -> Command:
         """Zero force (clipped into the window) for a non-finite state or period."""
-        f1 = min(max(0.0, limits.left_lo), limits.left_hi)
-        f2 = min(max(0.0, limits.right_lo), limits.right_hi)
-        nan = math.nan
-        return Command(
-            f1,
-            f2,
-            nan,
-            nan,
-            nan,
-            self._s if self._s is not None else nan,
-            0.0,
-            0.0,
-            nan,
-            nan,
-            0.0,
-            0.0,
-            FeasibilityCase.SATURATED,
-            Window(limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi),
-            nan,
-            self._laps,
-        )
+        return safe_command(limits, self._s, (0.0, 0.0), self._laps)
