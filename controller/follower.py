@@ -166,6 +166,7 @@ class PathFollower:
         if start_s is not None and not math.isfinite(start_s):
             raise ValueError(f"start_s must be finite, got {start_s!r}")
         self._start_s = None if start_s is None else self.path.wrap(start_s)
+        self._s_origin = 0.0
         self._s: float | None = None
         self._v_t = 0.0
         self._laps = 0
@@ -214,8 +215,10 @@ class PathFollower:
 
     @property
     def travelled(self) -> float:
-        """Distance of the target along the path since the start [m] (laps included)."""
-        s = 0.0 if self._s is None else self._s
+        """Distance of the target along the path since its start [m] (laps included)."""
+        if self._s is None:
+            return 0.0
+        s = self._s - self._s_origin
         return self._laps * self.path.length + s if self.path.closed else s
 
     @property
@@ -246,6 +249,7 @@ class PathFollower:
             else:
                 self._s, _ = path.nearest(state.x, state.y)
             self._t0 = state.t
+            self._s_origin = self._s
             return
         s = self._s + self._v_t * dt
         length = path.length

@@ -197,6 +197,7 @@ class PurePursuitFollower:
 
     def reset(self, start_s: float | None = None) -> None:
         self._start_s = None if start_s is None else self.path.wrap(start_s)
+        self._s_origin = 0.0
         self._s: float | None = None
         self._laps = 0
         self._t0 = 0.0
@@ -231,7 +232,9 @@ class PurePursuitFollower:
 
     @property
     def travelled(self) -> float:
-        s = 0.0 if self._s is None else self._s
+        if self._s is None:
+            return 0.0
+        s = self._s - self._s_origin
         return self._laps * self.path.length + s if self.path.closed else s
 
     @property
@@ -262,6 +265,7 @@ class PurePursuitFollower:
         if self._s is None:
             self._s = self._start_s if self._start_s is not None else self._initial_s(state)
             self._t0 = state.t
+            self._s_origin = self._s
         s_old = self._s
         s, d = path.nearest(state.x, state.y, s_hint=s_old, window=self.params.progress_window)
         if path.closed:

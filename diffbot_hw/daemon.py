@@ -100,7 +100,9 @@ def start_on_path(path: BezierPath, pose: Pose, metres_per_radian: float = 0.5) 
         )
         if score < best_score:
             best_s, best_score = p.s, score
-    return path.nearest(pose.x, pose.y, s_hint=best_s, window=0.5)[0]
+    s = path.wrap(path.nearest(pose.x, pose.y, s_hint=best_s, window=0.5)[0])
+    # The end of a closed path is its start: begin the first lap, not end the last.
+    return 0.0 if path.closed and path.length - s < 1e-3 else s
 
 
 def build_follower(

@@ -372,17 +372,13 @@ class ControlLoop:
             window = (lo_l, hi_l, lo_r, hi_r)
             self._record(t, x, y, heading, v, omega, cmd, window, sat_l, sat_r, period, latency)
         if self.on_cycle is not None:
-            self.on_cycle(t, cmd, self._travelled(cmd))
+            self.on_cycle(t, cmd, self.follower.travelled)
         if (
-            total - self._travelled(cmd) < opts.finish_distance
+            total - self.follower.travelled < opts.finish_distance
             and max(abs(v_l), abs(v_r)) < opts.stop_speed
         ):
             return StopReason(StopKind.FINISHED, f"path end reached after {t:.2f} s", t)
         return None
-
-    def _travelled(self, cmd: Command) -> float:
-        path = self.follower.path
-        return cmd.laps * path.length + cmd.s if path.closed else cmd.s
 
     def _record(
         self,
