@@ -258,9 +258,8 @@ def write_results(
         "",
         "## Set-up notes",
         "",
-        "- Runs start 0.5 m along the path, not at the figure-eight's crossing: there the "
-        "daemon's follower (built without `start_s`) may pick the other branch from a pose a "
-        "hair off (0, 0) and end the run half a lap early. The first lap is 0.5 m short.",
+        "- Runs start at the figure-eight's crossing heading +45 degrees, as in the paper; "
+        "the daemon picks the branch the robot is heading along (`start_on_path`).",
         "- The plant is PyBullet (issue 5): 0.2 m wheels with their rotating mass, a free "
         "caster, tyre mu 1.7, obstacle edges mu 0.9; the paper used V-REP/Vortex. The "
         "paper's Table I gains and UKF settings are used unchanged, with the matched "

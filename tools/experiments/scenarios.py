@@ -63,10 +63,9 @@ SETUPS: dict[str, tuple[float, tuple[float, float]]] = {
     "B": (150.0, (1.5, 0.5)),
 }
 
-#: Where the runs start along the path [m]. Not at s = 0: that is the figure-eight's
-#: crossing, where the follower (built by the daemon without ``start_s``) picks the nearest
-#: path point and a pose a hair off (0, 0) can land it on the other branch, half a lap ahead.
-START_S = 0.5
+#: Where the runs start along the path [m]: the figure-eight's crossing, as in the paper.
+#: The daemon resolves the crossing's two branches by heading (diffbotd's start_on_path).
+START_S = 0.0
 
 #: A rise of {B} above its lowest height [m] that means the robot rolled over (a 10 cm
 #: obstacle lifts it by at most ~0.1 m); the run is stopped there.
