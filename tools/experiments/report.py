@@ -186,10 +186,14 @@ def expectations(sums: dict[str, dict]) -> list[str]:
     for abl, ref in (("no_env", "B_lap2"), ("no_feasibility", "B"), ("ukf_paper", "B")):
         if abl in m and ref in m:
             a, r = m[abl], m[ref]
+            # Fewer complete laps (tipped over, stuck) is worse whatever the error over the
+            # part that was driven.
+            worse = a["laps"] < r["laps"] or a["rms_cte"] > r["rms_cte"]
             out.append(
-                f"- Ablation `{abl}` against `{ref}`: RMS cross-track {_f(a['rms_cte'])} vs "
+                f"- Ablation `{abl}` against `{ref}`: complete laps {a['laps']} vs {r['laps']}, "
+                f"RMS cross-track {_f(a['rms_cte'])} vs "
                 f"{_f(r['rms_cte'])} m, max {_f(a['max_cte'])} vs {_f(r['max_cte'])} m; "
-                f"worse than the full controller: {ok(a['rms_cte'] > r['rms_cte'])}."
+                f"worse than the full controller: {ok(worse)}."
             )
     pairs = [(n, f"pp_{n}") for n in ("A", "B", "obstacles", "obstacles_5cm", "payload_shift")]
     pairs.insert(2, ("B", "pp_B_soft"))
