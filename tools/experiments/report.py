@@ -274,11 +274,12 @@ def write_results(
         "same run with 5 cm cuboids. A run is cut at twice its nominal time plus 20 s "
         "(end = `duration`); *tipped over*: {B} left its ride height by > 0.15 m.",
         "- Runs are not bit-reproducible: how many plant cycles pass during the daemon's "
-        "start-up depends on wall-clock timing, and setup B amplifies the difference. Four "
-        "runs of `B` on this machine gave RMS CTE 0.170-0.192 m (three of `no_feasibility`: "
-        "0.172-0.196, `ukf_paper` 0.129-0.158, `no_env` 0.122-0.123 m); `pp_B` once "
-        "tipped over and once did not. Differences of a few centimetres between setup-B "
-        "rows are within that spread.",
+        "start-up depends on wall-clock timing, and setup B amplifies the difference. "
+        "Earlier runs on this machine, started 0.5 m along the path, gave for `B` RMS CTE "
+        "0.170-0.192 m over four runs (`no_feasibility` 0.172-0.196, `ukf_paper` "
+        "0.129-0.158 m); `no_env` finished all laps at 0.122 m twice, and `pp_B` tipped "
+        "over once in two runs. Differences of a few centimetres between setup-B rows, and "
+        "whether a marginal run tips over, are within that spread.",
         "- The baseline's gains: `controller/pure_pursuit.py` docstring and "
         "`tools/experiments/tune_pure_pursuit.py`.",
     ]
