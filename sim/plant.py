@@ -281,6 +281,13 @@ class Plant:
         """One lockstep cycle; False if the wait for commands timed out."""
         now = self.time
         self._timers(now)
+        if self.bus is not None:
+            # Commands already waiting answer an earlier cycle's feedback (they came after
+            # that cycle timed out). Apply them, as the latest commands, but do not count
+            # them as this cycle's: otherwise the host stays one cycle behind for the rest
+            # of the run, an extra 10 ms of delay that destabilised the daemon's loop.
+            while (frame := self.bus.recv(0.0)) is not None:
+                self._receive(frame, now)
         self._publish(now)
         got_all = True
         if self.bus is not None:

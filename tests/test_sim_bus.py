@@ -237,17 +237,18 @@ def test_controller_mode_limits_and_reboot(rig):
     _cycles(plant, host, 10, torques=(3.0, 0.0))
     assert plant.truth.wheel_force[0] == pytest.approx(100.0)
     host.send(0, SetControllerMode(ControlMode.VELOCITY_CONTROL, InputMode.PASSTHROUGH))
-    _cycles(plant, host, 2, torques=(3.0, 0.0))
+    before = _cycles(plant, host, 2, torques=(3.0, 0.0))
     assert plant.truth.wheel_force[0] == 0.0  # only torque control is emulated
     host.send(0, Reboot())
     frames = _cycles(plant, host, 11, torques=(3.0, 0.0))
     hb = _last(frames, 0, Heartbeat)
     assert hb.axis_state == AxisState.IDLE
+    enc_before = [d.msg for d in before if d.node_id == 0 and d.cmd == Cmd.GET_ENCODER_ESTIMATES]
     enc = [d.msg for d in frames if d.node_id == 0 and d.cmd == Cmd.GET_ENCODER_ESTIMATES]
-    # enc[0] left before the reboot was read; from enc[1] on the position restarts at 0
-    # (the wheel still rolls on: 2.4 rev/s for one 10 ms cycle).
-    assert abs(enc[0].pos) > 0.1
-    assert abs(enc[1].pos) < 0.05
+    # The reboot is handled before the next cycle's feedback goes out: from then on the
+    # position restarts at 0 (the wheel still rolls on: 2.4 rev/s for one 10 ms cycle).
+    assert abs(enc_before[-1].pos) > 0.1
+    assert abs(enc[0].pos) < 0.05
 
 
 def _axis(**kw) -> DriveAxis:
