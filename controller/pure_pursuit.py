@@ -65,6 +65,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
+from controller.accelerations import wrap_angle
 from controller.feasibility import FeasibilityCase, Window
 from controller.follower import Command, RobotState, WheelLimits, safe_command
 from controller.params import SETUP_A_SPEED, SpeedProfile
@@ -168,11 +169,6 @@ class WheelPI:
         self.integral = min(max(self.integral, lo), hi)
         u = p + self.integral
         return min(max(u, lo), hi)
-
-
-def _wrap(a: float) -> float:
-    a = math.remainder(a, 2.0 * math.pi)
-    return math.pi if a <= -math.pi else a
 
 
 class PurePursuitFollower:
@@ -390,7 +386,7 @@ class PurePursuitFollower:
             v_t=v_ref,
             v_cmd=v,
             position_error=cross,
-            heading_error=_wrap(state.heading - pt.alpha),
+            heading_error=wrap_angle(state.heading - pt.alpha),
             tau_env=0.0,
             fx_env=0.0,
             case=FeasibilityCase.SATURATED if saturated else FeasibilityCase.INSIDE,
