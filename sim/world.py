@@ -48,7 +48,7 @@ class WorldParams:
     """gravity [m/s^2]; slope [rad] of the floor and slope_azimuth [rad], the world
     direction of the uphill; ground_friction is multiplied by the wheels' coefficient
     (Bullet combines friction as the product), so 1.0 keeps the wheels' mu.
-    obstacle_friction likewise for the cuboids: 0.53 gives mu = 0.9 at their edges with
+    obstacle_friction likewise for the cuboids: 0.36 gives mu = 0.9 at their edges with
     the default tyre (painted wood or steel has less grip than the floor), below the
     tan(theta) = 1.73 a wheel needs to creep over a 10 cm step (sim/robot.py)."""
 
@@ -56,7 +56,7 @@ class WorldParams:
     slope: float = 0.0
     slope_azimuth: float = 0.0
     ground_friction: float = 1.0
-    obstacle_friction: float = 0.53
+    obstacle_friction: float = 0.36
     obstacles: tuple[Obstacle, ...] = field(default_factory=tuple)
 
 

@@ -270,7 +270,11 @@ def test_one_lap_across_processes_over_remote(tmp_path):
     assert abs(crossings[0] - PAPER_LAP) <= 0.15 * PAPER_LAP, crossings
     first = floats(rows, "lap") == 0
     odo = floats(rows, "cross_track_error")[first]
-    assert rms(odo) <= 0.002 and np.max(odo) <= 0.01, (rms(odo), np.max(odo))
+    # Across processes the start-up timing decides how many plant cycles pass before the
+    # loop starts, so the trajectory differs run to run (in process it does not): over
+    # twelve runs the lap-1 maximum was 0.5-10.4 mm and the RMS up to 2.9 mm (in process:
+    # 2.6 mm and 0.5 mm every time). Bounds: about twice the worst seen.
+    assert rms(odo) <= 0.006 and np.max(odo) <= 0.02, (rms(odo), np.max(odo))
 
 
 # ---- (c) SIGINT / SIGTERM ----------------------------------------------------------------------

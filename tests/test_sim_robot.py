@@ -259,7 +259,7 @@ def _drive_at(speed: float, seconds: float, gain: float, max_force: float = 300.
 
 def test_obstacle_needs_momentum():
     """Creeping at 0.3 m/s and then pushing with full stall force, the wheels spin at the
-    edge (mu = 1.7 x 0.53 = 0.9 at the obstacle < tan(theta) = 1.73); arriving at 1.5 m/s
+    edge (mu = 2.5 x 0.36 = 0.9 at the obstacle < tan(theta) = 1.73); arriving at 1.5 m/s
     (the paper's v_cl for Fig. 8) the robot gets over, caster included.
 
     Crossing with momentum is marginal by design (the wheel keeps only ~1/4 of its kinetic

@@ -265,7 +265,7 @@ def write_results(
         "- Runs start at the figure-eight's crossing heading +45 degrees, as in the paper; "
         "the daemon picks the branch the robot is heading along (`start_on_path`).",
         "- The plant is PyBullet (issue 5): 0.2 m wheels with their rotating mass, a free "
-        "caster, tyre mu 1.7, obstacle edges mu 0.9; the paper used V-REP/Vortex. The "
+        "caster, tyre mu 2.5, obstacle edges mu 0.9; the paper used V-REP/Vortex. The "
         "paper's Table I gains and UKF settings are used unchanged, with the matched "
         "acceleration low-pass `accel_filter_tau = 0.03` s for the plant's encoder speeds.",
         "- A 10 cm step is half the wheel radius: statically a wheel needs tan 60° = 1.73 "
