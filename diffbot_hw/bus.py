@@ -20,17 +20,19 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
 import can
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, Decoded, FrameKind
+from diffbot_hw.settings import spec
 
 __all__ = [
+    "BUS_INTERFACES",
     "BusConfig",
     "BusEvent",
     "BusEventKind",
@@ -45,44 +47,26 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-INTERFACES = ("socketcan", "virtual", "remote")
+#: The interfaces a config file may name (any python-can interface works in code).
+BUS_INTERFACES = ("socketcan", "virtual", "remote")
 
 
 @dataclass(frozen=True)
 class BusConfig:
-    """A bus in python-can's terms.
+    """A bus in python-can's terms; also the config file's ``[bus]`` section.
 
-    interface: "socketcan" | "virtual" | "remote" (any python-can interface name is passed on).
+    interface: "socketcan" | "virtual" | "remote" (in code any python-can interface name is
+        passed on; a config file is held to BUS_INTERFACES).
     channel: "can0", "vcan0", a virtual channel name, or "ws://127.0.0.1:54701/" for remote.
     bitrate: bits/s, or None to leave it to the interface (socketcan and virtual ignore it;
         the bitrate of a SocketCAN link is set with `ip link`).
     kwargs: further keyword arguments for `can.Bus` (e.g. receive_own_messages).
     """
 
-    interface: str = "virtual"
-    channel: str = "diffbot"
-    bitrate: int | None = None
-    kwargs: Mapping[str, Any] = field(default_factory=dict)
-
-    @classmethod
-    def from_mapping(cls, section: Mapping[str, Any]) -> BusConfig:
-        """From a config table: interface, channel, bitrate; every other key (and a nested
-        `kwargs` table) goes to `kwargs`."""
-        section = dict(section)
-        extra = dict(section.pop("kwargs", {}) or {})
-        interface = section.pop("interface", cls.interface)
-        channel = section.pop("channel", cls.channel)
-        bitrate = section.pop("bitrate", None)
-        extra.update(section)
-        if not isinstance(interface, str) or not isinstance(channel, str):
-            raise ValueError(
-                f"bus interface and channel must be strings, got {interface!r}, {channel!r}"
-            )
-        if bitrate is not None and (
-            isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0
-        ):
-            raise ValueError(f"bus bitrate must be a positive integer, got {bitrate!r}")
-        return cls(interface=interface, channel=channel, bitrate=bitrate, kwargs=extra)
+    interface: str = spec("socketcan", choices=BUS_INTERFACES, doc="python-can interface")
+    channel: str = spec("can0", doc="can0 / vcan0, a virtual channel name, or ws://127.0.0.1:PORT/")
+    bitrate: int | None = spec(None, gt=0, doc="bit/s; socketcan takes it from `ip link`")
+    kwargs: dict[str, Any] = spec(default_factory=dict, doc="further can.Bus keyword arguments")
 
     def describe(self) -> str:
         rate = f" at {self.bitrate} bit/s" if self.bitrate else ""

@@ -28,6 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from controller.params import FollowerParams
+from diffbot_hw.bus import BusConfig
+from diffbot_hw.drive import WheelDrive
+from diffbot_hw.loop import LoopOptions
 from diffbot_hw.settings import ConfigError, from_table, spec
 
 __all__ = [
@@ -44,15 +47,11 @@ __all__ = [
     "parse_config",
 ]
 
-BUS_INTERFACES = ("socketcan", "virtual", "remote")
-
-
-@dataclasses.dataclass(frozen=True)
-class BusSection:
-    interface: str = spec("socketcan", choices=BUS_INTERFACES, doc="python-can interface")
-    channel: str = spec("can0", doc="can0 / vcan0, a virtual channel name, or ws://127.0.0.1:PORT/")
-    bitrate: int | None = spec(None, gt=0, doc="bit/s; socketcan takes it from `ip link`")
-    kwargs: dict[str, Any] = spec(default_factory=dict, doc="further can.Bus keyword arguments")
+# The sections that configure runtime objects are those objects' classes (declared once,
+# with their schema, where they are used): no mirrored section/options pairs.
+BusSection = BusConfig
+AxisSection = WheelDrive
+LoopSection = LoopOptions
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,39 +71,12 @@ class RobotSection:
 
 
 @dataclasses.dataclass(frozen=True)
-class AxisSection:
-    """One motor drive; see :class:`diffbot_hw.motor.AxisConfig`."""
-
-    node_id: int = spec(doc="CANSimple node id", min=0, max=63)
-    direction: int = spec(1, choices=(1, -1), doc="+1 if positive motor torque drives forward")
-    gear_ratio: float = spec(20.0, gt=0.0, doc="motor turns per wheel turn")
-    wheel_radius: float = spec(0.2, gt=0.0, doc="[m]")
-    stall_force: float = spec(300.0, gt=0.0, doc="f_stall at the wheel, eq. 33 [N]")
-    no_load_speed: float = spec(5.0, gt=0.0, doc="v_max at the wheel, eq. 33 [m/s]")
-    torque_limit: float = spec(3.5, gt=0.0, doc="absolute motor torque limit [Nm]")
-
-
-@dataclasses.dataclass(frozen=True)
 class PathSection:
     file: str = spec(
         "", doc="control points (JSON/TOML), relative to the config; '' = figure-eight"
     )
     laps: int = spec(2, min=1, doc="laps of a closed path before stopping")
     stop_decel: float = spec(0.5, gt=0.0, doc="deceleration at the end of the run [m/s^2]")
-
-
-@dataclasses.dataclass(frozen=True)
-class LoopSection:
-    rate_hz: float = spec(100.0, min=1.0, max=2000.0, doc="control rate [Hz]")
-    sync: str = spec("feedback", choices=("feedback", "timer"), doc="cycle trigger")
-    feedback_timeout: float = spec(0.05, gt=0.0, doc="max age of encoder feedback [s]")
-    startup_timeout: float = spec(3.0, gt=0.0, doc="wait for both heartbeats [s]")
-    state_timeout: float = spec(1.0, gt=0.0, doc="wait for an axis state to be confirmed [s]")
-    priority: int = spec(0, min=0, max=99, doc="SCHED_FIFO priority; 0 = leave alone")
-    cpus: tuple[int, ...] = spec((), doc="CPU affinity of the daemon")
-    lock_memory: bool = spec(False, doc="mlockall(MCL_CURRENT|MCL_FUTURE)")
-    freeze_gc: bool = spec(True, doc="freeze and disable the garbage collector while running")
-    max_duration: float = spec(0.0, min=0.0, doc="stop after this many seconds; 0 = no limit")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,14 +99,14 @@ class TelemetrySection:
 
 @dataclasses.dataclass(frozen=True)
 class DaemonConfig:
-    bus: BusSection
+    bus: BusConfig
     robot: RobotSection
-    left: AxisSection
-    right: AxisSection
+    left: WheelDrive
+    right: WheelDrive
     path: PathSection
     controller_kind: str
     controller: Any  # FollowerParams, or the baseline's parameters (controller_params_class)
-    loop: LoopSection
+    loop: LoopOptions
     pose: PoseSection
     telemetry: TelemetrySection
     base_dir: Path
@@ -174,8 +146,8 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
     for side in ("left", "right"):
         if side not in axes:
             raise ConfigError(f"config section 'axes.{side}' is required")
-    left = from_table(AxisSection, axes["left"], "axes.left")
-    right = from_table(AxisSection, axes["right"], "axes.right")
+    left = from_table(WheelDrive, axes["left"], "axes.left")
+    right = from_table(WheelDrive, axes["right"], "axes.right")
     if left.node_id == right.node_id:
         raise ConfigError(
             f"config keys 'axes.left.node_id' and 'axes.right.node_id' are both "
@@ -198,14 +170,14 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
     ctrl_table["y_right"] = -robot.track / 2
     controller = from_table(controller_params_class(kind), ctrl_table, "controller")
     return DaemonConfig(
-        bus=from_table(BusSection, doc.get("bus"), "bus"),
+        bus=from_table(BusConfig, doc.get("bus"), "bus"),
         robot=robot,
         left=left,
         right=right,
         path=from_table(PathSection, doc.get("path"), "path"),
         controller_kind=kind,
         controller=controller,
-        loop=from_table(LoopSection, doc.get("loop"), "loop"),
+        loop=from_table(LoopOptions, doc.get("loop"), "loop"),
         pose=from_table(PoseSection, doc.get("pose"), "pose"),
         telemetry=from_table(TelemetrySection, doc.get("telemetry"), "telemetry"),
         base_dir=Path(base_dir),

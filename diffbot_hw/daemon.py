@@ -18,6 +18,7 @@ up.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import logging
 import math
@@ -31,21 +32,19 @@ from controller.follower import Command, PathFollower
 from controller.path import BezierPath, figure_eight, load_path
 from controller.spatial import Inertia, corrupted
 from diffbot_hw import realtime
-from diffbot_hw.bus import BusConfig, BusOpenError, DriveBus
+from diffbot_hw.arming import Armed, ArmingError
+from diffbot_hw.bus import BusOpenError, DriveBus
 from diffbot_hw.canlog import CanLogWriter
 from diffbot_hw.config import ConfigError, DaemonConfig, load_config, parse_config
 from diffbot_hw.loop import (
     ControlLoop,
-    LoopOptions,
     PoseSource,
     StopKind,
     StopReason,
     cross_track_filler,
 )
-from diffbot_hw.motor import Axis, AxisConfig, AxisFault
+from diffbot_hw.motor import Axis
 from diffbot_hw.odometry import Pose, wrap_angle
-from diffbot_hw.protocol.codec import SetInputTorque
-from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode
 from diffbot_hw.telemetry import TelemetryWriter
 
 log = logging.getLogger("diffbotd")
@@ -57,8 +56,8 @@ EXIT_BUS = 3
 EXIT_STARTUP = 4
 
 
-class StartupError(RuntimeError):
-    """The drives did not come up (no heartbeat, state not confirmed)."""
+StartupError = ArmingError
+"""The drives did not come up (no heartbeat, state not confirmed): exit 4."""
 
 
 @dataclasses.dataclass
@@ -71,10 +70,6 @@ class RunResult:
     laps: int = 0
     loop: ControlLoop | None = None
     messages: list[str] = dataclasses.field(default_factory=list)
-
-
-def _axis_config(section) -> AxisConfig:
-    return AxisConfig(**dataclasses.asdict(section))
 
 
 def build_path(cfg: DaemonConfig) -> BezierPath:
@@ -160,15 +155,13 @@ class Daemon:
     def run(self) -> RunResult:
         cfg = self.cfg
         try:
-            bus = self._drive_bus or DriveBus.open(
-                BusConfig(cfg.bus.interface, cfg.bus.channel, cfg.bus.bitrate, cfg.bus.kwargs)
-            )
+            bus = self._drive_bus or DriveBus.open(cfg.bus)
         except BusOpenError as exc:
             log.error("%s", exc)
             return RunResult(EXIT_BUS, None, messages=[str(exc)])
         can_log = None
         telemetry = None
-        axes: list[Axis] = []
+        arming = contextlib.ExitStack()
         result = RunResult(EXIT_FAULT, None)
         rt_request = realtime.RealtimeRequest(
             priority=cfg.loop.priority,
@@ -183,10 +176,20 @@ class Daemon:
                 bus.add_frame_listener(can_log.on_rx)
                 bus.add_send_listener(can_log.on_tx)
             bus.start()
-            left = Axis(bus, _axis_config(cfg.left))
-            right = Axis(bus, _axis_config(cfg.right))
-            axes = [left, right]
-            self._startup(left, right)
+            judge = {"speed_factor": cfg.loop.max_speed_factor, "jump_span": cfg.loop.period}
+            left = Axis(bus, cfg.left, **judge)
+            right = Axis(bus, cfg.right, **judge)
+            armed = arming.enter_context(
+                Armed(
+                    (left, right),
+                    startup_timeout=cfg.loop.startup_timeout,
+                    state_timeout=cfg.loop.state_timeout,
+                    cancelled=self._stop_requested.is_set,
+                    where=f"{cfg.bus.interface}:{cfg.bus.channel}",
+                )
+            )
+            if armed.armed:
+                log.info("both axes in CLOSED_LOOP_CONTROL (torque mode, passthrough)")
             if self._stop_requested.is_set():
                 result = RunResult(EXIT_OK, StopReason(StopKind.REQUESTED, self._stop_detail, 0))
                 return result
@@ -207,14 +210,9 @@ class Daemon:
                 right,
                 follower,
                 cfg.robot.track,
-                LoopOptions(
-                    rate_hz=cfg.loop.rate_hz,
-                    sync=cfg.loop.sync,
-                    feedback_timeout=cfg.loop.feedback_timeout,
-                    max_duration=cfg.loop.max_duration,
-                    laps=cfg.path.laps,
-                    stop_decel=cfg.path.stop_decel,
-                ),
+                cfg.loop,
+                laps=cfg.path.laps,
+                stop_decel=cfg.path.stop_decel,
                 initial_pose=initial,
                 pose_source=self.pose_source if cfg.pose.source == "external" else None,
                 truth_source=self.truth_source,
@@ -246,6 +244,8 @@ class Daemon:
             )
             log_fn = log.info if reason.clean else log.error
             log_fn("stopped at t=%.2f s: %s: %s", reason.t, reason.kind.value, reason.detail)
+            if reason.fault is not None:
+                log.debug("fault: %r", reason.fault)
             return result
         except StartupError as exc:
             log.error("start-up failed: %s", exc)
@@ -256,7 +256,7 @@ class Daemon:
             result = RunResult(EXIT_FAULT, None, messages=[f"{type(exc).__name__}: {exc}"])
             return result
         finally:
-            self._safe_stop(axes)
+            arming.close()  # zero torque, then IDLE
             if rt_applied:
                 realtime.release(rt_request)
             self._close(telemetry, can_log, bus, result)
@@ -280,73 +280,6 @@ class Daemon:
 
         return hook
 
-    def _startup(self, left: Axis, right: Axis) -> None:
-        lc = self.cfg.loop
-        # Until the loop takes over, answer every encoder pair with zero torque: it feeds
-        # the drives' watchdogs while the states are confirmed one after the other, and a
-        # lockstep plant advances at full speed instead of timing out each cycle.
-        hold = _ZeroHold(left, right)
-        left.on_encoder = hold
-        right.on_encoder = hold
-        deadline = time.monotonic() + lc.startup_timeout
-        while time.monotonic() < deadline and not self._stop_requested.is_set():
-            if left.heartbeat is not None and right.heartbeat is not None:
-                break
-            time.sleep(0.005)
-        missing = [a.node_id for a in (left, right) if a.heartbeat is None]
-        if self._stop_requested.is_set():
-            return
-        if missing:
-            raise StartupError(
-                f"no heartbeat from node(s) {', '.join(map(str, missing))} within "
-                f"{lc.startup_timeout:g} s on {self.cfg.bus.interface}:{self.cfg.bus.channel}"
-            )
-        for axis in (left, right):
-            if not (
-                axis.clear_errors()
-                and axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
-                and axis.set_torque(0.0).sent
-            ):
-                raise StartupError(f"node {axis.node_id}: could not send the start-up commands")
-        for axis in (left, right):
-            try:
-                axis.request_state(AxisState.CLOSED_LOOP_CONTROL, lc.state_timeout)
-            except AxisFault as exc:
-                raise StartupError(str(exc)) from exc
-            axis.clear_bad_frames()
-        log.info("both axes in CLOSED_LOOP_CONTROL (torque mode, passthrough)")
-
-    def _safe_stop(self, axes: Sequence[Axis]) -> None:
-        """Zero torque to every axis, then IDLE; never raises."""
-        for axis in axes:
-            try:
-                _zero_torque(axis)
-            except Exception:  # noqa: BLE001
-                log.exception("node %d: zero torque failed", axis.node_id)
-        for axis in axes:
-            try:
-                if not axis.idle():
-                    log.error("node %d: IDLE request could not be sent", axis.node_id)
-            except Exception:  # noqa: BLE001
-                log.exception("node %d: IDLE request failed", axis.node_id)
-        # Confirmation is reported, not waited on for long: the frames are already out.
-        # Zero torque keeps answering the encoder frames meanwhile (ignored in IDLE), so a
-        # lockstep plant keeps stepping and its next heartbeat comes at once.
-        if len(axes) == 2:
-            hold = _ZeroHold(axes[0], axes[1])
-            for axis in axes:
-                axis.on_encoder = hold
-        deadline = time.monotonic() + 0.3
-        for axis in axes:
-            while axis.state not in (AxisState.IDLE, None) and time.monotonic() < deadline:
-                time.sleep(0.005)
-            if axis.state != AxisState.IDLE:
-                log.warning("node %d: IDLE not confirmed by heartbeat yet", axis.node_id)
-        for axis in axes:
-            axis.on_encoder = None
-        if axes:
-            log.info("axes %s: zero torque, IDLE", ", ".join(str(a.node_id) for a in axes))
-
     def _close(self, telemetry, can_log, bus: DriveBus, result: RunResult) -> None:
         loop = self._loop
         if loop is not None and loop.cycles:
@@ -368,30 +301,6 @@ class Daemon:
         else:
             for node in (self.cfg.left.node_id, self.cfg.right.node_id):
                 bus.unregister(node)
-
-
-class _ZeroHold:
-    """Encoder-pair responder that sends zero torque to both axes (start-up keep-alive)."""
-
-    def __init__(self, left: Axis, right: Axis) -> None:
-        self.left = left
-        self.right = right
-        self._fresh = {left.node_id: False, right.node_id: False}
-
-    def __call__(self, axis: Axis, _stamped: object) -> None:
-        fresh = self._fresh
-        fresh[axis.node_id] = True
-        if all(fresh.values()):
-            fresh[self.left.node_id] = fresh[self.right.node_id] = False
-            _zero_torque(self.left)
-            _zero_torque(self.right)
-
-
-def _zero_torque(axis: Axis) -> bool:
-    """A literal 0 N m frame. Not Axis.set_torque(0): that clamps into the torque model's
-    window at the measured speed, which at (a corrupt encoder's) over-speed excludes zero
-    and turns "stop" into full braking torque."""
-    return axis.bus.send_msg(axis.node_id, SetInputTorque(0.0))
 
 
 # ---- command line ------------------------------------------------------------------------

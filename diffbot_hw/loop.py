@@ -40,8 +40,10 @@ from collections.abc import Callable
 
 from controller.follower import Command, PathFollower, RobotState, WheelLimits
 from controller.path import BezierPath
-from diffbot_hw.motor import Axis, Stamped
+from diffbot_hw.fault import Fault, FaultKind
+from diffbot_hw.motor import Axis, AxisSample
 from diffbot_hw.odometry import Pose, WheelOdometry
+from diffbot_hw.settings import check_fields, spec
 from diffbot_hw.telemetry import COLUMNS, TelemetryWriter
 from diffbot_hw.timing import CycleStats
 
@@ -65,37 +67,74 @@ class StopKind(enum.Enum):
 CLEAN_STOPS = frozenset({StopKind.FINISHED, StopKind.REQUESTED, StopKind.DURATION})
 
 
+#: The stop a fault of each kind causes (and so the exit status, see daemon.py).
+FAULT_STOPS = {
+    FaultKind.NO_FEEDBACK: StopKind.FEEDBACK_LOST,
+    FaultKind.AXIS_ERROR: StopKind.AXIS_FAULT,
+    FaultKind.UNEXPECTED_STATE: StopKind.AXIS_FAULT,
+    FaultKind.CORRUPT_FRAME: StopKind.AXIS_FAULT,
+    FaultKind.IMPLAUSIBLE: StopKind.AXIS_FAULT,
+    FaultKind.SEND_FAILED: StopKind.SEND_FAILED,
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class StopReason:
     kind: StopKind
     detail: str
     t: float  # control time [s] of the cycle that stopped
+    fault: Fault | None = None  # the fault that stopped the run, where one did
+
+    @classmethod
+    def of(cls, fault: Fault, t: float) -> StopReason:
+        return cls(FAULT_STOPS[fault.kind], str(fault), t, fault)
 
     @property
     def clean(self) -> bool:
         return self.kind in CLEAN_STOPS
 
 
+#: Upper bounds of the timeouts: waits the runtime can honour (threading's waits overflow
+#: near 1e10 s) and that still stop a robot whose feedback is gone.
+MAX_FEEDBACK_TIMEOUT = 10.0
+MAX_STATE_TIMEOUT = 600.0
+
+
 @dataclasses.dataclass(frozen=True)
 class LoopOptions:
-    rate_hz: float = 100.0
-    sync: str = "feedback"
-    feedback_timeout: float = 0.05
-    heartbeat_timeout: float = 0.35
-    max_duration: float = 0.0
-    laps: int = 1  # closed paths: stop after this many laps
-    stop_decel: float = 0.5  # [m/s^2] for the final stop
-    stop_speed: float = 0.02  # [m/s] both wheels below this at the end → finished
-    finish_distance: float = 0.05  # [m] of path left that counts as the end
-    # Encoder plausibility: no wheel runs faster than this many times its no-load speed
-    # (eq. 33: beyond v_max the motor only brakes), nor jumps further between samples.
-    max_speed_factor: float = 1.5
+    """The ``[loop]`` config section and the loop's runtime options: one class."""
+
+    rate_hz: float = spec(100.0, min=1.0, max=2000.0, doc="control rate [Hz]")
+    sync: str = spec("feedback", choices=("feedback", "timer"), doc="cycle trigger")
+    feedback_timeout: float = spec(
+        0.05, gt=0.0, max=MAX_FEEDBACK_TIMEOUT, doc="max age of encoder feedback [s]"
+    )
+    heartbeat_timeout: float = spec(
+        0.35, gt=0.0, max=MAX_FEEDBACK_TIMEOUT, doc="max age of a heartbeat [s]"
+    )
+    startup_timeout: float = spec(
+        3.0, gt=0.0, max=MAX_STATE_TIMEOUT, doc="wait for both heartbeats [s]"
+    )
+    state_timeout: float = spec(
+        1.0, gt=0.0, max=MAX_STATE_TIMEOUT, doc="wait for an axis state to be confirmed [s]"
+    )
+    priority: int = spec(0, min=0, max=99, doc="SCHED_FIFO priority; 0 = leave alone")
+    cpus: tuple[int, ...] = spec((), doc="CPU affinity of the daemon")
+    lock_memory: bool = spec(False, doc="mlockall(MCL_CURRENT|MCL_FUTURE)")
+    freeze_gc: bool = spec(True, doc="freeze and disable the garbage collector while running")
+    max_duration: float = spec(0.0, min=0.0, doc="stop after this many seconds; 0 = no limit")
+    stop_speed: float = spec(
+        0.02, gt=0.0, doc="[m/s] both wheels below this at the end of the path: finished"
+    )
+    finish_distance: float = spec(0.05, gt=0.0, doc="[m] of path left that counts as its end")
+    max_speed_factor: float = spec(
+        1.5,
+        gt=1.0,
+        doc="encoder plausibility: no wheel faster than this times its no-load speed (eq. 33)",
+    )
 
     def __post_init__(self) -> None:
-        if self.sync not in ("feedback", "timer"):
-            raise ValueError(f"sync must be 'feedback' or 'timer', got {self.sync!r}")
-        if not self.rate_hz > 0:
-            raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
+        check_fields(self)
 
     @property
     def period(self) -> float:
@@ -120,14 +159,6 @@ def cross_track_filler(path: BezierPath) -> Callable[[tuple], tuple]:
     return fill
 
 
-def _force_limits(axis: Axis) -> tuple[float, float]:
-    """The wheel force window the axis will actually apply: the torque model's window at
-    the measured speed (eq. 33) intersected with the absolute torque limit."""
-    lo_t, hi_t = axis.torque_window()
-    a, b = axis.torque_to_force(lo_t), axis.torque_to_force(hi_t)
-    return (a, b) if a <= b else (b, a)
-
-
 class ControlLoop:
     """Runs the path follower against two axes until the path ends, a fault, or stop().
 
@@ -146,6 +177,8 @@ class ControlLoop:
         track: float,
         options: LoopOptions,
         *,
+        laps: int = 1,
+        stop_decel: float = 0.5,
         initial_pose: Pose | None = None,
         pose_source: PoseSource | None = None,
         truth_source: PoseSource | None = None,
@@ -158,6 +191,8 @@ class ControlLoop:
         self.follower = follower
         self.track = track
         self.options = options
+        self.laps = laps  # closed paths: stop after this many laps
+        self.stop_decel = stop_decel  # [m/s^2] for the final stop
         self.pose_source = pose_source
         self.truth_source = truth_source
         self.telemetry = telemetry
@@ -174,12 +209,11 @@ class ControlLoop:
         self._fresh = {left.node_id: False, right.node_id: False}
         self._trigger_time = 0.0
         self._t_prev = 0.0
-        self._used: dict[int, Stamped] = {}  # encoder sample each axis's last cycle used
         self._last_cmd: Command | None = None
 
     # ---- trigger (bus reader thread) --------------------------------------------------
 
-    def _on_encoder(self, axis: Axis, stamped: Stamped) -> None:
+    def _on_encoder(self, axis: Axis, stamped: object) -> None:
         fresh = self._fresh
         fresh[axis.node_id] = True
         if all(fresh.values()):
@@ -204,8 +238,8 @@ class ControlLoop:
         left.on_encoder = self._on_encoder
         right.on_encoder = self._on_encoder
         path = self.follower.path
-        total = path.length * opts.laps if path.closed else path.length
-        self.follower.set_stop(total, opts.stop_decel)
+        total = path.length * self.laps if path.closed else path.length
+        self.follower.set_stop(total, self.stop_decel)
         clock = self.clock
         t_ctrl = 0.0
         next_deadline = clock() + period
@@ -216,9 +250,9 @@ class ControlLoop:
                     return StopReason(StopKind.REQUESTED, self._stop_detail, t_ctrl)
                 if opts.sync == "feedback":
                     if not self._trigger.wait(opts.feedback_timeout):
-                        reason = self._check_feedback(clock())
-                        if reason is not None:
-                            return StopReason(StopKind.FEEDBACK_LOST, reason, t_ctrl)
+                        fault = self._judge(left.read(), right.read())
+                        if fault is not None:
+                            return StopReason.of(fault, t_ctrl)
                         continue
                     self._trigger.clear()
                     if self._stop.is_set():
@@ -257,79 +291,30 @@ class ControlLoop:
             left.on_encoder = None
             right.on_encoder = None
 
-    def _check_feedback(self, now: float) -> str | None:
-        for axis in (self.left, self.right):
-            age = axis.encoder_age(now)
-            if age > self.options.feedback_timeout:
-                if math.isinf(age):
-                    return f"node {axis.node_id}: no encoder estimate received"
-                return (
-                    f"node {axis.node_id}: encoder feedback {age * 1e3:.0f} ms old "
-                    f"(timeout {self.options.feedback_timeout * 1e3:.0f} ms)"
-                )
-        return None
-
-    def _implausible(self, axis: Axis, enc: Stamped) -> str | None:
-        """Why an encoder sample cannot be a real wheel's, or None (and it becomes the
-        reference for the next one)."""
-        limit = self.options.max_speed_factor * axis.config.no_load_speed
-        speed = axis.turns_to_metres(enc.value.vel)
-        if abs(speed) > limit:
-            return (
-                f"node {axis.node_id}: implausible encoder estimate: wheel speed "
-                f"{speed:.4g} m/s beyond {limit:g} m/s (corrupt frame?)"
-            )
-        prev = self._used.get(axis.node_id)
-        if prev is not None and prev is not enc:
-            step = abs(axis.turns_to_metres(enc.value.pos - prev.value.pos))
-            span = max(self.options.period, enc.time - prev.time)
-            if step > limit * span:
-                return (
-                    f"node {axis.node_id}: implausible encoder estimate: wheel position "
-                    f"jumped {step:.4g} m in {span * 1e3:.0f} ms (> {limit:g} m/s; "
-                    f"corrupt frame?)"
-                )
-        self._used[axis.node_id] = enc
-        return None
-
-    def _axis_fault(self, now: float) -> str | None:
-        for axis in (self.left, self.right):
-            fault = axis.fault(max_age=None, now=now)
-            if fault is not None:
-                return fault
-            age = axis.heartbeat_age(now)
-            if age > self.options.heartbeat_timeout:
-                return (
-                    f"node {axis.node_id}: heartbeat {age * 1e3:.0f} ms old "
-                    f"(timeout {self.options.heartbeat_timeout * 1e3:.0f} ms)"
-                )
-        return None
+    def _judge(self, *samples: AxisSample) -> Fault | None:
+        """The earliest fault of the samples (latched on receipt, or missing/stale
+        feedback): which check runs first does not decide what the stop says."""
+        opts = self.options
+        faults = [
+            f
+            for f in (s.judge(opts.feedback_timeout, opts.heartbeat_timeout) for s in samples)
+            if f is not None
+        ]
+        return min(faults, key=lambda f: f.time) if faults else None
 
     def _cycle(
         self, t: float, now: float, t_trigger: float, total: float, period: float
     ) -> StopReason | None:
         left, right = self.left, self.right
         opts = self.options
-        reason = self._check_feedback(now)
-        if reason is not None:
-            return StopReason(StopKind.FEEDBACK_LOST, reason, t)
-        reason = self._axis_fault(now)
-        if reason is not None:
-            return StopReason(StopKind.AXIS_FAULT, reason, t)
-
-        # 1-2. read, state
-        enc_l, enc_r = left.encoder, right.encoder
-        assert enc_l is not None and enc_r is not None  # _check_feedback saw both
-        # Before odometry sees them: one absurd sample would wreck the pose for good, and
-        # a finite but huge speed sends the target (and its lap count) off to infinity.
-        reason = self._implausible(left, enc_l) or self._implausible(right, enc_r)
-        if reason is not None:
-            return StopReason(StopKind.AXIS_FAULT, reason, t)
-        v_l = left.turns_to_metres(enc_l.value.vel)
-        v_r = right.turns_to_metres(enc_r.value.vel)
-        pose = self.odometry.update(
-            left.turns_to_metres(enc_l.value.pos), right.turns_to_metres(enc_r.value.pos)
-        )
+        # 1. read: one sample per axis; everything below computes from these only.
+        s_l, s_r = left.read(now), right.read(now)
+        fault = self._judge(s_l, s_r)
+        if fault is not None:
+            return StopReason.of(fault, t)
+        # 2. state (a fault-free sample has a plausible encoder estimate)
+        v_l, v_r = s_l.wheel_speed, s_r.wheel_speed
+        pose = self.odometry.update(s_l.wheel_position, s_r.wheel_position)
         if self.pose_source is not None:
             x, y, heading = self.pose_source()
         else:
@@ -337,8 +322,7 @@ class ControlLoop:
         v = 0.5 * (v_l + v_r)
         omega = (v_r - v_l) / self.track
         # 3. limits
-        lo_l, hi_l = _force_limits(left)
-        lo_r, hi_r = _force_limits(right)
+        (lo_l, hi_l), (lo_r, hi_r) = s_l.force_window, s_r.force_window
         try:
             limits = WheelLimits(lo_l, hi_l, lo_r, hi_r)
             state = RobotState(t, x, y, heading, v, omega)
@@ -351,8 +335,8 @@ class ControlLoop:
             log.exception("controller failed at t=%.3f s", t)
             return StopReason(StopKind.CONTROLLER_ERROR, f"{type(exc).__name__}: {exc}", t)
         # 5. write
-        sent_l = left.set_force(f_l)
-        sent_r = right.set_force(f_r)
+        sent_l = left.write(f_l, s_l)
+        sent_r = right.write(f_r, s_r)
         t_sent = self.clock()
         latency = t_sent - t_trigger
         self.stats.latency(latency)
@@ -362,7 +346,9 @@ class ControlLoop:
             which = ", ".join(
                 f"node {a.node_id}" for a, c in ((left, sent_l), (right, sent_r)) if not c.sent
             )
-            return StopReason(StopKind.SEND_FAILED, f"torque frame not sent to {which}", t)
+            node = (left if not sent_l.sent else right).node_id
+            fault = Fault(FaultKind.SEND_FAILED, node, f"torque frame not sent to {which}", t_sent)
+            return StopReason(StopKind.SEND_FAILED, fault.detail, t, fault)
         sat_l = f_l <= lo_l + 1e-6 or f_l >= hi_l - 1e-6
         sat_r = f_r <= lo_r + 1e-6 or f_r >= hi_r - 1e-6
         self.saturated[0] += sat_l

@@ -1,24 +1,27 @@
-"""One motor drive (ODrive axis) on the bus: feedback, commands, conversions, clamping.
+"""One motor drive (ODrive axis) on the bus: receipt, judgement, one sample per cycle, writes.
 
-Conventions (DESIGN.md): encoder estimates are motor turns [rev] and turns/s; the wheel turns
-once per `gear_ratio` motor turns; `direction` (+1/-1) maps positive motor motion to
-forward wheel motion. Hence
+The hardware boundary (DESIGN.md), in the manner of ros2_control's read/update/write:
 
-    wheel speed [m/s] = vel [rev/s] · 2π r / gear_ratio · direction
-    motor torque [Nm] = force [N] · r / gear_ratio · direction.
+* receipt (bus reader thread): every frame of the node is judged when it arrives. A
+  non-finite value or bad length, an encoder estimate no real wheel makes (speed beyond
+  ``speed_factor`` x no-load speed, a position jump no such speed makes), an axis error or
+  a state other than ``expected_state`` in a heartbeat latch a typed
+  :class:`~diffbot_hw.fault.Fault`; the first one stays latched until
+  :meth:`Axis.clear_faults` (arming), so a good frame right after a bad one hides nothing.
+* read: :meth:`Axis.read` returns one immutable :class:`AxisSample` (encoder, heartbeat,
+  errors, ages, the latched fault, the drive's windows at the sampled speed).
+* write: :meth:`Axis.write` clamps a wheel force against that same sample's window and
+  sends it as the float32 motor torque; no second window from a later encoder frame.
 
-Every torque sent is finite and inside the torque model's window (eq. 33) at the measured
-wheel speed and inside ±torque_limit; see `Axis.set_torque`.
-
-Threading: the bus's reader thread writes feedback; the control loop reads it. Each kind of
-feedback is one immutable `Stamped(value, time)` swapped in by a single reference
-assignment, so a read is one attribute load and always self-consistent.
+Gearing, direction, radius, eq. 33 and the absolute limit are the drive's
+(:class:`diffbot_hw.drive.WheelDrive`). Each kind of feedback is one immutable
+``Stamped(value, time)`` swapped in by a single reference assignment, so a read is
+self-consistent without locks.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -26,6 +29,8 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from diffbot_hw.bus import DriveBus
+from diffbot_hw.drive import WheelDrive
+from diffbot_hw.fault import Fault, FaultKind
 from diffbot_hw.protocol.codec import (
     BusVoltageCurrent,
     ClearErrors,
@@ -50,7 +55,6 @@ from diffbot_hw.protocol.enums import (
     RebootAction,
     error_names,
 )
-from diffbot_hw.torque_model import TorqueModel
 
 __all__ = [
     "Axis",
@@ -58,44 +62,15 @@ __all__ = [
     "AxisConfig",
     "AxisErrorReported",
     "AxisFault",
-    "AxisFeedback",
+    "AxisSample",
     "AxisStateTimeout",
     "Stamped",
     "TorqueCommand",
 ]
 
-_TWO_PI = 2.0 * math.pi
-_F32 = struct.Struct("<f")
-_U32 = struct.Struct("<I")
 
-
-@dataclass(frozen=True)
-class AxisConfig:
-    """One drive. node_id 0..63; direction +1/-1; gear_ratio motor turns per wheel turn;
-    wheel_radius [m]; stall_force [N] and no_load_speed [m/s] at the wheel (eq. 33);
-    torque_limit [Nm] at the motor, an absolute limit applied on top of the window."""
-
-    node_id: int
-    direction: int = 1
-    gear_ratio: float = 20.0
-    wheel_radius: float = 0.2
-    stall_force: float = 300.0
-    no_load_speed: float = 5.0
-    torque_limit: float = 3.0
-
-    def __post_init__(self) -> None:
-        if (
-            isinstance(self.node_id, bool)
-            or not isinstance(self.node_id, int)
-            or not (0 <= self.node_id <= 63)
-        ):
-            raise ValueError(f"node_id must be an integer 0..63, got {self.node_id!r}")
-        if self.direction not in (1, -1):
-            raise ValueError(f"direction must be +1 or -1, got {self.direction!r}")
-        for name in ("gear_ratio", "wheel_radius", "stall_force", "no_load_speed", "torque_limit"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+AxisConfig = WheelDrive
+"""An axis is configured by its wheel drive: the same class as the config section."""
 
 
 class Stamped(NamedTuple):
@@ -117,19 +92,28 @@ class TorqueCommand(NamedTuple):
 
 
 @dataclass(frozen=True, slots=True)
-class AxisFeedback:
-    """Consistent snapshot of one axis. Times are bus receive times; None until received."""
+class AxisSample:
+    """What one axis had received by `time`, judged on receipt: the one input of a cycle.
+
+    Receive times are the bus's clock; a Stamped is None until received. `fault` is the
+    first fault latched since the axis was armed (:meth:`Axis.clear_faults`), or None.
+    The windows are the drive's at `wheel_speed` (WheelDrive.torque_window/force_window);
+    :meth:`Axis.write` clamps against exactly these.
+    """
 
     node_id: int
+    time: float
     encoder: Stamped | None
     heartbeat: Stamped | None
+    errors: Stamped | None
     torques: Stamped | None
     bus_voltage_current: Stamped | None
-    errors: Stamped | None
-    bad_frame: Stamped | None  # last NON_FINITE/BAD_DLC frame of this node: (FrameKind, t)
-    bad_frames: int
+    fault: Fault | None
+    bad_frames: int  # corrupt frames of this node since armed
     wheel_position: float | None  # m of travel
     wheel_speed: float | None  # m/s
+    torque_window: tuple[float, float]  # Nm at the motor
+    force_window: tuple[float, float]  # N at the wheel
 
     @property
     def state(self) -> int | None:
@@ -138,6 +122,31 @@ class AxisFeedback:
     @property
     def axis_error(self) -> int:
         return 0 if self.heartbeat is None else self.heartbeat.value.axis_error
+
+    @property
+    def encoder_age(self) -> float:
+        return math.inf if self.encoder is None else self.time - self.encoder.time
+
+    @property
+    def heartbeat_age(self) -> float:
+        return math.inf if self.heartbeat is None else self.time - self.heartbeat.time
+
+    def judge(self, encoder_timeout: float, heartbeat_timeout: float) -> Fault | None:
+        """The latched fault, else a missing or stale encoder estimate or heartbeat."""
+        if self.fault is not None:
+            return self.fault
+        for name, what, age, timeout in (
+            ("heartbeat", "heartbeat", self.heartbeat_age, heartbeat_timeout),
+            ("encoder estimate", "encoder feedback", self.encoder_age, encoder_timeout),
+        ):
+            if age > timeout:
+                detail = (
+                    f"no {name} received"
+                    if math.isinf(age)
+                    else f"{what} {age * 1e3:.0f} ms old (timeout {timeout * 1e3:.0f} ms)"
+                )
+                return Fault(FaultKind.NO_FEEDBACK, self.node_id, detail, self.time)
+        return None
 
 
 class AxisFault(Exception):
@@ -187,31 +196,6 @@ def _state_name(state: int) -> str:
         return f"state {state}"
 
 
-def _f32(x: float) -> float:
-    return _F32.unpack(_F32.pack(x))[0]
-
-
-def _next_f32(x: float, up: bool) -> float:
-    """Adjacent float32 of float32 `x` towards +inf (up) or -inf."""
-    if x == 0.0:
-        return 2.0**-149 if up else -(2.0**-149)
-    bits = _U32.unpack(_F32.pack(x))[0]
-    bits += 1 if (x > 0.0) == up else -1
-    return _F32.unpack(_U32.pack(bits))[0]
-
-
-def _f32_inside(t: float, lo: float, hi: float) -> float:
-    """float32 nearest to t (lo <= t <= hi) that lies in [lo, hi]. If no float32 lies there
-    (a single non-representable point), the float32 next to it towards zero: less torque."""
-    f = _f32(t)
-    if lo <= f <= hi:
-        return f
-    g = _next_f32(f, up=f < lo)
-    if lo <= g <= hi:
-        return g
-    return f if abs(f) < abs(g) else g
-
-
 class Axis:
     """One drive on a DriveBus (registers itself for its node id).
 
@@ -225,24 +209,31 @@ class Axis:
         config: AxisConfig,
         *,
         on_encoder: Callable[[Axis, Stamped], None] | None = None,
+        speed_factor: float = 1.5,
+        jump_span: float = 0.01,
     ) -> None:
         self.bus = bus
         self.config = config
         self.node_id = config.node_id
-        self.torque_model = TorqueModel(config.stall_force, config.no_load_speed)
+        self.drive = config
+        self.torque_model = config.torque_model
         self.on_encoder = on_encoder
         self._clock = bus.clock
-        # Wheel metres per motor turn, and motor Nm per wheel newton (direction included).
-        self._m_per_turn = _TWO_PI * config.wheel_radius / config.gear_ratio * config.direction
-        self._nm_per_n = config.wheel_radius / config.gear_ratio * config.direction
+        self._m_per_turn = config.metres_per_turn
         self._encoder: Stamped | None = None
         self._heartbeat: Stamped | None = None
         self._heartbeat_seq = 0
         self._torques: Stamped | None = None
         self._bus_vi: Stamped | None = None
         self._errors: Stamped | None = None
-        self._bad_frame: Stamped | None = None
         self._bad_frames = 0
+        self._fault: Fault | None = None
+        self._plausible: Stamped | None = None  # reference of the position-jump check
+        # Encoder plausibility: no wheel faster than speed_factor x its no-load speed
+        # (eq. 33: beyond v_max the motor only brakes); positions compared over at least
+        # jump_span s (frames that arrive bunched were sent a feedback period apart).
+        self._speed_limit = config.max_plausible_speed(speed_factor)
+        self.jump_span = jump_span
         self._cond = threading.Condition()
         self._waiters = 0
         self.expected_state: int | None = None
@@ -261,11 +252,13 @@ class Axis:
             stamped = Stamped(msg, t)
             cls = type(msg)
             if cls is EncoderEstimates:
+                self._judge_encoder(stamped)
                 self._encoder = stamped
                 callback = self.on_encoder
                 if callback is not None:
                     callback(self, stamped)
             elif cls is Heartbeat:
+                self._judge_heartbeat(msg, t)
                 self._heartbeat = stamped
                 self._heartbeat_seq += 1
             elif cls is Torques:
@@ -283,7 +276,61 @@ class Axis:
                     self._cond.notify_all()
         elif kind is FrameKind.NON_FINITE or kind is FrameKind.BAD_DLC:
             self._bad_frames += 1
-            self._bad_frame = Stamped(kind, t)
+            self._latch(
+                FaultKind.CORRUPT_FRAME,
+                f"{self._bad_frames} corrupt frame(s), last {kind.value}",
+                t,
+            )
+
+    def _latch(self, kind: FaultKind, detail: str, t: float) -> None:
+        # Only the reader thread writes; the first fault since arming is kept, so the stop
+        # names the cause, not whatever a later frame or check says.
+        if self._fault is None:
+            self._fault = Fault(kind, self.node_id, detail, t)
+
+    def _judge_encoder(self, enc: Stamped) -> None:
+        """Latch a fault for an encoder estimate no real wheel of this drive can give: a
+        speed beyond speed_factor x no-load speed, or a position step no such speed makes
+        since the last plausible estimate (what a bit flip in a float's exponent delivers).
+        An implausible estimate does not become the reference for the next one."""
+        speed = enc.value.vel * self._m_per_turn
+        limit = self._speed_limit
+        if not abs(speed) <= limit:
+            self._latch(
+                FaultKind.IMPLAUSIBLE,
+                f"implausible encoder estimate: wheel speed {speed:.4g} m/s beyond "
+                f"{limit:g} m/s (corrupt frame?)",
+                enc.time,
+            )
+            return
+        prev = self._plausible
+        if prev is not None:
+            step = abs((enc.value.pos - prev.value.pos) * self._m_per_turn)
+            span = max(self.jump_span, enc.time - prev.time)
+            if not step <= limit * span:
+                self._latch(
+                    FaultKind.IMPLAUSIBLE,
+                    f"implausible encoder estimate: wheel position jumped {step:.4g} m in "
+                    f"{span * 1e3:.0f} ms (> {limit:g} m/s; corrupt frame?)",
+                    enc.time,
+                )
+                return
+        self._plausible = enc
+
+    def _judge_heartbeat(self, msg: Heartbeat, t: float) -> None:
+        expected = self.expected_state
+        if msg.axis_error:
+            self._latch(
+                FaultKind.AXIS_ERROR,
+                f"axis error 0x{msg.axis_error:x} ({', '.join(error_names(msg.axis_error))})",
+                t,
+            )
+        elif expected is not None and msg.axis_state != expected:
+            self._latch(
+                FaultKind.UNEXPECTED_STATE,
+                f"axis in {_state_name(msg.axis_state)}, expected {_state_name(expected)}",
+                t,
+            )
 
     # ---- feedback ------------------------------------------------------------------------
 
@@ -314,145 +361,99 @@ class Axis:
         hb = self._heartbeat
         return None if hb is None else hb.value.axis_state
 
-    def age(self, stamped: Stamped | None, now: float | None = None) -> float:
-        """Seconds since `stamped` was received (inf if never)."""
-        if stamped is None:
-            return math.inf
-        return (self._clock() if now is None else now) - stamped.time
+    @property
+    def fault(self) -> Fault | None:
+        """The fault latched since the last clear_faults(), or None."""
+        return self._fault
 
     def encoder_age(self, now: float | None = None) -> float:
-        return self.age(self._encoder, now)
-
-    def heartbeat_age(self, now: float | None = None) -> float:
-        return self.age(self._heartbeat, now)
+        """Seconds since the latest encoder estimate was received (inf if never)."""
+        enc = self._encoder
+        return math.inf if enc is None else (self._clock() if now is None else now) - enc.time
 
     def wheel_speed(self) -> float | None:
         """Measured wheel speed [m/s] from the latest encoder estimate, None before any."""
         enc = self._encoder
         return None if enc is None else enc.value.vel * self._m_per_turn
 
-    def wheel_position(self) -> float | None:
-        """Wheel travel [m] from the latest encoder estimate, None before any."""
+    def read(self, now: float | None = None) -> AxisSample:
+        """One immutable sample of everything received and judged so far (see AxisSample).
+        A latched fault stays latched: every later read reports it until clear_faults()."""
+        now = self._clock() if now is None else now
+        fault = self._fault  # before the encoder: a fault latched with it is not missed
         enc = self._encoder
-        return None if enc is None else enc.value.pos * self._m_per_turn
-
-    def feedback(self) -> AxisFeedback:
-        enc = self._encoder
-        return AxisFeedback(
+        drive = self.drive
+        if enc is None:
+            position = speed = None
+        else:
+            position = enc.value.pos * self._m_per_turn
+            speed = enc.value.vel * self._m_per_turn
+        window = drive.torque_window(speed)
+        return AxisSample(
             node_id=self.node_id,
+            time=now,
             encoder=enc,
             heartbeat=self._heartbeat,
+            errors=self._errors,
             torques=self._torques,
             bus_voltage_current=self._bus_vi,
-            errors=self._errors,
-            bad_frame=self._bad_frame,
+            fault=fault,
             bad_frames=self._bad_frames,
-            wheel_position=None if enc is None else enc.value.pos * self._m_per_turn,
-            wheel_speed=None if enc is None else enc.value.vel * self._m_per_turn,
+            wheel_position=position,
+            wheel_speed=speed,
+            torque_window=window,
+            force_window=drive.force_window_of(window),
         )
 
-    def fault(self, max_age: float | None = None, now: float | None = None) -> str | None:
-        """Why this axis is not fit to drive, or None: missing/old heartbeat or encoder
-        (older than max_age s), an axis error, a state other than expected_state, or a
-        corrupt frame (non-finite/short) seen for this node."""
-        now = self._clock() if now is None else now
-        hb = self._heartbeat
-        if hb is None:
-            return f"node {self.node_id}: no heartbeat received"
-        if self._encoder is None:
-            return f"node {self.node_id}: no encoder estimate received"
-        if max_age is not None:
-            for name, stamped in (("heartbeat", hb), ("encoder estimate", self._encoder)):
-                age = now - stamped.time
-                if age > max_age:
-                    return f"node {self.node_id}: {name} is {age:.3f} s old (> {max_age:g} s)"
-        msg = hb.value
-        if msg.axis_error:
-            return (
-                f"node {self.node_id}: axis error 0x{msg.axis_error:x} "
-                f"({', '.join(error_names(msg.axis_error))})"
-            )
-        if self.expected_state is not None and msg.axis_state != self.expected_state:
-            return (
-                f"node {self.node_id}: axis in {_state_name(msg.axis_state)}, expected "
-                f"{_state_name(self.expected_state)}"
-            )
-        if self._bad_frame is not None:
-            return (
-                f"node {self.node_id}: {self._bad_frames} corrupt frame(s), last "
-                f"{self._bad_frame.value.value}"
-            )
-        return None
-
-    def clear_bad_frames(self) -> None:
-        self._bad_frame = None
+    def clear_faults(self) -> None:
+        """Forget latched faults (after arming): the next fault is latched afresh."""
+        self._fault = None
         self._bad_frames = 0
+        self._plausible = self._encoder if self._encoder_plausible() else None
 
-    # ---- conversions ---------------------------------------------------------------------
+    def _encoder_plausible(self) -> bool:
+        speed = self.wheel_speed()
+        return speed is not None and abs(speed) <= self._speed_limit
+
+    # ---- conversions and limits (the drive's) --------------------------------------------
 
     def turns_to_metres(self, turns: float) -> float:
-        """Motor turns [rev] (or rev/s) → wheel travel [m] (or m/s)."""
-        return turns * self._m_per_turn
+        return self.drive.turns_to_metres(turns)
 
     def metres_to_turns(self, metres: float) -> float:
-        """Wheel travel [m] (or m/s) → motor turns [rev] (or rev/s)."""
-        return metres / self._m_per_turn
+        return self.drive.metres_to_turns(metres)
 
     def force_to_torque(self, force: float) -> float:
-        """Wheel force [N] → motor torque [Nm]."""
-        return force * self._nm_per_n
+        return self.drive.force_to_torque(force)
 
     def torque_to_force(self, torque: float) -> float:
-        """Motor torque [Nm] → wheel force [N]."""
-        return torque / self._nm_per_n
-
-    # ---- limits --------------------------------------------------------------------------
-
-    def force_window(self) -> tuple[float, float]:
-        """(lo, hi) wheel force [N] the torque model allows at the measured wheel speed
-        (eq. 33). (0, 0) before the first encoder estimate: nothing is safe without a speed.
-        Not narrowed by torque_limit; see torque_window for what set_torque applies."""
-        v = self.wheel_speed()
-        if v is None:
-            return 0.0, 0.0
-        return self.torque_model.window(v)
-
-    def torque_window(self) -> tuple[float, float]:
-        """(lo, hi) motor torque [Nm]: force_window converted, intersected with ±torque_limit.
-
-        If the model's window lies wholly outside ±torque_limit (far over-speed with a small
-        limit) the absolute limit wins and the window is the limit bound nearest to it.
-        """
-        lo_f, hi_f = self.force_window()
-        a = lo_f * self._nm_per_n
-        b = hi_f * self._nm_per_n
-        lo, hi = (a, b) if a <= b else (b, a)
-        limit = self.config.torque_limit
-        lo_c = lo if lo > -limit else -limit
-        hi_c = hi if hi < limit else limit
-        if lo_c > hi_c:
-            lo_c = hi_c = -limit if hi < -limit else limit
-        return lo_c, hi_c
+        return self.drive.torque_to_force(torque)
 
     # ---- commands ------------------------------------------------------------------------
 
-    def set_torque(self, nm: float) -> TorqueCommand:
-        """Send a motor torque [Nm] clamped to torque_window(). NaN/inf raise ValueError and
-        send nothing. The value sent is the float32 on the wire, inside the window (if the
-        window is a single non-representable point: the float32 next to it towards zero)."""
-        if not math.isfinite(nm):
-            raise ValueError(f"axis node {self.node_id}: torque must be finite, got {nm!r}")
-        lo, hi = self.torque_window()
-        t = lo if nm < lo else hi if nm > hi else float(nm)
-        t = _f32_inside(t, lo, hi)
-        sent = self.bus.send_msg(self.node_id, SetInputTorque(t))
-        return TorqueCommand(float(nm), t, t / self._nm_per_n, lo, hi, sent)
+    def write(self, force: float, sample: AxisSample) -> TorqueCommand:
+        """Send a wheel force [N] as motor torque, clamped against `sample`'s window (the
+        one the cycle computed its limits from). NaN/inf raise ValueError, send nothing."""
+        if not math.isfinite(force):
+            raise ValueError(f"axis node {self.node_id}: force must be finite, got {force!r}")
+        return self.write_torque(self.drive.force_to_torque(force), sample)
 
-    def set_force(self, newtons: float) -> TorqueCommand:
-        """Send a wheel force [N] as motor torque, clamped like set_torque."""
-        if not math.isfinite(newtons):
-            raise ValueError(f"axis node {self.node_id}: force must be finite, got {newtons!r}")
-        return self.set_torque(newtons * self._nm_per_n)
+    def write_torque(self, nm: float, sample: AxisSample) -> TorqueCommand:
+        """Send a motor torque [Nm] clamped to `sample.torque_window`, as the float32 on the
+        wire (inside the window). NaN/inf raise ValueError and send nothing."""
+        lo, hi = sample.torque_window
+        t = self.drive.clamp_to(nm, (lo, hi))
+        sent = self.bus.send_msg(self.node_id, SetInputTorque(t))
+        return TorqueCommand(float(nm), t, self.drive.torque_to_force(t), lo, hi, sent)
+
+    def set_torque(self, nm: float) -> TorqueCommand:
+        """write_torque against a fresh sample (tools; the loop uses read/write)."""
+        return self.write_torque(nm, self.read())
+
+    def zero(self) -> bool:
+        """A literal 0 Nm frame. Not a clamped write: the window at (a corrupt encoder's)
+        over-speed excludes zero and would turn "stop" into full braking torque."""
+        return self.bus.send_msg(self.node_id, SetInputTorque(0.0))
 
     def clear_errors(self, identify: bool = False) -> bool:
         return self.bus.send_msg(self.node_id, ClearErrors(int(identify)))
@@ -484,8 +485,8 @@ class Axis:
     def idle(self, timeout: float | None = None) -> bool:
         """Zero torque, then request IDLE. Never raises. With a timeout, also wait for the
         heartbeat to confirm IDLE; True only if every frame went out (and IDLE confirmed)."""
-        ok = self.bus.send_msg(self.node_id, SetInputTorque(0.0))
         self.expected_state = AxisState.IDLE
+        ok = self.zero()
         if timeout is None:
             return self.bus.send_msg(self.node_id, SetAxisState(AxisState.IDLE)) and ok
         try:

@@ -6,12 +6,15 @@ for a bad value always names the key, the value and what is allowed::
 
     config key 'axis.left.node_id' = 70: must be at most 63
 
-Used by the daemon's config loader; the dataclasses themselves stay plain.
+A section's dataclass is also the runtime object: its ``__post_init__`` calls
+:func:`check_fields`, so an object built in code meets the same constraints as one read
+from a file (there is no second, mirrored "options" class).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -127,6 +130,24 @@ def _check_limits(value: Any, meta: Mapping[str, Any], key: str) -> None:
         raise ConfigError(f"config key '{key}' = {value!r}: must be greater than {meta['gt']}")
 
 
+def check_fields(obj: Any) -> None:
+    """Validate every field of dataclass instance ``obj`` against its annotation and
+    :func:`spec` metadata; raises ValueError naming the field (for ``__post_init__``)."""
+    hints = _hints(type(obj))
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        try:
+            _coerce(value, hints[f.name], f.name)
+            _check_limits(value, f.metadata, f.name)
+        except ConfigError as exc:
+            raise ValueError(f"{type(obj).__name__}: {exc}") from None
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
 def from_table(cls: type[T], table: Mapping[str, Any] | None, prefix: str) -> T:
     """Build dataclass ``cls`` from a TOML table, validating every key.
 
@@ -138,7 +159,7 @@ def from_table(cls: type[T], table: Mapping[str, Any] | None, prefix: str) -> T:
     table = {} if table is None else table
     if not isinstance(table, Mapping):
         raise ConfigError(f"config section '{prefix}' must be a table, got {table!r}")
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(table) - set(fields))
     if unknown:

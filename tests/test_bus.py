@@ -20,6 +20,7 @@ from diffbot_hw.bus import (
     serve_remote,
 )
 from diffbot_hw.protocol import codec as C
+from diffbot_hw.settings import ConfigError, from_table
 
 CODEC = C.CanSimpleCodec()
 _channels = itertools.count()
@@ -56,23 +57,24 @@ def std(fid, data=b"", **kw):
     return can.Message(arbitration_id=fid, is_extended_id=False, data=data, **kw)
 
 
-def test_bus_config_from_mapping():
-    cfg = BusConfig.from_mapping(
+def test_bus_config_is_the_config_section():
+    cfg = from_table(
+        BusConfig,
         {
             "interface": "socketcan",
             "channel": "can0",
             "bitrate": 1_000_000,
-            "fd": False,
             "kwargs": {"receive_own_messages": False},
-        }
+        },
+        "bus",
     )
-    assert cfg == BusConfig(
-        "socketcan", "can0", 1_000_000, {"fd": False, "receive_own_messages": False}
-    )
-    with pytest.raises(ValueError):
-        BusConfig.from_mapping({"bitrate": -5})
-    with pytest.raises(ValueError):
-        BusConfig.from_mapping({"channel": 3})
+    assert cfg == BusConfig("socketcan", "can0", 1_000_000, {"receive_own_messages": False})
+    with pytest.raises(ConfigError, match="'bus.bitrate' = -5"):
+        from_table(BusConfig, {"bitrate": -5}, "bus")
+    with pytest.raises(ConfigError, match="'bus.channel' = 3"):
+        from_table(BusConfig, {"channel": 3}, "bus")
+    with pytest.raises(ConfigError, match="'bus.interface'"):
+        from_table(BusConfig, {"interface": "nosuch"}, "bus")
 
 
 @pytest.mark.parametrize(

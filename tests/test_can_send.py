@@ -362,7 +362,7 @@ def test_lost_feedback_stops_the_torque_and_says_why(capsys):
     err = capsys.readouterr().err
     assert status == 1
     assert err.count("\n") == 1
-    assert "stopped: node 0:" in err and "s old (> 0.25 s)" in err
+    assert "stopped: node 0:" in err and "ms old (timeout 250 ms)" in err
     assert "could not confirm IDLE on node 0" in err
     assert_ends_idle(cmds)
 

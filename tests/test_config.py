@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from diffbot_hw import config as c
 from diffbot_hw.config import ConfigError, load_config, parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,3 +97,50 @@ def test_readme_documents_every_config_key() -> None:
         if f"| `{name}`" not in readme or f"| `{f.name}` |" not in readme
     ]
     assert not missing, f"README config table lacks {missing}"
+
+
+@pytest.mark.parametrize(
+    "key", ["feedback_timeout", "heartbeat_timeout", "state_timeout", "startup_timeout"]
+)
+def test_impossible_timeout_is_refused_with_exit_2_naming_the_key(tmp_path, key, capsys):
+    """A timeout the runtime cannot wait (threading overflows near 1e10 s) is a config
+    error before anything is armed, not an OverflowError after."""
+    from diffbot_hw.daemon import main
+
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(
+        "[axes.left]\nnode_id = 0\n[axes.right]\nnode_id = 1\ndirection = -1\n"
+        f"[loop]\n{key} = 1e10\n"
+    )
+    assert main(["--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert f"'loop.{key}' = 10000000000.0: must be at most" in err, err
+
+
+def test_runtime_objects_are_the_config_sections():
+    """One declaration per section: what the file is validated into is what runs."""
+    from diffbot_hw.bus import BusConfig
+    from diffbot_hw.drive import WheelDrive
+    from diffbot_hw.loop import LoopOptions
+    from diffbot_hw.motor import AxisConfig
+
+    assert c.AxisSection is WheelDrive is AxisConfig
+    assert c.BusSection is BusConfig and c.LoopSection is LoopOptions
+    # Built in code, the same constraints hold as in a file.
+    with pytest.raises(ValueError, match="feedback_timeout"):
+        LoopOptions(feedback_timeout=1e10)
+    with pytest.raises(ValueError, match="node_id"):
+        WheelDrive(node_id=64)
+    # diffbot-can send without --config uses the daemon's defaults (3.5 Nm).
+    from tools.candiag.send import axis_config
+
+    class Args:
+        daemon_config = None
+        torque_limit = None
+
+    assert axis_config(Args(), 3) == WheelDrive(node_id=3)
+    assert WheelDrive(node_id=3).torque_limit == c.parse_config(_minimal()).left.torque_limit
+
+
+def _minimal():
+    return {"axes": {"left": {"node_id": 0}, "right": {"node_id": 1, "direction": -1}}}

@@ -14,6 +14,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from diffbot_hw.bus import DriveBus
+from diffbot_hw.fault import FaultKind
 from diffbot_hw.motor import (
     Axis,
     AxisConfig,
@@ -84,11 +85,11 @@ def test_conversions_default_robot():
         assert axis.force_to_torque(100.0) == pytest.approx(1.0)
         assert axis.torque_to_force(1.0) == pytest.approx(100.0)
         assert axis.metres_to_turns(2 * math.pi * 0.2) == pytest.approx(20.0)
-        assert axis.wheel_speed() is None and axis.force_window() == (0.0, 0.0)
+        assert axis.wheel_speed() is None and axis.read().force_window == (0.0, 0.0)
         _feed_encoder(drive_bus, 1, 40.0, 20.0)
         assert axis.wheel_speed() == pytest.approx(2 * math.pi * 0.2)
-        assert axis.wheel_position() == pytest.approx(4 * math.pi * 0.2)
-        fb = axis.feedback()
+        fb = axis.read()
+        assert fb.wheel_position == pytest.approx(4 * math.pi * 0.2)
         assert fb.wheel_speed == axis.wheel_speed() and fb.encoder.value.pos == 40.0
     finally:
         drive_bus.close()
@@ -108,7 +109,7 @@ def test_conversions_mirrored_motor():
         # Forward motion at v: the window in force is eq. 33 at +v; mapped to torque the
         # sign flips, so forward force needs negative motor torque.
         lo_f, hi_f = TorqueModel(300.0, 5.0).window(v)
-        lo, hi = axis.torque_window()
+        lo, hi = axis.read().torque_window
         assert (lo, hi) == pytest.approx((max(-3.0, -hi_f * 0.01), min(3.0, -lo_f * 0.01)))
     finally:
         drive_bus.close()
@@ -161,7 +162,11 @@ def test_every_torque_sent_is_inside_window_and_limit(
     try:
         _feed_encoder(drive_bus, 5, 0.0, vel)
         k = radius / gear * direction  # Nm per N
-        cmd = axis.set_force(request_nm / k) if as_force else axis.set_torque(request_nm)
+        sample = axis.read()
+        if as_force:
+            cmd = axis.write(request_nm / k, sample)
+        else:
+            cmd = axis.write_torque(request_nm, sample)
         assert cmd.sent
         frame = listener.recv(1.0)
         decoded = CODEC.decode(frame)
@@ -200,7 +205,7 @@ def test_non_finite_torque_refused_nothing_sent(bad):
         with pytest.raises(ValueError):
             axis.set_torque(bad)
         with pytest.raises(ValueError):
-            axis.set_force(bad)
+            axis.write(bad, axis.read())
         assert listener.recv(0.05) is None
         assert drive_bus.counters()["tx_sent"] == 0
     finally:
@@ -238,7 +243,8 @@ def test_commands_reach_the_drive(rig):
     assert peer.messages(1, C.SetInputTorque) == [C.SetInputTorque(1.25)]
     assert axis.estop()
     assert wait_for(lambda: axis.heartbeat.value.axis_error & AxisError.ESTOP_REQUESTED)
-    assert "ESTOP_REQUESTED" in axis.fault()
+    assert wait_for(lambda: axis.fault is not None)
+    assert axis.fault.kind is FaultKind.AXIS_ERROR and "ESTOP_REQUESTED" in str(axis.fault)
 
 
 def test_request_state_confirmed(rig):
@@ -248,7 +254,7 @@ def test_request_state_confirmed(rig):
     hb = axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=1.0)
     assert hb.axis_state == AxisState.CLOSED_LOOP_CONTROL
     assert peer.nodes[1].state == AxisState.CLOSED_LOOP_CONTROL
-    assert axis.fault(max_age=0.5) is None
+    assert axis.read().judge(0.5, 0.5) is None
     assert axis.idle(timeout=1.0)
     assert peer.nodes[1].state == AxisState.IDLE and peer.nodes[1].torque == 0.0
 
@@ -263,7 +269,8 @@ def test_drive_that_never_answers(rig):
     assert "node 4" in text and "CLOSED_LOOP_CONTROL" in text and "no heartbeat" in text
     assert info.value.stayed is None
     assert axis.fetch(C.Cmd.GET_TORQUES, timeout=0.05) is None
-    assert axis.fault() == "node 4: no heartbeat received"
+    fault = axis.read().judge(1.0, 1.0)
+    assert fault.kind is FaultKind.NO_FEEDBACK and str(fault) == "node 4: no heartbeat received"
     assert not axis.idle(timeout=0.1)
 
 
@@ -291,7 +298,12 @@ def test_drive_that_reports_an_error(rig):
     # IDLE is still reachable with the error present; clearing it lets the fault go away.
     axis.request_state(AxisState.IDLE, timeout=1.0)
     axis.clear_errors()
-    assert wait_for(lambda: axis.heartbeat.value.axis_error == 0 and axis.fault() is None)
+    assert axis.fault is not None and axis.fault.kind is FaultKind.AXIS_ERROR
+    assert wait_for(lambda: axis.heartbeat.value.axis_error == 0)
+    assert axis.fault is not None, "a fault stays latched until cleared"
+    axis.clear_faults()
+    time.sleep(0.05)  # heartbeats without the error arrive: nothing new is latched
+    assert axis.read().fault is None
     errors = axis.fetch(C.Cmd.GET_ERROR, timeout=1.0)
     assert errors is not None and errors.value == C.GetError(0, 0)
 
@@ -307,8 +319,9 @@ def test_drive_that_drops_to_idle(rig):
     axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=1.0)
     assert axis.expected_state == AxisState.CLOSED_LOOP_CONTROL
     assert wait_for(lambda: axis.state == AxisState.IDLE)
-    reason = axis.fault()
-    assert reason is not None and "WATCHDOG_TIMER_EXPIRED" in reason
+    fault = axis.read().fault
+    assert fault is not None and fault.kind is FaultKind.AXIS_ERROR and fault.node == 3
+    assert "WATCHDOG_TIMER_EXPIRED" in fault.detail
 
 
 @pytest.mark.parametrize("rig", [[PeerNode(3, "drop", drop_after=0.1)]], indirect=True)
@@ -317,7 +330,9 @@ def test_silent_drop_to_idle_is_a_fault(rig):
     axis = make_axis()
     axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=1.0)
     assert wait_for(lambda: axis.state == AxisState.IDLE)
-    assert axis.fault() == "node 3: axis in IDLE, expected CLOSED_LOOP_CONTROL"
+    fault = axis.read().fault
+    assert fault.kind is FaultKind.UNEXPECTED_STATE
+    assert str(fault) == "node 3: axis in IDLE, expected CLOSED_LOOP_CONTROL"
 
 
 def test_rtr_feedback(rig):
@@ -333,7 +348,9 @@ def test_rtr_feedback(rig):
     assert torques.value.target == -0.5 and torques.value.estimate == pytest.approx(-0.45)
     vi = axis.fetch(C.Cmd.GET_BUS_VOLTAGE_CURRENT, timeout=1.0)
     assert vi.value == C.BusVoltageCurrent(24.0, 1.5)
-    assert axis.bus_voltage_current is vi and axis.age(vi) < 1.0
+    sample = axis.read()
+    assert axis.bus_voltage_current is vi and sample.bus_voltage_current is vi
+    assert sample.time - vi.time < 1.0
     assert axis.request(C.Cmd.GET_TORQUES)
     with pytest.raises(ValueError):
         axis.fetch(C.Cmd.SET_INPUT_TORQUE)
@@ -344,14 +361,16 @@ def test_feedback_ages_and_encoder_callback(rig):
     seen = []
     axis = make_axis()
     axis.on_encoder = lambda ax, st_: seen.append((ax.node_id, st_.value))
-    peer.nodes[1].pos, peer.nodes[1].vel = 2.0, -4.0
-    assert wait_for(lambda: len(seen) > 3 and seen[-1][1] == C.EncoderEstimates(2.0, -4.0))
-    assert 0.0 <= axis.encoder_age() < 0.5 and 0.0 <= axis.heartbeat_age() < 0.5
-    assert axis.fault(max_age=0.5) is None
+    # A small step: a teleporting wheel would (rightly) be judged implausible.
+    peer.nodes[1].pos, peer.nodes[1].vel = 0.015625, -4.0
+    assert wait_for(lambda: len(seen) > 3 and seen[-1][1] == C.EncoderEstimates(0.015625, -4.0))
+    sample = axis.read()
+    assert 0.0 <= sample.encoder_age < 0.5 and 0.0 <= sample.heartbeat_age < 0.5
+    assert sample.judge(0.5, 0.5) is None
     peer.stop()
     time.sleep(0.12)
-    reason = axis.fault(max_age=0.1)
-    assert reason is not None and "old" in reason
+    fault = axis.read().judge(0.1, 0.1)
+    assert fault is not None and fault.kind is FaultKind.NO_FEEDBACK and "old" in str(fault)
 
 
 def test_corrupt_frame_of_own_node_is_a_fault(rig):
@@ -363,12 +382,13 @@ def test_corrupt_frame_of_own_node_is_a_fault(rig):
         arbitration_id=1 << 5 | 9, is_extended_id=False, data=bytes.fromhex("0000c07f0000c07f")
     )
     drive_bus.dispatch(nan_frame)
-    assert axis.feedback().bad_frames == 1
-    assert "corrupt" in axis.fault()
+    sample = axis.read()
+    assert sample.bad_frames == 1
+    assert sample.fault.kind is FaultKind.CORRUPT_FRAME and "corrupt" in str(sample.fault)
     assert axis.encoder is not None and math.isfinite(axis.encoder.value.vel)
     assert before is not None
-    axis.clear_bad_frames()
-    assert axis.fault() is None
+    axis.clear_faults()
+    assert axis.read().fault is None
 
 
 def test_feedback_reads_are_consistent_under_concurrent_updates():
@@ -386,7 +406,7 @@ def test_feedback_reads_are_consistent_under_concurrent_updates():
         last_pos = -1.0
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:
-            fb = axis.feedback()
+            fb = axis.read()
             if fb.encoder is not None:
                 assert fb.encoder.value.pos == -fb.encoder.value.vel
                 assert fb.wheel_speed == pytest.approx(-axis.turns_to_metres(fb.encoder.value.pos))
@@ -400,3 +420,80 @@ def test_feedback_reads_are_consistent_under_concurrent_updates():
     finally:
         drive_bus.close()
         peer.shutdown()
+
+
+# ---- the boundary: one sample per cycle, frames judged on receipt ----------------------
+
+
+def test_write_clamps_against_the_samples_window_not_a_later_frame():
+    axis, drive_bus, listener = _offline_axis(node_id=1)
+    try:
+        _feed_encoder(drive_bus, 1, 0.0, 0.0)  # standing: stall, 300 N = ±3.0 Nm
+        sample = axis.read()
+        # A later frame at 4 m/s (of 5 m/s no-load): eq. 33 leaves 60 N = 0.6 Nm forward.
+        _feed_encoder(drive_bus, 1, 0.0, 4.0 / (2 * math.pi * 0.2 / 20.0))
+        assert axis.read().torque_window[1] == pytest.approx(0.6)
+        cmd = axis.write(250.0, sample)  # 2.5 Nm
+        assert (cmd.lo, cmd.hi) == sample.torque_window == (-3.0, 3.0)
+        assert cmd.torque == pytest.approx(2.5) and cmd.force == pytest.approx(250.0)
+        assert CODEC.decode(listener.recv(1.0)).msg.torque == cmd.torque
+    finally:
+        drive_bus.close()
+        listener.shutdown()
+
+
+def _rev_per_s(metres_per_s: float) -> float:
+    return metres_per_s / (2 * math.pi * 0.2 / 20.0)
+
+
+@pytest.mark.parametrize(
+    "bad, what",
+    [
+        ((0.0, 1e6), "wheel speed"),  # 1e6 rev/s
+        ((1e30, 0.0), "position jumped"),
+        ((0.0, _rev_per_s(7.6)), "wheel speed"),  # just beyond 1.5 x 5 m/s
+    ],
+)
+def test_impossible_encoder_frame_stays_latched_behind_a_good_one(bad, what):
+    axis, drive_bus, listener = _offline_axis(node_id=1)
+    try:
+        t0 = 100.0
+        encode = drive_bus.codec.encode
+        drive_bus.dispatch(encode(1, C.EncoderEstimates(0.0, 0.0)), t0)
+        drive_bus.dispatch(encode(1, C.EncoderEstimates(*bad)), t0 + 0.01)
+        drive_bus.dispatch(encode(1, C.EncoderEstimates(0.0, 0.0)), t0 + 0.02)
+        sample = axis.read(now=t0 + 0.021)
+        assert sample.encoder.value == C.EncoderEstimates(0.0, 0.0)  # the good one is latest
+        assert sample.fault is not None and sample.fault.kind is FaultKind.IMPLAUSIBLE
+        assert sample.fault.time == t0 + 0.01 and what in sample.fault.detail
+        assert sample.judge(1.0, 1.0) is sample.fault
+    finally:
+        drive_bus.close()
+        listener.shutdown()
+
+
+def test_plausible_motion_is_not_a_fault():
+    axis, drive_bus, listener = _offline_axis(node_id=1)
+    try:
+        v = _rev_per_s(7.4)  # under 1.5 x no-load, moving for real
+        for k in range(50):
+            # Frames 10 ms apart on the drive, some arriving bunched (1 ms apart).
+            t = 50.0 + k * (0.001 if k % 5 else 0.01)
+            drive_bus.dispatch(drive_bus.codec.encode(1, C.EncoderEstimates(k * v * 0.01, v)), t)
+        assert axis.read().fault is None
+    finally:
+        drive_bus.close()
+        listener.shutdown()
+
+
+def test_bad_length_frame_of_own_node_is_latched():
+    axis, drive_bus, listener = _offline_axis(node_id=1)
+    try:
+        short = can.Message(arbitration_id=1 << 5 | 9, is_extended_id=False, data=b"\x00\x00")
+        drive_bus.dispatch(short)
+        _feed_encoder(drive_bus, 1, 0.0, 0.0)
+        fault = axis.read().fault
+        assert fault.kind is FaultKind.CORRUPT_FRAME and "bad_dlc" in fault.detail
+    finally:
+        drive_bus.close()
+        listener.shutdown()

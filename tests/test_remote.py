@@ -72,7 +72,7 @@ def test_axis_round_trip_across_processes(remote_plant):
         assert left.set_controller_mode()
         hb = left.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=2.0)
         assert hb.axis_state == AxisState.CLOSED_LOOP_CONTROL
-        cmd = left.set_force(50.0)
+        cmd = left.write(50.0, left.read())
         assert cmd.sent and cmd.torque == pytest.approx(0.5)
         assert wait_for(
             lambda: (

@@ -21,10 +21,12 @@ import time
 from collections.abc import Iterator
 from typing import TextIO
 
+from diffbot_hw.arming import Armed, ArmingError
 from diffbot_hw.bus import DriveBus
-from diffbot_hw.motor import Axis, AxisConfig, AxisFault
+from diffbot_hw.drive import WheelDrive
+from diffbot_hw.motor import Axis, AxisFault
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState
-from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode, ProcedureResult
+from diffbot_hw.protocol.enums import AxisState, ProcedureResult
 from tools.candiag.format import FrameText, errors_text, state_name
 from tools.candiag.source import HelpFormatter, ToolError, add_bus_args, open_bus_from_args
 
@@ -133,7 +135,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--torque-limit",
         type=float,
         help="absolute motor torque limit [Nm] on top of the torque model (default: the "
-        f"axis's in --config, else {AxisConfig.torque_limit:g}; never above --config's)",
+        f"axis's in --config, else {WheelDrive.torque_limit:g}; never above --config's)",
     )
     action("idle", "zero torque and IDLE")
     action("estop", "emergency stop (the drive disarms with ESTOP_REQUESTED)")
@@ -187,7 +189,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
                 axes.append(Axis(drive_bus, axis_config(args, node)))
             _wait_heartbeats(axes, args.timeout, where)
             status = _ACTIONS[args.action](args, axes, commanded, codec, out)
-        except AxisFault as exc:
+        except (AxisFault, ArmingError) as exc:
             cause = ToolError(str(exc))
             raise cause from None
         except (ToolError, KeyboardInterrupt) as exc:
@@ -206,24 +208,17 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     return status
 
 
-def axis_config(args: argparse.Namespace, node: int) -> AxisConfig:
-    """The drive's AxisConfig: from --config's [axes] when one has this node id (the
-    daemon's direction, gearing, torque model and limit), else the robot defaults; an
-    explicit --torque-limit lowers the limit, never raises it above the config's."""
+def axis_config(args: argparse.Namespace, node: int) -> WheelDrive:
+    """The drive's WheelDrive: from --config's [axes] when one has this node id (the
+    daemon's direction, gearing, torque model and limit), else the defaults (the same
+    class and defaults the daemon uses); an explicit --torque-limit lowers the limit,
+    never raises it above the config's."""
     cfg = getattr(args, "daemon_config", None)
-    base = AxisConfig(node_id=node)
+    base = WheelDrive(node_id=node)
     if cfg is not None:
-        for section in (cfg.left, cfg.right):
-            if section.node_id == node:
-                base = AxisConfig(
-                    node_id=node,
-                    direction=section.direction,
-                    gear_ratio=section.gear_ratio,
-                    wheel_radius=section.wheel_radius,
-                    stall_force=section.stall_force,
-                    no_load_speed=section.no_load_speed,
-                    torque_limit=section.torque_limit,
-                )
+        for drive in (cfg.left, cfg.right):
+            if drive.node_id == node:
+                base = drive
     limit = getattr(args, "torque_limit", None)
     if limit is not None and (cfg is None or limit < base.torque_limit):
         base = dataclasses.replace(base, torque_limit=limit)
@@ -340,9 +335,10 @@ def _do_clear(args, axes, commanded, codec, out) -> int:
 def _do_state(args, axes, commanded, codec, out) -> int:
     state = parse_state(args.state)
     if state == AxisState.CLOSED_LOOP_CONTROL:
-        _enter_closed_loop(axes, commanded, args.timeout, out)
-        out.write(f"holding closed loop at zero torque for {args.hold:g} s\n")
-        _hold(axes, lambda axis: 0.0, args.hold, 100.0, None, args.feedback_timeout)
+        with _arming(axes, commanded, args.timeout):
+            _report_armed(axes, out)
+            out.write(f"holding closed loop at zero torque for {args.hold:g} s\n")
+            _hold(axes, lambda _: 0.0, args.hold, 100.0, None, args.feedback_timeout)
         return 0
     failures = []
     for axis in axes:
@@ -384,38 +380,27 @@ def _set_state(state: int) -> SetAxisState:
     return SetAxisState(int(state))
 
 
-def _enter_closed_loop(axes: list[Axis], commanded: set[int], timeout: float, out: TextIO):
-    """Torque mode, then CLOSED_LOOP_CONTROL on every axis, confirmed by heartbeat.
-
-    The requests wait in parallel while this thread feeds zero torque to all axes, so an
-    axis armed early does not trip its watchdog while another is still being confirmed.
-    """
+def _arming(axes: list[Axis], commanded: set[int], timeout: float) -> Armed:
+    """The one arming routine (diffbot_hw.arming): torque mode, CLOSED_LOOP_CONTROL on
+    every axis confirmed by heartbeat, zero torque fed meanwhile; on exit zero torque and
+    IDLE, confirmed (three tries)."""
     for axis in axes:
         _wait_encoder(axis, timeout)
-    results: dict[int, object] = {}
+    commanded.update(a.node_id for a in axes)
+    return Armed(
+        axes,
+        startup_timeout=timeout,
+        state_timeout=timeout,
+        confirm_timeout=min(timeout, 0.5),
+        retries=2,
+        hold=False,
+        clear_errors=False,
+    )
 
-    def request(axis: Axis) -> None:
-        try:
-            results[axis.node_id] = axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout)
-        except Exception as exc:  # noqa: BLE001 - re-raised in the calling thread
-            results[axis.node_id] = exc
 
+def _report_armed(axes: list[Axis], out: TextIO) -> None:
     for axis in axes:
-        commanded.add(axis.node_id)
-        axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
-        axis.set_torque(0.0)
-    threads = [threading.Thread(target=request, args=(a,), daemon=True) for a in axes]
-    for t in threads:
-        t.start()
-    while any(t.is_alive() for t in threads):
-        for axis in axes:
-            axis.set_torque(0.0)
-        time.sleep(0.01)
-    for axis in axes:
-        result = results[axis.node_id]
-        if isinstance(result, BaseException):
-            raise result
-        out.write(f"node {axis.node_id}: {_hb_text(result)}\n")
+        out.write(f"node {axis.node_id}: {_hb_text(axis.heartbeat.value)}\n")
 
 
 def _wait_encoder(axis: Axis, timeout: float) -> None:
@@ -432,29 +417,29 @@ def _hold(
 ) -> None:
     """Send torque_of(axis) to every axis at `rate` for `duration` s (feeds the watchdog).
 
-    Before each command, the axis must still be in closed loop without errors, with a
-    heartbeat and an encoder estimate younger than `max_age` s and no corrupt frame
-    (diffbot_hw's Axis.fault): otherwise the command stops and the drives are idled.
+    Before each command, the axis's sample must be fault-free (diffbot_hw's judgement on
+    receipt: closed loop without errors, no corrupt or implausible frame) with a heartbeat
+    and an encoder estimate younger than `max_age` s: otherwise the command stops and the
+    drives are idled. The torque is clamped against that same sample's window.
     """
     period = 1.0 / rate
-    for axis in axes:
-        axis.clear_bad_frames()
     start = time.monotonic()
     next_t = start
     next_print = start
     while (now := time.monotonic()) - start < duration:
         for axis in axes:
-            hb = axis.heartbeat.value
+            sample = axis.read()
+            hb = sample.heartbeat.value
             if hb.axis_state != AxisState.CLOSED_LOOP_CONTROL or hb.axis_error:
                 raise ToolError(f"node {axis.node_id} left closed loop: {_hb_text(hb)}")
-            why = axis.fault(max_age=max_age)
-            if why is not None:
-                raise ToolError(f"stopped: {why}")
-            cmd = axis.set_torque(torque_of(axis))
+            fault = sample.judge(max_age, max_age)
+            if fault is not None:
+                raise ToolError(f"stopped: {fault}")
+            cmd = axis.write_torque(torque_of(axis), sample)
             if not cmd.sent:
                 raise ToolError(f"node {axis.node_id}: torque command could not be sent")
             if out is not None and now >= next_print:
-                enc = axis.encoder.value
+                enc = sample.encoder.value
                 out.write(
                     f"t={now - start:6.3f} s  node {axis.node_id}  torque {cmd.torque:+.4f} Nm "
                     f"(window {cmd.lo:+.3f}..{cmd.hi:+.3f})  pos {enc.pos:+.4f} rev  "
@@ -469,9 +454,10 @@ def _hold(
 
 
 def _do_torque(args, axes, commanded, codec, out) -> int:
-    _enter_closed_loop(axes, commanded, args.timeout, out)
-    start = {a.node_id: a.encoder.value.pos for a in axes}
-    _hold(axes, lambda axis: args.torque, args.duration, args.rate, out, args.feedback_timeout)
+    with _arming(axes, commanded, args.timeout):
+        _report_armed(axes, out)
+        start = {a.node_id: a.encoder.value.pos for a in axes}
+        _hold(axes, lambda _: args.torque, args.duration, args.rate, out, args.feedback_timeout)
     for axis in axes:
         enc = axis.encoder.value
         out.write(

@@ -1,0 +1,178 @@
+"""Arming and disarming drives, in one place: :class:`Armed`, a context manager.
+
+Entry: keep every axis fed with zero torque (each encoder frame of an axis is answered
+with a literal 0 Nm frame: it feeds the drive's watchdog, and a lockstep plant advances
+instead of timing out), wait for every heartbeat, clear errors, torque control with
+passthrough input, zero torque, request CLOSED_LOOP_CONTROL and wait for the heartbeat to
+confirm it on each axis; then forget faults latched before arming. Failures raise
+:class:`ArmingError` naming the node.
+
+Exit, on every way out (normal end, exception, a failure during entry itself): zero
+torque to every axis, then IDLE, then wait a little for the heartbeats to confirm it
+(resending IDLE ``retries`` times); never raises. Used by diffbotd and ``diffbot-can send``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+
+from diffbot_hw.motor import Axis, AxisFault
+from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode
+
+__all__ = ["Armed", "ArmingError"]
+
+log = logging.getLogger(__name__)
+
+
+class ArmingError(RuntimeError):
+    """The drives did not come up (no heartbeat, a command not sent, state not confirmed)."""
+
+
+class _ZeroHold:
+    """Encoder responder: once every axis has reported since the last answer, zero torque
+    to all of them (one answer per feedback cycle, as the loop gives)."""
+
+    def __init__(self, axes: Sequence[Axis]) -> None:
+        self.axes = axes
+        self._fresh = {a.node_id: False for a in axes}
+
+    def __call__(self, axis: Axis, _stamped: object) -> None:
+        fresh = self._fresh
+        fresh[axis.node_id] = True
+        if all(fresh.values()):
+            for key in fresh:
+                fresh[key] = False
+            for a in self.axes:
+                a.zero()
+
+
+class Armed:
+    """``with Armed(axes, ...) as armed:`` the axes are in CLOSED_LOOP_CONTROL at zero torque.
+
+    ``startup_timeout`` [s] for the heartbeats, ``state_timeout`` [s] per state request;
+    ``cancelled()`` (e.g. a signal arrived) ends the heartbeat wait early, without arming
+    (``armed.armed`` stays False). After exit, ``idle_confirmed`` holds the node ids whose
+    IDLE a heartbeat confirmed and ``unconfirmed`` the others. With ``hold`` the zero-torque
+    answers go on after arming until the caller sets its own ``on_encoder`` (the loop);
+    without, the caller must command the axes itself at once (a tool's own send loop).
+    ``clear_errors=False`` arms only a drive without errors (an operator's tool must not
+    clear them unasked: the request then fails naming the error).
+    """
+
+    def __init__(
+        self,
+        axes: Sequence[Axis],
+        *,
+        startup_timeout: float = 3.0,
+        state_timeout: float = 1.0,
+        confirm_timeout: float = 0.3,
+        retries: int = 0,
+        cancelled: Callable[[], bool] = lambda: False,
+        where: str = "",
+        hold: bool = True,
+        clear_errors: bool = True,
+    ) -> None:
+        self.axes = tuple(axes)
+        self.startup_timeout = startup_timeout
+        self.state_timeout = state_timeout
+        self.confirm_timeout = confirm_timeout
+        self.retries = retries
+        self.cancelled = cancelled
+        self.where = where
+        self.hold = hold
+        self.clear_errors = clear_errors
+        self.armed = False
+        self.idle_confirmed: list[int] = []
+        self.unconfirmed: list[int] = []
+
+    def __enter__(self) -> Armed:
+        try:
+            self._arm()
+        except BaseException:
+            self.disarm()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disarm()
+
+    # ---- arming ---------------------------------------------------------------------------
+
+    def _keep_alive(self) -> None:
+        hold = _ZeroHold(self.axes)
+        for axis in self.axes:
+            axis.on_encoder = hold
+
+    def _arm(self) -> None:
+        axes = self.axes
+        self._keep_alive()
+        deadline = time.monotonic() + self.startup_timeout
+        while time.monotonic() < deadline and not self.cancelled():
+            if all(a.heartbeat is not None for a in axes):
+                break
+            time.sleep(0.005)
+        if self.cancelled():
+            return
+        missing = [a.node_id for a in axes if a.heartbeat is None]
+        if missing:
+            where = f" on {self.where}" if self.where else ""
+            raise ArmingError(
+                f"no heartbeat from node(s) {', '.join(map(str, missing))} within "
+                f"{self.startup_timeout:g} s{where}"
+            )
+        for axis in axes:
+            if not (
+                (not self.clear_errors or axis.clear_errors())
+                and axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
+                and axis.zero()
+            ):
+                raise ArmingError(f"node {axis.node_id}: could not send the start-up commands")
+        for axis in axes:
+            try:
+                axis.request_state(AxisState.CLOSED_LOOP_CONTROL, self.state_timeout)
+            except AxisFault as exc:
+                raise ArmingError(str(exc)) from exc
+        for axis in axes:
+            axis.clear_faults()
+            if not self.hold:
+                axis.on_encoder = None
+        self.armed = True
+
+    # ---- disarming ------------------------------------------------------------------------
+
+    def disarm(self) -> None:
+        """Zero torque to every axis, then IDLE, then wait for confirmation; never raises."""
+        axes = self.axes
+        for axis in axes:
+            try:
+                axis.zero()
+            except Exception:  # noqa: BLE001 - the next axis must still be stopped
+                log.exception("node %d: zero torque failed", axis.node_id)
+        for attempt in range(self.retries + 1):
+            for axis in axes:
+                if attempt and axis.state == AxisState.IDLE:
+                    continue
+                try:
+                    if not axis.idle():
+                        log.error("node %d: IDLE request could not be sent", axis.node_id)
+                except Exception:  # noqa: BLE001
+                    log.exception("node %d: IDLE request failed", axis.node_id)
+            # Zero torque keeps answering the encoder frames meanwhile (ignored in IDLE),
+            # so a lockstep plant keeps stepping and its next heartbeat comes at once.
+            self._keep_alive()
+            deadline = time.monotonic() + self.confirm_timeout
+            for axis in axes:
+                while axis.state not in (AxisState.IDLE, None) and time.monotonic() < deadline:
+                    time.sleep(0.005)
+            if all(a.state == AxisState.IDLE for a in axes):
+                break
+        for axis in axes:
+            axis.on_encoder = None
+        self.idle_confirmed = [a.node_id for a in axes if a.state == AxisState.IDLE]
+        self.unconfirmed = [a.node_id for a in axes if a.state != AxisState.IDLE]
+        for node in self.unconfirmed:
+            log.warning("node %d: IDLE not confirmed by heartbeat yet", node)
+        if axes:
+            log.info("axes %s: zero torque, IDLE", ", ".join(str(a.node_id) for a in axes))
