@@ -174,6 +174,48 @@ class BusEvent:
     detail: str = ""
 
 
+class _RateLimitedLog:
+    """WARNING lines for bus events, at most two per kind and interval: the first event of
+    an interval as an example, then (when the interval is over) how many more followed.
+    A burst of garbage frames costs a few lines, not one per frame."""
+
+    def __init__(self, name: str, interval: float) -> None:
+        self.name = name
+        self.interval = interval
+        self._lock = threading.Lock()
+        # kind -> [interval start, suppressed count, example text]
+        self._open: dict[BusEventKind, list[Any]] = {}
+
+    def report(self, kind: BusEventKind, node_id: int, cmd: int, detail: str, now: float) -> None:
+        example = f"node={node_id} cmd=0x{cmd & 0xFF:02x} {detail}".rstrip()
+        with self._lock:
+            window = self._open.get(kind)
+            if window is not None and now - window[0] < self.interval:
+                window[1] += 1
+                return
+            if window is not None:
+                self._summary(kind, window, now)
+            self._open[kind] = [now, 0, example]
+        log.warning("%s: %s %s", self.name, kind.value, example)
+
+    def _summary(self, kind: BusEventKind, window: list[Any], now: float) -> None:
+        if window[1]:
+            log.warning(
+                "%s: %d more %s event(s) in %.1f s after the first (%s)",
+                self.name,
+                window[1],
+                kind.value,
+                min(now - window[0], self.interval),
+                window[2],
+            )
+
+    def flush(self) -> None:
+        with self._lock:
+            windows, self._open = self._open, {}
+        for kind, window in windows.items():
+            self._summary(kind, window, window[0] + self.interval)
+
+
 FrameHandler = Callable[[Decoded, float], None]
 """Called in the receive thread with the decoded frame and its local receive time
 (time.monotonic()). It gets every frame for its node whose id is CANSimple: OK, NON_FINITE,
@@ -199,6 +241,7 @@ class DriveBus:
         owns_bus: bool = True,
         poll_interval: float = 0.05,
         clock: Callable[[], float] = time.monotonic,
+        log_interval: float = 5.0,
     ) -> None:
         self.bus = bus
         self.codec = codec or CanSimpleCodec()
@@ -223,6 +266,7 @@ class DriveBus:
         }
         self._events: deque[BusEvent] = deque(maxlen=event_log_size)
         self._seen_once: set[tuple[BusEventKind, int, int]] = set()
+        self._log_limit = _RateLimitedLog(self.name, log_interval)
         self._event_lock = threading.Lock()
         self._send_lock = threading.Lock()
         self._running = threading.Event()
@@ -286,6 +330,7 @@ class DriveBus:
             return
         self._closed = True
         self.stop()
+        self._log_limit.flush()
         if self._owns_bus:
             try:
                 self.bus.shutdown()
@@ -413,9 +458,7 @@ class DriveBus:
         with self._event_lock:
             self._events.append(event)
         if kind not in _LOG_ONCE:
-            log.warning(
-                "%s: %s node=%d cmd=0x%02x %s", self.name, kind.value, node_id, cmd & 0xFF, detail
-            )
+            self._log_limit.report(kind, node_id, cmd, detail, event.time)
         callback = self.on_event
         if callback is not None:
             try:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import logging
+import math
 import socket
 import struct
 import threading
@@ -23,6 +25,8 @@ from diffbot_hw.protocol import codec as C
 from diffbot_hw.settings import ConfigError, from_table
 
 CODEC = C.CanSimpleCodec()
+Cmd = C.Cmd
+NAN_PAIR = struct.pack("<ff", math.nan, 0.0)
 _channels = itertools.count()
 
 
@@ -321,3 +325,41 @@ def test_socketcan_open_error_is_clear_without_kernel_support():
     with pytest.raises(BusOpenError) as info:
         open_bus(BusConfig("socketcan", "vcan0"))
     assert "interface='socketcan' channel='vcan0'" in str(info.value)
+
+
+def test_a_burst_of_foreign_garbage_logs_a_bounded_number_of_lines(caplog):
+    """7,000 bad frames from nodes nobody drives, over 3.6 s: every one counted, a few log
+    lines (an example and a count per interval), no fault on the driven axis."""
+    from diffbot_hw.motor import Axis, AxisConfig
+
+    now = [100.0]
+    bus = can.Bus(interface="virtual", channel=f"burst-{time.monotonic_ns()}")
+    drive_bus = DriveBus(bus, CODEC, name="burst", clock=lambda: now[0], log_interval=1.0)
+    axis = Axis(drive_bus, AxisConfig(node_id=1))
+    caplog.set_level(logging.WARNING, logger="diffbot_hw.bus")
+    n = 7000
+    try:
+        for k in range(n):
+            now[0] = 100.0 + 3.6 * k / n
+            node = 2 + k % 60  # foreign nodes only (1 is driven)
+            if k % 2:
+                frame = std(node << 5 | Cmd.GET_ENCODER_ESTIMATES, b"\x00\x00")  # short
+            else:
+                frame = std(node << 5 | Cmd.GET_ENCODER_ESTIMATES, NAN_PAIR)
+            drive_bus.dispatch(frame)
+        drive_bus.close()
+        counts = drive_bus.counters()
+        assert counts["bad_dlc"] + counts["non_finite"] == n
+        lines = [r for r in caplog.records if r.name == "diffbot_hw.bus"]
+        # Two kinds, four 1 s intervals each: an example and a count per interval.
+        assert 2 <= len(lines) <= 2 * 2 * 4, [r.getMessage() for r in lines]
+        more = sum(
+            int(r.getMessage().split(" more ")[0].rsplit(" ", 1)[-1])
+            for r in lines
+            if " more " in r.getMessage()
+        )
+        examples = sum(1 for r in lines if " more " not in r.getMessage())
+        assert more + examples == n  # every frame accounted for in the log's counts
+        assert axis.fault is None
+    finally:
+        bus.shutdown()
