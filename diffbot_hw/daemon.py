@@ -176,6 +176,18 @@ class Daemon:
                 bus.add_frame_listener(can_log.on_rx)
                 bus.add_send_listener(can_log.on_tx)
             bus.start()
+            # The heavy preparation happens before arming: armed drives wait at zero torque
+            # only for the moment between arming and the loop's first cycle.
+            path = build_path(cfg)
+            start = path.at(0.0)
+            initial = Pose(
+                start.x if cfg.pose.x is None else cfg.pose.x,
+                start.y if cfg.pose.y is None else cfg.pose.y,
+                start.alpha if cfg.pose.heading is None else cfg.pose.heading,
+            )
+            use_external = cfg.pose.source == "external" and self.pose_source is not None
+            where = Pose(*self.pose_source()) if use_external else initial
+            follower = build_follower(cfg, path, start_on_path(path, where))
             judge = {"speed_factor": cfg.loop.max_speed_factor, "jump_span": cfg.loop.period}
             left = Axis(bus, cfg.left, **judge)
             right = Axis(bus, cfg.right, **judge)
@@ -193,16 +205,6 @@ class Daemon:
             if self._stop_requested.is_set():
                 result = RunResult(EXIT_OK, StopReason(StopKind.REQUESTED, self._stop_detail, 0))
                 return result
-            path = build_path(cfg)
-            start = path.at(0.0)
-            initial = Pose(
-                start.x if cfg.pose.x is None else cfg.pose.x,
-                start.y if cfg.pose.y is None else cfg.pose.y,
-                start.alpha if cfg.pose.heading is None else cfg.pose.heading,
-            )
-            use_external = cfg.pose.source == "external" and self.pose_source is not None
-            where = Pose(*self.pose_source()) if use_external else initial
-            follower = build_follower(cfg, path, start_on_path(path, where))
             if cfg.telemetry.csv:
                 telemetry = TelemetryWriter(cfg.telemetry.csv, transform=cross_track_filler(path))
             loop = ControlLoop(
