@@ -16,15 +16,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from controller.accelerations import wrap_angle  # the one wrap to (-π, π]
+
 __all__ = ["Pose", "WheelOdometry", "wrap_angle"]
-
-_TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(a: float) -> float:
-    """Angle [rad] wrapped to (-π, π]."""
-    w = math.remainder(a, _TWO_PI)
-    return w + _TWO_PI if w <= -math.pi else w
 
 
 def _sinc(u: float) -> float:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import can
 
+from diffbot_hw.bus import serve_remote  # the one loopback bridge server
 from sim.faults import Disarm, EncoderFreeze, PayloadShift
 from sim.scenario import SimConfig, load_config
 from sim.world import Obstacle, load_path_json, obstacles_on_path
@@ -169,30 +170,6 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     return replace(cfg, **changes)
 
 
-class _Remote:
-    """python-can-remote server on 127.0.0.1, bridged to a virtual channel in-process."""
-
-    def __init__(self, port: int, channel: str) -> None:
-        from can_remote import RemoteServer
-
-        self.server = RemoteServer(
-            host="127.0.0.1", port=port, interface="virtual", channel=channel
-        )
-        self.thread = threading.Thread(
-            target=self.server.serve_forever, name="can-remote", daemon=True
-        )
-        self.thread.start()
-        self.url = f"ws://127.0.0.1:{self.server.server_port}/"
-
-    def close(self) -> None:
-        self.server.shutdown()
-        self.server.server_close()
-        # Client handler threads own virtual buses; closing their sockets ends them.
-        for client in list(self.server.clients):
-            client.running = False
-        self.thread.join(2.0)
-
-
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(
@@ -218,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.interface == "remote":
         channel = args.channel or f"diffbot-sim-{uuid.uuid4().hex[:8]}"
         try:
-            remote = _Remote(args.port, channel)
+            remote = serve_remote(channel, port=args.port)
         except OSError as exc:
             print(f"diffbot-sim: cannot listen on 127.0.0.1:{args.port}: {exc}", file=sys.stderr)
             return 2
@@ -239,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
             print("diffbot-sim: --obstacles-on-path needs a path file", file=sys.stderr)
             bus.shutdown()
             if remote is not None:
-                remote.close()
+                remote.stop()
             return 2
         extra = obstacles_on_path(points, args.obstacles_on_path)
         cfg = replace(cfg, world=replace(cfg.world, obstacles=cfg.world.obstacles + extra))
@@ -264,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         plant.close()
         if remote is not None:
             time.sleep(0.2)  # let the server forward the final IDLE heartbeats
-            remote.close()
+            remote.stop()
         bus.shutdown()
     s = plant.stats
     log.info(

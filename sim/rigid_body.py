@@ -30,9 +30,12 @@ window is evaluated at the start of each 1 ms substep and held across it.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+
+from diffbot_hw.torque_model import TorqueModel
 
 __all__ = ["PlantParams", "PlantState", "RigidBodyPlant", "motor_window", "accelerations"]
 
@@ -98,20 +101,14 @@ class PlantParams:
 
 
 def motor_window(v_wheel: float, f_stall: float, v_max: float) -> tuple[float, float]:
-    """Force window ``(lo, hi)`` [N] of a voltage- and current-limited motor (eq. 33).
+    """Force window ``(lo, hi)`` [N] of a voltage- and current-limited motor (eq. 33): the
+    driver's own :class:`diffbot_hw.torque_model.TorqueModel` with the true motor's numbers."""
+    return _motor(f_stall, v_max).window(v_wheel)
 
-    Beyond ``|v| = 2 v_max`` the two limits cross; the current limit then holds the force
-    at the braking bound (``-f_stall`` moving forward, ``+f_stall`` moving backward).
-    """
-    r = v_wheel / v_max
-    lo = max(-f_stall, -f_stall * (1.0 + r))
-    hi = min(f_stall, f_stall * (1.0 - r))
-    if hi < lo:
-        if v_wheel > 0.0:
-            hi = lo
-        else:
-            lo = hi
-    return lo, hi
+
+@functools.lru_cache(maxsize=8)
+def _motor(f_stall: float, v_max: float) -> TorqueModel:
+    return TorqueModel(f_stall, v_max)
 
 
 def accelerations(

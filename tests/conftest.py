@@ -1,8 +1,13 @@
-"""Shared pytest configuration."""
+"""Shared pytest configuration, and helpers the bus-level tests share
+(``from conftest import CODEC, fresh_channel, wait_for``)."""
 
+import itertools
 import os
+import time
 
 from hypothesis import HealthCheck, settings
+
+from diffbot_hw.protocol.codec import CanSimpleCodec
 
 # Two shared cores under CI: wall-clock deadlines would make property tests flaky, and
 # timing is measured by bench/, never asserted here.
@@ -13,3 +18,22 @@ settings.register_profile(
     derandomize=bool(os.environ.get("CI")),
 )
 settings.load_profile("diffbot")
+
+
+CODEC = CanSimpleCodec()  # loading the DBC once keeps the property tests fast
+_channels = itertools.count()
+
+
+def wait_for(pred, timeout: float = 2.0, poll: float = 0.002) -> bool:
+    """Poll ``pred`` until it is true or ``timeout`` s passed; its last value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(poll)
+    return bool(pred())
+
+
+def fresh_channel(prefix: str = "test") -> str:
+    """A virtual channel name no other test in this process uses."""
+    return f"{prefix}-{next(_channels)}-{time.monotonic_ns()}"

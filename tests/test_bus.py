@@ -12,6 +12,7 @@ import time
 
 import can
 import pytest
+from conftest import CODEC, wait_for
 
 from diffbot_hw.bus import (
     BusConfig,
@@ -24,19 +25,9 @@ from diffbot_hw.bus import (
 from diffbot_hw.protocol import codec as C
 from diffbot_hw.settings import ConfigError, from_table
 
-CODEC = C.CanSimpleCodec()
 Cmd = C.Cmd
 NAN_PAIR = struct.pack("<ff", math.nan, 0.0)
 _channels = itertools.count()
-
-
-def wait_for(pred, timeout=2.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.002)
-    return pred()
 
 
 @pytest.fixture

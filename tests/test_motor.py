@@ -9,6 +9,7 @@ import time
 
 import can
 import pytest
+from conftest import CODEC, wait_for
 from drive_peer import DrivePeer, PeerNode
 from hypothesis import given
 from hypothesis import strategies as st
@@ -27,16 +28,6 @@ from diffbot_hw.protocol.enums import AxisError, AxisState, ControlMode, InputMo
 from diffbot_hw.torque_model import TorqueModel
 
 _channels = itertools.count()
-CODEC = C.CanSimpleCodec()  # loading the DBC once keeps property tests fast
-
-
-def wait_for(pred, timeout=2.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.002)
-    return pred()
 
 
 @pytest.fixture

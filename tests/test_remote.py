@@ -7,13 +7,14 @@ would, through DriveBus/Axis on the "remote" interface.
 
 from __future__ import annotations
 
+import functools
 import os
 import select
 import subprocess
 import sys
-import time
 from pathlib import Path
 
+import conftest
 import pytest
 
 from diffbot_hw.bus import BusConfig, BusEventKind, DriveBus
@@ -24,13 +25,7 @@ from diffbot_hw.protocol.enums import AxisState
 PEER = Path(__file__).with_name("drive_peer.py")
 
 
-def wait_for(pred, timeout=3.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
+wait_for = functools.partial(conftest.wait_for, timeout=3.0)
 
 
 @pytest.fixture
