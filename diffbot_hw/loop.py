@@ -1,12 +1,16 @@
-"""The real-time control loop: read → update → write, as in DESIGN.md.
+"""The real-time control loop: read → limits → step → write, as in DESIGN.md.
 
 One cycle:
 
-1. read: the latest encoder estimates of both axes (kept by the bus reader thread);
+1. read: one immutable :class:`~diffbot_hw.motor.AxisSample` per axis (``Axis.read()``):
+   what the bus reader thread received and judged on receipt, with ages and any latched
+   :class:`~diffbot_hw.fault.Fault`; everything below computes from these two samples only;
 2. state: wheel speeds → v_B, ω_B; wheel odometry (or an external pose source) → pose;
-3. limits: each axis's torque model turns its wheel speed into a force window (eq. 33);
-4. update: ``PathFollower.step(state, limits, dt)``;
-5. write: one Set_Input_Torque frame per axis, clamped once more by the axis;
+3. limits: the samples' force windows (the drive's eq. 33 window at the sampled speed,
+   narrowed by its absolute torque limit: :class:`~diffbot_hw.drive.WheelDrive`);
+4. step: ``PathFollower.step(state, limits, dt)``;
+5. write: ``Axis.write(force, sample)``, clamped against the same sample's window, one
+   Set_Input_Torque frame per axis;
 6. telemetry: one record, handed to a background writer.
 
 Trigger. ``sync = "feedback"``: the cycle starts when both axes have sent an encoder frame
@@ -16,16 +20,18 @@ the drives' feedback period is the time base, so host scheduling jitter does not
 the controller's v_B,cl(t) or its finite differences. ``sync = "timer"``: an absolute-
 deadline timer on the monotonic clock, the control time is the measured time.
 
-Safety. Before every update the loop checks both axes: encoder feedback older than
-``feedback_timeout``, heartbeat older than ``heartbeat_timeout``, an axis error, a state
-other than CLOSED_LOOP_CONTROL, a corrupt (non-finite or short) frame, an implausible
-encoder estimate (a wheel faster than ``max_speed_factor`` times its no-load speed, or a
-position step no such speed can make between two samples: what a bit flip in a float's
-exponent delivers), a failed send, an exception in the controller. Any of them ends the
-loop with a :class:`StopReason`; the caller (the daemon) then sends zero torque and IDLE
-to both axes. A fault is acted on in the cycle in which it is first detectable, or at
-the latest when the feedback wait times out, so the stop follows within one control
-period plus the timeout.
+Safety. Frames are judged when they arrive (non-finite or short frames, an encoder
+estimate faster than ``max_speed_factor`` times the no-load speed or a position jump no
+such speed makes, an axis error or a state other than CLOSED_LOOP_CONTROL in a
+heartbeat), and the first fault stays latched, so a good frame right behind a bad one
+hides nothing. Each cycle (and each expired feedback wait) the loop stops on the earliest
+fault of the two samples, or on encoder feedback older than ``feedback_timeout`` or a
+heartbeat older than ``heartbeat_timeout``; also on a failed send or an exception in the
+controller. The :class:`StopReason` carries the :class:`~diffbot_hw.fault.Fault`; its
+kind maps to the stop kind (``FAULT_STOPS``) and so to the exit status. The caller's
+:class:`~diffbot_hw.arming.Armed` then sends zero torque and IDLE to both axes. A fault
+received before a cycle's read stops that cycle; one received during a cycle stops the
+next, so the stop follows within one control period plus, for lost feedback, the timeout.
 """
 
 from __future__ import annotations

@@ -10,8 +10,9 @@ What reaches the wheel (all at simulated time, no wall clock here):
   2. the torque-mode velocity limit (ODrive's enable_torque_mode_vel_limit): no torque that
      would push the motor further beyond Set_Limits' vel_limit;
   3. the *true* motor's stall/no-load window (paper eq. 33) at the wheel's surface speed,
-     from diffbot_hw.torque_model.TorqueModel with this drive's own stall force and no-load
-     speed (which may differ from what the daemon believes);
+     from diffbot_hw.drive.WheelDrive (the robot side's description of a wheel drive) with
+     this drive's own stall force and no-load speed (which may differ from what the daemon
+     believes);
   4. the current limit: |tau_motor| <= k_t I_lim (Set_Limits' current_limit).
 Motor torque tau [N m] and wheel force f [N] are related as in DESIGN.md:
 tau = f r / N * direction, and the wheel joint gets the torque f r. Rotor inertia is not
@@ -34,6 +35,7 @@ from dataclasses import dataclass
 
 import can
 
+from diffbot_hw.drive import WheelDrive
 from diffbot_hw.protocol.codec import (
     BusVoltageCurrent,
     CanSimpleCodec,
@@ -60,7 +62,6 @@ from diffbot_hw.protocol.enums import (
     ProcedureResult,
     RebootAction,
 )
-from diffbot_hw.torque_model import TorqueModel
 
 __all__ = ["DriveAxis", "DriveParams", "DriveCounters"]
 
@@ -140,7 +141,18 @@ class DriveAxis:
         self.radius = wheel_radius
         self.gear_ratio = gear_ratio
         self.codec = codec
-        self.true_motor = TorqueModel(params.stall_force, params.no_load_speed)
+        # The same description of a wheel drive the robot side uses (gearing, direction,
+        # eq. 33), with the true motor's numbers; the drive's own current limit stands in
+        # for the host's absolute torque limit (see wheel_torque).
+        self.drive = WheelDrive(
+            node_id=params.node_id,
+            direction=params.direction,
+            gear_ratio=gear_ratio,
+            wheel_radius=wheel_radius,
+            stall_force=params.stall_force,
+            no_load_speed=params.no_load_speed,
+        )
+        self.true_motor = self.drive.torque_model
         self.counters = DriveCounters()
         self.encoder_frozen = False
         self._wheel_angle = 0.0
@@ -174,16 +186,18 @@ class DriveAxis:
         self._wheel_speed = wheel_speed
 
     def _raw_pos(self) -> float:
-        return self.params.direction * self.gear_ratio * self._wheel_angle / _TWO_PI
+        return self.drive.metres_to_turns(self._wheel_angle * self.radius)
+
+    def _motor_vel(self) -> float:
+        """Motor turns per second [rev/s] at the wheel's angular speed."""
+        return self.drive.metres_to_turns(self._wheel_speed * self.radius)
 
     def encoder(self) -> EncoderEstimates:
         """Motor position [rev] and velocity [rev/s]; a frozen encoder repeats its last
         position with zero velocity (what a stuck sensor's estimator settles to)."""
         if self.encoder_frozen:
             return EncoderEstimates(self._frozen_pos, 0.0)
-        pos = self._raw_pos() - self._pos_offset
-        vel = self.params.direction * self.gear_ratio * self._wheel_speed / _TWO_PI
-        return EncoderEstimates(pos, vel)
+        return EncoderEstimates(self._raw_pos() - self._pos_offset, self._motor_vel())
 
     def freeze_encoder(self) -> None:
         """From now on the encoder reports its current position and zero velocity."""
@@ -202,7 +216,7 @@ class DriveAxis:
     def bus_voltage_current(self) -> BusVoltageCurrent:
         """DC bus figures from mechanical power plus copper loss (3/2 I_q^2 R)."""
         p = self.params
-        omega_motor = self.params.direction * self.gear_ratio * self._wheel_speed
+        omega_motor = _TWO_PI * self._motor_vel()
         iq = self.torque_estimate / p.torque_constant
         power = self.torque_estimate * omega_motor + 1.5 * iq * iq * p.phase_resistance
         return BusVoltageCurrent(p.bus_voltage, power / p.bus_voltage)
@@ -343,18 +357,17 @@ class DriveAxis:
             self.applied_force = 0.0
             return 0.0
         tau = self.input_torque
-        motor_vel = p.direction * self.gear_ratio * self._wheel_speed / _TWO_PI
+        motor_vel = self._motor_vel()
         if (motor_vel >= self.vel_limit and tau > 0.0) or (
             motor_vel <= -self.vel_limit and tau < 0.0
         ):
             tau = 0.0
-        n_over_r = self.gear_ratio / self.radius
-        force = tau * n_over_r * p.direction
-        force = self.true_motor.clamp(force, self._wheel_speed * self.radius)
-        f_current = p.torque_constant * self.current_limit * n_over_r
+        drive = self.drive
+        force = self.true_motor.clamp(drive.torque_to_force(tau), self._wheel_speed * self.radius)
+        f_current = abs(drive.torque_to_force(p.torque_constant * self.current_limit))
         force = max(-f_current, min(f_current, force))
         self.applied_force = force
-        self.torque_estimate = force / n_over_r * p.direction
+        self.torque_estimate = drive.force_to_torque(force)
         return force * self.radius
 
 
