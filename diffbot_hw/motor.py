@@ -344,19 +344,6 @@ class Axis:
         return self._heartbeat
 
     @property
-    def torques(self) -> Stamped | None:
-        return self._torques
-
-    @property
-    def bus_voltage_current(self) -> Stamped | None:
-        return self._bus_vi
-
-    @property
-    def errors(self) -> Stamped | None:
-        """Latest Get_Error answer (active errors, disarm reason)."""
-        return self._errors
-
-    @property
     def state(self) -> int | None:
         hb = self._heartbeat
         return None if hb is None else hb.value.axis_state

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import threading
 import time
+from collections.abc import Iterator
 
 import can
 import pytest
@@ -56,11 +58,18 @@ def rig(request):
 # ---- conversions against hand-worked statics/kinematics ---------------------------------
 
 
-def _offline_axis(**kw) -> tuple[Axis, DriveBus, can.BusABC]:
+@contextlib.contextmanager
+def offline_axis(**kw) -> Iterator[tuple[Axis, DriveBus, can.BusABC]]:
+    """An Axis on a DriveBus that is not started (frames are fed with dispatch) and a
+    listener for what it sends."""
     channel = f"offline-{next(_channels)}"
     drive_bus = DriveBus(can.Bus(interface="virtual", channel=channel), CODEC)
     listener = can.Bus(interface="virtual", channel=channel)
-    return Axis(drive_bus, AxisConfig(**kw)), drive_bus, listener
+    try:
+        yield Axis(drive_bus, AxisConfig(**kw)), drive_bus, listener
+    finally:
+        drive_bus.close()
+        listener.shutdown()
 
 
 def _feed_encoder(drive_bus: DriveBus, node_id: int, pos: float, vel: float) -> None:
@@ -68,8 +77,7 @@ def _feed_encoder(drive_bus: DriveBus, node_id: int, pos: float, vel: float) -> 
 
 
 def test_conversions_default_robot():
-    axis, drive_bus, listener = _offline_axis(node_id=1)
-    try:
+    with offline_axis(node_id=1) as (axis, drive_bus, listener):
         # 20 motor rev/s = 1 wheel rev/s = 2π·0.2 m/s; 100 N at r=0.2 is 20 Nm at the wheel,
         # 1 Nm at the motor through a 20:1 gear.
         assert axis.turns_to_metres(20.0) == pytest.approx(2 * math.pi * 0.2)
@@ -82,16 +90,14 @@ def test_conversions_default_robot():
         fb = axis.read()
         assert fb.wheel_position == pytest.approx(4 * math.pi * 0.2)
         assert fb.wheel_speed == axis.wheel_speed() and fb.encoder.value.pos == 40.0
-    finally:
-        drive_bus.close()
-        listener.shutdown()
 
 
 def test_conversions_mirrored_motor():
-    axis, drive_bus, listener = _offline_axis(
-        node_id=2, direction=-1, gear_ratio=10.0, wheel_radius=0.1
-    )
-    try:
+    with offline_axis(node_id=2, direction=-1, gear_ratio=10.0, wheel_radius=0.1) as (
+        axis,
+        drive_bus,
+        listener,
+    ):
         assert axis.turns_to_metres(10.0) == pytest.approx(-2 * math.pi * 0.1)
         assert axis.force_to_torque(50.0) == pytest.approx(-0.5)
         _feed_encoder(drive_bus, 2, 0.0, -10.0)
@@ -102,9 +108,6 @@ def test_conversions_mirrored_motor():
         lo_f, hi_f = TorqueModel(300.0, 5.0).window(v)
         lo, hi = axis.read().torque_window
         assert (lo, hi) == pytest.approx((max(-3.0, -hi_f * 0.01), min(3.0, -lo_f * 0.01)))
-    finally:
-        drive_bus.close()
-        listener.shutdown()
 
 
 @pytest.mark.parametrize(
@@ -141,7 +144,7 @@ f32_ok = st.floats(-1e4, 1e4, allow_nan=False, width=32)
 def test_every_torque_sent_is_inside_window_and_limit(
     request_nm, vel, direction, gear, radius, stall, v_max, limit, as_force
 ):
-    axis, drive_bus, listener = _offline_axis(
+    with offline_axis(
         node_id=5,
         direction=direction,
         gear_ratio=gear,
@@ -149,8 +152,7 @@ def test_every_torque_sent_is_inside_window_and_limit(
         stall_force=stall,
         no_load_speed=v_max,
         torque_limit=limit,
-    )
-    try:
+    ) as (axis, drive_bus, listener):
         _feed_encoder(drive_bus, 5, 0.0, vel)
         k = radius / gear * direction  # Nm per N
         sample = axis.read()
@@ -183,15 +185,11 @@ def test_every_torque_sent_is_inside_window_and_limit(
             assert sent == pytest.approx(-limit if hi < -limit else limit, rel=1.2e-7)
             assert abs(sent) <= limit
         assert listener.recv(0.0) is None  # exactly one frame per command
-    finally:
-        drive_bus.close()
-        listener.shutdown()
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_non_finite_torque_refused_nothing_sent(bad):
-    axis, drive_bus, listener = _offline_axis(node_id=3)
-    try:
+    with offline_axis(node_id=3) as (axis, drive_bus, listener):
         _feed_encoder(drive_bus, 3, 0.0, 0.0)
         with pytest.raises(ValueError):
             axis.set_torque(bad)
@@ -199,19 +197,12 @@ def test_non_finite_torque_refused_nothing_sent(bad):
             axis.write(bad, axis.read())
         assert listener.recv(0.05) is None
         assert drive_bus.counters()["tx_sent"] == 0
-    finally:
-        drive_bus.close()
-        listener.shutdown()
 
 
 def test_no_feedback_means_zero_torque():
-    axis, drive_bus, listener = _offline_axis(node_id=3)
-    try:
+    with offline_axis(node_id=3) as (axis, drive_bus, listener):
         cmd = axis.set_torque(2.0)
         assert cmd.torque == 0.0 and (cmd.lo, cmd.hi) == (0.0, 0.0)
-    finally:
-        drive_bus.close()
-        listener.shutdown()
 
 
 # ---- commands and confirmations against the scripted drive ------------------------------
@@ -340,7 +331,7 @@ def test_rtr_feedback(rig):
     vi = axis.fetch(C.Cmd.GET_BUS_VOLTAGE_CURRENT, timeout=1.0)
     assert vi.value == C.BusVoltageCurrent(24.0, 1.5)
     sample = axis.read()
-    assert axis.bus_voltage_current is vi and sample.bus_voltage_current is vi
+    assert sample.bus_voltage_current is vi
     assert sample.time - vi.time < 1.0
     assert axis.request(C.Cmd.GET_TORQUES)
     with pytest.raises(ValueError):
@@ -417,8 +408,7 @@ def test_feedback_reads_are_consistent_under_concurrent_updates():
 
 
 def test_write_clamps_against_the_samples_window_not_a_later_frame():
-    axis, drive_bus, listener = _offline_axis(node_id=1)
-    try:
+    with offline_axis(node_id=1) as (axis, drive_bus, listener):
         _feed_encoder(drive_bus, 1, 0.0, 0.0)  # standing: stall, 300 N = ±3.0 Nm
         sample = axis.read()
         # A later frame at 4 m/s (of 5 m/s no-load): eq. 33 leaves 60 N = 0.6 Nm forward.
@@ -428,9 +418,6 @@ def test_write_clamps_against_the_samples_window_not_a_later_frame():
         assert (cmd.lo, cmd.hi) == sample.torque_window == (-3.0, 3.0)
         assert cmd.torque == pytest.approx(2.5) and cmd.force == pytest.approx(250.0)
         assert CODEC.decode(listener.recv(1.0)).msg.torque == cmd.torque
-    finally:
-        drive_bus.close()
-        listener.shutdown()
 
 
 def _rev_per_s(metres_per_s: float) -> float:
@@ -446,8 +433,7 @@ def _rev_per_s(metres_per_s: float) -> float:
     ],
 )
 def test_impossible_encoder_frame_stays_latched_behind_a_good_one(bad, what):
-    axis, drive_bus, listener = _offline_axis(node_id=1)
-    try:
+    with offline_axis(node_id=1) as (axis, drive_bus, listener):
         t0 = 100.0
         encode = drive_bus.codec.encode
         drive_bus.dispatch(encode(1, C.EncoderEstimates(0.0, 0.0)), t0)
@@ -458,33 +444,22 @@ def test_impossible_encoder_frame_stays_latched_behind_a_good_one(bad, what):
         assert sample.fault is not None and sample.fault.kind is FaultKind.IMPLAUSIBLE
         assert sample.fault.time == t0 + 0.01 and what in sample.fault.detail
         assert sample.judge(1.0, 1.0) is sample.fault
-    finally:
-        drive_bus.close()
-        listener.shutdown()
 
 
 def test_plausible_motion_is_not_a_fault():
-    axis, drive_bus, listener = _offline_axis(node_id=1)
-    try:
+    with offline_axis(node_id=1) as (axis, drive_bus, listener):
         v = _rev_per_s(7.4)  # under 1.5 x no-load, moving for real
         for k in range(50):
             # Frames 10 ms apart on the drive, some arriving bunched (1 ms apart).
             t = 50.0 + k * (0.001 if k % 5 else 0.01)
             drive_bus.dispatch(drive_bus.codec.encode(1, C.EncoderEstimates(k * v * 0.01, v)), t)
         assert axis.read().fault is None
-    finally:
-        drive_bus.close()
-        listener.shutdown()
 
 
 def test_bad_length_frame_of_own_node_is_latched():
-    axis, drive_bus, listener = _offline_axis(node_id=1)
-    try:
+    with offline_axis(node_id=1) as (axis, drive_bus, listener):
         short = can.Message(arbitration_id=1 << 5 | 9, is_extended_id=False, data=b"\x00\x00")
         drive_bus.dispatch(short)
         _feed_encoder(drive_bus, 1, 0.0, 0.0)
         fault = axis.read().fault
         assert fault.kind is FaultKind.CORRUPT_FRAME and "bad_dlc" in fault.detail
-    finally:
-        drive_bus.close()
-        listener.shutdown()
