@@ -367,8 +367,11 @@ class Axis:
         """One immutable sample of everything received and judged so far (see AxisSample).
         A latched fault stays latched: every later read reports it until clear_faults()."""
         now = self._clock() if now is None else now
-        fault = self._fault  # before the encoder: a fault latched with it is not missed
         enc = self._encoder
+        heartbeat = self._heartbeat
+        # The fault last: the reader thread latches before it stores the frame, so a bad
+        # frame seen here always comes with its fault.
+        fault = self._fault
         drive = self.drive
         if enc is None:
             position = speed = None
@@ -380,7 +383,7 @@ class Axis:
             node_id=self.node_id,
             time=now,
             encoder=enc,
-            heartbeat=self._heartbeat,
+            heartbeat=heartbeat,
             errors=self._errors,
             torques=self._torques,
             bus_voltage_current=self._bus_vi,
