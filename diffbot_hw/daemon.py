@@ -56,7 +56,7 @@ EXIT_BUS = 3
 EXIT_STARTUP = 4
 
 
-StartupError = ArmingError
+StartupError = ArmingError  # the name diffbotd always had for it
 """The drives did not come up (no heartbeat, state not confirmed): exit 4."""
 
 

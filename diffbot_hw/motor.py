@@ -81,7 +81,7 @@ class Stamped(NamedTuple):
 
 
 class TorqueCommand(NamedTuple):
-    """What set_torque/set_force did. Torques at the motor [Nm], force at the wheel [N]."""
+    """What write/write_torque did. Torques at the motor [Nm], force at the wheel [N]."""
 
     requested: float  # Nm asked for
     torque: float  # Nm sent (float32 as on the wire)
