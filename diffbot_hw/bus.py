@@ -579,11 +579,15 @@ class RemoteServerHandle:
     thread: threading.Thread
     url: str
 
-    def stop(self) -> None:
-        """Stop accepting, close every client connection, release the port."""
+    def stop(self, *, close_clients: bool = True) -> None:
+        """Stop accepting, release the port, end every client handler; with close_clients
+        also send each client a websocket close (python-can-remote's client then fails in
+        its own shutdown(): a process that exits anyway leaves that to the OS)."""
         self.server.shutdown()
         for client in list(getattr(self.server, "clients", [])):
             client.running = False
+            if not close_clients:
+                continue
             try:
                 client.terminate("server stopping")
             except Exception as exc:

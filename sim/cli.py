@@ -216,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
             print("diffbot-sim: --obstacles-on-path needs a path file", file=sys.stderr)
             bus.shutdown()
             if remote is not None:
-                remote.stop()
+                remote.stop(close_clients=False)
             return 2
         extra = obstacles_on_path(points, args.obstacles_on_path)
         cfg = replace(cfg, world=replace(cfg.world, obstacles=cfg.world.obstacles + extra))
@@ -241,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         plant.close()
         if remote is not None:
             time.sleep(0.2)  # let the server forward the final IDLE heartbeats
-            remote.stop()
+            remote.stop(close_clients=False)
         bus.shutdown()
     s = plant.stats
     log.info(
