@@ -17,6 +17,12 @@ bad key or value is reported with its dotted name, the value and what is allowed
 ``[loop]``       rate, sync mode, timeouts, real-time settings.
 ``[pose]``       pose source: wheel odometry or an external source.
 ``[telemetry]``  CSV path, optional raw CAN log.
+
+The sections that configure runtime objects are those objects' own classes, declared once
+with their schema where they are used: ``[bus]`` is :class:`diffbot_hw.bus.BusConfig`,
+``[axes.*]`` :class:`diffbot_hw.drive.WheelDrive`, ``[loop]``
+:class:`diffbot_hw.loop.LoopOptions` (``BusSection``, ``AxisSection``, ``LoopSection`` are
+the same classes under their section names).
 """
 
 from __future__ import annotations

@@ -3,11 +3,15 @@
 Lifecycle:
 
 1. open the bus from ``[bus]`` (exit 3 with the cause when it cannot be opened);
-2. wait for both drives' heartbeats (``loop.startup_timeout``; exit 4 naming the node);
-3. clear errors, torque control with passthrough input, request CLOSED_LOOP_CONTROL and
-   wait for the heartbeat to confirm it on both axes (exit 4 naming node and state);
-4. run the control loop (:mod:`diffbot_hw.loop`) until the path ends, a fault, or a signal;
-5. always: zero torque to both axes, then IDLE, flush telemetry, close the bus.
+2. build the path and the controller (before any drive is armed);
+3. arm both drives with :class:`diffbot_hw.arming.Armed`: wait for both heartbeats
+   (``loop.startup_timeout``; exit 4 naming the node), clear errors, torque control with
+   passthrough input, request CLOSED_LOOP_CONTROL and wait for the heartbeat to confirm it
+   on both axes (exit 4 naming node and state);
+4. run the control loop (:mod:`diffbot_hw.loop`: read samples → limits → step → write)
+   until the path ends, a fault, or a signal;
+5. always (leaving ``Armed``): zero torque to both axes, then IDLE; flush telemetry, close
+   the bus.
 
 Exit status: 0 finished / stopped by SIGINT or SIGTERM / ``max_duration`` reached; 1 a fault
 stopped the run (feedback lost, axis error or unexpected state, corrupt frame, failed send,
