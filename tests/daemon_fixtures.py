@@ -537,3 +537,21 @@ def run_in_process(
         period=1.0 / cfg.loop.rate_hz,
         feedback_timeout=cfg.loop.feedback_timeout,
     )
+
+
+def when_driving(after: float, action: Callable[[Plant, GroundTruth], None]):
+    """A plant hook that calls ``action`` once, ``after`` s of simulated time after the
+    first cycle in which the plant held a non-zero torque command (the loop's start)."""
+    started: list[float] = []
+    done: list[float] = []
+
+    def hook(plant: Plant, gt: GroundTruth) -> None:
+        if not started:
+            if any(tau != 0.0 for tau in gt.torque_command):
+                started.append(gt.t)
+            return
+        if not done and gt.t >= started[0] + after - 1e-9:
+            done.append(gt.t)
+            action(plant, gt)
+
+    return hook

@@ -18,7 +18,7 @@ import time
 
 import can
 import pytest
-from daemon_fixtures import CODEC, IDLE, run_in_process
+from daemon_fixtures import CODEC, IDLE, run_in_process, when_driving
 
 from diffbot_hw.fault import FaultKind
 from diffbot_hw.loop import StopKind
@@ -52,15 +52,8 @@ def _inject(what: str, node: int, seed: int):
     delay = rng.uniform(0.0, 0.012)  # s of wall time into the cycle (period 10 ms)
     extra = rng.uniform(0.0, 0.2)  # s of simulated driving
     sent: list[can.Message] = []
-    started: list[float] = []
 
-    def hook(plant: Plant, gt: GroundTruth) -> None:
-        if not started:
-            if any(tau != 0.0 for tau in gt.torque_command):
-                started.append(gt.t)
-            return
-        if sent or gt.t < started[0] + DRIVE_AFTER + extra - 1e-9:
-            return
+    def inject(plant: Plant, _gt: GroundTruth) -> None:
         bad, good = _bad_and_good(plant, node, what)
         sent.extend((bad, good))
 
@@ -71,6 +64,7 @@ def _inject(what: str, node: int, seed: int):
 
         threading.Thread(target=later, daemon=True).start()
 
+    hook = when_driving(DRIVE_AFTER + extra, inject)
     return hook, sent
 
 

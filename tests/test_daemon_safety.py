@@ -58,6 +58,7 @@ from daemon_fixtures import (
     PlantBusTap,
     assert_torques_inside_window,
     run_in_process,
+    when_driving,
 )
 
 from controller.follower import PathFollower
@@ -100,24 +101,6 @@ class RecordingBusFaults(BusFaults):
                     self.flips.append((now, frame, sent))
                 out.append(sent)
         return out
-
-
-def when_driving(after: float, action: Callable[[Plant, GroundTruth], None]):
-    """A plant hook that calls ``action`` once, ``after`` s of simulated time after the
-    first cycle in which the plant held a non-zero torque command (the loop's start)."""
-    started: list[float] = []
-    done: list[float] = []
-
-    def hook(plant: Plant, gt: GroundTruth) -> None:
-        if not started:
-            if any(tau != 0.0 for tau in gt.torque_command):
-                started.append(gt.t)
-            return
-        if not done and gt.t >= started[0] + after - 1e-9:
-            done.append(gt.t)
-            action(plant, gt)
-
-    return hook
 
 
 @dataclass
