@@ -35,6 +35,7 @@ from diffbot_hw.bus import DriveBus
 from diffbot_hw.config import DaemonConfig, load_config
 from diffbot_hw.daemon import Daemon, RunResult
 from diffbot_hw.protocol.codec import (
+    HOST_COMMANDS,
     CanSimpleCodec,
     Cmd,
     Decoded,
@@ -204,21 +205,6 @@ class BusTrace:
             cycles = max(cycles, len(ran))
             zero, idle = max(zero, t_zero), max(idle, t_idle)
         return Reaction(t_detect, cycles, zero - t_detect, idle - t_detect)
-
-
-#: Commands a host sends to a drive (the rest of CANSimple comes from the drives).
-HOST_COMMANDS = frozenset(
-    int(c)
-    for c in (
-        Cmd.ESTOP,
-        Cmd.SET_AXIS_STATE,
-        Cmd.SET_CONTROLLER_MODE,
-        Cmd.SET_INPUT_TORQUE,
-        Cmd.SET_LIMITS,
-        Cmd.REBOOT,
-        Cmd.CLEAR_ERRORS,
-    )
-)
 
 
 class Sniffer:

@@ -19,6 +19,7 @@ import can
 import cantools
 
 __all__ = [
+    "HOST_COMMANDS",
     "BusVoltageCurrent",
     "CanSimpleCodec",
     "ClearErrors",
@@ -62,6 +63,20 @@ class Cmd(IntEnum):
     GET_BUS_VOLTAGE_CURRENT = 0x17
     CLEAR_ERRORS = 0x18
     GET_TORQUES = 0x1C
+
+
+#: Commands only a host sends to a drive (the rest of the subset comes from the drives).
+HOST_COMMANDS = frozenset(
+    {
+        Cmd.ESTOP,
+        Cmd.SET_AXIS_STATE,
+        Cmd.SET_CONTROLLER_MODE,
+        Cmd.SET_INPUT_TORQUE,
+        Cmd.SET_LIMITS,
+        Cmd.REBOOT,
+        Cmd.CLEAR_ERRORS,
+    }
+)
 
 
 def arbitration_id(node_id: int, cmd: Cmd | int) -> int:

@@ -19,7 +19,12 @@ from typing import TextIO
 import can
 import can.util
 
-from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState, SetInputTorque
+from diffbot_hw.protocol.codec import (
+    HOST_COMMANDS,
+    CanSimpleCodec,
+    SetAxisState,
+    SetInputTorque,
+)
 from diffbot_hw.protocol.enums import AxisState
 from tools.candiag.source import (
     HelpFormatter,
@@ -43,19 +48,6 @@ examples:
   diffbot-can replay run.blf --duration 10      # first 10 s of the log
   diffbot-can replay run.log --with-commands    # also the host's commands (moves motors!)
 """
-
-# Commands only the host sends; replaying them commands motors.
-HOST_CMDS = frozenset(
-    {
-        Cmd.ESTOP,
-        Cmd.SET_AXIS_STATE,
-        Cmd.SET_CONTROLLER_MODE,
-        Cmd.SET_INPUT_TORQUE,
-        Cmd.SET_LIMITS,
-        Cmd.REBOOT,
-        Cmd.CLEAR_ERRORS,
-    }
-)
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -145,7 +137,7 @@ def is_host_frame(frame: can.Message) -> bool:
     """True for what only the host sends: commands and RTR requests."""
     if frame.is_error_frame or frame.is_extended_id:
         return False
-    return frame.is_remote_frame or (frame.arbitration_id & 0x1F) in HOST_CMDS
+    return frame.is_remote_frame or (frame.arbitration_id & 0x1F) in HOST_COMMANDS
 
 
 def run_replay(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
