@@ -41,6 +41,7 @@ import can
 import numpy as np
 import pytest
 from daemon_fixtures import (
+    DIRECTION,
     FIGURE_EIGHT,
     IDLE,
     REPO,
@@ -150,6 +151,28 @@ def test_two_laps_finish_with_exit_0_at_rest_and_idle(two_laps):
     assert not any(e & AxisError.WATCHDOG_TIMER_EXPIRED for e in two_laps.drive_errors_after)
     for node in (0, 1):
         two_laps.trace.stop_sequence(node)  # zero torque, then IDLE, nothing after
+
+
+def test_each_torque_sent_is_the_cycles_force_clamped_to_that_cycles_window(two_laps):
+    """The boundary: the torque a cycle writes is its own force, clamped against the window
+    of the very sample it computed its limits from (the telemetry's window columns), not
+    against a window from some later encoder frame."""
+    rows = two_laps.rows
+    trace = two_laps.trace
+    for node, side in ((0, "left"), (1, "right")):
+        k = 0.2 / 20 * DIRECTION[node]  # N m at the motor per N at the wheel
+        t_idle = trace.idle_requests(node)[0]
+        sent = [tau for t, tau in trace.torques(node) if t < t_idle]
+        # Armed's disarm: one zero torque, then idle()'s zero and the IDLE request.
+        assert sent[-2:] == [0.0, 0.0]
+        loop = sent[-(len(rows) + 2) : -2]
+        assert len(loop) == len(rows)
+        for row, tau in zip(rows, loop, strict=True):
+            force = float(row[f"f_{side}"])
+            lo, hi = sorted((float(row[f"f_{side}_lo"]) * k, float(row[f"f_{side}_hi"]) * k))
+            expected = min(max(force * k, lo), hi)
+            assert lo - 1e-6 <= tau <= hi + 1e-6, (row["t"], tau, lo, hi)
+            assert tau == pytest.approx(expected, rel=2e-7, abs=1e-9), (row["t"], tau, expected)
 
 
 def test_lap_times_within_15_percent_of_the_paper(two_laps):
