@@ -101,7 +101,7 @@ def test_routing_and_classification(pair):
         CODEC.encode(1, C.EncoderEstimates(1.0, 2.0)),  # routed
         CODEC.encode(2, C.EncoderEstimates(1.0, 2.0)),  # foreign node
         CODEC.encode(2, C.EncoderEstimates(3.0, 2.0)),  # foreign again (counted, logged once)
-        std(1 << 5 | 0x1F, bytes(8)),  # unknown cmd of node 1 (routed as such)
+        std(1 << 5 | 0x1E, bytes(8)),  # unknown cmd of node 1 (routed as such)
         std(1 << 5 | 0x09, bytes(3)),  # short
         std(1 << 5 | 0x09, struct.pack("<ff", float("nan"), 0.0)),  # non-finite
         can.Message(arbitration_id=0x18FF0001, is_extended_id=True, data=bytes(8)),

@@ -438,20 +438,20 @@ def test_busload_live_windows(plant, capsys):  # noqa: F811
 
 def test_dump_shows_foreign_and_corrupt_frames(tmp_path, capsys):
     """An extended-id frame, a non-finite float (00 00 C0 7F is a float32 NaN) and an
-    unknown command 0x1F are printed, never dropped."""
+    unknown command 0x1E are printed, never dropped."""
     log = write_log(
         tmp_path / "x.log",
         [
             "(1.0) can0 18FF0001#0102",
             "(1.1) can0 009#0000C07F00000000",
-            "(1.2) can0 01F#00",
+            "(1.2) can0 01E#00",
         ],
     )
     assert main(["dump", "--log", log]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert "0x18FF0001" in lines[0] and "extended id" in lines[0]
     assert "Pos_Estimate=nan rev" in lines[1] and "NON-FINITE" in lines[1]
-    assert "unknown command" in lines[2] and "cmd_0x1f" in lines[2]
+    assert "unknown command" in lines[2] and "cmd_0x1e" in lines[2]
 
 
 def test_record_refuses_an_unknown_format(plant, tmp_path, capsys):  # noqa: F811

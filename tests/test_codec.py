@@ -30,38 +30,85 @@ u32 = st.integers(0, 2**32 - 1)
 u8 = st.integers(0, 255)
 node = st.integers(0, 63)
 
-# Independent reference: the CANSimple wire layout written with struct (little-endian).
+# Independent reference: the CANSimple wire layout written with struct (little-endian),
+# padded to the 8 bytes the official 0.6.10 DBC declares (Estop, Reboot, Clear_Errors and
+# Enter_DFU_Mode keep their 0/1-byte length).
 STRUCT_REF = {
+    C.Version: lambda m: struct.pack(
+        "<8B",
+        m.protocol_version,
+        m.hw_version_major,
+        m.hw_version_minor,
+        m.hw_version_variant,
+        m.fw_version_major,
+        m.fw_version_minor,
+        m.fw_version_revision,
+        m.fw_version_unreleased,
+    ),
     C.Heartbeat: lambda m: struct.pack(
         "<IBBBx", m.axis_error, m.axis_state, m.procedure_result, int(m.trajectory_done)
     ),
     C.Estop: lambda m: b"",
     C.GetError: lambda m: struct.pack("<II", m.active_errors, m.disarm_reason),
-    C.SetAxisState: lambda m: struct.pack("<I", m.requested_state),
+    C.SetAxisState: lambda m: struct.pack("<I4x", m.requested_state),
     C.EncoderEstimates: lambda m: struct.pack("<ff", m.pos, m.vel),
     C.SetControllerMode: lambda m: struct.pack("<II", m.control_mode, m.input_mode),
-    C.SetInputTorque: lambda m: struct.pack("<f", m.torque),
+    C.SetInputPos: lambda m: struct.pack(
+        "<fhh", m.input_pos, round(m.vel_ff * 1000), round(m.torque_ff * 1000)
+    ),
+    C.SetInputVel: lambda m: struct.pack("<ff", m.vel, m.torque_ff),
+    C.SetInputTorque: lambda m: struct.pack("<f4x", m.torque),
     C.SetLimits: lambda m: struct.pack("<ff", m.vel_limit, m.current_limit),
+    C.SetTrajVelLimit: lambda m: struct.pack("<f4x", m.vel_limit),
+    C.SetTrajAccelLimits: lambda m: struct.pack("<ff", m.accel_limit, m.decel_limit),
+    C.SetTrajInertia: lambda m: struct.pack("<f4x", m.inertia),
+    C.Iq: lambda m: struct.pack("<ff", m.setpoint, m.measured),
+    C.Temperature: lambda m: struct.pack("<ff", m.fet, m.motor),
     C.Reboot: lambda m: struct.pack("<B", m.action),
     C.BusVoltageCurrent: lambda m: struct.pack("<ff", m.voltage, m.current),
     C.ClearErrors: lambda m: struct.pack("<B", m.identify),
+    C.SetAbsolutePosition: lambda m: struct.pack("<f4x", m.position),
+    C.SetPosGain: lambda m: struct.pack("<f4x", m.pos_gain),
+    C.SetVelGains: lambda m: struct.pack("<ff", m.vel_gain, m.vel_integrator_gain),
     C.Torques: lambda m: struct.pack("<ff", m.target, m.estimate),
+    C.Powers: lambda m: struct.pack("<ff", m.electrical, m.mechanical),
+    C.EnterDfuMode: lambda m: b"",
 }
 
+# Feed-forwards of Set_Input_Pos are int16 with scale 0.001: whole milli-units round-trip.
+milli = st.integers(-32768, 32767).map(lambda k: k / 1000)
+
 MESSAGES = st.one_of(
+    st.builds(C.Version, u8, u8, u8, u8, u8, u8, u8, u8),
     st.builds(C.Heartbeat, u32, u8, u8, st.booleans()),
     st.builds(C.Estop),
     st.builds(C.GetError, u32, u32),
     st.builds(C.SetAxisState, u32),
     st.builds(C.EncoderEstimates, f32, f32),
     st.builds(C.SetControllerMode, u32, u32),
+    st.builds(C.SetInputPos, f32, milli, milli),
+    st.builds(C.SetInputVel, f32, f32),
     st.builds(C.SetInputTorque, f32),
     st.builds(C.SetLimits, f32, f32),
+    st.builds(C.SetTrajVelLimit, f32),
+    st.builds(C.SetTrajAccelLimits, f32, f32),
+    st.builds(C.SetTrajInertia, f32),
+    st.builds(C.Iq, f32, f32),
+    st.builds(C.Temperature, f32, f32),
     st.builds(C.Reboot, u8),
     st.builds(C.BusVoltageCurrent, f32, f32),
     st.builds(C.ClearErrors, u8),
+    st.builds(C.SetAbsolutePosition, f32),
+    st.builds(C.SetPosGain, f32),
+    st.builds(C.SetVelGains, f32, f32),
     st.builds(C.Torques, f32, f32),
+    st.builds(C.Powers, f32, f32),
+    st.builds(C.EnterDfuMode),
 )
+
+
+def test_struct_reference_covers_every_message():
+    assert set(STRUCT_REF) == set(C.MESSAGE_TYPES.values())
 
 
 def test_every_cmd_has_a_type_and_a_dbc_message():
@@ -110,26 +157,35 @@ def test_dbc_lists_exactly_nodes_0_to_7():
 
 
 @pytest.mark.parametrize(
-    "signal,enum",
+    "signal,enum,name",
     [
-        ("Axis_State", AxisState),
-        ("Axis_Requested_State", AxisState),
-        ("Procedure_Result", ProcedureResult),
-        ("Control_Mode", ControlMode),
-        ("Input_Mode", InputMode),
-        ("Action", RebootAction),
+        ("Axis_State", AxisState, str),
+        ("Axis_Requested_State", AxisState, str),
+        ("Procedure_Result", ProcedureResult, str),
+        ("Control_Mode", ControlMode, str),
+        ("Input_Mode", InputMode, str),
+        ("Action", RebootAction, str.lower),  # the official DBC spells these lower case
+        ("Axis_Error", AxisError, str),
+        ("Active_Errors", AxisError, str),
+        ("Disarm_Reason", AxisError, str),
     ],
 )
-def test_val_tables_agree_with_enums(signal, enum):
+def test_val_tables_agree_with_enums(signal, enum, name):
     tables = [s.choices for m in DB.messages for s in m.signals if s.name == signal]
     assert len(tables) == 8
+    members = [enum(0)] + list(enum) if issubclass(enum, AxisError) else list(enum)
     for choices in tables:
-        assert {int(k): str(v) for k, v in choices.items()} == {int(e): e.name for e in enum}
+        assert {int(k): str(v) for k, v in choices.items()} == {
+            int(e): name(e.name) for e in members
+        }
 
 
 def test_contract_values():
     assert AxisState.IDLE == 1 and AxisState.CLOSED_LOOP_CONTROL == 8
+    assert AxisState.SENSORLESS_CONTROL == 5
     assert ControlMode.TORQUE_CONTROL == 1 and InputMode.PASSTHROUGH == 1
+    assert ControlMode.VELOCITY_CONTROL == 2 and InputMode.VEL_RAMP == 2
+    assert ProcedureResult.NOT_CONVERGING == 15
     assert AxisError.ESTOP_REQUESTED == 0x2000000
 
 
@@ -192,7 +248,7 @@ def test_rtr_request_and_decode():
 
 
 def test_classification():
-    unknown = can.Message(arbitration_id=1 << 5 | 0x1F, is_extended_id=False, data=bytes(8))
+    unknown = can.Message(arbitration_id=1 << 5 | 0x1E, is_extended_id=False, data=bytes(8))
     assert CODEC.decode(unknown).kind is C.FrameKind.UNKNOWN_CMD
     short = can.Message(arbitration_id=1 << 5 | 0x09, is_extended_id=False, data=bytes(7))
     assert CODEC.decode(short) == C.Decoded(C.FrameKind.BAD_DLC, 1, 9, None)
@@ -200,6 +256,16 @@ def test_classification():
         arbitration_id=1 << 5 | 0x0E, is_extended_id=False, data=struct.pack("<f", 0.5) + bytes(4)
     )
     assert CODEC.decode(longer).msg == C.SetInputTorque(0.5)
+    # Shorter than the declared 8 but covering the signal (an older host): decoded, as the
+    # firmware does; shorter than the signal: BAD_DLC.
+    legacy = can.Message(
+        arbitration_id=1 << 5 | 0x0E, is_extended_id=False, data=struct.pack("<f", -0.25)
+    )
+    assert CODEC.decode(legacy).msg == C.SetInputTorque(-0.25)
+    cut = can.Message(arbitration_id=1 << 5 | 0x0E, is_extended_id=False, data=bytes(3))
+    assert CODEC.decode(cut).kind is C.FrameKind.BAD_DLC
+    hb6 = can.Message(arbitration_id=1 << 5 | 0x01, is_extended_id=False, data=bytes(6))
+    assert CODEC.decode(hb6).kind is C.FrameKind.BAD_DLC
     ext = can.Message(arbitration_id=0x69, is_extended_id=True, data=bytes(8))
     assert CODEC.decode(ext).kind is C.FrameKind.EXTENDED_ID
     err = can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8))

@@ -209,7 +209,7 @@ def test_foreign_and_malformed_frames_never_crash(rig):
     bad = [
         can.Message(arbitration_id=(0 << 5) | 0x0E, data=b"\x01", is_extended_id=False),  # DLC
         can.Message(arbitration_id=0x1234567, data=b"\x00" * 8, is_extended_id=True),
-        can.Message(arbitration_id=(0 << 5) | 0x1F, data=b"\x00" * 8, is_extended_id=False),
+        can.Message(arbitration_id=(0 << 5) | 0x1E, data=b"\x00" * 8, is_extended_id=False),
         can.Message(arbitration_id=(5 << 5) | 0x0E, data=b"\x00\x00\x80\x3f", is_extended_id=False),
         can.Message(is_error_frame=True),
         CODEC.encode(0, SetInputTorque(float("nan"))),

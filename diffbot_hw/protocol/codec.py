@@ -2,8 +2,14 @@
 
 Frame id = node_id << 5 | cmd_id (11-bit, standard frames). The DBC lists nodes 0–7 (so that
 `cantools decode` reads our logs); the codec uses node 0's messages as the layout for any
-node id 0–63. Every bit position, length, signedness and float flag comes from the DBC;
-this module only names the signals each typed message carries.
+node id 0–63. Every bit position, length, signedness, scale and float flag comes from the
+DBC; this module only names the signals each typed message carries.
+
+Frames are sent with the DLC the DBC declares (8 for every message but Estop, Reboot,
+Clear_Errors and Enter_DFU_Mode, as in the official 0.6.10 DBC), so strict third-party
+decoders accept them. On receive the codec is as lenient as the firmware: a frame is
+decoded when its data covers every signal's bits (a 4-byte Set_Input_Torque from an older
+host still counts), and BAD_DLC only when it does not.
 """
 
 from __future__ import annotations
@@ -25,24 +31,39 @@ __all__ = [
     "Cmd",
     "Decoded",
     "EncoderEstimates",
+    "EnterDfuMode",
     "Estop",
     "FrameKind",
     "GetError",
+    "HOST_NODE",
     "Heartbeat",
+    "Iq",
     "MESSAGE_TYPES",
     "MAX_NODE_ID",
+    "Powers",
     "Reboot",
+    "SetAbsolutePosition",
     "SetAxisState",
     "SetControllerMode",
+    "SetInputPos",
     "SetInputTorque",
+    "SetInputVel",
     "SetLimits",
+    "SetPosGain",
+    "SetTrajAccelLimits",
+    "SetTrajInertia",
+    "SetTrajVelLimit",
+    "SetVelGains",
+    "Temperature",
     "Torques",
+    "Version",
     "arbitration_id",
     "default_dbc_path",
     "split_id",
 ]
 
 MAX_NODE_ID = 63
+HOST_NODE = "Master"  # the DBC's name of the host (as in the official DBC); drives: ODrive_AxisN
 _CMD_BITS = 5
 _CMD_MASK = (1 << _CMD_BITS) - 1
 
@@ -50,18 +71,31 @@ _CMD_MASK = (1 << _CMD_BITS) - 1
 class Cmd(IntEnum):
     """CANSimple command ids (low 5 bits of the frame id)."""
 
+    GET_VERSION = 0x00
     HEARTBEAT = 0x01
     ESTOP = 0x02
     GET_ERROR = 0x03
     SET_AXIS_STATE = 0x07
     GET_ENCODER_ESTIMATES = 0x09
     SET_CONTROLLER_MODE = 0x0B
+    SET_INPUT_POS = 0x0C
+    SET_INPUT_VEL = 0x0D
     SET_INPUT_TORQUE = 0x0E
     SET_LIMITS = 0x0F
+    SET_TRAJ_VEL_LIMIT = 0x11
+    SET_TRAJ_ACCEL_LIMITS = 0x12
+    SET_TRAJ_INERTIA = 0x13
+    GET_IQ = 0x14
+    GET_TEMPERATURE = 0x15
     REBOOT = 0x16
     GET_BUS_VOLTAGE_CURRENT = 0x17
     CLEAR_ERRORS = 0x18
+    SET_ABSOLUTE_POSITION = 0x19
+    SET_POS_GAIN = 0x1A
+    SET_VEL_GAINS = 0x1B
     GET_TORQUES = 0x1C
+    GET_POWERS = 0x1D
+    ENTER_DFU_MODE = 0x1F
 
 
 def arbitration_id(node_id: int, cmd: Cmd | int) -> int:
@@ -78,6 +112,31 @@ def split_id(arbitration_id: int) -> tuple[int, int]:
 
 # Typed messages. SIGNALS names, in field order, the DBC signals each field carries; the
 # layout of those signals is read from the DBC.
+
+
+@dataclass(frozen=True, slots=True)
+class Version:
+    """Hardware and firmware version (answer to an RTR); protocol_version is 2 in 0.6."""
+
+    protocol_version: int
+    hw_version_major: int
+    hw_version_minor: int
+    hw_version_variant: int
+    fw_version_major: int
+    fw_version_minor: int
+    fw_version_revision: int
+    fw_version_unreleased: int
+    CMD: ClassVar[Cmd] = Cmd.GET_VERSION
+    SIGNALS: ClassVar[tuple[str, ...]] = (
+        "Protocol_Version",
+        "Hw_Version_Major",
+        "Hw_Version_Minor",
+        "Hw_Version_Variant",
+        "Fw_Version_Major",
+        "Fw_Version_Minor",
+        "Fw_Version_Revision",
+        "Fw_Version_Unreleased",
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,6 +204,29 @@ class SetControllerMode:
 
 
 @dataclass(frozen=True, slots=True)
+class SetInputPos:
+    """Position setpoint [rev] with feed-forward vel_ff [rev/s] and torque_ff [Nm]
+    (host → drive). The feed-forwards travel as int16 with the firmware's default scale
+    0.001, so they are rounded to 1e-3 and limited to ±32.767."""
+
+    input_pos: float
+    vel_ff: float = 0.0
+    torque_ff: float = 0.0
+    CMD: ClassVar[Cmd] = Cmd.SET_INPUT_POS
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Input_Pos", "Vel_FF", "Torque_FF")
+
+
+@dataclass(frozen=True, slots=True)
+class SetInputVel:
+    """Velocity setpoint [rev/s] with torque feed-forward [Nm] (host → drive)."""
+
+    vel: float
+    torque_ff: float = 0.0
+    CMD: ClassVar[Cmd] = Cmd.SET_INPUT_VEL
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Input_Vel", "Input_Torque_FF")
+
+
+@dataclass(frozen=True, slots=True)
 class SetInputTorque:
     """Torque setpoint at the motor [Nm] (host → drive)."""
 
@@ -160,7 +242,55 @@ class SetLimits:
     vel_limit: float
     current_limit: float
     CMD: ClassVar[Cmd] = Cmd.SET_LIMITS
-    SIGNALS: ClassVar[tuple[str, ...]] = ("Vel_Limit", "Current_Limit")
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Velocity_Limit", "Current_Limit")
+
+
+@dataclass(frozen=True, slots=True)
+class SetTrajVelLimit:
+    """Trapezoidal-trajectory velocity limit [rev/s] (host → drive)."""
+
+    vel_limit: float
+    CMD: ClassVar[Cmd] = Cmd.SET_TRAJ_VEL_LIMIT
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Traj_Vel_Limit",)
+
+
+@dataclass(frozen=True, slots=True)
+class SetTrajAccelLimits:
+    """Trapezoidal-trajectory acceleration and deceleration limits [rev/s²] (host → drive)."""
+
+    accel_limit: float
+    decel_limit: float
+    CMD: ClassVar[Cmd] = Cmd.SET_TRAJ_ACCEL_LIMITS
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Traj_Accel_Limit", "Traj_Decel_Limit")
+
+
+@dataclass(frozen=True, slots=True)
+class SetTrajInertia:
+    """Load inertia [Nm/(rev/s²)] for the trajectory's torque feed-forward (host → drive)."""
+
+    inertia: float
+    CMD: ClassVar[Cmd] = Cmd.SET_TRAJ_INERTIA
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Traj_Inertia",)
+
+
+@dataclass(frozen=True, slots=True)
+class Iq:
+    """Quadrature current setpoint and measurement [A] (answer to an RTR)."""
+
+    setpoint: float
+    measured: float
+    CMD: ClassVar[Cmd] = Cmd.GET_IQ
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Iq_Setpoint", "Iq_Measured")
+
+
+@dataclass(frozen=True, slots=True)
+class Temperature:
+    """Inverter (FET) and motor temperature [°C] (answer to an RTR)."""
+
+    fet: float
+    motor: float
+    CMD: ClassVar[Cmd] = Cmd.GET_TEMPERATURE
+    SIGNALS: ClassVar[tuple[str, ...]] = ("FET_Temperature", "Motor_Temperature")
 
 
 @dataclass(frozen=True, slots=True)
@@ -192,6 +322,35 @@ class ClearErrors:
 
 
 @dataclass(frozen=True, slots=True)
+class SetAbsolutePosition:
+    """Set the position estimate to `position` [rev] (host → drive)."""
+
+    position: float
+    CMD: ClassVar[Cmd] = Cmd.SET_ABSOLUTE_POSITION
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Position",)
+
+
+@dataclass(frozen=True, slots=True)
+class SetPosGain:
+    """Position controller gain [(rev/s)/rev] (host → drive)."""
+
+    pos_gain: float
+    CMD: ClassVar[Cmd] = Cmd.SET_POS_GAIN
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Pos_Gain",)
+
+
+@dataclass(frozen=True, slots=True)
+class SetVelGains:
+    """Velocity controller gains: vel_gain [Nm/(rev/s)], vel_integrator_gain [Nm/rev]
+    (host → drive)."""
+
+    vel_gain: float
+    vel_integrator_gain: float
+    CMD: ClassVar[Cmd] = Cmd.SET_VEL_GAINS
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Vel_Gain", "Vel_Integrator_Gain")
+
+
+@dataclass(frozen=True, slots=True)
 class Torques:
     """Torque target and estimate at the motor [Nm] (answer to an RTR)."""
 
@@ -201,21 +360,52 @@ class Torques:
     SIGNALS: ClassVar[tuple[str, ...]] = ("Torque_Target", "Torque_Estimate")
 
 
+@dataclass(frozen=True, slots=True)
+class Powers:
+    """Electrical input and mechanical output power of the motor [W] (answer to an RTR)."""
+
+    electrical: float
+    mechanical: float
+    CMD: ClassVar[Cmd] = Cmd.GET_POWERS
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Electrical_Power", "Mechanical_Power")
+
+
+@dataclass(frozen=True, slots=True)
+class EnterDfuMode:
+    """Enter the firmware-update mode (host → drive); no payload."""
+
+    CMD: ClassVar[Cmd] = Cmd.ENTER_DFU_MODE
+    SIGNALS: ClassVar[tuple[str, ...]] = ()
+
+
 MESSAGE_TYPES: dict[Cmd, type] = {
     cls.CMD: cls
     for cls in (
+        Version,
         Heartbeat,
         Estop,
         GetError,
         SetAxisState,
         EncoderEstimates,
         SetControllerMode,
+        SetInputPos,
+        SetInputVel,
         SetInputTorque,
         SetLimits,
+        SetTrajVelLimit,
+        SetTrajAccelLimits,
+        SetTrajInertia,
+        Iq,
+        Temperature,
         Reboot,
         BusVoltageCurrent,
         ClearErrors,
+        SetAbsolutePosition,
+        SetPosGain,
+        SetVelGains,
         Torques,
+        Powers,
+        EnterDfuMode,
     )
 }
 
@@ -258,6 +448,7 @@ class _Layout:
         "cls",
         "message",
         "length",
+        "min_length",
         "signals",
         "getter",
         "float_fields",
@@ -272,6 +463,8 @@ class _Layout:
         self.cls = cls
         self.message = message
         self.length = message.length
+        # Bytes the signals occupy (all little-endian): what a received frame must carry.
+        self.min_length = max(((s.start + s.length + 7) // 8 for s in message.signals), default=0)
         self.signals = cls.SIGNALS
         names = [s.name for s in message.signals]
         if sorted(names) != sorted(self.signals):
@@ -286,7 +479,7 @@ class _Layout:
         self.single = len(self.signals) == 1
         self.getter = itemgetter(*self.signals) if self.signals else None
         # A message the drive sends (Get_*, heartbeat) may be requested with an RTR frame.
-        self.from_drive = any(s != "Host" for s in message.senders)
+        self.from_drive = any(s != HOST_NODE for s in message.senders)
         self.is_bool_last = cls is Heartbeat
 
 
@@ -356,7 +549,9 @@ class CanSimpleCodec:
                 return Decoded(FrameKind.RTR, node_id, cmd, None)
             data = frame.data
             if len(data) < layout.length:
-                return Decoded(FrameKind.BAD_DLC, node_id, cmd, None)
+                if len(data) < layout.min_length:
+                    return Decoded(FrameKind.BAD_DLC, node_id, cmd, None)
+                data = bytes(data).ljust(layout.length, b"\0")
             getter = layout.getter
             if getter is None:
                 return Decoded(FrameKind.OK, node_id, cmd, layout.cls())

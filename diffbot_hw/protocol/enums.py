@@ -1,7 +1,10 @@
 """Enumerations of the ODrive CANSimple protocol (firmware 0.6).
 
-The numeric values are the firmware's; the DBC's VAL_ tables carry the same names so that
-`cantools decode` prints them (tests/test_codec.py checks the two agree).
+Values and names are the firmware's, as in the official odrive-cansimple-0.6.10.dbc and
+ODrive's `odrive.enums`; the project DBC's VAL_ tables carry the same names so that
+`cantools decode` prints them (tests/test_codec.py checks the two agree, and
+tests/test_dbc_official.py that both agree with the official DBC). The Reboot `Action`
+names are lower case in the official DBC ("reboot"); RebootAction keeps Python's upper case.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ __all__ = [
     "AxisState",
     "ControlMode",
     "InputMode",
+    "ODriveError",
     "ProcedureResult",
     "RebootAction",
     "error_names",
@@ -27,6 +31,7 @@ class AxisState(IntEnum):
     STARTUP_SEQUENCE = 2
     FULL_CALIBRATION_SEQUENCE = 3
     MOTOR_CALIBRATION = 4
+    SENSORLESS_CONTROL = 5
     ENCODER_INDEX_SEARCH = 6
     ENCODER_OFFSET_CALIBRATION = 7
     CLOSED_LOOP_CONTROL = 8
@@ -79,7 +84,7 @@ class ProcedureResult(IntEnum):
     HOMING_WITHOUT_ENDSTOP = 12
     INVALID_STATE = 13
     NOT_CALIBRATED = 14
-    NOT_CONVERGED = 15
+    NOT_CONVERGING = 15
 
 
 class RebootAction(IntEnum):
@@ -118,6 +123,10 @@ class AxisError(IntFlag):
     BRAKE_RESISTOR_DISARMED = 0x8000000
     THERMISTOR_DISCONNECTED = 0x10000000
     CALIBRATION_ERROR = 0x40000000
+
+
+# The firmware's (and odrive.enums') name for the same bit set.
+ODriveError = AxisError
 
 
 _ERROR_BITS: tuple[tuple[int, str], ...] = tuple(

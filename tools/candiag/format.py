@@ -173,7 +173,10 @@ class FrameText:
     def signals(self, frame: can.Message, cmd: int) -> list[tuple[str, str]]:
         """(signal name, value with unit) of a data frame of `cmd`, decoded by the DBC."""
         message = self.codec.message_for(cmd)
-        values = message.decode_simple(bytes(frame.data[: message.length]), decode_choices=False)
+        # A frame the codec accepted may be shorter than the declared DLC (an older host's
+        # 4-byte Set_Input_Torque): its signals are all there, pad the unused tail.
+        data = bytes(frame.data[: message.length]).ljust(message.length, b"\0")
+        values = message.decode_simple(data, decode_choices=False)
         out = []
         for sig in self._signals[cmd]:
             out.append((sig.name, self._value_text(sig, values[sig.name])))

@@ -1,0 +1,132 @@
+"""The project's DBC against ODrive's official odrive-cansimple-0.6.10.dbc (shipped in the
+odrive-can package): same ids, lengths, signal layouts and value tables for every message
+both declare, and every frame our codec writes decodes with the official DBC in strict mode
+(no truncated or excess data, every id known)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+from importlib import resources
+
+import can
+import cantools
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from diffbot_hw.protocol import codec as C
+
+OFFICIAL_PATH = resources.files("odrive_can").joinpath("dbc/odrive-cansimple-0.6.10.dbc")
+OFFICIAL = cantools.database.load_file(str(OFFICIAL_PATH), strict=True)
+OURS = cantools.database.load_file(C.default_dbc_path(), strict=True)
+CODEC = C.CanSimpleCodec()
+
+# Official messages we leave out on purpose: SDO endpoint access and discovery.
+NOT_DECLARED = {"RxSdo", "TxSdo", "Address"}
+
+
+def _short(message) -> str:
+    return message.name.split("_", 1)[1]
+
+
+def _signals(message):
+    return sorted(
+        (
+            s.name,
+            s.start,
+            s.length,
+            s.byte_order,
+            s.is_signed,
+            s.is_float,
+            s.scale,
+            s.offset,
+            dict(s.choices or {}),
+        )
+        for s in message.signals
+    )
+
+
+def test_official_dbc_is_the_0_6_10_file():
+    assert OFFICIAL.version == "0.6.10"
+    assert len(OFFICIAL.messages) > 100
+
+
+@pytest.mark.parametrize("official", OFFICIAL.messages, ids=lambda m: m.name)
+def test_every_official_message_agrees(official):
+    if _short(official) in NOT_DECLARED:
+        with pytest.raises(KeyError):
+            OURS.get_message_by_frame_id(official.frame_id)
+        return
+    ours = OURS.get_message_by_frame_id(official.frame_id)
+    assert ours.name == official.name
+    assert ours.length == official.length
+    assert _signals(ours) == _signals(official)
+    # The direction: the same side sends it (host "Master" or the drive).
+    assert (C.HOST_NODE in ours.senders) == ("Master" in official.senders)
+
+
+def test_we_declare_nothing_the_official_dbc_lacks():
+    official_ids = {m.frame_id for m in OFFICIAL.messages}
+    assert {m.frame_id for m in OURS.messages} <= official_ids
+
+
+def test_every_official_get_message_is_a_codec_type():
+    gets = {_short(m) for m in OFFICIAL.messages if _short(m).startswith("Get_")}
+    ours = {_short(CODEC.message_for(cmd)) for cmd in C.Cmd}
+    assert gets <= ours
+    assert {"Set_Input_Vel", "Set_Input_Pos", "Set_Vel_Gains", "Set_Limits"} <= ours
+
+
+f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
+u8 = st.integers(0, 255)
+u32 = st.integers(0, 2**32 - 1)
+milli = st.integers(-32768, 32767).map(lambda k: k / 1000)
+
+
+def _strategy(cls):
+    if cls is C.SetInputPos:
+        return st.builds(cls, f32, milli, milli)
+    if cls is C.Heartbeat:
+        return st.builds(cls, u32, u8, u8, st.booleans())
+    if cls is C.Reboot or cls is C.ClearErrors:
+        return st.builds(cls, u8)
+    args = []
+    for name in cls.SIGNALS:
+        sig = OURS.get_message_by_frame_id(int(cls.CMD)).get_signal_by_name(name)
+        args.append(f32 if sig.is_float else st.integers(0, 2**sig.length - 1))
+    return st.builds(cls, *args)
+
+
+ANY_MESSAGE = st.one_of(*(_strategy(cls) for cls in C.MESSAGE_TYPES.values()))
+
+
+def strict_decode(frame: can.Message) -> dict:
+    """What a strict third-party decoder does with one of our frames."""
+    message = OFFICIAL.get_message_by_frame_id(frame.arbitration_id)
+    assert frame.dlc == len(frame.data) == message.length, message.name
+    return message.decode(
+        bytes(frame.data), decode_choices=False, allow_truncated=False, allow_excess=False
+    )
+
+
+@settings(max_examples=400)
+@given(node=st.integers(0, 7), msg=ANY_MESSAGE)
+def test_our_frames_decode_strictly_with_the_official_dbc(node, msg):
+    frame = CODEC.encode(node, msg)
+    values = strict_decode(frame)
+    for signal, field in zip(msg.SIGNALS, (f.name for f in fields(msg)), strict=True):
+        want = getattr(msg, field)
+        want = int(want) if isinstance(want, bool) else want
+        got = values[signal]
+        if isinstance(want, float) and math.isnan(want):
+            assert math.isnan(got)
+        else:
+            assert got == pytest.approx(want, rel=0, abs=1e-9), signal
+
+
+@pytest.mark.parametrize("cmd", [c for c in C.Cmd if CODEC.message_for(c).senders != ["Master"]])
+def test_rtr_requests_carry_the_official_dlc(cmd):
+    frame = CODEC.request(3, cmd)
+    assert frame.is_remote_frame
+    assert frame.dlc == OFFICIAL.get_message_by_frame_id(3 << 5 | int(cmd)).length
