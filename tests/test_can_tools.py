@@ -456,8 +456,43 @@ def test_dump_shows_foreign_and_corrupt_frames(tmp_path, capsys):
 
 def test_record_refuses_an_unknown_format(plant, tmp_path, capsys):  # noqa: F811
     channel, _ = plant
-    assert main(["record", *bus_args(channel), "--duration", "0.1", str(tmp_path / "x.xyz")]) == 1
-    assert "cannot write" in capsys.readouterr().err
+    assert main(["record", *bus_args(channel), "--duration", "0.1", str(tmp_path / "x.pcap")]) == 2
+    err = capsys.readouterr().err
+    assert "'file'" in err and "unknown CAN log format '.pcap'" in err and ".blf" in err
+    assert not (tmp_path / "x.pcap").exists()
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".trc", ".db", ".txt", ".log.gz"])
+def test_record_writes_every_python_can_format(plant, tmp_path, capsys, suffix):  # noqa: F811
+    channel, _ = plant
+    path = tmp_path / f"rec{suffix}"
+    assert main(["record", *bus_args(channel), "--count", "10", str(path)]) == 0
+    assert "recorded 10 frames" in capsys.readouterr().out
+    if suffix != ".txt":  # python-can has no reader for its printer format
+        assert len(list(can.LogReader(str(path)))) == 10
+    else:
+        assert len(path.read_text().splitlines()) == 10
+
+
+def test_record_on_the_feedback_time_base_names_the_channel(plant, tmp_path, capsys):  # noqa: F811
+    """--time-base feedback: 10 ms per encoder frame of the first node heard, whatever the
+    wall clock does; the candump log says the real channel, not vcan0; stamps never go
+    back."""
+    channel, _ = plant
+    path = tmp_path / "rec.log"
+    args = ["record", *bus_args(channel), "--duration", "0.4", "--time-base", "feedback"]
+    assert main([*args, str(path)]) == 0
+    text = path.read_text()
+    assert f" {channel} " in text and "vcan0" not in text
+    frames = list(can.LogReader(str(path)))
+    stamps = [f.timestamp for f in frames]
+    assert all(b >= a for a, b in zip(stamps, stamps[1:], strict=False))
+    node0 = [f.timestamp for f in frames if f.arbitration_id == 0x009]
+    node1 = [f.timestamp for f in frames if f.arbitration_id == 0x029]
+    assert len(node0) > 10
+    first_node = node0 if frames[0].arbitration_id != 0x029 else node1
+    steps = [round(b - a, 6) for a, b in zip(first_node, first_node[1:], strict=False)]
+    assert set(steps) == {0.01}
 
 
 def test_missing_log_is_one_line(capsys, tmp_path):

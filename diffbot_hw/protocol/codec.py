@@ -496,6 +496,10 @@ class CanSimpleCodec:
             except KeyError:
                 raise ValueError(f"{self.dbc_path}: no node-0 message for {cmd.name}") from None
             self._layouts[int(cmd)] = _Layout(cls, message)
+        #: Command ids only the host sends (commands, as opposed to the drive's messages).
+        self.host_commands: frozenset[int] = frozenset(
+            c for c, layout in self._layouts.items() if not layout.from_drive
+        )
 
     def message_for(self, cmd: Cmd | int) -> cantools.database.Message:
         """Node 0's cantools Message for `cmd` (the layout used for every node)."""

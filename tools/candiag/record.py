@@ -10,6 +10,7 @@ torque and IDLE when the replay ends, however it ends.
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import os
 import sys
@@ -17,10 +18,11 @@ import time
 from typing import TextIO
 
 import can
-import can.util
 
-from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState, SetInputTorque
+from diffbot_hw.canlog import FeedbackClock, check_log_path, log_channel, open_log_writer
+from diffbot_hw.protocol.codec import CanSimpleCodec, SetAxisState, SetInputTorque
 from diffbot_hw.protocol.enums import AxisState
+from diffbot_hw.settings import ConfigError
 from tools.candiag.source import (
     HelpFormatter,
     ToolError,
@@ -35,6 +37,7 @@ examples:
   diffbot-can record run.log                    # candump -L format until Ctrl-C
   diffbot-can record --duration 30 run.blf      # Vector BLF, 30 s
   diffbot-can record -i virtual -c sim --duration 5 sim.asc
+  diffbot-can record --time-base feedback lockstep.log   # simulated time of a lockstep run
 """
 
 REPLAY_EXAMPLES = """\
@@ -44,18 +47,11 @@ examples:
   diffbot-can replay run.log --with-commands    # also the host's commands (moves motors!)
 """
 
-# Commands only the host sends; replaying them commands motors.
-HOST_CMDS = frozenset(
-    {
-        Cmd.ESTOP,
-        Cmd.SET_AXIS_STATE,
-        Cmd.SET_CONTROLLER_MODE,
-        Cmd.SET_INPUT_TORQUE,
-        Cmd.SET_LIMITS,
-        Cmd.REBOOT,
-        Cmd.CLEAR_ERRORS,
-    }
-)
+
+@functools.cache
+def _host_cmds() -> frozenset[int]:
+    """Commands only the host sends (from the DBC); replaying them commands motors."""
+    return CanSimpleCodec().host_commands
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -63,8 +59,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "record",
         help="record the bus to a log file (.log, .asc, .blf, ...)",
         description="Write every frame received to FILE in the python-can format chosen by "
-        "its extension (.log candump -L, .asc, .blf, .csv, .trc, ...), until --duration or "
-        "Ctrl-C. Frames this process sends are not seen on some interfaces (virtual).",
+        "its extension (any python-can writes: .log candump -L, .asc, .blf, .csv, .trc, .db, "
+        ".txt, and .gz-compressed text formats), until --duration or Ctrl-C, in time order "
+        "and with the bus's channel name. Frames this process sends are not seen on some "
+        "interfaces (virtual).",
         epilog=RECORD_EXAMPLES,
         formatter_class=HelpFormatter,
     )
@@ -72,6 +70,25 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("file", help="output log file; the extension selects the format")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--count", type=int, help="stop after this many frames")
+    p.add_argument(
+        "--time-base",
+        choices=("bus", "feedback"),
+        default="bus",
+        help="'bus': the interface's receive time stamps; 'feedback': the drives' clock, "
+        "--feedback-period per encoder frame of one node (the simulated time of a lockstep "
+        "run, whose wall time runs compressed)",
+    )
+    p.add_argument(
+        "--feedback-period",
+        type=float,
+        default=0.01,
+        help="encoder-estimate period of the drives [s] for --time-base feedback",
+    )
+    p.add_argument(
+        "--feedback-node",
+        type=int,
+        help="node whose encoder frames keep the time (default: the first one heard)",
+    )
     p.set_defaults(run=run_record)
 
     p = sub.add_parser(
@@ -107,23 +124,41 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    try:
+        check_log_path(args.file, key="file")
+    except ConfigError as exc:
+        raise ToolError(str(exc), status=2) from None
+    if args.time_base == "feedback" and not args.feedback_period > 0:
+        raise ToolError(f"--feedback-period must be positive, got {args.feedback_period}", 2)
     directory = os.path.dirname(os.path.abspath(args.file))
     if not os.path.isdir(directory):
         raise ToolError(f"directory does not exist: {directory}")
+    feedback = (
+        FeedbackClock(args.feedback_period, args.feedback_node)
+        if args.time_base == "feedback"
+        else None
+    )
     with opened_bus(args) as bus:
+        channel = _channel_name(args, bus)
         try:
-            writer = can.Logger(args.file)
-        except Exception as exc:  # noqa: BLE001 - unknown suffix, permission, ...
+            writer = open_log_writer(args.file, channel)
+        except Exception as exc:  # noqa: BLE001 - permission, missing plug-in, ...
             raise ToolError(f"cannot write {args.file}: {exc}") from None
+        stored_channel = log_channel(channel, args.file)
         count = 0
+        last = -float("inf")
         t0 = time.monotonic()
         try:
-            binary_channel = not args.file.lower().endswith(".log")
             for frame in iter_live(bus, args.duration):
-                if binary_channel and not _small_channel(frame.channel):
-                    # BLF/ASC store a small channel number; a virtual channel's name
-                    # ("sim-42-1234") would overflow it. The writer's default is used.
-                    frame.channel = None
+                if feedback is not None:
+                    feedback.observe(frame)
+                    stamp = feedback()
+                else:
+                    stamp = frame.timestamp if frame.timestamp is not None else time.time()
+                # Monotonic even if an interface's stamps jitter back.
+                last = stamp = max(stamp, last)
+                frame.timestamp = stamp
+                frame.channel = stored_channel
                 writer.on_message_received(frame)
                 count += 1
                 if args.count is not None and count >= args.count:
@@ -136,20 +171,27 @@ def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     return 0
 
 
-def _small_channel(channel) -> bool:
-    number = can.util.channel2int(channel)
-    return number is not None and 0 <= number < 256
+def _channel_name(args: argparse.Namespace, bus: can.BusABC) -> str | None:
+    """The channel the frames were recorded on, as the operator named it."""
+    channel = getattr(args, "channel", None) or getattr(bus, "channel", None)
+    if channel is None:
+        return None
+    if isinstance(channel, str) and "://" in channel:
+        # a python-can-remote URL: keep host:port, one token a candump reader can split on
+        channel = "remote-" + channel.split("://", 1)[1].strip("/").replace("/", "-")
+    return str(channel)
 
 
 def is_host_frame(frame: can.Message) -> bool:
     """True for what only the host sends: commands and RTR requests."""
     if frame.is_error_frame or frame.is_extended_id:
         return False
-    return frame.is_remote_frame or (frame.arbitration_id & 0x1F) in HOST_CMDS
+    return frame.is_remote_frame or (frame.arbitration_id & 0x1F) in _host_cmds()
 
 
 def run_replay(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     codec = CanSimpleCodec()
+    _host_cmds()  # load the DBC now, not inside the timed replay
     frames = _selected(iter_log_sorted(args.file), args)
     # MessageSync times every frame from the moment iteration starts: read the first one
     # (opening and parsing the log) before, or the whole replay runs that much early.
