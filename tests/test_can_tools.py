@@ -81,6 +81,23 @@ def test_unopenable_bus_gives_one_line_and_status_1(argv, capsys, tmp_path, monk
     assert "cannot open" in err and "socketcan" in err
 
 
+@pytest.mark.parametrize("value", ["0", "-500000"])
+def test_busload_refuses_a_bitrate_that_is_not_positive(value, capsys, tmp_path):
+    """-b 0 used to mean the 1 Mbit/s default, silently."""
+    log = write_log(tmp_path / "x.log", ["(1.0) can0 001#0000000001000000"])
+    with pytest.raises(SystemExit) as exc:
+        main(["busload", "--log", log, "-b", value])
+    assert exc.value.code == 2
+    assert "must be a positive bitrate" in capsys.readouterr().err
+
+
+def test_busload_refuses_a_zero_bitrate_from_the_environment(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("DIFFBOT_CAN_BITRATE", "0")
+    log = write_log(tmp_path / "x.log", ["(1.0) can0 001#0000000001000000"])
+    assert main(["busload", "--log", log, "-i", "virtual", "-c", "x"]) == 2
+    assert "DIFFBOT_CAN_BITRATE must be a positive bitrate" in capsys.readouterr().err
+
+
 def test_remote_channel_must_be_a_url(capsys):
     assert main(["scan", "-i", "remote", "-c", "can0"]) == 1
     assert "ws://" in capsys.readouterr().err

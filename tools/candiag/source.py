@@ -73,19 +73,38 @@ def _parse_kv(text: str) -> tuple[str, object]:
     return key.strip(), parsed
 
 
+def _positive_int(text: str) -> int:
+    # 0 used to fall through to the default (1 Mbit/s) silently: refuse it at parse time.
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive bitrate [bit/s], got {value}")
+    return value
+
+
 def _env_int(name: str) -> int | None:
     value = os.environ.get(name)
     if not value:
         return None
     try:
-        return int(value)
+        number = int(value)
     except ValueError:
         raise ToolError(f"${name} must be an integer, got {value!r}", status=2) from None
+    if number <= 0:
+        raise ToolError(f"${name} must be a positive bitrate [bit/s], got {number}", status=2)
+    return number
 
 
 def reference_bitrate(args: argparse.Namespace) -> int:
-    """The bitrate bus-load figures are relative to."""
-    return args.bitrate or DEFAULT_BITRATE
+    """The bitrate bus-load figures are relative to (DEFAULT_BITRATE only when none is set;
+    an explicit 0 or negative is an error, never the default)."""
+    if args.bitrate is None:
+        return DEFAULT_BITRATE
+    if args.bitrate <= 0:
+        raise ToolError(f"--bitrate must be positive, got {args.bitrate}", status=2)
+    return args.bitrate
 
 
 def add_bus_args(parser: argparse.ArgumentParser) -> None:
@@ -111,7 +130,7 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "-b",
         "--bitrate",
-        type=int,
+        type=_positive_int,
         help="nominal bitrate [bit/s] passed to the interface (socketcan takes it from "
         "`ip link`) and the reference for bus load (default: --config's [bus], "
         f"$DIFFBOT_CAN_BITRATE, else {DEFAULT_BITRATE} for load figures)",
