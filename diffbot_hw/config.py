@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.params import FollowerParams
+from diffbot_hw.canlog import check_log_path
 from diffbot_hw.settings import ConfigError, from_table, spec
 
 __all__ = [
@@ -122,7 +123,13 @@ class PoseSection:
 @dataclasses.dataclass(frozen=True)
 class TelemetrySection:
     csv: str = spec("", doc="per-cycle CSV (relative to the working directory); '' = none")
-    can_log: str = spec("", doc="raw CAN log, format by suffix: .log, .asc, .blf; '' = none")
+    can_log: str = spec(
+        "",
+        doc="raw CAN log, format by suffix: any python-can writes (.log .asc .blf ...); '' = none",
+    )
+
+    def __post_init__(self) -> None:
+        check_log_path(self.can_log, key="telemetry.can_log")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -96,3 +96,14 @@ def test_readme_documents_every_config_key() -> None:
         if f"| `{name}`" not in readme or f"| `{f.name}` |" not in readme
     ]
     assert not missing, f"README config table lacks {missing}"
+
+
+@pytest.mark.parametrize("log", ["x.log", "runs/x.blf", "x.csv", "x.trc", "x.db", "x.log.gz", ""])
+def test_can_log_accepts_every_python_can_format(log: str) -> None:
+    assert parse_config({**MINIMAL, "telemetry": {"can_log": log}}).telemetry.can_log == log
+
+
+@pytest.mark.parametrize("log", ["x.pcap", "x", "x.blf.gz"])
+def test_can_log_refuses_other_formats_at_config_time(log: str) -> None:
+    with pytest.raises(ConfigError, match=r"'telemetry\.can_log' = .*python-can writes"):
+        parse_config({**MINIMAL, "telemetry": {"can_log": log}})
