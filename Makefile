@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	@$(PY) -m tools.demo
+	@$(PY) -m tools.demo $(if $(PORT),--port $(PORT))
 
 test: $(STAMP)
 	@$(PY) -m pytest -q

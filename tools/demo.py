@@ -86,10 +86,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--laps", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "demo")
     ap.add_argument("--realtime", action="store_true", help="plant paced by the wall clock")
+    ap.add_argument(
+        "--port",
+        type=int,
+        help="TCP port of the plant's python-can-remote server on 127.0.0.1 (default: a free one)",
+    )
     args = ap.parse_args(argv)
+    if args.port is not None and not 1 <= args.port <= 65535:
+        ap.error(f"--port must be 1..65535, got {args.port}")
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / "telemetry.csv"
-    port = free_port()
+    port = args.port if args.port is not None else free_port()
     mode = "realtime" if args.realtime else "lockstep"
     print(
         f"diffbot demo: diffbot-sim ({mode}, headless) and diffbotd as two processes over "
