@@ -130,3 +130,29 @@ def test_rtr_requests_carry_the_official_dlc(cmd):
     frame = CODEC.request(3, cmd)
     assert frame.is_remote_frame
     assert frame.dlc == OFFICIAL.get_message_by_frame_id(3 << 5 | int(cmd)).length
+
+
+def test_a_recorded_lockstep_run_decodes_strictly_with_the_official_dbc(tmp_path):
+    """Daemon against the lockstep plant for 2 s of control time with telemetry.can_log:
+    every frame in the log (both directions) is an official message of the declared
+    length, and decodes with no truncation or excess."""
+    from daemon_fixtures import run_in_process
+
+    log = tmp_path / "run.log"
+    sections = {"loop": {"max_duration": 2.0}, "telemetry": {"can_log": str(log)}}
+    run_in_process(tmp_path, sections=sections, run_timeout=60.0)
+    frames = list(can.LogReader(str(log)))
+    assert len(frames) > 400  # 2 s of 10 ms encoder frames, two drives, plus commands
+    kinds: dict[str, int] = {}
+    for frame in frames:
+        message = OFFICIAL.get_message_by_frame_id(frame.arbitration_id)
+        kinds[_short(message)] = kinds.get(_short(message), 0) + 1
+        if frame.is_remote_frame:
+            assert frame.dlc == message.length
+            continue
+        strict_decode(frame)
+    # Both directions made it in, including the torque and state frames that used to be
+    # 4 bytes.
+    assert {"Get_Encoder_Estimates", "Heartbeat", "Set_Input_Torque", "Set_Axis_State"} <= set(
+        kinds
+    )
