@@ -479,6 +479,27 @@ def test_record_refuses_an_unknown_format(plant, tmp_path, capsys):  # noqa: F81
     assert not (tmp_path / "x.pcap").exists()
 
 
+def test_record_keeps_the_log_when_the_bus_goes_away(tmp_path, capsys, monkeypatch):
+    """A remote server that closes mid-recording (the plant's run ended): the frames so far
+    are written and closed, one error line, exit 1, no traceback."""
+    from tools.candiag import record
+
+    codec = CanSimpleCodec()
+
+    def dying(_bus, _duration):
+        for _ in range(3):
+            yield codec.encode(0, Heartbeat(0, 1, 0, True))
+        raise OSError("socket closed after 3 frames")
+
+    monkeypatch.setattr(record, "iter_live", dying)
+    path = tmp_path / "cut.log"
+    assert main(["record", "-i", "virtual", "-c", fresh_channel(), str(path)]) == 1
+    out, err = capsys.readouterr()
+    assert "recorded 3 frames" in out
+    assert err.count("\n") == 1 and "socket closed after 3 frames" in err
+    assert len(list(can.LogReader(str(path)))) == 3
+
+
 @pytest.mark.parametrize("suffix", [".csv", ".trc", ".db", ".txt", ".log.gz"])
 def test_record_writes_every_python_can_format(plant, tmp_path, capsys, suffix):  # noqa: F811
     channel, _ = plant

@@ -147,6 +147,7 @@ def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         stored_channel = log_channel(channel, args.file)
         count = 0
         last = -float("inf")
+        closed = None
         t0 = time.monotonic()
         try:
             for frame in iter_live(bus, args.duration):
@@ -165,9 +166,13 @@ def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
                     break
         except KeyboardInterrupt:
             pass  # Ctrl-C is how an open-ended recording ends
+        except Exception as exc:  # noqa: BLE001 - the bus went away (remote server closed)
+            closed = f"{type(exc).__name__}: {exc}"
         finally:
             writer.stop()
     out.write(f"recorded {count} frames in {time.monotonic() - t0:.1f} s to {args.file}\n")
+    if closed is not None:
+        raise ToolError(f"the bus failed during the recording ({closed}); the log is complete")
     return 0
 
 

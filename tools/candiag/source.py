@@ -228,7 +228,10 @@ def opened_bus(args: argparse.Namespace) -> Iterator[can.BusABC]:
         try:
             bus.shutdown()
         except Exception:  # noqa: BLE001 - shutting down a broken bus must not mask the cause
-            pass
+            # python-can-remote's shutdown raises on a socket the server already closed,
+            # before python-can marks the bus shut down; its __del__ would then retry and
+            # print a traceback at exit. The link is gone: mark it.
+            bus._is_shutdown = True
 
 
 _CAN_ERR_FLAG = 0x20000000
