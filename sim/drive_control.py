@@ -83,7 +83,9 @@ class ControllerConfig:
     vel_limit [rev/s], vel_limit_tolerance (overspeed at this multiple of vel_limit);
     vel_ramp_rate [rev/s²], torque_ramp_rate [Nm/s], inertia [Nm/(rev/s²)] for the ramp's
     feed-forward; torque_lim [Nm]; current_soft_max [A] (Set_Limits' Current_Limit);
-    torque_constant [Nm/A]; control_mode / input_mode at boot.
+    torque_constant [Nm/A]; control_mode / input_mode at boot. The gain, limit and ramp
+    defaults are the firmware's; the drive emulator passes its own motor (torque_constant,
+    current limit, vel_limit) and boot modes (its DriveParams), not these.
     """
 
     vel_gain: float = 1.0 / 6.0

@@ -144,3 +144,27 @@ def test_a_clock_that_steps_back_never_makes_the_log_go_back(tmp_path) -> None:
         log.on_tx(CODEC.encode(0, SetInputTorque(0.0)))
     log.close()
     assert [m.timestamp for m in can.LogReader(str(path))] == [5.0, 6.0, 6.0, 7.0]
+
+
+def test_feedback_clock_counts_one_nodes_encoder_frames():
+    from diffbot_hw.canlog import FeedbackClock
+    from diffbot_hw.protocol.codec import Cmd, Heartbeat
+
+    clock = FeedbackClock(0.01)
+    assert clock() == 0.0
+    frames = [
+        CODEC.encode(3, Heartbeat(0, 1, 0, True)),  # not an encoder frame: no tick
+        CODEC.encode(3, EncoderEstimates(0.0, 0.0)),  # first heard: node 3 keeps time, t=0
+        CODEC.encode(4, EncoderEstimates(0.0, 0.0)),  # another node: no tick
+        CODEC.request(3, Cmd.GET_ENCODER_ESTIMATES),  # an RTR for it: no tick
+        CODEC.encode(3, EncoderEstimates(0.0, 0.0)),
+        CODEC.encode(3, EncoderEstimates(0.0, 0.0)),
+    ]
+    seen = []
+    for frame in frames:
+        clock.on_rx(frame, CODEC.decode(frame), 0.0)
+        seen.append(clock())
+    assert seen == pytest.approx([0.0, 0.0, 0.0, 0.0, 0.01, 0.02])
+    assert clock.node_id == 3
+    with pytest.raises(ValueError):
+        FeedbackClock(0.0)
