@@ -89,8 +89,9 @@ def _format_of(path: str | Path) -> str:
     return suffix
 
 
-def check_log_path(path: str | Path, key: str = "telemetry.can_log") -> None:
-    """Raise ConfigError naming `key` unless python-can can write a log to `path`.
+def check_log_path(path: str | Path, key: str | None = "telemetry.can_log") -> None:
+    """Raise ConfigError naming the config `key` unless python-can can write a log to
+    `path` (key None: the message names the file only).
 
     An empty path means "no log" and passes. Only the format is checked (the file is not
     created): call this where the config is validated.
@@ -102,10 +103,8 @@ def check_log_path(path: str | Path, key: str = "telemetry.can_log") -> None:
         return
     why = _unavailable(fmt)
     detail = f"format {fmt!r} {why}" if why else f"unknown CAN log format {fmt or '(none)'!r}"
-    raise ConfigError(
-        f"config key '{key}' = {str(path)!r}: {detail}; python-can writes "
-        f"{', '.join(log_formats())}"
-    )
+    what = f"config key '{key}' = {str(path)!r}" if key else f"CAN log {str(path)!r}"
+    raise ConfigError(f"{what}: {detail}; python-can writes {', '.join(log_formats())}")
 
 
 def log_channel(channel: object, path: str | Path) -> object:
@@ -121,7 +120,7 @@ def log_channel(channel: object, path: str | Path) -> object:
 
 def open_log_writer(path: str | Path, channel: object = None) -> can.io.generic.MessageWriter:
     """can.Logger for `path` after :func:`check_log_path` (ConfigError for a bad suffix)."""
-    check_log_path(path, key="log file")
+    check_log_path(path, key=None)
     kwargs = {}
     if channel is not None and _format_of(path).removesuffix(".gz") == ".log":
         kwargs["channel"] = str(channel)  # the default candump writes when a frame has none
@@ -195,7 +194,7 @@ class CanLogWriter(BackgroundWriter):
     ) -> None:
         super().__init__("can-log", flush_interval)
         self.path = Path(path)
-        check_log_path(self.path, key="CAN log")
+        check_log_path(self.path, key=None)
         self.clock: Callable[[], float] = clock or time.time
         self.channel = log_channel(channel, self.path)
         self._frame_channels: dict[object, object] = {}
