@@ -572,6 +572,12 @@ def test_message_names_by_unique_part(tmp_path, capsys):
     assert "Set_Input_Torque" in capsys.readouterr().out
     assert main(["dump", "--log", log, "-m", "torque"]) == 2
     assert "ambiguous: Set_Input_Torque, Get_Torques" in capsys.readouterr().err
+    # A whole name without its Set_/Get_ prefix is exact, though another name contains it.
+    limits = write_log(tmp_path / "l.log", [f"(1.0) can0 00F#{f32hex(10.0, 20.0)}"])
+    assert main(["dump", "--log", limits, "-m", "limits"]) == 0
+    assert "Set_Limits" in capsys.readouterr().out
+    assert main(["dump", "--log", limits, "-m", "vel"]) == 2
+    assert "ambiguous" in capsys.readouterr().err
 
 
 @pytest.mark.socketcan

@@ -153,7 +153,9 @@ class FrameText:
         if key.startswith("axis") and "_" in key:
             key = key.split("_", 1)[1]
         for cmd, n in self._names.items():
-            if n.lower() == key or n.lower().removeprefix("get_") == key:
+            low = n.lower()
+            # "limits" is Set_Limits even though Set_Traj_Accel_Limits also contains it.
+            if key in (low, low.removeprefix("get_"), low.removeprefix("set_")):
                 return cmd
         try:
             return int(key, 0)
