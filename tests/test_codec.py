@@ -75,8 +75,9 @@ STRUCT_REF = {
     C.EnterDfuMode: lambda m: b"",
 }
 
-# Feed-forwards of Set_Input_Pos are int16 with scale 0.001: whole milli-units round-trip.
-milli = st.integers(-32768, 32767).map(lambda k: k / 1000)
+# Feed-forwards of Set_Input_Pos are int16 with scale 0.001: a raw value times the scale
+# (what a decoder returns) round-trips.
+milli = st.integers(-32768, 32767).map(lambda k: k * 0.001)  # raw int16 times the scale
 
 MESSAGES = st.one_of(
     st.builds(C.Version, u8, u8, u8, u8, u8, u8, u8, u8),
@@ -331,3 +332,15 @@ def test_cantools_cli_reads_our_candump_line():
     assert "Pos_Estimate: 1.5 rev" in out and "Vel_Estimate: -2.0 rev/s" in out
     assert "Axis1_Heartbeat" in out and "Axis_State: CLOSED_LOOP_CONTROL" in out
     assert "Trajectory_Done_Flag: 1" in out
+
+
+def test_set_input_pos_feed_forwards_are_int16_milli_units():
+    """Vel_FF / Torque_FF: int16 × 0.001 (official layout). Every 7th raw value (and both
+    ends) encodes to itself and decodes to raw × 0.001; beyond ±32.767 encoding refuses."""
+    for k in [*range(-32768, 32768, 7), 32767]:
+        frame = CODEC.encode(0, C.SetInputPos(1.0, k * 0.001, -k * 0.001 if k > -32768 else 0.0))
+        _, vel_raw, torque_raw = struct.unpack("<fhh", bytes(frame.data))
+        assert vel_raw == k and torque_raw == (-k if k > -32768 else 0)
+        assert CODEC.decode(frame).msg.vel_ff == k * 0.001
+    with pytest.raises(OverflowError):
+        CODEC.encode(0, C.SetInputPos(0.0, 40.0, 0.0))

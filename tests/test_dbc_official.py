@@ -81,7 +81,7 @@ def test_every_official_get_message_is_a_codec_type():
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 u8 = st.integers(0, 255)
 u32 = st.integers(0, 2**32 - 1)
-milli = st.integers(-32768, 32767).map(lambda k: k / 1000)
+milli = st.integers(-32768, 32767).map(lambda k: k * 0.001)
 
 
 def _strategy(cls):

@@ -14,6 +14,7 @@ host still counts), and BAD_DLC only when it does not.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields
 from enum import Enum, IntEnum
@@ -207,7 +208,7 @@ class SetControllerMode:
 class SetInputPos:
     """Position setpoint [rev] with feed-forward vel_ff [rev/s] and torque_ff [Nm]
     (host → drive). The feed-forwards travel as int16 with the firmware's default scale
-    0.001, so they are rounded to 1e-3 and limited to ±32.767."""
+    0.001, so they are rounded to 1e-3; beyond ±32.767 encoding raises OverflowError."""
 
     input_pos: float
     vel_ff: float = 0.0
@@ -441,6 +442,12 @@ def default_dbc_path() -> str:
     return str(resources.files(__package__).joinpath("cansimple.dbc"))
 
 
+@functools.lru_cache(maxsize=8)
+def _load_database(path: str) -> cantools.database.Database:
+    # Parsing the DBC takes ~0.1 s; codecs in one process share it (read only).
+    return cantools.database.load_file(path, strict=True)
+
+
 class _Layout:
     """Per-command cache: the cantools Message of node 0 and how to map it to a type."""
 
@@ -488,7 +495,7 @@ class CanSimpleCodec:
 
     def __init__(self, dbc_path: str | None = None) -> None:
         self.dbc_path = dbc_path or default_dbc_path()
-        self.database = cantools.database.load_file(self.dbc_path, strict=True)
+        self.database = _load_database(self.dbc_path)
         self._layouts: dict[int, _Layout] = {}
         for cmd, cls in MESSAGE_TYPES.items():
             try:

@@ -187,16 +187,17 @@ def _channel_name(args: argparse.Namespace, bus: can.BusABC) -> str | None:
     return str(channel)
 
 
-def is_host_frame(frame: can.Message) -> bool:
+def is_host_frame(frame: can.Message, host_cmds: frozenset[int] | None = None) -> bool:
     """True for what only the host sends: commands and RTR requests."""
     if frame.is_error_frame or frame.is_extended_id:
         return False
-    return frame.is_remote_frame or (frame.arbitration_id & 0x1F) in _host_cmds()
+    cmds = _host_cmds() if host_cmds is None else host_cmds
+    return frame.is_remote_frame or (frame.arbitration_id & 0x1F) in cmds
 
 
 def run_replay(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
-    codec = CanSimpleCodec()
-    _host_cmds()  # load the DBC now, not inside the timed replay
+    codec = CanSimpleCodec()  # loaded before the timed replay starts
+    host_cmds = codec.host_commands
     frames = _selected(iter_log_sorted(args.file), args)
     # MessageSync times every frame from the moment iteration starts: read the first one
     # (opening and parsing the log) before, or the whole replay runs that much early.
@@ -214,7 +215,7 @@ def run_replay(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
                 if frame.is_error_frame:
                     skipped += 1  # an error frame is the controller's report, not a frame
                     continue
-                if is_host_frame(frame):
+                if is_host_frame(frame, host_cmds):
                     if not args.with_commands:
                         skipped += 1
                         continue
