@@ -24,6 +24,7 @@ suffix stops a run at config time rather than when the log is opened.
 
 from __future__ import annotations
 
+import functools
 import pathlib
 import threading
 import time
@@ -54,8 +55,10 @@ _NUMBERED_CHANNEL = frozenset({".asc", ".blf", ".trc", ".mf4"})
 _NO_GZIP = frozenset({".blf", ".db"})
 
 
+@functools.cache
 def _writers() -> dict[str, type]:
-    """python-can's suffix → writer registry, with installed plug-ins (as can.Logger sees it)."""
+    """python-can's suffix → writer registry, with installed plug-ins (as can.Logger sees it).
+    Cached: reading the entry points scans every installed distribution."""
     can_logger._update_writer_plugins()
     return dict(can_logger.MESSAGE_WRITERS)
 
