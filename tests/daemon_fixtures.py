@@ -35,7 +35,6 @@ from diffbot_hw.bus import DriveBus
 from diffbot_hw.config import DaemonConfig, load_config
 from diffbot_hw.daemon import Daemon, RunResult
 from diffbot_hw.protocol.codec import (
-    HOST_COMMANDS,
     CanSimpleCodec,
     Cmd,
     Decoded,
@@ -217,6 +216,7 @@ class Sniffer:
     def __init__(self, channel: str) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.trace = BusTrace()
+        self._host_commands = CanSimpleCodec().host_commands
         self._run = True
         self._thread = threading.Thread(target=self._loop, name="sniffer", daemon=True)
         self._thread.start()
@@ -226,7 +226,7 @@ class Sniffer:
             frame = self.bus.recv(0.05)
             if frame is None or frame.is_remote_frame or frame.is_error_frame:
                 continue
-            way = "tx" if (frame.arbitration_id & 0x1F) in HOST_COMMANDS else "rx"
+            way = "tx" if (frame.arbitration_id & 0x1F) in self._host_commands else "rx"
             self.trace.add(time.monotonic(), way, frame)
 
     def close(self) -> None:

@@ -81,6 +81,23 @@ def test_unopenable_bus_gives_one_line_and_status_1(argv, capsys, tmp_path, monk
     assert "cannot open" in err and "socketcan" in err
 
 
+@pytest.mark.parametrize("value", ["0", "-500000"])
+def test_busload_refuses_a_bitrate_that_is_not_positive(value, capsys, tmp_path):
+    """-b 0 used to mean the 1 Mbit/s default, silently."""
+    log = write_log(tmp_path / "x.log", ["(1.0) can0 001#0000000001000000"])
+    with pytest.raises(SystemExit) as exc:
+        main(["busload", "--log", log, "-b", value])
+    assert exc.value.code == 2
+    assert "must be a positive bitrate" in capsys.readouterr().err
+
+
+def test_busload_refuses_a_zero_bitrate_from_the_environment(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("DIFFBOT_CAN_BITRATE", "0")
+    log = write_log(tmp_path / "x.log", ["(1.0) can0 001#0000000001000000"])
+    assert main(["busload", "--log", log, "-i", "virtual", "-c", "x"]) == 2
+    assert "DIFFBOT_CAN_BITRATE must be a positive bitrate" in capsys.readouterr().err
+
+
 def test_remote_channel_must_be_a_url(capsys):
     assert main(["scan", "-i", "remote", "-c", "can0"]) == 1
     assert "ws://" in capsys.readouterr().err
@@ -438,26 +455,82 @@ def test_busload_live_windows(plant, capsys):  # noqa: F811
 
 def test_dump_shows_foreign_and_corrupt_frames(tmp_path, capsys):
     """An extended-id frame, a non-finite float (00 00 C0 7F is a float32 NaN) and an
-    unknown command 0x1F are printed, never dropped."""
+    unknown command 0x1E are printed, never dropped."""
     log = write_log(
         tmp_path / "x.log",
         [
             "(1.0) can0 18FF0001#0102",
             "(1.1) can0 009#0000C07F00000000",
-            "(1.2) can0 01F#00",
+            "(1.2) can0 01E#00",
         ],
     )
     assert main(["dump", "--log", log]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert "0x18FF0001" in lines[0] and "extended id" in lines[0]
     assert "Pos_Estimate=nan rev" in lines[1] and "NON-FINITE" in lines[1]
-    assert "unknown command" in lines[2] and "cmd_0x1f" in lines[2]
+    assert "unknown command" in lines[2] and "cmd_0x1e" in lines[2]
 
 
 def test_record_refuses_an_unknown_format(plant, tmp_path, capsys):  # noqa: F811
     channel, _ = plant
-    assert main(["record", *bus_args(channel), "--duration", "0.1", str(tmp_path / "x.xyz")]) == 1
-    assert "cannot write" in capsys.readouterr().err
+    assert main(["record", *bus_args(channel), "--duration", "0.1", str(tmp_path / "x.pcap")]) == 2
+    err = capsys.readouterr().err
+    assert "'file'" in err and "unknown CAN log format '.pcap'" in err and ".blf" in err
+    assert not (tmp_path / "x.pcap").exists()
+
+
+def test_record_keeps_the_log_when_the_bus_goes_away(tmp_path, capsys, monkeypatch):
+    """A remote server that closes mid-recording (the plant's run ended): the frames so far
+    are written and closed, one error line, exit 1, no traceback."""
+    from tools.candiag import record
+
+    codec = CanSimpleCodec()
+
+    def dying(_bus, _duration):
+        for _ in range(3):
+            yield codec.encode(0, Heartbeat(0, 1, 0, True))
+        raise OSError("socket closed after 3 frames")
+
+    monkeypatch.setattr(record, "iter_live", dying)
+    path = tmp_path / "cut.log"
+    assert main(["record", "-i", "virtual", "-c", fresh_channel(), str(path)]) == 1
+    out, err = capsys.readouterr()
+    assert "recorded 3 frames" in out
+    assert err.count("\n") == 1 and "socket closed after 3 frames" in err
+    assert len(list(can.LogReader(str(path)))) == 3
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".trc", ".db", ".txt", ".log.gz"])
+def test_record_writes_every_python_can_format(plant, tmp_path, capsys, suffix):  # noqa: F811
+    channel, _ = plant
+    path = tmp_path / f"rec{suffix}"
+    assert main(["record", *bus_args(channel), "--count", "10", str(path)]) == 0
+    assert "recorded 10 frames" in capsys.readouterr().out
+    if suffix != ".txt":  # python-can has no reader for its printer format
+        assert len(list(can.LogReader(str(path)))) == 10
+    else:
+        assert len(path.read_text().splitlines()) == 10
+
+
+def test_record_on_the_feedback_time_base_names_the_channel(plant, tmp_path, capsys):  # noqa: F811
+    """--time-base feedback: 10 ms per encoder frame of the first node heard, whatever the
+    wall clock does; the candump log says the real channel, not vcan0; stamps never go
+    back."""
+    channel, _ = plant
+    path = tmp_path / "rec.log"
+    args = ["record", *bus_args(channel), "--duration", "0.4", "--time-base", "feedback"]
+    assert main([*args, str(path)]) == 0
+    text = path.read_text()
+    assert f" {channel} " in text and "vcan0" not in text
+    frames = list(can.LogReader(str(path)))
+    stamps = [f.timestamp for f in frames]
+    assert all(b >= a for a, b in zip(stamps, stamps[1:], strict=False))
+    node0 = [f.timestamp for f in frames if f.arbitration_id == 0x009]
+    node1 = [f.timestamp for f in frames if f.arbitration_id == 0x029]
+    assert len(node0) > 10
+    first_node = node0 if frames[0].arbitration_id != 0x029 else node1
+    steps = [round(b - a, 6) for a, b in zip(first_node, first_node[1:], strict=False)]
+    assert set(steps) == {0.01}
 
 
 def test_missing_log_is_one_line(capsys, tmp_path):
@@ -499,6 +572,12 @@ def test_message_names_by_unique_part(tmp_path, capsys):
     assert "Set_Input_Torque" in capsys.readouterr().out
     assert main(["dump", "--log", log, "-m", "torque"]) == 2
     assert "ambiguous: Set_Input_Torque, Get_Torques" in capsys.readouterr().err
+    # A whole name without its Set_/Get_ prefix is exact, though another name contains it.
+    limits = write_log(tmp_path / "l.log", [f"(1.0) can0 00F#{f32hex(10.0, 20.0)}"])
+    assert main(["dump", "--log", limits, "-m", "limits"]) == 0
+    assert "Set_Limits" in capsys.readouterr().out
+    assert main(["dump", "--log", limits, "-m", "vel"]) == 2
+    assert "ambiguous" in capsys.readouterr().err
 
 
 @pytest.mark.socketcan

@@ -144,3 +144,14 @@ def test_runtime_objects_are_the_config_sections():
 
 def _minimal():
     return {"axes": {"left": {"node_id": 0}, "right": {"node_id": 1, "direction": -1}}}
+
+
+@pytest.mark.parametrize("log", ["x.log", "runs/x.blf", "x.csv", "x.trc", "x.db", "x.log.gz", ""])
+def test_can_log_accepts_every_python_can_format(log: str) -> None:
+    assert parse_config({**MINIMAL, "telemetry": {"can_log": log}}).telemetry.can_log == log
+
+
+@pytest.mark.parametrize("log", ["x.pcap", "x", "x.blf.gz"])
+def test_can_log_refuses_other_formats_at_config_time(log: str) -> None:
+    with pytest.raises(ConfigError, match=r"'telemetry\.can_log' = .*python-can writes"):
+        parse_config({**MINIMAL, "telemetry": {"can_log": log}})

@@ -2,12 +2,19 @@
 
 Frame id = node_id << 5 | cmd_id (11-bit, standard frames). The DBC lists nodes 0–7 (so that
 `cantools decode` reads our logs); the codec uses node 0's messages as the layout for any
-node id 0–63. Every bit position, length, signedness and float flag comes from the DBC;
-this module only names the signals each typed message carries.
+node id 0–63. Every bit position, length, signedness, scale and float flag comes from the
+DBC; this module only names the signals each typed message carries.
+
+Frames are sent with the DLC the DBC declares (8 for every message but Estop, Reboot,
+Clear_Errors and Enter_DFU_Mode, as in the official 0.6.10 DBC), so strict third-party
+decoders accept them. On receive the codec is as lenient as the firmware: a frame is
+decoded when its data covers every signal's bits (a 4-byte Set_Input_Torque from an older
+host still counts), and BAD_DLC only when it does not.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields
 from enum import Enum, IntEnum
@@ -19,31 +26,45 @@ import can
 import cantools
 
 __all__ = [
-    "HOST_COMMANDS",
     "BusVoltageCurrent",
     "CanSimpleCodec",
     "ClearErrors",
     "Cmd",
     "Decoded",
     "EncoderEstimates",
+    "EnterDfuMode",
     "Estop",
     "FrameKind",
     "GetError",
+    "HOST_NODE",
     "Heartbeat",
+    "Iq",
     "MESSAGE_TYPES",
     "MAX_NODE_ID",
+    "Powers",
     "Reboot",
+    "SetAbsolutePosition",
     "SetAxisState",
     "SetControllerMode",
+    "SetInputPos",
     "SetInputTorque",
+    "SetInputVel",
     "SetLimits",
+    "SetPosGain",
+    "SetTrajAccelLimits",
+    "SetTrajInertia",
+    "SetTrajVelLimit",
+    "SetVelGains",
+    "Temperature",
     "Torques",
+    "Version",
     "arbitration_id",
     "default_dbc_path",
     "split_id",
 ]
 
 MAX_NODE_ID = 63
+HOST_NODE = "Master"  # the DBC's name of the host (as in the official DBC); drives: ODrive_AxisN
 _CMD_BITS = 5
 _CMD_MASK = (1 << _CMD_BITS) - 1
 
@@ -51,32 +72,31 @@ _CMD_MASK = (1 << _CMD_BITS) - 1
 class Cmd(IntEnum):
     """CANSimple command ids (low 5 bits of the frame id)."""
 
+    GET_VERSION = 0x00
     HEARTBEAT = 0x01
     ESTOP = 0x02
     GET_ERROR = 0x03
     SET_AXIS_STATE = 0x07
     GET_ENCODER_ESTIMATES = 0x09
     SET_CONTROLLER_MODE = 0x0B
+    SET_INPUT_POS = 0x0C
+    SET_INPUT_VEL = 0x0D
     SET_INPUT_TORQUE = 0x0E
     SET_LIMITS = 0x0F
+    SET_TRAJ_VEL_LIMIT = 0x11
+    SET_TRAJ_ACCEL_LIMITS = 0x12
+    SET_TRAJ_INERTIA = 0x13
+    GET_IQ = 0x14
+    GET_TEMPERATURE = 0x15
     REBOOT = 0x16
     GET_BUS_VOLTAGE_CURRENT = 0x17
     CLEAR_ERRORS = 0x18
+    SET_ABSOLUTE_POSITION = 0x19
+    SET_POS_GAIN = 0x1A
+    SET_VEL_GAINS = 0x1B
     GET_TORQUES = 0x1C
-
-
-#: Commands only a host sends to a drive (the rest of the subset comes from the drives).
-HOST_COMMANDS = frozenset(
-    {
-        Cmd.ESTOP,
-        Cmd.SET_AXIS_STATE,
-        Cmd.SET_CONTROLLER_MODE,
-        Cmd.SET_INPUT_TORQUE,
-        Cmd.SET_LIMITS,
-        Cmd.REBOOT,
-        Cmd.CLEAR_ERRORS,
-    }
-)
+    GET_POWERS = 0x1D
+    ENTER_DFU_MODE = 0x1F
 
 
 def arbitration_id(node_id: int, cmd: Cmd | int) -> int:
@@ -93,6 +113,31 @@ def split_id(arbitration_id: int) -> tuple[int, int]:
 
 # Typed messages. SIGNALS names, in field order, the DBC signals each field carries; the
 # layout of those signals is read from the DBC.
+
+
+@dataclass(frozen=True, slots=True)
+class Version:
+    """Hardware and firmware version (answer to an RTR); protocol_version is 2 in 0.6."""
+
+    protocol_version: int
+    hw_version_major: int
+    hw_version_minor: int
+    hw_version_variant: int
+    fw_version_major: int
+    fw_version_minor: int
+    fw_version_revision: int
+    fw_version_unreleased: int
+    CMD: ClassVar[Cmd] = Cmd.GET_VERSION
+    SIGNALS: ClassVar[tuple[str, ...]] = (
+        "Protocol_Version",
+        "Hw_Version_Major",
+        "Hw_Version_Minor",
+        "Hw_Version_Variant",
+        "Fw_Version_Major",
+        "Fw_Version_Minor",
+        "Fw_Version_Revision",
+        "Fw_Version_Unreleased",
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,6 +205,29 @@ class SetControllerMode:
 
 
 @dataclass(frozen=True, slots=True)
+class SetInputPos:
+    """Position setpoint [rev] with feed-forward vel_ff [rev/s] and torque_ff [Nm]
+    (host → drive). The feed-forwards travel as int16 with the firmware's default scale
+    0.001, so they are rounded to 1e-3; beyond ±32.767 encoding raises OverflowError."""
+
+    input_pos: float
+    vel_ff: float = 0.0
+    torque_ff: float = 0.0
+    CMD: ClassVar[Cmd] = Cmd.SET_INPUT_POS
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Input_Pos", "Vel_FF", "Torque_FF")
+
+
+@dataclass(frozen=True, slots=True)
+class SetInputVel:
+    """Velocity setpoint [rev/s] with torque feed-forward [Nm] (host → drive)."""
+
+    vel: float
+    torque_ff: float = 0.0
+    CMD: ClassVar[Cmd] = Cmd.SET_INPUT_VEL
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Input_Vel", "Input_Torque_FF")
+
+
+@dataclass(frozen=True, slots=True)
 class SetInputTorque:
     """Torque setpoint at the motor [Nm] (host → drive)."""
 
@@ -175,7 +243,55 @@ class SetLimits:
     vel_limit: float
     current_limit: float
     CMD: ClassVar[Cmd] = Cmd.SET_LIMITS
-    SIGNALS: ClassVar[tuple[str, ...]] = ("Vel_Limit", "Current_Limit")
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Velocity_Limit", "Current_Limit")
+
+
+@dataclass(frozen=True, slots=True)
+class SetTrajVelLimit:
+    """Trapezoidal-trajectory velocity limit [rev/s] (host → drive)."""
+
+    vel_limit: float
+    CMD: ClassVar[Cmd] = Cmd.SET_TRAJ_VEL_LIMIT
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Traj_Vel_Limit",)
+
+
+@dataclass(frozen=True, slots=True)
+class SetTrajAccelLimits:
+    """Trapezoidal-trajectory acceleration and deceleration limits [rev/s²] (host → drive)."""
+
+    accel_limit: float
+    decel_limit: float
+    CMD: ClassVar[Cmd] = Cmd.SET_TRAJ_ACCEL_LIMITS
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Traj_Accel_Limit", "Traj_Decel_Limit")
+
+
+@dataclass(frozen=True, slots=True)
+class SetTrajInertia:
+    """Load inertia [Nm/(rev/s²)] for the trajectory's torque feed-forward (host → drive)."""
+
+    inertia: float
+    CMD: ClassVar[Cmd] = Cmd.SET_TRAJ_INERTIA
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Traj_Inertia",)
+
+
+@dataclass(frozen=True, slots=True)
+class Iq:
+    """Quadrature current setpoint and measurement [A] (answer to an RTR)."""
+
+    setpoint: float
+    measured: float
+    CMD: ClassVar[Cmd] = Cmd.GET_IQ
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Iq_Setpoint", "Iq_Measured")
+
+
+@dataclass(frozen=True, slots=True)
+class Temperature:
+    """Inverter (FET) and motor temperature [°C] (answer to an RTR)."""
+
+    fet: float
+    motor: float
+    CMD: ClassVar[Cmd] = Cmd.GET_TEMPERATURE
+    SIGNALS: ClassVar[tuple[str, ...]] = ("FET_Temperature", "Motor_Temperature")
 
 
 @dataclass(frozen=True, slots=True)
@@ -207,6 +323,35 @@ class ClearErrors:
 
 
 @dataclass(frozen=True, slots=True)
+class SetAbsolutePosition:
+    """Set the position estimate to `position` [rev] (host → drive)."""
+
+    position: float
+    CMD: ClassVar[Cmd] = Cmd.SET_ABSOLUTE_POSITION
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Position",)
+
+
+@dataclass(frozen=True, slots=True)
+class SetPosGain:
+    """Position controller gain [(rev/s)/rev] (host → drive)."""
+
+    pos_gain: float
+    CMD: ClassVar[Cmd] = Cmd.SET_POS_GAIN
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Pos_Gain",)
+
+
+@dataclass(frozen=True, slots=True)
+class SetVelGains:
+    """Velocity controller gains: vel_gain [Nm/(rev/s)], vel_integrator_gain [Nm/rev]
+    (host → drive)."""
+
+    vel_gain: float
+    vel_integrator_gain: float
+    CMD: ClassVar[Cmd] = Cmd.SET_VEL_GAINS
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Vel_Gain", "Vel_Integrator_Gain")
+
+
+@dataclass(frozen=True, slots=True)
 class Torques:
     """Torque target and estimate at the motor [Nm] (answer to an RTR)."""
 
@@ -216,21 +361,52 @@ class Torques:
     SIGNALS: ClassVar[tuple[str, ...]] = ("Torque_Target", "Torque_Estimate")
 
 
+@dataclass(frozen=True, slots=True)
+class Powers:
+    """Electrical input and mechanical output power of the motor [W] (answer to an RTR)."""
+
+    electrical: float
+    mechanical: float
+    CMD: ClassVar[Cmd] = Cmd.GET_POWERS
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Electrical_Power", "Mechanical_Power")
+
+
+@dataclass(frozen=True, slots=True)
+class EnterDfuMode:
+    """Enter the firmware-update mode (host → drive); no payload."""
+
+    CMD: ClassVar[Cmd] = Cmd.ENTER_DFU_MODE
+    SIGNALS: ClassVar[tuple[str, ...]] = ()
+
+
 MESSAGE_TYPES: dict[Cmd, type] = {
     cls.CMD: cls
     for cls in (
+        Version,
         Heartbeat,
         Estop,
         GetError,
         SetAxisState,
         EncoderEstimates,
         SetControllerMode,
+        SetInputPos,
+        SetInputVel,
         SetInputTorque,
         SetLimits,
+        SetTrajVelLimit,
+        SetTrajAccelLimits,
+        SetTrajInertia,
+        Iq,
+        Temperature,
         Reboot,
         BusVoltageCurrent,
         ClearErrors,
+        SetAbsolutePosition,
+        SetPosGain,
+        SetVelGains,
         Torques,
+        Powers,
+        EnterDfuMode,
     )
 }
 
@@ -266,6 +442,12 @@ def default_dbc_path() -> str:
     return str(resources.files(__package__).joinpath("cansimple.dbc"))
 
 
+@functools.lru_cache(maxsize=8)
+def _load_database(path: str) -> cantools.database.Database:
+    # Parsing the DBC takes ~0.1 s; codecs in one process share it (read only).
+    return cantools.database.load_file(path, strict=True)
+
+
 class _Layout:
     """Per-command cache: the cantools Message of node 0 and how to map it to a type."""
 
@@ -273,6 +455,7 @@ class _Layout:
         "cls",
         "message",
         "length",
+        "min_length",
         "signals",
         "getter",
         "float_fields",
@@ -287,6 +470,8 @@ class _Layout:
         self.cls = cls
         self.message = message
         self.length = message.length
+        # Bytes the signals occupy (all little-endian): what a received frame must carry.
+        self.min_length = max(((s.start + s.length + 7) // 8 for s in message.signals), default=0)
         self.signals = cls.SIGNALS
         names = [s.name for s in message.signals]
         if sorted(names) != sorted(self.signals):
@@ -301,7 +486,7 @@ class _Layout:
         self.single = len(self.signals) == 1
         self.getter = itemgetter(*self.signals) if self.signals else None
         # A message the drive sends (Get_*, heartbeat) may be requested with an RTR frame.
-        self.from_drive = any(s != "Host" for s in message.senders)
+        self.from_drive = any(s != HOST_NODE for s in message.senders)
         self.is_bool_last = cls is Heartbeat
 
 
@@ -310,7 +495,7 @@ class CanSimpleCodec:
 
     def __init__(self, dbc_path: str | None = None) -> None:
         self.dbc_path = dbc_path or default_dbc_path()
-        self.database = cantools.database.load_file(self.dbc_path, strict=True)
+        self.database = _load_database(self.dbc_path)
         self._layouts: dict[int, _Layout] = {}
         for cmd, cls in MESSAGE_TYPES.items():
             try:
@@ -318,6 +503,10 @@ class CanSimpleCodec:
             except KeyError:
                 raise ValueError(f"{self.dbc_path}: no node-0 message for {cmd.name}") from None
             self._layouts[int(cmd)] = _Layout(cls, message)
+        #: Command ids only the host sends (commands, as opposed to the drive's messages).
+        self.host_commands: frozenset[int] = frozenset(
+            c for c, layout in self._layouts.items() if not layout.from_drive
+        )
 
     def message_for(self, cmd: Cmd | int) -> cantools.database.Message:
         """Node 0's cantools Message for `cmd` (the layout used for every node)."""
@@ -371,7 +560,9 @@ class CanSimpleCodec:
                 return Decoded(FrameKind.RTR, node_id, cmd, None)
             data = frame.data
             if len(data) < layout.length:
-                return Decoded(FrameKind.BAD_DLC, node_id, cmd, None)
+                if len(data) < layout.min_length:
+                    return Decoded(FrameKind.BAD_DLC, node_id, cmd, None)
+                data = bytes(data).ljust(layout.length, b"\0")
             getter = layout.getter
             if getter is None:
                 return Decoded(FrameKind.OK, node_id, cmd, layout.cls())

@@ -153,7 +153,9 @@ class FrameText:
         if key.startswith("axis") and "_" in key:
             key = key.split("_", 1)[1]
         for cmd, n in self._names.items():
-            if n.lower() == key or n.lower().removeprefix("get_") == key:
+            low = n.lower()
+            # "limits" is Set_Limits even though Set_Traj_Accel_Limits also contains it.
+            if key in (low, low.removeprefix("get_"), low.removeprefix("set_")):
                 return cmd
         try:
             return int(key, 0)
@@ -173,7 +175,10 @@ class FrameText:
     def signals(self, frame: can.Message, cmd: int) -> list[tuple[str, str]]:
         """(signal name, value with unit) of a data frame of `cmd`, decoded by the DBC."""
         message = self.codec.message_for(cmd)
-        values = message.decode_simple(bytes(frame.data[: message.length]), decode_choices=False)
+        # A frame the codec accepted may be shorter than the declared DLC (an older host's
+        # 4-byte Set_Input_Torque): its signals are all there, pad the unused tail.
+        data = bytes(frame.data[: message.length]).ljust(message.length, b"\0")
+        values = message.decode_simple(data, decode_choices=False)
         out = []
         for sig in self._signals[cmd]:
             out.append((sig.name, self._value_text(sig, values[sig.name])))
