@@ -186,10 +186,10 @@ class Daemon:
             left = Axis(bus, _axis_config(cfg.left))
             right = Axis(bus, _axis_config(cfg.right))
             axes = [left, right]
-            self._startup(left, right)
-            if self._stop_requested.is_set():
-                result = RunResult(EXIT_OK, StopReason(StopKind.REQUESTED, self._stop_detail, 0))
-                return result
+            # Everything the loop needs is built before the drives are armed, so that the
+            # loop is in charge from the first encoder pair after both axes are in closed
+            # loop (DESIGN.md "Lockstep contract": no zero-torque cycles of a start-up
+            # keep-alive whose number depends on how long this process takes).
             path = build_path(cfg)
             start = path.at(0.0)
             initial = Pose(
@@ -221,13 +221,20 @@ class Daemon:
                 telemetry=telemetry,
                 on_cycle=self._cycle_hook(follower),
             )
-            self._loop = loop
-            if self._stop_requested.is_set():
-                loop.stop(self._stop_detail)
+            # Real-time settings (a gc pass among them) before arming too: once armed, the
+            # first encoder pair waits for the loop, and its age counts against the
+            # feedback timeout.
             report = realtime.apply(rt_request)
             rt_applied = True
             for line in report.lines():
                 log.info("real-time: %s", line)
+            self._startup(left, right, armed=loop._on_encoder)
+            if self._stop_requested.is_set():
+                result = RunResult(EXIT_OK, StopReason(StopKind.REQUESTED, self._stop_detail, 0))
+                return result
+            self._loop = loop
+            if self._stop_requested.is_set():
+                loop.stop(self._stop_detail)
             log.info(
                 "running: %s path %.2f m, %s, sync=%s at %g Hz",
                 "closed" if path.closed else "open",
@@ -280,12 +287,12 @@ class Daemon:
 
         return hook
 
-    def _startup(self, left: Axis, right: Axis) -> None:
+    def _startup(self, left: Axis, right: Axis, armed=None) -> None:
         lc = self.cfg.loop
-        # Until the loop takes over, answer every encoder pair with zero torque: it feeds
-        # the drives' watchdogs while the states are confirmed one after the other, and a
-        # lockstep plant advances at full speed instead of timing out each cycle.
-        hold = _ZeroHold(left, right)
+        # Until both axes are in closed loop, answer every encoder pair with zero torque: it
+        # feeds the drives' watchdogs while the states are confirmed one after the other.
+        # From then on the pairs go to `armed` (the loop's trigger), never zero-answered.
+        hold = _ZeroHold(left, right, armed)
         left.on_encoder = hold
         right.on_encoder = hold
         deadline = time.monotonic() + lc.startup_timeout
@@ -371,14 +378,26 @@ class Daemon:
 
 
 class _ZeroHold:
-    """Encoder-pair responder that sends zero torque to both axes (start-up keep-alive)."""
+    """Encoder-pair responder that sends zero torque to both axes (start-up keep-alive).
 
-    def __init__(self, left: Axis, right: Axis) -> None:
+    With ``armed`` set, once both axes' latest heartbeats say CLOSED_LOOP_CONTROL every
+    encoder frame goes to ``armed`` instead (in the reader thread, in frame order, so the
+    first pair after arming is the control loop's, whenever its thread gets to run)."""
+
+    def __init__(self, left: Axis, right: Axis, armed=None) -> None:
         self.left = left
         self.right = right
+        self.armed = armed
         self._fresh = {left.node_id: False, right.node_id: False}
 
     def __call__(self, axis: Axis, _stamped: object) -> None:
+        if (
+            self.armed is not None
+            and self.left.state == AxisState.CLOSED_LOOP_CONTROL
+            and self.right.state == AxisState.CLOSED_LOOP_CONTROL
+        ):
+            self.armed(axis, _stamped)
+            return
         fresh = self._fresh
         fresh[axis.node_id] = True
         if all(fresh.values()):
