@@ -3,14 +3,25 @@
 Two ways to advance time (SimConfig.mode):
 
 lockstep (deterministic, as fast as the daemon answers)
-    each control cycle k at simulated time t = k * cycle: apply due timed faults, run the
-    drives' watchdogs, publish the feedback due at t (encoder estimates every 10 ms,
-    heartbeats every 100 ms of simulated time), then wait until both axes have received
-    a Set_Input_Torque (or `lockstep_timeout` seconds of wall time passed: the previous
-    commands are held), then step `cycle / physics_dt` physics steps (10 ms at 5 ms) with
-    those commands held. RTR requests are answered as they arrive. The same inputs give
-    the same trajectory bit for bit: nothing depends on the wall clock except *whether*
-    the timeout fired.
+    start-up handshake (DESIGN.md "Lockstep contract"): simulated time stays at 0 and no
+    physics step runs until a controller is in the loop. Meanwhile the plant acts on every
+    frame (state requests, limits, RTRs) and publishes heartbeats only (on every state
+    change and every `HOLD_HEARTBEAT` s of wall time, which moves nothing simulated): no
+    encoder frame, so no host answers one with a start-up keep-alive torque that could be
+    mistaken for a control command. Once both axes are in CLOSED_LOOP_CONTROL, cycle 0
+    publishes the feedback of t = 0 and waits, without a timeout, for a Set_Input_Torque
+    of each axis: the controller's first commands.
+    Thereafter each control cycle k at simulated time t = k * cycle: apply due timed
+    faults, run the drives' watchdogs, publish the feedback due at t (encoder estimates
+    every 10 ms, heartbeats every 100 ms of simulated time), then wait until both axes
+    have received a Set_Input_Torque, then step `cycle / physics_dt` physics steps (10 ms
+    at 5 ms) with those commands held. RTR requests are answered as they arrive. The wait
+    has a liveness limit (`lockstep_timeout` s of wall time: a host that died must not
+    hang the plant, and the drives' watchdogs must get to act); a cycle that hits it
+    holds the previous commands, is counted in `PlantStats.armed_timeouts` when an axis
+    was armed, and is the only way the wall clock can reach the trajectory.
+    `lockstep_timeout = 0` is free running: no handshake and no waiting, every cycle acts
+    on the frames already queued (single-threaded tests feed the bus by hand).
 
 realtime (for testing the daemon's timing as on hardware)
     one physics step per `physics_dt` of wall time (absolute deadlines, no drift); frames
@@ -51,9 +62,13 @@ from sim.robot import PayloadSpec, SimRobot, state_from_raw
 from sim.scenario import SimConfig
 from sim.world import World
 
-__all__ = ["GroundTruth", "Plant", "PlantStats"]
+__all__ = ["GroundTruth", "Plant", "PlantStats", "HOLD_HEARTBEAT"]
 
 log = logging.getLogger(__name__)
+
+#: Wall seconds between heartbeats while the lockstep plant holds for a controller: the
+#: host's start-up waits on heartbeats, and simulated time does not pass to schedule them.
+HOLD_HEARTBEAT = 0.02
 
 
 @dataclass(frozen=True)
@@ -93,6 +108,8 @@ class PlantStats:
     frames_tx: int = 0
     foreign: int = 0  # frames for other node ids, or not CANSimple at all
     lockstep_timeouts: int = 0
+    armed_timeouts: int = 0  # of those, cycles with an axis in CLOSED_LOOP_CONTROL
+    hold_frames: int = 0  # frames acted on during the start-up handshake
     overruns: int = 0  # realtime steps that started late by more than one physics step
     send_errors: int = 0
     events: list[str] = field(default_factory=list)
@@ -150,6 +167,7 @@ class Plant:
         self.timed_faults = TimedFaults(config.faults)
         self._step_count = 0
         self._armed_timeouts = 0
+        self._handshake_done = False
         self._wheel_torque = (0.0, 0.0)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -259,8 +277,10 @@ class Plant:
             frames.extend(axis.feedback(now))
         self._send(frames, now)
 
-    def _receive(self, frame: can.Message, now: float) -> int | None:
-        """Act on one received frame; the node id if it was a torque command."""
+    def _receive(self, frame: can.Message, now: float, faults: bool = True) -> int | None:
+        """Act on one received frame; the node id if it was a torque command. faults=False
+        bypasses the injected bus faults (the start-up hold: how many frames pass there
+        depends on the wall clock, so they must not draw on the faults' random stream)."""
         self.stats.frames_rx += 1
         decoded = self.codec.decode(frame)
         axis = self._by_node.get(decoded.node_id)
@@ -268,17 +288,23 @@ class Plant:
             self.stats.foreign += 1
             return None
         is_torque = decoded.kind == FrameKind.OK and isinstance(decoded.msg, SetInputTorque)
-        if self.bus_faults.rx_lost():
+        if faults and self.bus_faults.rx_lost():
             return axis.node_id if is_torque else None
         answers = axis.handle(decoded, now)
         if answers:
-            self._send(answers, now)
+            if faults:
+                self._send(answers, now)
+            else:
+                self._send_direct(answers)
         return axis.node_id if is_torque else None
 
     # -- stepping modes -------------------------------------------------------------------------
 
-    def cycle_lockstep(self) -> bool:
-        """One lockstep cycle; False if the wait for commands timed out."""
+    def cycle_lockstep(self, timeout: float | None = None) -> bool:
+        """One lockstep cycle; False if the wait for commands timed out.
+
+        timeout: wall seconds to wait for both torque commands (default
+        `config.lockstep_timeout`; math.inf: until they come or `stop()`)."""
         now = self.time
         self._timers(now)
         if self.bus is not None:
@@ -292,12 +318,14 @@ class Plant:
         got_all = True
         if self.bus is not None:
             waiting = set(self._by_node)
-            deadline = time.perf_counter() + self.config.lockstep_timeout
+            limit = self.config.lockstep_timeout if timeout is None else timeout
+            deadline = time.perf_counter() + limit
             while waiting and not self._stop.is_set():
                 remaining = deadline - time.perf_counter()
                 # recv(0) still hands out frames already queued: a zero timeout means
-                # "act on what has arrived", which single-threaded tests rely on.
-                frame = self.bus.recv(max(remaining, 0.0))
+                # "act on what has arrived", which single-threaded tests rely on. An
+                # endless wait still polls, so that stop() is seen.
+                frame = self.bus.recv(min(max(remaining, 0.0), 0.1))
                 if frame is None:
                     if remaining <= 0:
                         got_all = False
@@ -326,6 +354,69 @@ class Plant:
             )
         if armed:
             self._armed_timeouts += 1
+            self.stats.armed_timeouts += 1
+
+    # -- start-up handshake -------------------------------------------------------------------
+
+    @property
+    def handshake_done(self) -> bool:
+        """Whether the lockstep start-up handshake has completed (a controller answered
+        cycle 0)."""
+        return self._handshake_done
+
+    def _send_direct(self, frames: list[can.Message]) -> None:
+        """Send without the injected bus faults."""
+        for frame in frames:
+            try:
+                self.bus.send(frame)
+                self.stats.frames_tx += 1
+            except can.CanError:
+                self.stats.send_errors += 1
+
+    def _heartbeats(self) -> None:
+        """Both axes' heartbeats now, outside the simulated-time schedule and the faults."""
+        self._send_direct([self.codec.encode(a.node_id, a.heartbeat()) for a in self.axes])
+
+    def _armed(self) -> bool:
+        return all(a.state == AxisState.CLOSED_LOOP_CONTROL for a in self.axes)
+
+    def hold_until_armed(self) -> bool:
+        """Act on frames without advancing simulated time until both axes are in
+        CLOSED_LOOP_CONTROL (the first half of the handshake); False if stopped first."""
+        assert self.bus is not None
+        now = self.time
+        states = tuple(a.state for a in self.axes)
+        self._heartbeats()
+        next_beat = time.perf_counter() + HOLD_HEARTBEAT
+        while not self._stop.is_set():
+            if self._armed():
+                return True
+            frame = self.bus.recv(max(next_beat - time.perf_counter(), 0.0))
+            if frame is not None:
+                self.stats.hold_frames += 1
+                self._receive(frame, now, faults=False)
+                now_states = tuple(a.state for a in self.axes)
+                if now_states != states:
+                    # Announced before anything else: the host learns of the state before
+                    # it sees cycle 0's encoder frames.
+                    states = now_states
+                    self._heartbeats()
+                continue
+            if time.perf_counter() >= next_beat:
+                self._heartbeats()
+                next_beat = time.perf_counter() + HOLD_HEARTBEAT
+        return False
+
+    def handshake(self) -> bool:
+        """The lockstep start-up handshake: hold until both axes are armed, then cycle 0
+        waits for both torque commands without a timeout. False if stopped first."""
+        if self._handshake_done:
+            return True
+        if not self.hold_until_armed():
+            return False
+        self.cycle_lockstep(timeout=math.inf)
+        self._handshake_done = not self._stop.is_set()
+        return self._handshake_done
 
     def run(self, duration: float | None = None, mode: str | None = None) -> None:
         """Advance until `duration` seconds of simulated time or `stop()`; then IDLE."""
@@ -333,6 +424,8 @@ class Plant:
         end = math.inf if duration is None else self.time + duration - 1e-9
         try:
             if mode == "lockstep":
+                if self.bus is not None and self.config.lockstep_timeout > 0:
+                    self.handshake()
                 while not self._stop.is_set() and self.time < end:
                     self.cycle_lockstep()
             elif mode == "realtime":

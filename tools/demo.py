@@ -7,7 +7,10 @@ figure-eight with setup A for two laps (``--laps``) and stops; the daemon shows 
 progress, then this prints a per-lap summary (lap time, RMS and max cross-track error,
 saturation share) and writes the telemetry and a plot of the driven path.
 
-    python -m tools.demo [--laps N] [--out DIR] [--realtime]
+    python -m tools.demo [--laps N] [--duration S] [--out DIR] [--realtime] [--no-plot]
+
+In lockstep two runs give the same telemetry (every column but the wall-clock ``period``
+and ``latency``): DESIGN.md "Lockstep contract", tests/test_lockstep_determinism.py.
 
 Exit status: the daemon's (0 when the laps were driven and both drives ended in IDLE).
 """
@@ -31,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "robot-sim.toml"
 PATH_FILE = ROOT / "config" / "paths" / "figure_eight.json"
 PAPER_LAP_A = 29.0  # [s], Section IV.B
+LOCKSTEP_TIMEOUT = 0.5  # [s of wall time]
 
 
 def free_port() -> int:
@@ -52,6 +56,10 @@ def start_sim(port: int, mode: str, log_file: Path) -> subprocess.Popen:
             "--port",
             str(port),
             f"--{mode}",
+            # The liveness limit of a lockstep cycle's wait: generous, so that a loaded
+            # machine does not make the plant hold a command (determinism).
+            "--lockstep-timeout",
+            str(LOCKSTEP_TIMEOUT),
         ],
         stdout=subprocess.PIPE,
         stderr=log,
@@ -81,21 +89,16 @@ def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
     return proc.returncode
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__.split("\n")[0])
-    ap.add_argument("--laps", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=ROOT / "out" / "demo")
-    ap.add_argument("--realtime", action="store_true", help="plant paced by the wall clock")
-    args = ap.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    csv_path = args.out / "telemetry.csv"
+def drive(
+    out: Path, laps: int, mode: str = "lockstep", duration: float | None = None
+) -> tuple[Path, int, float]:
+    """diffbot-sim and diffbotd as two processes over the bridge; returns the telemetry
+    CSV, the daemon's exit status and the wall seconds the daemon ran."""
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "telemetry.csv"
     port = free_port()
-    mode = "realtime" if args.realtime else "lockstep"
-    print(
-        f"diffbot demo: diffbot-sim ({mode}, headless) and diffbotd as two processes over "
-        f"ws://127.0.0.1:{port}/; figure-eight, setup A, {args.laps} laps"
-    )
-    sim = start_sim(port, mode, args.out / "sim.log")
+    sim = start_sim(port, mode, out / "sim.log")
+    extra = [] if duration is None else ["--duration", str(duration)]
     wall = time.perf_counter()
     try:
         daemon = subprocess.run(
@@ -103,9 +106,10 @@ def main(argv: list[str] | None = None) -> int:
                 sys.executable, "-m", "diffbot_hw.daemon",
                 "--config", str(CONFIG),
                 "--channel", f"ws://127.0.0.1:{port}/",
-                "--laps", str(args.laps),
+                "--laps", str(laps),
                 "--csv", str(csv_path),
                 "--progress",
+                *extra,
             ],
             cwd=ROOT,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
@@ -114,9 +118,26 @@ def main(argv: list[str] | None = None) -> int:
         wall = time.perf_counter() - wall
         with contextlib.suppress(Exception):
             stop(sim)
+    return csv_path, daemon.returncode, wall
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__.split("\n")[0])
+    ap.add_argument("--laps", type=int, default=2)
+    ap.add_argument("--duration", type=float, default=None, help="stop after S simulated s")
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "demo")
+    ap.add_argument("--realtime", action="store_true", help="plant paced by the wall clock")
+    ap.add_argument("--no-plot", action="store_true")
+    args = ap.parse_args(argv)
+    mode = "realtime" if args.realtime else "lockstep"
+    print(
+        f"diffbot demo: diffbot-sim ({mode}, headless) and diffbotd as two processes over "
+        f"ws://127.0.0.1/ (a free port); figure-eight, setup A, {args.laps} laps"
+    )
+    csv_path, returncode, wall = drive(args.out, args.laps, mode, args.duration)
     if not csv_path.exists():
-        print(f"no telemetry written; diffbotd exited {daemon.returncode}")
-        return daemon.returncode or 1
+        print(f"no telemetry written; diffbotd exited {returncode}")
+        return returncode or 1
     tel = read_telemetry(csv_path)
     path = load_path(PATH_FILE)
     laps = lap_summary(tel, path)
@@ -128,11 +149,13 @@ def main(argv: list[str] | None = None) -> int:
         f"{wall:.1f} s wall; the cross-track error is of the daemon's odometry pose: the "
         "plant's truth stays in its own process)"
     )
-    png = plot_run(tel, path, args.out / "demo.png", "diffbotd on the PyBullet plant, setup A")
-    print(f"telemetry: {csv_path}\nplot:      {png}\nsim log:   {args.out / 'sim.log'}")
-    if daemon.returncode != 0:
-        print(f"diffbotd exited {daemon.returncode}")
-    return daemon.returncode
+    if not args.no_plot:
+        png = plot_run(tel, path, args.out / "demo.png", "diffbotd on the PyBullet plant, setup A")
+        print(f"plot:      {png}")
+    print(f"telemetry: {csv_path}\nsim log:   {args.out / 'sim.log'}")
+    if returncode != 0:
+        print(f"diffbotd exited {returncode}")
+    return returncode
 
 
 if __name__ == "__main__":
