@@ -4,6 +4,9 @@
     diffbot-experiment run SCENARIO --out DIR [--laps N] [--duration S] [--pose truth|odometry]
     diffbot-experiment figures DIR
     diffbot-experiment report [--laps N] [--quick] [--work DIR] [--results FILE] [--reuse]
+    diffbot-experiment sweep --grid FILE.toml --out DIR [--scheduler ADDRESS] [--workers N]
+                             [--quick] [--resume] [--keep-runs]
+    diffbot-experiment sweep-figure DIR [--x PARAM] [--y PARAM] [--metric COLUMN]
 
 ``run`` drives the daemon against the PyBullet plant in lockstep over a virtual bus
 (:mod:`tools.experiments.scenarios`) and writes ``telemetry.csv``, ``config.json`` and
@@ -12,7 +15,11 @@ from the daemon's pose, RMS heading error, saturation share) into DIR, with a pr
 on stderr. ``figures`` draws Figs. 3-7 of one run, or the paper's Figs. 3-8 plus the
 baseline comparison from a report directory. ``report`` runs the whole set
 (:data:`tools.experiments.report.REPORT_SET`) and writes ``docs/results.md`` with the
-figures in ``docs/figures``; ``--quick`` is one lap per scenario.
+figures in ``docs/figures``; ``--quick`` is one lap per scenario. ``sweep`` runs every
+combination of a grid file's parameters as one Dask task each (a LocalCluster on
+127.0.0.1 with a worker process per core, or the cluster at ``--scheduler``), appends one
+row per run to ``DIR/results.csv`` and draws ``DIR/robustness.png``
+(:mod:`tools.experiments.sweep`).
 """
 
 from __future__ import annotations
@@ -108,6 +115,55 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from tools.experiments.sweep import (
+        GridError,
+        load_grid,
+        read_results,
+        robustness_map,
+        run_sweep,
+    )
+
+    try:
+        grid = load_grid(args.grid, quick=args.quick)
+        summary = run_sweep(
+            grid,
+            args.out,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            resume=args.resume,
+            keep_runs=args.keep_runs,
+            progress=not args.no_progress,
+        )
+    except GridError as exc:
+        print(f"diffbot-experiment: {exc}", file=sys.stderr)
+        return 2
+    rate = summary.done / summary.wall * 60 if summary.wall > 0 else 0.0
+    print(
+        f"sweep: {summary.done} ok, {summary.failed} failed, {summary.skipped} skipped, "
+        f"{summary.wall:.1f} s wall on {summary.workers} worker(s) ({rate:.1f} runs/min); "
+        f"table {summary.table}",
+        file=sys.stderr,
+    )
+    fig = robustness_map(read_results(summary.table), args.out / "robustness.png")
+    if fig is not None:
+        print(fig)
+    return 0 if summary.failed == 0 else 1
+
+
+def _cmd_sweep_figure(args: argparse.Namespace) -> int:
+    from tools.experiments.sweep import read_results, robustness_map
+
+    table = args.dir / "results.csv"
+    if not table.exists():
+        print(f"diffbot-experiment: no {table}", file=sys.stderr)
+        return 2
+    out = args.out or args.dir / f"robustness_{args.x}_{args.y}_{args.metric}.png"
+    fig = robustness_map(read_results(table), out, args.x, args.y, args.metric)
+    print(fig)
+    return 0 if fig else 1
+
+
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="diffbot-experiment",
@@ -138,7 +194,24 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     rep.add_argument(
         "--reuse", action="store_true", help="keep runs whose summary.json exists (re-render)"
     )
+    sw = sub.add_parser("sweep", help="a parameter grid as Dask tasks, one row per run")
+    sw.add_argument("--grid", type=Path, required=True, help="grid TOML (config/sweeps/)")
+    sw.add_argument("--out", type=Path, required=True, help="directory of results.csv")
+    sw.add_argument("--scheduler", help="address of a running Dask scheduler (tcp://HOST:PORT)")
+    sw.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    sw.add_argument("--quick", action="store_true", help="the grid's [sweep.quick] settings")
+    sw.add_argument("--resume", action="store_true", help="skip runs already in the table")
+    sw.add_argument("--keep-runs", action="store_true", help="keep telemetry in DIR/runs/ID")
+    sw.add_argument("--no-progress", action="store_true")
+    sf = sub.add_parser("sweep-figure", help="robustness map from a sweep's results.csv")
+    sf.add_argument("dir", type=Path)
+    sf.add_argument("--x", default="inertia_factor")
+    sf.add_argument("--y", default="stall_force")
+    sf.add_argument("--metric", default="worst_rms_cte")
+    sf.add_argument("--out", type=Path)
     args = p.parse_args(argv)
+    if getattr(args, "workers", None) is not None and args.workers < 1:
+        p.error("--workers must be >= 1")
     if getattr(args, "laps", 1) < 1:
         p.error("--laps must be >= 1")
     return args
@@ -155,6 +228,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_run(args)
     if args.cmd == "figures":
         return _cmd_figures(args)
+    if args.cmd == "sweep":
+        return _cmd_sweep(args)
+    if args.cmd == "sweep-figure":
+        return _cmd_sweep_figure(args)
     return _cmd_report(args)
 
 

@@ -279,13 +279,20 @@ def run_scenario(
     duration: float = 0.0,
     pose: str = "truth",
     on_cycle: Callable[[float, Any, float], None] | None = None,
+    *,
+    plant: SimConfig | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> RunOutput:
     """Run one scenario in lockstep; writes ``telemetry.csv`` and ``config.json`` in ``out``.
 
     ``duration`` [s of simulated time] > 0 stops the run early (short test versions);
     otherwise a run stops after :func:`time_limit` (a robot stuck at an obstacle).
+    ``plant`` replaces :func:`sim_config`'s plant and ``overrides`` is merged into the
+    daemon's config document (the sweep's parameters: tyre, COM height, path, ...).
     """
     import time
+
+    from diffbot_hw.config import merge
 
     out.mkdir(parents=True, exist_ok=True)
     csv = out / "telemetry.csv"
@@ -293,8 +300,10 @@ def run_scenario(
     if duration <= 0.0:
         duration = time_limit(sc, laps)
     doc = daemon_doc(sc, channel, csv, laps, duration, pose)
+    if overrides:
+        doc = merge(doc, overrides)
     cfg = parse_config(doc)
-    simcfg = sim_config(sc)
+    simcfg = plant if plant is not None else sim_config(sc)
     (out / "config.json").write_text(
         json.dumps(
             {
