@@ -6,19 +6,22 @@ cycle period's jitter against the nominal 10 ms, the latency from the receipt of
 encoder frame to the send of the second torque frame (median, p99, max in ms) and the
 daemon's CPU share (process CPU time / wall time: this process is only the daemon).
 
-Lockstep: the closed-loop real-time factor of a five-lap run (simulated time / wall time),
-plant and daemon as two processes over the remote bridge (as `make demo` runs them), and
-both in one process over the python-can virtual bus.
+Lockstep, in one run side by side: the plant's physics alone (no bus), the closed loop
+with plant and daemon in one process over the python-can virtual bus, and as two
+processes over the remote bridge (as `make demo` runs them); real-time factors
+(simulated time / wall time, start-up excluded) and which bound each is against.
 
-    python bench/loop.py [--seconds 20] [--laps 5]
+    python bench/loop.py [--seconds 20] [--lockstep-seconds 30] [--only lockstep|realtime]
 
-Targets (issue 5): latency p99 <= 1 ms, jitter p99 <= 0.5 ms, lockstep >= 30x real time.
+Targets (issues 5, 14): latency p99 <= 0.5 ms, jitter p99 <= 0.5 ms; lockstep >= 35x in
+one process (>= 0.6 of physics only) and >= 20x across two.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -68,68 +71,138 @@ def realtime(seconds: float, sync: str, out: Path) -> None:
     print(f"  late cycles {s.late}; daemon CPU share {100 * cpu / wall:.1f} % of one core")
 
 
-def lockstep_remote(laps: int, out: Path) -> None:
-    port = free_port()
-    sim = start_sim(port, "lockstep", out / "sim-lockstep.log")
-    try:
-        cfg = load_config(CONFIG, merge(remote_overrides(port), {"path": {"laps": laps}}))
-        wall0 = time.perf_counter()
-        result = Daemon(cfg).run()
-        wall = time.perf_counter() - wall0
-    finally:
-        stop(sim)
-    sim_t = result.reason.t if result.reason else 0.0
-    print(
-        f"lockstep, two processes over remote: {laps} laps, {sim_t:.1f} s simulated in "
-        f"{wall:.1f} s wall (incl. start-up): real-time factor {sim_t / wall:.1f}x "
-        f"({result.reason.kind.value if result.reason else result.messages})"
-    )
+class _Cycles:
+    """Daemon on_cycle hook: wall time of the first and the latest control cycle."""
+
+    def __init__(self) -> None:
+        self.first: float | None = None
+        self.last = 0.0
+        self.n = 0
+        self.t = 0.0
+
+    def __call__(self, t: float, _cmd: object, _travelled: float) -> None:
+        now = time.perf_counter()
+        if self.first is None:
+            self.first = now
+        self.last = now
+        self.n += 1
+        self.t = t
+
+    def factor(self) -> float:
+        """Simulated time over wall time between the first and the last cycle (start-up and
+        shutdown excluded: they are fixed costs, not a per-cycle rate)."""
+        if self.first is None or self.n < 2:
+            return float("nan")
+        return self.t / (self.last - self.first)
 
 
-def lockstep_virtual(laps: int) -> None:
+def physics_only(seconds: float) -> float:
+    """The plant's cycle with no bus: 2 PyBullet steps with the drive model, the
+    ground-truth snapshot, and a speed loop feeding the drives directly."""
+    from diffbot_hw.protocol.enums import AxisState
     from sim.plant import Plant
     from sim.scenario import SimConfig
 
+    plant = Plant(SimConfig(), None)
+    ref, gain = (14.3, -17.5), 0.05  # motor rev/s (a 1 m/s arc), N m per rev/s
+    try:
+        for axis in plant.axes:
+            axis.request_state(AxisState.CLOSED_LOOP_CONTROL, 0.0)
+        n = round(seconds / plant.config.cycle)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            for axis, r in zip(plant.axes, ref, strict=True):
+                axis.input_torque = gain * (r - axis.encoder().vel)
+                axis.last_torque_time = plant.time
+            plant.cycle_lockstep()
+        wall = time.perf_counter() - t0
+    finally:
+        plant.close()
+    return seconds / wall
+
+
+def lockstep_remote(seconds: float, out: Path) -> float:
+    """Plant in its own process (diffbot-sim --lockstep over python-can-remote), the daemon
+    in this one, as `make demo` runs them."""
+    port = free_port()
+    sim = start_sim(port, "lockstep", out / "sim-lockstep.log")
+    cycles = _Cycles()
+    try:
+        over = merge(remote_overrides(port, max_duration=seconds), {"path": {"laps": 100}})
+        cfg = load_config(CONFIG, over)
+        result = Daemon(cfg, on_cycle=cycles).run()
+    finally:
+        stop(sim)
+    if result.reason is None or cycles.n < 2:
+        print(f"  two-process lockstep failed: {result.messages}")
+    return cycles.factor()
+
+
+def lockstep_virtual(seconds: float) -> float:
+    """Plant (a thread) and daemon in this process over the python-can virtual bus: the
+    setup-A scenario of diffbot-experiment, pose from odometry."""
+    from sim.plant import Plant
+    from tools.experiments.scenarios import SCENARIOS, daemon_doc, sim_config
+
     channel = f"bench-{time.monotonic_ns()}"
     bus = can.Bus(interface="virtual", channel=channel)
-    plant = Plant(SimConfig(), bus)
+    sc = SCENARIOS["A"]
+    plant = Plant(sim_config(sc), bus)
+    cycles = _Cycles()
     plant.start()
     try:
-        doc = {
-            "bus": {"interface": "virtual", "channel": channel},
-            "axes": {"left": {"node_id": 0}, "right": {"node_id": 1, "direction": -1}},
-            "path": {"file": str(ROOT / "config/paths/figure_eight.json"), "laps": laps},
-            "controller": {"accel_filter_tau": 0.03},
-            "loop": {"feedback_timeout": 0.2, "startup_timeout": 10.0},
-        }
-        cfg = parse_config(doc)
-        wall0 = time.perf_counter()
-        result = Daemon(cfg).run()
-        wall = time.perf_counter() - wall0
+        doc = daemon_doc(sc, channel, Path("unused.csv"), 100, seconds, "odometry")
+        doc["telemetry"] = {"csv": ""}
+        result = Daemon(parse_config(doc), on_cycle=cycles).run()
     finally:
         plant.stop()
         plant.close()
         bus.shutdown()
-    sim_t = result.reason.t if result.reason else 0.0
+    if result.reason is None or cycles.n < 2:
+        print(f"  in-process lockstep failed: {result.messages}")
+    return cycles.factor()
+
+
+def lockstep_figures(seconds: float, out: Path) -> None:
+    """In one run, side by side: physics alone, lockstep in one process, across two."""
+    phys = physics_only(seconds)
+    inproc = lockstep_virtual(seconds)
+    remote = lockstep_remote(seconds, out)
+    # Per 10 ms cycle: physics (measured here), controller ~50 us, and across processes
+    # one python-can-remote round trip (~0.26 ms median, bench/bus_roundtrip.py).
+    phys_us = 0.01 / phys * 1e6
+    bridge_bound = 0.01 / ((phys_us + 50.0 + 260.0) * 1e-6)
+    print(f"lockstep, {seconds:g} s simulated each (start-up excluded):")
+    print(f"  physics only (no bus)         {phys:6.1f}x   ({phys_us:.0f} us a cycle): the bound")
     print(
-        f"lockstep, one process over virtual:  {laps} laps, {sim_t:.1f} s simulated in "
-        f"{wall:.1f} s wall (incl. start-up): real-time factor {sim_t / wall:.1f}x"
+        f"  in process, virtual bus       {inproc:6.1f}x   = {inproc / phys:.2f} of physics only"
+        f"   (targets >= 35x and >= 0.6 of physics only; bound: physics only)"
+    )
+    print(
+        f"  two processes, remote bridge  {remote:6.1f}x   = {remote / phys:.2f} of physics only"
+        f"   (target >= 20x; bound: physics + controller + one bridge round trip"
+        f" = {bridge_bound:.1f}x)"
     )
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="real-time run length [s]")
-    ap.add_argument("--laps", type=int, default=5, help="laps of the lockstep runs")
+    ap.add_argument(
+        "--lockstep-seconds", type=float, default=30.0, help="simulated s per lockstep run"
+    )
+    ap.add_argument("--only", choices=("realtime", "lockstep"), help="one half of the bench")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     out = ROOT / "out" / "bench"
     out.mkdir(parents=True, exist_ok=True)
-    print("targets: latency p99 <= 1 ms, jitter p99 <= 0.5 ms, lockstep >= 30x")
-    for sync in ("feedback", "timer"):
-        realtime(args.seconds, sync, out)
-    lockstep_remote(args.laps, out)
-    lockstep_virtual(args.laps)
+    print(f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")
+    if args.only != "lockstep":
+        print("real time, targets: latency p99 <= 0.5 ms, jitter p99 <= 0.5 ms")
+        for sync in ("feedback", "timer"):
+            realtime(args.seconds, sync, out)
+    if args.only != "realtime":
+        lockstep_figures(args.lockstep_seconds, out)
     return 0
 
 

@@ -391,6 +391,7 @@ class SweepSummary:
     wall: float
     workers: int
     table: Path
+    task_wall: float = 0.0  # s from the first submission to the last result (no start-up)
 
 
 class Progress:
@@ -506,6 +507,7 @@ def run_sweep(
         bar = Progress(len(todo), stream) if progress else None
         runs_dir = out / "runs"
         futures = {}
+        t_submit = time.perf_counter()
         for spec in todo:
             keep = str(runs_dir / spec.run_id) if keep_runs else None
             fut = client.submit(task, spec, keep, key=f"run-{spec.run_id}", retries=1, pure=False)
@@ -522,6 +524,7 @@ def run_sweep(
             fut.release()
             if bar is not None:
                 bar.update(done, failed)
+        task_wall = time.perf_counter() - t_submit
         if bar is not None:
             bar.close()
         client.close()
@@ -531,7 +534,7 @@ def run_sweep(
             cluster.close()
     return SweepSummary(
         len(grid.runs), skipped, done, failed, time.perf_counter() - t0,
-        n_workers, file,
+        n_workers, file, task_wall,
     )  # fmt: skip
 
 
