@@ -12,7 +12,8 @@ import math
 from dataclasses import dataclass, fields
 from enum import Enum, IntEnum
 from importlib import resources
-from operator import itemgetter
+from operator import attrgetter, itemgetter
+from struct import error as _StructError
 from typing import Any, ClassVar, NamedTuple
 
 import can
@@ -266,6 +267,9 @@ class _Layout:
         "from_drive",
         "single",
         "is_bool_last",
+        "struct",
+        "encode_fast",
+        "attrs",
     )
 
     def __init__(self, cls: type, message: cantools.database.Message) -> None:
@@ -288,6 +292,64 @@ class _Layout:
         # A message the drive sends (Get_*, heartbeat) may be requested with an RTR frame.
         self.from_drive = any(s != "Host" for s in message.senders)
         self.is_bool_last = cls is Heartbeat
+        # The hot frames (encoder estimates, torque commands) skip cantools' generic
+        # bit packing: a struct layout compiled from the same DBC signals, where they
+        # allow one (checked against cantools in tests/test_codec_fast.py).
+        self.struct = _struct_layout(message, self.signals)
+        self.encode_fast = self.struct is not None and all(
+            by_name[s].is_float for s in self.signals
+        )
+        self.attrs = attrgetter(*(f for _, f in self.pairs)) if self.pairs else None
+
+
+_STRUCT_CODES = {(8, False): "B", (16, False): "H", (32, False): "I",
+                 (8, True): "b", (16, True): "h", (32, True): "i"}  # fmt: skip
+
+
+def _struct_layout(message: cantools.database.Message, order: tuple[str, ...]):
+    """A struct.Struct packing `message`'s signals in `order`, or None where the DBC's
+    layout is not one: every signal little-endian, byte-aligned, 8/16/32 bits (32-bit
+    IEEE floats), scale 1, offset 0, not overlapping; gaps and the tail become padding."""
+    import struct
+
+    if not order:
+        return None
+    by_name = {s.name: s for s in message.signals}
+    spans = []
+    for name in order:
+        sig = by_name[name]
+        if (
+            sig.byte_order != "little_endian"
+            or sig.start % 8
+            or sig.scale != 1
+            or sig.offset != 0
+            or sig.multiplexer_ids
+            or sig.is_multiplexer
+        ):
+            return None
+        if sig.is_float:
+            if sig.length != 32:
+                return None
+            code = "f"
+        else:
+            code = _STRUCT_CODES.get((sig.length, bool(sig.is_signed)))
+            if code is None:
+                return None
+        spans.append((sig.start // 8, sig.length // 8, code))
+    # struct packs fields in format order, which must be the byte order of the frame; the
+    # fields are then read back in `order`, so they must already be ascending there.
+    if [b for b, _, _ in spans] != sorted(b for b, _, _ in spans):
+        return None
+    fmt, pos = "<", 0
+    for byte, size, code in spans:
+        if byte < pos:
+            return None  # overlapping signals
+        fmt += "x" * (byte - pos) + code
+        pos = byte + size
+    if pos > message.length:
+        return None
+    fmt += "x" * (message.length - pos)
+    return struct.Struct(fmt)
 
 
 class CanSimpleCodec:
@@ -315,10 +377,19 @@ class CanSimpleCodec:
         refusing them is the sender's job (see motor.Axis).
         """
         layout = self._layouts[int(msg.CMD)]
-        if layout.signals:
+        data = None
+        if layout.encode_fast:
+            values = layout.attrs(msg)
+            try:
+                data = (
+                    layout.struct.pack(*values) if not layout.single else layout.struct.pack(values)
+                )
+            except (OverflowError, TypeError, ValueError, _StructError):
+                data = None  # beyond float32 or not a number: cantools' own handling
+        if data is None and layout.signals:
             values = {s: getattr(msg, f) for s, f in layout.pairs}
             data = layout.message.encode(values, strict=False)
-        else:
+        elif data is None:
             data = b""
         return can.Message(
             arbitration_id=arbitration_id(node_id, msg.CMD),
@@ -360,11 +431,11 @@ class CanSimpleCodec:
             getter = layout.getter
             if getter is None:
                 return Decoded(FrameKind.OK, node_id, cmd, layout.cls())
-            values = layout.message.decode_simple(data, decode_choices=False)
-            if layout.single:
-                args = (getter(values),)
+            if layout.struct is not None:
+                args = layout.struct.unpack_from(data)
             else:
-                args = getter(values)
+                values = layout.message.decode_simple(data, decode_choices=False)
+                args = (getter(values),) if layout.single else getter(values)
             if layout.is_bool_last:
                 msg = layout.cls(args[0], args[1], args[2], bool(args[3]))
             else:
