@@ -220,6 +220,9 @@ class Daemon:
                 truth_source=self.truth_source,
                 telemetry=telemetry,
                 on_cycle=self._cycle_hook(follower),
+                # The clock the bus stamps frames with: feedback ages are differences of
+                # the two (an injected simulated-time clock in lockstep experiments).
+                clock=bus.clock,
             )
             # Real-time settings (a gc pass among them) before arming too: once armed, the
             # first encoder pair waits for the loop, and its age counts against the
