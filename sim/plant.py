@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from diffbot_hw.protocol.codec import CanSimpleCodec, FrameKind, SetInputTorque
+from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, FrameKind, SetInputTorque, split_id
 from diffbot_hw.protocol.enums import AxisError, AxisState
 from sim.drive import DriveAxis
 from sim.faults import BusFaults, Disarm, EncoderFreeze, PayloadShift, TimedFaults
@@ -417,6 +417,65 @@ class Plant:
         self.cycle_lockstep(timeout=math.inf)
         self._handshake_done = not self._stop.is_set()
         return self._handshake_done
+
+    # -- fed lockstep (sim/link.py: the host's frames drive the plant, no thread) ---------
+
+    def begin_fed(self) -> None:
+        """Start lockstep fed by `feed` (sim.link.PlantLink): the handshake's hold first.
+
+        `answered_truth` is then the ground truth at the start of the latest cycle whose
+        commands are complete: the state the host's feedback of that cycle showed (its
+        telemetry's true pose, read after its commands went out and the plant stepped)."""
+        self._fed_waiting: set[int] | None = None  # None: holding for the controller
+        self.answered_truth = self.truth
+        self._heartbeats()
+
+    def feed(self, frame: can.Message) -> None:
+        """One frame from the host, in fed lockstep. Holding: act on it without the bus
+        faults, announce state changes (and answer every Set_Axis_State) with
+        heartbeats, and once both axes are armed start cycle 0. Running: act on it; the
+        cycle's second torque command steps the physics and starts the next cycle."""
+        waiting = self._fed_waiting
+        now = self.time
+        if waiting is None:
+            before = tuple(a.state for a in self.axes)
+            self.stats.hold_frames += 1
+            self._receive(frame, now, faults=False)
+            state_request = (
+                split_id(frame.arbitration_id)[1] == Cmd.SET_AXIS_STATE
+                and not frame.is_remote_frame
+            )
+            if state_request or tuple(a.state for a in self.axes) != before:
+                self._heartbeats()
+            if self._armed():
+                self._begin_fed_cycle()
+            return
+        node = self._receive(frame, now)
+        if node is None:
+            return
+        waiting.discard(node)
+        if not waiting:
+            self.answered_truth = self.truth
+            for _ in range(self.config.substeps):
+                self.step_physics()
+            self._end_cycle()
+            self._handshake_done = True
+            self._begin_fed_cycle()
+
+    @property
+    def holding(self) -> bool:
+        """Fed lockstep: still holding for the controller (no cycle started)."""
+        return getattr(self, "_fed_waiting", None) is None
+
+    def hold_heartbeats(self) -> None:
+        """Fed lockstep, holding: both heartbeats now (sim.link's start-up beacon)."""
+        self._heartbeats()
+
+    def _begin_fed_cycle(self) -> None:
+        now = self.time
+        self._timers(now)
+        self._fed_waiting = set(self._by_node)
+        self._publish(now)
 
     def run(self, duration: float | None = None, mode: str | None = None) -> None:
         """Advance until `duration` seconds of simulated time or `stop()`; then IDLE."""

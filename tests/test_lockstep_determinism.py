@@ -59,6 +59,16 @@ def test_in_process_setup_b_runs_are_identical(tmp_path):
     _assert_same(outs[0].csv, outs[1].csv, min_rows=290)
 
 
+def test_plant_link_gives_the_trajectory_of_the_virtual_bus(tmp_path):
+    """sim.link.PlantLink (the daemon's frames drive the plant in the daemon's threads)
+    against the plant in its own thread over python-can's virtual bus: the same run."""
+    sc = SCENARIOS["B"]
+    link = run_scenario(sc, tmp_path / "link", laps=1, duration=3.0, transport="link")
+    virtual = run_scenario(sc, tmp_path / "virtual", laps=1, duration=3.0, transport="virtual")
+    assert link.exit_code == virtual.exit_code == 0, (link.reason, virtual.reason)
+    _assert_same(link.csv, virtual.csv, min_rows=290)
+
+
 def test_plant_holds_until_both_axes_are_armed_and_commanded():
     """The handshake: no simulated time passes, and no encoder frame is sent, before both
     axes are in closed loop; then cycle 0 waits for a command of each, however long."""

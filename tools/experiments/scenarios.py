@@ -282,6 +282,7 @@ def run_scenario(
     *,
     plant: SimConfig | None = None,
     overrides: dict[str, Any] | None = None,
+    transport: str = "link",
 ) -> RunOutput:
     """Run one scenario in lockstep; writes ``telemetry.csv`` and ``config.json`` in ``out``.
 
@@ -289,7 +290,16 @@ def run_scenario(
     otherwise a run stops after :func:`time_limit` (a robot stuck at an obstacle).
     ``plant`` replaces :func:`sim_config`'s plant and ``overrides`` is merged into the
     daemon's config document (the sweep's parameters: tyre, COM height, path, ...).
+
+    ``transport``: ``"link"`` (default) connects the daemon to the plant through
+    :class:`sim.link.PlantLink` (the daemon's frames drive the plant, no plant thread) and
+    gives the daemon's bus the plant's simulated time as its clock, so that no feedback
+    or heartbeat age is measured in wall time (a loaded machine cannot end a run);
+    ``"virtual"``: a python-can virtual bus with the plant in its own thread, wall-clock
+    ages (what diffbotd against diffbot-sim does). Both give the same trajectory.
     """
+    if transport not in ("link", "virtual"):
+        raise ValueError(f"transport must be 'link' or 'virtual', got {transport!r}")
     import time
 
     from diffbot_hw.config import merge
@@ -318,7 +328,6 @@ def run_scenario(
             indent=2,
         )
     )
-    bus = can.Bus(interface="virtual", channel=channel)
     z = [math.inf, -math.inf]
     holder: list[Daemon] = []
 
@@ -329,23 +338,72 @@ def run_scenario(
             # Rolled over: the rest of the run would be a robot driving on its back.
             holder[0].request_stop(f"robot tipped over at t = {g.t:.2f} s")
 
-    plant = Plant(simcfg, bus, on_cycle=watch)
     wall = time.perf_counter()
-    try:
-        plant.start()
+    if transport == "link":
+        from diffbot_hw.bus import DriveBus
+        from sim.link import PlantLink
 
-        def truth() -> tuple[float, float, float]:
-            g = plant.truth
-            return g.x, g.y, g.heading
+        sim = Plant(simcfg, None, on_cycle=watch)
+        link = PlantLink(sim, channel)
+        drive_bus = DriveBus(link.host, name=channel, clock=lambda: sim.time)
+        try:
 
-        daemon = Daemon(cfg, pose_source=truth, truth_source=truth, on_cycle=on_cycle)
-        holder.append(daemon)
-        res = daemon.run()
-    finally:
-        plant.stop()
-        events = list(plant.stats.events)
-        plant.close()
-        bus.shutdown()
+            def truth() -> tuple[float, float, float]:
+                g = sim.truth
+                return g.x, g.y, g.heading
+
+            def logged_truth() -> tuple[float, float, float]:
+                # Read after the cycle's commands went out, i.e. after the plant stepped:
+                # the state the cycle's feedback showed, not the one after it.
+                g = sim.answered_truth
+                return g.x, g.y, g.heading
+
+            daemon = Daemon(
+                cfg,
+                pose_source=truth,
+                truth_source=logged_truth,
+                on_cycle=on_cycle,
+                drive_bus=drive_bus,
+            )
+            holder.append(daemon)
+            res = daemon.run()
+        finally:
+            link.close()
+            drive_bus.close()
+            events = list(sim.stats.events)
+            sim.close()
+        if link.error is not None:
+            raise RuntimeError(f"plant failed: {link.error!r}") from link.error
+    else:
+        bus = can.Bus(interface="virtual", channel=channel)
+        sim = Plant(simcfg, bus, on_cycle=watch)
+        try:
+            sim.start()
+            seen: list[tuple[float, float, float]] = []
+
+            def truth() -> tuple[float, float, float]:
+                g = sim.truth
+                seen[:] = [(g.x, g.y, g.heading)]
+                return seen[0]
+
+            def logged_truth() -> tuple[float, float, float]:
+                # The pose the cycle used (its pose source): the plant thread may already
+                # have stepped on when the telemetry is written. With odometry as the pose
+                # there is no such read, and the logged truth may be a cycle late.
+                if seen and pose == "truth":
+                    return seen[0]
+                return truth()
+
+            daemon = Daemon(cfg, pose_source=truth, truth_source=logged_truth, on_cycle=on_cycle)
+            holder.append(daemon)
+            res = daemon.run()
+        finally:
+            sim.stop()
+            events = list(sim.stats.events)
+            sim.close()
+            bus.shutdown()
+        if sim.error is not None:
+            raise RuntimeError(f"plant failed: {sim.error!r}") from sim.error
     wall = time.perf_counter() - wall
     reason = "" if res.reason is None else f"{res.reason.kind.value}: {res.reason.detail}"
     if res.messages:

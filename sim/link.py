@@ -1,0 +1,118 @@
+"""An in-process CAN link whose far end is a lockstep plant driven by the host's frames.
+
+`PlantLink(plant)` gives the host (the daemon) a python-can bus, `link.host`; every frame
+the host sends is handed to `Plant.feed` at once, in the sending thread, and the frames the
+plant sends are queued for the host's receiver. The plant therefore needs no thread of its
+own: the second torque command of a cycle steps the physics and publishes the next
+feedback before the host's send returns. Per control cycle that removes the plant
+thread's two hand-offs and python-can's virtual-bus copies; the order of events, and so
+the trajectory, is the one lockstep over any bus gives (DESIGN.md "Lockstep contract";
+tests/test_lockstep_determinism.py compares the two).
+
+Frames are not copied: a sender must not change a can.Message after sending it (none of
+ours does).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from typing import TYPE_CHECKING, Any
+
+import can
+
+if TYPE_CHECKING:
+    from sim.plant import Plant
+
+__all__ = ["PlantLink"]
+
+
+class _HostBus(can.BusABC):
+    """The host's end: send() feeds the plant, recv() reads what the plant sent."""
+
+    def __init__(self, link: PlantLink, channel: str) -> None:
+        self._link = link
+        self.channel_info = f"plant link {channel}"
+        super().__init__(channel=channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._link._from_host(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        try:
+            if timeout is None:
+                return self._link._to_host.get(), False
+            if timeout <= 0:
+                return self._link._to_host.get_nowait(), False
+            return self._link._to_host.get(timeout=timeout), False
+        except queue.Empty:
+            return None, False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+
+
+class _PlantEnd:
+    """What the plant sees as its bus: send() queues a frame for the host."""
+
+    def __init__(self, link: PlantLink) -> None:
+        self._link = link
+        self.channel_info = "plant link (plant end)"
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._link._to_host.put(msg)
+
+    def recv(self, timeout: float | None = None) -> None:
+        raise RuntimeError("a linked plant is fed by the host's frames, it does not poll")
+
+
+class PlantLink:
+    """Connect `plant` (built with ``bus=None``) to a host bus; see the module doc."""
+
+    def __init__(self, plant: Plant, channel: str = "sim") -> None:
+        self.plant = plant
+        self._to_host: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self._lock = threading.Lock()  # the host may send from two threads (start-up, stop)
+        self.host = _HostBus(self, channel)
+        plant.bus = _PlantEnd(self)  # type: ignore[assignment]
+        self.error: BaseException | None = None
+        self._closed = threading.Event()
+        with self._lock:
+            plant.begin_fed()
+        # Until the host has armed both axes the plant holds (simulated time stands still)
+        # and announces itself with heartbeats every HOLD_HEARTBEAT s of wall time: the
+        # host's start-up waits on them, and may not be listening yet.
+        self._beacon = threading.Thread(target=self._hold_beacon, name="plant-link-hold")
+        self._beacon.daemon = True
+        self._beacon.start()
+
+    def _hold_beacon(self) -> None:
+        from sim.plant import HOLD_HEARTBEAT
+
+        while not self._closed.wait(HOLD_HEARTBEAT):
+            with self._lock:
+                if not self.plant.holding:
+                    return
+                self.plant.hold_heartbeats()
+
+    def _from_host(self, msg: can.Message) -> None:
+        with self._lock:
+            try:
+                self.plant.feed(msg)
+            except BaseException as exc:  # the host's send fails, and it stops
+                self.error = exc
+                raise can.CanOperationError(f"plant failed: {exc!r}") from exc
+
+    def close(self) -> None:
+        """Drives to IDLE (announced), like the end of `Plant.run`."""
+        self._closed.set()
+        self._beacon.join(1.0)
+        with self._lock:
+            self.plant.disarm_all()
+        self.host.shutdown()
+
+    def __enter__(self) -> PlantLink:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
