@@ -7,7 +7,8 @@ encoder frame to the send of the second torque frame (median, p99, max in ms) an
 daemon's CPU share (process CPU time / wall time: this process is only the daemon).
 
 Lockstep, in one run side by side: the plant's physics alone (no bus), the closed loop
-with plant and daemon in one process over the python-can virtual bus, and as two
+with plant and daemon in one process (through sim.link.PlantLink, as diffbot-experiment
+runs, and over the python-can virtual bus with the plant in its own thread), and as two
 processes over the remote bridge (as `make demo` runs them); real-time factors
 (simulated time / wall time, start-up excluded) and which bound each is against.
 
@@ -26,12 +27,10 @@ import sys
 import time
 from pathlib import Path
 
-import can
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from diffbot_hw.config import load_config, merge, parse_config  # noqa: E402
+from diffbot_hw.config import load_config, merge  # noqa: E402
 from diffbot_hw.daemon import Daemon  # noqa: E402
 from tools.demo import free_port, start_sim, stop  # noqa: E402
 
@@ -138,35 +137,31 @@ def lockstep_remote(seconds: float, out: Path) -> float:
     return cycles.factor()
 
 
-def lockstep_virtual(seconds: float) -> float:
-    """Plant (a thread) and daemon in this process over the python-can virtual bus: the
-    setup-A scenario of diffbot-experiment, pose from odometry."""
-    from sim.plant import Plant
-    from tools.experiments.scenarios import SCENARIOS, daemon_doc, sim_config
+def lockstep_in_process(seconds: float, transport: str) -> float:
+    """Plant and daemon in this process, the setup-A scenario of diffbot-experiment (pose
+    from the plant's truth, telemetry written): ``virtual``, the plant in its own thread on
+    a python-can virtual bus; ``link``, sim.link.PlantLink (the daemon's frames drive the
+    plant, no plant thread; what diffbot-experiment runs)."""
+    import tempfile
 
-    channel = f"bench-{time.monotonic_ns()}"
-    bus = can.Bus(interface="virtual", channel=channel)
-    sc = SCENARIOS["A"]
-    plant = Plant(sim_config(sc), bus)
+    from tools.experiments.scenarios import SCENARIOS, run_scenario
+
     cycles = _Cycles()
-    plant.start()
-    try:
-        doc = daemon_doc(sc, channel, Path("unused.csv"), 100, seconds, "odometry")
-        doc["telemetry"] = {"csv": ""}
-        result = Daemon(parse_config(doc), on_cycle=cycles).run()
-    finally:
-        plant.stop()
-        plant.close()
-        bus.shutdown()
-    if result.reason is None or cycles.n < 2:
-        print(f"  in-process lockstep failed: {result.messages}")
+    with tempfile.TemporaryDirectory() as tmp:
+        out = run_scenario(
+            SCENARIOS["A"], Path(tmp), laps=100, duration=seconds, on_cycle=cycles,
+            transport=transport,
+        )  # fmt: skip
+    if out.exit_code != 0 or cycles.n < 2:
+        print(f"  in-process lockstep ({transport}) failed: {out.reason}")
     return cycles.factor()
 
 
 def lockstep_figures(seconds: float, out: Path) -> None:
     """In one run, side by side: physics alone, lockstep in one process, across two."""
     phys = physics_only(seconds)
-    inproc = lockstep_virtual(seconds)
+    inproc = lockstep_in_process(seconds, "link")
+    virtual = lockstep_in_process(seconds, "virtual")
     remote = lockstep_remote(seconds, out)
     # Per 10 ms cycle: physics (measured here), controller ~50 us, and across processes
     # one python-can-remote round trip (~0.26 ms median, bench/bus_roundtrip.py).
@@ -175,8 +170,12 @@ def lockstep_figures(seconds: float, out: Path) -> None:
     print(f"lockstep, {seconds:g} s simulated each (start-up excluded):")
     print(f"  physics only (no bus)         {phys:6.1f}x   ({phys_us:.0f} us a cycle): the bound")
     print(
-        f"  in process, virtual bus       {inproc:6.1f}x   = {inproc / phys:.2f} of physics only"
+        f"  in process, plant link        {inproc:6.1f}x   = {inproc / phys:.2f} of physics only"
         f"   (targets >= 35x and >= 0.6 of physics only; bound: physics only)"
+    )
+    print(
+        f"  in process, virtual bus       {virtual:6.1f}x   = {virtual / phys:.2f} of physics only"
+        f"   (plant thread + python-can virtual bus; bound: physics only)"
     )
     print(
         f"  two processes, remote bridge  {remote:6.1f}x   = {remote / phys:.2f} of physics only"

@@ -60,7 +60,7 @@ class _PlantEnd:
         self.channel_info = "plant link (plant end)"
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._link._to_host.put(msg)
+        self._link._outbox.append(msg)
 
     def recv(self, timeout: float | None = None) -> None:
         raise RuntimeError("a linked plant is fed by the host's frames, it does not poll")
@@ -72,6 +72,10 @@ class PlantLink:
     def __init__(self, plant: Plant, channel: str = "sim") -> None:
         self.plant = plant
         self._to_host: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        # What the plant sends while it handles one frame goes out together when it is
+        # done: the host's receiver wakes once to a whole cycle's feedback instead of
+        # once per frame while the plant still holds the interpreter.
+        self._outbox: list[can.Message] = []
         self._lock = threading.Lock()  # the host may send from two threads (start-up, stop)
         self.host = _HostBus(self, channel)
         plant.bus = _PlantEnd(self)  # type: ignore[assignment]
@@ -79,6 +83,7 @@ class PlantLink:
         self._closed = threading.Event()
         with self._lock:
             plant.begin_fed()
+            self._flush()
         # Until the host has armed both axes the plant holds (simulated time stands still)
         # and announces itself with heartbeats every HOLD_HEARTBEAT s of wall time: the
         # host's start-up waits on them, and may not be listening yet.
@@ -94,6 +99,7 @@ class PlantLink:
                 if not self.plant.holding:
                     return
                 self.plant.hold_heartbeats()
+                self._flush()
 
     def _from_host(self, msg: can.Message) -> None:
         with self._lock:
@@ -102,6 +108,13 @@ class PlantLink:
             except BaseException as exc:  # the host's send fails, and it stops
                 self.error = exc
                 raise can.CanOperationError(f"plant failed: {exc!r}") from exc
+            finally:
+                self._flush()
+
+    def _flush(self) -> None:
+        out, self._outbox = self._outbox, []
+        for frame in out:
+            self._to_host.put(frame)
 
     def close(self) -> None:
         """Drives to IDLE (announced), like the end of `Plant.run`."""
@@ -109,6 +122,7 @@ class PlantLink:
         self._beacon.join(1.0)
         with self._lock:
             self.plant.disarm_all()
+            self._flush()
         self.host.shutdown()
 
     def __enter__(self) -> PlantLink:
