@@ -7,6 +7,7 @@
     diffbot-experiment sweep --grid FILE.toml --out DIR [--scheduler ADDRESS] [--workers N]
                              [--quick] [--resume] [--keep-runs]
     diffbot-experiment sweep-figure DIR [--x PARAM] [--y PARAM] [--metric COLUMN]
+                                    [--where KEY=VALUE] [--out PNG]
 
 ``run`` drives the daemon against the PyBullet plant in lockstep over a virtual bus
 (:mod:`tools.experiments.scenarios`) and writes ``telemetry.csv``, ``config.json`` and
@@ -159,7 +160,15 @@ def _cmd_sweep_figure(args: argparse.Namespace) -> int:
         print(f"diffbot-experiment: no {table}", file=sys.stderr)
         return 2
     out = args.out or args.dir / f"robustness_{args.x}_{args.y}_{args.metric}.png"
-    fig = robustness_map(read_results(table), out, args.x, args.y, args.metric)
+    where = {}
+    for item in args.where:
+        key, _, value = item.partition("=")
+        try:
+            where[key] = float(value)
+        except ValueError:
+            print(f"diffbot-experiment: --where {item!r}: want KEY=NUMBER", file=sys.stderr)
+            return 2
+    fig = robustness_map(read_results(table), out, args.x, args.y, args.metric, where)
     print(fig)
     return 0 if fig else 1
 
@@ -209,6 +218,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     sf.add_argument("--y", default="stall_force")
     sf.add_argument("--metric", default="worst_rms_cte")
     sf.add_argument("--out", type=Path)
+    sf.add_argument(
+        "--where", action="append", default=[], metavar="KEY=VALUE", help="only these rows"
+    )
     args = p.parse_args(argv)
     if getattr(args, "workers", None) is not None and args.workers < 1:
         p.error("--workers must be >= 1")

@@ -547,6 +547,7 @@ def robustness_map(
     x: str = "inertia_factor",
     y: str = "stall_force",
     metric: str = "worst_rms_cte",
+    where: dict[str, float] | None = None,
 ) -> Path | None:
     """Heat maps of `metric` over `x` × `y`, one panel per controller side by side (the
     paper's controller beside the baseline). Where several runs share a cell (other
@@ -558,7 +559,10 @@ def robustness_map(
     import matplotlib.pyplot as plt
     import numpy as np
 
-    rows = list(results)
+    rows = [
+        r for r in results
+        if all(float(r[k]) == float(v) for k, v in (where or {}).items())
+    ]  # fmt: skip
     if not rows:
         return None
     xs = sorted({float(r[x]) for r in rows})
@@ -604,11 +608,43 @@ def robustness_map(
     axes[0][0].set_ylabel(y)
     if im is not None:
         fig.colorbar(im, ax=axes[0].tolist(), label=f"{metric} [m]")
-    fig.suptitle(f"{metric} (worst over other parameters; × = laps not completed)", fontsize=9)
+    held = ", ".join(f"{k} = {v:g}" for k, v in (where or {}).items())
+    fig.suptitle(
+        f"{metric}{' at ' + held if held else ''} (worst over the other parameters; "
+        "× = laps not completed)",
+        fontsize=9,
+    )
     file.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(file, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return file
+
+
+def summary_markdown(rows: list[dict[str, str]], by: str = "mu") -> list[str]:
+    """A results-page table of a sweep: per controller and value of `by`, how many runs
+    completed their laps, and the median and worst of their worst-lap RMS error."""
+    import statistics
+
+    out = [
+        f"| controller | {by} | runs | laps completed | failed | median worst-lap RMS [m] "
+        "| worst [m] | wall s per run (median) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    keys = sorted({(r["controller"], float(r[by])) for r in rows})
+    for kind, value in keys:
+        group = [r for r in rows if r["controller"] == kind and float(r[by]) == value]
+        ok = [r for r in group if r["status"] == "ok"]
+        done = [r for r in ok if int(r["laps_completed"] or 0) >= int(r["laps"])]
+        rms = [float(r["worst_rms_cte"]) for r in ok if r["worst_rms_cte"] not in ("", None)]
+        walls = [float(r["wall_s"]) for r in ok if r["wall_s"]]
+        med = f"{statistics.median(rms):.3f}" if rms else "–"
+        worst = f"{max(rms):.3f}" if rms else "–"
+        wall = f"{statistics.median(walls):.1f}" if walls else "–"
+        out.append(
+            f"| {kind} | {value:g} | {len(group)} | {len(done)} | {len(group) - len(ok)} "
+            f"| {med} | {worst} | {wall} |"
+        )
+    return out
 
 
 __all__ = [
@@ -624,4 +660,5 @@ __all__ = [
     "read_results",
     "robustness_map",
     "run_sweep",
+    "summary_markdown",
 ]
