@@ -73,19 +73,41 @@ def realtime(seconds: float, sync: str, out: Path) -> None:
 class _Cycles:
     """Daemon on_cycle hook: wall time of the first and the latest control cycle."""
 
-    def __init__(self) -> None:
+    def __init__(self, other_pid: int | None = None) -> None:
         self.first: float | None = None
         self.last = 0.0
         self.n = 0
         self.t = 0.0
+        self.t0 = 0.0
+        self.other_pid = other_pid
+        self.cpu0 = self.cpu1 = 0.0
+
+    def _cpu(self) -> float:
+        cpu = time.process_time()
+        if self.other_pid is not None:
+            cpu += _proc_cpu(self.other_pid)
+        return cpu
 
     def __call__(self, t: float, _cmd: object, _travelled: float) -> None:
         now = time.perf_counter()
         if self.first is None:
             self.first = now
+            self.t0 = t
+            self.cpu0 = self._cpu()
         self.last = now
         self.n += 1
         self.t = t
+        if self.n % 500 == 0:
+            self.cpu1 = self._cpu()
+            self.t1 = t
+
+    def cpu_factor(self) -> float:
+        """Simulated time over the CPU time both ends used for it (all threads, and the
+        plant's process where it has its own): what the wall factor would be with a core
+        to itself and no hand-off latency. Robust against other load on the machine."""
+        if self.n < 501 or self.cpu1 <= self.cpu0:
+            return float("nan")
+        return (self.t1 - self.t0) / (self.cpu1 - self.cpu0)
 
     def factor(self) -> float:
         """Simulated time over wall time between the first and the last cycle (start-up and
@@ -95,7 +117,16 @@ class _Cycles:
         return self.t / (self.last - self.first)
 
 
-def physics_only(seconds: float) -> float:
+def _proc_cpu(pid: int) -> float:
+    """CPU seconds (user + system) of another process, from /proc."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def physics_only(seconds: float) -> tuple[float, float]:
     """The plant's cycle with no bus: 2 PyBullet steps with the drive model, the
     ground-truth snapshot, and a speed loop feeding the drives directly."""
     from diffbot_hw.protocol.enums import AxisState
@@ -108,24 +139,24 @@ def physics_only(seconds: float) -> float:
         for axis in plant.axes:
             axis.request_state(AxisState.CLOSED_LOOP_CONTROL, 0.0)
         n = round(seconds / plant.config.cycle)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(n):
             for axis, r in zip(plant.axes, ref, strict=True):
                 axis.input_torque = gain * (r - axis.encoder().vel)
                 axis.last_torque_time = plant.time
             plant.cycle_lockstep()
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:
         plant.close()
-    return seconds / wall
+    return seconds / wall, seconds / cpu
 
 
-def lockstep_remote(seconds: float, out: Path) -> float:
+def lockstep_remote(seconds: float, out: Path) -> _Cycles:
     """Plant in its own process (diffbot-sim --lockstep over python-can-remote), the daemon
     in this one, as `make demo` runs them."""
     port = free_port()
     sim = start_sim(port, "lockstep", out / "sim-lockstep.log")
-    cycles = _Cycles()
+    cycles = _Cycles(other_pid=sim.pid)
     try:
         over = merge(remote_overrides(port, max_duration=seconds), {"path": {"laps": 100}})
         cfg = load_config(CONFIG, over)
@@ -134,14 +165,14 @@ def lockstep_remote(seconds: float, out: Path) -> float:
         stop(sim)
     if result.reason is None or cycles.n < 2:
         print(f"  two-process lockstep failed: {result.messages}")
-    return cycles.factor()
+    return cycles
 
 
-def lockstep_in_process(seconds: float, transport: str) -> float:
+def lockstep_in_process(seconds: float, transport: str) -> _Cycles:
     """Plant and daemon in this process, the setup-A scenario of diffbot-experiment (pose
-    from the plant's truth, telemetry written): ``virtual``, the plant in its own thread on
-    a python-can virtual bus; ``link``, sim.link.PlantLink (the daemon's frames drive the
-    plant, no plant thread; what diffbot-experiment runs)."""
+    from the plant's truth; no telemetry file, as in the two-process run): ``virtual``,
+    the plant in its own thread on a python-can virtual bus; ``link``, sim.link.PlantLink
+    (the daemon's frames drive the plant, no plant thread; what diffbot-experiment runs)."""
     import tempfile
 
     from tools.experiments.scenarios import SCENARIOS, run_scenario
@@ -150,38 +181,42 @@ def lockstep_in_process(seconds: float, transport: str) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         out = run_scenario(
             SCENARIOS["A"], Path(tmp), laps=100, duration=seconds, on_cycle=cycles,
-            transport=transport,
+            transport=transport, overrides={"telemetry": {"csv": ""}},
         )  # fmt: skip
     if out.exit_code != 0 or cycles.n < 2:
         print(f"  in-process lockstep ({transport}) failed: {out.reason}")
-    return cycles.factor()
+    return cycles
 
 
 def lockstep_figures(seconds: float, out: Path) -> None:
     """In one run, side by side: physics alone, lockstep in one process, across two."""
-    phys = physics_only(seconds)
-    inproc = lockstep_in_process(seconds, "link")
+    phys, phys_cpu = physics_only(seconds)
+    link = lockstep_in_process(seconds, "link")
     virtual = lockstep_in_process(seconds, "virtual")
     remote = lockstep_remote(seconds, out)
     # Per 10 ms cycle: physics (measured here), controller ~50 us, and across processes
     # one python-can-remote round trip (~0.26 ms median, bench/bus_roundtrip.py).
-    phys_us = 0.01 / phys * 1e6
+    phys_us = 0.01 / phys_cpu * 1e6
     bridge_bound = 0.01 / ((phys_us + 50.0 + 260.0) * 1e-6)
-    print(f"lockstep, {seconds:g} s simulated each (start-up excluded):")
-    print(f"  physics only (no bus)         {phys:6.1f}x   ({phys_us:.0f} us a cycle): the bound")
+    print(f"lockstep, {seconds:g} s simulated each (start-up excluded); wall | CPU factor:")
     print(
-        f"  in process, plant link        {inproc:6.1f}x   = {inproc / phys:.2f} of physics only"
-        f"   (targets >= 35x and >= 0.6 of physics only; bound: physics only)"
+        f"  physics only (no bus)         {phys:6.1f}x | {phys_cpu:6.1f}x  ({phys_us:.0f} us of "
+        "CPU a cycle): the bound of the others"
     )
-    print(
-        f"  in process, virtual bus       {virtual:6.1f}x   = {virtual / phys:.2f} of physics only"
-        f"   (plant thread + python-can virtual bus; bound: physics only)"
-    )
-    print(
-        f"  two processes, remote bridge  {remote:6.1f}x   = {remote / phys:.2f} of physics only"
-        f"   (target >= 20x; bound: physics + controller + one bridge round trip"
-        f" = {bridge_bound:.1f}x)"
-    )
+    rows = (
+        ("in process, plant link       ", link,
+         "targets >= 35x and >= 0.6 of physics only; bound: physics only"),
+        ("in process, virtual bus      ", virtual,
+         "plant thread + python-can virtual bus; bound: physics only"),
+        ("two processes, remote bridge ", remote,
+         f"target >= 20x; bound: physics + controller + one bridge round trip"
+         f" = {bridge_bound:.1f}x"),
+    )  # fmt: skip
+    for name, c, note in rows:
+        print(
+            f"  {name} {c.factor():6.1f}x | {c.cpu_factor():6.1f}x  = {c.factor() / phys:.2f} "
+            f"| {c.cpu_factor() / phys_cpu:.2f} of physics only  ({note})"
+        )
 
 
 def main() -> int:

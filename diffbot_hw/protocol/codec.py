@@ -8,6 +8,7 @@ this module only names the signals each typed message carries.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields
 from enum import Enum, IntEnum
@@ -352,12 +353,19 @@ def _struct_layout(message: cantools.database.Message, order: tuple[str, ...]):
     return struct.Struct(fmt)
 
 
+@functools.lru_cache(maxsize=8)
+def _load_dbc(path: str) -> cantools.database.Database:
+    """Parsing the DBC takes ~0.1 s and every bus end makes a codec: one parse per file
+    and process (the database is only read afterwards)."""
+    return cantools.database.load_file(path, strict=True)
+
+
 class CanSimpleCodec:
     """Encode typed messages to python-can frames and decode frames back, from the DBC."""
 
     def __init__(self, dbc_path: str | None = None) -> None:
         self.dbc_path = dbc_path or default_dbc_path()
-        self.database = cantools.database.load_file(self.dbc_path, strict=True)
+        self.database = _load_dbc(str(self.dbc_path))
         self._layouts: dict[int, _Layout] = {}
         for cmd, cls in MESSAGE_TYPES.items():
             try:
