@@ -124,3 +124,13 @@ def test_a_table_exists_without_resume_and_bad_grids_name_the_key(tmp_path, caps
     bad.write_text("[grid]\ncontroller = ['lqr']\n")
     assert experiment_main(["sweep", "--grid", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "lqr" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["ci", "robustness", "floor_and_load"])
+def test_the_example_grids_load(name):
+    grid = load_grid(REPO / "config" / "sweeps" / f"{name}.toml")
+    quick = load_grid(REPO / "config" / "sweeps" / f"{name}.toml", quick=True)
+    assert len(grid.runs) == len(quick.runs) == len({s.run_id for s in grid.runs})
+    assert all(s.duration > 0 for s in quick.runs)
+    if name == "robustness":
+        assert len(grid.runs) >= 100
