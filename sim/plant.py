@@ -23,6 +23,12 @@ lockstep (deterministic, as fast as the daemon answers)
     `lockstep_timeout = 0` is free running: no handshake and no waiting, every cycle acts
     on the frames already queued (single-threaded tests feed the bus by hand).
 
+fed lockstep (sim/link.py, in-process experiments)
+    the same handshake and cycles, driven by `feed(frame)` from the host's sending thread
+    instead of a stepping thread polling the bus: the cycle's second torque command steps
+    the physics and publishes the next feedback. No liveness limit: a host that stops
+    sending stops the plant.
+
 realtime (for testing the daemon's timing as on hardware)
     one physics step per `physics_dt` of wall time (absolute deadlines, no drift); frames
     are acted on as they arrive and the latest torque is held (zero-order hold) until the
