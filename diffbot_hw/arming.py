@@ -23,6 +23,8 @@ from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode
 
 __all__ = ["Armed", "ArmingError"]
 
+EncoderHandler = Callable[[Axis, object], None]
+
 log = logging.getLogger(__name__)
 
 
@@ -32,13 +34,24 @@ class ArmingError(RuntimeError):
 
 class _ZeroHold:
     """Encoder responder: once every axis has reported since the last answer, zero torque
-    to all of them (one answer per feedback cycle, as the loop gives)."""
+    to all of them (one answer per feedback cycle, as the loop gives).
 
-    def __init__(self, axes: Sequence[Axis]) -> None:
+    With ``then``, from the first frame at which every axis's latest heartbeat says
+    CLOSED_LOOP_CONTROL, frames go to ``then`` instead (in the reader thread, in frame
+    order): the first pair after arming is the control loop's, however long the arming
+    thread takes to notice (DESIGN.md "Lockstep contract": no zero-torque cycles whose
+    number depends on wall time)."""
+
+    def __init__(self, axes: Sequence[Axis], then: EncoderHandler | None = None) -> None:
         self.axes = axes
+        self.then = then
         self._fresh = {a.node_id: False for a in axes}
 
-    def __call__(self, axis: Axis, _stamped: object) -> None:
+    def __call__(self, axis: Axis, stamped: object) -> None:
+        then = self.then
+        if then is not None and all(a.state == AxisState.CLOSED_LOOP_CONTROL for a in self.axes):
+            then(axis, stamped)
+            return
         fresh = self._fresh
         fresh[axis.node_id] = True
         if all(fresh.values()):
@@ -57,6 +70,8 @@ class Armed:
     IDLE a heartbeat confirmed and ``unconfirmed`` the others. With ``hold`` the zero-torque
     answers go on after arming until the caller sets its own ``on_encoder`` (the loop);
     without, the caller must command the axes itself at once (a tool's own send loop).
+    ``then`` (the control loop's encoder trigger) takes the encoder frames over from the
+    zero-torque answers the moment every axis is in CLOSED_LOOP_CONTROL.
     ``clear_errors=False`` arms only a drive without errors (an operator's tool must not
     clear them unasked: the request then fails naming the error).
     """
@@ -73,6 +88,7 @@ class Armed:
         where: str = "",
         hold: bool = True,
         clear_errors: bool = True,
+        then: EncoderHandler | None = None,
     ) -> None:
         self.axes = tuple(axes)
         self.startup_timeout = startup_timeout
@@ -83,6 +99,7 @@ class Armed:
         self.where = where
         self.hold = hold
         self.clear_errors = clear_errors
+        self.then = then
         self.armed = False
         self.idle_confirmed: list[int] = []
         self.unconfirmed: list[int] = []
@@ -100,14 +117,14 @@ class Armed:
 
     # ---- arming ---------------------------------------------------------------------------
 
-    def _keep_alive(self) -> None:
-        hold = _ZeroHold(self.axes)
+    def _keep_alive(self, then: EncoderHandler | None = None) -> None:
+        hold = _ZeroHold(self.axes, then)
         for axis in self.axes:
             axis.on_encoder = hold
 
     def _arm(self) -> None:
         axes = self.axes
-        self._keep_alive()
+        self._keep_alive(self.then)
         deadline = time.monotonic() + self.startup_timeout
         while time.monotonic() < deadline and not self.cancelled():
             if all(a.heartbeat is not None for a in axes):

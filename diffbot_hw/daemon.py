@@ -180,8 +180,10 @@ class Daemon:
                 bus.add_frame_listener(can_log.on_rx)
                 bus.add_send_listener(can_log.on_tx)
             bus.start()
-            # The heavy preparation happens before arming: armed drives wait at zero torque
-            # only for the moment between arming and the loop's first cycle.
+            # Everything the loop needs is built before the drives are armed, so that the
+            # loop is in charge from the first encoder pair after both axes are in closed
+            # loop (DESIGN.md "Lockstep contract": no zero-torque cycles of a start-up
+            # keep-alive whose number depends on how long this process takes).
             path = build_path(cfg)
             start = path.at(0.0)
             initial = Pose(
@@ -195,20 +197,6 @@ class Daemon:
             judge = {"speed_factor": cfg.loop.max_speed_factor, "jump_span": cfg.loop.period}
             left = Axis(bus, cfg.left, **judge)
             right = Axis(bus, cfg.right, **judge)
-            armed = arming.enter_context(
-                Armed(
-                    (left, right),
-                    startup_timeout=cfg.loop.startup_timeout,
-                    state_timeout=cfg.loop.state_timeout,
-                    cancelled=self._stop_requested.is_set,
-                    where=f"{cfg.bus.interface}:{cfg.bus.channel}",
-                )
-            )
-            if armed.armed:
-                log.info("both axes in CLOSED_LOOP_CONTROL (torque mode, passthrough)")
-            if self._stop_requested.is_set():
-                result = RunResult(EXIT_OK, StopReason(StopKind.REQUESTED, self._stop_detail, 0))
-                return result
             if cfg.telemetry.csv:
                 telemetry = TelemetryWriter(cfg.telemetry.csv, transform=cross_track_filler(path))
             loop = ControlLoop(
@@ -224,14 +212,35 @@ class Daemon:
                 truth_source=self.truth_source,
                 telemetry=telemetry,
                 on_cycle=self._cycle_hook(follower),
+                # The clock the bus stamps frames with: feedback ages are differences of
+                # the two (an injected simulated-time clock in lockstep experiments).
+                clock=bus.clock,
             )
-            self._loop = loop
-            if self._stop_requested.is_set():
-                loop.stop(self._stop_detail)
+            # Real-time settings (a gc pass among them) before arming too: once armed, the
+            # first encoder pair waits for the loop, and its age counts against the
+            # feedback timeout.
             report = realtime.apply(rt_request)
             rt_applied = True
             for line in report.lines():
                 log.info("real-time: %s", line)
+            armed = arming.enter_context(
+                Armed(
+                    (left, right),
+                    startup_timeout=cfg.loop.startup_timeout,
+                    state_timeout=cfg.loop.state_timeout,
+                    cancelled=self._stop_requested.is_set,
+                    where=f"{cfg.bus.interface}:{cfg.bus.channel}",
+                    then=loop._on_encoder,
+                )
+            )
+            if armed.armed:
+                log.info("both axes in CLOSED_LOOP_CONTROL (torque mode, passthrough)")
+            if self._stop_requested.is_set():
+                result = RunResult(EXIT_OK, StopReason(StopKind.REQUESTED, self._stop_detail, 0))
+                return result
+            self._loop = loop
+            if self._stop_requested.is_set():
+                loop.stop(self._stop_detail)
             log.info(
                 "running: %s path %.2f m, %s, sync=%s at %g Hz",
                 "closed" if path.closed else "open",
