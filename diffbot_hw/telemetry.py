@@ -9,45 +9,73 @@ and flushes before returning.
 from __future__ import annotations
 
 import csv
+import dataclasses
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TextIO
 
 from diffbot_hw.background import BackgroundWriter
 
-#: Column names of the daemon's telemetry CSV, SI units (m, rad, s, N, m/s, rad/s).
-COLUMNS: tuple[str, ...] = (
-    "t",
-    "x",
-    "y",
-    "heading",
-    "v",
-    "omega",
-    "target_x",
-    "target_y",
-    "target_heading",
-    "target_s",
-    "v_cmd",
-    "cross_track_error",
-    "heading_error",
-    "f_left",
-    "f_right",
-    "f_left_lo",
-    "f_left_hi",
-    "f_right_lo",
-    "f_right_hi",
-    "tau_env",
-    "fx_env",
-    "feasibility",
-    "sat_left",
-    "sat_right",
-    "lap",
-    "period",
-    "latency",
-    "true_x",
-    "true_y",
-    "true_heading",
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """One field of the per-cycle record: its name (the CSV column), JSON type and unit.
+
+    ``kind`` is ``"number"`` (float; NaN where unknown, e.g. the true pose on a robot),
+    ``"integer"``, ``"boolean"`` (written 0/1 in the CSV) or ``"string"``.
+    """
+
+    name: str
+    unit: str = ""
+    doc: str = ""
+    kind: str = "number"
+
+
+#: The per-cycle record, in the order of the tuple the loop builds: the one description
+#: the CSV header, the MCAP record schema (:mod:`diffbot_hw.mcap_log`) and readers share.
+FIELDS: tuple[Field, ...] = (
+    Field("t", "s", "control time of the cycle (simulated time in lockstep)"),
+    Field("x", "m", "pose of {B} the controller used"),
+    Field("y", "m"),
+    Field("heading", "rad"),
+    Field("v", "m/s", "v_B from the wheel speeds"),
+    Field("omega", "rad/s", "omega_B from the wheel speeds"),
+    Field("target_x", "m", "the target on the path (eqs. 9-12)"),
+    Field("target_y", "m"),
+    Field("target_heading", "rad"),
+    Field("target_s", "m", "arc length of the target"),
+    Field("v_cmd", "m/s", "the target's speed along the path"),
+    Field("cross_track_error", "m", "distance of {B} to the nearest path point"),
+    Field("heading_error", "rad"),
+    Field("f_left", "N", "commanded wheel force, left"),
+    Field("f_right", "N", "commanded wheel force, right"),
+    Field("f_left_lo", "N", "motor force window at the measured speed (eq. 33)"),
+    Field("f_left_hi", "N"),
+    Field("f_right_lo", "N"),
+    Field("f_right_hi", "N"),
+    Field("tau_env", "N m", "environmental torque estimate (UKF, III.H)"),
+    Field("fx_env", "N", "environmental force estimate (UKF, III.H)"),
+    Field("feasibility", "", "feasibility case of III.G", "string"),
+    Field("sat_left", "", "left command at a window bound", "boolean"),
+    Field("sat_right", "", "right command at a window bound", "boolean"),
+    Field("lap", "", "completed laps of the target", "integer"),
+    Field("period", "s", "measured time since the previous cycle"),
+    Field("latency", "s", "trigger to torque frames sent"),
+    Field("true_x", "m", "the plant's ground truth where available, else NaN"),
+    Field("true_y", "m"),
+    Field("true_heading", "rad"),
 )
+
+#: Column names of the daemon's telemetry CSV, SI units (m, rad, s, N, m/s, rad/s).
+COLUMNS: tuple[str, ...] = tuple(f.name for f in FIELDS)
+
+
+def field_of(name: str) -> Field:
+    """The description of column ``name``; a column no one described yet is a number."""
+    for f in FIELDS:
+        if f.name == name:
+            return f
+    return Field(name)
 
 
 class TelemetryWriter(BackgroundWriter):
@@ -55,7 +83,9 @@ class TelemetryWriter(BackgroundWriter):
 
     ``put`` is safe to call from the control thread at 1 kHz: it only appends the record
     the caller already built (see :mod:`diffbot_hw.background`). ``transform``, if given,
-    completes each record in the writer thread (derived columns that cost time).
+    completes each record in the writer thread (derived columns that cost time);
+    ``forward``, if given, gets each completed record after it was written (another
+    writer's ``put``, e.g. the MCAP log's), so the transform runs once for both.
     """
 
     def __init__(
@@ -64,9 +94,11 @@ class TelemetryWriter(BackgroundWriter):
         columns: Sequence[str] = COLUMNS,
         flush_interval: float = 0.2,
         transform: Callable[[tuple], tuple] | None = None,
+        forward: Callable[[tuple], None] | None = None,
     ) -> None:
         super().__init__("telemetry", flush_interval)
         self.transform = transform
+        self.forward = forward
         self.path = Path(path)
         self.columns = tuple(columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -87,6 +119,8 @@ class TelemetryWriter(BackgroundWriter):
                 f"telemetry record has {len(record)} fields, the header has {len(self.columns)}"
             )
         self._csv.writerow(record)
+        if self.forward is not None:
+            self.forward(record)
 
     def flush_sink(self) -> None:
         self._file.flush()

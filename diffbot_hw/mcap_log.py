@@ -1,0 +1,633 @@
+"""Telemetry on the robotics ecosystem's timeline: MCAP files and a live Foxglove view.
+
+One :class:`FoxgloveLog` turns what a run produces into Foxglove channels on its own
+``foxglove.Context``, whose sinks are an MCAP file (``mcap=PATH``) and/or a Foxglove
+WebSocket server on 127.0.0.1 (``live_port=PORT``). Producers (the control thread, the bus
+reader thread) only append a tuple to a queue; a background thread
+(:class:`diffbot_hw.background.BackgroundWriter`) builds the messages and logs them, so
+neither encoding nor file I/O reaches the control cycle.
+
+Channels (topics)
+    ``/tf``        foxglove.FrameTransform ``world`` -> ``base_link`` from the record's pose
+    ``/scene``     foxglove.SceneUpdate: the path polyline and the robot footprint (once,
+                   the footprint locked to ``base_link``), the target every cycle
+    ``/truth``     foxglove.PoseInFrame: the plant's ground truth, in cycles that have one
+    ``/log``       foxglove.Log: log lines (:class:`LogForwarder` feeds Python logging in)
+    ``/cycle``     JSON (schema ``diffbot.Cycle``): the per-cycle record of
+                   :data:`diffbot_hw.telemetry.FIELDS`, one message per cycle
+    ``/can/rx``, ``/can/tx``  JSON (``diffbot.CanFrame``): raw frames in each direction
+    ``/can/rate``  JSON (``diffbot.CanRate``): frames per second in each direction over
+                   :data:`RATE_WINDOW` of run time (the bus-rate plot)
+
+Time. Every message is stamped with a time the caller gives, in the run's time base
+(simulated time in lockstep, wall time on a robot): the record's own ``t`` plus
+:attr:`FoxgloveLog.origin`, and for CAN frames the ``can_clock`` the caller passes. Nothing
+here reads a clock for a timestamp.
+
+Loss. With an MCAP file nothing is dropped (the queue is unbounded, as for the CSV). Live
+only, the queue holds at most ``live_queue`` items and drops the oldest, counted in
+:attr:`FoxgloveLog.dropped`; the server's per-client backlog (``message_backlog_size``)
+likewise drops a slow client's oldest messages inside the SDK and never blocks.
+
+Shared with ``sim`` (``diffbot-sim --foxglove``): this module imports no controller code.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import itertools
+import json
+import logging
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import can
+import foxglove
+from foxglove.channels import (
+    FrameTransformChannel,
+    LogChannel,
+    PoseInFrameChannel,
+    SceneUpdateChannel,
+)
+from foxglove.mcap import MCAPWriteOptions
+from foxglove.messages import (
+    ArrowPrimitive,
+    Color,
+    FrameTransform,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Log,
+    LogLevel,
+    Point3,
+    Pose,
+    PoseInFrame,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    Timestamp,
+    Vector3,
+)
+
+from diffbot_hw.background import BackgroundWriter
+from diffbot_hw.telemetry import COLUMNS, field_of
+
+__all__ = [
+    "CAN_RATE",
+    "CAN_RX",
+    "CAN_TX",
+    "CYCLE",
+    "DEFAULT_PORT",
+    "FoxgloveLog",
+    "LOG",
+    "LogForwarder",
+    "SCENE",
+    "Scene",
+    "TF",
+    "TOPICS",
+    "TRUTH",
+    "frame_schema",
+    "record_schema",
+]
+
+TF = "/tf"
+SCENE = "/scene"
+TRUTH = "/truth"
+LOG = "/log"
+CYCLE = "/cycle"
+CAN_RX = "/can/rx"
+CAN_TX = "/can/tx"
+CAN_RATE = "/can/rate"
+TOPICS = (TF, SCENE, TRUTH, LOG, CYCLE, CAN_RX, CAN_TX, CAN_RATE)
+
+WORLD = "world"
+BASE = "base_link"
+DEFAULT_PORT = 8765
+RATE_WINDOW = 0.1  # [s] of run time per /can/rate message
+
+_JSON_TYPES = {"number": ["number", "null"], "integer": "integer", "boolean": "boolean"}
+
+
+def record_schema(columns: Sequence[str] = COLUMNS) -> dict[str, Any]:
+    """JSON schema of the per-cycle record, generated from its description.
+
+    Only ``t`` is required and further properties are allowed: a field added to the record
+    later (traction windows, planner speed, slip flags) is simply one more property, and a
+    reader of an older file finds it absent. Numbers are null where the record holds NaN.
+    """
+    props = {}
+    for name in columns:
+        f = field_of(name)
+        prop: dict[str, Any] = {"type": _JSON_TYPES.get(f.kind, f.kind)}
+        desc = ", ".join(x for x in (f.doc, f"[{f.unit}]" if f.unit else "") if x)
+        if desc:
+            prop["description"] = desc
+        props[name] = prop
+    return {
+        "title": "diffbot.Cycle",
+        "type": "object",
+        "properties": props,
+        "required": ["t"],
+        "additionalProperties": True,
+    }
+
+
+def frame_schema() -> dict[str, Any]:
+    """JSON schema of one raw CAN frame."""
+    return {
+        "title": "diffbot.CanFrame",
+        "type": "object",
+        "properties": {
+            "id": {"type": "integer", "description": "arbitration id"},
+            "extended": {"type": "boolean", "description": "29-bit id"},
+            "remote": {"type": "boolean", "description": "RTR frame"},
+            "error": {"type": "boolean", "description": "error frame"},
+            "dlc": {"type": "integer"},
+            "data": {"type": "array", "items": {"type": "integer"}, "description": "bytes"},
+            "channel": {"type": ["string", "integer", "null"]},
+        },
+        "required": ["id", "extended", "dlc", "data"],
+    }
+
+
+def _rate_schema() -> dict[str, Any]:
+    return {
+        "title": "diffbot.CanRate",
+        "type": "object",
+        "properties": {
+            "rx": {"type": "number", "description": "received frames per second"},
+            "tx": {"type": "number", "description": "sent frames per second"},
+            "window": {"type": "number", "description": "[s] of run time counted"},
+        },
+        "required": ["rx", "tx", "window"],
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """The static part of the 3-D view: the path as a polyline in ``world`` and the robot's
+    footprint, a rectangle in ``base_link`` [m] (x from ``rear`` to ``front``, y within
+    +-``width``/2), with the wheels on the axle at y = +-``track``/2."""
+
+    path: tuple[tuple[float, float], ...] = ()
+    closed: bool = False
+    front: float = 0.35
+    rear: float = -0.55
+    width: float = 0.7
+    track: float = 0.6
+
+
+def _ns(t: float) -> int:
+    return max(0, round(t * 1e9))
+
+
+def _stamp(ns: int) -> Timestamp:
+    return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def _yaw(heading: float) -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=math.sin(heading / 2), w=math.cos(heading / 2))
+
+
+def _json_value(v: Any, kind: str) -> Any:
+    if kind == "boolean":
+        return bool(v)
+    if kind == "integer":
+        return int(v)
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+_GREY = Color(r=0.6, g=0.6, b=0.6, a=1.0)
+_ORANGE = Color(r=1.0, g=0.55, b=0.0, a=0.9)
+_BLUE = Color(r=0.2, g=0.45, b=0.9, a=1.0)
+_RED = Color(r=0.9, g=0.15, b=0.1, a=1.0)
+
+
+class _Channels:
+    """The channels of one run on one context, and how each item becomes messages."""
+
+    def __init__(self, context: foxglove.Context, columns: Sequence[str]) -> None:
+        self.columns = tuple(columns)
+        self._kinds = tuple(field_of(c).kind for c in self.columns)
+        index = {c: i for i, c in enumerate(self.columns)}
+        self._pose = tuple(index.get(c) for c in ("x", "y", "heading"))
+        self._target = tuple(index.get(c) for c in ("target_x", "target_y", "target_heading"))
+        self._truth = tuple(index.get(c) for c in ("true_x", "true_y", "true_heading"))
+        self.t_index = index.get("t", 0)
+        self.tf = FrameTransformChannel(TF, context=context)
+        self.scene = SceneUpdateChannel(SCENE, context=context)
+        self.truth = PoseInFrameChannel(TRUTH, context=context)
+        self.log = LogChannel(LOG, context=context)
+        self.cycle = foxglove.Channel(CYCLE, schema=record_schema(columns), context=context)
+        self.rx = foxglove.Channel(CAN_RX, schema=frame_schema(), context=context)
+        self.tx = foxglove.Channel(CAN_TX, schema=frame_schema(), context=context)
+        self.rate = foxglove.Channel(CAN_RATE, schema=_rate_schema(), context=context)
+        self.counts: collections.Counter[str] = collections.Counter()
+        self._rate_end: int | None = None
+        self._rate_n = [0, 0]
+        self.static: Scene | None = None
+
+    # -- items ---------------------------------------------------------------------------
+
+    def handle(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == "cycle":
+            self._cycle(item[1], item[2])
+        elif kind == "rx" or kind == "tx":
+            self._frame(kind, item[1], item[2])
+        elif kind == "log":
+            self._log(*item[1:])
+        elif kind == "scene":
+            self._scene(item[1], item[2])
+        else:
+            raise ValueError(f"unknown telemetry item {kind!r}")
+
+    def _cycle(self, t: float, record: tuple) -> None:
+        if len(record) != len(self.columns):
+            raise ValueError(
+                f"telemetry record has {len(record)} fields, the schema has {len(self.columns)}"
+            )
+        ns = _ns(t)
+        stamp = _stamp(ns)
+        msg = {
+            name: _json_value(v, kind)
+            for name, v, kind in zip(self.columns, record, self._kinds, strict=True)
+        }
+        self.cycle.log(json.dumps(msg).encode(), log_time=ns)
+        self.counts[CYCLE] += 1
+        ix, iy, ih = self._pose
+        if ix is not None and iy is not None and ih is not None:
+            self.tf.log(
+                FrameTransform(
+                    timestamp=stamp,
+                    parent_frame_id=WORLD,
+                    child_frame_id=BASE,
+                    translation=Vector3(x=record[ix], y=record[iy], z=0.0),
+                    rotation=_yaw(record[ih]),
+                ),
+                log_time=ns,
+            )
+            self.counts[TF] += 1
+        jx, jy, jh = self._target
+        if jx is not None and jy is not None and jh is not None:
+            self.scene.log(
+                self._target_update(stamp, record[jx], record[jy], record[jh]), log_time=ns
+            )
+            self.counts[SCENE] += 1
+        kx, ky, kh = self._truth
+        if kx is not None and ky is not None and kh is not None:
+            tx, ty, th = record[kx], record[ky], record[kh]
+            if math.isfinite(tx) and math.isfinite(ty) and math.isfinite(th):
+                self.truth.log(
+                    PoseInFrame(
+                        timestamp=stamp,
+                        frame_id=WORLD,
+                        pose=Pose(position=Vector3(x=tx, y=ty, z=0.0), orientation=_yaw(th)),
+                    ),
+                    log_time=ns,
+                )
+                self.counts[TRUTH] += 1
+
+    @staticmethod
+    def _target_update(stamp: Timestamp, x: float, y: float, heading: float) -> SceneUpdate:
+        pose = Pose(position=Vector3(x=x, y=y, z=0.02), orientation=_yaw(heading))
+        return SceneUpdate(
+            entities=[
+                SceneEntity(
+                    timestamp=stamp,
+                    frame_id=WORLD,
+                    id="target",
+                    spheres=[
+                        SpherePrimitive(pose=pose, size=Vector3(x=0.08, y=0.08, z=0.08), color=_RED)
+                    ],
+                    arrows=[
+                        ArrowPrimitive(
+                            pose=pose,
+                            shaft_length=0.25,
+                            shaft_diameter=0.02,
+                            head_length=0.08,
+                            head_diameter=0.05,
+                            color=_RED,
+                        )
+                    ],
+                )
+            ]
+        )
+
+    def _scene(self, t: float, scene: Scene) -> None:
+        self.static = scene
+        ns = _ns(t)
+        self.scene.log(self.static_update(_stamp(ns)), log_time=ns)
+        self.counts[SCENE] += 1
+
+    def static_update(self, stamp: Timestamp) -> SceneUpdate:
+        """The path and the footprint as one SceneUpdate (also re-sent to late viewers)."""
+        scene = self.static or Scene()
+        entities = []
+        if scene.path:
+            entities.append(
+                SceneEntity(
+                    timestamp=stamp,
+                    frame_id=WORLD,
+                    id="path",
+                    lines=[
+                        LinePrimitive(
+                            type=LinePrimitiveLineType.LineLoop
+                            if scene.closed
+                            else LinePrimitiveLineType.LineStrip,
+                            thickness=0.03,
+                            points=[Point3(x=x, y=y, z=0.0) for x, y in scene.path],
+                            color=_ORANGE,
+                        )
+                    ],
+                )
+            )
+        f, r, hw = scene.front, scene.rear, scene.width / 2
+        outline = [(f, hw), (r, hw), (r, -hw), (f, -hw)]
+        wheels = []
+        for y in (scene.track / 2, -scene.track / 2):
+            wheels.append(Point3(x=-0.2, y=y, z=0.05))
+            wheels.append(Point3(x=0.2, y=y, z=0.05))
+        entities.append(
+            SceneEntity(
+                timestamp=stamp,
+                frame_id=BASE,
+                id="footprint",
+                frame_locked=True,
+                lines=[
+                    LinePrimitive(
+                        type=LinePrimitiveLineType.LineLoop,
+                        thickness=0.02,
+                        points=[Point3(x=x, y=y, z=0.05) for x, y in outline],
+                        color=_BLUE,
+                    ),
+                    LinePrimitive(
+                        type=LinePrimitiveLineType.LineList,
+                        thickness=0.06,
+                        points=wheels,
+                        color=_GREY,
+                    ),
+                ],
+                arrows=[
+                    ArrowPrimitive(
+                        pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.06), orientation=_yaw(0.0)),
+                        shaft_length=0.3,
+                        shaft_diameter=0.03,
+                        head_length=0.1,
+                        head_diameter=0.07,
+                        color=_BLUE,
+                    )
+                ],
+            )
+        )
+        return SceneUpdate(entities=entities)
+
+    def _frame(self, way: str, t: float, frame: can.Message) -> None:
+        ns = _ns(t)
+        msg = {
+            "id": frame.arbitration_id,
+            "extended": frame.is_extended_id,
+            "remote": frame.is_remote_frame,
+            "error": frame.is_error_frame,
+            "dlc": frame.dlc,
+            "data": list(frame.data),
+            "channel": frame.channel,
+        }
+        channel = self.rx if way == "rx" else self.tx
+        channel.log(json.dumps(msg).encode(), log_time=ns)
+        topic = CAN_RX if way == "rx" else CAN_TX
+        self.counts[topic] += 1
+        self._count_rate(ns, 0 if way == "rx" else 1)
+
+    def _count_rate(self, ns: int, way: int) -> None:
+        window = _ns(RATE_WINDOW)
+        if self._rate_end is None:
+            self._rate_end = (ns // window + 1) * window
+        while ns >= self._rate_end:
+            rx, tx = self._rate_n
+            self.rate.log(
+                json.dumps(
+                    {"rx": rx / RATE_WINDOW, "tx": tx / RATE_WINDOW, "window": RATE_WINDOW}
+                ).encode(),
+                log_time=self._rate_end,
+            )
+            self.counts[CAN_RATE] += 1
+            self._rate_n = [0, 0]
+            self._rate_end += window
+            if ns - self._rate_end > 10 * window:  # a long silence: one gap, not many zeros
+                self._rate_end = (ns // window + 1) * window
+        self._rate_n[way] += 1
+
+    def _log(self, t: float, level: int, message: str, name: str) -> None:
+        ns = _ns(t)
+        self.log.log(
+            Log(
+                timestamp=_stamp(ns),
+                level=_LEVELS.get(level, LogLevel.Info),
+                message=message,
+                name=name,
+            ),
+            log_time=ns,
+        )
+        self.counts[LOG] += 1
+
+
+_LEVELS = {
+    logging.DEBUG: LogLevel.Debug,
+    logging.INFO: LogLevel.Info,
+    logging.WARNING: LogLevel.Warning,
+    logging.ERROR: LogLevel.Error,
+    logging.CRITICAL: LogLevel.Fatal,
+}
+
+
+class _Listener:
+    """Server listener: a viewer that subscribes to /scene late still gets the path."""
+
+    def __init__(self, owner: FoxgloveLog) -> None:
+        self._owner = owner
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        if channel.topic == SCENE:
+            self._owner.resend_static = True
+
+
+class FoxgloveLog(BackgroundWriter):
+    """The run's telemetry as Foxglove channels, to an MCAP file and/or a live server.
+
+    ``mcap``: file to write (``.mcap``; replaced if it exists). ``live_port``: serve the
+    same channels over the Foxglove WebSocket protocol on 127.0.0.1 (0 = a free port, see
+    :attr:`port`). ``columns``: the record's fields (:data:`diffbot_hw.telemetry.COLUMNS`).
+    ``can_clock``: the run time [s] to stamp CAN frames with, called in the thread that
+    hands over the frame (the caller's time base). ``transform`` completes each record in
+    the writer thread (as :class:`diffbot_hw.telemetry.TelemetryWriter` does), ``forward``
+    gets each completed record after it was logged (another writer's ``put``).
+
+    Producer side (any thread, one append each): :meth:`put` (a record, the loop's
+    ``telemetry.put``), :meth:`on_rx` / :meth:`on_tx` (DriveBus frame and send
+    listeners), :meth:`frame` (a frame with its time), :meth:`log_line`, :meth:`set_scene`.
+    """
+
+    def __init__(
+        self,
+        mcap: str | Path | None = None,
+        *,
+        live_port: int | None = None,
+        columns: Sequence[str] = COLUMNS,
+        can_clock: Callable[[], float] | None = None,
+        origin: float = 0.0,
+        transform: Callable[[tuple], tuple] | None = None,
+        forward: Callable[[tuple], None] | None = None,
+        flush_interval: float = 0.05,
+        live_queue: int = 4096,
+        name: str = "diffbot",
+        metadata: dict[str, str] | None = None,
+    ) -> None:
+        if mcap is None and live_port is None:
+            raise ValueError("FoxgloveLog needs an MCAP file, a live port or both")
+        super().__init__("foxglove-log", flush_interval)
+        self.path = None if mcap is None else Path(mcap)
+        if self.path is not None and self.path.suffix.lower() != ".mcap":
+            raise ValueError(f"MCAP log {self.path}: the file name must end in .mcap")
+        self.origin = origin
+        self.can_clock = can_clock
+        self.transform = transform
+        self.forward = forward
+        self._t_index = tuple(columns).index("t") if "t" in columns else 0
+        if self.path is None:
+            # Live only: bounded, the oldest item goes when a new one arrives on a full queue.
+            self._queue = collections.deque(maxlen=live_queue)
+        self._puts = itertools.count()
+        self._looks = 0
+        self.resend_static = False
+        self._context = foxglove.Context()
+        self.channels = _Channels(self._context, columns)
+        self._mcap = None
+        self.server = None
+        try:
+            if self.path is not None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._mcap = foxglove.open_mcap(
+                    self.path,
+                    allow_overwrite=True,
+                    context=self._context,
+                    writer_options=MCAPWriteOptions(profile="", compression_threads=0),
+                )
+                if metadata:
+                    self._mcap.write_metadata("diffbot", dict(metadata))
+            if live_port is not None:
+                self.server = foxglove.start_server(
+                    name=name,
+                    host="127.0.0.1",
+                    port=live_port,
+                    context=self._context,
+                    server_listener=_Listener(self),
+                    message_backlog_size=live_queue,
+                )
+        except BaseException:
+            self._close_sinks()
+            raise
+        self.start()
+
+    # -- producer side (any thread) --------------------------------------------------------
+
+    @property
+    def port(self) -> int | None:
+        """The live server's port (the OS's choice for ``live_port=0``), or None."""
+        return None if self.server is None else self.server.port
+
+    def put(self, record: tuple) -> None:  # type: ignore[override]
+        """Queue one per-cycle record; its time is ``origin + record.t``."""
+        self._queue.append(("cycle", record))
+        next(self._puts)
+
+    def frame(self, way: str, t: float, frame: can.Message) -> None:
+        """Queue a raw frame, ``way`` "rx" or "tx", at run time ``t`` [s]."""
+        self._queue.append((way, t, frame))
+        next(self._puts)
+
+    def on_rx(self, frame: can.Message, _decoded: object = None, _rx_time: float = 0.0) -> None:
+        """DriveBus frame listener; stamped with ``can_clock()``."""
+        self.frame("rx", self._can_time(), frame)
+
+    def on_tx(self, frame: can.Message) -> None:
+        """DriveBus send listener; stamped with ``can_clock()``."""
+        self.frame("tx", self._can_time(), frame)
+
+    def log_line(self, t: float, level: int, message: str, name: str = "") -> None:
+        """Queue a log line (``level`` a :mod:`logging` level) at run time ``t`` [s]."""
+        self._queue.append(("log", t, level, message, name))
+        next(self._puts)
+
+    def set_scene(self, t: float, scene: Scene) -> None:
+        """Queue the static scene (path and footprint): send it once per run."""
+        self._queue.append(("scene", t, scene))
+        next(self._puts)
+
+    def _can_time(self) -> float:
+        return self.can_clock() if self.can_clock is not None else 0.0
+
+    @property
+    def dropped(self) -> int:
+        """Items the bounded live-only queue let go (0 with an MCAP file); exact once the
+        producers are quiet (after :meth:`close`)."""
+        # itertools.count's next() is atomic under the GIL, so producers in several
+        # threads count every put; one extra next() per look is taken back out.
+        puts = next(self._puts) - self._looks
+        self._looks += 1
+        return max(0, puts - self.written - len(self._queue))
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages logged so far per topic."""
+        return dict(self.channels.counts)
+
+    # -- writer thread ----------------------------------------------------------------------
+
+    def write(self, item: tuple) -> None:
+        if self.resend_static and self.channels.static is not None:
+            self.resend_static = False
+            self.channels.scene.log(self.channels.static_update(_stamp(0)))
+        if item[0] == "cycle":
+            record = item[1]
+            if self.transform is not None:
+                record = self.transform(record)
+            self.channels.handle(("cycle", self.origin + record[self._t_index], record))
+            if self.forward is not None:
+                self.forward(record)
+        else:
+            self.channels.handle(item)
+
+    def flush_sink(self) -> None:
+        pass  # the MCAP writer flushes whole chunks itself; a run's end finishes the file
+
+    def close_sink(self) -> None:
+        self._close_sinks()
+
+    def _close_sinks(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+        if self._mcap is not None:
+            self._mcap.close()
+            self._mcap = None
+
+
+class LogForwarder(logging.Handler):
+    """A logging handler that copies records to ``/log`` at the caller's run time."""
+
+    def __init__(self, sink: FoxgloveLog, clock: Callable[[], float], level: int = logging.INFO):
+        super().__init__(level)
+        self.sink = sink
+        self.clock = clock
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.sink.log_line(self.clock(), record.levelno, record.getMessage(), record.name)
+        except Exception:  # noqa: BLE001 - logging must never raise into the caller
+            self.handleError(record)
