@@ -40,6 +40,7 @@ import itertools
 import json
 import logging
 import math
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -84,6 +85,7 @@ __all__ = [
     "FoxgloveLog",
     "LOG",
     "LogForwarder",
+    "RunClock",
     "SCENE",
     "Scene",
     "TF",
@@ -505,6 +507,7 @@ class FoxgloveLog(BackgroundWriter):
         self._puts = itertools.count()
         self._looks = 0
         self.resend_static = False
+        self._forwarding: list[tuple[logging.Handler, tuple[str, ...]]] = []
         self._context = foxglove.Context()
         self.channels = _Channels(self._context, columns)
         self._mcap = None
@@ -609,6 +612,22 @@ class FoxgloveLog(BackgroundWriter):
     def close_sink(self) -> None:
         self._close_sinks()
 
+    def forward_logging(
+        self, clock: Callable[[], float], loggers: Sequence[str], level: int = logging.INFO
+    ) -> None:
+        """Copy the named loggers' records to ``/log`` at ``clock()`` until :meth:`close`."""
+        handler = LogForwarder(self, clock, level)
+        for name in loggers:
+            logging.getLogger(name).addHandler(handler)
+        self._forwarding.append((handler, tuple(loggers)))
+
+    def close(self) -> None:
+        for handler, names in self._forwarding:
+            for name in names:
+                logging.getLogger(name).removeHandler(handler)
+        self._forwarding.clear()
+        super().close()
+
     def _close_sinks(self) -> None:
         if self.server is not None:
             self.server.stop()
@@ -631,3 +650,38 @@ class LogForwarder(logging.Handler):
             self.sink.log_line(self.clock(), record.levelno, record.getMessage(), record.name)
         except Exception:  # noqa: BLE001 - logging must never raise into the caller
             self.handleError(record)
+
+
+class RunClock:
+    """The run's time base for telemetry stamps [s], kept by the embedding program.
+
+    ``"sim"``: the control time. The loop calls :meth:`cycle` after each cycle's write;
+    frames from then on belong to the next cycle (t_k + period), so in lockstep every
+    frame carries the simulated time of the cycle it belongs to and two runs give the same
+    file. ``"wall"``: seconds since the epoch from ``wall`` (a robot's log lines up with
+    other recordings); records are stamped ``origin + t`` with ``origin`` taken by
+    :meth:`start` just before the first cycle.
+    """
+
+    def __init__(
+        self, base: str = "sim", period: float = 0.01, wall: Callable[[], float] = time.time
+    ) -> None:
+        if base not in ("sim", "wall"):
+            raise ValueError(f"time base must be 'sim' or 'wall', got {base!r}")
+        self.base = base
+        self.period = period
+        self.wall = wall
+        self.origin = 0.0
+        self._t = 0.0
+
+    def start(self) -> float:
+        """Fix the origin of the records' times (just before the first cycle)."""
+        self.origin = self.wall() if self.base == "wall" else 0.0
+        return self.origin
+
+    def cycle(self, t: float) -> None:
+        """After cycle ``t``'s write: what follows belongs to the next cycle."""
+        self._t = max(self._t, t + self.period)
+
+    def __call__(self) -> float:
+        return self.wall() if self.base == "wall" else self._t
