@@ -16,7 +16,7 @@ bad key or value is reported with its dotted name, the value and what is allowed
                  v_B,cl(t)).
 ``[loop]``       rate, sync mode, timeouts, real-time settings.
 ``[pose]``       pose source: wheel odometry or an external source.
-``[telemetry]``  CSV path, optional raw CAN log.
+``[telemetry]``  CSV path, optional raw CAN log, MCAP file and live Foxglove port.
 """
 
 from __future__ import annotations
@@ -123,6 +123,15 @@ class PoseSection:
 class TelemetrySection:
     csv: str = spec("", doc="per-cycle CSV (relative to the working directory); '' = none")
     can_log: str = spec("", doc="raw CAN log, format by suffix: .log, .asc, .blf; '' = none")
+    mcap: str = spec("", doc="MCAP file for Foxglove (pose, scene, record, raw CAN); '' = none")
+    foxglove: int = spec(
+        -1, min=-1, max=65535, doc="live Foxglove WebSocket port on 127.0.0.1; -1 = off, 0 = any"
+    )
+    time_base: str = spec(
+        "wall",
+        choices=("wall", "sim"),
+        doc="MCAP/live stamps: 'wall' clock, or 'sim' = control time (simulated in lockstep)",
+    )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -42,6 +42,7 @@ from diffbot_hw.loop import (
     StopReason,
     cross_track_filler,
 )
+from diffbot_hw.mcap_log import FoxgloveLog, RunClock, Scene
 from diffbot_hw.motor import Axis, AxisConfig, AxisFault
 from diffbot_hw.odometry import Pose, wrap_angle
 from diffbot_hw.protocol.codec import SetInputTorque
@@ -168,6 +169,8 @@ class Daemon:
             return RunResult(EXIT_BUS, None, messages=[str(exc)])
         can_log = None
         telemetry = None
+        fox = None
+        run_clock = RunClock(cfg.telemetry.time_base, 1.0 / cfg.loop.rate_hz)
         axes: list[Axis] = []
         result = RunResult(EXIT_FAULT, None)
         rt_request = realtime.RealtimeRequest(
@@ -182,6 +185,10 @@ class Daemon:
                 can_log = CanLogWriter(cfg.telemetry.can_log)
                 bus.add_frame_listener(can_log.on_rx)
                 bus.add_send_listener(can_log.on_tx)
+            fox = _open_foxglove(cfg, run_clock)
+            if fox is not None:
+                bus.add_frame_listener(fox.on_rx)
+                bus.add_send_listener(fox.on_tx)
             bus.start()
             left = Axis(bus, _axis_config(cfg.left))
             right = Axis(bus, _axis_config(cfg.right))
@@ -200,8 +207,16 @@ class Daemon:
             use_external = cfg.pose.source == "external" and self.pose_source is not None
             where = Pose(*self.pose_source()) if use_external else initial
             follower = build_follower(cfg, path, start_on_path(path, where))
+            filler = cross_track_filler(path)
+            if fox is not None:
+                fox.set_scene(run_clock(), _scene(path, cfg))
+                fox.transform = None if cfg.telemetry.csv else filler
             if cfg.telemetry.csv:
-                telemetry = TelemetryWriter(cfg.telemetry.csv, transform=cross_track_filler(path))
+                telemetry = TelemetryWriter(
+                    cfg.telemetry.csv,
+                    transform=filler,
+                    forward=fox.put if fox is not None else None,
+                )
             loop = ControlLoop(
                 left,
                 right,
@@ -218,8 +233,8 @@ class Daemon:
                 initial_pose=initial,
                 pose_source=self.pose_source if cfg.pose.source == "external" else None,
                 truth_source=self.truth_source,
-                telemetry=telemetry,
-                on_cycle=self._cycle_hook(follower),
+                telemetry=telemetry if telemetry is not None else fox,
+                on_cycle=self._cycle_hook(follower, run_clock),
             )
             self._loop = loop
             if self._stop_requested.is_set():
@@ -236,6 +251,8 @@ class Daemon:
                 cfg.loop.sync,
                 cfg.loop.rate_hz,
             )
+            if fox is not None:
+                fox.origin = run_clock.start()
             reason = loop.run()
             result = RunResult(
                 EXIT_OK if reason.clean else EXIT_FAULT,
@@ -259,9 +276,11 @@ class Daemon:
             self._safe_stop(axes)
             if rt_applied:
                 realtime.release(rt_request)
-            self._close(telemetry, can_log, bus, result)
+            self._close(telemetry, can_log, bus, result, fox)
 
-    def _cycle_hook(self, follower: PathFollower) -> Callable[[float, Command, float], None]:
+    def _cycle_hook(
+        self, follower: PathFollower, run_clock: RunClock | None = None
+    ) -> Callable[[float, Command, float], None]:
         schedule = self.cfg.robot.inertia_schedule == "paper"
         base = Inertia(
             self.cfg.robot.mass, self.cfg.robot.inertia, self.cfg.robot.com_x, self.cfg.robot.com_y
@@ -270,6 +289,8 @@ class Daemon:
         last_lap = [0]
 
         def hook(t: float, cmd: Command, travelled: float) -> None:
+            if run_clock is not None:
+                run_clock.cycle(t)
             if schedule and cmd.laps != last_lap[0]:
                 # IV.A: the estimate is replaced after each lap.
                 last_lap[0] = cmd.laps
@@ -347,14 +368,15 @@ class Daemon:
         if axes:
             log.info("axes %s: zero torque, IDLE", ", ".join(str(a.node_id) for a in axes))
 
-    def _close(self, telemetry, can_log, bus: DriveBus, result: RunResult) -> None:
+    def _close(self, telemetry, can_log, bus: DriveBus, result: RunResult, fox=None) -> None:
         loop = self._loop
         if loop is not None and loop.cycles:
             log.info("%s", loop.stats.period_summary().line("period"))
             log.info("%s", loop.stats.jitter_summary().line("jitter"))
             log.info("%s", loop.stats.latency_summary().line("latency"))
             log.info("late cycles: %d of %d", loop.stats.late, loop.stats.cycles)
-        for closer, what in ((telemetry, "telemetry"), (can_log, "CAN log")):
+        # The CSV writer forwards its records to the MCAP log: close it first.
+        for closer, what in ((telemetry, "telemetry"), (can_log, "CAN log"), (fox, "MCAP log")):
             if closer is None:
                 continue
             try:
@@ -363,11 +385,45 @@ class Daemon:
                 log.error("%s could not be written: %s", what, exc)
                 if result.exit_code == EXIT_OK:
                     result.exit_code = EXIT_FAULT
+        if fox is not None:
+            counts = fox.counts
+            log.info(
+                "foxglove: %d messages (%s)%s",
+                sum(counts.values()),
+                ", ".join(f"{k} {v}" for k, v in sorted(counts.items())),
+                f", {fox.dropped} dropped by the live queue" if fox.dropped else "",
+            )
         if self._drive_bus is None:
             bus.close()
         else:
             for node in (self.cfg.left.node_id, self.cfg.right.node_id):
                 bus.unregister(node)
+
+
+def _open_foxglove(cfg: DaemonConfig, run_clock: RunClock) -> FoxgloveLog | None:
+    """The MCAP log and/or live view of ``[telemetry]`` (None when neither is asked for);
+    the daemon's log lines go to its /log channel too."""
+    tc = cfg.telemetry
+    if not tc.mcap and tc.foxglove < 0:
+        return None
+    fox = FoxgloveLog(
+        tc.mcap or None,
+        live_port=tc.foxglove if tc.foxglove >= 0 else None,
+        can_clock=run_clock,
+        name="diffbotd",
+    )
+    fox.forward_logging(run_clock, ("diffbotd", "diffbot_hw"))
+    if fox.port is not None:
+        log.info("foxglove live view on ws://127.0.0.1:%d (Foxglove: open connection)", fox.port)
+    return fox
+
+
+def _scene(path: BezierPath, cfg: DaemonConfig, spacing: float = 0.05) -> Scene:
+    """The path as a polyline every ``spacing`` metres and the robot's outline."""
+    n = max(16, int(path.length / spacing))
+    last = n if path.closed else n + 1
+    points = tuple((p.x, p.y) for p in (path.at(path.length * i / n) for i in range(last)))
+    return Scene(path=points, closed=path.closed, track=cfg.robot.track)
 
 
 class _ZeroHold:
@@ -446,6 +502,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--laps", type=int, help="override path.laps")
     p.add_argument("--csv", help="override telemetry.csv")
     p.add_argument("--can-log", help="override telemetry.can_log (.log, .asc, .blf)")
+    p.add_argument("--mcap", help="override telemetry.mcap (a .mcap file for Foxglove)")
+    p.add_argument(
+        "--foxglove",
+        nargs="?",
+        type=int,
+        const=8765,
+        metavar="PORT",
+        help="serve a live Foxglove view on 127.0.0.1 (default port 8765)",
+    )
     p.add_argument("--sync", choices=("feedback", "timer"), help="override loop.sync")
     p.add_argument("--duration", type=float, help="override loop.max_duration [s]")
     p.add_argument("--progress", action="store_true", help="show a progress line on stderr")
@@ -465,6 +530,8 @@ def _overrides(args: argparse.Namespace) -> dict:
     put("path", "laps", args.laps)
     put("telemetry", "csv", args.csv)
     put("telemetry", "can_log", args.can_log)
+    put("telemetry", "mcap", args.mcap)
+    put("telemetry", "foxglove", args.foxglove)
     put("loop", "sync", args.sync)
     put("loop", "max_duration", args.duration)
     return over
