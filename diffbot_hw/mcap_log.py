@@ -41,7 +41,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +92,7 @@ __all__ = [
     "TOPICS",
     "TRUTH",
     "frame_schema",
+    "read_frames",
     "record_schema",
 ]
 
@@ -685,3 +686,37 @@ class RunClock:
 
     def __call__(self) -> float:
         return self.wall() if self.base == "wall" else self._t
+
+
+def read_frames(path: str | Path) -> Iterator[can.Message]:
+    """The raw CAN frames of an MCAP file (``/can/rx`` and ``/can/tx``) in log-time order,
+    as python-can messages: ``timestamp`` the log time [s], ``is_rx`` the direction.
+
+    Reads any file :class:`FoxgloveLog` wrote (a daemon's run or ``diffbot-can record``);
+    other channels are skipped. Raises ``ValueError`` for a file that is not MCAP.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        try:
+            reader = make_reader(fh)
+            for _schema, channel, message in reader.iter_messages(
+                topics=[CAN_RX, CAN_TX], log_time_order=True
+            ):
+                m = json.loads(message.data)
+                data = bytes(m.get("data", ()))
+                yield can.Message(
+                    timestamp=message.log_time / 1e9,
+                    arbitration_id=int(m["id"]),
+                    is_extended_id=bool(m.get("extended", False)),
+                    is_remote_frame=bool(m.get("remote", False)),
+                    is_error_frame=bool(m.get("error", False)),
+                    dlc=int(m.get("dlc", len(data))),
+                    data=data,
+                    channel=m.get("channel"),
+                    is_rx=channel.topic == CAN_RX,
+                    check=False,
+                )
+        except McapError as exc:
+            raise ValueError(f"{path}: not a readable MCAP file: {exc}") from exc

@@ -34,6 +34,7 @@ RECORD_EXAMPLES = """\
 examples:
   diffbot-can record run.log                    # candump -L format until Ctrl-C
   diffbot-can record --duration 30 run.blf      # Vector BLF, 30 s
+  diffbot-can record --duration 30 run.mcap     # MCAP: open in Foxglove, read with --log
   diffbot-can record -i virtual -c sim --duration 5 sim.asc
 """
 
@@ -61,9 +62,10 @@ HOST_CMDS = frozenset(
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "record",
-        help="record the bus to a log file (.log, .asc, .blf, ...)",
+        help="record the bus to a log file (.log, .asc, .blf, .mcap, ...)",
         description="Write every frame received to FILE in the python-can format chosen by "
-        "its extension (.log candump -L, .asc, .blf, .csv, .trc, ...), until --duration or "
+        "its extension (.log candump -L, .asc, .blf, .csv, .trc, ...) or as MCAP (.mcap, "
+        "channel /can/rx, for Foxglove and --log), until --duration or "
         "Ctrl-C. Frames this process sends are not seen on some interfaces (virtual).",
         epilog=RECORD_EXAMPLES,
         formatter_class=HelpFormatter,
@@ -112,13 +114,13 @@ def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         raise ToolError(f"directory does not exist: {directory}")
     with opened_bus(args) as bus:
         try:
-            writer = can.Logger(args.file)
+            writer = _McapRecorder(args.file) if _is_mcap(args.file) else can.Logger(args.file)
         except Exception as exc:  # noqa: BLE001 - unknown suffix, permission, ...
             raise ToolError(f"cannot write {args.file}: {exc}") from None
         count = 0
         t0 = time.monotonic()
         try:
-            binary_channel = not args.file.lower().endswith(".log")
+            binary_channel = not args.file.lower().endswith((".log", ".mcap"))
             for frame in iter_live(bus, args.duration):
                 if binary_channel and not _small_channel(frame.channel):
                     # BLF/ASC store a small channel number; a virtual channel's name
@@ -134,6 +136,26 @@ def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
             writer.stop()
     out.write(f"recorded {count} frames in {time.monotonic() - t0:.1f} s to {args.file}\n")
     return 0
+
+
+def _is_mcap(file: str) -> bool:
+    return file.lower().endswith(".mcap")
+
+
+class _McapRecorder:
+    """python-can Listener interface over diffbot_hw's MCAP log: the frames on /can/rx at
+    their receive timestamps, the file Foxglove and ``--log`` read."""
+
+    def __init__(self, path: str) -> None:
+        from diffbot_hw.mcap_log import FoxgloveLog
+
+        self._log = FoxgloveLog(path, name="diffbot-can record")
+
+    def on_message_received(self, frame: can.Message) -> None:
+        self._log.frame("rx" if frame.is_rx else "tx", frame.timestamp, frame)
+
+    def stop(self) -> None:
+        self._log.close()
 
 
 def _small_channel(channel) -> bool:

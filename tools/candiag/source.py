@@ -170,7 +170,7 @@ def add_log_arg(parser: argparse.ArgumentParser, *, required: bool = False) -> N
         "--log",
         metavar="FILE",
         required=required,
-        help="read a recorded log (.log candump, .asc, .blf, ...) instead of the live bus",
+        help="read a recorded log (.log candump, .asc, .blf, .mcap, ...) instead of the live bus",
     )
 
 
@@ -218,13 +218,18 @@ _CAN_ERR_FLAG = 0x20000000
 def iter_log(path: str) -> Iterator[can.Message]:
     """Frames of a recorded log, in file order, with their recorded timestamps.
 
-    python-can's LogReader reads every format. For candump logs (.log) it keeps an error
+    python-can's LogReader reads every format but MCAP, which
+    :func:`diffbot_hw.mcap_log.read_frames` reads (the raw CAN channels of a daemon's run
+    or of ``diffbot-can record x.mcap``). For candump logs (.log) it keeps an error
     frame's class and data only when the bus-error bit is set, and reads any other error
     frame as an extended data frame; the candump line itself says which it was, so those
     frames are rebuilt from it (the reader yields one frame per non-empty line).
     """
     if not os.path.exists(path):
         raise ToolError(f"log file not found: {path}")
+    if path.lower().endswith(".mcap"):
+        yield from _iter_mcap(path)
+        return
     try:
         reader = can.LogReader(path)
     except Exception as exc:  # noqa: BLE001
@@ -243,6 +248,15 @@ def iter_log(path: str) -> Iterator[can.Message]:
         raise ToolError(f"cannot read log {path}: {type(exc).__name__}: {exc}") from None
     finally:
         reader.stop()
+
+
+def _iter_mcap(path: str) -> Iterator[can.Message]:
+    from diffbot_hw.mcap_log import read_frames
+
+    try:
+        yield from read_frames(path)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ToolError(f"cannot read log {path}: {exc}") from None
 
 
 def _candump_error_frame(frame: can.Message, line: str) -> can.Message:
