@@ -195,14 +195,42 @@ def _yaw(heading: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=math.sin(heading / 2), w=math.cos(heading / 2))
 
 
-def _json_value(v: Any, kind: str) -> Any:
-    if kind == "boolean":
-        return bool(v)
-    if kind == "integer":
-        return int(v)
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
+def _number(v: Any) -> str:
+    # repr of a finite float is valid JSON; NaN (unknown, e.g. no ground truth) is null.
+    return repr(float(v)) if math.isfinite(v) else "null"
+
+
+_TO_JSON: dict[str, Callable[[Any], str]] = {
+    "number": _number,
+    "integer": lambda v: str(int(v)),
+    "boolean": lambda v: "true" if v else "false",
+    "string": lambda v: json.dumps(str(v)),
+}
+
+
+def _record_encoder(columns: Sequence[str]) -> Callable[[tuple], bytes]:
+    """JSON text of a record, from a template made once from the record's description:
+    about five times quicker than json.dumps of a dict, and it runs every cycle."""
+    template = "{" + ",".join(f"{json.dumps(c)}:%s" for c in columns) + "}"
+    convert = tuple(_TO_JSON.get(field_of(c).kind, _number) for c in columns)
+
+    def encode(record: tuple) -> bytes:
+        return (template % tuple([f(v) for f, v in zip(convert, record, strict=True)])).encode()
+
+    return encode
+
+
+def _frame_json(frame: can.Message) -> bytes:
+    """JSON text of a frame (the schema of :func:`frame_schema`)."""
+    channel = "null" if frame.channel is None else json.dumps(frame.channel)
+    ext = "true" if frame.is_extended_id else "false"
+    rtr = "true" if frame.is_remote_frame else "false"
+    err = "true" if frame.is_error_frame else "false"
+    data = ",".join(map(str, frame.data))
+    return (
+        f'{{"id":{frame.arbitration_id},"extended":{ext},"remote":{rtr},"error":{err},'
+        f'"dlc":{frame.dlc},"data":[{data}],"channel":{channel}}}'
+    ).encode()
 
 
 _GREY = Color(r=0.6, g=0.6, b=0.6, a=1.0)
@@ -216,7 +244,7 @@ class _Channels:
 
     def __init__(self, context: foxglove.Context, columns: Sequence[str]) -> None:
         self.columns = tuple(columns)
-        self._kinds = tuple(field_of(c).kind for c in self.columns)
+        self._encode = _record_encoder(self.columns)
         index = {c: i for i, c in enumerate(self.columns)}
         self._pose = tuple(index.get(c) for c in ("x", "y", "heading"))
         self._target = tuple(index.get(c) for c in ("target_x", "target_y", "target_heading"))
@@ -257,11 +285,7 @@ class _Channels:
             )
         ns = _ns(t)
         stamp = _stamp(ns)
-        msg = {
-            name: _json_value(v, kind)
-            for name, v, kind in zip(self.columns, record, self._kinds, strict=True)
-        }
-        self.cycle.log(json.dumps(msg).encode(), log_time=ns)
+        self.cycle.log(self._encode(record), log_time=ns)
         self.counts[CYCLE] += 1
         ix, iy, ih = self._pose
         if ix is not None and iy is not None and ih is not None:
@@ -392,17 +416,8 @@ class _Channels:
 
     def _frame(self, way: str, t: float, frame: can.Message) -> None:
         ns = _ns(t)
-        msg = {
-            "id": frame.arbitration_id,
-            "extended": frame.is_extended_id,
-            "remote": frame.is_remote_frame,
-            "error": frame.is_error_frame,
-            "dlc": frame.dlc,
-            "data": list(frame.data),
-            "channel": frame.channel,
-        }
         channel = self.rx if way == "rx" else self.tx
-        channel.log(json.dumps(msg).encode(), log_time=ns)
+        channel.log(_frame_json(frame), log_time=ns)
         topic = CAN_RX if way == "rx" else CAN_TX
         self.counts[topic] += 1
         self._count_rate(ns, 0 if way == "rx" else 1)
@@ -449,7 +464,7 @@ _LEVELS = {
 }
 
 
-class _Listener:
+class _Listener(foxglove.websocket.ServerListener):
     """Server listener: a viewer that subscribes to /scene late still gets the path."""
 
     def __init__(self, owner: FoxgloveLog) -> None:

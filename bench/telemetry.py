@@ -1,0 +1,214 @@
+"""What the MCAP log and the live Foxglove view cost the control cycle (issue 15).
+
+Off: the shipped telemetry (the CSV). On: the CSV, the MCAP file and the live server on
+127.0.0.1 with one viewer subscribed to every channel (the protocol-level client of the
+tests), so the server really encodes and sends.
+
+1. Real time: diffbot-sim --realtime in its own process (python-can-remote on 127.0.0.1),
+   the daemon in this process, ``--seconds`` of wall time per run, off and on alternated
+   ``--repeat`` times. Per cycle the loop measures the latency from the later encoder
+   frame's receipt to the second torque frame sent: the control cycle's critical path,
+   which background threads lengthen through the GIL. Printed: median and p99 [ms] and
+   the on/off ratios.
+2. Lockstep, one process over the virtual bus: wall time per cycle of a ``--laps`` run
+   (plant, daemon and every writer thread share the process), off and on.
+3. The producer's side alone: the cost of one ``put`` per cycle (median ns).
+
+    python bench/telemetry.py [--seconds 10] [--repeat 2] [--laps 1]
+
+Target: on within 10 % of off (median and p99 of the real-time latency).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from diffbot_hw import mcap_log  # noqa: E402
+from diffbot_hw.config import load_config, merge, parse_config  # noqa: E402
+from diffbot_hw.daemon import Daemon  # noqa: E402
+from diffbot_hw.mcap_log import FoxgloveLog  # noqa: E402
+from diffbot_hw.telemetry import COLUMNS, TelemetryWriter  # noqa: E402
+from tools.demo import free_port, start_sim, stop  # noqa: E402
+
+CONFIG = ROOT / "config" / "robot-sim.toml"
+
+
+class Viewer:
+    """One subscriber to every channel of a live server, reading in a thread."""
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.client = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from foxglove_client import FoxgloveClient
+
+        try:
+            client = FoxgloveClient(self.port, timeout=30.0)
+            client.wait_for_channels(list(mcap_log.TOPICS), timeout=30.0)
+            client.subscribe(list(mcap_log.TOPICS))
+            client.start()
+            self.client = client
+        except Exception as exc:  # noqa: BLE001 - reported as "no viewer"
+            print(f"  (viewer failed: {exc})")
+
+    def received(self) -> int:
+        if self.client is None:
+            return 0
+        return sum(len(self.client.received(t)) for t in mcap_log.TOPICS)
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+
+
+def telemetry_section(on: bool, tmp: Path, tag: str) -> dict:
+    section = {"csv": str(tmp / f"{tag}.csv")}
+    if on:
+        section.update(mcap=str(tmp / f"{tag}.mcap"), foxglove=free_port())
+    return section
+
+
+def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[float, float, int, str]:
+    port = free_port()
+    sim = start_sim(port, "realtime", tmp / f"sim-{tag}.log")
+    viewer = None
+    try:
+        tele = telemetry_section(on, tmp, tag)
+        over = {
+            "bus": {"channel": f"ws://127.0.0.1:{port}/"},
+            "loop": {"max_duration": seconds, "feedback_timeout": 0.05},
+            "path": {"laps": 100},
+            "telemetry": tele,
+        }
+        cfg = load_config(CONFIG, merge(over, {}))
+        if on:
+            viewer = Viewer(tele["foxglove"])
+        result = Daemon(cfg).run()
+    finally:
+        stop(sim)
+    got = viewer.received() if viewer is not None else 0
+    if viewer is not None:
+        viewer.close()
+    loop = result.loop
+    if loop is None or not loop.cycles:
+        return float("nan"), float("nan"), 0, f"no cycles ({result.messages})"
+    s = loop.stats.latency_summary()
+    note = f"{loop.cycles} cycles" + (f", viewer got {got} messages" if on else "")
+    return s.median_ms, s.p99_ms, loop.cycles, note
+
+
+def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int]:
+    from sim.plant import Plant
+    from sim.scenario import SimConfig
+
+    channel = f"bench-tel-{time.monotonic_ns()}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    plant = Plant(SimConfig(), bus)
+    plant.start()
+    viewer = None
+    try:
+        tele = telemetry_section(on, tmp, tag)
+        tele["time_base"] = "sim"
+        doc = {
+            "bus": {"interface": "virtual", "channel": channel},
+            "axes": {"left": {"node_id": 0}, "right": {"node_id": 1, "direction": -1}},
+            "path": {"file": str(ROOT / "config/paths/figure_eight.json"), "laps": laps},
+            "controller": {"accel_filter_tau": 0.03},
+            "loop": {"feedback_timeout": 0.2, "startup_timeout": 10.0},
+            "telemetry": tele,
+        }
+        cfg = parse_config(doc)
+        if on:
+            viewer = Viewer(tele["foxglove"])
+        wall0 = time.perf_counter()
+        result = Daemon(cfg).run()
+        wall = time.perf_counter() - wall0
+    finally:
+        plant.stop()
+        plant.close()
+        bus.shutdown()
+        if viewer is not None:
+            viewer.close()
+    return wall / max(1, result.cycles), result.cycles
+
+
+def put_cost(tmp: Path, n: int = 20000) -> tuple[float, float]:
+    record = tuple(0.5 if c != "feasibility" else "INTERSECTION" for c in COLUMNS)
+    out = []
+    for on in (False, True):
+        csv = TelemetryWriter(tmp / f"put-{on}.csv")
+        fox = FoxgloveLog(tmp / f"put-{on}.mcap", live_port=0) if on else None
+        csv.forward = fox.put if fox is not None else None
+        times = np.empty(n)
+        clock = time.perf_counter_ns
+        for i in range(n):
+            t0 = clock()
+            csv.put(record)
+            times[i] = clock() - t0
+            if i % 100 == 0:
+                time.sleep(0.001)  # let the writers drain, as between real cycles
+        csv.close()
+        if fox is not None:
+            fox.close()
+        out.append(float(np.median(times)))
+    return out[0], out[1]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="real-time run length [s]")
+    ap.add_argument("--repeat", type=int, default=2, help="off/on pairs of real-time runs")
+    ap.add_argument("--laps", type=int, default=1, help="laps of the lockstep runs")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    print("target: control-cycle cost with MCAP + live view within 10 % of off")
+    with tempfile.TemporaryDirectory(prefix="bench-telemetry-") as d:
+        tmp = Path(d)
+        rows: dict[bool, list[tuple[float, float]]] = {False: [], True: []}
+        for k in range(args.repeat):
+            for on in (False, True):
+                tag = f"rt-{'on' if on else 'off'}-{k}"
+                med, p99, _, note = realtime(args.seconds, on, tmp, tag)
+                rows[on].append((med, p99))
+                print(
+                    f"real time, {'on ' if on else 'off'} #{k + 1}: latency median {med:.3f} ms, "
+                    f"p99 {p99:.3f} ms ({note})"
+                )
+        off = np.array(rows[False])
+        on_ = np.array(rows[True])
+        med_off, med_on = np.median(off[:, 0]), np.median(on_[:, 0])
+        p99_off, p99_on = np.median(off[:, 1]), np.median(on_[:, 1])
+        print(
+            f"real time: latency median {med_off:.3f} -> {med_on:.3f} ms "
+            f"(ratio {med_on / med_off:.3f}), p99 {p99_off:.3f} -> {p99_on:.3f} ms "
+            f"(ratio {p99_on / p99_off:.3f})"
+        )
+        w_off, n_off = lockstep(args.laps, False, tmp, "ls-off")
+        w_on, n_on = lockstep(args.laps, True, tmp, "ls-on")
+        print(
+            f"lockstep, one process: {1e3 * w_off:.3f} ms wall per cycle off ({n_off} cycles), "
+            f"{1e3 * w_on:.3f} ms on ({n_on} cycles): ratio {w_on / w_off:.3f}"
+        )
+        p_off, p_on = put_cost(tmp)
+        print(f"put per cycle: {p_off:.0f} ns off, {p_on:.0f} ns on (median)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
