@@ -3,12 +3,18 @@
     diffbot-sim --interface remote --port 54701 --lockstep --duration 60
     diffbot-sim --interface virtual --channel sim0 --realtime --gui
     diffbot-sim --config config/sim.toml --disarm 0@12.5:DRV_FAULT --loss 2
+    diffbot-sim --lockstep --foxglove           # live view of the plant on 127.0.0.1:8765
 
 interface "remote" hosts a python-can-remote server on 127.0.0.1 (never another address)
 bridged to an in-process virtual channel; the daemon connects with
 `can.Bus(interface="remote", channel="ws://127.0.0.1:PORT/")`. Once the plant is ready the
 CLI prints one line "diffbot-sim ready <interface> <channel-or-url>" on stdout.
 SIGINT/SIGTERM: drives to IDLE (announced by heartbeat), server stopped, exit status 0.
+
+``--foxglove[=PORT]`` serves the plant's side over the Foxglove WebSocket protocol on
+127.0.0.1 (:mod:`diffbot_hw.mcap_log`, the daemon's channels): ``/tf`` and ``/truth`` the
+true pose, ``/cycle`` the true state and the wheel forces the drives applied, ``/scene`` the
+path, ``/can/rx`` what the plant received and ``/can/tx`` what it sent, at simulated time.
 """
 
 from __future__ import annotations
@@ -78,6 +84,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     run.add_argument("--config", type=Path, default=None, help=f"TOML (default {DEFAULT_CONFIG})")
     run.add_argument("--path", type=Path, default=None, help="Bezier control-point JSON to draw")
     run.add_argument("--lockstep-timeout", type=float, default=None, help="wall seconds")
+    run.add_argument(
+        "--foxglove",
+        nargs="?",
+        type=int,
+        const=8765,
+        metavar="PORT",
+        help="serve a live Foxglove view of the plant on 127.0.0.1 (default port 8765)",
+    )
     run.add_argument("-v", "--verbose", action="store_true")
     sc = ap.add_argument_group("scenario")
     sc.add_argument("--start", type=_floats, default=None, help="X,Y,HEADING of {B}")
@@ -193,6 +207,63 @@ class _Remote:
         self.thread.join(2.0)
 
 
+#: The plant's per-cycle record on /cycle (GroundTruth, see sim.plant).
+PLANT_COLUMNS = (
+    "t", "x", "y", "heading", "v", "omega", "true_x", "true_y", "true_heading",
+    "wheel_force_left", "wheel_force_right", "lateral", "z",
+)  # fmt: skip
+
+
+class _LiveView:
+    """The plant's side of the bus and its ground truth on a live Foxglove server."""
+
+    def __init__(self, port: int, points, closed: bool, track: float) -> None:
+        from diffbot_hw.mcap_log import FoxgloveLog, Scene
+
+        self.log = FoxgloveLog(live_port=port, columns=PLANT_COLUMNS, name="diffbot-sim")
+        self.log.set_scene(0.0, Scene(path=tuple(map(tuple, points)), closed=closed, track=track))
+        self.clock = lambda: 0.0
+        print(f"diffbot-sim foxglove ws://127.0.0.1:{self.log.port}/", file=sys.stderr)
+
+    def on_cycle(self, gt) -> None:
+        self.log.put(
+            (gt.t, gt.x, gt.y, gt.heading, gt.v, gt.omega, gt.x, gt.y, gt.heading,
+             *gt.wheel_force, gt.lateral, gt.z)
+        )  # fmt: skip
+
+    def tap(self, bus: can.BusABC) -> _Tap:
+        return _Tap(bus, self)
+
+    def close(self) -> None:
+        self.log.close()
+        if self.log.dropped:
+            log.warning("foxglove: %d messages dropped by the live queue", self.log.dropped)
+
+
+class _Tap:
+    """The plant's bus, with every frame it sends or receives copied to the live view."""
+
+    def __init__(self, bus: can.BusABC, view: _LiveView) -> None:
+        self.bus = bus
+        self.view = view
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+        self.view.log.frame("tx", self.view.clock(), msg)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        frame = self.bus.recv(timeout)
+        if frame is not None:
+            self.view.log.frame("rx", self.view.clock(), frame)
+        return frame
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+    def __getattr__(self, name: str):
+        return getattr(self.bus, name)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(
@@ -243,7 +314,28 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         extra = obstacles_on_path(points, args.obstacles_on_path)
         cfg = replace(cfg, world=replace(cfg.world, obstacles=cfg.world.obstacles + extra))
-    plant = Plant(cfg, bus, gui=args.gui, path=points, closed=closed)
+    live = None
+    if args.foxglove is not None:
+        try:
+            live = _LiveView(args.foxglove, points, closed, cfg.robot.track)
+        except (OSError, RuntimeError) as exc:
+            where = f"127.0.0.1:{args.foxglove}"
+            print(f"diffbot-sim: cannot serve Foxglove on {where}: {exc}", file=sys.stderr)
+            bus.shutdown()
+            if remote is not None:
+                remote.close()
+            return 2
+        bus = live.tap(bus)
+    plant = Plant(
+        cfg,
+        bus,
+        gui=args.gui,
+        path=points,
+        closed=closed,
+        on_cycle=live.on_cycle if live is not None else None,
+    )
+    if live is not None:
+        live.clock = lambda: plant.time
     stop_requested = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -266,6 +358,8 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.2)  # let the server forward the final IDLE heartbeats
             remote.close()
         bus.shutdown()
+        if live is not None:
+            live.close()
     s = plant.stats
     log.info(
         "simulated %.2f s: %d cycles, %d rx, %d tx, %d lockstep timeouts, %d overruns",
