@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from controller.path import load_path
 from sim.faults import PayloadShift
@@ -147,6 +148,14 @@ def test_run_command_progress_and_run_figures(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "[" in captured.err and "%" in captured.err  # the progress bar
     assert json.loads(captured.out)["overall"]["rms_cte"] >= 0.0
+    # The Foxglove file beside the CSV: one record per CSV row, at simulated time.
+    rows = (out / "telemetry.csv").read_text().splitlines()[1:]
+    with (out / "run.mcap").open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    counts = summary.statistics.channel_message_counts
+    by_topic = {c.topic: counts.get(i, 0) for i, c in summary.channels.items()}
+    assert by_topic["/cycle"] == len(rows) > 50
+    assert summary.statistics.message_end_time < 10e9  # seconds of simulated time
     assert experiment.main(["figures", str(out)]) == 0
     for f in ("path", "pose_error", "wheel_forces", "velocities", "env_force"):
         assert (out / f"{f}.png").stat().st_size > 5000

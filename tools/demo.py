@@ -5,9 +5,10 @@ Starts ``diffbot-sim`` headless in lockstep, hosting a python-can-remote bridge 
 bridge, exactly as the daemon would run against the robot. The robot follows the
 figure-eight with setup A for two laps (``--laps``) and stops; the daemon shows its
 progress, then this prints a per-lap summary (lap time, RMS and max cross-track error,
-saturation share) and writes the telemetry and a plot of the driven path.
+saturation share) and writes the telemetry (CSV, and ``run.mcap`` to open in Foxglove) and
+a plot of the driven path. ``--foxglove[=PORT]`` also serves the daemon's live view.
 
-    python -m tools.demo [--laps N] [--out DIR] [--realtime]
+    python -m tools.demo [--laps N] [--out DIR] [--realtime] [--foxglove[=PORT]]
 
 Exit status: the daemon's (0 when the laps were driven and both drives ended in IDLE).
 """
@@ -86,9 +87,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--laps", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "demo")
     ap.add_argument("--realtime", action="store_true", help="plant paced by the wall clock")
+    ap.add_argument(
+        "--foxglove", nargs="?", type=int, const=8765, metavar="PORT",
+        help="the daemon also serves a live Foxglove view on 127.0.0.1 (default 8765)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / "telemetry.csv"
+    mcap_path = args.out / "run.mcap"
     port = free_port()
     mode = "realtime" if args.realtime else "lockstep"
     print(
@@ -105,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
                 "--channel", f"ws://127.0.0.1:{port}/",
                 "--laps", str(args.laps),
                 "--csv", str(csv_path),
+                "--mcap", str(mcap_path),
+                *(["--foxglove", str(args.foxglove)] if args.foxglove is not None else []),
                 "--progress",
             ],
             cwd=ROOT,
@@ -130,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     png = plot_run(tel, path, args.out / "demo.png", "diffbotd on the PyBullet plant, setup A")
     print(f"telemetry: {csv_path}\nplot:      {png}\nsim log:   {args.out / 'sim.log'}")
+    if mcap_path.exists():
+        print(f"foxglove:  {mcap_path} (open in Foxglove with docs/foxglove-layout.json)")
     if daemon.returncode != 0:
         print(f"diffbotd exited {daemon.returncode}")
     return daemon.returncode

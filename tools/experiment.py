@@ -2,15 +2,17 @@
 
     diffbot-experiment list
     diffbot-experiment run SCENARIO --out DIR [--laps N] [--duration S] [--pose truth|odometry]
+                       [--no-mcap]
     diffbot-experiment figures DIR
     diffbot-experiment report [--laps N] [--quick] [--work DIR] [--results FILE] [--reuse]
 
 ``run`` drives the daemon against the PyBullet plant in lockstep over a virtual bus
-(:mod:`tools.experiments.scenarios`) and writes ``telemetry.csv``, ``config.json`` and
-``summary.json`` (per lap: lap time, RMS/max cross-track error from the plant's truth and
-from the daemon's pose, RMS heading error, saturation share) into DIR, with a progress bar
-on stderr. ``figures`` draws Figs. 3-7 of one run, or the paper's Figs. 3-8 plus the
-baseline comparison from a report directory. ``report`` runs the whole set
+(:mod:`tools.experiments.scenarios`) and writes ``telemetry.csv``, ``run.mcap`` (for
+Foxglove, simulated time; not with ``--no-mcap``), ``config.json`` and ``summary.json``
+(per lap: lap time, RMS/max cross-track error from the plant's truth and from the daemon's
+pose, RMS heading error, saturation share) into DIR, with a progress bar on stderr.
+``figures`` draws Figs. 3-7 of one run, or the paper's Figs. 3-8 plus the baseline
+comparison from a report directory. ``report`` runs the whole set
 (:data:`tools.experiments.report.REPORT_SET`) and writes ``docs/results.md`` with the
 figures in ``docs/figures``; ``--quick`` is one lap per scenario.
 """
@@ -42,7 +44,7 @@ def _progress(sc: Scenario, laps: int, duration: float, stream=sys.stderr):
 
 def run_one(
     name: str, out: Path, laps: int, duration: float = 0.0, pose: str = "truth",
-    progress: bool = True,
+    progress: bool = True, mcap: bool = False,
 ) -> dict:  # fmt: skip
     """Run one scenario and write its summary; returns the summary."""
     from tools.experiments.report import summarize
@@ -50,7 +52,7 @@ def run_one(
     sc = SCENARIOS[name]
     bar = _progress(sc, laps, duration) if progress else None
     print(f"{name}: {sc.title} [{sc.controller_label}]", file=sys.stderr)
-    res = run_scenario(sc, out, laps=laps, duration=duration, pose=pose, on_cycle=bar)
+    res = run_scenario(sc, out, laps=laps, duration=duration, pose=pose, on_cycle=bar, mcap=mcap)
     if bar is not None:
         bar.done()
     summary = summarize(sc, res, laps, duration)
@@ -65,7 +67,11 @@ def run_one(
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    summary = run_one(args.scenario, args.out, args.laps, args.duration, args.pose)
+    summary = run_one(
+        args.scenario, args.out, args.laps, args.duration, args.pose, mcap=not args.no_mcap
+    )
+    if not args.no_mcap:
+        print(f"{args.scenario}: Foxglove file {args.out / 'run.mcap'}", file=sys.stderr)
     print(json.dumps({"laps": summary["laps"], "overall": summary["overall"]}, indent=1))
     return 0 if summary["exit_code"] == 0 else 1
 
@@ -123,6 +129,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--duration", type=float, default=0.0, help="stop after S s of simulated time (0: none)"
     )
     r.add_argument("--pose", choices=("truth", "odometry"), default="truth")
+    r.add_argument("--no-mcap", action="store_true", help="no run.mcap beside the CSV")
     f = sub.add_parser("figures", help="figures from a run or a report directory")
     f.add_argument("dir", type=Path)
     f.add_argument("--out", type=Path, help="where the report figures go (default: DIR)")

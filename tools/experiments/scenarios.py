@@ -279,8 +279,10 @@ def run_scenario(
     duration: float = 0.0,
     pose: str = "truth",
     on_cycle: Callable[[float, Any, float], None] | None = None,
+    mcap: bool = False,
 ) -> RunOutput:
-    """Run one scenario in lockstep; writes ``telemetry.csv`` and ``config.json`` in ``out``.
+    """Run one scenario in lockstep; writes ``telemetry.csv`` and ``config.json`` in ``out``
+    (and ``run.mcap``, simulated time, with ``mcap``).
 
     ``duration`` [s of simulated time] > 0 stops the run early (short test versions);
     otherwise a run stops after :func:`time_limit` (a robot stuck at an obstacle).
@@ -293,6 +295,8 @@ def run_scenario(
     if duration <= 0.0:
         duration = time_limit(sc, laps)
     doc = daemon_doc(sc, channel, csv, laps, duration, pose)
+    if mcap:
+        doc["telemetry"].update(mcap=str(out / "run.mcap"), time_base="sim")
     cfg = parse_config(doc)
     simcfg = sim_config(sc)
     (out / "config.json").write_text(
