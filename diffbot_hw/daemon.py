@@ -209,7 +209,7 @@ class Daemon:
             follower = build_follower(cfg, path, start_on_path(path, where))
             filler = cross_track_filler(path)
             if fox is not None:
-                fox.set_scene(run_clock(), _scene(path, cfg))
+                fox.set_scene(run_clock.now(), _scene(path, cfg))
                 fox.transform = None if cfg.telemetry.csv else filler
             if cfg.telemetry.csv:
                 telemetry = TelemetryWriter(
@@ -409,10 +409,11 @@ def _open_foxglove(cfg: DaemonConfig, run_clock: RunClock) -> FoxgloveLog | None
     fox = FoxgloveLog(
         tc.mcap or None,
         live_port=tc.foxglove if tc.foxglove >= 0 else None,
-        can_clock=run_clock,
+        rx_clock=run_clock.rx_time,
+        tx_clock=run_clock.tx_time,
         name="diffbotd",
     )
-    fox.forward_logging(run_clock, ("diffbotd", "diffbot_hw"))
+    fox.forward_logging(run_clock.now, ("diffbotd", "diffbot_hw"))
     if fox.port is not None:
         log.info("foxglove live view on ws://127.0.0.1:%d (Foxglove: open connection)", fox.port)
     return fox

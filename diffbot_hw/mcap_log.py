@@ -497,7 +497,8 @@ class FoxgloveLog(BackgroundWriter):
         *,
         live_port: int | None = None,
         columns: Sequence[str] = COLUMNS,
-        can_clock: Callable[[], float] | None = None,
+        rx_clock: Callable[[], float] | None = None,
+        tx_clock: Callable[[], float] | None = None,
         origin: float = 0.0,
         transform: Callable[[tuple], tuple] | None = None,
         forward: Callable[[tuple], None] | None = None,
@@ -513,7 +514,8 @@ class FoxgloveLog(BackgroundWriter):
         if self.path is not None and self.path.suffix.lower() != ".mcap":
             raise ValueError(f"MCAP log {self.path}: the file name must end in .mcap")
         self.origin = origin
-        self.can_clock = can_clock
+        self.rx_clock = rx_clock
+        self.tx_clock = tx_clock
         self.transform = transform
         self.forward = forward
         self._t_index = tuple(columns).index("t") if "t" in columns else 0
@@ -571,12 +573,12 @@ class FoxgloveLog(BackgroundWriter):
         next(self._puts)
 
     def on_rx(self, frame: can.Message, _decoded: object = None, _rx_time: float = 0.0) -> None:
-        """DriveBus frame listener; stamped with ``can_clock()``."""
-        self.frame("rx", self._can_time(), frame)
+        """DriveBus frame listener; stamped with ``rx_clock()``."""
+        self.frame("rx", self.rx_clock() if self.rx_clock is not None else 0.0, frame)
 
     def on_tx(self, frame: can.Message) -> None:
-        """DriveBus send listener; stamped with ``can_clock()``."""
-        self.frame("tx", self._can_time(), frame)
+        """DriveBus send listener; stamped with ``tx_clock()``."""
+        self.frame("tx", self.tx_clock() if self.tx_clock is not None else 0.0, frame)
 
     def log_line(self, t: float, level: int, message: str, name: str = "") -> None:
         """Queue a log line (``level`` a :mod:`logging` level) at run time ``t`` [s]."""
@@ -587,9 +589,6 @@ class FoxgloveLog(BackgroundWriter):
         """Queue the static scene (path and footprint): send it once per run."""
         self._queue.append(("scene", t, scene))
         next(self._puts)
-
-    def _can_time(self) -> float:
-        return self.can_clock() if self.can_clock is not None else 0.0
 
     @property
     def dropped(self) -> int:
@@ -671,12 +670,16 @@ class LogForwarder(logging.Handler):
 class RunClock:
     """The run's time base for telemetry stamps [s], kept by the embedding program.
 
-    ``"sim"``: the control time. The loop calls :meth:`cycle` after each cycle's write;
-    frames from then on belong to the next cycle (t_k + period), so in lockstep every
-    frame carries the simulated time of the cycle it belongs to and two runs give the same
-    file. ``"wall"``: seconds since the epoch from ``wall`` (a robot's log lines up with
-    other recordings); records are stamped ``origin + t`` with ``origin`` taken by
-    :meth:`start` just before the first cycle.
+    ``"sim"``: the control time, so that in lockstep every message carries simulated time
+    and two runs stamp alike. The loop calls :meth:`cycle` after cycle k's write, so what
+    is sent from then on is stamped t_(k+1) (:meth:`tx_time`, :meth:`now`). A frame
+    received after the first frame of a cycle went out is the drives' answer to that
+    cycle, stamped t_k + period (:meth:`rx_time`): the lockstep plant steps only once it
+    has both torques, and the first torque's send listener has run by then, so the stamp
+    does not depend on thread timing. Before :meth:`start` everything is at 0.
+    ``"wall"``: seconds since the epoch from ``wall`` (a robot's file lines up with other
+    recordings); records are stamped ``origin + t`` with ``origin`` taken by :meth:`start`
+    just before the first cycle.
     """
 
     def __init__(
@@ -689,18 +692,35 @@ class RunClock:
         self.wall = wall
         self.origin = 0.0
         self._t = 0.0
+        self._rx = 0.0
+        self._started = False
 
     def start(self) -> float:
         """Fix the origin of the records' times (just before the first cycle)."""
         self.origin = self.wall() if self.base == "wall" else 0.0
+        self._started = True
         return self.origin
 
     def cycle(self, t: float) -> None:
         """After cycle ``t``'s write: what follows belongs to the next cycle."""
         self._t = max(self._t, t + self.period)
 
-    def __call__(self) -> float:
+    def now(self) -> float:
+        """The current cycle's time (log lines)."""
         return self.wall() if self.base == "wall" else self._t
+
+    def tx_time(self) -> float:
+        """Stamp of a frame going out now; frames received after it answer it."""
+        if self.base == "wall":
+            return self.wall()
+        t = self._t
+        if self._started:
+            self._rx = max(self._rx, t + self.period)
+        return t
+
+    def rx_time(self) -> float:
+        """Stamp of a frame received now."""
+        return self.wall() if self.base == "wall" else self._rx
 
 
 def read_frames(path: str | Path) -> Iterator[can.Message]:

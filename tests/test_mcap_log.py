@@ -111,7 +111,13 @@ def tf_pose(data: bytes) -> tuple[str, str, float, float, float]:
 def test_file_holds_every_message_on_its_channel_with_the_callers_times(tmp_path) -> None:
     path = tmp_path / "run.mcap"
     clock = {"t": 0.0}
-    log = FoxgloveLog(path, can_clock=lambda: clock["t"], origin=100.0, flush_interval=0.001)
+    log = FoxgloveLog(
+        path,
+        rx_clock=lambda: clock["t"],
+        tx_clock=lambda: clock["t"],
+        origin=100.0,
+        flush_interval=0.001,
+    )
     log.set_scene(0.0, Scene(path=((0.0, 0.0), (1.0, 0.0), (1.0, 1.0)), closed=True))
     n_cycles, n_rx = 400, 800
 

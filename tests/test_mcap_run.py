@@ -10,16 +10,19 @@ pose and force messages.
 
 from __future__ import annotations
 
+import collections
 import json
 import math
+import struct
 import threading
 
 import pytest
-from daemon_fixtures import free_port, run_in_process
+from daemon_fixtures import ROBOT_SIM_TOML, free_port, run_in_process
 from foxglove_client import FoxgloveClient
 from test_mcap_log import read_back, tf_pose
 
 from diffbot_hw import mcap_log
+from diffbot_hw.config import load_config
 
 DURATION = 1.5  # [s] of simulated time
 
@@ -88,6 +91,37 @@ def test_mcap_records_are_the_csv_rows_at_simulated_time(mcap_run) -> None:
     last = messages[mcap_log.CYCLE][-1].log_time
     period_ns = round(out.period * 1e9)
     assert messages[mcap_log.CAN_TX][-1].log_time <= last + period_ns
+
+
+def test_frames_carry_the_simulated_time_of_their_cycle(mcap_run) -> None:
+    """In lockstep the drives answer cycle k's torques with the encoder pair that triggers
+    cycle k+1; that pair must be stamped t_(k+1) and cycle k's torques t_k, whatever the
+    threads' timing. Checked by content: the record of cycle k holds v_B computed from the
+    encoder pair stamped t_k (motor rev/s -> m/s by the axes' gearing, radius, direction)."""
+    out, path = mcap_run
+    cfg = load_config(ROBOT_SIM_TOML)
+    metres = {
+        a.node_id: a.direction * 2 * math.pi * a.wheel_radius / a.gear_ratio
+        for a in (cfg.left, cfg.right)
+    }
+    _, messages = read_back(path)
+    encoder: dict[int, dict[int, float]] = collections.defaultdict(dict)
+    for m in messages[mcap_log.CAN_RX]:
+        f = json.loads(m.data)
+        if f["id"] & 0x1F == 0x09:
+            node = f["id"] >> 5
+            encoder[m.log_time][node] = struct.unpack("<ff", bytes(f["data"]))[1] * metres[node]
+    torque = collections.Counter(
+        m.log_time for m in messages[mcap_log.CAN_TX] if json.loads(m.data)["id"] & 0x1F == 0x0E
+    )
+    records = [(m.log_time, json.loads(m.data)) for m in messages[mcap_log.CYCLE]]
+    # (t = 0 also holds the start-up: zero torques answering encoder pairs until armed.)
+    for t, rec in records[1:]:
+        pair = encoder[t]
+        assert set(pair) == {cfg.left.node_id, cfg.right.node_id}, (t, pair)
+        v = 0.5 * (pair[cfg.left.node_id] + pair[cfg.right.node_id])
+        assert rec["v"] == pytest.approx(v, rel=1e-6, abs=1e-9), t
+        assert torque[t] == 2, (t, torque[t])
 
 
 def test_live_view_serves_pose_and_forces_during_a_lockstep_run(tmp_path) -> None:
