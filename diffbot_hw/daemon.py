@@ -185,7 +185,15 @@ class Daemon:
                 can_log = CanLogWriter(cfg.telemetry.can_log)
                 bus.add_frame_listener(can_log.on_rx)
                 bus.add_send_listener(can_log.on_tx)
-            fox = _open_foxglove(cfg, run_clock)
+            try:
+                fox = _open_foxglove(cfg, run_clock)
+            except (OSError, RuntimeError, ValueError) as exc:
+                port = cfg.telemetry.foxglove >= 0 and "port" in str(exc).lower()
+                which = "telemetry.foxglove" if port or not cfg.telemetry.mcap else "telemetry.mcap"
+                message = f"config key '{which}': {exc}"
+                log.error("%s", message)
+                result = RunResult(EXIT_CONFIG, None, messages=[message])
+                return result
             if fox is not None:
                 bus.add_frame_listener(fox.on_rx)
                 bus.add_send_listener(fox.on_tx)

@@ -13,16 +13,19 @@ from __future__ import annotations
 import collections
 import json
 import math
+import socket
 import struct
 import threading
+import uuid
 
 import pytest
-from daemon_fixtures import ROBOT_SIM_TOML, free_port, run_in_process
+from daemon_fixtures import ROBOT_SIM_TOML, daemon_config, free_port, run_in_process
 from foxglove_client import FoxgloveClient
 from test_mcap_log import read_back, tf_pose
 
 from diffbot_hw import mcap_log
 from diffbot_hw.config import load_config
+from diffbot_hw.daemon import Daemon
 
 DURATION = 1.5  # [s] of simulated time
 
@@ -182,3 +185,16 @@ def test_live_view_serves_pose_and_forces_during_a_lockstep_run(tmp_path) -> Non
         assert client.received(mcap_log.SCENE)  # the path and the target
     finally:
         client.close()
+
+
+def test_a_busy_live_port_is_a_config_error_naming_the_key(tmp_path) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        cfg = daemon_config(
+            f"busy-{uuid.uuid4().hex[:8]}", tmp_path / "t.csv", telemetry={"foxglove": port}
+        )
+        result = Daemon(cfg).run()
+    assert result.exit_code == 2
+    assert "telemetry.foxglove" in result.messages[0] and "port" in result.messages[0].lower()
