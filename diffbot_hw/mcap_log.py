@@ -249,7 +249,6 @@ class _Channels:
         self._pose = tuple(index.get(c) for c in ("x", "y", "heading"))
         self._target = tuple(index.get(c) for c in ("target_x", "target_y", "target_heading"))
         self._truth = tuple(index.get(c) for c in ("true_x", "true_y", "true_heading"))
-        self.t_index = index.get("t", 0)
         self.tf = FrameTransformChannel(TF, context=context)
         self.scene = SceneUpdateChannel(SCENE, context=context)
         self.truth = PoseInFrameChannel(TRUTH, context=context)
@@ -262,6 +261,7 @@ class _Channels:
         self._rate_end: int | None = None
         self._rate_n = [0, 0]
         self.static: Scene | None = None
+        self._scene_ns = 0  # latest /scene stamp: a resent static scene keeps the order
 
     # -- items ---------------------------------------------------------------------------
 
@@ -306,6 +306,7 @@ class _Channels:
                 self._target_update(stamp, record[jx], record[jy], record[jh]), log_time=ns
             )
             self.counts[SCENE] += 1
+            self._scene_ns = max(self._scene_ns, ns)
         kx, ky, kh = self._truth
         if kx is not None and ky is not None and kh is not None:
             tx, ty, th = record[kx], record[ky], record[kh]
@@ -351,6 +352,15 @@ class _Channels:
         ns = _ns(t)
         self.scene.log(self.static_update(_stamp(ns)), log_time=ns)
         self.counts[SCENE] += 1
+        self._scene_ns = max(self._scene_ns, ns)
+
+    def resend_static(self) -> None:
+        """The static scene once more (a viewer subscribed late), at the latest /scene time.
+        It also lands in the MCAP file: one more /scene message per late subscription."""
+        if self.static is not None:
+            ns = self._scene_ns
+            self.scene.log(self.static_update(_stamp(ns)), log_time=ns)
+            self.counts[SCENE] += 1
 
     def static_update(self, stamp: Timestamp) -> SceneUpdate:
         """The path and the footprint as one SceneUpdate (also re-sent to late viewers)."""
@@ -608,9 +618,9 @@ class FoxgloveLog(BackgroundWriter):
     # -- writer thread ----------------------------------------------------------------------
 
     def write(self, item: tuple) -> None:
-        if self.resend_static and self.channels.static is not None:
+        if self.resend_static:
             self.resend_static = False
-            self.channels.scene.log(self.channels.static_update(_stamp(0)))
+            self.channels.resend_static()
         if item[0] == "cycle":
             record = item[1]
             if self.transform is not None:

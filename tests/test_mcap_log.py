@@ -12,6 +12,7 @@ import json
 import math
 import struct
 import threading
+import time
 
 import can
 import pytest
@@ -236,3 +237,34 @@ def test_live_only_queue_is_bounded_and_counts_what_it_dropped() -> None:
         log.close()
     assert log.dropped == 250
     assert log.counts[mcap_log.CYCLE] == 50
+
+
+def test_a_viewer_that_subscribes_late_still_gets_the_path() -> None:
+    from foxglove_client import FoxgloveClient
+
+    log = FoxgloveLog(live_port=0, flush_interval=0.005)
+    client = None
+    try:
+        log.set_scene(0.0, Scene(path=((0.0, 0.0), (2.0, 1.0)), closed=False))
+        log.put(_record(0))
+        deadline = time.monotonic() + 5.0
+        while log.counts.get(mcap_log.SCENE, 0) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)  # the path went out before anyone listened
+        client = FoxgloveClient(log.port)
+        client.wait_for_channels([mcap_log.SCENE])
+        client.subscribe([mcap_log.SCENE])
+        client.start()
+        deadline = time.monotonic() + 5.0
+        i = 1
+        while time.monotonic() < deadline and not any(
+            b"path" in d for _, d in client.received(mcap_log.SCENE)
+        ):
+            log.put(_record(i))
+            i += 1
+            time.sleep(0.02)
+        scenes = [d for _, d in client.received(mcap_log.SCENE)]
+        assert any(b"path" in d and b"footprint" in d for d in scenes)
+    finally:
+        if client is not None:
+            client.close()
+        log.close()
