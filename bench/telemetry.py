@@ -13,6 +13,12 @@ tests), so the server really encodes and sends.
 2. Lockstep, one process over the virtual bus: wall time per cycle of a ``--laps`` run
    (plant, daemon and every writer thread share the process), off and on.
 3. The producer's side alone: the cost of one ``put`` per cycle (median ns).
+4. The writer thread's work per cycle (a record and six frames, as on the bus: two
+   encoder estimates and two torques per cycle, heartbeats, RTRs), done synchronously:
+   what the MCAP log and the live view take from the CPU per cycle [us].
+
+A real-time run that a loaded machine ends early (the plant's watchdog, feedback lost)
+is repeated up to twice; such runs are reported, not averaged.
 
     python bench/telemetry.py [--seconds 10] [--repeat 2] [--laps 1]
 
@@ -113,6 +119,32 @@ def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[float, floa
     return s.median_ms, s.p99_ms, loop.cycles, note
 
 
+def realtime_retry(seconds: float, on: bool, tmp: Path, tag: str):
+    for attempt in range(3):
+        med, p99, cycles, note = realtime(seconds, on, tmp, f"{tag}-{attempt}")
+        if cycles >= 0.8 * seconds * 100:
+            return med, p99, note
+        print(f"  ({tag}: ended early after {cycles} cycles, {note}; again)")
+    return float("nan"), float("nan"), "no complete run"
+
+
+def writer_cost(tmp: Path, n: int = 3000) -> float:
+    record = tuple(0.5 if c != "feasibility" else "INTERSECTION" for c in COLUMNS)
+    frame = can.Message(arbitration_id=0x009, is_extended_id=False, data=bytes(8))
+    fox = FoxgloveLog(tmp / "writer.mcap", flush_interval=1e6)
+    t0 = time.thread_time()
+    for i in range(n):
+        t = i * 0.01
+        fox.write(("cycle", (t, *record[1:])))
+        for _ in range(4):
+            fox.write(("rx", t, frame))
+        for _ in range(2):
+            fox.write(("tx", t, frame))
+    cost = (time.thread_time() - t0) / n
+    fox.close()
+    return cost
+
+
 def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int]:
     from sim.plant import Plant
     from sim.scenario import SimConfig
@@ -184,7 +216,7 @@ def main() -> int:
         for k in range(args.repeat):
             for on in (False, True):
                 tag = f"rt-{'on' if on else 'off'}-{k}"
-                med, p99, _, note = realtime(args.seconds, on, tmp, tag)
+                med, p99, note = realtime_retry(args.seconds, on, tmp, tag)
                 rows[on].append((med, p99))
                 print(
                     f"real time, {'on ' if on else 'off'} #{k + 1}: latency median {med:.3f} ms, "
@@ -207,6 +239,11 @@ def main() -> int:
         )
         p_off, p_on = put_cost(tmp)
         print(f"put per cycle: {p_off:.0f} ns off, {p_on:.0f} ns on (median)")
+        w = writer_cost(tmp)
+        print(
+            f"MCAP writer's work per cycle (record + 6 frames): {1e6 * w:.0f} us CPU, "
+            f"{100 * w / 0.01:.1f} % of a 10 ms period"
+        )
     return 0
 
 
