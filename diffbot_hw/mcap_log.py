@@ -21,15 +21,18 @@ Channels (topics)
 
 Time. Every message is stamped with a time the caller gives, in the run's time base
 (simulated time in lockstep, wall time on a robot): the record's own ``t`` plus
-:attr:`FoxgloveLog.origin`, and for CAN frames the ``can_clock`` the caller passes. Nothing
-here reads a clock for a timestamp.
+:attr:`FoxgloveLog.origin`, and for CAN frames the ``rx_clock`` / ``tx_clock`` the caller
+passes (:class:`RunClock` keeps the daemon's). The writer reads no clock for a timestamp.
 
 Loss. With an MCAP file nothing is dropped (the queue is unbounded, as for the CSV). Live
 only, the queue holds at most ``live_queue`` items and drops the oldest, counted in
 :attr:`FoxgloveLog.dropped`; the server's per-client backlog (``message_backlog_size``)
 likewise drops a slow client's oldest messages inside the SDK and never blocks.
 
-Shared with ``sim`` (``diffbot-sim --foxglove``): this module imports no controller code.
+Shared with ``sim`` (``diffbot-sim --foxglove``): this module imports no controller code,
+only :mod:`diffbot_hw.background` and :mod:`diffbot_hw.telemetry` of ours.
+
+:func:`read_frames` reads the raw CAN back (``diffbot-can ... --log run.mcap``).
 """
 
 from __future__ import annotations
