@@ -98,7 +98,7 @@ def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[float, floa
         tele = telemetry_section(on, tmp, tag)
         over = {
             "bus": {"channel": f"ws://127.0.0.1:{port}/"},
-            "loop": {"max_duration": seconds, "feedback_timeout": 0.05},
+            "loop": {"max_duration": seconds, "feedback_timeout": 0.2},
             "path": {"laps": 100},
             "telemetry": tele,
         }
