@@ -2,7 +2,7 @@
 
 Off: the shipped telemetry (the CSV). On: the CSV, the MCAP file and the live server on
 127.0.0.1 with one viewer subscribed to every channel (the protocol-level client of the
-tests), so the server really encodes and sends.
+tests, in its own process as the Foxglove app would be), so the server really sends.
 
 1. Real time: diffbot-sim --realtime in its own process (python-can-remote on 127.0.0.1),
    the daemon in this process, ``--seconds`` of wall time per run, off and on alternated
@@ -29,9 +29,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -40,9 +40,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
-from diffbot_hw import mcap_log  # noqa: E402
 from diffbot_hw.config import load_config, merge, parse_config  # noqa: E402
 from diffbot_hw.daemon import Daemon  # noqa: E402
 from diffbot_hw.mcap_log import FoxgloveLog  # noqa: E402
@@ -53,34 +51,28 @@ CONFIG = ROOT / "config" / "robot-sim.toml"
 
 
 class Viewer:
-    """One subscriber to every channel of a live server, reading in a thread."""
+    """One subscriber to every channel of a live server, in its own process (as the
+    Foxglove app would be: its parsing must not compete with the daemon for the GIL)."""
 
     def __init__(self, port: int) -> None:
-        self.port = port
-        self.client = None
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        from foxglove_client import FoxgloveClient
-
-        try:
-            client = FoxgloveClient(self.port, timeout=30.0)
-            client.wait_for_channels(list(mcap_log.TOPICS), timeout=30.0)
-            client.subscribe(list(mcap_log.TOPICS))
-            client.start()
-            self.client = client
-        except Exception as exc:  # noqa: BLE001 - reported as "no viewer"
-            print(f"  (viewer failed: {exc})")
+        self.proc = subprocess.Popen(
+            [sys.executable, str(ROOT / "tests" / "foxglove_client.py"), str(port)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        self.count = 0
 
     def received(self) -> int:
-        if self.client is None:
-            return 0
-        return sum(len(self.client.received(t)) for t in mcap_log.TOPICS)
+        return self.count
 
     def close(self) -> None:
-        if self.client is not None:
-            self.client.close()
+        try:
+            out, _ = self.proc.communicate("", timeout=20)
+            self.count = int(out.strip() or 0)
+        except (subprocess.TimeoutExpired, ValueError):
+            self.proc.kill()
+            self.proc.wait()
 
 
 def telemetry_section(on: bool, tmp: Path, tag: str) -> dict:
@@ -108,9 +100,9 @@ def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[float, floa
         result = Daemon(cfg).run()
     finally:
         stop(sim)
-    got = viewer.received() if viewer is not None else 0
     if viewer is not None:
         viewer.close()
+    got = viewer.received() if viewer is not None else 0
     loop = result.loop
     if loop is None or not loop.cycles:
         return float("nan"), float("nan"), 0, f"no cycles ({result.messages})"
@@ -145,7 +137,7 @@ def writer_cost(tmp: Path, n: int = 3000) -> float:
     return cost
 
 
-def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int]:
+def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int, str]:
     from sim.plant import Plant
     from sim.scenario import SimConfig
 
@@ -177,7 +169,11 @@ def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int]:
         bus.shutdown()
         if viewer is not None:
             viewer.close()
-    return wall / max(1, result.cycles), result.cycles
+    lat = ""
+    if result.loop is not None and result.loop.cycles:
+        s = result.loop.stats.latency_summary()
+        lat = f"latency median {s.median_ms:.3f} ms, p99 {s.p99_ms:.3f} ms"
+    return wall / max(1, result.cycles), result.cycles, lat
 
 
 def put_cost(tmp: Path, n: int = 20000) -> tuple[float, float]:
@@ -224,19 +220,21 @@ def main() -> int:
                 )
         off = np.array(rows[False])
         on_ = np.array(rows[True])
-        med_off, med_on = np.median(off[:, 0]), np.median(on_[:, 0])
-        p99_off, p99_on = np.median(off[:, 1]), np.median(on_[:, 1])
+        # Medians over the runs that completed (a loaded machine may have cut some short).
+        med_off, med_on = np.nanmedian(off[:, 0]), np.nanmedian(on_[:, 0])
+        p99_off, p99_on = np.nanmedian(off[:, 1]), np.nanmedian(on_[:, 1])
         print(
             f"real time: latency median {med_off:.3f} -> {med_on:.3f} ms "
             f"(ratio {med_on / med_off:.3f}), p99 {p99_off:.3f} -> {p99_on:.3f} ms "
             f"(ratio {p99_on / p99_off:.3f})"
         )
-        w_off, n_off = lockstep(args.laps, False, tmp, "ls-off")
-        w_on, n_on = lockstep(args.laps, True, tmp, "ls-on")
+        w_off, n_off, lat_off = lockstep(args.laps, False, tmp, "ls-off")
+        w_on, n_on, lat_on = lockstep(args.laps, True, tmp, "ls-on")
         print(
             f"lockstep, one process: {1e3 * w_off:.3f} ms wall per cycle off ({n_off} cycles), "
             f"{1e3 * w_on:.3f} ms on ({n_on} cycles): ratio {w_on / w_off:.3f}"
         )
+        print(f"  lockstep off: {lat_off}\n  lockstep on:  {lat_on}")
         p_off, p_on = put_cost(tmp)
         print(f"put per cycle: {p_off:.0f} ns off, {p_on:.0f} ns on (median)")
         w = writer_cost(tmp)

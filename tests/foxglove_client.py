@@ -168,3 +168,34 @@ class FoxgloveClient:
         if self._thread is not None:
             self._thread.join(2.0)
         self.sock.close()
+
+
+def main(argv: list[str]) -> int:
+    """``python tests/foxglove_client.py PORT``: subscribe to every channel, print the
+    number of messages received when stdin closes (a viewer in its own process)."""
+    import sys
+
+    client = FoxgloveClient(int(argv[1]), timeout=60.0)
+    client.sock.settimeout(5.0)
+    deadline = time.monotonic() + 30.0
+    while not client.channels and time.monotonic() < deadline:
+        client._handle(*client._frame())
+    time.sleep(0.2)  # the rest of the advertisements
+    client.sock.settimeout(0.2)
+    try:
+        while True:
+            client._handle(*client._frame())
+    except (TimeoutError, OSError):
+        pass
+    client.subscribe(sorted(client.channels))
+    client.start()
+    sys.stdin.read()
+    print(sum(len(m) for m in client.messages.values()), flush=True)
+    client.close()
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv))
