@@ -16,7 +16,7 @@ bad key or value is reported with its dotted name, the value and what is allowed
                  v_B,cl(t)).
 ``[loop]``       rate, sync mode, timeouts, real-time settings.
 ``[pose]``       pose source: wheel odometry or an external source.
-``[telemetry]``  CSV path, optional raw CAN log.
+``[telemetry]``  CSV path, optional raw CAN log, MCAP file and live Foxglove port.
 
 The sections that configure runtime objects are those objects' own classes, declared once
 with their schema where they are used: ``[bus]`` is :class:`diffbot_hw.bus.BusConfig`,
@@ -104,6 +104,15 @@ class TelemetrySection:
     can_log: str = spec(
         "",
         doc="raw CAN log, format by suffix: any python-can writes (.log .asc .blf ...); '' = none",
+    )
+    mcap: str = spec("", doc="MCAP file for Foxglove (pose, scene, record, raw CAN); '' = none")
+    foxglove: int = spec(
+        -1, min=-1, max=65535, doc="live Foxglove WebSocket port on 127.0.0.1; -1 = off, 0 = any"
+    )
+    time_base: str = spec(
+        "wall",
+        choices=("wall", "sim"),
+        doc="MCAP/live stamps: 'wall' clock, or 'sim' = control time (simulated in lockstep)",
     )
 
     def __post_init__(self) -> None:

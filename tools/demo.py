@@ -5,9 +5,11 @@ Starts ``diffbot-sim`` headless in lockstep, hosting a python-can-remote bridge 
 bridge, exactly as the daemon would run against the robot. The robot follows the
 figure-eight with setup A for two laps (``--laps``) and stops; the daemon shows its
 progress, then this prints a per-lap summary (lap time, RMS and max cross-track error,
-saturation share) and writes the telemetry and a plot of the driven path.
+saturation share) and writes the telemetry (CSV, and ``run.mcap`` to open in Foxglove) and
+a plot of the driven path. ``--foxglove[=PORT]`` also serves the daemon's live view.
 
-    python -m tools.demo [--laps N] [--duration S] [--out DIR] [--realtime] [--no-plot] [--port N]
+    python -m tools.demo [--laps N] [--duration S] [--out DIR] [--realtime] [--no-plot]
+                         [--port N] [--foxglove[=PORT]]
 
 In lockstep two runs give the same telemetry (every column but the wall-clock ``period``
 and ``latency``): DESIGN.md "Lockstep contract", tests/test_lockstep_determinism.py.
@@ -95,15 +97,20 @@ def drive(
     mode: str = "lockstep",
     duration: float | None = None,
     port: int | None = None,
+    foxglove: int | None = None,
 ) -> tuple[Path, int, float]:
     """diffbot-sim and diffbotd as two processes over the bridge on 127.0.0.1:`port` (a
-    free one by default); returns the telemetry CSV, the daemon's exit status and the wall
-    seconds the daemon ran."""
+    free one by default); the daemon writes ``telemetry.csv`` and ``run.mcap`` in `out`
+    (and serves a live Foxglove view on `foxglove`). Returns the telemetry CSV, the
+    daemon's exit status and the wall seconds the daemon ran."""
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "telemetry.csv"
+    mcap_path = out / "run.mcap"
     port = free_port() if port is None else port
     sim = start_sim(port, mode, out / "sim.log")
     extra = [] if duration is None else ["--duration", str(duration)]
+    if foxglove is not None:
+        extra += ["--foxglove", str(foxglove)]
     wall = time.perf_counter()
     try:
         daemon = subprocess.run(
@@ -113,6 +120,7 @@ def drive(
                 "--channel", f"ws://127.0.0.1:{port}/",
                 "--laps", str(laps),
                 "--csv", str(csv_path),
+                "--mcap", str(mcap_path),
                 "--progress",
                 *extra,
             ],
@@ -138,6 +146,10 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         help="TCP port of the plant's python-can-remote server on 127.0.0.1 (default: a free one)",
     )
+    ap.add_argument(
+        "--foxglove", nargs="?", type=int, const=8765, metavar="PORT",
+        help="the daemon also serves a live Foxglove view on 127.0.0.1 (default 8765)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     if args.port is not None and not 1 <= args.port <= 65535:
         ap.error(f"--port must be 1..65535, got {args.port}")
@@ -147,7 +159,9 @@ def main(argv: list[str] | None = None) -> int:
         f"diffbot demo: diffbot-sim ({mode}, headless) and diffbotd as two processes over "
         f"ws://127.0.0.1/ ({where}); figure-eight, setup A, {args.laps} laps"
     )
-    csv_path, returncode, wall = drive(args.out, args.laps, mode, args.duration, args.port)
+    csv_path, returncode, wall = drive(
+        args.out, args.laps, mode, args.duration, args.port, args.foxglove
+    )
     if not csv_path.exists():
         print(f"no telemetry written; diffbotd exited {returncode}")
         return returncode or 1
@@ -166,6 +180,9 @@ def main(argv: list[str] | None = None) -> int:
         png = plot_run(tel, path, args.out / "demo.png", "diffbotd on the PyBullet plant, setup A")
         print(f"plot:      {png}")
     print(f"telemetry: {csv_path}\nsim log:   {args.out / 'sim.log'}")
+    mcap_path = args.out / "run.mcap"
+    if mcap_path.exists():
+        print(f"foxglove:  {mcap_path} (open in Foxglove with docs/foxglove-layout.json)")
     if returncode != 0:
         print(f"diffbotd exited {returncode}")
     return returncode

@@ -36,6 +36,7 @@ RECORD_EXAMPLES = """\
 examples:
   diffbot-can record run.log                    # candump -L format until Ctrl-C
   diffbot-can record --duration 30 run.blf      # Vector BLF, 30 s
+  diffbot-can record --duration 30 run.mcap     # MCAP: open in Foxglove, read with --log
   diffbot-can record -i virtual -c sim --duration 5 sim.asc
   diffbot-can record --time-base feedback lockstep.log   # simulated time of a lockstep run
 """
@@ -57,12 +58,12 @@ def _host_cmds() -> frozenset[int]:
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "record",
-        help="record the bus to a log file (.log, .asc, .blf, ...)",
+        help="record the bus to a log file (.log, .asc, .blf, .mcap, ...)",
         description="Write every frame received to FILE in the python-can format chosen by "
         "its extension (any python-can writes: .log candump -L, .asc, .blf, .csv, .trc, .db, "
-        ".txt, and .gz-compressed text formats), until --duration or Ctrl-C, in time order "
-        "and with the bus's channel name. Frames this process sends are not seen on some "
-        "interfaces (virtual).",
+        ".txt, and .gz-compressed text formats) or as MCAP (.mcap, channel /can/rx, for "
+        "Foxglove and --log), until --duration or Ctrl-C, in time order and with the bus's "
+        "channel name. Frames this process sends are not seen on some interfaces (virtual).",
         epilog=RECORD_EXAMPLES,
         formatter_class=HelpFormatter,
     )
@@ -125,7 +126,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     try:
-        check_log_path(args.file, key="file")
+        if not _is_mcap(args.file):
+            check_log_path(args.file, key="file")
     except ConfigError as exc:
         raise ToolError(str(exc), status=2) from None
     if args.time_base == "feedback" and not args.feedback_period > 0:
@@ -141,7 +143,10 @@ def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     with opened_bus(args) as bus:
         channel = _channel_name(args, bus)
         try:
-            writer = open_log_writer(args.file, channel)
+            if _is_mcap(args.file):
+                writer = _McapRecorder(args.file)
+            else:
+                writer = open_log_writer(args.file, channel)
         except Exception as exc:  # noqa: BLE001 - permission, missing plug-in, ...
             raise ToolError(f"cannot write {args.file}: {exc}") from None
         stored_channel = log_channel(channel, args.file)
@@ -185,6 +190,26 @@ def _channel_name(args: argparse.Namespace, bus: can.BusABC) -> str | None:
         # a python-can-remote URL: keep host:port, one token a candump reader can split on
         channel = "remote-" + channel.split("://", 1)[1].strip("/").replace("/", "-")
     return str(channel)
+
+
+def _is_mcap(file: str) -> bool:
+    return file.lower().endswith(".mcap")
+
+
+class _McapRecorder:
+    """python-can Listener interface over diffbot_hw's MCAP log: the frames on /can/rx at
+    their receive timestamps, the file Foxglove and ``--log`` read."""
+
+    def __init__(self, path: str) -> None:
+        from diffbot_hw.mcap_log import FoxgloveLog
+
+        self._log = FoxgloveLog(path, name="diffbot-can record")
+
+    def on_message_received(self, frame: can.Message) -> None:
+        self._log.frame("rx" if frame.is_rx else "tx", frame.timestamp, frame)
+
+    def stop(self) -> None:
+        self._log.close()
 
 
 def is_host_frame(frame: can.Message, host_cmds: frozenset[int] | None = None) -> bool:

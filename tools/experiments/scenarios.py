@@ -283,8 +283,10 @@ def run_scenario(
     plant: SimConfig | None = None,
     overrides: dict[str, Any] | None = None,
     transport: str = "link",
+    mcap: bool = False,
 ) -> RunOutput:
-    """Run one scenario in lockstep; writes ``telemetry.csv`` and ``config.json`` in ``out``.
+    """Run one scenario in lockstep; writes ``telemetry.csv`` and ``config.json`` in ``out``
+    (and ``run.mcap``, simulated time, with ``mcap``).
 
     ``duration`` [s of simulated time] > 0 stops the run early (short test versions);
     otherwise a run stops after :func:`time_limit` (a robot stuck at an obstacle).
@@ -312,6 +314,8 @@ def run_scenario(
     doc = daemon_doc(sc, channel, csv, laps, duration, pose)
     if overrides:
         doc = merge(doc, overrides)
+    if mcap:
+        doc["telemetry"].update(mcap=str(out / "run.mcap"), time_base="sim")
     cfg = parse_config(doc)
     simcfg = plant if plant is not None else sim_config(sc)
     (out / "config.json").write_text(
