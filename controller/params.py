@@ -7,9 +7,18 @@ from dataclasses import dataclass, field, fields
 
 from controller.feasibility import RULES
 
-__all__ = ["SpeedProfile", "FollowerParams", "SETUP_A_SPEED", "SETUP_B_SPEED", "UKF_MODELS"]
+__all__ = [
+    "SpeedProfile",
+    "GroundParams",
+    "FollowerParams",
+    "WHEEL_WINDOWS",
+    "SETUP_A_SPEED",
+    "SETUP_B_SPEED",
+    "UKF_MODELS",
+]
 
 UKF_MODELS = ("constrained", "paper")
+WHEEL_WINDOWS = ("ground", "motor")
 
 
 @dataclass(frozen=True)
@@ -31,6 +40,59 @@ class SpeedProfile:
 
 SETUP_A_SPEED = SpeedProfile(1.0, 0.5)
 SETUP_B_SPEED = SpeedProfile(1.5, 0.5)
+
+
+@dataclass(frozen=True)
+class GroundParams:
+    """What the ground allows (DESIGN.md, "What the ground allows"; not in the paper).
+
+    Robot geometry the wheel-load model needs (:mod:`controller.ground`):
+    - ``com_height`` h [m]: the *effective* height of the centre of mass for load
+      transfer. The PyBullet robot's geometric COM is 0.34 m high, but its right wheel
+      loses load as if h were about 0.40 m (the wheels' own spin and the caster's
+      swivel add to the roll moment); 0.40 is the value measured from PyBullet's
+      contact forces (tests/test_ground.py calibrates it).
+    - ``caster_x`` x_c [m]: the caster's ground contact along {B}'s x (the PyBullet
+      robot: swivel at -0.65 m, trail 0.05 m, trailing).
+    - ``gravity`` g [m/s^2].
+
+    Tyres and floor:
+    - ``mu``: Coulomb friction tyre-floor (the PyBullet tyre: 2.5).
+    - ``min_wheel_load`` N_min [N]: a driven wheel must keep at least this normal load
+      (lift-off guard).
+    - ``traction_margin`` in (0, 1]: fraction of the friction circle mu N that is used.
+    - ``motor_margin`` in (0, 1]: fraction of the motor window (eq. 33) the speed planner
+      plans with, leaving the rest to the feedback (the controller's own window is the
+      driver's full one).
+    """
+
+    com_height: float = 0.40
+    caster_x: float = -0.70
+    gravity: float = 9.81
+    mu: float = 2.5
+    min_wheel_load: float = 30.0
+    traction_margin: float = 0.85
+    motor_margin: float = 0.9
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            val = getattr(self, f.name)
+            if not math.isfinite(val):
+                raise ValueError(f"GroundParams.{f.name} must be finite, got {val!r}")
+        for name in ("com_height", "gravity", "mu"):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"GroundParams.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.caster_x == 0.0:
+            raise ValueError("GroundParams.caster_x must not be 0 (the caster is off the axle)")
+        if self.min_wheel_load < 0.0:
+            raise ValueError(
+                f"GroundParams.min_wheel_load must be >= 0 N, got {self.min_wheel_load!r}"
+            )
+        for name in ("traction_margin", "motor_margin"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(
+                    f"GroundParams.{name} must be in (0, 1], got {getattr(self, name)!r}"
+                )
 
 
 @dataclass(frozen=True)
