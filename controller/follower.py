@@ -49,9 +49,11 @@ from controller.accelerations import (
 )
 from controller.allocation import resultant, wheel_forces
 from controller.feasibility import FeasibilityCase, Window, fit_forces, saturate
+from controller.ground import traction_limits, wheel_loads
 from controller.params import FollowerParams
 from controller.path import BezierPath
 from controller.spatial import TABLE_I_INERTIA, Inertia, bias_force_scalar
+from controller.speed_plan import SpeedPlan
 from controller.target import target_speed
 from controller.ukf import EnvironmentUKF
 
@@ -100,6 +102,9 @@ class Command:
     the environmental force used this cycle (eq. 32); ``case`` the III.G branch;
     ``window`` the shifted window (eq. 25 shift) [N]; ``scale`` the low-priority scale
     ``k`` (NaN when not on the line); ``laps`` completed laps of a closed path.
+    ``v_limit`` [m/s]: the speed plan's cap at the previewed path point (NaN without a
+    plan); ``load_left``, ``load_right`` [N]: the predicted wheel normal loads the
+    traction window used (NaN with the motor-only window).
     """
 
     f_left: float
@@ -118,10 +123,27 @@ class Command:
     window: Window
     scale: float
     laps: int
+    v_limit: float = math.nan
+    load_left: float = math.nan
+    load_right: float = math.nan
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
+
+
+def _intersect(lo: float, hi: float, t: float) -> tuple[float, float]:
+    """Motor window ``[lo, hi]`` intersected with the traction window ``[-t, t]`` [N].
+
+    Where they do not overlap (a motor beyond its no-load speed can only brake, eq. 33)
+    the motor's bound nearest to zero wins: the motor cannot do otherwise.
+    """
+    a = lo if lo > -t else -t
+    b = hi if hi < t else t
+    if a <= b:
+        return a, b
+    edge = hi if hi < 0.0 else lo
+    return edge, edge
 
 
 class PathFollower:
@@ -132,6 +154,19 @@ class PathFollower:
     :meth:`set_inertia`. The target starts at ``start_s`` [m] if given, else at the path
     point nearest to the first state (give ``start_s`` where branches cross, as at the
     middle of a figure-eight).
+
+    ``load_inertia``: the robot's mass properties for the wheel-load model of the traction
+    window (default ``inertia``). It describes the physical robot and is not replaced by
+    :meth:`set_inertia`: the paper's deliberately corrupted estimates (IV.A) must not
+    shrink or grow what the tyres can take.
+
+    ``speed_plan``: a :class:`controller.speed_plan.SpeedPlan` of ``path`` (computed once,
+    e.g. by :func:`controller.speed_plan.plan_speed`). With it the requested ``v_B,cl(t)``
+    stays the request but is capped, at the robot's path point ``speed_preview`` seconds
+    ahead, by the planned limit plus the speed error that makes eq. (14) produce the
+    planned acceleration (``e = (2/k_bv) atanh(a_plan/a_max)``, since eq. 14 is
+    ``a_max tanh(k_bv e / 2)``): without that the robot arrives at a braking point too fast
+    by the lag's ``2/(a_max k_bv)`` seconds of deceleration.
     """
 
     def __init__(
@@ -140,8 +175,14 @@ class PathFollower:
         params: FollowerParams | None = None,
         inertia: Inertia = TABLE_I_INERTIA,
         start_s: float | None = None,
+        speed_plan: SpeedPlan | None = None,
+        load_inertia: Inertia | None = None,
     ) -> None:
         self.path = path
+        if load_inertia is not None and not isinstance(load_inertia, Inertia):
+            raise TypeError(f"expected Inertia, got {type(load_inertia).__name__}")
+        self._load_inertia = inertia if load_inertia is None else load_inertia
+        self.set_speed_plan(speed_plan)
         self.params = params if params is not None else FollowerParams()
         self._inertia = inertia
         p = self.params
@@ -220,6 +261,36 @@ class PathFollower:
             return 0.0
         s = self._s - self._s_origin
         return self._laps * self.path.length + s if self.path.closed else s
+
+    @property
+    def speed_plan(self) -> SpeedPlan | None:
+        return self._plan
+
+    def set_speed_plan(self, plan: SpeedPlan | None) -> None:
+        """Use ``plan`` (of this follower's path) from the next cycle on; None removes it."""
+        if plan is not None:
+            if not isinstance(plan, SpeedPlan):
+                raise TypeError(f"expected SpeedPlan, got {type(plan).__name__}")
+            if plan.closed != self.path.closed or not math.isclose(
+                plan.length, self.path.length, rel_tol=1e-9
+            ):
+                raise ValueError(
+                    f"speed plan of a {plan.length:.6g} m path does not match the "
+                    f"{self.path.length:.6g} m path being followed"
+                )
+        self._plan = plan
+
+    def _capped_speed(self, v_cl: float, s_robot: float) -> tuple[float, float]:
+        """``(v_B,cl, v_limit)``: the request capped by the plan (see the class doc)."""
+        p = self.params
+        v_lim, a_plan = self._plan.lookup(s_robot)  # type: ignore[union-attr]
+        r = a_plan / p.a_max
+        # eq. (14) saturates at a_max: ask for at most 95 % of it
+        r = -0.95 if r < -0.95 else 0.95 if r > 0.95 else r
+        cap = v_lim + (2.0 / p.k_bv) * math.atanh(r)
+        if cap < 0.0:
+            cap = 0.0
+        return (cap if cap < v_cl else v_cl), v_lim
 
     @property
     def inertia(self) -> Inertia:
@@ -343,6 +414,10 @@ class PathFollower:
             # The robot is hxc [m] ahead of the target along the path (eq. 10): stop it,
             # not the target, at the end.
             v_cl = min(v_cl, self._stop_speed(self._stop_at - self.travelled - hxc))
+        v_limit = math.nan
+        if self._plan is not None and not at_end:
+            s_robot = s + hxc + (v if v > 0.0 else 0.0) * p.speed_preview
+            v_cl, v_limit = self._capped_speed(v_cl, s_robot)
         a_vc = forward_accel_command(v_cl, v, p.a_max, p.k_bv)
         add_lp, a_lp = low_priority(a_vc, pt.c, dist)
 
@@ -369,6 +444,21 @@ class PathFollower:
         fx_lp = -m * yo * add_lp + m * a_lp
         f1_lp, f2_lp = wheel_forces(tau_lp, fx_lp, y1, y2)
         lo1, hi1, lo2, hi2 = limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi
+        n1 = n2 = math.nan
+        if p.wheel_window == "ground":
+            # Loads at the accelerations this cycle asks for (before scaling); the COM's
+            # acceleration of controller.ground.com_acceleration, written out.
+            li = self._load_inertia
+            xo, yo_l = li.x_o, li.y_o
+            add = add_hp + add_lp
+            w2 = w * w
+            a_x = a_lp - add * yo_l - w2 * xo
+            a_y = add * xo + w * v - w2 * yo_l
+            g = p.ground
+            n1, n2, _ = wheel_loads(a_x, a_y, li, g, y1, y2, braking_credit=False)
+            t1, t2 = traction_limits(n1, n2, li.m * a_y, g)
+            lo1, hi1 = _intersect(lo1, hi1, t1)
+            lo2, hi2 = _intersect(lo2, hi2, t2)
         window = Window(lo1 - f1_hp, hi1 - f1_hp, lo2 - f2_hp, hi2 - f2_hp)
 
         # Step 8 (eqs. 29-31)
@@ -407,6 +497,9 @@ class PathFollower:
             window=window,
             scale=scale,
             laps=self._laps,
+            v_limit=v_limit,
+            load_left=n1,
+            load_right=n2,
         )
 
     def _safe_command(self, limits: WheelLimits) -> Command:

@@ -112,6 +112,13 @@ class FollowerParams:
       (see :mod:`controller.follower`); 0 (default) disables it, 0.02-0.05 s suits
       noisy encoder speeds.
 
+    What the ground allows (beyond the paper): ``ground`` (:class:`GroundParams`) and
+    ``wheel_window``: ``"ground"`` (default) hands the feasibility step (III.G) the motor
+    window (eq. 33) intersected with each wheel's traction window
+    (:mod:`controller.ground`); ``"motor"`` is the paper's motor-only window (ablation).
+    ``speed_preview`` [s]: with a speed plan (:mod:`controller.speed_plan`) the cap on
+    ``v_B,cl`` is read this far ahead of the robot, to cover eq. (14)'s lag.
+
     Switches (the paper's ablations): ``estimate_environment`` (False: ``f_env = 0``),
     ``feasibility`` (False: plain per-wheel saturation, Fig. 8 right), ``feasibility_rule``
     (``"robust"`` | ``"paper"``), ``ukf_model`` (``"constrained"`` | ``"paper"``).
@@ -138,6 +145,9 @@ class FollowerParams:
     feasibility: bool = True
     feasibility_rule: str = "robust"
     ukf_model: str = "constrained"
+    ground: GroundParams = field(default_factory=GroundParams)
+    wheel_window: str = "ground"
+    speed_preview: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -172,6 +182,16 @@ class FollowerParams:
             raise ValueError(
                 f"feasibility_rule must be one of {RULES}, got {self.feasibility_rule!r}"
             )
+        if self.wheel_window not in WHEEL_WINDOWS:
+            raise ValueError(
+                f"wheel_window must be one of {WHEEL_WINDOWS}, got {self.wheel_window!r}"
+            )
+        if self.speed_preview < 0.0:
+            raise ValueError(
+                f"FollowerParams.speed_preview must be >= 0 s, got {self.speed_preview}"
+            )
+        if not isinstance(self.ground, GroundParams):
+            raise ValueError("FollowerParams.ground must be a GroundParams")
         if self.ukf_model not in UKF_MODELS:
             raise ValueError(f"ukf_model must be one of {UKF_MODELS}, got {self.ukf_model!r}")
         if not callable(self.speed):

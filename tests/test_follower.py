@@ -271,9 +271,14 @@ def closed_loop(
 ) -> Run:
     """Follower on the rigid-body plant at 100 Hz; cross-track error every cycle."""
     plant_kw = {"rolling_coeff": 0.01, **(plant_kw or {})}
+    # The rigid-body plant's tyres never slip: the paper's motor-only window describes it.
+    params_kw.setdefault("wheel_window", "motor")
     plant = RigidBodyPlant(PlantParams(f_stall=stall, **plant_kw), heading=math.pi / 4)
     follower = PathFollower(
-        path, FollowerParams(speed=speed, **params_kw), corrupted(0) if schedule else inertia
+        path,
+        FollowerParams(speed=speed, **params_kw),
+        corrupted(0) if schedule else inertia,
+        load_inertia=inertia,  # the traction window's loads: the real robot, not the estimate
     )
     run = Run()
     s = plant.state
