@@ -24,17 +24,23 @@ constraints: for fixed x every constraint is linear in u (the friction circle wi
 evaluated at the current u estimate and refined once), which gives a closed-form interval
 ``[u_lo(s, x), u_hi(s, x)]``. Then
 
-1. the maximum-velocity curve x_mvc(s): the largest x with a non-empty interval
-   (bisection, vectorised over the grid);
+1. the maximum-velocity curve x_mvc(s): the largest x whose interval is non-empty and
+   allows holding the speed (``u_hi >= 0``; bisection, vectorised over the grid). The
+   second condition drops states the robot could only pass through while braking (a
+   wheel beyond its no-load speed, eq. 33): slightly conservative where a braking arc
+   would cross them, but it makes ``v_limit`` a speed the robot can actually hold;
 2. a forward pass ``x_{k+1} = min(x_mvc, x_k + 2 ds u_hi)`` and a backward pass
    ``x_k = min(x_mvc, x_{k+1} - 2 ds u_lo)``; the profile is their minimum.
 
 Closed paths wrap: both passes start at the minimum of x_mvc and run two laps, and the
 second lap is kept. Open paths start and end at rest.
 
-Curvature jumps (an arc meeting a straight) would ask for infinite yaw acceleration; the
-curvature is averaged over ``transition`` metres (a centred moving average, wrapping on
-closed paths) before kappa' is taken, which spreads each jump over that length.
+Curvature jumps (an arc meeting a straight) would ask for infinite yaw acceleration; at
+each joint whose curvature jumps, kappa ramps linearly over ``transition`` metres centred
+on the joint (kappa' the ramp's slope there). Elsewhere the path's own kappa and kappa'
+(eq. 8) are used: a moving average over the whole path would flatten the peaks of
+kappa' on smooth paths and plan them too fast (measured: 6 % over the motor window on
+the figure eight).
 
 Two profiles come out (:class:`SpeedPlan`): ``v_limit`` (x_mvc and the backward pass: the
 fastest the robot may be at s and still stop or slow in time for what comes) and
@@ -331,26 +337,38 @@ class SpeedPlan:
 def _smoothed_curvature(
     path: BezierPath, n: int, ds: float, transition: float
 ) -> tuple[NDArray, NDArray]:
+    """kappa and kappa' on the grid: the path's own, except around each joint where the
+    curvature jumps, where kappa ramps linearly over ``transition`` metres."""
     s = np.arange(n) * ds
-    kap = np.array([path.at(min(si, path.length)).c for si in s])
-    half = int(round(0.5 * transition / ds))
-    if half > 0:
-        width = 2 * half + 1
-        kernel = np.ones(width) / width
-        if path.closed:
-            body = kap[:-1]
-            ext = np.concatenate([body[-half:], body, body[:half]])
-            sm = np.convolve(ext, kernel, mode="valid")
-            kap = np.append(sm, sm[0])
-        else:
-            ext = np.concatenate([np.full(half, kap[0]), kap, np.full(half, kap[-1])])
-            kap = np.convolve(ext, kernel, mode="valid")
+    length = path.length
+    pts = [path.at(min(si, length)) for si in s]
+    kap = np.array([q.c for q in pts])
+    dk = np.array([q.dc for q in pts])
+    if transition <= 0.0:
+        return kap, dk
+    t = path.table
+    # joints: the s that appears twice in the table (one row per side)
+    same = np.flatnonzero(np.diff(t[:, 0]) == 0.0)
+    jumps = [(float(t[i, 0]), float(t[i, 8]), float(t[i + 1, 8])) for i in same]
     if path.closed:
-        body = kap[:-1]
-        dk = (np.roll(body, -1) - np.roll(body, 1)) / (2.0 * ds)
-        dk = np.append(dk, dk[0])
-    else:
-        dk = np.gradient(kap, ds)
+        jumps.append((0.0, float(t[-1, 8]), float(t[0, 8])))
+    scale = max(1.0, float(np.max(np.abs(t[:, 8]))))
+    half = 0.5 * transition
+    for s_j, c_in, c_out in jumps:
+        if abs(c_out - c_in) <= 1e-6 * scale:
+            continue
+        lo, hi = s_j - half, s_j + half
+        if not path.closed:
+            lo, hi = max(lo, 0.0), min(hi, length)
+        k_lo, k_hi = path.at(lo).c, path.at(hi).c
+        slope = (k_hi - k_lo) / (hi - lo)
+        d = s - s_j
+        if path.closed:
+            d = (d + 0.5 * length) % length - 0.5 * length
+        sel = np.abs(d) <= half if path.closed else (s >= lo) & (s <= hi)
+        pos = (s_j + d[sel]) - lo
+        kap[sel] = k_lo + slope * pos
+        dk[sel] = slope
     return kap, dk
 
 
@@ -386,11 +404,11 @@ def plan_speed(
         )
     x_bad = np.full(n, x_top)
     lo1, hi1 = u_interval(table, x_bad, ground, motor, p)
-    x_ok[lo1 <= hi1] = x_top
+    x_ok[(lo1 <= hi1) & (hi1 >= 0.0)] = x_top
     for _ in range(60):
         mid = 0.5 * (x_ok + x_bad)
         lo_m, hi_m = u_interval(table, mid, ground, motor, p)
-        good = lo_m <= hi_m
+        good = (lo_m <= hi_m) & (hi_m >= 0.0)
         x_ok = np.where(good, mid, x_ok)
         x_bad = np.where(good, x_bad, mid)
         if np.all(x_bad - x_ok <= 1e-9 * x_top):
