@@ -2,7 +2,9 @@
 
 Runs the follower in closed loop on the rigid-body plant (setup A, corrupted inertia) so
 the timed calls see realistic states, feasibility cases and UKF inputs; only the
-controller calls are timed. Usage: ``python bench/controller_step.py [--cycles N]``.
+controller calls are timed. ``--window motor`` times the paper's motor-only window,
+``--plan`` adds a speed plan (controller.speed_plan) to the follower.
+Usage: ``python bench/controller_step.py [--cycles N] [--window ground|motor] [--plan]``.
 """
 
 from __future__ import annotations
@@ -14,9 +16,10 @@ import statistics
 import time
 
 from controller.follower import PathFollower, RobotState, WheelLimits
-from controller.params import FollowerParams
+from controller.params import WHEEL_WINDOWS, FollowerParams
 from controller.path import figure_eight
 from controller.spatial import TABLE_I_INERTIA, corrupted
+from controller.speed_plan import MotorLimits, PlanParams, plan_speed
 from controller.ukf import EnvironmentUKF
 from sim.rigid_body import PlantParams, RigidBodyPlant
 
@@ -37,11 +40,21 @@ def report(name: str, samples: list[float]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--cycles", type=int, default=3000)
+    ap.add_argument("--window", choices=WHEEL_WINDOWS, default="ground")
+    ap.add_argument("--plan", action="store_true")
     args = ap.parse_args()
 
     path = figure_eight()
-    plant = RigidBodyPlant(PlantParams(rolling_coeff=0.01), heading=math.pi / 4)
-    follower = PathFollower(path, FollowerParams(), corrupted(0))
+    plant_params = PlantParams(rolling_coeff=0.01)
+    plant = RigidBodyPlant(plant_params, heading=math.pi / 4)
+    params = FollowerParams(wheel_window=args.window)
+    plan = None
+    if args.plan:
+        motor = MotorLimits(plant_params.f_stall, plant_params.v_max)
+        plan = plan_speed(path, TABLE_I_INERTIA, params.ground, motor, PlanParams(accel_cap=1.8))
+    follower = PathFollower(
+        path, params, corrupted(0), speed_plan=plan, load_inertia=TABLE_I_INERTIA
+    )
     dt = 0.01
     step_t: list[float] = []
     ukf_inputs = []
