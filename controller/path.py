@@ -50,17 +50,19 @@ The same keys at the top level of a TOML file (``closed = true``, ``segments = [
 optional free-text keys ``name`` and ``description`` are ignored. Anything else is a
 :class:`PathError`.
 
-Rejected (``PathError``, with the offending segment index in ``.segment``): wrong shapes,
-empty lists, non-finite numbers, zero-length segments, segments whose derivative B'(u)
-vanishes (a cusp; includes a handle coinciding with its end point), gaps between
-consecutive segments (and, when closed, last to first), tangent reversals at a joint and,
-unless ``max_kink`` is raised, corners at a joint.
+Rejected (``PathError``, one line ``file: segment i: problem``, the offending segment index
+in ``.segment``): malformed or too deeply nested JSON/TOML, wrong shapes, empty lists,
+non-finite numbers, coordinates beyond ``MAX_COORDINATE`` (1e6 m), zero-length segments,
+segments whose derivative B'(u) vanishes (a cusp; includes a handle coinciding with its
+end point), gaps between consecutive segments (and, when closed, last to first), tangent
+reversals at a joint and, unless ``max_kink`` is raised, corners at a joint.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import reprlib
 import tomllib
 from bisect import bisect_left, bisect_right
 from collections.abc import Sequence
@@ -73,6 +75,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "MAX_COORDINATE",
     "TABLE_COLUMNS",
     "BezierPath",
     "PathError",
@@ -93,14 +96,38 @@ _QUAD_MAX_PANELS = 4096
 _CUSP_RTOL = 1e-6
 # A segment shorter than this [m] is treated as having zero length.
 _MIN_SEGMENT_LENGTH = 1e-9
+# Control points farther out than this [m] are rejected: a robot's path is not 1000 km
+# long, and coordinates near 1e308 overflow the arc-length and cusp arithmetic.
+MAX_COORDINATE = 1e6
+
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxstring, _REPR.maxother = 3, 5, 40, 40
+_REPR.maxlong = 40
+
+
+def _short(value: Any) -> str:
+    """A bounded repr for messages: a deeply nested or huge value must not blow up."""
+    return _REPR.repr(value)
 
 
 class PathError(ValueError):
-    """A path that cannot be followed or parsed; ``segment`` names the offending segment."""
+    """A path that cannot be followed or parsed, as one line: ``file: segment i: problem``.
 
-    def __init__(self, message: str, segment: int | None = None) -> None:
-        super().__init__(message if segment is None else f"segment {segment}: {message}")
+    ``segment`` names the offending segment (None when the problem is not a segment's),
+    ``file`` the path file (None for paths built in code), ``detail`` the problem alone.
+    """
+
+    def __init__(
+        self, message: str, segment: int | None = None, file: str | PathLike[str] | None = None
+    ) -> None:
+        where = "" if file is None else f"{file}: "
+        if segment is not None:
+            where += f"segment {segment}: "
+        super().__init__(where + " ".join(str(message).split()))
         self.segment = segment
+        self.file = file
+        self.detail = message
 
 
 @dataclass(frozen=True, slots=True)
@@ -217,7 +244,7 @@ def _as_segments(segments: Any) -> NDArray[np.float64]:
     elif isinstance(segments, Sequence) and not isinstance(segments, str | bytes):
         rows = list(segments)
     else:
-        raise PathError(f"segments must be a sequence of 4 control points, got {segments!r}")
+        raise PathError(f"segments must be a sequence of 4 control points, got {_short(segments)}")
     if not rows:
         raise PathError("a path needs at least one segment")
     out = np.empty((len(rows), 4, 2))
@@ -226,13 +253,22 @@ def _as_segments(segments: Any) -> NDArray[np.float64]:
             raise PathError("needs exactly 4 control points [[x, y], ...]", i)
         for k, pt in enumerate(seg):
             if isinstance(pt, str | bytes) or len(pt) != 2:
-                raise PathError(f"control point {k} must be [x, y], got {pt!r}", i)
+                raise PathError(f"control point {k} must be [x, y], got {_short(pt)}", i)
             for j, v in enumerate(pt):
                 if isinstance(v, bool) or not isinstance(v, int | float | np.number):
-                    raise PathError(f"control point {k} has a non-number {v!r}", i)
-                out[i, k, j] = float(v)
-        if not np.all(np.isfinite(out[i])):
-            raise PathError(f"non-finite control point in {out[i].tolist()}", i)
+                    raise PathError(f"control point {k} has a non-number {_short(v)}", i)
+                try:
+                    out[i, k, j] = float(v)
+                except OverflowError:
+                    raise PathError(
+                        f"control point {k} has a number too large: {_short(v)}", i
+                    ) from None
+                if not math.isfinite(out[i, k, j]):
+                    raise PathError(f"control point {k} is non-finite: {_short(pt)}", i)
+                if abs(out[i, k, j]) > MAX_COORDINATE:
+                    raise PathError(
+                        f"control point {k} = {_short(pt)} lies beyond +-{MAX_COORDINATE:g} m", i
+                    )
     return out
 
 
@@ -307,7 +343,7 @@ class BezierPath:
         max_kink: float = math.radians(1.0),
     ) -> None:
         if not isinstance(closed, bool | np.bool_):
-            raise PathError(f"closed must be true or false, got {closed!r}")
+            raise PathError(f"closed must be true or false, got {_short(closed)}")
         if not (math.isfinite(samples_per_metre) and samples_per_metre > 0):
             raise PathError(f"samples_per_metre must be > 0, got {samples_per_metre!r}")
         if min_samples_per_segment < 1:
@@ -379,7 +415,7 @@ class BezierPath:
     def from_points(cls, points: ArrayLike, closed: bool, **kwargs: Any) -> BezierPath:
         """Chained control points: 3n + 1 (open) or 3n (closed, ends at points[0])."""
         if isinstance(points, str | bytes) or not isinstance(points, Sequence | np.ndarray):
-            raise PathError(f"points must be a list of [x, y], got {points!r}")
+            raise PathError(f"points must be a list of [x, y], got {_short(points)}")
         pts = list(points)
         m = len(pts)
         if closed:
@@ -743,7 +779,7 @@ def path_from_dict(data: Any, **kwargs: Any) -> BezierPath:
         raise PathError("missing key 'closed' (true or false)")
     closed = data["closed"]
     if not isinstance(closed, bool):
-        raise PathError(f"'closed' must be true or false, got {closed!r}")
+        raise PathError(f"'closed' must be true or false, got {_short(closed)}")
     if ("segments" in data) == ("points" in data):
         raise PathError("give exactly one of 'segments' and 'points'")
     if "segments" in data:
@@ -753,10 +789,10 @@ def path_from_dict(data: Any, **kwargs: Any) -> BezierPath:
 
 def _check_points(points: Any) -> list[Any]:
     if isinstance(points, str | bytes) or not isinstance(points, Sequence):
-        raise PathError(f"'points' must be a list of [x, y], got {points!r}")
+        raise PathError(f"'points' must be a list of [x, y], got {_short(points)}")
     for j, pt in enumerate(points):
         if isinstance(pt, str | bytes) or not isinstance(pt, Sequence) or len(pt) != 2:
-            raise PathError(f"point {j} must be [x, y], got {pt!r}", max(j - 1, 0) // 3)
+            raise PathError(f"point {j} must be [x, y], got {_short(pt)}", max(j - 1, 0) // 3)
     return list(points)
 
 
@@ -765,18 +801,26 @@ def load_path(file: str | PathLike[str], **kwargs: Any) -> BezierPath:
     p = Path(file)
     suffix = p.suffix.lower()
     if suffix not in (".json", ".toml"):
-        raise PathError(f"{p}: unknown path file type {p.suffix!r} (use .json or .toml)")
+        raise PathError(f"unknown path file type {p.suffix!r} (use .json or .toml)", file=p)
+    kind = suffix[1:].upper()
     try:
         if suffix == ".json":
             data = json.loads(p.read_text(encoding="utf-8"))
         else:
             data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise PathError(f"{p}: malformed {suffix[1:].upper()}: {exc}") from exc
+        raise PathError(f"malformed {kind}: {exc}", file=p) from None
+    except RecursionError:
+        raise PathError(f"malformed {kind}: nested too deeply", file=p) from None
     try:
         return path_from_dict(data, **kwargs)
     except PathError as exc:
-        raise PathError(f"{p}: {exc}", exc.segment) from None
+        raise PathError(exc.detail, exc.segment, file=p) from None
+    except RecursionError:
+        raise PathError("nested too deeply to be a path", file=p) from None
+    except (ArithmeticError, ValueError, TypeError) as exc:
+        # anything the checks above let through must still name the file
+        raise PathError(f"cannot be used as a path: {exc}", file=p) from None
 
 
 def figure_eight(

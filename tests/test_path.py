@@ -779,3 +779,43 @@ def test_random_paths_are_monotone_and_unit_tangent(segs, fractions):
             # Chords are never longer than the arc: interpolated positions are 1-Lipschitz.
             assert math.hypot(pt.x - prev.x, pt.y - prev.y) <= (pt.s - prev.s) * (1 + 1e-9) + 1e-12
         prev = pt
+
+
+# ---------------------------------------------------------------- hostile files
+@pytest.mark.parametrize(
+    ("text", "words", "segment"),
+    [
+        ('{"closed": true, "segments": ' + "[" * 100_000 + "]" * 100_000 + "}",
+         "nested too deeply", None),
+        ('{"closed": false, "segments": [[[0,0],[1,0],[2,0],' + "[" * 5000 + "]" * 5000
+         + "]]}", "nested too deeply", None),
+        ('{"closed": false, "segments": [[[0,0],[1,0],[2,0],[' + "[" * 50 + "]" * 50
+         + ', 0]]]}', "control point 3 has a non-number", 0),
+        ('{"closed": false, "segments": [[[0,0],[1,0],[2,0],[3,0]], '
+         '[[3,0],[1e308,0],[5,0],[6,0]]]}', "beyond", 1),
+        ('{"closed": false, "segments": [[[0,0],[1,0],[2,0],[1e999,0]]]}', "non-finite", 0),
+        ('{"closed": false, "segments": [[[0,0],[1,0],[2,0],[' + "9" * 400 + ',0]]]}',
+         "too large", 0),
+        ('{"closed": false, "points": [' + "[" * 50 + "]" * 50 + "]}", "point 0", 0),
+    ],
+)  # fmt: skip
+def test_hostile_files_give_one_line_naming_file_and_segment(tmp_path, text, words, segment):
+    f = tmp_path / "evil.json"
+    f.write_text(text)
+    with pytest.raises(PathError, match=words) as err:
+        load_path(f)
+    msg = str(err.value)
+    assert msg.startswith(f"{f}: ") and "\n" not in msg and len(msg) < 400, msg
+    assert err.value.segment == segment and err.value.file == f
+    if segment is not None:
+        assert msg.count("segment") == 1, msg
+        assert msg.startswith(f"{f}: segment {segment}: "), msg
+
+
+def test_file_errors_name_the_segment_once(tmp_path):
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps({"closed": False, "segments": replaced(2, [[6, 1], [7, 1], [8, 1]])}))
+    with pytest.raises(PathError) as err:
+        load_path(f)
+    assert str(err.value).startswith(f"{f}: segment 2: ")
+    assert str(err.value).count("segment 2") == 1
