@@ -102,8 +102,8 @@ class Command:
     the environmental force used this cycle (eq. 32); ``case`` the III.G branch;
     ``window`` the shifted window (eq. 25 shift) [N]; ``scale`` the low-priority scale
     ``k`` (NaN when not on the line); ``laps`` completed laps of a closed path.
-    ``v_limit`` [m/s]: the speed plan's cap at the previewed path point (NaN without a
-    plan); ``load_left``, ``load_right`` [N]: the predicted wheel normal loads the
+    ``v_limit`` [m/s]: the speed plan's ``v_plan`` at the previewed path point (NaN
+    without a plan); ``load_left``, ``load_right`` [N]: the predicted wheel normal loads the
     traction window used (NaN with the motor-only window).
     """
 
@@ -163,10 +163,9 @@ class PathFollower:
     ``speed_plan``: a :class:`controller.speed_plan.SpeedPlan` of ``path`` (computed once,
     e.g. by :func:`controller.speed_plan.plan_speed`). With it the requested ``v_B,cl(t)``
     stays the request but is capped, at the robot's path point ``speed_preview`` seconds
-    ahead, by the planned limit plus the speed error that makes eq. (14) produce the
-    planned acceleration (``e = (2/k_bv) atanh(a_plan/a_max)``, since eq. 14 is
-    ``a_max tanh(k_bv e / 2)``): without that the robot arrives at a braking point too fast
-    by the lag's ``2/(a_max k_bv)`` seconds of deceleration.
+    ahead, by the speed for which eq. (14) (``a_max tanh(k_bv e / 2)`` of the speed error
+    ``e``) produces the plan's acceleration (:meth:`_capped_speed`): a cap of ``v_limit``
+    alone would reach a braking point too fast by eq. 14's lag of ``2/(a_max k_bv)`` s.
     """
 
     def __init__(
@@ -215,6 +214,7 @@ class PathFollower:
         self._prev: RobotState | None = None
         self._prev_cl = (0.0, 0.0)  # (tau, f_x) commanded in the last cycle
         self._zf: tuple[float, float] | None = None  # filtered measurement
+        self._acc = (0.0, 0.0)  # (alpha_ddot, a) measured over the last cycle
         self._uf: tuple[float, float, float] | None = None  # filtered model input
         self._env = (0.0, 0.0)
         self._ukf.reset()
@@ -280,14 +280,24 @@ class PathFollower:
                 )
         self._plan = plan
 
-    def _capped_speed(self, v_cl: float, s_robot: float) -> tuple[float, float]:
-        """``(v_B,cl, v_limit)``: the request capped by the plan (see the class doc)."""
+    def _capped_speed(self, v_cl: float, s_robot: float, v: float) -> tuple[float, float]:
+        """``(v_B,cl, v_limit)``: the request capped by the plan (see the class doc).
+
+        The cap is the ``v_B,cl`` for which eq. (14) yields the acceleration that tracks the
+        plan: ``a = a_plan + (a_max k_bv / 2)(v_plan - v)`` (the planned acceleration plus
+        eq. 14's own gain on the speed error), i.e. ``v + (2/k_bv) atanh(a / a_max)``. A
+        robot well below the limit is not held back; one on it follows the plan's
+        braking without eq. 14's lag.
+        """
         p = self.params
         v_lim, a_plan = self._plan.lookup(s_robot)  # type: ignore[union-attr]
-        r = a_plan / p.a_max
-        # eq. (14) saturates at a_max: ask for at most 95 % of it
-        r = -0.95 if r < -0.95 else 0.95 if r > 0.95 else r
-        cap = v_lim + (2.0 / p.k_bv) * math.atanh(r)
+        a = a_plan + 0.5 * p.a_max * p.k_bv * (v_lim - v)
+        r = a / p.a_max
+        if r >= 0.95:  # eq. (14) saturates at a_max: the request is not capped
+            return v_cl, v_lim
+        if r < -0.95:
+            r = -0.95
+        cap = v + (2.0 / p.k_bv) * math.atanh(r)
         if cap < 0.0:
             cap = 0.0
         return (cap if cap < v_cl else v_cl), v_lim
@@ -387,6 +397,10 @@ class PathFollower:
         s = self._s
         assert s is not None
         pt = self.path.at(s)
+        prev = self._prev
+        if prev is not None and state.t > prev.t:
+            h = state.t - prev.t
+            self._acc = ((state.omega - prev.omega) / h, (state.v - prev.v) / h)
         # Step 9 of the previous cycle (III.H): its measurement is available now.
         if p.estimate_environment:
             self._update_environment(state)
@@ -417,7 +431,7 @@ class PathFollower:
         v_limit = math.nan
         if self._plan is not None and not at_end:
             s_robot = s + hxc + (v if v > 0.0 else 0.0) * p.speed_preview
-            v_cl, v_limit = self._capped_speed(v_cl, s_robot)
+            v_cl, v_limit = self._capped_speed(v_cl, s_robot, v)
         a_vc = forward_accel_command(v_cl, v, p.a_max, p.k_bv)
         add_lp, a_lp = low_priority(a_vc, pt.c, dist)
 
@@ -446,17 +460,19 @@ class PathFollower:
         lo1, hi1, lo2, hi2 = limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi
         n1 = n2 = math.nan
         if p.wheel_window == "ground":
-            # Loads at the accelerations this cycle asks for (before scaling); the COM's
-            # acceleration of controller.ground.com_acceleration, written out.
+            # Loads at the acceleration measured over the last cycle (what the wheels
+            # actually deliver; the demanded one, before feasibility scaling, would
+            # predict unloading that never happens), with the COM's acceleration of
+            # controller.ground.com_acceleration written out; no braking credit.
             li = self._load_inertia
             xo, yo_l = li.x_o, li.y_o
-            add = add_hp + add_lp
+            add_m, a_m = self._acc
             w2 = w * w
-            a_x = a_lp - add * yo_l - w2 * xo
-            a_y = add * xo + w * v - w2 * yo_l
+            a_x = a_m - add_m * yo_l - w2 * xo
+            a_y = add_m * xo + w * v - w2 * yo_l
             g = p.ground
             n1, n2, _ = wheel_loads(a_x, a_y, li, g, y1, y2, braking_credit=False)
-            t1, t2 = traction_limits(n1, n2, li.m * a_y, g)
+            t1, t2 = traction_limits(n1, n2, li.m * a_y, g, margin=1.0)
             lo1, hi1 = _intersect(lo1, hi1, t1)
             lo2, hi2 = _intersect(lo2, hi2, t2)
         window = Window(lo1 - f1_hp, hi1 - f1_hp, lo2 - f2_hp, hi2 - f2_hp)

@@ -24,10 +24,17 @@ Traction window. A driven wheel's ground force obeys the friction circle
 ``f_i^2 + f_yi^2 <= (mu N_i)^2``. The caster swivels, so the lateral force ``m a_y`` is
 carried by the driven wheels, shared in proportion to their loads:
 ``f_yi = m a_y N_i / (N_1 + N_2)``. Then ``|f_i| <= N_i sqrt(mu^2 - r^2)`` with the
-common lateral ratio ``r = m a_y / (N_1 + N_2)``; ``mu`` is scaled by the traction
-margin. A lifted wheel (N_i <= 0) has no window. The lift-off guard ``N_min`` is a
-planning constraint (:mod:`controller.speed_plan`): here the window shrinks continuously
-with the load, so the feasibility step sees no jump as a wheel unloads.
+common lateral ratio ``r = m a_y / (N_1 + N_2)``; ``mu`` is scaled by a margin (the
+planner's ``traction_margin``; the follower uses the full circle). A lifted wheel
+(N_i <= 0) has no window. The lift-off guard ``N_min`` is a planning constraint
+(:mod:`controller.speed_plan`): here the window shrinks continuously with the load, so
+the feasibility step sees no jump as a wheel unloads.
+
+The follower evaluates the loads at the acceleration measured over the last cycle
+(what the wheels delivered), not at the one it is about to demand: the demand before
+feasibility scaling (eq. 14 saturated at a_max, the orientation spring) predicts an
+unloading that never happens and starves the feedback (measured on the rigid-body
+plant at the "fastest" request: 65 mm RMS with the demanded, 6 mm with the measured).
 """
 
 from __future__ import annotations
@@ -74,13 +81,17 @@ def wheel_loads(
 
 
 def traction_limits(
-    n_left: float, n_right: float, lateral: float, ground: GroundParams
+    n_left: float,
+    n_right: float,
+    lateral: float,
+    ground: GroundParams,
+    margin: float | None = None,
 ) -> tuple[float, float]:
     """Largest longitudinal force magnitude [N] each driven wheel can take without
-    slipping: friction circle at ``traction_margin * mu`` with the lateral force
-    ``lateral`` [N] (``m a_y``) shared by load; 0 for a lifted wheel and for both when
-    the lateral force alone exceeds the friction available."""
-    mu = ground.traction_margin * ground.mu
+    slipping: friction circle at ``margin * mu`` (default ``ground.traction_margin``)
+    with the lateral force ``lateral`` [N] (``m a_y``) shared by load; 0 for a lifted
+    wheel and for both when the lateral force alone exceeds the friction available."""
+    mu = (ground.traction_margin if margin is None else margin) * ground.mu
     total = (n_left if n_left > 0.0 else 0.0) + (n_right if n_right > 0.0 else 0.0)
     if total <= 0.0:
         return 0.0, 0.0

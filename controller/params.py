@@ -58,9 +58,15 @@ class GroundParams:
 
     Tyres and floor:
     - ``mu``: Coulomb friction tyre-floor (the PyBullet tyre: 2.5).
-    - ``min_wheel_load`` N_min [N]: a driven wheel must keep at least this normal load
-      (lift-off guard).
-    - ``traction_margin`` in (0, 1]: fraction of the friction circle mu N that is used.
+    - ``min_wheel_load`` N_min [N]: the speed planner keeps at least this normal load on
+      each driven wheel (lift-off guard; a third of the PyBullet robot's lighter wheel at
+      rest). Measured on the rigid-body plant, setup B's motors, "fastest" request: 30 N
+      plans a 13.06 s lap that the follower drives with 15 mm RMS (the inner wheel's
+      friction window leaves the feedback no room), 50 N a 13.29 s plan driven in 13.64 s
+      at 0.9 mm RMS, 70 N 13.88 s / 14.2 s at 0.4 mm.
+    - ``traction_margin`` in (0, 1]: fraction of the friction circle mu N the speed
+      planner plans with; the follower's traction window is the full circle, as its motor
+      window is the driver's full one (the margins are the feedback's headroom).
     - ``motor_margin`` in (0, 1]: fraction of the motor window (eq. 33) the speed planner
       plans with, leaving the rest to the feedback (the controller's own window is the
       driver's full one).
@@ -70,7 +76,7 @@ class GroundParams:
     caster_x: float = -0.70
     gravity: float = 9.81
     mu: float = 2.5
-    min_wheel_load: float = 30.0
+    min_wheel_load: float = 50.0
     traction_margin: float = 0.85
     motor_margin: float = 0.9
 

@@ -45,8 +45,9 @@ the figure eight).
 Two profiles come out (:class:`SpeedPlan`): ``v_limit`` (x_mvc and the backward pass: the
 fastest the robot may be at s and still stop or slow in time for what comes) and
 ``v_plan`` (also the forward pass from rest: the time-optimal profile, whose
-:attr:`SpeedPlan.lap_time` is the bound a run can be compared with). Look-ups are O(1) on
-the uniform grid.
+:attr:`SpeedPlan.lap_time` is the bound a run can be compared with). The follower tracks
+``v_plan`` and its acceleration (:meth:`SpeedPlan.lookup`, O(1) on the uniform grid): it
+accelerates out of a turn as fast as the motors and tyres allow, and no faster.
 """
 
 from __future__ import annotations
@@ -282,8 +283,8 @@ class SpeedPlan:
     ``v_limit`` [m/s]: the speed the robot may have at s (max-velocity curve and braking);
     ``v_plan`` [m/s]: the time-optimal profile (also accelerating from rest on open paths
     and from the slowest point around on closed ones); ``accel`` [m/s^2]: its path
-    acceleration ``v dv/ds`` on ``v_limit``. ``kappa`` [1/m]: the curvature the planner
-    used (jumps spread over the transition length).
+    acceleration ``v dv/ds`` (on the interval starting at each grid point). ``kappa``
+    [1/m]: the curvature the planner used (jumps spread over the transition length).
     """
 
     ds: float
@@ -295,7 +296,7 @@ class SpeedPlan:
     kappa: NDArray
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_vl", self.v_limit.tolist())
+        object.__setattr__(self, "_vl", self.v_plan.tolist())
         object.__setattr__(self, "_al", self.accel.tolist())
         object.__setattr__(self, "_n", len(self._vl))
         object.__setattr__(self, "_inv_ds", 1.0 / self.ds)
@@ -316,7 +317,7 @@ class SpeedPlan:
         return float(np.sum(dt[np.isfinite(dt)]))
 
     def lookup(self, s: float) -> tuple[float, float]:
-        """``(v_limit, accel)`` at path distance ``s`` [m] (wrapped on closed paths,
+        """``(v_plan, accel)`` at path distance ``s`` [m] (wrapped on closed paths,
         clamped on open ones): linear interpolation on the grid, O(1)."""
         n = self._n
         q = s * self._inv_ds
@@ -468,9 +469,8 @@ def plan_speed(
     x_plan = np.minimum(x_lim, x_fw)
     v_lim = np.sqrt(np.maximum(x_lim, 0.0))
     v_plan = np.sqrt(np.maximum(x_plan, 0.0))
-    # path acceleration of the limit profile, d(v^2/2)/ds, backward differences where it
-    # brakes (the limit is made of braking arcs) so the preview sees the braking early
-    dx = np.diff(x_lim) / (2.0 * ds)
+    # path acceleration of the time-optimal profile, d(v^2/2)/ds, per grid interval
+    dx = np.diff(x_plan) / (2.0 * ds)
     if path.closed:
         acc = np.append(dx, dx[0])
     else:
