@@ -10,6 +10,7 @@ from controller.feasibility import RULES
 __all__ = [
     "SpeedProfile",
     "GroundParams",
+    "PlanParams",
     "FollowerParams",
     "WHEEL_WINDOWS",
     "SETUP_A_SPEED",
@@ -102,6 +103,31 @@ class GroundParams:
 
 
 @dataclass(frozen=True)
+class PlanParams:
+    """Tuning of :func:`plan_speed`.
+
+    ``ds`` [m]: grid spacing; ``transition`` [m]: length over which curvature jumps are
+    spread; ``accel_cap`` [m/s^2]: bound on |s_ddot| (0 = none); ``v_cap`` [m/s]: an upper
+    bound on the speed (0 = none); ``motor_only``: plan with the motor windows alone (the
+    paper's view; the ablation).
+    """
+
+    ds: float = 0.02
+    transition: float = 0.3
+    accel_cap: float = 0.0
+    v_cap: float = 0.0
+    motor_only: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("ds", "transition", "accel_cap", "v_cap"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"PlanParams.{name} must be finite and >= 0, got {v!r}")
+        if self.ds <= 0.0:
+            raise ValueError(f"PlanParams.ds must be > 0 m, got {self.ds!r}")
+
+
+@dataclass(frozen=True)
 class FollowerParams:
     """Tuning of :class:`controller.follower.PathFollower`.
 
@@ -122,6 +148,9 @@ class FollowerParams:
     ``wheel_window``: ``"ground"`` (default) hands the feasibility step (III.G) the motor
     window (eq. 33) intersected with each wheel's traction window
     (:mod:`controller.ground`); ``"motor"`` is the paper's motor-only window (ablation).
+    ``speed_planner``: whoever builds the follower from these params (the daemon) plans
+    the speed profile with ``plan`` (:class:`PlanParams`,
+    :func:`controller.speed_plan.plan_for_follower`) and hands it to the follower.
     ``speed_preview`` [s]: with a speed plan (:mod:`controller.speed_plan`) the cap on
     ``v_B,cl`` is read this far ahead of the robot, to cover eq. (14)'s lag.
 
@@ -152,6 +181,8 @@ class FollowerParams:
     feasibility_rule: str = "robust"
     ukf_model: str = "constrained"
     ground: GroundParams = field(default_factory=GroundParams)
+    plan: PlanParams = field(default_factory=PlanParams)
+    speed_planner: bool = False
     wheel_window: str = "ground"
     speed_preview: float = 0.1
 

@@ -53,12 +53,12 @@ accelerates out of a turn as fast as the motors and tyres allow, and no faster.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.params import GroundParams
+from controller.params import FollowerParams, GroundParams, PlanParams
 from controller.path import BezierPath
 from controller.spatial import Inertia
 
@@ -68,6 +68,7 @@ __all__ = [
     "PlanParams",
     "SpeedPlan",
     "path_constraints",
+    "plan_for_follower",
     "plan_speed",
     "u_interval",
 ]
@@ -88,31 +89,6 @@ class MotorLimits:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"MotorLimits.{name} must be finite and > 0, got {v!r}")
-
-
-@dataclass(frozen=True)
-class PlanParams:
-    """Tuning of :func:`plan_speed`.
-
-    ``ds`` [m]: grid spacing; ``transition`` [m]: length over which curvature jumps are
-    spread; ``accel_cap`` [m/s^2]: bound on |s_ddot| (0 = none); ``v_cap`` [m/s]: an upper
-    bound on the speed (0 = none); ``motor_only``: plan with the motor windows alone (the
-    paper's view; the ablation).
-    """
-
-    ds: float = 0.02
-    transition: float = 0.3
-    accel_cap: float = 0.0
-    v_cap: float = 0.0
-    motor_only: bool = False
-
-    def __post_init__(self) -> None:
-        for name in ("ds", "transition", "accel_cap", "v_cap"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"PlanParams.{name} must be finite and >= 0, got {v!r}")
-        if self.ds <= 0.0:
-            raise ValueError(f"PlanParams.ds must be > 0 m, got {self.ds!r}")
 
 
 # Columns of the per-grid-point coefficient table (path_constraints): each quantity is
@@ -371,6 +347,20 @@ def _smoothed_curvature(
         kap[sel] = k_lo + slope * pos
         dk[sel] = slope
     return kap, dk
+
+
+def plan_for_follower(
+    path: BezierPath, params: FollowerParams, inertia: Inertia, motor: MotorLimits
+) -> SpeedPlan:
+    """The plan a :class:`controller.follower.PathFollower` with ``params`` should track:
+    ``params.ground`` and ``params.plan``, the wheel positions of ``params``, and (when
+    ``params.plan.accel_cap`` is 0) 90 % of eq. (14)'s ``a_max`` as acceleration cap,
+    since the follower cannot command more than ``a_max``. ``inertia`` is the physical
+    robot's (the follower's ``load_inertia``)."""
+    plan = params.plan
+    if plan.accel_cap == 0.0:
+        plan = replace(plan, accel_cap=0.9 * params.a_max)
+    return plan_speed(path, inertia, params.ground, motor, plan, params.y_left, params.y_right)
 
 
 def plan_speed(
