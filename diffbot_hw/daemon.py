@@ -30,6 +30,7 @@ from collections.abc import Callable, Sequence
 from controller.follower import Command, PathFollower
 from controller.path import BezierPath, figure_eight, load_path
 from controller.spatial import Inertia, corrupted
+from controller.speed_plan import MotorLimits, plan_for_follower
 from diffbot_hw import realtime
 from diffbot_hw.bus import BusConfig, BusOpenError, DriveBus
 from diffbot_hw.canlog import CanLogWriter
@@ -112,14 +113,25 @@ def build_follower(
     :func:`start_on_path`). Every kind offers PathFollower's interface: step(state, limits,
     dt) -> Command, set_stop, set_inertia, travelled, laps, path."""
     r = cfg.robot
-    inertia = Inertia(m=r.mass, I_o=r.inertia, x_o=r.com_x, y_o=r.com_y)
-    if r.inertia_schedule == "paper":
-        inertia = corrupted(0, inertia)
+    base = Inertia(m=r.mass, I_o=r.inertia, x_o=r.com_x, y_o=r.com_y)
+    inertia = corrupted(0, base) if r.inertia_schedule == "paper" else base
     if cfg.controller_kind == "pure_pursuit":
         from controller.pure_pursuit import PurePursuitFollower
 
         return PurePursuitFollower(path, cfg.controller, inertia, start_s=start_s)
-    return PathFollower(path, cfg.controller, inertia, start_s=start_s)
+    plan = None
+    if cfg.controller.speed_planner:
+        # the weaker drive bounds both wheels (the planner takes one eq. 33 motor)
+        motor = MotorLimits(
+            min(cfg.left.stall_force, cfg.right.stall_force),
+            min(cfg.left.no_load_speed, cfg.right.no_load_speed),
+        )
+        plan = plan_for_follower(path, cfg.controller, base, motor)
+    # the traction window's wheel loads describe the real robot, never the corrupted
+    # estimate of the paper's experiments
+    return PathFollower(
+        path, cfg.controller, inertia, start_s=start_s, speed_plan=plan, load_inertia=base
+    )
 
 
 class Daemon:
