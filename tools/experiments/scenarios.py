@@ -12,7 +12,11 @@ Scenarios (Section IV; "B" means stall force 150 N on the plant's true motors *a
 daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
 
 ===================  =========================================================================
-``A``, ``B``         Table I setups, five laps, inertia estimate corrupted per lap (IV.A)
+``A``, ``B``         Table I setups, five laps, inertia estimate corrupted per lap (IV.A);
+                     ``B`` with the speed planner and the traction window (issue 10)
+``B_paper``          setup B with the paper-literal controller (motor-only window, no plan)
+``fastest``          setup B's motors, true estimate, request 6 m/s: the planner decides
+``fastest_slippery`` the same on a floor with tyre mu 0.8 (plant and controller told)
 ``obstacles``        setup A, v_B,cl = 1.5 constant, fixed 10 cm cuboids across the path
 ``obstacles_5cm``    the same with 5 cm cuboids (on this plant 10 cm stop both controllers)
 ``no_env``           setup B, ``estimate_environment = false``, the second lap's estimate
@@ -47,6 +51,7 @@ from diffbot_hw.daemon import Daemon
 from sim.drive import DriveParams
 from sim.faults import FaultConfig, PayloadShift
 from sim.plant import Plant
+from sim.robot import RobotParams
 from sim.scenario import SimConfig
 from sim.world import Obstacle, WorldParams, load_path_json, obstacles_on_path
 
@@ -96,6 +101,7 @@ class Scenario:
     controller: dict[str, Any] = field(default_factory=dict)
     obstacles: bool = False
     obstacle_height: float = 0.10
+    tyre_mu: float | None = None  # tyre-floor friction of the plant (None: sim.robot's)
     payload_shift: tuple[PayloadShift, ...] = ()
 
     @property
@@ -121,7 +127,10 @@ def _pp(s: Scenario) -> Scenario:
 
 _BASE = [
     Scenario("A", "setup A (300 N, v = 1 + 0.5 cos t), IV.A corruption", "A"),
-    Scenario("B", "setup B (150 N, v = 1.5 + 0.5 cos t), IV.A corruption", "B"),
+    Scenario(
+        "B", "setup B (150 N, v = 1.5 + 0.5 cos t), IV.A corruption, speed planner", "B",
+        controller={"speed_planner": True},
+    ),
     Scenario(
         "obstacles", "setup A, v = 1.5, 10 cm cuboids, IV.A corruption", "A",
         speed=(1.5, 0.0), obstacles=True,
@@ -145,15 +154,31 @@ SCENARIOS.update(
             "setup B, no environmental force estimate, corrupted(1) estimate",
             "B",
             estimate=corrupted(1),
-            controller={"estimate_environment": False},
+            # the held estimate is the only robot description the daemon gets, so the
+            # traction window's loads would be a 35 kg robot's: the paper's motor window
+            controller={"estimate_environment": False, "wheel_window": "motor"},
         ),
         "B_lap2": Scenario(
             "B_lap2", "setup B, corrupted(1) estimate held (control for no_env)", "B",
-            estimate=corrupted(1),
+            estimate=corrupted(1), controller={"wheel_window": "motor"},
         ),
         "no_feasibility": Scenario(
             "no_feasibility", "setup B, no feasibility scaling (per-wheel clamp)", "B",
             controller={"feasibility": False},
+        ),
+        "B_paper": Scenario(
+            "B_paper", "setup B, IV.A corruption, the paper's controller (motor window only)",
+            "B", controller={"wheel_window": "motor"},
+        ),
+        "fastest": Scenario(
+            "fastest", "setup B's 150 N, true estimate, v_B,cl = 6 m/s, the planner decides",
+            "B", estimate=TABLE_I_INERTIA, speed=(6.0, 0.0),
+            controller={"speed_planner": True},
+        ),
+        "fastest_slippery": Scenario(
+            "fastest_slippery", "as fastest on a floor with tyre mu 0.8", "B",
+            estimate=TABLE_I_INERTIA, speed=(6.0, 0.0), tyre_mu=0.8,
+            controller={"speed_planner": True, "ground": {"mu": 0.8}},
         ),
         "ukf_paper": Scenario(
             "ukf_paper", "setup B, the paper's literal UKF model (top 2 of Phi(f - b))", "B",
@@ -245,6 +270,9 @@ def daemon_doc(
 def sim_config(sc: Scenario) -> SimConfig:
     """The plant for a scenario: true motors, obstacles, payload shift."""
     world = WorldParams()
+    if sc.tyre_mu is not None:
+        # Bullet multiplies the two bodies' coefficients: the floor's factor sets the mu
+        world = replace(world, ground_friction=sc.tyre_mu / RobotParams().wheel_friction)
     if sc.obstacles:
         points, _ = load_path_json(FIGURE_EIGHT)
         world = replace(
