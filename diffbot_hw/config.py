@@ -6,7 +6,9 @@ bad key or value is reported with its dotted name, the value and what is allowed
 ``can0``; ``config/sim.toml`` the same robot against the simulated plant.
 
 ``[bus]``        python-can: interface, channel, bitrate, ``[bus.kwargs]``.
-``[robot]``      the controller's estimate of the robot: mass, inertia, COM, wheel track.
+``[robot]``      the controller's estimate of the robot: mass, inertia, COM, wheel track,
+                 COM height and caster position (wheel loads).
+``[ground]``     tyre friction and the speed planner's margins (what the ground allows).
 ``[axes.left]`` / ``[axes.right]``  one drive each: node id, direction, gearing, motor curve.
 ``[path]``       control-point file (relative to the config file) or the built-in figure-eight,
                  number of laps of a closed path.
@@ -35,6 +37,7 @@ __all__ = [
     "BusSection",
     "ConfigError",
     "DaemonConfig",
+    "GroundSection",
     "LoopSection",
     "PathSection",
     "PoseSection",
@@ -64,10 +67,28 @@ class RobotSection:
     com_x: float = spec(-0.17, doc="x_o of the COM in {B} [m]")
     com_y: float = spec(0.10, doc="y_o of the COM in {B} [m]")
     track: float = spec(0.6, gt=0.0, doc="wheel separation [m]; wheels at y = +-track/2")
+    com_height: float = spec(
+        0.40, gt=0.0, doc="effective COM height for load transfer [m] (plant: 0.40)"
+    )
+    caster_x: float = spec(-0.70, doc="caster ground contact along {B}'s x [m]")
     inertia_schedule: str = spec(
         "fixed",
         choices=("fixed", "paper"),
         doc="'paper': corrupt the estimate per lap as in IV.A (experiments)",
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundSection:
+    """What the ground allows; see :class:`controller.params.GroundParams`."""
+
+    mu: float = spec(2.5, gt=0.0, doc="tyre-floor friction coefficient")
+    min_wheel_load: float = spec(50.0, min=0.0, doc="planner's lift-off guard [N]")
+    traction_margin: float = spec(
+        0.85, gt=0.0, max=1.0, doc="fraction of the friction circle the planner uses"
+    )
+    motor_margin: float = spec(
+        0.9, gt=0.0, max=1.0, doc="fraction of the motor window (eq. 33) the planner uses"
     )
 
 
@@ -129,6 +150,7 @@ class TelemetrySection:
 class DaemonConfig:
     bus: BusSection
     robot: RobotSection
+    ground: GroundSection
     left: AxisSection
     right: AxisSection
     path: PathSection
@@ -155,7 +177,9 @@ def controller_params_class(kind: str) -> type:
     return FollowerParams
 
 
-_SECTIONS = ("bus", "robot", "axes", "path", "controller", "loop", "pose", "telemetry")
+_SECTIONS = (
+    "bus", "robot", "ground", "axes", "path", "controller", "loop", "pose", "telemetry"
+)  # fmt: skip
 
 
 def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonConfig:
@@ -182,6 +206,7 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
             f"{left.node_id}: each drive needs its own node id"
         )
     robot = from_table(RobotSection, doc.get("robot"), "robot")
+    ground = from_table(GroundSection, doc.get("ground"), "ground")
     ctrl_table = dict(doc.get("controller", {}) or {})
     kind = ctrl_table.pop("kind", "pitkanen")
     if kind not in CONTROLLER_KINDS:
@@ -196,10 +221,22 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
             )
     ctrl_table["y_left"] = robot.track / 2
     ctrl_table["y_right"] = -robot.track / 2
+    if kind == "pitkanen":
+        if "ground" in ctrl_table:
+            raise ConfigError(
+                "config key 'controller.ground' is derived from '[ground]' and "
+                "'robot.com_height'/'robot.caster_x'; set those instead"
+            )
+        ctrl_table["ground"] = {
+            "com_height": robot.com_height,
+            "caster_x": robot.caster_x,
+            **dataclasses.asdict(ground),
+        }
     controller = from_table(controller_params_class(kind), ctrl_table, "controller")
     return DaemonConfig(
         bus=from_table(BusSection, doc.get("bus"), "bus"),
         robot=robot,
+        ground=ground,
         left=left,
         right=right,
         path=from_table(PathSection, doc.get("path"), "path"),

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from diffbot_hw.config import ConfigError, load_config, parse_config
+from diffbot_hw.config import ConfigError, load_config, merge, parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
 MINIMAL = {"axes": {"left": {"node_id": 0}, "right": {"node_id": 1, "direction": -1}}}
@@ -83,6 +83,7 @@ def test_readme_documents_every_config_key() -> None:
     sections = {
         "bus": c.BusSection,
         "robot": c.RobotSection,
+        "ground": c.GroundSection,
         "axes.left": c.AxisSection,
         "path": c.PathSection,
         "loop": c.LoopSection,
@@ -96,3 +97,14 @@ def test_readme_documents_every_config_key() -> None:
         if f"| `{name}`" not in readme or f"| `{f.name}` |" not in readme
     ]
     assert not missing, f"README config table lacks {missing}"
+
+
+def test_ground_and_robot_keys_reach_the_follower_and_only_there() -> None:
+    doc = merge(MINIMAL, {"robot": {"com_height": 0.35, "caster_x": -0.6},
+                          "ground": {"mu": 0.8, "min_wheel_load": 40.0}})  # fmt: skip
+    g = parse_config(doc).controller.ground
+    assert (g.com_height, g.caster_x, g.mu, g.min_wheel_load) == (0.35, -0.6, 0.8, 40.0)
+    with pytest.raises(ConfigError, match="controller.ground"):
+        parse_config(merge(MINIMAL, {"controller": {"ground": {"mu": 0.8}}}))
+    with pytest.raises(ConfigError, match="ground.traction_margin"):
+        parse_config(merge(MINIMAL, {"ground": {"traction_margin": 1.5}}))
