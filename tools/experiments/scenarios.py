@@ -178,7 +178,7 @@ SCENARIOS.update(
         "fastest_slippery": Scenario(
             "fastest_slippery", "as fastest on a floor with tyre mu 0.8", "B",
             estimate=TABLE_I_INERTIA, speed=(6.0, 0.0), tyre_mu=0.8,
-            controller={"speed_planner": True, "ground": {"mu": 0.8}},
+            controller={"speed_planner": True},
         ),
         "ukf_paper": Scenario(
             "ukf_paper", "setup B, the paper's literal UKF model (top 2 of Phi(f - b))", "B",
@@ -240,10 +240,13 @@ def daemon_doc(
         # controller.follower (0.02-0.05 s recommended for noisy encoders).
         controller["accel_filter_tau"] = 0.03
     controller.update(sc.controller)
+    # one friction for both: the plant's floor (sim_config) and the controller's [ground]
+    ground = {} if sc.tyre_mu is None else {"mu": sc.tyre_mu}
     axis = {"stall_force": sc.stall_force, "no_load_speed": 5.0}
     return {
         "bus": {"interface": "virtual", "channel": channel},
         "robot": robot,
+        "ground": ground,
         "axes": {
             "left": {"node_id": 0, **axis},
             "right": {"node_id": 1, "direction": -1, **axis},
