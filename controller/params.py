@@ -60,14 +60,20 @@ class GroundParams:
     Tyres and floor:
     - ``mu``: Coulomb friction tyre-floor (the PyBullet tyre: 2.5).
     - ``min_wheel_load`` N_min [N]: the speed planner keeps at least this normal load on
-      each driven wheel (lift-off guard; a third of the PyBullet robot's lighter wheel at
-      rest). Measured on the rigid-body plant, setup B's motors, "fastest" request: 30 N
-      plans a 13.06 s lap that the follower drives with 15 mm RMS (the inner wheel's
-      friction window leaves the feedback no room), 50 N a 13.29 s plan driven in 13.64 s
-      at 0.9 mm RMS, 70 N 13.88 s / 14.2 s at 0.4 mm.
+      each driven wheel (lift-off guard; about half the PyBullet robot's lighter wheel at
+      rest).
     - ``traction_margin`` in (0, 1]: fraction of the friction circle mu N the speed
       planner plans with; the follower's traction window is the full circle, as its motor
       window is the driver's full one (the margins are the feedback's headroom).
+
+    The two guards were chosen from PyBullet runs (``fastest`` / ``fastest_slippery``
+    scenarios, three laps, true pose; flying lap, RMS / max cross-track error):
+    N_min 50 N: 14.00 s, 22 / 100 mm; 60 N: 14.06 s, 10 / 49 mm; 70 N: 14.22 s,
+    2.6 / 4.4 mm (mu 2.5, where lift-off binds). At mu 0.8 friction binds: traction
+    margin 0.85: 15.19 s, 30 / 128 mm; 0.7: 15.26 s, 21 / 92 mm; 0.62: 15.35 s,
+    10 / 46 mm; 0.55: 15.49 s, 2.3 / 4.5 mm. On the rigid-body plant (tyres that never
+    slip) 50 N already tracks to 1 mm: the plant's wheels need the headroom, not the
+    controller.
     - ``motor_margin`` in (0, 1]: fraction of the motor window (eq. 33) the speed planner
       plans with, leaving the rest to the feedback (the controller's own window is the
       driver's full one).
@@ -77,8 +83,8 @@ class GroundParams:
     caster_x: float = -0.70
     gravity: float = 9.81
     mu: float = 2.5
-    min_wheel_load: float = 50.0
-    traction_margin: float = 0.85
+    min_wheel_load: float = 70.0
+    traction_margin: float = 0.55
     motor_margin: float = 0.9
 
     def __post_init__(self) -> None:

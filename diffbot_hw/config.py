@@ -29,7 +29,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from controller.params import FollowerParams
+from controller.params import FollowerParams, GroundParams
 from diffbot_hw.settings import ConfigError, from_table, spec
 
 __all__ = [
@@ -68,9 +68,9 @@ class RobotSection:
     com_y: float = spec(0.10, doc="y_o of the COM in {B} [m]")
     track: float = spec(0.6, gt=0.0, doc="wheel separation [m]; wheels at y = +-track/2")
     com_height: float = spec(
-        0.40, gt=0.0, doc="effective COM height for load transfer [m] (plant: 0.40)"
+        GroundParams.com_height, gt=0.0, doc="effective COM height for load transfer [m]"
     )
-    caster_x: float = spec(-0.70, doc="caster ground contact along {B}'s x [m]")
+    caster_x: float = spec(GroundParams.caster_x, doc="caster ground contact along {B}'s x [m]")
     inertia_schedule: str = spec(
         "fixed",
         choices=("fixed", "paper"),
@@ -82,13 +82,21 @@ class RobotSection:
 class GroundSection:
     """What the ground allows; see :class:`controller.params.GroundParams`."""
 
-    mu: float = spec(2.5, gt=0.0, doc="tyre-floor friction coefficient")
-    min_wheel_load: float = spec(50.0, min=0.0, doc="planner's lift-off guard [N]")
+    mu: float = spec(GroundParams.mu, gt=0.0, doc="tyre-floor friction coefficient")
+    min_wheel_load: float = spec(
+        GroundParams.min_wheel_load, min=0.0, doc="planner's lift-off guard [N]"
+    )
     traction_margin: float = spec(
-        0.85, gt=0.0, max=1.0, doc="fraction of the friction circle the planner uses"
+        GroundParams.traction_margin,
+        gt=0.0,
+        max=1.0,
+        doc="fraction of the friction circle the planner uses",
     )
     motor_margin: float = spec(
-        0.9, gt=0.0, max=1.0, doc="fraction of the motor window (eq. 33) the planner uses"
+        GroundParams.motor_margin,
+        gt=0.0,
+        max=1.0,
+        doc="fraction of the motor window (eq. 33) the planner uses",
     )
 
 

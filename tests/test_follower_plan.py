@@ -43,7 +43,7 @@ def _laps(speed: SpeedProfile, ground: GroundParams, laps: int = 2):
     return out, plan, min_load
 
 
-# Measured: laps 22.3 / 21.9 s, RMS 0.3 mm, max 1.1 mm (the paper's controller on the same
+# Measured: laps 22.6 s, RMS 0.2-0.3 mm, max 0.7-0.9 mm (the paper's controller on the same
 # plant: 21.1-21.3 s, RMS 14-17 mm, max 55-80 mm; tests/test_follower.py).
 def test_setup_b_request_capped_by_the_plan_tracks_to_the_millimetre() -> None:
     laps, plan, min_load = _laps(SETUP_B_SPEED, GroundParams())
@@ -55,8 +55,8 @@ def test_setup_b_request_capped_by_the_plan_tracks_to_the_millimetre() -> None:
     assert min_load > 0.0
 
 
-# Measured: flying lap 13.64 s against a 13.29 s plan (mu 2.5), 14.43 s against 14.01 s
-# (mu 0.8); RMS 0.5-0.9 mm, max 1-4 mm.
+# Measured: flying lap 14.22 s against a 13.88 s plan (mu 2.5), 15.47 s against 15.12 s
+# (mu 0.8); RMS 0.4 mm, max 1.0-1.1 mm.
 @pytest.mark.parametrize("mu", [2.5, 0.8])
 def test_fastest_request_drives_the_plan(mu: float) -> None:
     laps, plan, min_load = _laps(SpeedProfile(6.0, 0.0), GroundParams(mu=mu))

@@ -208,7 +208,11 @@ def test_figure_eight_plan_keeps_every_wheel_inside_every_window() -> None:
     assert worst["motor"] <= 1.0 and worst["friction"] <= 1.0, worst
     assert worst["load"] <= GUARD, worst
     # ... and it uses what it was given: the margins bind somewhere
-    assert worst["motor"] >= 0.85 * g.motor_margin or worst["friction"] >= 0.85 * g.traction_margin
+    assert (
+        worst["motor"] >= 0.85 * g.motor_margin
+        or worst["friction"] >= 0.85 * g.traction_margin
+        or worst["load"] >= 0.95
+    ), worst
     # the paper's motor-only view plans faster and asks the inner wheel for more than
     # the ground gives (or lifts it)
     motor_only = plan_speed(path, TABLE_I_INERTIA, g, MOTOR_B, PlanParams(motor_only=True))
