@@ -32,8 +32,11 @@ evaluated at the current u estimate and refined once), which gives a closed-form
 2. a forward pass ``x_{k+1} = min(x_mvc, x_k + 2 ds u_hi)`` and a backward pass
    ``x_k = min(x_mvc, x_{k+1} - 2 ds u_lo)``; the profile is their minimum.
 
-Closed paths wrap: both passes start at the minimum of x_mvc and run two laps, and the
-second lap is kept. Open paths start and end at rest.
+Closed paths wrap: both passes start at the minimum of x_mvc and run two laps, and of
+each the lap farther from its start is kept. Open paths start and end at rest.
+
+Cost (bench/speed_planner.py, shared 2-core machine under load): 0.2-0.3 s median for
+the 30.5 m figure eight at ds = 0.02 m; the motor-only plan 27 ms.
 
 Curvature jumps (an arc meeting a straight) would ask for infinite yaw acceleration; at
 each joint whose curvature jumps, kappa ramps linearly over ``transition`` metres centred
