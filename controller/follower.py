@@ -132,6 +132,10 @@ def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
 
+#: Least speed cap [m/s] a speed plan imposes (see PathFollower._capped_speed).
+_CREEP = 0.05
+
+
 def _intersect(lo: float, hi: float, t: float) -> tuple[float, float]:
     """Motor window ``[lo, hi]`` intersected with the traction window ``[-t, t]`` [N].
 
@@ -298,8 +302,10 @@ class PathFollower:
         if r < -0.95:
             r = -0.95
         cap = v + (2.0 / p.k_bv) * math.atanh(r)
-        if cap < 0.0:
-            cap = 0.0
+        if cap < _CREEP:
+            # an open path's plan ends at rest; the target must still reach the end
+            # (where the follower stops by itself), not approach it asymptotically
+            cap = _CREEP
         return (cap if cap < v_cl else v_cl), v_lim
 
     @property

@@ -113,13 +113,17 @@ class PlanParams:
     """Tuning of :func:`plan_speed`.
 
     ``ds`` [m]: grid spacing; ``transition`` [m]: length over which curvature jumps are
-    spread; ``accel_cap`` [m/s^2]: bound on |s_ddot| (0 = none); ``v_cap`` [m/s]: an upper
+    spread (a shorter ramp means a steeper kappa' and so a slower join: measured on the
+    rigid-body plant at setup A, a stadium of 3 m straights and 1.5 m arcs, two laps,
+    RMS / max cross-track error: 0.05 m 3.9 / 12 mm in 46.5 s, 0.1 m 6.7 / 22 mm in
+    40.6 s, 0.15 m 9.9 / 30 mm, 0.3 m 14 / 51 mm, 1 m 18 / 66 mm, none 18 / 67 mm in
+    35 s); ``accel_cap`` [m/s^2]: bound on |s_ddot| (0 = none); ``v_cap`` [m/s]: an upper
     bound on the speed (0 = none); ``motor_only``: plan with the motor windows alone (the
     paper's view; the ablation).
     """
 
     ds: float = 0.02
-    transition: float = 0.3
+    transition: float = 0.1
     accel_cap: float = 0.0
     v_cap: float = 0.0
     motor_only: bool = False

@@ -9,12 +9,19 @@ import math
 
 import numpy as np
 import pytest
+from test_speed_plan import hook, stadium
 
 from controller.follower import PathFollower, RobotState, WheelLimits
-from controller.params import SETUP_B_SPEED, FollowerParams, GroundParams, SpeedProfile
+from controller.params import (
+    SETUP_A_SPEED,
+    SETUP_B_SPEED,
+    FollowerParams,
+    GroundParams,
+    SpeedProfile,
+)
 from controller.path import figure_eight
 from controller.spatial import TABLE_I_INERTIA
-from controller.speed_plan import MotorLimits, PlanParams, plan_speed
+from controller.speed_plan import MotorLimits, PlanParams, plan_for_follower, plan_speed
 from sim.rigid_body import PlantParams, RigidBodyPlant
 
 DT = 0.01
@@ -66,3 +73,29 @@ def test_fastest_request_drives_the_plan(mu: float) -> None:
     for t, rms, mx in laps:
         assert rms <= 0.003 and mx <= 0.01, (t, rms, mx)
     assert min_load > 0.0
+
+
+# Measured (setup A, 300 N): stadium two laps RMS 6.7 mm, max 22 mm; hook RMS 8.1 mm, max
+# 29 mm. Without the plan: 18 / 67 mm on both.
+@pytest.mark.parametrize("make", [stadium, hook], ids=["stadium-closed", "hook-open"])
+def test_curvature_jumps_at_setup_a(make) -> None:
+    path = make()
+    params = FollowerParams(speed=SETUP_A_SPEED, speed_planner=True)
+    plan = plan_for_follower(path, params, TABLE_I_INERTIA, MotorLimits(300.0, 5.0))
+    p0 = path.at(0.0)
+    plant = RigidBodyPlant(PlantParams(f_stall=300.0, rolling_coeff=0.01), x=p0.x, y=p0.y,
+                           heading=p0.alpha)  # fmt: skip
+    follower = PathFollower(path, params, TABLE_I_INERTIA, start_s=0.0, speed_plan=plan)
+    follower.set_stop(2 * path.length if path.closed else path.length)
+    s, err = plant.state, []
+    while s.t < 60.0:
+        (l1, h1), (l2, h2) = plant.motor_limits()
+        cmd = follower.step(RobotState(s.t, s.x, s.y, s.heading, s.v, s.omega),
+                            WheelLimits(l1, h1, l2, h2), DT)  # fmt: skip
+        s = plant.step(cmd.f_left, cmd.f_right, DT)
+        err.append(path.nearest(s.x, s.y)[1])
+        if s.t > 5.0 and abs(s.v) < 0.003:
+            break
+    assert follower.travelled > (1.9 * path.length if path.closed else 0.95 * path.length)
+    e = np.array(err)
+    assert np.sqrt(np.mean(e**2)) <= 0.015 and e.max() <= 0.05
