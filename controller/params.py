@@ -7,9 +7,19 @@ from dataclasses import dataclass, field, fields
 
 from controller.feasibility import RULES
 
-__all__ = ["SpeedProfile", "FollowerParams", "SETUP_A_SPEED", "SETUP_B_SPEED", "UKF_MODELS"]
+__all__ = [
+    "SpeedProfile",
+    "GroundParams",
+    "PlanParams",
+    "FollowerParams",
+    "WHEEL_WINDOWS",
+    "SETUP_A_SPEED",
+    "SETUP_B_SPEED",
+    "UKF_MODELS",
+]
 
 UKF_MODELS = ("constrained", "paper")
+WHEEL_WINDOWS = ("ground", "motor")
 
 
 @dataclass(frozen=True)
@@ -34,6 +44,100 @@ SETUP_B_SPEED = SpeedProfile(1.5, 0.5)
 
 
 @dataclass(frozen=True)
+class GroundParams:
+    """What the ground allows (DESIGN.md, "What the ground allows"; not in the paper).
+
+    Robot geometry the wheel-load model needs (:mod:`controller.ground`):
+    - ``com_height`` h [m]: the *effective* height of the centre of mass for load
+      transfer. The PyBullet robot's geometric COM is 0.34 m high, but its right wheel
+      loses load as if h were about 0.40 m (the wheels' own spin and the caster's
+      swivel add to the roll moment); 0.40 is the value measured from PyBullet's
+      contact forces (tests/test_ground.py calibrates it).
+    - ``caster_x`` x_c [m]: the caster's ground contact along {B}'s x (the PyBullet
+      robot: swivel at -0.65 m, trail 0.05 m, trailing).
+    - ``gravity`` g [m/s^2].
+
+    Tyres and floor:
+    - ``mu``: Coulomb friction tyre-floor (the PyBullet tyre: 2.5).
+    - ``min_wheel_load`` N_min [N]: the speed planner keeps at least this normal load on
+      each driven wheel (lift-off guard; about half the PyBullet robot's lighter wheel at
+      rest).
+    - ``traction_margin`` in (0, 1]: fraction of the friction circle mu N the speed
+      planner plans with; the follower's traction window is the full circle, as its motor
+      window is the driver's full one (the margins are the feedback's headroom).
+
+    The two guards were chosen from PyBullet runs (``fastest`` / ``fastest_slippery``
+    scenarios, three laps, true pose; flying lap, RMS / max cross-track error):
+    N_min 50 N: 14.00 s, 22 / 100 mm; 60 N: 14.06 s, 10 / 49 mm; 70 N: 14.22 s,
+    2.6 / 4.4 mm (mu 2.5, where lift-off binds). At mu 0.8 friction binds: traction
+    margin 0.85: 15.19 s, 30 / 128 mm; 0.7: 15.26 s, 21 / 92 mm; 0.62: 15.35 s,
+    10 / 46 mm; 0.55: 15.49 s, 2.3 / 4.5 mm. On the rigid-body plant (tyres that never
+    slip) 50 N already tracks to 1 mm: the plant's wheels need the headroom, not the
+    controller.
+    - ``motor_margin`` in (0, 1]: fraction of the motor window (eq. 33) the speed planner
+      plans with, leaving the rest to the feedback (the controller's own window is the
+      driver's full one).
+    """
+
+    com_height: float = 0.40
+    caster_x: float = -0.70
+    gravity: float = 9.81
+    mu: float = 2.5
+    min_wheel_load: float = 70.0
+    traction_margin: float = 0.55
+    motor_margin: float = 0.9
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            val = getattr(self, f.name)
+            if not math.isfinite(val):
+                raise ValueError(f"GroundParams.{f.name} must be finite, got {val!r}")
+        for name in ("com_height", "gravity", "mu"):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"GroundParams.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.caster_x == 0.0:
+            raise ValueError("GroundParams.caster_x must not be 0 (the caster is off the axle)")
+        if self.min_wheel_load < 0.0:
+            raise ValueError(
+                f"GroundParams.min_wheel_load must be >= 0 N, got {self.min_wheel_load!r}"
+            )
+        for name in ("traction_margin", "motor_margin"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(
+                    f"GroundParams.{name} must be in (0, 1], got {getattr(self, name)!r}"
+                )
+
+
+@dataclass(frozen=True)
+class PlanParams:
+    """Tuning of :func:`plan_speed`.
+
+    ``ds`` [m]: grid spacing; ``transition`` [m]: length over which curvature jumps are
+    spread (a shorter ramp means a steeper kappa' and so a slower join: measured on the
+    rigid-body plant at setup A, a stadium of 3 m straights and 1.5 m arcs, two laps,
+    RMS / max cross-track error: 0.05 m 3.9 / 12 mm in 46.5 s, 0.1 m 6.7 / 22 mm in
+    40.6 s, 0.15 m 9.9 / 30 mm, 0.3 m 14 / 51 mm, 1 m 18 / 66 mm, none 18 / 67 mm in
+    35 s); ``accel_cap`` [m/s^2]: bound on |s_ddot| (0 = none); ``v_cap`` [m/s]: an upper
+    bound on the speed (0 = none); ``motor_only``: plan with the motor windows alone (the
+    paper's view; the ablation).
+    """
+
+    ds: float = 0.02
+    transition: float = 0.1
+    accel_cap: float = 0.0
+    v_cap: float = 0.0
+    motor_only: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("ds", "transition", "accel_cap", "v_cap"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"PlanParams.{name} must be finite and >= 0, got {v!r}")
+        if self.ds <= 0.0:
+            raise ValueError(f"PlanParams.ds must be > 0 m, got {self.ds!r}")
+
+
+@dataclass(frozen=True)
 class FollowerParams:
     """Tuning of :class:`controller.follower.PathFollower`.
 
@@ -49,6 +153,16 @@ class FollowerParams:
       to the finite-difference accelerations and, identically, to the UKF's model input
       (see :mod:`controller.follower`); 0 (default) disables it, 0.02-0.05 s suits
       noisy encoder speeds.
+
+    What the ground allows (beyond the paper): ``ground`` (:class:`GroundParams`) and
+    ``wheel_window``: ``"ground"`` (default) hands the feasibility step (III.G) the motor
+    window (eq. 33) intersected with each wheel's traction window
+    (:mod:`controller.ground`); ``"motor"`` is the paper's motor-only window (ablation).
+    ``speed_planner``: whoever builds the follower from these params (the daemon) plans
+    the speed profile with ``plan`` (:class:`PlanParams`,
+    :func:`controller.speed_plan.plan_for_follower`) and hands it to the follower.
+    ``speed_preview`` [s]: with a speed plan (:mod:`controller.speed_plan`) the cap on
+    ``v_B,cl`` is read this far ahead of the robot, to cover eq. (14)'s lag.
 
     Switches (the paper's ablations): ``estimate_environment`` (False: ``f_env = 0``),
     ``feasibility`` (False: plain per-wheel saturation, Fig. 8 right), ``feasibility_rule``
@@ -76,6 +190,11 @@ class FollowerParams:
     feasibility: bool = True
     feasibility_rule: str = "robust"
     ukf_model: str = "constrained"
+    ground: GroundParams = field(default_factory=GroundParams)
+    plan: PlanParams = field(default_factory=PlanParams)
+    speed_planner: bool = False
+    wheel_window: str = "ground"
+    speed_preview: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -110,6 +229,16 @@ class FollowerParams:
             raise ValueError(
                 f"feasibility_rule must be one of {RULES}, got {self.feasibility_rule!r}"
             )
+        if self.wheel_window not in WHEEL_WINDOWS:
+            raise ValueError(
+                f"wheel_window must be one of {WHEEL_WINDOWS}, got {self.wheel_window!r}"
+            )
+        if self.speed_preview < 0.0:
+            raise ValueError(
+                f"FollowerParams.speed_preview must be >= 0 s, got {self.speed_preview}"
+            )
+        if not isinstance(self.ground, GroundParams):
+            raise ValueError("FollowerParams.ground must be a GroundParams")
         if self.ukf_model not in UKF_MODELS:
             raise ValueError(f"ukf_model must be one of {UKF_MODELS}, got {self.ukf_model!r}")
         if not callable(self.speed):

@@ -6,7 +6,9 @@ bad key or value is reported with its dotted name, the value and what is allowed
 ``can0``; ``config/sim.toml`` the same robot against the simulated plant.
 
 ``[bus]``        python-can: interface, channel, bitrate, ``[bus.kwargs]``.
-``[robot]``      the controller's estimate of the robot: mass, inertia, COM, wheel track.
+``[robot]``      the controller's estimate of the robot: mass, inertia, COM, wheel track,
+                 COM height and caster position (wheel loads).
+``[ground]``     tyre friction and the speed planner's margins (what the ground allows).
 ``[axes.left]`` / ``[axes.right]``  one drive each: node id, direction, gearing, motor curve.
 ``[path]``       control-point file (relative to the config file) or the built-in figure-eight,
                  number of laps of a closed path.
@@ -33,7 +35,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from controller.params import FollowerParams
+from controller.params import FollowerParams, GroundParams
 from diffbot_hw.bus import BusConfig
 from diffbot_hw.canlog import check_log_path
 from diffbot_hw.drive import WheelDrive
@@ -45,6 +47,7 @@ __all__ = [
     "BusSection",
     "ConfigError",
     "DaemonConfig",
+    "GroundSection",
     "LoopSection",
     "PathSection",
     "PoseSection",
@@ -70,10 +73,36 @@ class RobotSection:
     com_x: float = spec(-0.17, doc="x_o of the COM in {B} [m]")
     com_y: float = spec(0.10, doc="y_o of the COM in {B} [m]")
     track: float = spec(0.6, gt=0.0, doc="wheel separation [m]; wheels at y = +-track/2")
+    com_height: float = spec(
+        GroundParams.com_height, gt=0.0, doc="effective COM height for load transfer [m]"
+    )
+    caster_x: float = spec(GroundParams.caster_x, doc="caster ground contact along {B}'s x [m]")
     inertia_schedule: str = spec(
         "fixed",
         choices=("fixed", "paper"),
         doc="'paper': corrupt the estimate per lap as in IV.A (experiments)",
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundSection:
+    """What the ground allows; see :class:`controller.params.GroundParams`."""
+
+    mu: float = spec(GroundParams.mu, gt=0.0, doc="tyre-floor friction coefficient")
+    min_wheel_load: float = spec(
+        GroundParams.min_wheel_load, min=0.0, doc="planner's lift-off guard [N]"
+    )
+    traction_margin: float = spec(
+        GroundParams.traction_margin,
+        gt=0.0,
+        max=1.0,
+        doc="fraction of the friction circle the planner uses",
+    )
+    motor_margin: float = spec(
+        GroundParams.motor_margin,
+        gt=0.0,
+        max=1.0,
+        doc="fraction of the motor window (eq. 33) the planner uses",
     )
 
 
@@ -123,6 +152,7 @@ class TelemetrySection:
 class DaemonConfig:
     bus: BusConfig
     robot: RobotSection
+    ground: GroundSection
     left: WheelDrive
     right: WheelDrive
     path: PathSection
@@ -149,7 +179,9 @@ def controller_params_class(kind: str) -> type:
     return FollowerParams
 
 
-_SECTIONS = ("bus", "robot", "axes", "path", "controller", "loop", "pose", "telemetry")
+_SECTIONS = (
+    "bus", "robot", "ground", "axes", "path", "controller", "loop", "pose", "telemetry"
+)  # fmt: skip
 
 
 def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonConfig:
@@ -176,6 +208,7 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
             f"{left.node_id}: each drive needs its own node id"
         )
     robot = from_table(RobotSection, doc.get("robot"), "robot")
+    ground = from_table(GroundSection, doc.get("ground"), "ground")
     ctrl_table = dict(doc.get("controller", {}) or {})
     kind = ctrl_table.pop("kind", "pitkanen")
     if kind not in CONTROLLER_KINDS:
@@ -190,10 +223,22 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
             )
     ctrl_table["y_left"] = robot.track / 2
     ctrl_table["y_right"] = -robot.track / 2
+    if kind == "pitkanen":
+        if "ground" in ctrl_table:
+            raise ConfigError(
+                "config key 'controller.ground' is derived from '[ground]' and "
+                "'robot.com_height'/'robot.caster_x'; set those instead"
+            )
+        ctrl_table["ground"] = {
+            "com_height": robot.com_height,
+            "caster_x": robot.caster_x,
+            **dataclasses.asdict(ground),
+        }
     controller = from_table(controller_params_class(kind), ctrl_table, "controller")
     return DaemonConfig(
         bus=from_table(BusConfig, doc.get("bus"), "bus"),
         robot=robot,
+        ground=ground,
         left=left,
         right=right,
         path=from_table(PathSection, doc.get("path"), "path"),

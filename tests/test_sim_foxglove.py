@@ -1,8 +1,9 @@
 """`diffbot-sim --foxglove=PORT`: the plant's truth and bus, live on 127.0.0.1.
 
 A free-running lockstep plant (``--lockstep-timeout 0``: no start-up handshake, so it steps
-with no daemon on the bus) publishes heartbeats and encoder estimates; a protocol-level viewer must receive the true
-pose (/tf, /truth) and the frames the plant sent (/can/tx), at simulated time.
+with no daemon on the bus) publishes heartbeats and encoder estimates; a protocol-level
+viewer must receive the true pose (/tf, /truth) and the frames the plant sent (/can/tx), at
+simulated time.
 """
 
 from __future__ import annotations
