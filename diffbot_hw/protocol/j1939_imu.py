@@ -1,0 +1,341 @@
+"""Typed encode/decode of the IMU's SAE J1939 frames, with j1939_imu.dbc as the only layout.
+
+Two parameter groups, as vehicle CAN IMUs send them (DESIGN.md, "A gyro on the bus"):
+  Angular Rate (ARI), PGN 61482 (0xF02A): rate x, y, z, u16 at 1/128 deg/s, offset -250.
+  Acceleration Sensor (ACCS), PGN 61485 (0xF02D): x, y, z, u16 at 0.01 m/s², offset -320.
+Bytes 6-7 of both: three 2-bit figures of merit (x, y, z; 0 fully functional, 1 degraded,
+2 error, 3 not available), two reserved bits sent as 1s, and the measurement latency at
+0.5 ms per bit.
+
+29-bit id = priority << 26 | PGN << 8 | source address. The DBC lists the messages of
+priority 3 from source address 0x80; the codec uses them as the layout for any priority and
+any source address, and matches received ids by PGN and source address whatever their
+priority (J1939 lets a network retune priorities).
+
+J1939 reserves the top of every range: a 16-bit value 0xFB00-0xFDFF is reserved,
+0xFE00-0xFEFF an error indicator and 0xFF00-0xFFFF "not available" (8-bit: 0xFB-0xFD,
+0xFE, 0xFF). Decoding never turns those into numbers: the value is NaN and the axis's
+`SignalStatus` says which it was. Encoding clamps finite values to the published range
+(a saturated sensor reports its full scale) and sends NaN as "not available".
+
+The API speaks SI: rates in rad/s, accelerations in m/s², latency in s. The DBC keeps the
+published units (deg/s, m/s², ms), so `cantools decode` on a log shows what a J1939 tool
+shows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum, IntEnum
+from importlib import resources
+from typing import NamedTuple
+
+import can
+import cantools
+
+__all__ = [
+    "DEFAULT_PRIORITY",
+    "DEFAULT_SOURCE_ADDRESS",
+    "FigureOfMerit",
+    "ImuAccel",
+    "ImuCodec",
+    "ImuDecoded",
+    "ImuFrameKind",
+    "ImuRate",
+    "PGN_ACCS",
+    "PGN_ARI",
+    "SignalStatus",
+    "default_imu_dbc_path",
+    "j1939_id",
+    "split_j1939_id",
+]
+
+PGN_ARI = 0xF02A  # 61482
+PGN_ACCS = 0xF02D  # 61485
+DEFAULT_PRIORITY = 3
+DEFAULT_SOURCE_ADDRESS = 0x80  # first address of J1939's self-configurable range
+_LAYOUT_SOURCE_ADDRESS = 0x80  # the address the DBC's ids carry
+_PDU2_MIN_PF = 240
+_AXES = ("X", "Y", "Z")
+
+
+def j1939_id(priority: int, pgn: int, source_address: int) -> int:
+    """29-bit id priority << 26 | PGN << 8 | source address."""
+    if not 0 <= priority <= 7:
+        raise ValueError(f"J1939 priority {priority} outside 0..7")
+    if not 0 <= pgn <= 0x3FFFF:
+        raise ValueError(f"PGN {pgn} outside 0..0x3FFFF")
+    if not 0 <= source_address <= 0xFF:
+        raise ValueError(f"J1939 source address {source_address} outside 0..255")
+    return (priority << 26) | (pgn << 8) | source_address
+
+
+def split_j1939_id(arbitration_id: int) -> tuple[int, int, int]:
+    """(priority, PGN, source address) of a 29-bit id. For a PDU1 (destination-specific,
+    PF < 240) group the destination byte is not part of the PGN and is cleared."""
+    priority = (arbitration_id >> 26) & 0x7
+    pgn = (arbitration_id >> 8) & 0x3FFFF
+    if (pgn >> 8) & 0xFF < _PDU2_MIN_PF:
+        pgn &= 0x3FF00
+    return priority, pgn, arbitration_id & 0xFF
+
+
+class SignalStatus(IntEnum):
+    """What a J1939 value slot carried."""
+
+    VALID = 0
+    ERROR = 1  # error indicator range (0xFExx, 0xFE)
+    NOT_AVAILABLE = 2  # 0xFFxx, 0xFF
+    RESERVED = 3  # 0xFB00-0xFDFF, 0xFB-0xFD: no transmitter should send it
+
+
+class FigureOfMerit(IntEnum):
+    """The sensor's own verdict on one axis (2-bit field)."""
+
+    FULLY_FUNCTIONAL = 0
+    DEGRADED = 1
+    ERROR = 2
+    NOT_AVAILABLE = 3
+
+
+_VALID3 = (SignalStatus.VALID,) * 3
+_FOM_OK3 = (FigureOfMerit.FULLY_FUNCTIONAL,) * 3
+
+
+@dataclass(frozen=True, slots=True)
+class ImuRate:
+    """Angular rate about the sensor's x, y, z axes [rad/s] (ARI, PGN 61482).
+
+    A value is NaN where its status is not VALID. latency [s] or None (not available)."""
+
+    x: float
+    y: float
+    z: float
+    fom: tuple[FigureOfMerit, FigureOfMerit, FigureOfMerit] = _FOM_OK3
+    latency: float | None = None
+    status: tuple[SignalStatus, SignalStatus, SignalStatus] = _VALID3
+    PGN = PGN_ARI
+    PREFIX = "Rate"
+    TO_DBC = 180.0 / math.pi  # rad/s -> deg/s
+
+    @property
+    def values(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.z)
+
+
+@dataclass(frozen=True, slots=True)
+class ImuAccel:
+    """Specific force along the sensor's x, y, z axes [m/s²] (ACCS, PGN 61485): what an
+    accelerometer measures, a − g, so a sensor at rest with z up reads +9.81 on z.
+
+    A value is NaN where its status is not VALID. latency [s] or None (not available)."""
+
+    x: float
+    y: float
+    z: float
+    fom: tuple[FigureOfMerit, FigureOfMerit, FigureOfMerit] = _FOM_OK3
+    latency: float | None = None
+    status: tuple[SignalStatus, SignalStatus, SignalStatus] = _VALID3
+    PGN = PGN_ACCS
+    PREFIX = "Accel"
+    TO_DBC = 1.0
+
+    @property
+    def values(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.z)
+
+
+class ImuFrameKind(Enum):
+    """Classification of a received frame by the IMU codec."""
+
+    OK = "ok"  # one of the IMU's groups from the configured source address
+    OTHER = "other"  # standard id, another PGN or another source address
+    RTR = "rtr"
+    BAD_DLC = "bad_dlc"
+    ERROR_FRAME = "error_frame"
+    MALFORMED = "malformed"
+
+
+class ImuDecoded(NamedTuple):
+    """Result of ImuCodec.decode: pgn and source_address are -1 where the frame has none;
+    msg is an ImuRate or ImuAccel for OK, else None."""
+
+    kind: ImuFrameKind
+    pgn: int
+    source_address: int
+    msg: ImuRate | ImuAccel | None
+
+
+def default_imu_dbc_path() -> str:
+    """Path of the IMU DBC shipped in this package."""
+    return str(resources.files(__package__).joinpath("j1939_imu.dbc"))
+
+
+def _status16(raw: int) -> SignalStatus:
+    if raw < 0xFB00:
+        return SignalStatus.VALID
+    if raw >= 0xFF00:
+        return SignalStatus.NOT_AVAILABLE
+    if raw >= 0xFE00:
+        return SignalStatus.ERROR
+    return SignalStatus.RESERVED
+
+
+def _status8(raw: int) -> SignalStatus:
+    if raw <= 0xFA:
+        return SignalStatus.VALID
+    if raw == 0xFF:
+        return SignalStatus.NOT_AVAILABLE
+    if raw == 0xFE:
+        return SignalStatus.ERROR
+    return SignalStatus.RESERVED
+
+
+_RAW16 = {SignalStatus.NOT_AVAILABLE: 0xFFFF, SignalStatus.ERROR: 0xFE00}
+_RAW8 = {SignalStatus.NOT_AVAILABLE: 0xFF, SignalStatus.ERROR: 0xFE}
+
+
+class _Group:
+    """One parameter group: its cantools Message, value/FOM/latency signals and type."""
+
+    __slots__ = ("cls", "message", "values", "foms", "latency", "reserved", "lo", "hi")
+
+    def __init__(self, cls: type, message: cantools.database.Message) -> None:
+        self.cls = cls
+        self.message = message
+        p = cls.PREFIX
+        by_name = {s.name: s for s in message.signals}
+        try:
+            self.values = tuple(by_name[f"{p}_{a}"] for a in _AXES)
+            self.foms = tuple(by_name[f"{p}_{a}_FOM"] for a in _AXES)
+            self.latency = by_name[f"{p}_Latency"]
+            self.reserved = by_name[f"{p}_Reserved"]
+        except KeyError as exc:
+            raise ValueError(f"DBC message {message.name} lacks signal {exc}") from None
+        self.lo = tuple(float(s.minimum) for s in self.values)
+        self.hi = tuple(float(s.maximum) for s in self.values)
+
+
+class ImuCodec:
+    """Encode ImuRate/ImuAccel to 29-bit frames from `source_address` and decode received
+    frames back, with the DBC as the layout and scaling."""
+
+    def __init__(
+        self,
+        source_address: int = DEFAULT_SOURCE_ADDRESS,
+        *,
+        priority: int = DEFAULT_PRIORITY,
+        dbc_path: str | None = None,
+    ) -> None:
+        j1939_id(priority, PGN_ARI, source_address)  # validates both
+        self.source_address = int(source_address)
+        self.priority = int(priority)
+        self.dbc_path = dbc_path or default_imu_dbc_path()
+        self.database = cantools.database.load_file(self.dbc_path, strict=True)
+        self._groups: dict[int, _Group] = {}
+        for cls in (ImuRate, ImuAccel):
+            fid = j1939_id(DEFAULT_PRIORITY, cls.PGN, _LAYOUT_SOURCE_ADDRESS)
+            try:
+                message = self.database.get_message_by_frame_id(fid)
+            except KeyError:
+                raise ValueError(f"{self.dbc_path}: no message for PGN 0x{cls.PGN:04X}") from None
+            self._groups[cls.PGN] = _Group(cls, message)
+        self.rate_id = self.id_for(PGN_ARI)
+        self.accel_id = self.id_for(PGN_ACCS)
+
+    def id_for(self, pgn: int, source_address: int | None = None) -> int:
+        """29-bit id of `pgn` from `source_address` (default: the codec's) at its priority."""
+        sa = self.source_address if source_address is None else source_address
+        return j1939_id(self.priority, pgn, sa)
+
+    def message_for(self, pgn: int) -> cantools.database.Message:
+        """The cantools Message that lays out `pgn` (PGN_ARI or PGN_ACCS)."""
+        return self._groups[pgn].message
+
+    def match(self, frame: can.Message) -> int | None:
+        """PGN_ARI or PGN_ACCS if `frame` is one of the IMU's groups from the codec's source
+        address, at any priority; else None."""
+        if not frame.is_extended_id or frame.is_error_frame:
+            return None
+        fid = frame.arbitration_id
+        if fid & 0xFF != self.source_address:
+            return None
+        pgn = (fid >> 8) & 0x3FFFF
+        return pgn if pgn in self._groups else None
+
+    def encode(self, msg: ImuRate | ImuAccel) -> can.Message:
+        """Extended frame carrying `msg` from the codec's source address.
+
+        Finite values are clamped to the published range; NaN is sent as "not available";
+        a status of ERROR or NOT_AVAILABLE sends that indicator whatever the value.
+        latency None is "not available", else clamped to 0..125 ms."""
+        group = self._groups[msg.PGN]
+        raw: dict[str, int] = {}
+        for i, sig in enumerate(group.values):
+            value = msg.values[i]
+            status = msg.status[i]
+            if status in _RAW16:
+                raw[sig.name] = _RAW16[status]
+            elif math.isnan(value):
+                raw[sig.name] = _RAW16[SignalStatus.NOT_AVAILABLE]
+            else:
+                scaled = min(max(value * msg.TO_DBC, group.lo[i]), group.hi[i])
+                raw[sig.name] = int(sig.conversion.numeric_scaled_to_raw(scaled))
+        for sig, fom in zip(group.foms, msg.fom, strict=True):
+            raw[sig.name] = int(fom)
+        raw[group.reserved.name] = 3
+        lat = group.latency
+        if msg.latency is None or math.isnan(msg.latency):
+            raw[lat.name] = _RAW8[SignalStatus.NOT_AVAILABLE]
+        else:
+            ms = min(max(msg.latency * 1000.0, float(lat.minimum)), float(lat.maximum))
+            raw[lat.name] = int(lat.conversion.numeric_scaled_to_raw(ms))
+        # Not strict: the J1939 indicators (0xFExx, 0xFFxx) lie outside the physical range.
+        data = group.message.encode(raw, scaling=False, strict=False)
+        return can.Message(
+            arbitration_id=self.id_for(msg.PGN), is_extended_id=True, data=data, dlc=len(data)
+        )
+
+    def decode(self, frame: can.Message) -> ImuDecoded:
+        """Classify and decode one received frame. Never raises."""
+        try:
+            if frame.is_error_frame:
+                return ImuDecoded(ImuFrameKind.ERROR_FRAME, -1, -1, None)
+            if not frame.is_extended_id:
+                return ImuDecoded(ImuFrameKind.OTHER, -1, -1, None)
+            _, pgn, sa = split_j1939_id(frame.arbitration_id)
+            group = self._groups.get(pgn)
+            if group is None or sa != self.source_address:
+                return ImuDecoded(ImuFrameKind.OTHER, pgn, sa, None)
+            if frame.is_remote_frame:
+                return ImuDecoded(ImuFrameKind.RTR, pgn, sa, None)
+            data = bytes(frame.data)
+            if len(data) < group.message.length:
+                return ImuDecoded(ImuFrameKind.BAD_DLC, pgn, sa, None)
+            raw = group.message.decode_simple(
+                data[: group.message.length], decode_choices=False, scaling=False
+            )
+            return ImuDecoded(ImuFrameKind.OK, pgn, sa, self._typed(group, raw))
+        except Exception:  # the receive path must never raise
+            return ImuDecoded(ImuFrameKind.MALFORMED, -1, -1, None)
+
+    @staticmethod
+    def _typed(group: _Group, raw: dict) -> ImuRate | ImuAccel:
+        values = []
+        status = []
+        to_si = 1.0 / group.cls.TO_DBC
+        for sig in group.values:
+            r = int(raw[sig.name])
+            st = _status16(r)
+            status.append(st)
+            valid = st is SignalStatus.VALID
+            values.append(sig.conversion.raw_to_scaled(r, False) * to_si if valid else math.nan)
+        fom = tuple(FigureOfMerit(int(raw[s.name])) for s in group.foms)
+        lat_raw = int(raw[group.latency.name])
+        latency = (
+            group.latency.conversion.raw_to_scaled(lat_raw, False) / 1000.0
+            if _status8(lat_raw) is SignalStatus.VALID
+            else None
+        )
+        return group.cls(values[0], values[1], values[2], fom, latency, tuple(status))
