@@ -1,0 +1,354 @@
+"""The IMU node on the bus: J1939 angular rate and acceleration, judged on receipt, in {B}.
+
+`ImuNode.attach(bus)` adds a frame listener to a DriveBus (its public API only): the bus's
+reader thread hands every received frame to `ImuNode.on_frame`, which keeps the frames of
+the configured source address (any priority, see diffbot_hw.protocol.j1939_imu) and
+ignores everything else. The CANSimple codec of the bus classifies those 29-bit frames as
+EXTENDED_ID (counted, logged once), which is harmless.
+
+Each frame is judged when it arrives, like an encoder frame:
+  - values J1939 marks as not available / error / reserved, or a figure of merit of
+    ERROR or NOT_AVAILABLE, on an axis the body component needs -> NOT_AVAILABLE or
+    SENSOR_ERROR;
+  - a body rate above `max_rate` or a specific force above `max_accel` -> IMPLAUSIBLE
+    (the sensor saturates at ±252 deg/s, so a value at full scale is not a measurement);
+  - a measurement latency the sensor reports above `timeout` -> STALE;
+  - a short frame -> BAD_DLC.
+A frame that fails is counted and named in `ImuSample.fault`; the last good reading is kept.
+`ImuNode.fault(now)` adds the read-time judgement: no good rate frame for `timeout` -> STALE
+(NO_DATA before the first).
+
+Mounting: the sensor's axes are configuration (DESIGN.md). `Mounting.matrix` R maps sensor
+axes to {B} (x forward, y left, z up): v_B = R · v_sensor; `Mounting.from_rpy(roll,
+pitch, yaw)` builds R = Rz(yaw) · Ry(pitch) · Rx(roll) [rad], the sensor frame's
+orientation in {B}. Body yaw rate = (R · ω_sensor)_z [rad/s]; accelerations are specific
+force (a − g) in {B} [m/s²], so a level robot at rest reads (0, 0, +9.81).
+
+Threading: the reader thread writes, the control loop reads; the latest `ImuSample` is
+immutable and swapped in by one reference assignment.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from typing import Any
+
+import can
+
+from diffbot_hw.bus import DriveBus
+from diffbot_hw.protocol.j1939_imu import (
+    DEFAULT_SOURCE_ADDRESS,
+    PGN_ARI,
+    FigureOfMerit,
+    ImuAccel,
+    ImuCodec,
+    ImuFrameKind,
+    ImuRate,
+    SignalStatus,
+)
+
+__all__ = [
+    "ImuFault",
+    "ImuFaultKind",
+    "ImuNode",
+    "ImuParams",
+    "ImuReading",
+    "ImuSample",
+    "Mounting",
+]
+
+_IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+_BAD_FOM = (FigureOfMerit.ERROR, FigureOfMerit.NOT_AVAILABLE)
+
+
+@dataclass(frozen=True)
+class Mounting:
+    """Rotation R from the sensor's axes to {B} (v_B = R · v_sensor), rows of floats."""
+
+    matrix: tuple[tuple[float, float, float], ...] = _IDENTITY
+
+    def __post_init__(self) -> None:
+        m = self.matrix
+        if len(m) != 3 or any(len(row) != 3 for row in m):
+            raise ValueError(f"mounting must be a 3x3 matrix, got {m!r}")
+        rows = tuple(tuple(float(v) for v in row) for row in m)
+        if not all(math.isfinite(v) for row in rows for v in row):
+            raise ValueError(f"mounting must be finite, got {m!r}")
+        for i in range(3):
+            for j in range(3):
+                dot = sum(rows[i][k] * rows[j][k] for k in range(3))
+                if abs(dot - (1.0 if i == j else 0.0)) > 1e-6:
+                    raise ValueError(f"mounting must be a rotation (orthonormal), got {m!r}")
+        if _det(rows) < 0:
+            raise ValueError(f"mounting must be a rotation, not a reflection: {m!r}")
+        object.__setattr__(self, "matrix", rows)
+
+    @classmethod
+    def from_rpy(cls, roll: float, pitch: float, yaw: float) -> Mounting:
+        """R = Rz(yaw) · Ry(pitch) · Rx(roll), angles [rad] of the sensor frame in {B}."""
+        cr, sr = math.cos(roll), math.sin(roll)
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        return cls(
+            (
+                (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+                (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+                (-sp, cp * sr, cp * cr),
+            )
+        )
+
+    @classmethod
+    def parse(cls, value: Any) -> Mounting:
+        """From configuration: [roll, pitch, yaw] in degrees, or a 3x3 matrix (rows)."""
+        if isinstance(value, Mounting):
+            return value
+        if isinstance(value, Sequence) and len(value) == 3:
+            if all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+                return cls.from_rpy(*(math.radians(float(v)) for v in value))
+            if all(isinstance(r, Sequence) for r in value):
+                return cls(tuple(tuple(r) for r in value))
+        raise ValueError(
+            f"mounting must be [roll, pitch, yaw] in degrees or a 3x3 matrix, got {value!r}"
+        )
+
+    def row_uses(self, i: int) -> tuple[int, ...]:
+        """Sensor axes that body axis i depends on."""
+        return tuple(j for j in range(3) if abs(self.matrix[i][j]) > 1e-12)
+
+    def to_body(self, v: Sequence[float], valid: Sequence[bool] = (True, True, True)) -> tuple:
+        """R · v; a body component is NaN if a sensor axis it depends on is not valid."""
+        out = []
+        for i, row in enumerate(self.matrix):
+            uses = self.row_uses(i)
+            if all(valid[j] for j in uses):
+                out.append(sum(row[j] * v[j] for j in uses))
+            else:
+                out.append(math.nan)
+        return tuple(out)
+
+
+def _det(m: tuple[tuple[float, ...], ...]) -> float:
+    return (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
+
+
+@dataclass(frozen=True)
+class ImuParams:
+    """The IMU node. source_address 0..255 (J1939); mounting sensor → {B}; timeout [s]
+    without a good rate frame before the IMU is stale (also the largest latency a frame may
+    report); max_rate [rad/s] about any body axis and max_accel [m/s²] along any body axis
+    before a frame is implausible; required: whether the daemon must stop (True) or fall
+    back to the encoders (False) when the IMU is stale or faulty (policy of the daemon)."""
+
+    source_address: int = DEFAULT_SOURCE_ADDRESS
+    mounting: Mounting = field(default_factory=Mounting)
+    timeout: float = 0.05
+    max_rate: float = 4.0
+    max_accel: float = 40.0
+    required: bool = False
+
+    def __post_init__(self) -> None:
+        sa = self.source_address
+        if isinstance(sa, bool) or not isinstance(sa, int) or not 0 <= sa <= 0xFF:
+            raise ValueError(f"imu.source_address must be an integer 0..255, got {sa!r}")
+        for name in ("timeout", "max_rate", "max_accel"):
+            v = getattr(self, name)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or not (math.isfinite(v) and v > 0)
+            ):
+                raise ValueError(f"imu.{name} must be finite and > 0, got {v!r}")
+        if not isinstance(self.required, bool):
+            raise ValueError(f"imu.required must be true or false, got {self.required!r}")
+        if not isinstance(self.mounting, Mounting):
+            raise ValueError(f"imu.mounting must be a Mounting, got {self.mounting!r}")
+
+    @classmethod
+    def from_mapping(cls, section: Mapping[str, Any]) -> ImuParams:
+        """From a config table [imu]: source_address, mounting ([roll, pitch, yaw] deg or a
+        3x3 matrix), timeout, max_rate, max_accel, required. Unknown keys are errors."""
+        known = {"source_address", "mounting", "timeout", "max_rate", "max_accel", "required"}
+        unknown = set(section) - known
+        if unknown:
+            raise ValueError(f"[imu]: unknown keys {sorted(unknown)} (known: {sorted(known)})")
+        values = dict(section)
+        if "mounting" in values:
+            try:
+                values["mounting"] = Mounting.parse(values["mounting"])
+            except ValueError as exc:
+                raise ValueError(f"imu.mounting: {exc}") from None
+        return cls(**values)
+
+
+class ImuFaultKind(Enum):
+    """Why an IMU frame or the IMU as a whole is not usable."""
+
+    NOT_AVAILABLE = "not_available"  # J1939 "not available"/reserved on a needed axis
+    SENSOR_ERROR = "sensor_error"  # J1939 error indicator or figure of merit ERROR
+    IMPLAUSIBLE = "implausible"  # beyond max_rate / max_accel
+    BAD_DLC = "bad_dlc"
+    STALE = "stale"  # no good rate frame within timeout, or a reported latency beyond it
+    NO_DATA = "no_data"  # no good rate frame yet
+
+
+@dataclass(frozen=True, slots=True)
+class ImuFault:
+    """A fault as a value: kind, the node (J1939 source address), detail, time [s]."""
+
+    kind: ImuFaultKind
+    source_address: int
+    detail: str = ""
+    time: float = math.nan
+
+
+@dataclass(frozen=True, slots=True)
+class ImuReading:
+    """One good frame in {B}: body (x, y, z) [rad/s or m/s²], NaN where the mounting needs
+    an axis the frame did not carry; time = local receive time [s]; latency [s] the sensor
+    reported (None if not); raw the decoded sensor-frame message."""
+
+    body: tuple[float, float, float]
+    time: float
+    latency: float | None
+    raw: ImuRate | ImuAccel
+
+    @property
+    def measured_at(self) -> float:
+        """Receive time less the reported latency: when the sensor sampled."""
+        return self.time - (self.latency or 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """Consistent snapshot of the IMU: the latest good rate and acceleration readings (None
+    until received), the verdicts on the latest frame of each group (None: it was good)
+    and counters."""
+
+    rate: ImuReading | None = None
+    accel: ImuReading | None = None
+    rate_fault: ImuFault | None = None
+    accel_fault: ImuFault | None = None
+    rate_frames: int = 0
+    accel_frames: int = 0
+    bad_frames: int = 0
+
+    @property
+    def fault(self) -> ImuFault | None:
+        """The latest rate frame's fault, else the latest acceleration frame's."""
+        return self.rate_fault or self.accel_fault
+
+    @property
+    def yaw_rate(self) -> float | None:
+        """Body yaw rate [rad/s] of the latest good rate frame."""
+        return None if self.rate is None else self.rate.body[2]
+
+    @property
+    def accel_x(self) -> float | None:
+        """Longitudinal specific force [m/s²] in {B} of the latest good acceleration frame."""
+        return None if self.accel is None else self.accel.body[0]
+
+    def rate_age(self, now: float) -> float:
+        return math.inf if self.rate is None else now - self.rate.time
+
+    def accel_age(self, now: float) -> float:
+        return math.inf if self.accel is None else now - self.accel.time
+
+
+class ImuNode:
+    """Receives and judges the IMU's frames; `sample` is the latest ImuSample."""
+
+    def __init__(self, params: ImuParams | None = None, codec: ImuCodec | None = None) -> None:
+        self.params = params or ImuParams()
+        self.codec = codec or ImuCodec(self.params.source_address)
+        if self.codec.source_address != self.params.source_address:
+            raise ValueError(
+                f"codec source address {self.codec.source_address} differs from "
+                f"imu.source_address {self.params.source_address}"
+            )
+        self._sample = ImuSample()
+        m = self.params.mounting
+        # Only the body axes the daemon uses must be valid for a frame to count as good:
+        # z for the rate (yaw), x for the acceleration (slip along the wheels).
+        self._needs_rate = m.row_uses(2)
+        self._needs_accel = m.row_uses(0)
+
+    def attach(self, bus: DriveBus) -> ImuNode:
+        """Listen to every frame `bus` receives (DriveBus.add_frame_listener)."""
+        bus.add_frame_listener(self.on_frame)
+        return self
+
+    @property
+    def sample(self) -> ImuSample:
+        return self._sample
+
+    def on_frame(self, frame: can.Message, _decoded: object, rx_time: float) -> None:
+        """DriveBus frame-listener signature; the CANSimple decode is not used."""
+        if frame.is_extended_id and self.codec.match(frame) is not None:
+            self.receive(frame, rx_time)
+
+    def receive(self, frame: can.Message, rx_time: float) -> ImuFault | None:
+        """Judge and keep one frame; returns its fault (None if good or not the IMU's)."""
+        d = self.codec.decode(frame)
+        is_rate = d.pgn == PGN_ARI
+        what = "rate" if is_rate else "accel"
+        if d.kind is ImuFrameKind.BAD_DLC:
+            return self._bad(is_rate, ImuFaultKind.BAD_DLC, f"{what} dlc {frame.dlc}", rx_time)
+        if d.kind is not ImuFrameKind.OK:
+            return None
+        msg = d.msg
+        for j in self._needs_rate if is_rate else self._needs_accel:
+            status, fom, axis = msg.status[j], msg.fom[j], "xyz"[j]
+            if status is SignalStatus.ERROR or fom is FigureOfMerit.ERROR:
+                return self._bad(is_rate, ImuFaultKind.SENSOR_ERROR, f"{what} {axis}", rx_time)
+            if status is not SignalStatus.VALID or fom in _BAD_FOM:
+                detail = f"{what} {axis}: {status.name.lower()}, fom {fom.name.lower()}"
+                return self._bad(is_rate, ImuFaultKind.NOT_AVAILABLE, detail, rx_time)
+        valid = tuple(st is SignalStatus.VALID for st in msg.status)
+        body = self.params.mounting.to_body(msg.values, valid)
+        limit = self.params.max_rate if is_rate else self.params.max_accel
+        for i, v in enumerate(body):
+            if math.isfinite(v) and abs(v) > limit:
+                detail = f"body {what} {'xyz'[i]} = {v:.4g} beyond {limit:g}"
+                return self._bad(is_rate, ImuFaultKind.IMPLAUSIBLE, detail, rx_time)
+        if msg.latency is not None and msg.latency > self.params.timeout:
+            detail = f"{what} latency {msg.latency * 1e3:.1f} ms"
+            return self._bad(is_rate, ImuFaultKind.STALE, detail, rx_time)
+        reading = ImuReading(body, rx_time, msg.latency, msg)
+        s = self._sample
+        if is_rate:
+            self._sample = replace(s, rate=reading, rate_fault=None, rate_frames=s.rate_frames + 1)
+        else:
+            self._sample = replace(
+                s, accel=reading, accel_fault=None, accel_frames=s.accel_frames + 1
+            )
+        return None
+
+    def _bad(self, is_rate: bool, kind: ImuFaultKind, detail: str, t: float) -> ImuFault:
+        fault = ImuFault(kind, self.params.source_address, detail, t)
+        s = self._sample
+        if is_rate:
+            self._sample = replace(s, rate_fault=fault, bad_frames=s.bad_frames + 1)
+        else:
+            self._sample = replace(s, accel_fault=fault, bad_frames=s.bad_frames + 1)
+        return fault
+
+    def fault(self, now: float) -> ImuFault | None:
+        """The IMU's state for a control cycle at `now` (the bus clock): NO_DATA before the
+        first good rate frame, STALE when the latest is older than timeout, else the latest
+        rate frame's fault (None when it was good). Acceleration faults are in `sample`:
+        without acceleration only the slip check along the wheels is lost."""
+        s = self._sample
+        sa = self.params.source_address
+        if s.rate is None:
+            return ImuFault(ImuFaultKind.NO_DATA, sa, "no good rate frame yet", now)
+        age = now - s.rate.time
+        if age > self.params.timeout:
+            return ImuFault(ImuFaultKind.STALE, sa, f"rate {age * 1e3:.0f} ms old", now)
+        return s.rate_fault
