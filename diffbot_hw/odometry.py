@@ -9,6 +9,10 @@ is taken to have moved at constant speed, so {B} moved along a constant-curvatur
 
 which is exact for that arc (chord length ds·sinc(dα/2) at the mean heading) and reduces
 to the straight line as dα → 0. Headings are wrapped to (-π, π].
+
+`GyroOdometry` keeps the distance ds from the wheels but takes dα from a yaw-rate gyro
+(dα = (ω_gyro − b)·dt) on the same arc, estimates the gyro bias b at standstill, and flags
+wheel slip by comparing what the wheels say with what the IMU says (see its docstring).
 """
 
 from __future__ import annotations
@@ -16,7 +20,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["Pose", "WheelOdometry", "wrap_angle"]
+__all__ = [
+    "GyroOdometry",
+    "GyroOdometryParams",
+    "GyroOdometryState",
+    "Pose",
+    "WheelOdometry",
+    "wrap_angle",
+]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -104,3 +115,259 @@ class WheelOdometry:
         self._x += chord * math.cos(mid)
         self._y += chord * math.sin(mid)
         self._a = wrap_angle(self._a + da)
+
+
+@dataclass(frozen=True)
+class GyroOdometryParams:
+    """GyroOdometry's parameters (SI units).
+
+    track [m]: wheel distance, for the wheels' own yaw rate (slip check, fallback).
+    bias [rad/s]: initial gyro bias estimate; bias_limit [rad/s]: the estimate is clamped
+        to ±bias_limit (a larger offset is a broken sensor, not a bias).
+    still_speed [m/s], still_time [s]: both wheels slower than still_speed for still_time
+        is standstill. At standstill the heading is held and the gyro's reading is the bias:
+        b ← b + (ω_gyro − b)·dt/(bias_tau_still + dt); the longitudinal accelerometer's
+        reading is likewise taken as its offset (sensor bias plus g·sin(pitch) on a slope).
+    bias_tau_moving [s]: while moving straight (|ω_wheels| < track_max_rate) and not slipping,
+        the bias is tracked slowly against the wheels: b ← b + (ω_gyro − ω_wheels −
+        b)·dt/(bias_tau_moving + dt). math.inf turns that off.
+    slip_rate [rad/s]: |ω_wheels − ω_gyro| (both low-passed with slip_filter_tau [s]) above
+        this is slip. slip_accel [m/s²]: |a_wheels − a_imu| (low-passed likewise) above this
+        is slip; math.inf turns the check off. slip_hold [s]: the flag stays up this long
+        after the last excess, so that one slip is one event.
+    imu_position (x, y) [m]: the accelerometer's position in {B}; its longitudinal reading
+        there is a_x − ω²·x − ω̇·y, corrected back to {B} before the comparison.
+    """
+
+    track: float = 0.6
+    bias: float = 0.0
+    bias_limit: float = 0.1
+    still_speed: float = 0.005
+    still_time: float = 0.3
+    bias_tau_still: float = 1.0
+    bias_tau_moving: float = 100.0
+    track_max_rate: float = 0.05
+    slip_rate: float = 0.15
+    slip_accel: float = 1.5
+    slip_filter_tau: float = 0.03
+    slip_hold: float = 0.3
+    imu_position: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        positive = (
+            "track",
+            "bias_limit",
+            "still_speed",
+            "bias_tau_still",
+            "bias_tau_moving",
+            "track_max_rate",
+            "slip_rate",
+            "slip_accel",
+        )
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and v > 0 and not math.isnan(v)):
+                raise ValueError(f"{name} must be > 0, got {v!r}")
+        for name in ("still_time", "slip_filter_tau", "slip_hold"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if not (math.isfinite(self.bias) and abs(self.bias) <= self.bias_limit):
+            raise ValueError(f"bias must be within ±bias_limit, got {self.bias!r}")
+        if len(self.imu_position) != 2 or not all(math.isfinite(c) for c in self.imu_position):
+            raise ValueError(f"imu_position must be (x, y) finite, got {self.imu_position!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class GyroOdometryState:
+    """One GyroOdometry update. pose; yaw_rate [rad/s] used for the heading (gyro less
+    bias, or the wheels' when no gyro reading was given); speed [m/s] of {B} from the
+    wheels; wheel_yaw_rate [rad/s] from the wheels; bias [rad/s] estimate; still: at
+    standstill; slip: slip flag; rate_error [rad/s] and accel_error [m/s²]: the filtered
+    wheels-minus-IMU differences (NaN where not measured); gyro_used: the heading step
+    came from the gyro."""
+
+    pose: Pose
+    yaw_rate: float
+    speed: float
+    wheel_yaw_rate: float
+    bias: float
+    still: bool
+    slip: bool
+    rate_error: float
+    accel_error: float
+    gyro_used: bool
+
+
+class GyroOdometry:
+    """Pose from wheel distance and gyro heading; gyro bias estimation; slip detection.
+
+    Pure: the caller passes dt [s] with each update (no clocks). Wheels as in
+    WheelOdometry (cumulative travel [m], left at y = +w/2); the gyro is the body yaw
+    rate [rad/s] (diffbot_hw.imu.ImuSample.yaw_rate), the accelerometer the longitudinal
+    specific force [m/s²] in {B} (ImuSample.accel_x). Either may be None (missing or
+    faulty): without a gyro the heading step is the wheels' (the WheelOdometry fallback)
+    and no slip check runs; without an accelerometer only the rate check runs.
+    """
+
+    def __init__(self, params: GyroOdometryParams | None = None, pose: Pose | None = None) -> None:
+        self.params = params or GyroOdometryParams()
+        self._odo = WheelOdometry(self.params.track, pose)
+        self._bias = float(self.params.bias)
+        self._accel_offset = 0.0
+        self._left: float | None = None
+        self._right: float | None = None
+        self._still_for = 0.0
+        self._speed: float | None = None
+        self._gyro_prev: float | None = None
+        self._rate_err = 0.0
+        self._acc_wheels = 0.0
+        self._acc_imu = 0.0
+        self._acc_seeded = False
+        self._slip_left = 0.0  # s the slip flag still stays up
+        self._state: GyroOdometryState | None = None
+
+    @property
+    def pose(self) -> Pose:
+        return self._odo.pose
+
+    @property
+    def bias(self) -> float:
+        return self._bias
+
+    def set_pose(self, pose: Pose) -> None:
+        """Set the pose (e.g. from an external fix); the wheel baseline and bias are kept."""
+        self._odo.set_pose(pose)
+
+    def reset(self, pose: Pose | None = None, *, forget_wheels: bool = False) -> None:
+        """Pose back to `pose`; forget_wheels=True also drops the wheel baseline."""
+        self._odo.set_pose(pose or Pose())
+        if forget_wheels:
+            self._left = self._right = None
+            self._speed = None
+
+    def update(
+        self,
+        left: float,
+        right: float,
+        dt: float,
+        yaw_rate: float | None = None,
+        accel_x: float | None = None,
+    ) -> GyroOdometryState:
+        """Advance by one step of dt [s] to cumulative wheel travel left, right [m], with the
+        gyro's body yaw rate [rad/s] and the longitudinal specific force [m/s²] of the step
+        (None: not available). Non-finite wheels or dt raise ValueError, state unchanged;
+        a non-finite gyro or accelerometer value counts as None."""
+        if not (math.isfinite(left) and math.isfinite(right)):
+            raise ValueError(f"wheel positions must be finite, got {left!r}, {right!r}")
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be finite and > 0, got {dt!r}")
+        if yaw_rate is not None and not math.isfinite(yaw_rate):
+            yaw_rate = None
+        if accel_x is not None and not math.isfinite(accel_x):
+            accel_x = None
+        p = self.params
+        if self._left is None or self._right is None:
+            self._left, self._right = float(left), float(right)
+            return self._report(0.0, 0.0, yaw_rate, gyro_used=False)
+        dl = left - self._left
+        dr = right - self._right
+        self._left, self._right = float(left), float(right)
+        speed = 0.5 * (dl + dr) / dt
+        wheel_rate = (dr - dl) / (p.track * dt)
+        moving = max(abs(dl), abs(dr)) / dt >= p.still_speed
+        self._still_for = 0.0 if moving else self._still_for + dt
+        still = self._still_for >= p.still_time and not moving
+
+        # Bias: at standstill the gyro reads its bias; moving straight, its excess over the
+        # wheels (slowly, and never while slipping).
+        if yaw_rate is not None:
+            if still:
+                self._bias += (yaw_rate - self._bias) * dt / (p.bias_tau_still + dt)
+            elif (
+                math.isfinite(p.bias_tau_moving)
+                and not self._slip_left > 0.0
+                and abs(wheel_rate) < p.track_max_rate
+            ):
+                err = yaw_rate - wheel_rate - self._bias
+                self._bias += err * dt / (p.bias_tau_moving + dt)
+            self._bias = min(max(self._bias, -p.bias_limit), p.bias_limit)
+            gyro = yaw_rate - self._bias
+        else:
+            gyro = None
+
+        # Heading: held at standstill (zero-velocity update), else the gyro's, else the
+        # wheels'; distance always from the wheels.
+        if still:
+            da = 0.0
+        elif gyro is not None:
+            da = gyro * dt
+        else:
+            da = (dr - dl) / p.track
+        self._integrate(0.5 * (dl + dr), da)
+
+        # Slip: wheels against gyro (yaw), and against the accelerometer (along x).
+        k = dt / (p.slip_filter_tau + dt)
+        rate_err = math.nan
+        acc_err = math.nan
+        excess = False
+        if gyro is not None:
+            target = 0.0 if still else wheel_rate - gyro
+            self._rate_err += (target - self._rate_err) * k
+            rate_err = self._rate_err
+            excess = abs(rate_err) > p.slip_rate
+        prev_speed, self._speed = self._speed, speed
+        if accel_x is not None and prev_speed is not None:
+            if still:
+                self._accel_offset += (accel_x - self._accel_offset) * dt / (p.bias_tau_still + dt)
+            a_wheels = (speed - prev_speed) / dt
+            a_imu = accel_x - self._accel_offset
+            if gyro is not None:
+                # From the accelerometer's position back to {B}: a_x = f_x + ω² x + ω̇ y.
+                x_i, y_i = p.imu_position
+                dw = 0.0 if self._gyro_prev is None else (gyro - self._gyro_prev) / dt
+                a_imu += gyro * gyro * x_i + dw * y_i
+            if not self._acc_seeded:
+                self._acc_wheels, self._acc_imu, self._acc_seeded = a_wheels, a_imu, True
+            else:
+                self._acc_wheels += (a_wheels - self._acc_wheels) * k
+                self._acc_imu += (a_imu - self._acc_imu) * k
+            acc_err = self._acc_wheels - self._acc_imu
+            excess = excess or abs(acc_err) > p.slip_accel
+        self._gyro_prev = gyro
+        if excess:
+            self._slip_left = max(p.slip_hold, dt)
+        else:
+            self._slip_left = max(0.0, self._slip_left - dt)
+        self._state = GyroOdometryState(
+            pose=self._odo.pose,
+            yaw_rate=gyro if gyro is not None else wheel_rate,
+            speed=speed,
+            wheel_yaw_rate=wheel_rate,
+            bias=self._bias,
+            still=still,
+            slip=self._slip_left > 0.0,
+            rate_error=rate_err,
+            accel_error=acc_err,
+            gyro_used=gyro is not None and not still,
+        )
+        return self._state
+
+    def _integrate(self, ds: float, da: float) -> None:
+        # The WheelOdometry arc with the heading step from the gyro: d_right − d_left = w·da.
+        half = 0.5 * self.params.track * da
+        self._odo.integrate(ds - half, ds + half)
+
+    def _report(self, speed: float, wheel_rate: float, yaw_rate, *, gyro_used: bool):
+        return GyroOdometryState(
+            pose=self._odo.pose,
+            yaw_rate=wheel_rate if yaw_rate is None else yaw_rate - self._bias,
+            speed=speed,
+            wheel_yaw_rate=wheel_rate,
+            bias=self._bias,
+            still=False,
+            slip=False,
+            rate_error=math.nan,
+            accel_error=math.nan,
+            gyro_used=gyro_used,
+        )

@@ -1,0 +1,170 @@
+"""GyroOdometry on synthetic wheels and gyro: circles of known radius, bias estimation,
+slip flags, and the encoder fallback (against WheelOdometry). The plant runs are in
+tests/test_sim_imu.py."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from diffbot_hw.odometry import GyroOdometry, GyroOdometryParams, Pose, WheelOdometry
+
+W = 0.6
+DT = 0.01
+
+
+def drive(odo, steps, vl, vr, *, gyro=None, accel=None, pos=None):
+    """Advance `odo` with constant wheel speeds vl, vr [m/s]; gyro(k, true_w) gives the
+    gyro reading, accel(k) the accelerometer's. Returns the last state and wheel travel."""
+    left, right = pos or (0.0, 0.0)
+    state = None
+    for k in range(steps):
+        left += vl * DT
+        right += vr * DT
+        w_true = (vr - vl) / W
+        g = None if gyro is None else gyro(k, w_true)
+        a = None if accel is None else accel(k)
+        state = odo.update(left, right, DT, g, a)
+    return state, (left, right)
+
+
+def test_circle_of_known_radius_with_biased_gyro():
+    # Bias 0.02 rad/s (1.1 deg/s) would turn the circle by 0.2 rad in 10 s; estimated at
+    # standstill first, it costs nothing. Circle: R = (w/2)(vr+vl)/(vr-vl) = 1.5 m.
+    bias = 0.02
+    odo = GyroOdometry(GyroOdometryParams(track=W))
+    odo.update(0.0, 0.0, DT, bias)
+    state, pos = drive(odo, 1000, 0.0, 0.0, gyro=lambda k, w: w + bias)
+    assert state.still and state.bias == pytest.approx(bias, abs=1e-4)
+    # The heading turns with the raw gyro only until standstill is confirmed, then holds.
+    still_time = odo.params.still_time
+    assert odo.pose.heading == pytest.approx(bias * still_time, abs=0.1 * bias * still_time)
+    odo.set_pose(Pose())
+    vl, vr = 0.8, 1.2
+    radius, w = 0.5 * W * (vr + vl) / (vr - vl), (vr - vl) / W
+    state, _ = drive(odo, 1000, vl, vr, gyro=lambda k, w: w + bias, pos=pos)
+    t = 10.0
+    # A circle about (0, R) starting at the origin heading +x.
+    x, y, a = radius * math.sin(w * t), radius * (1 - math.cos(w * t)), w * t
+    p = odo.pose
+    assert p.x == pytest.approx(x, abs=2e-3) and p.y == pytest.approx(y, abs=2e-3)
+    assert math.remainder(p.heading - a, 2 * math.pi) == pytest.approx(0.0, abs=2e-3)
+    assert not state.slip and state.gyro_used
+    # Without the standstill estimate the same run ends 0.2 rad off.
+    raw = GyroOdometry(GyroOdometryParams(track=W, bias_tau_moving=math.inf))
+    drive(raw, 1000, vl, vr, gyro=lambda k, w: w + bias)
+    assert abs(math.remainder(raw.pose.heading - a, 2 * math.pi)) > 0.15
+
+
+def test_bias_estimate_converges_in_noise_and_tracks_a_drift():
+    rng = random.Random(3)
+    sigma = 0.01  # rad/s per sample: a noise density of 1e-3 rad/s/sqrt(Hz) at 100 Hz
+    odo = GyroOdometry(GyroOdometryParams(track=W, bias_tau_still=1.0))
+    bias = [0.01]
+
+    def gyro(k, w):
+        bias[0] += 2e-5  # a drift of 2e-3 rad/s per second
+        return w + bias[0] + rng.gauss(0.0, sigma)
+
+    state, _ = drive(odo, 1000, 0.0, 0.0, gyro=gyro)
+    # A first-order tracker lags a ramp by slope * tau = 2e-3 rad/s; noise ~ sigma
+    # * sqrt(dt / 2 tau) = 7e-4.
+    assert state.bias == pytest.approx(bias[0] - 2e-3, abs=2.5e-3)
+    assert abs(state.bias - bias[0]) < 5e-3
+    assert odo.pose.heading == pytest.approx(0.01 * odo.params.still_time, abs=2e-3)
+
+
+def test_bias_tracked_slowly_while_driving_straight():
+    odo = GyroOdometry(GyroOdometryParams(track=W, bias_tau_moving=20.0))
+    state, _ = drive(odo, 6000, 1.0, 1.0, gyro=lambda k, w: w + 0.01)
+    # 60 s at tau 20 s: 1 - exp(-3) = 95 % of the way.
+    assert state.bias == pytest.approx(0.01 * (1 - math.exp(-3)), rel=0.02)
+    assert not state.slip
+
+
+def test_spinning_wheel_is_slip_and_does_not_turn_the_gyro_heading():
+    # Straight at 1 m/s; the right wheel spins up to 3 m/s for 0.5 s (its encoder says so,
+    # the body goes straight).
+    odo = GyroOdometry(GyroOdometryParams(track=W))
+    wheel = WheelOdometry(W)
+    left = right = 0.0
+    flags = []
+    for k in range(300):
+        spin = 100 <= k < 150
+        left += 1.0 * DT
+        right += (3.0 if spin else 1.0) * DT
+        s = odo.update(left, right, DT, 0.0, 0.0)
+        wheel.update(left, right)
+        flags.append(s.slip)
+    assert not any(flags[:100])
+    assert all(flags[110:150])
+    assert not any(flags[190:])  # hold of 0.3 s after the last excess, then clear
+    assert odo.pose.heading == pytest.approx(0.0, abs=1e-12)
+    assert abs(wheel.pose.heading) > 1.0  # 1 m of extra travel over 0.6 m track
+
+
+def test_spin_up_on_both_wheels_is_seen_by_the_accelerometer():
+    # Both wheels accelerate at 10 m/s² for 0.2 s, the body at 1 m/s² (the IMU's reading).
+    odo = GyroOdometry(GyroOdometryParams(track=W))
+    left = right = 0.0
+    v = 0.5
+    slip = []
+    for k in range(200):
+        a_wheel = 10.0 if 50 <= k < 70 else 0.0
+        v += a_wheel * DT
+        left += v * DT
+        right += v * DT
+        s = odo.update(left, right, DT, 0.0, 1.0 if 50 <= k < 70 else 0.0)
+        slip.append(s.slip)
+    assert not any(slip[:50]) and any(slip[55:70])
+    assert abs(s.rate_error) < 1e-12  # the yaw check saw nothing
+
+
+def test_honest_acceleration_is_not_slip():
+    odo = GyroOdometry(GyroOdometryParams(track=W, imu_position=(0.1, 0.05)))
+    rng = random.Random(1)
+    left = right = 0.0
+    v, w, dw = 0.2, 0.0, 0.5
+    for _ in range(400):
+        a = 1.0
+        v += a * DT
+        w += dw * DT
+        vl, vr = v - 0.5 * W * w, v + 0.5 * W * w
+        left += vl * DT
+        right += vr * DT
+        # Reading at (0.1, 0.05) in {B}: a_x − ω² x − ω̇ y, plus noise.
+        f = a - w * w * 0.1 - dw * 0.05 + rng.gauss(0.0, 0.05)
+        s = odo.update(left, right, DT, w + rng.gauss(0.0, 0.01), f)
+        assert not s.slip, s
+    assert s.accel_error == pytest.approx(0.0, abs=0.3)
+
+
+def test_without_gyro_it_is_wheel_odometry():
+    rng = random.Random(7)
+    odo = GyroOdometry(GyroOdometryParams(track=W))
+    ref = WheelOdometry(W)
+    left = right = 0.0
+    for _ in range(500):
+        left += rng.uniform(0.0, 0.02)
+        right += rng.uniform(0.0, 0.02)
+        s = odo.update(left, right, DT, None, None)
+        ref.update(left, right)
+    assert not s.gyro_used and not s.slip
+    assert odo.pose.x == pytest.approx(ref.pose.x, abs=1e-12)
+    assert odo.pose.y == pytest.approx(ref.pose.y, abs=1e-12)
+    assert odo.pose.heading == pytest.approx(ref.pose.heading, abs=1e-12)
+    odo.update(left, right, DT, math.nan, math.inf)  # non-finite readings are missing
+
+
+def test_bad_input():
+    odo = GyroOdometry()
+    with pytest.raises(ValueError):
+        odo.update(math.nan, 0.0, DT)
+    with pytest.raises(ValueError):
+        odo.update(0.0, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        GyroOdometryParams(slip_rate=0.0)
+    with pytest.raises(ValueError):
+        GyroOdometryParams(bias=0.5)
