@@ -1,0 +1,253 @@
+"""The plant's IMU: a J1939 angular-rate and acceleration node fed by PyBullet's body state.
+
+What a real MEMS IMU bolted to the chassis reports, at `rate_hz` (default 100 Hz):
+  gyro  ω_s = M^T R^T ω_world · (1 + scale) + bias + noise
+  accel f_s = M^T R^T (a_p − g_world) · (1 + scale) + bias + noise
+with R the base's orientation in the world (PyBullet), M the mounting (sensor axes in {B},
+ImuConfig.mounting_rpy_deg, the same R = Rz(yaw)·Ry(pitch)·Rx(roll) as
+diffbot_hw.imu.Mounting.from_rpy), a_p the acceleration of the sensor's point p (`position`
+in {B}) and g_world PyBullet's gravity vector (on a slope it is tilted, see sim/world.py).
+An accelerometer measures specific force, so a level sensor at rest reads +g on its up axis.
+
+a_p is the change of the point's velocity (v_com + ω × r, from getBaseVelocity) between
+two samples over their interval: the mean acceleration over the sample period, what a
+sensor's anti-alias filter delivers, and exact for the straight-line case. Noise is white
+with the given density: per sample σ = density / √Δt. Bias = constant + a random walk
+(σ = walk · √Δt per sample) + the bias steps injected so far. One seeded random.Random:
+a run with the same seed and inputs is reproducible (lockstep determinism).
+
+Faults (simulated time `at` [s]):
+  ImuSilence(at, duration): no frames for `duration` s (default: for good).
+  ImuStuck(at, duration): the frames repeat the last values sent before `at`.
+  ImuBiasStep(at, gyro, accel): the biases jump by (x, y, z) [rad/s], [m/s²].
+
+In lockstep the plant publishes at cycle boundaries, so the effective rate is at most one
+sample of each message per cycle (100 Hz at the default 10 ms); in real time it can reach
+one per physics step.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from diffbot_hw.protocol.j1939_imu import (
+    DEFAULT_PRIORITY,
+    DEFAULT_SOURCE_ADDRESS,
+    ImuAccel,
+    ImuCodec,
+    ImuRate,
+)
+
+__all__ = ["ImuBiasStep", "ImuConfig", "ImuEmulator", "ImuMeasurement", "ImuSilence", "ImuStuck"]
+
+_EPS = 1e-9
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ImuSilence:
+    at: float
+    duration: float = math.inf
+
+
+@dataclass(frozen=True)
+class ImuStuck:
+    at: float
+    duration: float = math.inf
+
+
+@dataclass(frozen=True)
+class ImuBiasStep:
+    at: float
+    gyro: Vec3 = (0.0, 0.0, 0.0)
+    accel: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """The emulated IMU. Units SI: rad/s, m/s², s, m; mounting in degrees (TOML-friendly).
+
+    enabled: the plant carries the IMU (diffbot-sim --no-imu, or `enabled = false`).
+    source_address, priority: J1939 addressing of its frames.
+    position: the sensor's point in {B} [m] (the chassis top, above the axle, by default).
+    mounting_rpy_deg: the sensor frame's roll, pitch, yaw in {B} [deg].
+    *_noise_density: white noise [rad/s/√Hz], [m/s²/√Hz]; *_bias: constant (x, y, z);
+    *_bias_walk: random walk [rad/s/√s], [m/s²/√s]; *_scale_error: fraction (0.01 = 1 %).
+    The defaults are those of a good automotive MEMS IMU: 0.01 deg/s/√Hz, 100 µg/√Hz,
+    biases of a few tenths of a deg/s and a few hundredths of m/s².
+    """
+
+    enabled: bool = True
+    source_address: int = DEFAULT_SOURCE_ADDRESS
+    priority: int = DEFAULT_PRIORITY
+    rate_hz: float = 100.0
+    position: Vec3 = (0.0, 0.0, 0.30)
+    mounting_rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+    gyro_noise_density: float = 1.7e-4
+    gyro_bias: Vec3 = (0.002, -0.001, 0.004)
+    gyro_bias_walk: float = 2e-5
+    gyro_scale_error: float = 0.002
+    accel_noise_density: float = 1e-3
+    accel_bias: Vec3 = (0.03, -0.02, 0.05)
+    accel_bias_walk: float = 1e-4
+    accel_scale_error: float = 0.003
+    seed: int = 0
+    silence: tuple[ImuSilence, ...] = field(default_factory=tuple)
+    stuck: tuple[ImuStuck, ...] = field(default_factory=tuple)
+    bias_step: tuple[ImuBiasStep, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"imu.rate_hz must be > 0, got {self.rate_hz!r}")
+        for name in (
+            "gyro_noise_density",
+            "gyro_bias_walk",
+            "accel_noise_density",
+            "accel_bias_walk",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"imu.{name} must be finite and >= 0, got {v!r}")
+        for name in ("position", "mounting_rpy_deg", "gyro_bias", "accel_bias"):
+            v = getattr(self, name)
+            if len(v) != 3 or not all(math.isfinite(c) for c in v):
+                raise ValueError(f"imu.{name} must be three finite numbers, got {v!r}")
+        for name in ("gyro_scale_error", "accel_scale_error"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > -1.0):
+                raise ValueError(f"imu.{name} must be finite and > -1, got {v!r}")
+        ImuCodec(self.source_address, priority=self.priority)  # validates the addressing
+
+    @property
+    def mounting(self) -> np.ndarray:
+        """M: sensor axes → {B}, v_B = M v_s."""
+        r, p, y = (math.radians(a) for a in self.mounting_rpy_deg)
+        return Rotation.from_euler("ZYX", (y, p, r)).as_matrix()
+
+
+@dataclass(frozen=True)
+class ImuMeasurement:
+    """One sample at simulated time t: truth in {B} and what the sensor reports in its axes.
+
+    rate_body [rad/s], accel_body [m/s², specific force] are the error-free values in {B};
+    rate, accel the sensor's readings (its axes, with scale, bias and noise)."""
+
+    t: float
+    rate_body: Vec3
+    accel_body: Vec3
+    rate: Vec3
+    accel: Vec3
+
+
+class ImuEmulator:
+    """Produces the IMU's frames from the robot's state; see the module docstring."""
+
+    def __init__(
+        self,
+        config: ImuConfig,
+        gravity: Vec3 = (0.0, 0.0, -9.81),
+        codec: ImuCodec | None = None,
+    ) -> None:
+        self.config = config
+        self.codec = codec or ImuCodec(config.source_address, priority=config.priority)
+        self.period = 1.0 / config.rate_hz
+        self._g = np.asarray(gravity, dtype=float)
+        self._mt = config.mounting.T  # {B} → sensor
+        self._p = np.asarray(config.position, dtype=float)
+        self._rng = random.Random(config.seed)
+        self._gyro_bias = np.asarray(config.gyro_bias, dtype=float)
+        self._accel_bias = np.asarray(config.accel_bias, dtype=float)
+        self._steps = sorted(config.bias_step, key=lambda s: s.at)
+        self._next: float | None = None
+        self._prev: tuple[float, np.ndarray] | None = None  # (t, point velocity in world)
+        self._last_sent: tuple[ImuRate, ImuAccel] | None = None
+        self.last: ImuMeasurement | None = None
+        self.frames_sent = 0
+
+    def _active(self, faults, now: float):
+        return any(f.at - _EPS <= now < f.at + f.duration - _EPS for f in faults)
+
+    def measure(self, now: float, raw: tuple) -> ImuMeasurement:
+        """Sample at `now` from `SimRobot.raw_state()` (advances noise, walk and the
+        acceleration's differencing window)."""
+        c = self.config
+        (com, q), (v, w), _, offset = raw
+        rot = _quat_matrix(q)
+        w_world = np.asarray(w, dtype=float)
+        r = rot @ (self._p - np.asarray(offset, dtype=float))  # COM → sensor point, world
+        v_point = np.asarray(v, dtype=float) + np.cross(w_world, r)
+        if self._prev is None or now - self._prev[0] <= _EPS:
+            a_point = np.zeros(3)
+        else:
+            a_point = (v_point - self._prev[1]) / (now - self._prev[0])
+        self._prev = (now, v_point)
+        rate_body = rot.T @ w_world
+        accel_body = rot.T @ (a_point - self._g)
+        while self._steps and self._steps[0].at <= now + _EPS:
+            step = self._steps.pop(0)
+            self._gyro_bias = self._gyro_bias + np.asarray(step.gyro, dtype=float)
+            self._accel_bias = self._accel_bias + np.asarray(step.accel, dtype=float)
+        dt = self.period
+        gauss = self._rng.gauss
+        self._gyro_bias = self._gyro_bias + np.array(
+            [gauss(0.0, c.gyro_bias_walk * math.sqrt(dt)) for _ in range(3)]
+        )
+        self._accel_bias = self._accel_bias + np.array(
+            [gauss(0.0, c.accel_bias_walk * math.sqrt(dt)) for _ in range(3)]
+        )
+        sg = c.gyro_noise_density / math.sqrt(dt)
+        sa = c.accel_noise_density / math.sqrt(dt)
+        rate = (1.0 + c.gyro_scale_error) * (self._mt @ rate_body) + self._gyro_bias
+        rate = rate + np.array([gauss(0.0, sg) for _ in range(3)])
+        accel = (1.0 + c.accel_scale_error) * (self._mt @ accel_body) + self._accel_bias
+        accel = accel + np.array([gauss(0.0, sa) for _ in range(3)])
+        m = ImuMeasurement(
+            now,
+            tuple(float(x) for x in rate_body),
+            tuple(float(x) for x in accel_body),
+            tuple(float(x) for x in rate),
+            tuple(float(x) for x in accel),
+        )
+        self.last = m
+        return m
+
+    def frames(self, now: float, raw: tuple) -> list[can.Message]:
+        """The frames due at simulated time `now` (an ARI and an ACCS per sample)."""
+        if self._next is not None and now + _EPS < self._next:
+            return []
+        if self._next is None:
+            self._next = now
+        nxt = self._next + self.period
+        if nxt + _EPS <= now:  # missed samples (a slow caller): back on the grid
+            nxt = self._next + self.period * (math.floor((now - self._next) / self.period) + 1)
+        self._next = nxt
+        c = self.config
+        m = self.measure(now, raw)
+        if self._active(c.silence, now):
+            return []
+        if self._active(c.stuck, now) and self._last_sent is not None:
+            rate_msg, accel_msg = self._last_sent
+        else:
+            rate_msg = ImuRate(*m.rate)
+            accel_msg = ImuAccel(*m.accel)
+            self._last_sent = (rate_msg, accel_msg)
+        self.frames_sent += 2
+        return [self.codec.encode(rate_msg), self.codec.encode(accel_msg)]
+
+
+def _quat_matrix(q) -> np.ndarray:
+    """Rotation matrix of PyBullet's (x, y, z, w) quaternion (scipy's call costs 20 µs)."""
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )

@@ -1,0 +1,206 @@
+"""The plant's emulated IMU against PyBullet's own body velocities and against kinematics,
+its error model (noise density, bias, random walk, scale) and its faults, all read back
+through the robot side's J1939 codec and IMU node."""
+
+from __future__ import annotations
+
+import math
+import statistics
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from diffbot_hw.imu import ImuNode, ImuParams, Mounting
+from diffbot_hw.protocol.j1939_imu import ImuCodec
+from sim.imu import ImuBiasStep, ImuConfig, ImuEmulator, ImuSilence, ImuStuck
+from sim.robot import RobotParams, SimRobot, state_from_raw
+from sim.scenario import SimConfig
+
+G = 9.81
+IDEAL = ImuConfig(
+    gyro_noise_density=0.0,
+    gyro_bias=(0.0, 0.0, 0.0),
+    gyro_bias_walk=0.0,
+    gyro_scale_error=0.0,
+    accel_noise_density=0.0,
+    accel_bias=(0.0, 0.0, 0.0),
+    accel_bias_walk=0.0,
+    accel_scale_error=0.0,
+)
+RPY = (10.0, -5.0, 90.0)  # a sensor mounted yawed and tilted
+
+
+@pytest.fixture()
+def robot():
+    cid = pb.connect(pb.DIRECT)
+    pb.setGravity(0, 0, -G, physicsClientId=cid)
+    cfg = SimConfig()
+    pb.setPhysicsEngineParameter(
+        fixedTimeStep=cfg.physics_dt,
+        numSolverIterations=cfg.solver_iterations,
+        enableConeFriction=1,
+        physicsClientId=cid,
+    )
+    plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
+    pb.createMultiBody(0, plane, physicsClientId=cid)
+    yield SimRobot(cid, RobotParams(), (0.5, -0.2, 0.3))
+    pb.disconnect(cid)
+
+
+def _speed_control(robot: SimRobot, targets, steps: int, imu=None, every: int = 2):
+    """Wheel speeds [rad/s] to `targets` by a P controller; `imu.frames` every `every`
+    physics steps; returns what the IMU sent and the raw state at each sample."""
+    cid = robot.client
+    out = []
+    for k in range(steps):
+        _, speeds = robot.wheel_states()
+        tau = [40.0 * (t - s) for t, s in zip(targets, speeds, strict=True)]
+        robot.apply_wheel_torques(*(max(-60.0, min(60.0, x)) for x in tau))
+        pb.stepSimulation(physicsClientId=cid)
+        if imu is not None and (k + 1) % every == 0:
+            t = (k + 1) * 0.005
+            raw = robot.raw_state()
+            out.append((t, imu.frames(t, raw), raw, imu.last))
+    return out
+
+
+def test_gyro_is_pybullets_body_rate_through_any_mounting(robot):
+    """A turning run: every sample's rates, in the sensor's axes, are PyBullet's base
+    angular velocity (getBaseVelocity) rotated into the sensor frame; the node on the
+    robot side, told the same mounting, recovers the body yaw rate to one LSB."""
+    cfg = ImuConfig(**{**IDEAL.__dict__, "mounting_rpy_deg": RPY})
+    emu = ImuEmulator(cfg)
+    node = ImuNode(ImuParams(mounting=Mounting.parse(list(RPY)), max_rate=8.0))
+    cid = robot.client
+    m = Mounting.from_rpy(*(math.radians(a) for a in RPY)).matrix
+    lsb = math.radians(1 / 128)
+    yaw_rates = []
+    for k in range(300):
+        _, speeds = robot.wheel_states()
+        target = (2.0 + 3.0 * math.sin(0.02 * k), 6.0)  # turning left, varying
+        tau = [40.0 * (t - s) for t, s in zip(target, speeds, strict=True)]
+        robot.apply_wheel_torques(*(max(-60.0, min(60.0, x)) for x in tau))
+        pb.stepSimulation(physicsClientId=cid)
+        if k % 2:
+            continue
+        frames = emu.frames(k * 0.005, robot.raw_state())
+        _, orn = pb.getBasePositionAndOrientation(robot.body, physicsClientId=cid)
+        rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        _, w = pb.getBaseVelocity(robot.body, physicsClientId=cid)
+        w_body = rot.T @ np.array(w)
+        w_sensor = np.array(m).T @ w_body
+        assert emu.last.rate == pytest.approx(tuple(w_sensor), abs=1e-12)
+        for f in frames:
+            node.receive(f, k * 0.005)
+        assert node.sample.yaw_rate == pytest.approx(w_body[2], abs=2 * lsb)
+        yaw_rates.append(w_body[2])
+    assert max(yaw_rates) > 1.0  # it did turn
+
+
+def test_accelerometer_sees_centripetal_acceleration_and_gravity(robot):
+    """On a steady circle the sensor's point moves with constant speed in {B}, so its
+    acceleration is ω × v_p: (−ω v_py, ω v_px) with v_p = (v − ω p_y, lat + ω p_x) in {B};
+    an accelerometer adds +g upwards (specific force)."""
+    cfg = ImuConfig(**{**IDEAL.__dict__, "position": (0.2, 0.1, 0.3)})
+    emu = ImuEmulator(cfg)
+    samples = _speed_control(robot, (4.0, 8.0), 800, emu)
+    px, py, _ = cfg.position
+    for _t, _frames, raw, meas in samples[-100:]:
+        s = state_from_raw(raw)
+        w = s.omega
+        vpx, vpy = s.v - w * py, s.lateral + w * px
+        expect = (-w * vpy, w * vpx, G)
+        assert meas.accel_body == pytest.approx(expect, abs=0.05)
+    assert expect[1] > 1.0  # a real centripetal term (1.2 m/s at 1.44 rad/s)
+
+
+def test_level_sensor_at_rest_reads_gravity_in_its_axes(robot):
+    cfg = ImuConfig(**{**IDEAL.__dict__, "mounting_rpy_deg": RPY})
+    emu = ImuEmulator(cfg)
+    samples = _speed_control(robot, (0.0, 0.0), 400, emu)
+    m = np.array(Mounting.from_rpy(*(math.radians(a) for a in RPY)).matrix)
+    s = state_from_raw(samples[-1][2])
+    assert abs(s.v) < 1e-3 and emu.last is samples[-1][3]
+    assert emu.last.accel == pytest.approx(tuple(m.T @ np.array([0.0, 0.0, G])), abs=2e-3)
+    # Through the wire and the node's mounting: +g up in {B}.
+    node = ImuNode(ImuParams(mounting=Mounting.parse(list(RPY))))
+    for f in samples[-1][1]:
+        node.receive(f, 1.0)
+    assert node.sample.accel.body == pytest.approx((0.0, 0.0, G), abs=0.01)
+
+
+def _spinning_raw(t: float, w: float = 0.5) -> tuple:
+    """A synthetic raw state: level, yawing at w about the origin (COM at the origin)."""
+    yaw = w * t
+    q = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+    return (((0.0, 0.0, 0.3), q), ((0.0, 0.0, 0.0), (0.0, 0.0, w)), (), (0.0, 0.0, 0.3))
+
+
+def test_noise_density_bias_walk_and_scale():
+    cfg = ImuConfig(
+        position=(0.0, 0.0, 0.3),
+        gyro_noise_density=1e-3,
+        gyro_bias=(0.01, -0.02, 0.03),
+        gyro_bias_walk=0.0,
+        gyro_scale_error=0.01,
+        accel_noise_density=0.0,
+        accel_bias=(0.1, 0.0, 0.0),
+        accel_bias_walk=0.0,
+        accel_scale_error=0.0,
+        seed=5,
+    )
+    emu = ImuEmulator(cfg)
+    z = [emu.measure(k * 0.01, _spinning_raw(k * 0.01)).rate[2] for k in range(4000)]
+    # 100 Hz: per-sample sigma = 1e-3 / sqrt(0.01) = 0.01 rad/s (4000 samples: ±2.2 %).
+    assert statistics.pstdev(z) == pytest.approx(0.01, rel=0.08)
+    assert statistics.fmean(z) == pytest.approx(1.01 * 0.5 + 0.03, abs=5e-4)
+    assert emu.last.accel == pytest.approx((0.1, 0.0, G), abs=1e-9)
+    # Random walk: after n samples the bias spread is walk * sqrt(n dt).
+    walks = []
+    for seed in range(40):
+        e = ImuEmulator(ImuConfig(**{**IDEAL.__dict__, "gyro_bias_walk": 1e-3, "seed": seed}))
+        for k in range(400):
+            r = e.measure(k * 0.01, _spinning_raw(k * 0.01, 0.0))
+        walks.append(r.rate[2])
+    assert statistics.pstdev(walks) == pytest.approx(1e-3 * math.sqrt(4.0), rel=0.35)
+
+
+def test_rate_and_faults():
+    cfg = ImuConfig(
+        **{
+            **IDEAL.__dict__,
+            "rate_hz": 50.0,
+            "silence": (ImuSilence(1.0, 0.5),),
+            "stuck": (ImuStuck(2.0),),
+            "bias_step": (ImuBiasStep(1.6, gyro=(0.0, 0.0, 0.05)),),
+        }
+    )
+    emu = ImuEmulator(cfg)
+    codec = ImuCodec()
+    sent = []
+    for k in range(300):  # 3 s, called every 10 ms
+        t = k * 0.01
+        for f in emu.frames(t, _spinning_raw(t, 0.4)):
+            sent.append((t, f))
+    rate = [(t, codec.decode(f).msg) for t, f in sent if f.arbitration_id == codec.rate_id]
+    times = [t for t, _ in rate]
+    # 50 Hz: one sample every other call; none in [1.0, 1.5).
+    assert times[:3] == pytest.approx([0.0, 0.02, 0.04])
+    assert not any(1.0 - 1e-9 <= t < 1.5 - 1e-9 for t in times)
+    assert len(times) == 150 - 25
+    before = [m.z for t, m in rate if 1.5 <= t < 1.6 - 1e-9]
+    after = [m.z for t, m in rate if 1.6 - 1e-9 <= t < 2.0 - 1e-9]
+    assert statistics.fmean(after) - statistics.fmean(before) == pytest.approx(0.05, abs=3e-4)
+    stuck = [f.data for t, f in sent if t >= 2.0 - 1e-9]
+    assert len(set(bytes(d) for d in stuck)) == 2  # one rate and one accel frame, repeated
+    assert len(stuck) == 100
+
+
+def test_config_is_checked():
+    with pytest.raises(ValueError, match="rate_hz"):
+        ImuConfig(rate_hz=0.0)
+    with pytest.raises(ValueError, match="position"):
+        ImuConfig(position=(0.0, 0.0))
+    with pytest.raises(ValueError):
+        ImuConfig(source_address=256)
