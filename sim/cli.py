@@ -3,6 +3,8 @@
     diffbot-sim --interface remote --port 54701 --lockstep --duration 60
     diffbot-sim --interface virtual --channel sim0 --realtime --gui
     diffbot-sim --config config/sim.toml --disarm 0@12.5:DRV_FAULT --loss 2
+    diffbot-sim --no-imu                      # the plant without its J1939 IMU
+    diffbot-sim --imu-silence 5 --imu-bias-step 8:0.02
 
 interface "remote" hosts a python-can-remote server on 127.0.0.1 (never another address)
 bridged to an in-process virtual channel; the daemon connects with
@@ -27,6 +29,7 @@ from pathlib import Path
 import can
 
 from sim.faults import Disarm, EncoderFreeze, PayloadShift
+from sim.imu import ImuBiasStep, ImuSilence, ImuStuck
 from sim.scenario import SimConfig, load_config
 from sim.world import Obstacle, load_path_json, obstacles_on_path
 
@@ -52,6 +55,23 @@ def _shift(text: str) -> PayloadShift:
     if len(vals) not in (2, 3):
         raise argparse.ArgumentTypeError(f"payload shift {text!r}: want T:DX,DY[,MASS]")
     return PayloadShift(float(at), vals[0], vals[1], vals[2] if len(vals) == 3 else None)
+
+
+def _at_for(text: str) -> tuple[float, float]:
+    """'T' or 'T:DURATION' (for good when no duration is given)."""
+    at, _, duration = text.partition(":")
+    return float(at), (float(duration) if duration else math.inf)
+
+
+def _bias_step(text: str) -> ImuBiasStep:
+    """'T:BZ' (gyro z, rad/s) or 'T:BX,BY,BZ'."""
+    at, _, rest = text.partition(":")
+    vals = [float(v) for v in rest.split(",")] if rest else []
+    if len(vals) == 1:
+        vals = [0.0, 0.0, vals[0]]
+    if len(vals) != 3:
+        raise argparse.ArgumentTypeError(f"IMU bias step {text!r}: want T:BZ or T:BX,BY,BZ")
+    return ImuBiasStep(float(at), gyro=(vals[0], vals[1], vals[2]))
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -107,6 +127,22 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     fl.add_argument("--disarm", action="append", default=[], metavar="NODE@T[:ERROR]")
     fl.add_argument("--payload-shift", type=_shift, action="append", default=[], metavar="T:DX,DY")
     fl.add_argument("--seed", type=int, default=None)
+    imu = ap.add_argument_group("imu")
+    imu.add_argument("--no-imu", action="store_true", help="the plant carries no IMU")
+    imu.add_argument(
+        "--imu-silence", action="append", default=[], metavar="T[:DUR]", help="IMU goes quiet"
+    )
+    imu.add_argument(
+        "--imu-stuck", action="append", default=[], metavar="T[:DUR]", help="IMU values freeze"
+    )
+    imu.add_argument(
+        "--imu-bias-step",
+        type=_bias_step,
+        action="append",
+        default=[],
+        metavar="T:BZ",
+        help="gyro bias jumps by BZ rad/s (or T:BX,BY,BZ)",
+    )
     return ap.parse_args(argv)
 
 
@@ -166,6 +202,18 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         changes["faults"] = replace(f, **fchanges)
     if args.path is not None:
         changes["path_file"] = str(args.path)
+    imu = cfg.imu
+    if args.no_imu:
+        imu = replace(imu, enabled=False)
+    if args.imu_silence:
+        imu = replace(
+            imu, silence=imu.silence + tuple(ImuSilence(*_at_for(t)) for t in args.imu_silence)
+        )
+    if args.imu_stuck:
+        imu = replace(imu, stuck=imu.stuck + tuple(ImuStuck(*_at_for(t)) for t in args.imu_stuck))
+    if args.imu_bias_step:
+        imu = replace(imu, bias_step=imu.bias_step + tuple(args.imu_bias_step))
+    changes["imu"] = imu
     return replace(cfg, **changes)
 
 

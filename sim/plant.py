@@ -47,6 +47,7 @@ from diffbot_hw.protocol.codec import CanSimpleCodec, FrameKind, SetInputTorque
 from diffbot_hw.protocol.enums import AxisError, AxisState
 from sim.drive import DriveAxis
 from sim.faults import BusFaults, Disarm, EncoderFreeze, PayloadShift, TimedFaults
+from sim.imu import ImuEmulator
 from sim.robot import PayloadSpec, SimRobot, state_from_raw
 from sim.scenario import SimConfig
 from sim.world import World
@@ -146,6 +147,10 @@ class Plant:
             DriveAxis(config.right, r.wheel_radius, r.gear_ratio, self.codec),
         )
         self._by_node = {a.node_id: a for a in self.axes}
+        # The IMU sees PyBullet's gravity vector (tilted on a slope, see sim/world.py).
+        eng = pb.getPhysicsEngineParameters(physicsClientId=self.client)
+        gravity = tuple(eng[f"gravityAcceleration{k}"] for k in "XYZ")
+        self.imu = ImuEmulator(config.imu, gravity) if config.imu.enabled else None
         self.bus_faults = BusFaults(config.faults)
         self.timed_faults = TimedFaults(config.faults)
         self._step_count = 0
@@ -257,6 +262,8 @@ class Plant:
         frames = []
         for axis in self.axes:
             frames.extend(axis.feedback(now))
+        if self.imu is not None:
+            frames.extend(self.imu.frames(now, self.robot.raw_state()))
         self._send(frames, now)
 
     def _receive(self, frame: can.Message, now: float) -> int | None:

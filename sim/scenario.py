@@ -12,6 +12,8 @@ is an error (a typo must not silently fall back to a default). Sections:
                                   mode ("lockstep" | "realtime")
   [faults] (+ [[faults.encoder_freeze]], [[faults.disarm]], [[faults.payload_shift]])
   [path]                          file: Bezier control-point JSON drawn on the floor
+  [imu] (+ [[imu.silence]], [[imu.stuck]], [[imu.bias_step]])
+                                  ImuConfig (sim/imu.py); enabled = false removes the IMU
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 
 from sim.drive import DriveParams
 from sim.faults import Disarm, EncoderFreeze, FaultConfig, PayloadShift
+from sim.imu import ImuBiasStep, ImuConfig, ImuSilence, ImuStuck
 from sim.robot import CasterParams, RobotParams
 from sim.world import Obstacle, WorldParams
 
@@ -54,6 +57,7 @@ class SimConfig:
     right: DriveParams = field(default_factory=_default_right)
     world: WorldParams = field(default_factory=WorldParams)
     faults: FaultConfig = field(default_factory=FaultConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
     start: tuple[float, float, float] = (0.0, 0.0, math.pi / 4)  # figure-eight start
     physics_dt: float = 0.005
     cycle: float = 0.01
@@ -98,7 +102,7 @@ def _split(table: dict[str, Any], *subtables: str) -> tuple[dict[str, Any], dict
 def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> SimConfig:
     """SimConfig from a parsed TOML document (sections as in the module docstring)."""
     cfg = base or SimConfig()
-    known = {"robot", "motor", "drive", "world", "start", "stepping", "faults", "path"}
+    known = {"robot", "motor", "drive", "world", "start", "stepping", "faults", "path", "imu"}
     unknown = set(data) - known
     if unknown:
         raise ValueError(f"unknown sections {sorted(unknown)} (known: {sorted(known)})")
@@ -160,6 +164,18 @@ def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> Sim
             payload_shift=tuple(
                 _build(PayloadShift, e, "faults.payload_shift")
                 for e in subs.get("payload_shift", [])
+            ),
+        )
+    if "imu" in data:
+        own, subs = _split(data["imu"], "silence", "stuck", "bias_step")
+        changes["imu"] = _build(
+            ImuConfig,
+            own,
+            "imu",
+            silence=tuple(_build(ImuSilence, e, "imu.silence") for e in subs.get("silence", [])),
+            stuck=tuple(_build(ImuStuck, e, "imu.stuck") for e in subs.get("stuck", [])),
+            bias_step=tuple(
+                _build(ImuBiasStep, e, "imu.bias_step") for e in subs.get("bias_step", [])
             ),
         )
     if "path" in data:

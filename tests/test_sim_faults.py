@@ -13,6 +13,7 @@ import pytest
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, FrameKind, SetAxisState, SetInputTorque
 from diffbot_hw.protocol.enums import AxisError, AxisState
 from sim.faults import Disarm, EncoderFreeze, FaultConfig, PayloadShift
+from sim.imu import ImuConfig
 from sim.plant import Plant
 from sim.scenario import SimConfig
 
@@ -24,7 +25,8 @@ _channels = itertools.count()
 def _run(faults: FaultConfig, cycles: int = CYCLES):
     """Frames the host received, as (cycle, arbitration id, data bytes, decoded)."""
     channel = f"test-faults-{next(_channels)}"
-    cfg = replace(SimConfig(), lockstep_timeout=0.0, faults=faults)
+    # The drives' frames only (their counts below); the IMU's faults: tests/test_sim_imu.py.
+    cfg = replace(SimConfig(), lockstep_timeout=0.0, faults=faults, imu=ImuConfig(enabled=False))
     plant_bus = can.Bus(interface="virtual", channel=channel)
     host = can.Bus(interface="virtual", channel=channel)
     plant = Plant(cfg, plant_bus)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import statistics
+from dataclasses import replace
 
 import numpy as np
 import pybullet as pb
@@ -204,3 +205,97 @@ def test_config_is_checked():
         ImuConfig(position=(0.0, 0.0))
     with pytest.raises(ValueError):
         ImuConfig(source_address=256)
+
+
+# ---- the plant carries it ------------------------------------------------------------------
+
+
+def _plant_frames(cfg: SimConfig, cycles: int):
+    import can
+
+    from sim.plant import Plant
+
+    channel = f"test-sim-imu-{id(cfg)}-{cycles}"
+    plant_bus = can.Bus(interface="virtual", channel=channel)
+    host = can.Bus(interface="virtual", channel=channel)
+    plant = Plant(replace(cfg, lockstep_timeout=0.0), plant_bus)
+    got = []
+    try:
+        for _ in range(cycles):
+            plant.cycle_lockstep()
+            while (f := host.recv(0)) is not None:
+                got.append((plant.time, f))
+        return got, plant.imu
+    finally:
+        plant.close()
+        plant_bus.shutdown()
+        host.shutdown()
+
+
+def test_default_plant_carries_an_imu_and_no_imu_removes_it(tmp_path, monkeypatch):
+    from sim.cli import config_from_args, parse_args
+
+    monkeypatch.chdir(tmp_path)  # no config/sim.toml here: defaults
+    frames, imu = _plant_frames(config_from_args(parse_args([])), 50)
+    codec = ImuCodec()
+    rate = [f for _, f in frames if f.is_extended_id and f.arbitration_id == codec.rate_id]
+    accel = [f for _, f in frames if f.is_extended_id and f.arbitration_id == codec.accel_id]
+    assert len(rate) == len(accel) == 50  # 100 Hz over 50 cycles of 10 ms
+    assert imu is not None and imu.frames_sent == 100
+    # At rest on a level floor: gravity up, yaw rate = the default bias (0.004 rad/s).
+    node = ImuNode()
+    for f in rate[-5:] + accel[-5:]:
+        node.receive(f, 0.0)
+    assert node.sample.accel.body[2] == pytest.approx(G, abs=0.15)
+    assert node.sample.yaw_rate == pytest.approx(0.004, abs=0.003)
+    frames, imu = _plant_frames(config_from_args(parse_args(["--no-imu"])), 20)
+    assert imu is None and not any(f.is_extended_id for _, f in frames)
+
+
+def test_imu_from_toml_and_cli_faults(tmp_path, monkeypatch):
+    from sim.cli import config_from_args, parse_args
+    from sim.scenario import config_from_dict
+
+    cfg = config_from_dict(
+        {
+            "imu": {
+                "source_address": 0x31,
+                "rate_hz": 50.0,
+                "mounting_rpy_deg": [0.0, 0.0, 180.0],
+                "silence": [{"at": 1.0, "duration": 2.0}],
+                "bias_step": [{"at": 3.0, "gyro": [0.0, 0.0, 0.01]}],
+            }
+        }
+    )
+    assert cfg.imu.source_address == 0x31 and cfg.imu.rate_hz == 50.0
+    assert cfg.imu.silence == (ImuSilence(1.0, 2.0),)
+    assert cfg.imu.bias_step == (ImuBiasStep(3.0, gyro=(0.0, 0.0, 0.01)),)
+    with pytest.raises(ValueError, match="imu"):
+        config_from_dict({"imu": {"rate": 100.0}})
+    with pytest.raises(ValueError, match="imu.silence"):
+        config_from_dict({"imu": {"silence": [{"when": 1.0}]}})
+    assert config_from_dict({"imu": {"enabled": False}}).imu.enabled is False
+    monkeypatch.chdir(tmp_path)
+    args = parse_args(["--imu-silence", "2", "--imu-stuck", "4:0.5", "--imu-bias-step", "5:0.02"])
+    imu = config_from_args(args).imu
+    assert imu.silence == (ImuSilence(2.0, math.inf),)
+    assert imu.stuck == (ImuStuck(4.0, 0.5),)
+    assert imu.bias_step == (ImuBiasStep(5.0, gyro=(0.0, 0.0, 0.02)),)
+
+
+def test_on_a_slope_the_accelerometer_sees_tilted_gravity():
+    from sim.world import WorldParams
+
+    slope = math.radians(5.0)
+    cfg = replace(SimConfig(world=WorldParams(slope=slope)), imu=IDEAL, start=(0.0, 0.0, 0.0))
+    frames, _ = _plant_frames(cfg, 30)
+    node = ImuNode()
+    for _, f in frames:
+        if f.is_extended_id:
+            node.receive(f, 0.0)
+    # The floor stays flat in PyBullet and gravity tilts downhill along world -x; the idle
+    # robot, heading +x, rolls back slowly, its wheels carrying nothing: a_x = -g sin(b)
+    # and a specific force (a - g) of 0 along x; z keeps g cos(b).
+    acc = node.sample.accel.body
+    assert acc[2] == pytest.approx(G * math.cos(slope), abs=0.02)
+    assert abs(acc[0]) < 0.1
