@@ -17,6 +17,7 @@ import pytest
 from test_can_peer import fresh_channel, plant, scripted_drives  # noqa: F401  (fixture)
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, Heartbeat, SetInputTorque
+from diffbot_hw.protocol.j1939_imu import PGN_ACCS, PGN_ARI, ImuCodec, ImuFrameKind
 from tools.can_cli import build_parser, main
 
 SUBCOMMANDS = ["dump", "monitor", "busload", "scan", "send", "record", "replay", "latency"]
@@ -93,9 +94,15 @@ def test_scan_lists_the_plant_drives(plant, capsys):  # noqa: F811
     channel, _ = plant
     assert main(["scan", *bus_args(channel)]) == 0
     out = capsys.readouterr().out
-    rows = {int(m.group(1)): m.group(2) for m in re.finditer(r"^\s+(\d+)\s+(\S+)", out, re.M)}
+    drives, imus = out.split(" drive(s) ")
+    rows = {int(m.group(1)): m.group(2) for m in re.finditer(r"^\s+(\d+)\s+(\S+)", drives, re.M)}
     assert rows == {0: "IDLE", 1: "IDLE"}
     assert "2 drive(s)" in out
+    # The plant's IMU at source address 128: both messages at some rate, gravity on z.
+    imu = re.search(r"^\s+128\s+(\d+)\s+(\d+)\s+\S+\s+(\S+)$", imus, re.M)
+    assert imu and int(imu.group(1)) > 0 and int(imu.group(2)) > 0
+    assert float(imu.group(3).split("/")[2]) == pytest.approx(9.81, abs=0.2)
+    assert "1 IMU(s)" in imus
 
 
 def test_scan_reports_errors_by_name(plant, capsys):  # noqa: F811
@@ -222,6 +229,10 @@ def test_dump_live_from_the_plant_shows_error_frames_and_raw_round_trips(
         t.join()
     out = capsys.readouterr().out.splitlines()
     assert any("ERROR FRAME" in ln and "NO_ACK" in ln for ln in out)
+    ari = [ln for ln in out if re.search(r"0x0CF02A80  imu 128 ARI ", ln)]
+    accs = [ln for ln in out if re.search(r"0x0CF02D80  imu 128 ACCS ", ln)]
+    assert ari and all("Rate_Z=" in ln and "deg/s" in ln for ln in ari)
+    assert accs and all(re.search(r"Accel_Z=9\.\d+ m/s\^2", ln) for ln in accs)
     enc = [ln for ln in out if "Get_Encoder_Estimates" in ln]
     assert {re.search(r"node (\d)", ln).group(1) for ln in enc} == {"0", "1"}
     assert all("Pos_Estimate=" in ln and "rev/s" in ln for ln in enc)
@@ -233,9 +244,14 @@ def test_dump_live_from_the_plant_shows_error_frames_and_raw_round_trips(
     frames = list(can.LogReader(str(path)))
     assert len(frames) == len(raw.splitlines()) > 20
     codec = CanSimpleCodec()
-    decoded = [codec.decode(f) for f in frames]
+    imu = ImuCodec()
+    decoded = [codec.decode(f) for f in frames if not f.is_extended_id]
     assert {d.cmd for d in decoded} >= {Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES}
     assert all(d.kind.value == "ok" for d in decoded)
+    # The plant's IMU: Angular Rate and Acceleration Sensor frames from source address 0x80.
+    imu_frames = [imu.decode(f) for f in frames if f.is_extended_id]
+    assert imu_frames and all(d.kind is ImuFrameKind.OK for d in imu_frames)
+    assert {d.pgn for d in imu_frames} == {PGN_ARI, PGN_ACCS}
 
 
 def test_dump_shows_controller_error_counters(tmp_path, capsys):
@@ -280,19 +296,27 @@ def test_busload_of_a_hand_written_log(tmp_path, capsys):
 
 
 def test_busload_live_on_the_plant(plant, capsys):  # noqa: F811
-    """Every frame on the plant's bus has 8 data bytes: 111 bits unstuffed, at most 135
-    with stuffing, so the load lies between frames * 111 and frames * 135 bits over the
-    span at 1 Mbit/s."""
+    """Every frame on the plant's bus has 8 data bytes. A drive's (11-bit id): 111 bits
+    unstuffed, at most 135 with stuffing (98 stuffable bits, one stuff bit per 4 after the
+    first); the IMU's (29-bit id, 20 more header bits: SRR, IDE, 18 id bits): 131 and 160
+    (118 stuffable). The load lies between those sums over the span at 1 Mbit/s."""
     channel, _ = plant
     assert main(["busload", *bus_args(channel), "--duration", "0.6", "-b", "1000000"]) == 0
     out = capsys.readouterr().out
     span = float(re.search(r"bus load over (\S+) s", out).group(1))
+    rows = [
+        ln.split() for ln in out.splitlines() if re.match(r"\s*(0x[0-9A-F]{3}|[0-9A-F]{8})\s", ln)
+    ]
+    std = sum(int(r[3]) for r in rows if r[0].startswith("0x"))
+    ext = sum(int(r[3]) for r in rows if not r[0].startswith("0x"))
+    names = {(r[0], r[1], r[2]) for r in rows if not r[0].startswith("0x")}
+    assert names == {("0CF02A80", "128", "ARI"), ("0CF02D80", "128", "ACCS")}
     total = next(ln for ln in out.splitlines() if ln.strip().startswith("total"))
     fields = total.split()
     frames, load, worst = int(fields[1]), float(fields[-2]), float(fields[-1])
-    assert frames > 30
-    assert frames * 111 / (1e6 * span) * 100 - 0.01 <= load <= worst
-    assert worst == pytest.approx(frames * 135 / (1e6 * span) * 100, abs=0.01)
+    assert frames == std + ext and std > 30 and ext > 30
+    assert (std * 111 + ext * 131) / (1e6 * span) * 100 - 0.01 <= load <= worst
+    assert worst == pytest.approx((std * 135 + ext * 160) / (1e6 * span) * 100, abs=0.01)
 
 
 # ---- record / replay --------------------------------------------------------------------------
@@ -307,7 +331,9 @@ def test_record_from_the_plant_reads_back(plant, tmp_path, capsys, suffix):  # n
     frames = list(can.LogReader(str(path)))
     assert int(m.group(1)) == len(frames) > 20
     ids = {f.arbitration_id for f in frames}
-    assert ids <= {0x001, 0x009, 0x021, 0x029} and {0x009, 0x029} <= ids
+    imu = {0x0CF02A80, 0x0CF02D80}  # the plant's J1939 IMU
+    assert ids <= {0x001, 0x009, 0x021, 0x029} | imu and {0x009, 0x029} | imu <= ids
+    assert all(f.is_extended_id == (f.arbitration_id in imu) for f in frames)
     assert main(["dump", "--log", str(path), "--message", "heartbeat"]) == 0
     assert "Axis_State=" in capsys.readouterr().out
 

@@ -174,3 +174,10 @@ def test_the_dbc_is_the_layout(codec):
     assert scaled["Rate_Latency"] == pytest.approx(5.0)
     typed = codec.decode(frame(0x0CF02A80, data)).msg
     assert math.degrees(typed.z) == pytest.approx(scaled["Rate_Z"])
+
+
+def test_tools_may_decode_any_source_address(codec):
+    f = frame(j1939_id(6, PGN_ACCS, 0x13), bytes([0x00, 0x7D] * 3 + [0xC0, 0xFF]))
+    assert codec.decode(f).kind is ImuFrameKind.OTHER
+    d = codec.decode(f, any_source=True)
+    assert d.kind is ImuFrameKind.OK and d.source_address == 0x13 and d.msg.x == 0.0

@@ -48,6 +48,7 @@ __all__ = [
     "SignalStatus",
     "default_imu_dbc_path",
     "j1939_id",
+    "signal_status",
     "split_j1939_id",
 ]
 
@@ -192,6 +193,11 @@ def _status8(raw: int) -> SignalStatus:
     return SignalStatus.RESERVED
 
 
+def signal_status(raw: int, length: int) -> SignalStatus:
+    """What a raw J1939 value of `length` bits (8 or 16) carried."""
+    return _status16(raw) if length == 16 else _status8(raw)
+
+
 _RAW16 = {SignalStatus.NOT_AVAILABLE: 0xFFFF, SignalStatus.ERROR: 0xFE00}
 _RAW8 = {SignalStatus.NOT_AVAILABLE: 0xFF, SignalStatus.ERROR: 0xFE}
 
@@ -297,8 +303,9 @@ class ImuCodec:
             arbitration_id=self.id_for(msg.PGN), is_extended_id=True, data=data, dlc=len(data)
         )
 
-    def decode(self, frame: can.Message) -> ImuDecoded:
-        """Classify and decode one received frame. Never raises."""
+    def decode(self, frame: can.Message, *, any_source: bool = False) -> ImuDecoded:
+        """Classify and decode one received frame. Never raises. any_source: accept the
+        IMU's groups from every source address (diagnostic tools looking for IMUs)."""
         try:
             if frame.is_error_frame:
                 return ImuDecoded(ImuFrameKind.ERROR_FRAME, -1, -1, None)
@@ -306,7 +313,7 @@ class ImuCodec:
                 return ImuDecoded(ImuFrameKind.OTHER, -1, -1, None)
             _, pgn, sa = split_j1939_id(frame.arbitration_id)
             group = self._groups.get(pgn)
-            if group is None or sa != self.source_address:
+            if group is None or (sa != self.source_address and not any_source):
                 return ImuDecoded(ImuFrameKind.OTHER, pgn, sa, None)
             if frame.is_remote_frame:
                 return ImuDecoded(ImuFrameKind.RTR, pgn, sa, None)

@@ -46,7 +46,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Bus load computed from each frame's length on the wire: SOF..CRC with "
         "its exact stuff bits (the CRC-15 is computed from the frame's bits), plus CRC "
         "delimiter, ACK, EOF and intermission; also with worst-case stuffing. Relative to "
-        "--bitrate, per message and in total, over a window of the live bus or over a log.",
+        "--bitrate, per message and in total, over a window of the live bus or over a log. "
+        "The J1939 IMU's frames are named (ARI, ACCS), its source address as their node.",
         epilog=EXAMPLES,
         formatter_class=HelpFormatter,
     )
@@ -98,7 +99,10 @@ class LoadMeter:
         key = (frame.arbitration_id, frame.is_extended_id)
         entry = self.per_id.get(key)
         if entry is None:
-            if frame.is_extended_id:
+            imu = self.text.imu_of(frame)
+            if imu is not None:
+                entry = MessageLoad(self.text.imu_message_name(imu.pgn), imu.source_address)
+            elif frame.is_extended_id:
                 entry = MessageLoad("(extended id)", -1)
             else:
                 cmd = frame.arbitration_id & 0x1F

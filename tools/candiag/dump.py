@@ -26,6 +26,7 @@ examples:
   diffbot-can dump -i virtual -c sim --node 0 --message heartbeat,encoder_estimates
   diffbot-can dump --raw --duration 10 > run.log  # candump -L format, readable by LogReader
   diffbot-can dump --log run.log --node 1        # decode a recorded log
+  diffbot-can dump -i virtual -c sim --message ari,accs   # only the J1939 IMU's frames
 """
 
 
@@ -42,14 +43,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_bus_args(p)
     add_log_arg(p)
     p.add_argument(
-        "-n", "--node", type=int, action="append", help="only these node ids (repeatable)"
+        "-n",
+        "--node",
+        type=int,
+        action="append",
+        help="only these node ids, or J1939 source addresses of IMU frames (repeatable)",
     )
     p.add_argument(
         "-m",
         "--message",
         action="append",
         help="only these messages, comma separated (Heartbeat, Get_Encoder_Estimates or "
-        "encoder_estimates, ...; repeatable)",
+        "encoder_estimates, ...; the IMU's ARI, ACCS, or imu for both; repeatable)",
     )
     p.add_argument("--raw", action="store_true", help="candump -L log format instead of decoding")
     p.add_argument("--absolute", action="store_true", help="absolute timestamps (decoded mode)")
@@ -59,17 +64,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def frame_filter(text: FrameText, nodes: list[int] | None, messages: list[str] | None):
-    """Predicate selecting frames by node id and message name; error frames always pass."""
-    cmds = None
+    """Predicate selecting frames by node id (IMU frames: source address) and message name;
+    error frames always pass."""
+    cmds: set[int] | None = None
+    pgns: set[int] | None = None
     if messages:
-        cmds = {text.cmd_of(m) for spec in messages for m in spec.split(",") if m.strip()}
+        cmds, pgns = set(), set()
+        for m in (m for spec in messages for m in spec.split(",") if m.strip()):
+            imu = text.imu_pgns_of(m)
+            if imu:
+                pgns |= imu
+            else:
+                cmds.add(text.cmd_of(m))
     node_set = set(nodes) if nodes else None
 
     def keep(frame: can.Message) -> bool:
         if frame.is_error_frame:
             return True
         if frame.is_extended_id:
-            return node_set is None and cmds is None
+            imu = text.imu_of(frame)
+            if imu is None:
+                return node_set is None and cmds is None
+            if node_set is not None and imu.source_address not in node_set:
+                return False
+            return pgns is None or imu.pgn in pgns
         node, cmd = (frame.arbitration_id >> 5) & 0x3F, frame.arbitration_id & 0x1F
         if node_set is not None and node not in node_set:
             return False

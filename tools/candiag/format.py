@@ -2,7 +2,10 @@
 
 The codec classifies each frame (OK, RTR, BAD_DLC, ...); the signal names, units and bit
 layout shown come from the DBC message of that command, so what the tools print is what
-`cantools decode` would print for the same log.
+`cantools decode` would print for the same log. 29-bit frames of the J1939 IMU (Angular
+Rate, Acceleration Sensor; diffbot_hw/protocol/j1939_imu.dbc) are decoded from any source
+address and shown with that address in place of a node id; J1939's "not available",
+error and reserved values are named, not printed as numbers.
 """
 
 from __future__ import annotations
@@ -21,6 +24,16 @@ from diffbot_hw.protocol.enums import (
     ProcedureResult,
     RebootAction,
     error_names,
+)
+from diffbot_hw.protocol.j1939_imu import (
+    PGN_ACCS,
+    PGN_ARI,
+    FigureOfMerit,
+    ImuCodec,
+    ImuDecoded,
+    ImuFrameKind,
+    SignalStatus,
+    signal_status,
 )
 
 __all__ = [
@@ -124,11 +137,23 @@ class _Signal:
     is_float: bool
 
 
-class FrameText:
-    """Names and decoded-signal text of CANSimple frames, from the codec's DBC."""
+_IMU_STATUS_TEXT = {
+    SignalStatus.NOT_AVAILABLE: "n/a",
+    SignalStatus.ERROR: "error",
+    SignalStatus.RESERVED: "reserved",
+}
 
-    def __init__(self, codec: CanSimpleCodec) -> None:
+
+class FrameText:
+    """Names and decoded-signal text of CANSimple and J1939 IMU frames, from the DBCs."""
+
+    def __init__(self, codec: CanSimpleCodec, imu: ImuCodec | None = None) -> None:
         self.codec = codec
+        self.imu = imu or ImuCodec()
+        # "Imu_ARI" -> "ARI"
+        self._imu_names = {
+            pgn: self.imu.message_for(pgn).name.split("_", 1)[1] for pgn in (PGN_ARI, PGN_ACCS)
+        }
         self._names: dict[int, str] = {}
         self._signals: dict[int, tuple[_Signal, ...]] = {}
         for cmd in Cmd:
@@ -169,6 +194,53 @@ class FrameText:
             raise ValueError(f"message {name!r} is ambiguous: {names}")
         known = ", ".join(self._names.values())
         raise ValueError(f"unknown message {name!r}; known: {known}")
+
+    @property
+    def imu_message_names(self) -> list[str]:
+        """The IMU's message names: 'ARI', 'ACCS'."""
+        return list(self._imu_names.values())
+
+    def imu_message_name(self, pgn: int) -> str:
+        return self._imu_names.get(pgn, f"pgn_0x{pgn:05x}")
+
+    def imu_pgns_of(self, name: str) -> set[int] | None:
+        """PGNs a message name selects ('ari', 'Imu_ACCS', 'imu' for both), else None."""
+        key = name.strip().lower().removeprefix("imu_")
+        if key == "imu":
+            return set(self._imu_names)
+        hits = {pgn for pgn, n in self._imu_names.items() if n.lower() == key}
+        return hits or None
+
+    def imu_of(self, frame: can.Message) -> ImuDecoded | None:
+        """The IMU decode of a 29-bit frame of one of its groups (any source address)."""
+        if not frame.is_extended_id or frame.is_error_frame:
+            return None
+        d = self.imu.decode(frame, any_source=True)
+        return None if d.kind in (ImuFrameKind.OTHER, ImuFrameKind.MALFORMED) else d
+
+    def imu_signals(self, frame: can.Message, pgn: int) -> list[tuple[str, str]]:
+        """(signal name, text) of an IMU data frame, decoded by its DBC; reserved bits left
+        out, J1939's indicator values named."""
+        message = self.imu.message_for(pgn)
+        raw = message.decode_simple(
+            bytes(frame.data[: message.length]), decode_choices=False, scaling=False
+        )
+        out = []
+        for sig in message.signals:
+            if sig.name.endswith("_Reserved"):
+                continue
+            r = int(raw[sig.name])
+            if sig.name.endswith("_FOM"):
+                out.append((sig.name, FigureOfMerit(r).name))
+                continue
+            status = signal_status(r, sig.length)
+            if status is SignalStatus.VALID:
+                value = sig.conversion.raw_to_scaled(r, False)
+                text = f"{value:.6g} {sig.unit}" if sig.unit else f"{value:.6g}"
+            else:
+                text = _IMU_STATUS_TEXT[status]
+            out.append((sig.name, text))
+        return out
 
     def signals(self, frame: can.Message, cmd: int) -> list[tuple[str, str]]:
         """(signal name, value with unit) of a data frame of `cmd`, decoded by the DBC."""
@@ -211,8 +283,18 @@ class FrameText:
             else f"0x{frame.arbitration_id:03X}"
         )
         if d.kind is FrameKind.EXTENDED_ID:
+            imu = self.imu_of(frame)
             data = bytes(frame.data).hex(" ").upper()
-            return f"{t:12.6f}  {ident}  extended id (not CANSimple)  [{frame.dlc}] {data}"
+            if imu is None:
+                return f"{t:12.6f}  {ident}  extended id (not CANSimple)  [{frame.dlc}] {data}"
+            name = self.imu_message_name(imu.pgn)
+            head = f"{t:12.6f}  {ident}  imu {imu.source_address:<3d} {name:<23s}"
+            if imu.kind is ImuFrameKind.RTR:
+                return f"{head} RTR request [{frame.dlc}]"
+            if imu.kind is ImuFrameKind.BAD_DLC:
+                return f"{head} !BAD DLC {frame.dlc}: {data}"
+            body = "  ".join(f"{n}={v}" for n, v in self.imu_signals(frame, imu.pgn))
+            return f"{head} {body}".rstrip()
         name = self.message_name(d.cmd)
         head = f"{t:12.6f}  {ident}  node {d.node_id:<2d} {name:<24s}"
         if d.kind is FrameKind.RTR:

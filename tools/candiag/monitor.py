@@ -3,13 +3,16 @@
 The receive path is diffbot_hw's DriveBus (reader thread, classification counters, bus
 health events); this module only keeps the latest values per node and draws them with
 plain ANSI escapes (no curses). q, Q or Ctrl-C quit; --once prints one plain table after
---duration for scripts; --log shows the state at the end of a recording.
+--duration for scripts; --log shows the state at the end of a recording. A J1939 IMU
+(Angular Rate / Acceleration Sensor frames, any source address) gets a row of its own and
+its frames are not counted as unknown extended-id frames.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import select
 import sys
@@ -35,6 +38,7 @@ from diffbot_hw.protocol.codec import (
     Heartbeat,
     Torques,
 )
+from diffbot_hw.protocol.j1939_imu import ImuAccel, ImuCodec, ImuFrameKind, ImuRate
 from tools.candiag.bits import frame_bits_of
 from tools.candiag.format import error_counters, errors_text, state_name
 from tools.candiag.source import (
@@ -121,12 +125,27 @@ class AxisView:
     rates: dict[int, deque] = field(default_factory=lambda: defaultdict(deque))
 
 
+@dataclass
+class ImuView:
+    """Latest values seen from one J1939 IMU (by source address)."""
+
+    source_address: int
+    rate: ImuRate | None = None
+    accel: ImuAccel | None = None
+    rate_time: float | None = None
+    rate_times: deque = field(default_factory=deque)
+    accel_times: deque = field(default_factory=deque)
+
+
 class MonitorModel:
     """Thread-safe store of per-axis state and bus totals, fed frame by frame."""
 
     def __init__(self, bitrate: int) -> None:
         self.bitrate = bitrate
         self.axes: dict[int, AxisView] = {}
+        self.imus: dict[int, ImuView] = {}
+        self.imu_frames = 0  # IMU frames, which the bus counts among its extended-id ones
+        self._imu_codec = ImuCodec()
         self._frames: deque[tuple[float, int, int]] = deque()  # (t, exact bits, worst bits)
         self.total_frames = 0
         self.error_frames = 0
@@ -152,6 +171,8 @@ class MonitorModel:
                 dlc=min(frame.dlc, 15),
             )
             self._frames.append((t, bits.exact, bits.worst))
+            if frame.is_extended_id and self._add_imu(frame, t):
+                return
             if decoded.kind is not FrameKind.OK:
                 self.kinds[decoded.kind.value] += 1
             if decoded.node_id < 0 or decoded.kind is FrameKind.RTR:
@@ -177,6 +198,24 @@ class MonitorModel:
             elif isinstance(msg, GetError):
                 view.error = msg
 
+    def _add_imu(self, frame: can.Message, t: float) -> bool:
+        d = self._imu_codec.decode(frame, any_source=True)
+        if d.kind is ImuFrameKind.OTHER or d.kind is ImuFrameKind.MALFORMED:
+            return False
+        self.imu_frames += 1
+        view = self.imus.get(d.source_address)
+        if view is None:
+            view = self.imus[d.source_address] = ImuView(d.source_address)
+        if d.kind is not ImuFrameKind.OK:
+            self.kinds[f"imu_{d.kind.value}"] += 1
+        elif isinstance(d.msg, ImuRate):
+            view.rate, view.rate_time = d.msg, t
+            view.rate_times.append(t)
+        else:
+            view.accel = d.msg
+            view.accel_times.append(t)
+        return True
+
     def nodes(self) -> list[int]:
         with self._lock:
             return sorted(self.axes)
@@ -187,6 +226,10 @@ class MonitorModel:
             self._frames.popleft()
         for view in self.axes.values():
             for times in view.rates.values():
+                while times and times[0] < horizon:
+                    times.popleft()
+        for imu in self.imus.values():
+            for times in (imu.rate_times, imu.accel_times):
                 while times and times[0] < horizon:
                     times.popleft()
 
@@ -204,6 +247,8 @@ class MonitorModel:
                 lines.append("  (no drive seen: no heartbeat yet)")
             for node in sorted(self.axes):
                 lines.extend(self._axis_lines(self.axes[node], now))
+            for sa in sorted(self.imus):
+                lines.append(self._imu_line(self.imus[sa], now))
             fps = _rate([f[0] for f in self._frames], now)
             # Load: bits per second at the measured frame rate, with the mean frame length.
             n = len(self._frames)
@@ -217,6 +262,8 @@ class MonitorModel:
             counts = dict(self.kinds)
             if health is not None:
                 counts.update({k: health.get(k, 0) for k, _ in _HEALTH_KEYS})
+                # The bus's CANSimple codec counts the IMU's 29-bit frames as extended ids.
+                counts["extended_id"] = max(0, counts["extended_id"] - self.imu_frames)
             errs = "  ".join(f"{label} {counts.get(k, 0)}" for k, label in _BUS_ERROR_KEYS)
             if self.tec_rec is not None:
                 errs += f"  tec {self.tec_rec[0]} rec {self.tec_rec[1]}"
@@ -258,6 +305,20 @@ class MonitorModel:
                 f"disarm reason: {errors_text(view.error.disarm_reason)}"
             )
         return out
+
+    @staticmethod
+    def _imu_line(view: ImuView, now: float) -> str:
+        def xyz(msg, unit) -> str:
+            if msg is None:
+                return "-"
+            return "/".join("n/a" if math.isnan(v) else f"{unit(v):.2f}" for v in msg.values)
+
+        age = f"{now - view.rate_time:6.2f}s" if view.rate_time is not None else "-"
+        return (
+            f" imu {view.source_address:<3d} rate x/y/z {xyz(view.rate, math.degrees)} deg/s  "
+            f"accel x/y/z {xyz(view.accel, float)} m/s^2  age {age}  "
+            f"ARI/s {_rate(view.rate_times, now):5.1f}  ACCS/s {_rate(view.accel_times, now):5.1f}"
+        )
 
 
 def _rate(times, now: float) -> float:

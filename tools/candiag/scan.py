@@ -1,8 +1,10 @@
-"""`diffbot-can scan`: which drives are on the bus, found by their heartbeats."""
+"""`diffbot-can scan`: which drives are on the bus, found by their heartbeats, and which
+J1939 IMUs, found by their Angular Rate / Acceleration Sensor frames (any source address)."""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -12,6 +14,7 @@ import can
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, FrameKind, GetError, Heartbeat
 from diffbot_hw.protocol.enums import ProcedureResult
+from diffbot_hw.protocol.j1939_imu import ImuAccel, ImuCodec, ImuFrameKind, ImuRate
 from tools.candiag.format import errors_text, state_name
 from tools.candiag.source import (
     HelpFormatter,
@@ -28,7 +31,7 @@ examples:
   diffbot-can scan -i virtual -c sim --timeout 1
   diffbot-can scan --passive                # listen only, send nothing
   diffbot-can scan --log run.log            # drives seen in a recording
-exit status 1 when no drive answers.
+IMUs are listed below the drives; exit status 1 when no drive answers.
 """
 
 
@@ -39,7 +42,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Listen for heartbeats and list each drive's node id, axis state, axis "
         "errors and procedure result, heartbeat period and encoder rate. Unless --passive, "
         "also asks each drive found for Get_Error (RTR) to show active errors and the "
-        "disarm reason. Exits non-zero when no drive answers.",
+        "disarm reason. Lists J1939 IMUs (Angular Rate, Acceleration Sensor frames) by "
+        "source address with their message rates and latest values. Exits non-zero when "
+        "no drive answers.",
         epilog=EXAMPLES,
         formatter_class=HelpFormatter,
     )
@@ -70,9 +75,36 @@ class DriveSeen:
         return 1000.0 * (times[-1] - times[0]) / (len(times) - 1)
 
 
-def collect(codec: CanSimpleCodec, frames, drives: dict[int, DriveSeen]) -> None:
-    """Update `drives` from frames: heartbeats, encoder estimates and Get_Error answers."""
+@dataclass
+class ImuSeen:
+    source_address: int
+    rate_frames: list[float] = field(default_factory=list)
+    accel_frames: list[float] = field(default_factory=list)
+    rate: ImuRate | None = None
+    accel: ImuAccel | None = None
+
+    @staticmethod
+    def hz(times: list[float]) -> float | None:
+        if len(times) < 2 or times[-1] <= times[0]:
+            return None
+        return (len(times) - 1) / (times[-1] - times[0])
+
+
+def collect(
+    codec: CanSimpleCodec,
+    frames,
+    drives: dict[int, DriveSeen],
+    imus: dict[int, ImuSeen] | None = None,
+    imu_codec: ImuCodec | None = None,
+) -> None:
+    """Update `drives` from frames: heartbeats, encoder estimates and Get_Error answers;
+    and `imus` (if given) from the J1939 IMU frames of any source address."""
+    imu_codec = imu_codec or ImuCodec()
     for frame in frames:
+        if frame.is_extended_id:
+            if imus is not None:
+                _collect_imu(imu_codec, frame, imus)
+            continue
         d = codec.decode(frame)
         if d.kind is not FrameKind.OK:
             continue
@@ -88,6 +120,20 @@ def collect(codec: CanSimpleCodec, frames, drives: dict[int, DriveSeen]) -> None
                 drives[d.node_id].error = d.msg
 
 
+def _collect_imu(imu_codec: ImuCodec, frame: can.Message, imus: dict[int, ImuSeen]) -> None:
+    d = imu_codec.decode(frame, any_source=True)
+    if d.kind is not ImuFrameKind.OK:
+        return
+    seen = imus.setdefault(d.source_address, ImuSeen(d.source_address))
+    ts = frame.timestamp or 0.0
+    if isinstance(d.msg, ImuRate):
+        seen.rate = d.msg
+        seen.rate_frames.append(ts)
+    else:
+        seen.accel = d.msg
+        seen.accel_frames.append(ts)
+
+
 def _recv_for(bus: can.BusABC, seconds: float):
     end = time.monotonic() + seconds
     while (left := end - time.monotonic()) > 0:
@@ -98,9 +144,11 @@ def _recv_for(bus: can.BusABC, seconds: float):
 
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     codec = CanSimpleCodec()
+    imu_codec = ImuCodec()
     drives: dict[int, DriveSeen] = {}
+    imus: dict[int, ImuSeen] = {}
     if args.log:
-        collect(codec, iter_log_sorted(args.log), drives)
+        collect(codec, iter_log_sorted(args.log), drives, imus, imu_codec)
         where = args.log
     else:
         where = f"{args.interface}:{args.channel}"
@@ -108,7 +156,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
             if args.probe:
                 for node in range(64):
                     bus.send(codec.request(node, Cmd.HEARTBEAT))
-            collect(codec, _recv_for(bus, args.timeout), drives)
+            collect(codec, _recv_for(bus, args.timeout), drives, imus, imu_codec)
             if drives and not args.passive:
                 for node in sorted(drives):
                     bus.send(codec.request(node, Cmd.GET_ERROR))
@@ -117,6 +165,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
                 while time.monotonic() < end and any(d.error is None for d in drives.values()):
                     collect(codec, _recv_for(bus, 0.02), drives)
     if not drives:
+        _write_imus(imus, out)
         raise ToolError(
             f"no drive answered on {where}"
             + ("" if args.log else f" within {args.timeout:g} s")
@@ -147,4 +196,30 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
             f"{'-' if enc is None else f'{1000.0 / enc:.0f}':>7}  {extra}\n"
         )
     out.write(f"{len(drives)} drive(s) on {where}\n")
+    _write_imus(imus, out, where)
     return 0
+
+
+def _write_imus(imus: dict[int, ImuSeen], out: TextIO, where: str | None = None) -> None:
+    if not imus:
+        return
+    out.write(
+        f"{'imu':>4}  {'ARI Hz':>7} {'ACCS Hz':>8}  {'rate x/y/z deg/s':<26} accel x/y/z m/s^2\n"
+    )
+    for sa in sorted(imus):
+        seen = imus[sa]
+        ari, accs = seen.hz(seen.rate_frames), seen.hz(seen.accel_frames)
+        rate = _xyz(seen.rate, math.degrees)
+        accel = _xyz(seen.accel, float)
+        out.write(
+            f"{sa:>4}  {'-' if ari is None else f'{ari:.0f}':>7} "
+            f"{'-' if accs is None else f'{accs:.0f}':>8}  {rate:<26} {accel}\n"
+        )
+    if where is not None:
+        out.write(f"{len(imus)} IMU(s) on {where}\n")
+
+
+def _xyz(msg, unit) -> str:
+    if msg is None:
+        return "-"
+    return "/".join("n/a" if math.isnan(v) else f"{unit(v):.2f}" for v in msg.values)
