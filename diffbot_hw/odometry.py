@@ -137,6 +137,8 @@ class GyroOdometryParams:
         after the last excess, so that one slip is one event.
     imu_position (x, y) [m]: the accelerometer's position in {B}; its longitudinal reading
         there is a_x − ω²·x − ω̇·y, corrected back to {B} before the comparison.
+    slip_distance_from_slower_wheel: while the slip flag is up, the distance comes from the
+        wheel turning slower, carried to {B} with the gyro, instead of the wheels' mean.
     """
 
     track: float = 0.6
@@ -152,6 +154,7 @@ class GyroOdometryParams:
     slip_filter_tau: float = 0.03
     slip_hold: float = 0.3
     imu_position: tuple[float, float] = (0.0, 0.0)
+    slip_distance_from_slower_wheel: bool = True
 
     def __post_init__(self) -> None:
         positive = (
@@ -180,12 +183,14 @@ class GyroOdometryParams:
 
 @dataclass(frozen=True, slots=True)
 class GyroOdometryState:
-    """One GyroOdometry update. pose; yaw_rate [rad/s] used for the heading (gyro less
-    bias, or the wheels' when no gyro reading was given); speed [m/s] of {B} from the
-    wheels; wheel_yaw_rate [rad/s] from the wheels; bias [rad/s] estimate; still: at
-    standstill; slip: slip flag; rate_error [rad/s] and accel_error [m/s²]: the filtered
-    wheels-minus-IMU differences (NaN where not measured); gyro_used: the heading step
-    came from the gyro."""
+    """One GyroOdometry update.
+
+    pose; yaw_rate [rad/s] used for the heading (gyro less bias, or the wheels' when no gyro
+    reading was given); speed [m/s] of {B} from the wheels (while slipping: from the slower
+    wheel and the gyro); wheel_yaw_rate [rad/s] from the wheels; bias [rad/s] estimate;
+    still: at standstill; slip: the slip flag; rate_error [rad/s] and accel_error [m/s²]:
+    the filtered wheels-minus-IMU differences (NaN where not measured); gyro_used: the
+    heading step came from the gyro."""
 
     pose: Pose
     yaw_rate: float
@@ -296,16 +301,6 @@ class GyroOdometry:
         else:
             gyro = None
 
-        # Heading: held at standstill (zero-velocity update), else the gyro's, else the
-        # wheels'; distance always from the wheels.
-        if still:
-            da = 0.0
-        elif gyro is not None:
-            da = gyro * dt
-        else:
-            da = (dr - dl) / p.track
-        self._integrate(0.5 * (dl + dr), da)
-
         # Slip: wheels against gyro (yaw), and against the accelerometer (along x).
         k = dt / (p.slip_filter_tau + dt)
         rate_err = math.nan
@@ -339,6 +334,24 @@ class GyroOdometry:
             self._slip_left = max(p.slip_hold, dt)
         else:
             self._slip_left = max(0.0, self._slip_left - dt)
+        slip = self._slip_left > 0.0
+
+        # Heading: held at standstill (zero-velocity update), else the gyro's, else the
+        # wheels'. Distance from the wheels: their mean; while slipping, the wheel turning
+        # slower (a spinning wheel overstates its travel) carried to {B} with the gyro,
+        # v_B = v_left + ω w/2 = v_right − ω w/2 for a rigid body.
+        if still:
+            da = 0.0
+        elif gyro is not None:
+            da = gyro * dt
+        else:
+            da = (dr - dl) / p.track
+        ds = 0.5 * (dl + dr)
+        if slip and gyro is not None and p.slip_distance_from_slower_wheel:
+            half = 0.5 * p.track * da
+            ds = dl + half if abs(dl) <= abs(dr) else dr - half
+            speed = ds / dt
+        self._integrate(ds, da)
         self._state = GyroOdometryState(
             pose=self._odo.pose,
             yaw_rate=gyro if gyro is not None else wheel_rate,
@@ -346,7 +359,7 @@ class GyroOdometry:
             wheel_yaw_rate=wheel_rate,
             bias=self._bias,
             still=still,
-            slip=self._slip_left > 0.0,
+            slip=slip,
             rate_error=rate_err,
             accel_error=acc_err,
             gyro_used=gyro is not None and not still,
