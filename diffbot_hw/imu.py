@@ -254,6 +254,12 @@ class ImuSample:
         """Longitudinal specific force [m/s²] in {B} of the latest good acceleration frame."""
         return None if self.accel is None else self.accel.body[0]
 
+    @property
+    def accel_y(self) -> float | None:
+        """Lateral specific force [m/s²] in {B} of the latest good acceleration frame (NaN if
+        the mounting needs an axis that frame lacked)."""
+        return None if self.accel is None else self.accel.body[1]
+
     def rate_age(self, now: float) -> float:
         return math.inf if self.rate is None else now - self.rate.time
 

@@ -135,10 +135,15 @@ class GyroOdometryParams:
         this is slip. slip_accel [m/s²]: |a_wheels − a_imu| (low-passed likewise) above this
         is slip; math.inf turns the check off. slip_hold [s]: the flag stays up this long
         after the last excess, so that one slip is one event.
-    imu_position (x, y) [m]: the accelerometer's position in {B}; its longitudinal reading
-        there is a_x − ω²·x − ω̇·y, corrected back to {B} before the comparison.
-    slip_distance_from_slower_wheel: while the slip flag is up, the distance comes from the
-        wheel turning slower, carried to {B} with the gyro, instead of the wheels' mean.
+    imu_position (x, y) [m]: the accelerometer's position in {B}; it reads
+        (a_x − ω̇·y − ω²·x, a_y + ω̇·x − ω²·y) there, corrected back to {B} before use.
+    slip_distance: where the distance comes from while the slip flag is up.
+        "accel": the velocity of the last step without slip (lateral 0), integrated with
+        the accelerometer in {B}: u' = a_x + ω·v, v' = a_y − ω·u (the lateral part only
+        when accel_y is given); "slower_wheel" when there is no accelerometer reading.
+        "slower_wheel": the wheel turning slower (a spinning wheel overstates its travel)
+        carried to {B} with the gyro, v_B = v_left + ω w/2 = v_right − ω w/2.
+        "mean": the wheels' mean, as without slip.
     """
 
     track: float = 0.6
@@ -154,7 +159,7 @@ class GyroOdometryParams:
     slip_filter_tau: float = 0.03
     slip_hold: float = 0.3
     imu_position: tuple[float, float] = (0.0, 0.0)
-    slip_distance_from_slower_wheel: bool = True
+    slip_distance: str = "accel"
 
     def __post_init__(self) -> None:
         positive = (
@@ -177,6 +182,10 @@ class GyroOdometryParams:
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
         if not (math.isfinite(self.bias) and abs(self.bias) <= self.bias_limit):
             raise ValueError(f"bias must be within ±bias_limit, got {self.bias!r}")
+        if self.slip_distance not in ("accel", "slower_wheel", "mean"):
+            raise ValueError(
+                f"slip_distance must be accel, slower_wheel or mean, got {self.slip_distance!r}"
+            )
         if len(self.imu_position) != 2 or not all(math.isfinite(c) for c in self.imu_position):
             raise ValueError(f"imu_position must be (x, y) finite, got {self.imu_position!r}")
 
@@ -186,15 +195,17 @@ class GyroOdometryState:
     """One GyroOdometry update.
 
     pose; yaw_rate [rad/s] used for the heading (gyro less bias, or the wheels' when no gyro
-    reading was given); speed [m/s] of {B} from the wheels (while slipping: from the slower
-    wheel and the gyro); wheel_yaw_rate [rad/s] from the wheels; bias [rad/s] estimate;
-    still: at standstill; slip: the slip flag; rate_error [rad/s] and accel_error [m/s²]:
-    the filtered wheels-minus-IMU differences (NaN where not measured); gyro_used: the
-    heading step came from the gyro."""
+    reading was given); speed [m/s] of {B} from the wheels (while slipping: see
+    GyroOdometryParams.slip_distance); lateral [m/s] sideways speed of {B} (0 but while
+    slipping with a lateral accelerometer); wheel_yaw_rate [rad/s] from the wheels; bias
+    [rad/s] estimate; still: at standstill; slip: the slip flag; rate_error [rad/s] and
+    accel_error [m/s²]: the filtered wheels-minus-IMU differences (NaN where not
+    measured); gyro_used: the heading step came from the gyro."""
 
     pose: Pose
     yaw_rate: float
     speed: float
+    lateral: float
     wheel_yaw_rate: float
     bias: float
     still: bool
@@ -223,7 +234,9 @@ class GyroOdometry:
         self._left: float | None = None
         self._right: float | None = None
         self._still_for = 0.0
-        self._speed: float | None = None
+        self._speed: float | None = None  # the wheels' mean speed of the previous step
+        self._v_body: float | None = None  # the speed of {B} used for the previous step
+        self._v_lat = 0.0  # sideways speed of {B}: 0 but while slipping
         self._gyro_prev: float | None = None
         self._rate_err = 0.0
         self._acc_wheels = 0.0
@@ -250,6 +263,7 @@ class GyroOdometry:
         if forget_wheels:
             self._left = self._right = None
             self._speed = None
+            self._v_body = None
 
     def update(
         self,
@@ -258,11 +272,12 @@ class GyroOdometry:
         dt: float,
         yaw_rate: float | None = None,
         accel_x: float | None = None,
+        accel_y: float | None = None,
     ) -> GyroOdometryState:
         """Advance by one step of dt [s] to cumulative wheel travel left, right [m], with the
-        gyro's body yaw rate [rad/s] and the longitudinal specific force [m/s²] of the step
-        (None: not available). Non-finite wheels or dt raise ValueError, state unchanged;
-        a non-finite gyro or accelerometer value counts as None."""
+        gyro's body yaw rate [rad/s] and the longitudinal and lateral specific force [m/s²]
+        in {B} of the step (None: not available). Non-finite wheels or dt raise ValueError,
+        state unchanged; a non-finite gyro or accelerometer value counts as None."""
         if not (math.isfinite(left) and math.isfinite(right)):
             raise ValueError(f"wheel positions must be finite, got {left!r}, {right!r}")
         if not (math.isfinite(dt) and dt > 0.0):
@@ -271,6 +286,8 @@ class GyroOdometry:
             yaw_rate = None
         if accel_x is not None and not math.isfinite(accel_x):
             accel_x = None
+        if accel_y is not None and not math.isfinite(accel_y):
+            accel_y = None
         p = self.params
         if self._left is None or self._right is None:
             self._left, self._right = float(left), float(right)
@@ -306,6 +323,7 @@ class GyroOdometry:
         rate_err = math.nan
         acc_err = math.nan
         excess = False
+        a_body = None
         if gyro is not None:
             target = 0.0 if still else wheel_rate - gyro
             self._rate_err += (target - self._rate_err) * k
@@ -322,6 +340,7 @@ class GyroOdometry:
                 x_i, y_i = p.imu_position
                 dw = 0.0 if self._gyro_prev is None else (gyro - self._gyro_prev) / dt
                 a_imu += gyro * gyro * x_i + dw * y_i
+            a_body = a_imu
             if not self._acc_seeded:
                 self._acc_wheels, self._acc_imu, self._acc_seeded = a_wheels, a_imu, True
             else:
@@ -329,6 +348,11 @@ class GyroOdometry:
                 self._acc_imu += (a_imu - self._acc_imu) * k
             acc_err = self._acc_wheels - self._acc_imu
             excess = excess or abs(acc_err) > p.slip_accel
+        a_lat = None
+        if accel_y is not None and gyro is not None:
+            x_i, y_i = p.imu_position
+            dw = 0.0 if self._gyro_prev is None else (gyro - self._gyro_prev) / dt
+            a_lat = accel_y - dw * x_i + gyro * gyro * y_i
         self._gyro_prev = gyro
         if excess:
             self._slip_left = max(p.slip_hold, dt)
@@ -337,9 +361,7 @@ class GyroOdometry:
         slip = self._slip_left > 0.0
 
         # Heading: held at standstill (zero-velocity update), else the gyro's, else the
-        # wheels'. Distance from the wheels: their mean; while slipping, the wheel turning
-        # slower (a spinning wheel overstates its travel) carried to {B} with the gyro,
-        # v_B = v_left + ω w/2 = v_right − ω w/2 for a rigid body.
+        # wheels'. Distance: the wheels' mean; while slipping, see params.slip_distance.
         if still:
             da = 0.0
         elif gyro is not None:
@@ -347,15 +369,37 @@ class GyroOdometry:
         else:
             da = (dr - dl) / p.track
         ds = 0.5 * (dl + dr)
-        if slip and gyro is not None and p.slip_distance_from_slower_wheel:
+        mode = p.slip_distance if slip and gyro is not None else "mean"
+        if mode == "accel" and (a_body is None or self._v_body is None):
+            mode = "slower_wheel"
+        lat0 = self._v_lat
+        lat = 0.0
+        if mode == "accel":
+            w = da / dt
+            v_end = self._v_body + (a_body + w * lat0) * dt
+            ds = 0.5 * (self._v_body + v_end) * dt
+            speed = v_end
+            if a_lat is not None:
+                lat = lat0 + (a_lat - w * self._v_body) * dt
+        elif mode == "slower_wheel":
             half = 0.5 * p.track * da
             ds = dl + half if abs(dl) <= abs(dr) else dr - half
             speed = ds / dt
+        self._v_body = speed
+        self._v_lat = lat
         self._integrate(ds, da)
+        side = 0.5 * (lat0 + lat) * dt
+        if side != 0.0:
+            pose = self._odo.pose
+            mid = pose.heading - 0.5 * da
+            self._odo.set_pose(
+                Pose(pose.x - side * math.sin(mid), pose.y + side * math.cos(mid), pose.heading)
+            )
         self._state = GyroOdometryState(
             pose=self._odo.pose,
             yaw_rate=gyro if gyro is not None else wheel_rate,
             speed=speed,
+            lateral=lat,
             wheel_yaw_rate=wheel_rate,
             bias=self._bias,
             still=still,
@@ -376,6 +420,7 @@ class GyroOdometry:
             pose=self._odo.pose,
             yaw_rate=wheel_rate if yaw_rate is None else yaw_rate - self._bias,
             speed=speed,
+            lateral=0.0,
             wheel_yaw_rate=wheel_rate,
             bias=self._bias,
             still=False,

@@ -104,10 +104,17 @@ def test_spinning_wheel_is_slip_and_does_not_turn_the_gyro_heading():
     assert odo.pose.heading == pytest.approx(0.0, abs=1e-12)
     assert abs(wheel.pose.heading) > 1.0  # 1 m of extra travel over 0.6 m track
     # Distance: 2.99 m (the first update only sets the baseline). The wheels' mean says
-    # 3.49 m; while flagged the slower wheel counts (the first step or two before the flag
-    # rises still count the mean: 1 cm each).
+    # 3.49 m; while flagged the accelerometer (0: constant speed) carries the speed on
+    # (the first step or two before the flag rises still count the mean: 1 cm each).
     assert odo.pose.x == pytest.approx(2.99, abs=0.03) and odo.pose.y == pytest.approx(0.0)
-    mean = GyroOdometry(GyroOdometryParams(track=W, slip_distance_from_slower_wheel=False))
+    slower = GyroOdometry(GyroOdometryParams(track=W, slip_distance="slower_wheel"))
+    left = right = 0.0
+    for k in range(300):
+        left += 1.0 * DT
+        right += (3.0 if 100 <= k < 150 else 1.0) * DT
+        slower.update(left, right, DT, 0.0, None)
+    assert slower.pose.x == pytest.approx(2.99, abs=0.03)
+    mean = GyroOdometry(GyroOdometryParams(track=W, slip_distance="mean"))
     left = right = 0.0
     for k in range(300):
         left += 1.0 * DT
