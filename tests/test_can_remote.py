@@ -64,7 +64,9 @@ def test_console_script_dump_over_remote(remote):
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     assert len(lines) == 30
-    assert all(re.search(r"node [01] ", ln) for ln in lines)
+    # The plant's two drives and its J1939 IMU (source address 128), all decoded.
+    assert all(re.search(r"node [01] |imu 128 (ARI|ACCS) ", ln) for ln in lines)
+    assert any("node" in ln for ln in lines) and any("imu 128" in ln for ln in lines)
 
 
 def test_console_script_reports_a_dead_remote_in_one_line():
