@@ -148,7 +148,7 @@ class ImuParams:
 
     source_address: int = DEFAULT_SOURCE_ADDRESS
     mounting: Mounting = field(default_factory=Mounting)
-    timeout: float = 0.05
+    timeout: float = 0.1
     max_rate: float = 4.0
     max_accel: float = 40.0
     required: bool = False

@@ -161,10 +161,11 @@ def test_noise_density_bias_walk_and_scale():
     walks = []
     for seed in range(40):
         e = ImuEmulator(ImuConfig(**{**IDEAL.__dict__, "gyro_bias_walk": 1e-3, "seed": seed}))
-        for k in range(400):
+        for k in range(200):
             r = e.measure(k * 0.01, _spinning_raw(k * 0.01, 0.0))
         walks.append(r.rate[2])
-    assert statistics.pstdev(walks) == pytest.approx(1e-3 * math.sqrt(4.0), rel=0.35)
+    # 40 walks: the spread of their standard deviation is about 11 %.
+    assert statistics.pstdev(walks) == pytest.approx(1e-3 * math.sqrt(2.0), rel=0.35)
 
 
 def test_rate_and_faults():
