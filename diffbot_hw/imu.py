@@ -51,6 +51,7 @@ from diffbot_hw.protocol.j1939_imu import (
 )
 
 __all__ = [
+    "ImuCycle",
     "ImuFault",
     "ImuFaultKind",
     "ImuNode",
@@ -267,6 +268,25 @@ class ImuSample:
         return math.inf if self.accel is None else now - self.accel.time
 
 
+@dataclass(frozen=True, slots=True)
+class ImuCycle:
+    """What one control cycle may use of the IMU (ImuNode.reading): yaw_rate [rad/s] and
+    accel_x, accel_y [m/s², specific force in {B}], each None when missing, stale, faulty
+    or NaN; fault: ImuNode.fault(now) (None when the rate is usable)."""
+
+    yaw_rate: float | None
+    accel_x: float | None
+    accel_y: float | None
+    fault: ImuFault | None
+
+
+def _usable(reading: ImuReading | None, i: int, now: float, timeout: float) -> float | None:
+    if reading is None or now - reading.time > timeout:
+        return None
+    v = reading.body[i]
+    return v if math.isfinite(v) else None
+
+
 class ImuNode:
     """Receives and judges the IMU's frames; `sample` is the latest ImuSample."""
 
@@ -358,3 +378,13 @@ class ImuNode:
         if age > self.params.timeout:
             return ImuFault(ImuFaultKind.STALE, sa, f"rate {age * 1e3:.0f} ms old", now)
         return s.rate_fault
+
+    def reading(self, now: float) -> ImuCycle:
+        """The inputs of GyroOdometry.update for a cycle at `now` (the bus clock): values of
+        good frames no older than timeout, else None; the rate's fault alongside."""
+        s = self._sample
+        t = self.params.timeout
+        fault = self.fault(now)
+        yaw = None if fault is not None else _usable(s.rate, 2, now, t)
+        accel = s.accel if s.accel_fault is None else None
+        return ImuCycle(yaw, _usable(accel, 0, now, t), _usable(accel, 1, now, t), fault)

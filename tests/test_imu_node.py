@@ -184,3 +184,29 @@ def test_listens_on_a_drive_bus():
             assert counts["extended_id"] == 2 and counts["handler_failed"] == 0
     finally:
         tx.shutdown()
+
+
+def test_reading_gives_a_cycle_only_fresh_good_values():
+    n = node(timeout=0.05)
+    c = codec()
+    r = n.reading(0.0)
+    assert (r.yaw_rate, r.accel_x, r.accel_y) == (None, None, None)
+    assert r.fault.kind is ImuFaultKind.NO_DATA
+    n.receive(c.encode(ImuRate(0.0, 0.0, 0.25)), 1.0)
+    n.receive(c.encode(ImuAccel(0.5, -0.25, 9.81)), 1.0)
+    r = n.reading(1.02)
+    assert r.fault is None
+    assert r.yaw_rate == pytest.approx(0.25, abs=1e-3)
+    assert (r.accel_x, r.accel_y) == pytest.approx((0.5, -0.25), abs=0.006)
+    # A bad rate frame: no yaw rate this cycle, the fault named; accelerations still fresh.
+    n.receive(c.encode(ImuRate(0.0, 0.0, math.nan)), 1.03)
+    r = n.reading(1.04)
+    assert r.yaw_rate is None and r.fault.kind is ImuFaultKind.NOT_AVAILABLE
+    assert r.accel_x is not None
+    # Silence: everything goes stale, and staleness is the verdict.
+    r = n.reading(1.2)
+    assert (r.yaw_rate, r.accel_x, r.accel_y) == (None, None, None)
+    assert r.fault.kind is ImuFaultKind.STALE
+    n.receive(c.encode(ImuRate(0.0, 0.0, 0.25)), 1.19)
+    r = n.reading(1.2)
+    assert r.fault is None and r.yaw_rate is not None and r.accel_x is None
