@@ -263,7 +263,7 @@ class Plant:
         for axis in self.axes:
             frames.extend(axis.feedback(now))
         if self.imu is not None:
-            frames.extend(self.imu.frames(now, self.robot.raw_state()))
+            frames.extend(self.imu.frames(now, self.robot.raw_state))
         self._send(frames, now)
 
     def _receive(self, frame: can.Message, now: float) -> int | None:
