@@ -1,6 +1,7 @@
 """Median and p99 wall time of the IMU's pieces: J1939 encode/decode, ImuNode.receive (the
 bus reader's cost per IMU frame), GyroOdometry.update (the loop's cost per cycle), and the
-plant's ImuEmulator.frames (per sample, with a real PyBullet robot state).
+plant's ImuEmulator.frames (per sample, with a real PyBullet robot state); and one
+lockstep cycle of the plant at rest (no host, lockstep_timeout 0) with and without its IMU.
 
 Usage: ``python bench/imu.py [--n N]``.
 """
@@ -75,6 +76,29 @@ def main() -> None:
     finally:
         gc.enable()
         pb.disconnect(cid)
+    plant_cycles(min(n, 1000))
+
+
+def plant_cycles(n: int) -> None:
+    import logging
+    from dataclasses import replace
+
+    import can
+
+    from sim.imu import ImuConfig
+    from sim.plant import Plant
+    from sim.scenario import SimConfig
+
+    logging.getLogger("sim.plant").setLevel(logging.ERROR)  # no host: every cycle times out
+    for enabled in (True, False):
+        bus = can.Bus(interface="virtual", channel=f"bench-imu-{enabled}")
+        cfg = replace(SimConfig(), lockstep_timeout=0.0, imu=ImuConfig(enabled=enabled))
+        with Plant(cfg, bus) as plant:
+            report(
+                f"Plant.cycle_lockstep imu={'on' if enabled else 'off'}",
+                timed(lambda k: plant.cycle_lockstep(), n),
+            )
+        bus.shutdown()
 
 
 if __name__ == "__main__":
