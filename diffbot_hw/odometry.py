@@ -144,6 +144,10 @@ class GyroOdometryParams:
         "slower_wheel": the wheel turning slower (a spinning wheel overstates its travel)
         carried to {B} with the gyro, v_B = v_left + ω w/2 = v_right − ω w/2.
         "mean": the wheels' mean, as without slip.
+    heading: "gyro": every heading step from the gyro (less bias). "wheels_unless_slip":
+        from the wheels while no slip is flagged, from the gyro while it is: on a floor
+        where the wheels grip, the wheels' heading does not carry the gyro's scale error
+        (0.2 % of every turn on the plant's default IMU) nor what is left of its bias.
     """
 
     track: float = 0.6
@@ -160,6 +164,7 @@ class GyroOdometryParams:
     slip_hold: float = 0.3
     imu_position: tuple[float, float] = (0.0, 0.0)
     slip_distance: str = "accel"
+    heading: str = "gyro"
 
     def __post_init__(self) -> None:
         positive = (
@@ -186,6 +191,8 @@ class GyroOdometryParams:
             raise ValueError(
                 f"slip_distance must be accel, slower_wheel or mean, got {self.slip_distance!r}"
             )
+        if self.heading not in ("gyro", "wheels_unless_slip"):
+            raise ValueError(f"heading must be gyro or wheels_unless_slip, got {self.heading!r}")
         if len(self.imu_position) != 2 or not all(math.isfinite(c) for c in self.imu_position):
             raise ValueError(f"imu_position must be (x, y) finite, got {self.imu_position!r}")
 
@@ -364,7 +371,7 @@ class GyroOdometry:
         # wheels'. Distance: the wheels' mean; while slipping, see params.slip_distance.
         if still:
             da = 0.0
-        elif gyro is not None:
+        elif gyro is not None and (slip or p.heading == "gyro"):
             da = gyro * dt
         else:
             da = (dr - dl) / p.track
@@ -406,7 +413,7 @@ class GyroOdometry:
             slip=slip,
             rate_error=rate_err,
             accel_error=acc_err,
-            gyro_used=gyro is not None and not still,
+            gyro_used=gyro is not None and not still and (slip or p.heading == "gyro"),
         )
         return self._state
 

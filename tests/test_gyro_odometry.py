@@ -186,3 +186,25 @@ def test_bad_input():
         GyroOdometryParams(slip_rate=0.0)
     with pytest.raises(ValueError):
         GyroOdometryParams(bias=0.5)
+
+
+def test_heading_from_the_wheels_unless_slipping():
+    # A gyro reading 1 % high: on a grip floor the wheels' heading is exact and is used;
+    # when a wheel spins, the gyro's.
+    p = GyroOdometryParams(track=W, heading="wheels_unless_slip")
+    odo = GyroOdometry(p)
+    state, pos = drive(odo, 500, 0.8, 1.2, gyro=lambda k, w: 1.01 * w)
+    w = (1.2 - 0.8) / W
+    assert odo.pose.heading == pytest.approx(math.remainder(w * 4.99, 2 * math.pi), abs=1e-9)
+    assert not state.gyro_used and not state.slip
+    before = odo.pose.heading
+    left, right = pos
+    for _ in range(30):  # the right wheel spins: +2 m/s, the body goes straight
+        left += 1.0 * DT
+        right += 3.0 * DT
+        state = odo.update(left, right, DT, 0.0, 0.0)
+    assert state.slip and state.gyro_used
+    # Until the flag rises (a step or two) the wheels' heading still counts.
+    assert abs(odo.pose.heading - before) < 0.1
+    with pytest.raises(ValueError, match="heading"):
+        GyroOdometryParams(heading="compass")

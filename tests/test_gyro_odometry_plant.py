@@ -150,24 +150,28 @@ def test_circle_against_the_plant_truth():
     assert rotation > 5.0  # most of a lap
 
 
+SPINS = ((5.0, 5.4), (10.0, 10.4))
+SLIPPERY = SimConfig(world=WorldParams(ground_friction=0.2))
+
+
+def _eight(t):
+    if t < 2.0:
+        return (0.0, 0.0)
+    left_lobe = t < 7.5
+    for a, b in SPINS:
+        if a <= t < b:
+            # The inner wheel pushed with 300 N: it spins.
+            return (300.0, 40.0, "force") if left_lobe else (40.0, 300.0, "force")
+    return (0.6, 1.0) if left_lobe else (1.0, 0.6)
+
+
 def test_figure_eight_with_a_spinning_wheel_on_a_slippery_floor():
     """mu = 0.5 (ground 0.2 x tyre 2.5). A left lobe, then a right lobe; in each, the inner
     wheel is given 300 N for 0.4 s: it spins, and the robot skids sideways. Wheel odometry
     takes the spin for a turn; the gyro does not, the slip flag marks those stretches only,
     and while it is up the accelerometer carries the velocity."""
-    spins = ((5.0, 5.4), (10.0, 10.4))
-
-    def schedule(t):
-        if t < 2.0:
-            return (0.0, 0.0)
-        left_lobe = t < 7.5
-        for a, b in spins:
-            if a <= t < b:
-                return (300.0, 40.0, "force") if left_lobe else (40.0, 300.0, "force")
-        return (0.6, 1.0) if left_lobe else (1.0, 0.6)
-
-    cfg = SimConfig(world=WorldParams(ground_friction=0.2))
-    run = _drive(cfg, schedule, 12.5, GyroOdometryParams())
+    run = _drive(SLIPPERY, _eight, 12.5, GyroOdometryParams())
+    spins = SPINS
     errs = _errors(run)
     flagged = [e[0] for e in errs if e[3].slip]
     for t in flagged:
@@ -179,3 +183,13 @@ def test_figure_eight_with_a_spinning_wheel_on_a_slippery_floor():
     gyro_pos, (wheel_pos, wheel_head) = errs[-1][1][0], errs[-1][2]
     assert wheel_head > 1.0 and wheel_pos > 0.4  # the encoders are fooled
     assert gyro_pos < wheel_pos / 5
+
+
+def test_heading_from_the_wheels_unless_slipping_on_the_plant():
+    """The same figure-eight with heading = "wheels_unless_slip": the wheels' heading while
+    they grip (no gyro scale error), the gyro's while one spins."""
+    run = _drive(SLIPPERY, _eight, 12.5, GyroOdometryParams(heading="wheels_unless_slip"))
+    errs = _errors(run)
+    assert max(e[1][1] for e in errs) < 0.01
+    assert max(e[1][0] for e in errs) < 0.05
+    assert errs[-1][2][1] > 1.0  # plain wheel odometry, for contrast
