@@ -16,6 +16,7 @@ from test_mcap_log import read_back
 
 from diffbot_hw import mcap_log
 from diffbot_hw.mcap_log import FoxgloveLog, read_frames
+from diffbot_hw.protocol.j1939_imu import ImuCodec
 from tools.can_cli import main
 
 
@@ -38,7 +39,11 @@ def test_record_to_mcap_from_the_plant_reads_back(plant, tmp_path, capsys):  # n
     assert int(m.group(1)) == len(messages[mcap_log.CAN_RX]) > 20
     frames = list(read_frames(path))
     assert len(frames) == len(messages[mcap_log.CAN_RX])
-    assert {0x009, 0x029} <= {f.arbitration_id for f in frames} <= {0x001, 0x009, 0x021, 0x029}
+    drive_ids = {f.arbitration_id for f in frames if not f.is_extended_id}
+    imu_ids = {f.arbitration_id for f in frames if f.is_extended_id}
+    assert {0x009, 0x029} <= drive_ids <= {0x001, 0x009, 0x021, 0x029}
+    # The plant's J1939 IMU (ARI and ACCS from source address 0x80) is on the bus too.
+    assert imu_ids == {ImuCodec().rate_id, ImuCodec().accel_id}
     times = [f.timestamp for f in frames]
     assert times == sorted(times) and times[-1] - times[0] == pytest.approx(0.3, abs=0.1)
     assert main(["dump", "--log", str(path), "--message", "heartbeat"]) == 0

@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from diffbot_hw.protocol import codec as C
+from diffbot_hw.protocol.j1939_imu import ImuCodec
 
 OFFICIAL_PATH = resources.files("odrive_can").joinpath("dbc/odrive-cansimple-0.6.10.dbc")
 OFFICIAL = cantools.database.load_file(str(OFFICIAL_PATH), strict=True)
@@ -146,7 +147,12 @@ def test_a_recorded_lockstep_run_decodes_strictly_with_the_official_dbc(tmp_path
     # can stop the daemon at start-up (stale heartbeat), whose frames must decode as well.
     assert len(frames) > 50
     kinds: dict[str, int] = {}
+    imu = ImuCodec()
     for frame in frames:
+        if frame.is_extended_id:
+            # The plant's J1939 IMU shares the bus; ODrive's DBC knows only 11-bit ids.
+            assert imu.match(frame) is not None, hex(frame.arbitration_id)
+            continue
         message = OFFICIAL.get_message_by_frame_id(frame.arbitration_id)
         kinds[_short(message)] = kinds.get(_short(message), 0) + 1
         if frame.is_remote_frame:
