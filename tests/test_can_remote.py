@@ -48,7 +48,7 @@ def test_console_script_torque_over_remote_leaves_drive_idle(remote):
     url, sim = remote
     result = run_script(
         "send", "torque", "-i", "remote", "-c", url, "-n", "0", "--torque", "0.2", "--duration",
-        "0.4",
+        "0.4", "--yes",
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert "node 0: zero torque, IDLE confirmed" in result.stdout
@@ -80,7 +80,7 @@ def test_latency_sees_a_host_sending_torque(remote, capsys):
     host = threading.Thread(
         target=run_script,
         args=("send", "torque", "-i", "remote", "-c", url, "-n", "1", "--torque", "0.1")
-        + ("--duration", "1.2"),
+        + ("--duration", "1.2", "--yes"),
     )
     host.start()
     try:

@@ -26,7 +26,7 @@ from diffbot_hw.protocol.codec import (
     SetControllerMode,
     SetInputTorque,
 )
-from diffbot_hw.protocol.enums import AxisState
+from diffbot_hw.protocol.enums import AxisError, AxisState
 from tools.can_cli import main
 
 CODEC = CanSimpleCodec()
@@ -133,7 +133,7 @@ def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
     channel, sim = plant
     with Listener(channel) as listener:
         status = main(
-            ["send", "torque", *bus_args(channel), "-n", "0", "-n", "1"]
+            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "-n", "1"]
             + ["--torque", "0.3", "--duration", "0.5"]
         )
     assert status == 0
@@ -149,7 +149,13 @@ def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
         assert_ends_idle(cmds)
         assert f"node {node}: zero torque, IDLE confirmed" in out
     # Node 0's motor turns forward under a positive torque; the robot moved.
-    moved = float(re.search(r"node 0: \+0\.3000 Nm for 0\.5 s moved ([-+\d.]+) rev", out)[1])
+    moved = float(
+        re.search(
+            r"node 0: applied \+0\.3000 Nm \(requested \+0\.3000 Nm\) for 0\.5 s; "
+            r"moved ([-+\d.]+) rev",
+            out,
+        )[1]
+    )
     assert moved > 0.05
 
 
@@ -157,7 +163,7 @@ def test_torque_is_clamped_to_the_limit(plant, capsys):  # noqa: F811
     channel, sim = plant
     with Listener(channel) as listener:
         status = main(
-            ["send", "torque", *bus_args(channel), "-n", "1", "--torque", "-5"]
+            ["send", "torque", "--yes", *bus_args(channel), "-n", "1", "--torque", "-5"]
             + ["--duration", "0.2", "--torque-limit", "0.2"]
         )
     assert status == 0
@@ -165,6 +171,12 @@ def test_torque_is_clamped_to_the_limit(plant, capsys):  # noqa: F811
     assert min(torques) == pytest.approx(-0.2, abs=1e-6)
     assert all(abs(t) <= 0.2 + 1e-6 for t in torques)
     assert wait_idle(sim) == (1, 1)
+    # What was applied is reported, not what was asked for.
+    out = capsys.readouterr().out
+    assert "node 1: --torque -5 Nm is beyond the torque limit 0.2 Nm: at most -0.2 Nm" in out
+    sent = sum(1 for t in torques if t != 0.0)
+    assert f"node 1: applied -0.2000 Nm (requested -5.0000 Nm, clamped in {sent} of {sent} " in out
+    assert "-5.0000 Nm for" not in out
 
 
 @pytest.mark.parametrize(
@@ -183,7 +195,7 @@ def test_unbounded_or_bad_torque_is_refused_before_anything_is_sent(
 ):
     channel, _ = plant
     with Listener(channel) as listener:
-        status = main(["send", "torque", *bus_args(channel), "-n", "0", *extra])
+        status = main(["send", "torque", "--yes", *bus_args(channel), "-n", "0", *extra])
     assert status == 2
     assert message in capsys.readouterr().err
     assert listener.commands(0) == []
@@ -192,7 +204,7 @@ def test_unbounded_or_bad_torque_is_refused_before_anything_is_sent(
 def test_torque_needs_a_duration(plant):  # noqa: F811
     channel, _ = plant
     with pytest.raises(SystemExit) as exc:
-        main(["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.1"])
+        main(["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.1"])
     assert exc.value.code == 2
 
 
@@ -201,7 +213,7 @@ def test_ctrl_c_during_torque_idles_the_drive(plant, capsys):  # noqa: F811
     with Listener(channel) as listener:
         t = when(closed_loop(sim, 0), _thread.interrupt_main)
         status = main(
-            ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.2"]
+            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.2"]
             + ["--duration", "5"]
         )
         t.join()
@@ -217,7 +229,7 @@ def test_sigterm_during_hold_idles_the_drive(plant, capsys):  # noqa: F811
     with Listener(channel) as listener:
         t = when(closed_loop(sim, 1), lambda: os.kill(os.getpid(), signal.SIGTERM))
         status = main(
-            ["send", "state", *bus_args(channel), "-n", "1", "closed_loop", "--hold", "5"]
+            ["send", "state", "--yes", *bus_args(channel), "-n", "1", "closed_loop", "--hold", "5"]
         )
         t.join()
     assert status == 130
@@ -230,19 +242,24 @@ def test_drive_that_disarms_during_torque_fails_the_command_and_is_idled(
     plant,  # noqa: F811
     capsys,
 ):
+    """The drive itself disarms with an error (a DRV_FAULT in the plant's emulator; an
+    Estop frame would be another host's command, which stops the hold by itself)."""
     channel, sim = plant
+
+    def drive_fault():
+        sim.axes[0].disarm(AxisError.DRV_FAULT, sim.truth.t)
 
     try:
         with Listener(channel) as listener:
-            t = when(closed_loop(sim, 0), lambda: listener.send(0, Estop()), delay=0.2)
+            t = when(closed_loop(sim, 0), drive_fault, delay=0.2)
             status = main(
-                ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.2"]
+                ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.2"]
                 + ["--duration", "3"]
             )
             t.join()
         err = capsys.readouterr().err
         assert status == 1
-        assert "node 0 left closed loop" in err and "ESTOP_REQUESTED" in err
+        assert "node 0 left closed loop" in err and "DRV_FAULT" in err
         assert_ends_idle(listener.commands(0))
     finally:
         clear_all(channel)
@@ -251,12 +268,25 @@ def test_drive_that_disarms_during_torque_fails_the_command_and_is_idled(
 def test_closed_loop_state_needs_a_hold_and_ends_idle(plant, capsys):  # noqa: F811
     channel, sim = plant
     with Listener(channel) as listener:
-        assert main(["send", "state", *bus_args(channel), "-n", "0", "closed_loop_control"]) == 2
+        assert (
+            main(["send", "state", "--yes", *bus_args(channel), "-n", "0", "closed_loop_control"])
+            == 2
+        )
     assert "--hold" in capsys.readouterr().err
     assert listener.commands(0) == []
     with Listener(channel) as listener:
         status = main(
-            ["send", "state", *bus_args(channel), "-n", "0", "closed_loop", "--hold", "0.3"]
+            [
+                "send",
+                "state",
+                "--yes",
+                *bus_args(channel),
+                "-n",
+                "0",
+                "closed_loop",
+                "--hold",
+                "0.3",
+            ]
         )
     assert status == 0
     cmds = listener.commands(0)
@@ -268,7 +298,7 @@ def test_closed_loop_state_needs_a_hold_and_ends_idle(plant, capsys):  # noqa: F
 
 def test_calibration_state_reports_its_result(plant, capsys):  # noqa: F811
     channel, _ = plant
-    status = main(["send", "state", *bus_args(channel), "-n", "1", "motor_calibration"])
+    status = main(["send", "state", "--yes", *bus_args(channel), "-n", "1", "motor_calibration"])
     out = capsys.readouterr().out
     assert status == 0
     assert "MOTOR_CALIBRATION finished; now state IDLE" in out and "SUCCESS" in out
@@ -311,7 +341,7 @@ def test_absent_node_fails_without_commanding(plant, capsys):  # noqa: F811
     channel, _ = plant
     with Listener(channel) as listener:
         status = main(
-            ["send", "torque", *bus_args(channel), "-n", "5", "--torque", "0.1"]
+            ["send", "torque", "--yes", *bus_args(channel), "-n", "5", "--torque", "0.1"]
             + ["--duration", "1", "--timeout", "0.3"]
         )
     assert status == 1
@@ -325,7 +355,7 @@ def test_a_drive_that_will_not_idle_is_reported_loudly(capsys):
     channel = fresh_channel()
     with scripted_drives(channel, nodes=(0,), ignore_idle=True) as (drive,):
         status = main(
-            ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.1"]
+            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.1"]
             + ["--duration", "0.2", "--timeout", "0.3"]
         )
         assert drive.state == AxisState.CLOSED_LOOP_CONTROL
@@ -355,7 +385,7 @@ def test_lost_feedback_stops_the_torque_and_says_why(capsys):
 
         threading.Thread(target=cut_when_running, daemon=True).start()
         status = main(
-            ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.1"]
+            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.1"]
             + ["--duration", "5", "--feedback-timeout", "0.25", "--timeout", "0.3"]
         )
         cmds = [m for _, m in drive.received]
@@ -375,7 +405,7 @@ def test_torque_on_a_drive_in_error_is_refused_by_the_drive(plant, capsys):  # n
             listener.send(0, Estop())
             time.sleep(0.05)
             status = main(
-                ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.2"]
+                ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.2"]
                 + ["--duration", "1"]
             )
         err = capsys.readouterr().err
@@ -406,13 +436,14 @@ def test_config_gives_bus_and_axis_limits(plant, tmp_path, capsys):  # noqa: F81
     config = write_config(tmp_path, channel)
     with Listener(channel) as listener:
         status = main(
-            ["send", "torque", "--config", config, "-n", "0", "--torque", "1.0"]
+            ["send", "torque", "--yes", "--config", config, "-n", "0", "--torque", "1.0"]
             + ["--duration", "0.2", "--torque-limit", "5"]
         )
     assert status == 0
     torques = [m.torque for m in listener.commands(0) if isinstance(m, SetInputTorque)]
     assert max(torques) == pytest.approx(0.15, abs=1e-6)
     assert wait_idle(sim) == (1, 1)
+    assert "node 0: applied +0.1500 Nm (requested +1.0000 Nm, clamped in" in capsys.readouterr().out
     assert main(["scan", "--config", config]) == 0
     assert f"2 drive(s) on virtual:{channel}" in capsys.readouterr().out
 
@@ -443,7 +474,7 @@ def test_axis_armed_first_is_fed_while_the_other_is_confirmed(capsys):
     try:
         time.sleep(0.05)
         status = main(
-            ["send", "torque", *bus_args(channel), "-n", "0", "-n", "1", "--torque", "0.1"]
+            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "-n", "1", "--torque", "0.1"]
             + ["--duration", "0.3", "--timeout", "1.5", "--feedback-timeout", "1.0"]
         )
     finally:
@@ -453,30 +484,163 @@ def test_axis_armed_first_is_fed_while_the_other_is_confirmed(capsys):
     assert fast.errors == 0 and slow.errors == 0
 
 
-def test_get_idles_a_drive_another_host_armed(plant, capsys):  # noqa: F811
+class OtherHost:
+    """Another host (a running diffbotd, as far as the drive can tell): arms `node` and
+    feeds it zero torque every 10 ms until stopped."""
+
+    def __init__(self, channel: str, node: int = 0) -> None:
+        self.channel = channel
+        self.node = node
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        with can.Bus(interface="virtual", channel=self.channel) as bus:
+            bus.send(CODEC.encode(self.node, SetControllerMode(1, 1)))
+            bus.send(CODEC.encode(self.node, SetAxisState(int(AxisState.CLOSED_LOOP_CONTROL))))
+            while not self._stop.wait(0.01):
+                bus.send(CODEC.encode(self.node, SetInputTorque(0.0)))
+            bus.send(CODEC.encode(self.node, SetAxisState(int(AxisState.IDLE))))
+
+    def __enter__(self) -> OtherHost:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def wait_closed_loop(sim, index: int, timeout: float = 5.0) -> bool:
+    end = time.monotonic() + timeout
+    while not closed_loop(sim, index)() and time.monotonic() < end:
+        time.sleep(0.01)
+    return closed_loop(sim, index)()
+
+
+def tool_commands(listener: Listener, node: int) -> list:
+    """What the tool sent to `node` while OtherHost fed it zero torque: anything that is not
+    the other host's own SetInputTorque(0.0) / its arming (the other host never sends IDLE
+    before it is stopped, nor a non-zero torque)."""
+    return [
+        m
+        for m in listener.commands(node)
+        if not (isinstance(m, SetInputTorque) and m.torque == 0.0)
+        and m not in (SetControllerMode(1, 1), SetAxisState(int(AxisState.CLOSED_LOOP_CONTROL)))
+    ]
+
+
+def test_get_leaves_a_drive_another_host_armed_alone(plant, capsys):  # noqa: F811
     """Another host arms node 0 and keeps feeding zero torque; `send get` reads the
-    encoder and still leaves the drive idle, as its help says."""
+    encoder and the torques and leaves the drive in closed loop: a read never changes an
+    axis."""
     channel, sim = plant
-    stop = threading.Event()
-
-    def other_host():
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            bus.send(CODEC.encode(0, SetControllerMode(1, 1)))
-            bus.send(CODEC.encode(0, SetAxisState(int(AxisState.CLOSED_LOOP_CONTROL))))
-            while not stop.wait(0.01):
-                bus.send(CODEC.encode(0, SetInputTorque(0.0)))
-
-    host = threading.Thread(target=other_host, daemon=True)
-    host.start()
-    try:
-        end = time.monotonic() + 5
-        while not closed_loop(sim, 0)() and time.monotonic() < end:
-            time.sleep(0.01)
-        assert closed_loop(sim, 0)()
+    with OtherHost(channel), Listener(channel) as listener:
+        assert wait_closed_loop(sim, 0)
         assert main(["send", "get", *bus_args(channel), "-n", "0", "encoder"]) == 0
-        assert sim.truth.axis_state[0] == AxisState.IDLE
-    finally:
-        stop.set()
-        host.join()
+        assert main(["send", "get", *bus_args(channel), "-n", "0", "torques"]) == 0
+        time.sleep(0.1)
+        assert sim.truth.axis_state[0] == AxisState.CLOSED_LOOP_CONTROL
+        assert tool_commands(listener, 0) == []
     out = capsys.readouterr().out
-    assert "Get_Encoder_Estimates" in out and "node 0: zero torque, IDLE confirmed" in out
+    assert "Get_Encoder_Estimates" in out and "Get_Torques" in out
+    assert "IDLE" not in out
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["torque", "--yes", "--torque", "0.2", "--duration", "0.3"],
+        ["state", "--yes", "closed_loop", "--hold", "0.3"],
+        ["state", "--yes", "motor_calibration"],
+        ["state", "idle"],
+        ["idle"],
+        ["clear"],
+    ],
+    ids=lambda a: "-".join(a[:3:2]),
+)
+def test_a_drive_another_host_commands_is_refused(plant, capsys, argv):  # noqa: F811
+    channel, sim = plant
+    with OtherHost(channel), Listener(channel) as listener:
+        assert wait_closed_loop(sim, 0)
+        status = main(["send", argv[0], *bus_args(channel), "-n", "0", *argv[1:]])
+        time.sleep(0.1)
+        assert sim.truth.axis_state[0] == AxisState.CLOSED_LOOP_CONTROL
+    err = capsys.readouterr().err
+    assert status == 1
+    assert "another host is commanding node 0" in err and "--force" in err
+    assert "Set_Input_Torque" in err
+    assert tool_commands(listener, 0) == []
+
+
+def test_force_acts_on_a_drive_another_host_commands(plant, capsys):  # noqa: F811
+    channel, sim = plant
+    with OtherHost(channel), Listener(channel) as listener:
+        assert wait_closed_loop(sim, 0)
+        status = main(["send", "idle", *bus_args(channel), "-n", "0", "--force"])
+        cmds = tool_commands(listener, 0)
+    assert status == 0
+    assert "--force: acting although another host is commanding node 0" in capsys.readouterr().out
+    assert SetAxisState(int(AxisState.IDLE)) in cmds
+
+
+def test_estop_is_never_refused(plant, capsys):  # noqa: F811
+    channel, sim = plant
+    try:
+        with OtherHost(channel):
+            assert wait_closed_loop(sim, 0)
+            assert main(["send", "estop", *bus_args(channel), "-n", "0"]) == 0
+            assert "errors ESTOP_REQUESTED" in capsys.readouterr().out
+    finally:
+        clear_all(channel)
+
+
+def test_another_host_appearing_during_a_hold_stops_it(plant, capsys):  # noqa: F811
+    """The tool holds node 0 at torque; another host starts commanding it: the tool stops,
+    says why, and idles the axis it armed."""
+    channel, sim = plant
+
+    def intrude():
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            bus.send(CODEC.encode(0, SetInputTorque(0.0)))
+
+    t = when(closed_loop(sim, 0), intrude, delay=0.2)
+    with Listener(channel) as listener:
+        status = main(
+            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.1"]
+            + ["--duration", "3"]
+        )
+    t.join()
+    err = capsys.readouterr().err
+    assert status == 1
+    assert "stopped: another host sent node 0 Set_Input_Torque" in err
+    assert_ends_idle(listener.commands(0))
+    assert wait_idle(sim) == (1, 1)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["torque", "--torque", "0.2", "--duration", "0.3"],
+        ["state", "closed_loop", "--hold", "0.3"],
+        ["state", "full_calibration_sequence"],
+        ["state", "motor_calibration"],
+        ["state", "encoder_offset_calibration"],
+        ["state", "homing"],
+    ],
+    ids=lambda a: "-".join(a[:2]),
+)
+def test_motion_and_calibration_need_yes(plant, capsys, argv):  # noqa: F811
+    channel, sim = plant
+    with Listener(channel) as listener:
+        status = main(["send", argv[0], *bus_args(channel), "-n", "0", *argv[1:]])
+    assert status == 2
+    assert "--yes" in capsys.readouterr().err
+    assert listener.commands(0) == []
+    assert sim.truth.axis_state[0] == AxisState.IDLE
+
+
+def test_idle_state_needs_no_yes(plant, capsys):  # noqa: F811
+    channel, _ = plant
+    assert main(["send", "state", *bus_args(channel), "-n", "0", "idle"]) == 0
+    assert "node 0: state IDLE" in capsys.readouterr().out

@@ -68,7 +68,18 @@ SOCKETCAN = ["-i", "socketcan", "-c", "can0"]
         ["record", *SOCKETCAN, "x.log"],
         ["replay", *SOCKETCAN, "x.log"],
         ["send", "get", *SOCKETCAN, "--node", "0", "error"],
-        ["send", "torque", *SOCKETCAN, "--node", "0", "--torque", "0.1", "--duration", "1"],
+        [
+            "send",
+            "torque",
+            *SOCKETCAN,
+            "--node",
+            "0",
+            "--torque",
+            "0.1",
+            "--duration",
+            "1",
+            "--yes",
+        ],
     ],
 )
 def test_unopenable_bus_gives_one_line_and_status_1(argv, capsys, tmp_path, monkeypatch):

@@ -33,7 +33,7 @@ examples:
   diffbot-can scan --config config/robot.toml   # the daemon's bus
   diffbot-can -h; diffbot-can dump -h           # help with examples for each command
   diffbot-can monitor -i remote -c ws://127.0.0.1:54701/
-  diffbot-can send torque --node 0 --torque 0.5 --duration 2
+  diffbot-can send torque --node 0 --torque 0.5 --duration 2 --yes
   diffbot-can record --duration 30 run.blf && diffbot-can latency --log run.blf
 
 bus: -i/-c/-b on the command line, else the [bus] of --config (a diffbotd TOML), \
