@@ -183,8 +183,11 @@ class CanLogWriter(BackgroundWriter):
     """Background writer of every frame received and sent on one DriveBus.
 
     path: the log file, format by suffix (:func:`log_formats`); clock: the run's time base
-    [s] (``time.time`` unless given; simulated time in lockstep); channel: the bus's channel
-    name as configured (e.g. "can0"), written with every frame.
+    [s] (``time.time`` unless given; simulated time in lockstep); tx_clock: the same time
+    base's stamp for a sent frame where it differs from a received one's (the daemon's
+    ``mcap_log.RunClock.tx_time``: a send also marks the answers that follow it), else
+    ``clock``; channel: the bus's channel name as configured (e.g. "can0"), written with
+    every frame.
     """
 
     def __init__(
@@ -193,12 +196,14 @@ class CanLogWriter(BackgroundWriter):
         flush_interval: float = 0.2,
         *,
         clock: Callable[[], float] | None = None,
+        tx_clock: Callable[[], float] | None = None,
         channel: object = None,
     ) -> None:
         super().__init__("can-log", flush_interval)
         self.path = Path(path)
         check_log_path(self.path, key=None)
         self.clock: Callable[[], float] = clock or time.time
+        self.tx_clock: Callable[[], float] = tx_clock or self.clock
         self.channel = log_channel(channel, self.path)
         self._frame_channels: dict[object, object] = {}
         self._order = threading.Lock()
@@ -245,7 +250,7 @@ class CanLogWriter(BackgroundWriter):
             check=False,
         )
         with self._order:
-            t = self.clock()
+            t = self.clock() if is_rx else self.tx_clock()
             if t < self._last:
                 t = self._last
             self._last = t

@@ -141,7 +141,8 @@ class TelemetrySection:
     time_base: str = spec(
         "wall",
         choices=("wall", "sim"),
-        doc="MCAP/live stamps: 'wall' clock, or 'sim' = control time (simulated in lockstep)",
+        doc="MCAP/live and CAN log stamps: 'wall' clock, or 'sim' = control time "
+        "(simulated in lockstep)",
     )
 
     def __post_init__(self) -> None:

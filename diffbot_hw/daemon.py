@@ -190,8 +190,17 @@ class Daemon:
         )
         rt_applied = False
         try:
+            # Before the logs' listeners: after the loop the run's time follows the feedback.
+            bus.add_frame_listener(run_clock.on_rx)
             if cfg.telemetry.can_log:
-                can_log = CanLogWriter(cfg.telemetry.can_log)
+                # One time base for the CAN log and the MCAP log: the run's clock
+                # (telemetry.time_base; "sim" = control time, simulated in lockstep).
+                can_log = CanLogWriter(
+                    cfg.telemetry.can_log,
+                    clock=run_clock.rx_time,
+                    tx_clock=run_clock.tx_time,
+                    channel=cfg.bus.channel,
+                )
                 bus.add_frame_listener(can_log.on_rx)
                 bus.add_send_listener(can_log.on_tx)
             try:
@@ -284,9 +293,13 @@ class Daemon:
                 cfg.loop.sync,
                 cfg.loop.rate_hz,
             )
+            origin = run_clock.start()  # also the CAN log's: without it "sim" stays at 0
             if fox is not None:
-                fox.origin = run_clock.start()
-            reason = loop.run()
+                fox.origin = origin
+            try:
+                reason = loop.run()
+            finally:
+                run_clock.finish()  # the shutdown's frames keep the drives' period
             result = RunResult(
                 EXIT_OK if reason.clean else EXIT_FAULT,
                 reason,

@@ -77,6 +77,7 @@ from foxglove.messages import (
 )
 
 from diffbot_hw.background import BackgroundWriter
+from diffbot_hw.protocol.codec import Cmd
 from diffbot_hw.telemetry import COLUMNS, field_of
 
 __all__ = [
@@ -693,6 +694,12 @@ class RunClock:
     ``"wall"``: seconds since the epoch from ``wall`` (a robot's file lines up with other
     recordings); records are stamped ``origin + t`` with ``origin`` taken by :meth:`start`
     just before the first cycle.
+
+    After the loop's last cycle (:meth:`finish`) the shutdown still runs in lockstep (zero
+    torque, IDLE, waiting for its confirmation) without cycles to count: from then on the
+    time advances one period per encoder estimate of one node (:meth:`on_rx`, a frame
+    listener added before the logs'), so the logs' tail keeps the drives' period.
+    The daemon stamps its CAN log with this clock too: one time base for both logs.
     """
 
     def __init__(
@@ -707,6 +714,9 @@ class RunClock:
         self._t = 0.0
         self._rx = 0.0
         self._started = False
+        self._follow = False  # after finish(): time from the feedback
+        self._fb: float | None = None
+        self._fb_node: int | None = None
 
     def start(self) -> float:
         """Fix the origin of the records' times (just before the first cycle)."""
@@ -718,14 +728,43 @@ class RunClock:
         """After cycle ``t``'s write: what follows belongs to the next cycle."""
         self._t = max(self._t, t + self.period)
 
+    def finish(self) -> None:
+        """The loop has stopped: the time stays at the cycle after the last one (the
+        feedback the plant publishes next) and then follows the feedback (:meth:`on_rx`);
+        sends no longer move it."""
+        if self._follow:
+            return
+        self._follow = True
+        if self.base == "sim" and self._started:
+            self._fb = max(self._t, self._rx)
+
+    def on_rx(self, frame: can.Message, _decoded: object = None, _t: float = 0.0) -> None:
+        """Frame listener: after :meth:`finish`, one period per encoder estimate of the
+        first node heard (the plant's simulated 10 ms grid in lockstep)."""
+        if self._fb is None:
+            return
+        if frame.is_remote_frame or frame.is_error_frame or frame.is_extended_id:
+            return
+        if frame.arbitration_id & 0x1F != Cmd.GET_ENCODER_ESTIMATES:
+            return
+        node = frame.arbitration_id >> 5
+        if self._fb_node is None:
+            self._fb_node = node  # the first: the feedback of the time already set
+        elif node == self._fb_node:
+            self._fb += self.period
+
     def now(self) -> float:
         """The current cycle's time (log lines)."""
-        return self.wall() if self.base == "wall" else self._t
+        if self.base == "wall":
+            return self.wall()
+        return self._t if self._fb is None else self._fb
 
     def tx_time(self) -> float:
         """Stamp of a frame going out now; frames received after it answer it."""
         if self.base == "wall":
             return self.wall()
+        if self._fb is not None:
+            return self._fb
         t = self._t
         if self._started:
             self._rx = max(self._rx, t + self.period)
@@ -733,7 +772,9 @@ class RunClock:
 
     def rx_time(self) -> float:
         """Stamp of a frame received now."""
-        return self.wall() if self.base == "wall" else self._rx
+        if self.base == "wall":
+            return self.wall()
+        return self._rx if self._fb is None else self._fb
 
 
 def read_frames(path: str | Path) -> Iterator[can.Message]:

@@ -158,3 +158,47 @@ def test_a_recorded_lockstep_run_decodes_strictly_with_the_official_dbc(tmp_path
     assert {"Get_Encoder_Estimates", "Heartbeat", "Set_Input_Torque", "Set_Axis_State"} <= set(
         kinds
     )
+
+
+def test_a_lockstep_log_carries_simulated_time_and_the_channel(tmp_path):
+    """The daemon's own .log of a lockstep run (telemetry.time_base = "sim"): stamped with
+    the control time (the run's one time base, shared with MCAP), so node 0's encoder
+    estimates are exactly 10 ms apart, also in the shutdown after the last cycle, and the
+    last frame is just past 2 s, not at a compressed wall time; never a backward step
+    although two threads write it; the real channel name, not "vcan0"; and 0 errors
+    decoding every frame strictly with the official DBC."""
+    from daemon_fixtures import run_in_process
+
+    log = tmp_path / "run.log"
+    sections = {"loop": {"max_duration": 2.0}, "telemetry": {"can_log": str(log)}}
+    outcome = run_in_process(tmp_path, sections=sections, run_timeout=60.0)
+    assert outcome.result.exit_code == 0, outcome.result
+    frames = list(can.LogReader(str(log)))
+    stamps = [f.timestamp for f in frames]
+    assert all(b >= a for a, b in zip(stamps, stamps[1:], strict=False))
+    channels = {f.channel for f in frames}
+    assert len(channels) == 1 and next(iter(channels)).startswith("daemon-test-")
+    encoder = [
+        f.timestamp
+        for f in frames
+        if f.is_rx
+        and not f.is_remote_frame
+        and f.arbitration_id == (0 << 5 | int(C.Cmd.GET_ENCODER_ESTIMATES))
+    ]
+    periods = [b - a for a, b in zip(encoder, encoder[1:], strict=False)]
+    assert len(periods) > 150
+    assert periods == pytest.approx([0.01] * len(periods), abs=1e-9)
+    # From cycle 0 at t = 0 through the shutdown (zero torque, IDLE, its confirmation).
+    assert encoder[0] == 0.0
+    assert 2.0 < stamps[-1] < 2.5
+    errors = 0
+    for frame in frames:
+        try:
+            message = OFFICIAL.get_message_by_frame_id(frame.arbitration_id)
+            if frame.is_remote_frame:
+                errors += frame.dlc != message.length
+                continue
+            strict_decode(frame)
+        except (KeyError, AssertionError, cantools.database.DecodeError):
+            errors += 1
+    assert errors == 0

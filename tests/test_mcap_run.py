@@ -90,10 +90,16 @@ def test_mcap_records_are_the_csv_rows_at_simulated_time(mcap_run) -> None:
         _, _, x, y, yaw = tf_pose(tf.data)
         assert (x, y) == pytest.approx((rec["x"], rec["y"]))
         assert math.cos(yaw - rec["heading"]) == pytest.approx(1.0)
-    # Frames carry the time of the cycle they belong to: never past the last cycle's.
+    # Frames carry the simulated time they belong to: the cycle's while the loop runs, and
+    # after its last cycle (the shutdown: zero torque, IDLE, its confirmation, still in
+    # lockstep) the time follows the drives' feedback, one period per encoder estimate,
+    # the same time base as the daemon's CAN log.
     last = messages[mcap_log.CYCLE][-1].log_time
     period_ns = round(out.period * 1e9)
-    assert messages[mcap_log.CAN_TX][-1].log_time <= last + period_ns
+    encoder = [m.log_time for m in messages[mcap_log.CAN_RX] if json.loads(m.data)["id"] == 0x009]
+    assert encoder[0] == 0 and encoder[-1] > last
+    assert all(b - a == period_ns for a, b in zip(encoder, encoder[1:], strict=False))
+    assert messages[mcap_log.CAN_TX][-1].log_time <= encoder[-1] + period_ns
 
 
 def test_frames_carry_the_simulated_time_of_their_cycle(mcap_run) -> None:
