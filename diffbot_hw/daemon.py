@@ -79,8 +79,27 @@ class RunResult:
 
 
 def build_path(cfg: DaemonConfig) -> BezierPath:
+    """The configured path (``path.file``, relative to the config), else the figure-eight.
+    A file that cannot be read or used is a ConfigError naming ``path.file``."""
     file = cfg.path_file()
-    return figure_eight() if file is None else load_path(file)
+    if file is None:
+        return figure_eight()
+    try:
+        return load_path(file)
+    except (OSError, ValueError) as exc:
+        why = f"no such file {file}" if isinstance(exc, FileNotFoundError) else str(exc)
+        raise ConfigError(f"config key 'path.file' = {cfg.path.file!r}: {why}") from None
+
+
+def check_embedding(cfg: DaemonConfig, pose_source: PoseSource | None) -> None:
+    """Config keys that need something from the program running the daemon: ConfigError
+    when it is missing (rather than silently doing something else)."""
+    if cfg.pose.source == "external" and pose_source is None:
+        raise ConfigError(
+            "config key 'pose.source' = 'external': no external pose source in this program "
+            "(a standalone diffbotd has none; programs that embed the daemon give one, e.g. "
+            "the plant's truth); use 'odometry'"
+        )
 
 
 def start_on_path(path: BezierPath, pose: Pose, metres_per_radian: float = 0.5) -> float:
@@ -172,6 +191,11 @@ class Daemon:
     def run(self) -> RunResult:
         cfg = self.cfg
         try:
+            check_embedding(cfg, self.pose_source)
+        except ConfigError as exc:
+            log.error("%s", exc)
+            return RunResult(EXIT_CONFIG, None, messages=[str(exc)])
+        try:
             bus = self._drive_bus or DriveBus.open(cfg.bus)
         except BusOpenError as exc:
             log.error("%s", exc)
@@ -227,7 +251,7 @@ class Daemon:
                 start.y if cfg.pose.y is None else cfg.pose.y,
                 start.alpha if cfg.pose.heading is None else cfg.pose.heading,
             )
-            use_external = cfg.pose.source == "external" and self.pose_source is not None
+            use_external = cfg.pose.source == "external"
             where = Pose(*self.pose_source()) if use_external else initial
             follower = build_follower(cfg, path, start_on_path(path, where))
             judge = {"speed_factor": cfg.loop.max_speed_factor, "jump_span": cfg.loop.period}
@@ -311,6 +335,10 @@ class Daemon:
             log_fn("stopped at t=%.2f s: %s: %s", reason.t, reason.kind.value, reason.detail)
             if reason.fault is not None:
                 log.debug("fault: %r", reason.fault)
+            return result
+        except ConfigError as exc:  # the path file, found unusable before anything is armed
+            log.error("%s", exc)
+            result = RunResult(EXIT_CONFIG, None, messages=[str(exc)])
             return result
         except StartupError as exc:
             log.error("start-up failed: %s", exc)
@@ -449,8 +477,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         epilog=(
             "examples:\n"
             "  diffbotd --config config/robot.toml                 # the robot on can0\n"
-            "  diffbotd --config config/sim.toml --channel ws://127.0.0.1:54701/ --progress\n"
-            "  diffbotd --config config/sim.toml --interface socketcan --channel vcan0\n"
+            "  diffbotd --config config/robot-sim.toml --progress  # against diffbot-sim\n"
+            "  diffbotd --config config/robot-sim.toml --channel ws://127.0.0.1:54701/\n"
+            "  diffbotd --config config/robot-sim.toml --interface socketcan --channel vcan0\n"
+            "(config/sim.toml is the plant's config: diffbot-sim --config config/sim.toml)\n"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -504,6 +534,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     try:
         cfg = load_config(args.config, _overrides(args))
+        check_embedding(cfg, None)  # diffbotd itself has no external pose source
         path = build_path(cfg)
     except (ConfigError, ValueError, OSError) as exc:
         print(f"diffbotd: {exc}", file=sys.stderr)
@@ -535,6 +566,7 @@ __all__ = [
     "RunResult",
     "StartupError",
     "build_follower",
+    "check_embedding",
     "start_on_path",
     "build_path",
     "main",

@@ -52,6 +52,18 @@ def _node_at(text: str) -> tuple[int, float, str | None]:
     return int(node), float(at), (err or None)
 
 
+def _disarm(text: str) -> Disarm:
+    """--disarm 'NODE@T' or 'NODE@T:ERROR', checked at argument parsing (exit 2)."""
+    try:
+        node, at, err = _node_at(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: want NODE@T[:ERROR]") from None
+    try:
+        return Disarm(node, at, err or "DRV_FAULT")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
+
+
 def _shift(text: str) -> PayloadShift:
     """'T:DX,DY' or 'T:DX,DY,MASS'."""
     at, _, rest = text.partition(":")
@@ -119,7 +131,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     fl.add_argument("--delay", type=float, default=None, help="s added to sent frames")
     fl.add_argument("--corrupt", type=float, default=None, help="%% of sent frames bit-flipped")
     fl.add_argument("--freeze-encoder", action="append", default=[], metavar="NODE@T")
-    fl.add_argument("--disarm", action="append", default=[], metavar="NODE@T[:ERROR]")
+    fl.add_argument(
+        "--disarm",
+        type=_disarm,
+        action="append",
+        default=[],
+        metavar="NODE@T[:ERROR]",
+        help="axis NODE drops to IDLE at T s with ERROR (an AxisError name, default DRV_FAULT)",
+    )
     fl.add_argument("--payload-shift", type=_shift, action="append", default=[], metavar="T:DX,DY")
     fl.add_argument("--seed", type=int, default=None)
     return ap.parse_args(argv)
@@ -172,9 +191,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
             EncoderFreeze(n, t) for n, t, _ in map(_node_at, args.freeze_encoder)
         )
     if args.disarm:
-        fchanges["disarm"] = f.disarm + tuple(
-            Disarm(n, t, e or "DRV_FAULT") for n, t, e in map(_node_at, args.disarm)
-        )
+        fchanges["disarm"] = f.disarm + tuple(args.disarm)
     if args.payload_shift:
         fchanges["payload_shift"] = f.payload_shift + tuple(args.payload_shift)
     if fchanges:

@@ -24,8 +24,14 @@ from dataclasses import dataclass, field
 
 import can
 
+from diffbot_hw.protocol.enums import AxisError
+
+#: The error names a Disarm may raise (AxisError's bits; NONE would disarm with no error).
+DISARM_ERRORS = tuple(e.name for e in AxisError if e.name != "NONE")
+
 __all__ = [
     "BusFaults",
+    "DISARM_ERRORS",
     "Disarm",
     "EncoderFreeze",
     "FaultConfig",
@@ -45,6 +51,14 @@ class Disarm:
     node: int
     at: float
     error: str = "DRV_FAULT"
+
+    def __post_init__(self) -> None:
+        # Refused here, not when the fault fires: a typo must not crash a run mid-way.
+        if self.error not in DISARM_ERRORS:
+            raise ValueError(
+                f"disarm error {self.error!r} is not an AxisError name; one of "
+                f"{', '.join(DISARM_ERRORS)}"
+            )
 
 
 @dataclass(frozen=True)

@@ -86,7 +86,10 @@ def _build(cls: type, table: dict[str, Any], where: str, **extra: Any) -> Any:
         raise ValueError(f"[{where}]: unknown keys {sorted(unknown)} (known: {sorted(names)})")
     values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in table.items()}
     values.update(extra)
-    return cls(**values)
+    try:
+        return cls(**values)
+    except ValueError as exc:  # a value the dataclass refuses: name the table
+        raise ValueError(f"[{where}]: {exc}") from None
 
 
 def _split(table: dict[str, Any], *subtables: str) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -116,3 +116,22 @@ def test_setup_flag_sets_the_true_motors(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     cfg = config_from_args(parse_args(["--setup", "B"]))
     assert cfg.left.stall_force == cfg.right.stall_force == 150.0
+
+
+def test_an_unknown_disarm_error_is_refused_at_argument_parsing(capsys):
+    """Not a KeyError when the fault fires at t = 0.5 s: exit 2 before anything runs,
+    naming the allowed values."""
+    with pytest.raises(SystemExit) as exc:
+        parse_args(["--disarm", "0@0.5:FOO"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--disarm" in err and "'FOO'" in err and "DRV_FAULT" in err and "ESTOP_REQUESTED" in err
+    with pytest.raises(SystemExit) as exc:
+        parse_args(["--disarm", "zero@later"])
+    assert exc.value.code == 2
+    assert "NODE@T[:ERROR]" in capsys.readouterr().err
+
+
+def test_an_unknown_disarm_error_in_the_config_names_the_table():
+    with pytest.raises(ValueError, match=r"\[faults\.disarm\]: disarm error 'FOO'.*DRV_FAULT"):
+        config_from_dict({"faults": {"disarm": [{"node": 0, "at": 1.0, "error": "FOO"}]}})

@@ -117,7 +117,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                 "--force",
                 action="store_true",
                 help="act even on a drive another host sent commands to in the last "
-                f"{OTHER_HOST_WINDOW:g} s (a running diffbotd: it will stop with a fault)",
+                f"{OTHER_HOST_WINDOW:g} s (a running diffbotd: it will stop with a fault); "
+                "a hold still stops when that host goes on commanding",
             )
         if moves:
             a.add_argument(
