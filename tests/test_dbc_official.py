@@ -193,6 +193,8 @@ def test_a_lockstep_log_carries_simulated_time_and_the_channel(tmp_path):
     assert 2.0 < stamps[-1] < 2.5
     errors = 0
     for frame in frames:
+        if frame.is_extended_id:
+            continue  # not ODrive's: a J1939 node sharing the bus (ODrive ids are 11-bit)
         try:
             message = OFFICIAL.get_message_by_frame_id(frame.arbitration_id)
             if frame.is_remote_frame:
