@@ -120,7 +120,8 @@ class PoseSection:
     source: str = spec(
         "odometry",
         choices=("odometry", "external"),
-        doc="'external': a pose source given by the embedding program (the plant's truth)",
+        doc="'external': a pose source given by the embedding program (the plant's truth); "
+        "refused (exit 2) where there is none, as in a standalone diffbotd",
     )
     x: float | None = spec(None, doc="initial x [m]; default: the path's start")
     y: float | None = spec(None, doc="initial y [m]; default: the path's start")
