@@ -143,7 +143,7 @@ def physics_only(seconds: float) -> tuple[float, float]:
         for _ in range(n):
             for axis, r in zip(plant.axes, ref, strict=True):
                 axis.input_torque = gain * (r - axis.encoder().vel)
-                axis.last_torque_time = plant.time
+                axis.last_command_time = plant.time
             plant.cycle_lockstep()
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:

@@ -59,7 +59,7 @@ def physics_only(seconds: float) -> None:
             for axis, ref in zip(plant.axes, REF, strict=True):
                 vel = axis.encoder().vel
                 axis.input_torque = GAIN * (ref - vel)
-                axis.last_torque_time = plant.time
+                axis.last_command_time = plant.time
             plant.cycle_lockstep()  # no bus: no feedback, no waiting
             per_cycle.append(time.perf_counter() - t0)
         _report("physics only (no bus)", seconds, per_cycle)

@@ -2,18 +2,37 @@
 
 The emulator is bus-agnostic: `DriveAxis.handle` takes a decoded frame and returns the
 frames to answer with, `DriveAxis.feedback` returns the cyclic frames due at a simulated
-time, and `DriveAxis.wheel_torque` turns the held torque command into the torque that
-reaches the wheel. The plant (sim/plant.py) moves frames between these and the bus.
+time, and `DriveAxis.wheel_torque(dt)` runs the drive's controller for one physics step
+and returns the torque that reaches the wheel. The plant (sim/plant.py) and the real-time
+test rig (sim/drive_rig.py) move frames between these and a bus.
 
-What reaches the wheel (all at simulated time, no wall clock here):
-  1. nothing unless the axis is in CLOSED_LOOP_CONTROL with control mode TORQUE_CONTROL;
-  2. the torque-mode velocity limit (ODrive's enable_torque_mode_vel_limit): no torque that
-     would push the motor further beyond Set_Limits' vel_limit;
-  3. the *true* motor's stall/no-load window (paper eq. 33) at the wheel's surface speed,
-     from diffbot_hw.drive.WheelDrive (the robot side's description of a wheel drive) with
-     this drive's own stall force and no-load speed (which may differ from what the daemon
-     believes);
-  4. the current limit: |tau_motor| <= k_t I_lim (Set_Limits' current_limit).
+What is emulated (all at simulated time, no wall clock here):
+  - the axis controller of firmware 0.6 (sim/drive_control.py VelocityTorqueController):
+    TORQUE_CONTROL and VELOCITY_CONTROL, input modes INACTIVE, PASSTHROUGH, VEL_RAMP,
+    TORQUE_RAMP, vel_gain / vel_integrator_gain with the saturation anti-windup, the
+    torque-mode velocity limit, the overspeed error, the torque limit from Set_Limits'
+    current limit (k_t I_lim); run once per physics step in CLOSED_LOOP_CONTROL;
+  - the *true* motor's stall/no-load window (paper eq. 33) at the wheel's surface speed
+    on the controller's torque, from diffbot_hw.drive.WheelDrive (the robot side's
+    description of a wheel drive) with this drive's own stall force and no-load speed
+    (which may differ from what the daemon believes);
+  - read-outs from that motor: Get_Iq, Get_Torques (controller target, delivered
+    estimate), Get_Powers, Get_Bus_Voltage_Current, Get_Temperature (first-order thermal
+    model), Get_Version, Get_Error, Get_Encoder_Estimates, heartbeat; each answers an RTR
+    and each can be cyclic with its own period (DriveParams *_period, 0 = off);
+  - the watchdog, fed by every host command frame addressed to the axis (firmware 0.6;
+    RTR requests do not feed it); Estop, Clear_Errors, state requests (calibration and
+    other procedures complete at once: the emulated motor is calibrated);
+  - Reboot: the axis is silent for `reboot_time` (no frames out, none taken in, no
+    torque), then boots IDLE with errors cleared and the boot configuration.
+Refused, never silently ignored: control modes VOLTAGE_CONTROL and POSITION_CONTROL and
+input modes POS_FILTER, MIX_CHANNELS, TRAP_TRAJ, MIRROR. Set_Controller_Mode to one of
+them in closed loop, or a closed-loop request with one set, disarms the axis with
+BAD_CONFIG (what 0.6 raises for a configuration the axis cannot run). Set_Input_Pos,
+Set_Pos_Gain, Set_Traj_* and Set_Absolute_Position are taken (they feed the watchdog and
+are kept in `DriveAxis.stored`) and, as on the firmware outside position control, move
+nothing.
+
 Motor torque tau [N m] and wheel force f [N] are related as in DESIGN.md:
 tau = f r / N * direction, and the wheel joint gets the torque f r. Rotor inertia is not
 added here (see sim/robot.py: neglected by default).
@@ -22,10 +41,6 @@ Direction: node 0 drives the left wheel with direction +1, node 1 the right whee
 direction -1, as two identical motors mounted mirror-image on the frame: a positive motor
 turn drives the left wheel forward and the right wheel backward. Encoder estimates are
 motor turns [rev] and turns/s, with the same sign.
-
-Watchdog: fed by Set_Input_Torque only (the command that must keep coming); if none
-arrives for watchdog_timeout seconds in closed loop, the axis disarms to IDLE with
-WATCHDOG_TIMER_EXPIRED in both active_errors and disarm_reason.
 """
 
 from __future__ import annotations
@@ -51,7 +66,9 @@ from diffbot_hw.protocol.codec import (
     SetAxisState,
     SetControllerMode,
     SetInputTorque,
+    SetInputVel,
     SetLimits,
+    SetVelGains,
     Torques,
 )
 from diffbot_hw.protocol.enums import (
@@ -62,10 +79,17 @@ from diffbot_hw.protocol.enums import (
     ProcedureResult,
     RebootAction,
 )
+from sim.drive_control import (
+    ControllerConfig,
+    ThermalModel,
+    VelocityTorqueController,
+    iq,
+    powers,
+    version,
+)
 
-__all__ = ["DriveAxis", "DriveParams", "DriveCounters"]
+__all__ = ["CYCLIC_MESSAGES", "DriveAxis", "DriveCounters", "DriveParams"]
 
-_TWO_PI = 2.0 * math.pi
 _EPS = 1e-9  # s, slack when comparing simulated times built from sums of periods
 
 # Requests for procedures an emulated (already calibrated) motor completes at once.
@@ -82,14 +106,37 @@ _INSTANT_PROCEDURES = {
     AxisState.ANTICOGGING_CALIBRATION,
 }
 
+#: Cyclic messages: DriveParams field of the period -> the message it sends, in the order
+#: they go out when several are due at once (firmware 0.6's *_msg_rate_ms settings).
+CYCLIC_MESSAGES: dict[str, Cmd] = {
+    "encoder_period": Cmd.GET_ENCODER_ESTIMATES,
+    "heartbeat_period": Cmd.HEARTBEAT,
+    "error_period": Cmd.GET_ERROR,
+    "iq_period": Cmd.GET_IQ,
+    "torques_period": Cmd.GET_TORQUES,
+    "temperature_period": Cmd.GET_TEMPERATURE,
+    "bus_voltage_period": Cmd.GET_BUS_VOLTAGE_CURRENT,
+    "powers_period": Cmd.GET_POWERS,
+}
+
 
 @dataclass(frozen=True)
 class DriveParams:
-    """One axis. node_id on the bus; direction +1/-1 (motor turn sign per forward wheel
-    turn); the true motor: stall_force [N] and no_load_speed [m/s] at the wheel (eq. 33),
-    torque_constant [N m/A]; boot-time limits current_limit [A], vel_limit [rev/s at the
-    motor]; watchdog_timeout [s] (<= 0 disables); heartbeat_period, encoder_period [s];
-    bus_voltage [V] and phase_resistance [ohm] for Get_Bus_Voltage_Current."""
+    """One axis (each field is a key of the sim TOML's [motor] / [drive] / [drive.left]
+    / [drive.right] tables).
+
+    node_id on the bus; direction +1/-1 (motor turn sign per forward wheel turn); the
+    true motor: stall_force [N] and no_load_speed [m/s] at the wheel (eq. 33),
+    torque_constant [N m/A], phase_resistance [ohm], bus_voltage [V]; boot-time limits
+    current_limit [A] (current_soft_max) and vel_limit [rev/s at the motor];
+    watchdog_timeout [s] (<= 0 disables); reboot_time [s] silent after a Reboot.
+    Cyclic periods [s] (0 = not cyclic; every message also answers an RTR):
+    heartbeat_period, encoder_period, error_period, iq_period, torques_period,
+    temperature_period, bus_voltage_period, powers_period.
+    Controller (firmware names and units, see sim/drive_control.py): vel_gain
+    [Nm/(rev/s)], vel_integrator_gain [Nm/rev], vel_integrator_limit [Nm],
+    vel_ramp_rate [rev/s²], torque_ramp_rate [Nm/s], vel_limit_tolerance; boot
+    control_mode and input_mode."""
 
     node_id: int
     direction: int
@@ -99,10 +146,23 @@ class DriveParams:
     current_limit: float = 80.0
     vel_limit: float = 100.0
     watchdog_timeout: float = 0.2
+    reboot_time: float = 0.5
     heartbeat_period: float = 0.1
     encoder_period: float = 0.01
+    error_period: float = 0.0
+    iq_period: float = 0.0
+    torques_period: float = 0.0
+    temperature_period: float = 0.0
+    bus_voltage_period: float = 0.0
+    powers_period: float = 0.0
     bus_voltage: float = 24.0
     phase_resistance: float = 0.05
+    vel_gain: float = 1.0 / 6.0
+    vel_integrator_gain: float = 1.0 / 3.0
+    vel_integrator_limit: float = math.inf
+    vel_ramp_rate: float = 1.0
+    torque_ramp_rate: float = 0.01
+    vel_limit_tolerance: float = 1.2
     control_mode: int = ControlMode.TORQUE_CONTROL
     input_mode: int = InputMode.PASSTHROUGH
 
@@ -111,6 +171,27 @@ class DriveParams:
             raise ValueError(f"direction must be +1 or -1, got {self.direction!r}")
         if not 0 <= self.node_id <= 63:
             raise ValueError(f"node id {self.node_id} outside 0..63")
+        for name in (*CYCLIC_MESSAGES, "reboot_time"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0 s, got {value!r}")
+        self.controller_config()  # the controller's own checks name the bad key
+
+    def controller_config(self) -> ControllerConfig:
+        """The boot configuration of this axis's controller."""
+        return ControllerConfig(
+            vel_gain=self.vel_gain,
+            vel_integrator_gain=self.vel_integrator_gain,
+            vel_integrator_limit=self.vel_integrator_limit,
+            vel_limit=self.vel_limit,
+            vel_limit_tolerance=self.vel_limit_tolerance,
+            vel_ramp_rate=self.vel_ramp_rate,
+            torque_ramp_rate=self.torque_ramp_rate,
+            current_soft_max=self.current_limit,
+            torque_constant=self.torque_constant,
+            control_mode=int(self.control_mode),
+            input_mode=int(self.input_mode),
+        )
 
 
 @dataclass
@@ -120,11 +201,12 @@ class DriveCounters:
     commands: int = 0
     torque_commands: int = 0
     rtr_answered: int = 0
-    ignored: int = 0  # malformed, non-finite, unknown, or not a host command
+    ignored: int = 0  # malformed, non-finite, unknown, not a host command, or rebooting
+    reboots: int = 0
 
 
 class DriveAxis:
-    """State machine and motor of one emulated axis.
+    """State machine, controller and motor of one emulated axis.
 
     wheel_radius [m] and gear_ratio (motor turns per wheel turn) come from the robot.
     """
@@ -142,8 +224,7 @@ class DriveAxis:
         self.gear_ratio = gear_ratio
         self.codec = codec
         # The same description of a wheel drive the robot side uses (gearing, direction,
-        # eq. 33), with the true motor's numbers; the drive's own current limit stands in
-        # for the host's absolute torque limit (see wheel_torque).
+        # eq. 33), with the true motor's numbers.
         self.drive = WheelDrive(
             node_id=params.node_id,
             direction=params.direction,
@@ -155,28 +236,41 @@ class DriveAxis:
         self.true_motor = self.drive.torque_model
         self.counters = DriveCounters()
         self.encoder_frozen = False
+        self.thermal = ThermalModel()  # survives a reboot: the copper stays warm
         self._wheel_angle = 0.0
         self._wheel_speed = 0.0
+        self.rebooting = False
+        self.silent_until = -math.inf  # rebooting until this simulated time
         self._boot(0.0)
 
     def _boot(self, now: float) -> None:
-        p = self.params
         self.state = AxisState.IDLE
         self.active_errors = 0
         self.disarm_reason = 0
         self.procedure_result = ProcedureResult.SUCCESS
-        self.control_mode = int(p.control_mode)
-        self.input_mode = int(p.input_mode)
-        self.current_limit = p.current_limit
-        self.vel_limit = p.vel_limit
-        self.input_torque = 0.0
+        self.ctrl = VelocityTorqueController(self.params.controller_config())
         self.torque_estimate = 0.0
         self.applied_force = 0.0
-        self.last_torque_time = now
+        self.last_command_time = now
+        self.stored: dict[str, object] = {}  # taken commands that move nothing here
         self._pos_offset = self._raw_pos()
         self._frozen_pos = 0.0
-        self._next_heartbeat = now
-        self._next_encoder = now
+        self._next_due = dict.fromkeys(CYCLIC_MESSAGES, now)
+
+    # -- the controller's inputs, as the host set them ----------------------------------
+
+    @property
+    def input_torque(self) -> float:
+        """Set_Input_Torque (or Set_Input_Vel's torque feed-forward) [N m at the motor]."""
+        return self.ctrl.input_torque
+
+    @input_torque.setter
+    def input_torque(self, torque: float) -> None:
+        self.ctrl.set_input_torque(torque)
+
+    @property
+    def control_mode(self) -> int:
+        return self.ctrl.control_mode
 
     # -- measurements -------------------------------------------------------------------
 
@@ -214,12 +308,13 @@ class DriveAxis:
         )
 
     def bus_voltage_current(self) -> BusVoltageCurrent:
-        """DC bus figures from mechanical power plus copper loss (3/2 I_q^2 R)."""
+        """DC bus figures: the electrical power of Get_Powers drawn at the bus voltage."""
         p = self.params
-        omega_motor = _TWO_PI * self._motor_vel()
-        iq = self.torque_estimate / p.torque_constant
-        power = self.torque_estimate * omega_motor + 1.5 * iq * iq * p.phase_resistance
-        return BusVoltageCurrent(p.bus_voltage, power / p.bus_voltage)
+        return BusVoltageCurrent(p.bus_voltage, self._powers().electrical / p.bus_voltage)
+
+    def _powers(self):
+        p = self.params
+        return powers(self.torque_estimate, self._motor_vel(), p.torque_constant, p.phase_resistance)
 
     # -- state machine --------------------------------------------------------------------
 
@@ -229,36 +324,63 @@ class DriveAxis:
         self.active_errors |= int(error)
         self.disarm_reason = int(error)
         self.procedure_result = ProcedureResult.DISARMED
-        self.input_torque = 0.0
+        self._zero_output()
+
+    def _zero_output(self) -> None:
+        self.ctrl.reset()
+        self.torque_estimate = 0.0
+        self.applied_force = 0.0
+
+    def reboot(self, now: float) -> None:
+        """Reboot: silent (and powerless) for reboot_time, then a fresh boot."""
+        self.state = AxisState.IDLE
+        self._zero_output()
+        self.counters.reboots += 1
+        self.silent_until = now + self.params.reboot_time
+        self.rebooting = True
+        if self.params.reboot_time <= 0.0:
+            self._finish_reboot(now)
+
+    def _finish_reboot(self, now: float) -> None:
+        self.rebooting = False
+        self._boot(now)
 
     def update(self, now: float) -> None:
-        """Advance timers to simulated time `now` (the watchdog)."""
+        """Advance timers to simulated time `now` (the end of a reboot, the watchdog)."""
+        if self.rebooting:
+            if now + _EPS >= self.silent_until:
+                self._finish_reboot(now)
+            return
         timeout = self.params.watchdog_timeout
         if (
             self.state == AxisState.CLOSED_LOOP_CONTROL
             and timeout > 0.0
-            and now - self.last_torque_time > timeout + _EPS
+            and now - self.last_command_time > timeout + _EPS
         ):
             self.disarm(AxisError.WATCHDOG_TIMER_EXPIRED, now)
 
     def request_state(self, requested: int, now: float) -> None:
         if requested == AxisState.IDLE:
             self.state = AxisState.IDLE
-            self.input_torque = 0.0
+            self._zero_output()
             self.procedure_result = ProcedureResult.SUCCESS
         elif requested == AxisState.CLOSED_LOOP_CONTROL:
             if self.active_errors:
                 self.state = AxisState.IDLE
                 self.procedure_result = ProcedureResult.DISARMED
                 return
+            err = self.ctrl.mode_error()
+            if err:
+                self.disarm(err, now)
+                return
             if self.state != AxisState.CLOSED_LOOP_CONTROL:
-                self.input_torque = 0.0
-                self.last_torque_time = now
+                self.ctrl.reset()  # arming never carries an old command into motion
+                self.last_command_time = now
             self.state = AxisState.CLOSED_LOOP_CONTROL
             self.procedure_result = ProcedureResult.SUCCESS
         elif requested in _INSTANT_PROCEDURES:
             self.state = AxisState.IDLE
-            self.input_torque = 0.0
+            self._zero_output()
             self.procedure_result = ProcedureResult.SUCCESS
         else:
             self.procedure_result = ProcedureResult.INVALID_STATE
@@ -270,6 +392,9 @@ class DriveAxis:
         """
         if decoded.node_id != self.node_id:
             return []
+        if self.rebooting:
+            self.counters.ignored += 1
+            return []
         try:
             return self._handle(decoded, now)
         except Exception:  # a frame must never stop the drive
@@ -278,20 +403,25 @@ class DriveAxis:
 
     def _handle(self, d: Decoded, now: float) -> list[can.Message]:
         if d.kind == FrameKind.RTR:
-            answer = self._answer(d.cmd)
+            answer = self.message(d.cmd)
             if answer is None:
                 self.counters.ignored += 1
                 return []
             self.counters.rtr_answered += 1
             return [self.codec.encode(self.node_id, answer)]
-        if d.kind != FrameKind.OK:
+        if d.kind != FrameKind.OK or d.cmd not in self.codec.host_commands:
+            # Malformed, or a drive -> host message (heartbeat, encoder, ...) seen on the bus.
             self.counters.ignored += 1
             return []
+        self.counters.commands += 1
+        self.last_command_time = now  # firmware 0.6: every command feeds the watchdog
         msg = d.msg
+        ctrl = self.ctrl
         if isinstance(msg, SetInputTorque):
-            self.input_torque = float(msg.torque)
-            self.last_torque_time = now
+            ctrl.set_input_torque(msg.torque)
             self.counters.torque_commands += 1
+        elif isinstance(msg, SetInputVel):
+            ctrl.set_input_vel(msg.vel, msg.torque_ff)
         elif isinstance(msg, SetAxisState):
             self.request_state(int(msg.requested_state), now)
         elif isinstance(msg, Estop):
@@ -300,74 +430,83 @@ class DriveAxis:
             self.active_errors = 0
             self.disarm_reason = 0
         elif isinstance(msg, SetControllerMode):
-            self.control_mode = int(msg.control_mode)
-            self.input_mode = int(msg.input_mode)
+            err = ctrl.set_controller_mode(int(msg.control_mode), int(msg.input_mode))
+            if err and self.state == AxisState.CLOSED_LOOP_CONTROL:
+                self.disarm(err, now)
         elif isinstance(msg, SetLimits):
-            if msg.vel_limit >= 0.0:
-                self.vel_limit = float(msg.vel_limit)
-            if msg.current_limit >= 0.0:
-                self.current_limit = float(msg.current_limit)
+            ctrl.set_limits(msg.vel_limit, msg.current_limit)
+        elif isinstance(msg, SetVelGains):
+            ctrl.set_vel_gains(msg.vel_gain, msg.vel_integrator_gain)
         elif isinstance(msg, Reboot):
             if int(msg.action) == RebootAction.REBOOT:
-                self._boot(now)
-        else:  # a drive -> host message (heartbeat, encoder, ...) seen on the bus
-            self.counters.ignored += 1
-            return []
-        self.counters.commands += 1
+                self.reboot(now)
+            else:  # nothing to save or erase: the configuration is the sim TOML's
+                self.stored[type(msg).__name__] = msg
+        else:  # position-control and trajectory settings: kept, they move nothing here
+            self.stored[type(msg).__name__] = msg
         return []
 
-    def _answer(self, cmd: int) -> object | None:
-        if cmd == Cmd.GET_ERROR:
-            return GetError(int(self.active_errors), int(self.disarm_reason))
+    def message(self, cmd: int) -> object | None:
+        """The drive -> host message `cmd` as it stands now (RTR answers, cyclic frames)."""
+        p = self.params
         if cmd == Cmd.GET_ENCODER_ESTIMATES:
             return self.encoder()
-        if cmd == Cmd.GET_BUS_VOLTAGE_CURRENT:
-            return self.bus_voltage_current()
-        if cmd == Cmd.GET_TORQUES:
-            return Torques(float(self.input_torque), float(self.torque_estimate))
         if cmd == Cmd.HEARTBEAT:
             return self.heartbeat()
+        if cmd == Cmd.GET_ERROR:
+            return GetError(int(self.active_errors), int(self.disarm_reason))
+        if cmd == Cmd.GET_TORQUES:
+            return Torques(float(self.ctrl.torque), float(self.torque_estimate))
+        if cmd == Cmd.GET_IQ:
+            return iq(self.ctrl.torque, self.torque_estimate, p.torque_constant)
+        if cmd == Cmd.GET_BUS_VOLTAGE_CURRENT:
+            return self.bus_voltage_current()
+        if cmd == Cmd.GET_POWERS:
+            return self._powers()
+        if cmd == Cmd.GET_TEMPERATURE:
+            return self.thermal.reading()
+        if cmd == Cmd.GET_VERSION:
+            return version()
         return None
 
     # -- cyclic messages ----------------------------------------------------------------
 
     def feedback(self, now: float) -> list[can.Message]:
-        """Cyclic frames due at simulated time `now`: encoder estimates, heartbeat."""
+        """Cyclic frames due at simulated time `now` (none while rebooting)."""
+        if self.rebooting:
+            return []
         out = []
         p = self.params
-        if p.encoder_period > 0 and now + _EPS >= self._next_encoder:
-            out.append(self.codec.encode(self.node_id, self.encoder()))
-            self._next_encoder = _next_due(self._next_encoder, p.encoder_period, now)
-        if p.heartbeat_period > 0 and now + _EPS >= self._next_heartbeat:
-            out.append(self.codec.encode(self.node_id, self.heartbeat()))
-            self._next_heartbeat = _next_due(self._next_heartbeat, p.heartbeat_period, now)
+        due = self._next_due
+        for name, cmd in CYCLIC_MESSAGES.items():
+            period = getattr(p, name)
+            if period > 0 and now + _EPS >= due[name]:
+                out.append(self.codec.encode(self.node_id, self.message(cmd)))
+                due[name] = _next_due(due[name], period, now)
         return out
 
     # -- the motor --------------------------------------------------------------------------
 
-    def wheel_torque(self) -> float:
-        """Torque [N m] the motor puts on the wheel axle now (forward positive), from the
-        held command through the limits listed in the module docstring."""
-        p = self.params
-        if (
-            self.state != AxisState.CLOSED_LOOP_CONTROL
-            or self.control_mode != ControlMode.TORQUE_CONTROL
-        ):
-            self.torque_estimate = 0.0
-            self.applied_force = 0.0
-            return 0.0
-        tau = self.input_torque
-        motor_vel = self._motor_vel()
-        if (motor_vel >= self.vel_limit and tau > 0.0) or (
-            motor_vel <= -self.vel_limit and tau < 0.0
-        ):
-            tau = 0.0
-        drive = self.drive
-        force = self.true_motor.clamp(drive.torque_to_force(tau), self._wheel_speed * self.radius)
-        f_current = abs(drive.torque_to_force(p.torque_constant * self.current_limit))
-        force = max(-f_current, min(f_current, force))
+    def wheel_torque(self, dt: float) -> float:
+        """Torque [N m] the motor puts on the wheel axle over the next physics step of
+        `dt` [s] (forward positive): the controller's torque, then the true motor's
+        window (module docstring). Also advances the thermal model."""
+        force = 0.0
+        if self.state == AxisState.CLOSED_LOOP_CONTROL:
+            # The controller sees what the firmware sees: the encoder's estimate.
+            out = self.ctrl.step(self.encoder().vel, dt)
+            if out.error:
+                self.disarm(out.error, math.nan)
+            else:
+                # Even a zero command meets the window: beyond no-load speed the motor
+                # generates whatever the controller asks.
+                force = self.true_motor.clamp(
+                    self.drive.torque_to_force(out.torque), self._wheel_speed * self.radius
+                )
         self.applied_force = force
-        self.torque_estimate = drive.force_to_torque(force)
+        self.torque_estimate = self.drive.force_to_torque(force)
+        p = self.params
+        self.thermal.step(self.torque_estimate / p.torque_constant, p.phase_resistance, dt)
         return force * self.radius
 
 

@@ -60,7 +60,14 @@ from dataclasses import dataclass, field
 
 import can
 
-from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, FrameKind, SetInputTorque, split_id
+from diffbot_hw.protocol.codec import (
+    CanSimpleCodec,
+    Cmd,
+    FrameKind,
+    SetInputTorque,
+    SetInputVel,
+    split_id,
+)
 from diffbot_hw.protocol.enums import AxisError, AxisState
 from sim.drive import DriveAxis
 from sim.faults import BusFaults, Disarm, EncoderFreeze, PayloadShift, TimedFaults
@@ -195,8 +202,9 @@ class Plant:
 
     def step_physics(self) -> None:
         """One physics step with the drives' current outputs (commands held)."""
-        left = self.axes[0].wheel_torque()
-        right = self.axes[1].wheel_torque()
+        dt = self.config.physics_dt
+        left = self.axes[0].wheel_torque(dt)
+        right = self.axes[1].wheel_torque(dt)
         self._wheel_torque = (left, right)
         self.robot.apply_wheel_torques(left, right)
         self._pb.stepSimulation(physicsClientId=self.client)
@@ -293,7 +301,10 @@ class Plant:
         if axis is None:
             self.stats.foreign += 1
             return None
-        is_torque = decoded.kind == FrameKind.OK and isinstance(decoded.msg, SetInputTorque)
+        # A setpoint (torque, or velocity for a drive in velocity mode) paces lockstep.
+        is_torque = decoded.kind == FrameKind.OK and isinstance(
+            decoded.msg, (SetInputTorque, SetInputVel)
+        )
         if faults and self.bus_faults.rx_lost():
             return axis.node_id if is_torque else None
         answers = axis.handle(decoded, now)

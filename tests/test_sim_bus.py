@@ -30,6 +30,7 @@ from diffbot_hw.protocol.codec import (
     SetAxisState,
     SetControllerMode,
     SetInputTorque,
+    SetInputVel,
     SetLimits,
 )
 from diffbot_hw.protocol.enums import AxisError, AxisState, ControlMode, InputMode
@@ -90,7 +91,8 @@ def _cycles(plant: Plant, host: Host, n: int, torques=None) -> list:
     for _ in range(n):
         if torques is not None:
             for node, tau in enumerate(torques):
-                host.send(node, SetInputTorque(tau))
+                if tau is not None:
+                    host.send(node, SetInputTorque(tau))
         plant.cycle_lockstep()
         seen.extend(host.drain())
     return seen
@@ -230,25 +232,70 @@ def test_foreign_and_malformed_frames_never_crash(rig):
     assert _last(frames, 0, Heartbeat).axis_state == CLOSED  # still working
 
 
-def test_controller_mode_limits_and_reboot(rig):
+def test_current_limit_from_set_limits(rig):
     plant, host = rig
     host.send(0, SetAxisState(CLOSED))
     host.send(0, SetLimits(100.0, 20.0))  # 20 A * 0.05 N m/A = 1 N m -> 100 N
     _cycles(plant, host, 10, torques=(3.0, 0.0))
     assert plant.truth.wheel_force[0] == pytest.approx(100.0)
-    host.send(0, SetControllerMode(ControlMode.VELOCITY_CONTROL, InputMode.PASSTHROUGH))
-    before = _cycles(plant, host, 2, torques=(3.0, 0.0))
-    assert plant.truth.wheel_force[0] == 0.0  # only torque control is emulated
-    host.send(0, Reboot())
-    frames = _cycles(plant, host, 11, torques=(3.0, 0.0))
+
+
+@pytest.mark.parametrize(
+    ("control", "inp"),
+    [
+        (ControlMode.POSITION_CONTROL, InputMode.PASSTHROUGH),
+        (ControlMode.VOLTAGE_CONTROL, InputMode.PASSTHROUGH),
+        (ControlMode.VELOCITY_CONTROL, InputMode.TRAP_TRAJ),
+    ],
+)
+def test_modes_not_emulated_are_refused_with_bad_config(rig, control, inp):
+    plant, host = rig
+    host.send(0, SetAxisState(CLOSED))
+    _cycles(plant, host, 3, torques=(1.0, 0.0))
+    assert plant.truth.wheel_force[0] > 0
+    host.send(0, SetControllerMode(control, inp))
+    frames = _cycles(plant, host, 11, torques=(1.0, 0.0))
     hb = _last(frames, 0, Heartbeat)
-    assert hb.axis_state == AxisState.IDLE
+    assert hb.axis_state == AxisState.IDLE and hb.axis_error & AxisError.BAD_CONFIG
+    assert plant.truth.wheel_force[0] == 0.0
+    # Set in IDLE, the mode is stored; the closed-loop request is then refused.
+    host.send(0, ClearErrors())
+    host.send(0, SetAxisState(CLOSED))
+    frames = _cycles(plant, host, 11, torques=(1.0, 0.0))
+    hb = _last(frames, 0, Heartbeat)
+    assert hb.axis_state == AxisState.IDLE and hb.axis_error == AxisError.BAD_CONFIG
+
+
+def test_reboot_goes_silent_then_boots_idle_with_errors_cleared(rig):
+    plant, host = rig
+    reboot_time = plant.axes[0].params.reboot_time
+    host.send(0, SetAxisState(CLOSED))
+    host.send(0, SetControllerMode(ControlMode.VELOCITY_CONTROL, InputMode.PASSTHROUGH))
+    before = []
+    for _ in range(20):  # Set_Input_Vel alone feeds the watchdog (0.2 s < 20 cycles)
+        host.send(0, SetInputVel(20.0))
+        before += _cycles(plant, host, 1, torques=(None, 0.0))
+    assert _last(before, 0, Heartbeat).axis_state == CLOSED
+    host.send(0, Estop())  # an error for the reboot to clear
+    host.send(0, Reboot())
+    t_reboot = plant.time
+    silent = _cycles(plant, host, round(reboot_time / plant.config.cycle) - 1)
+    assert [d for d in silent if d.node_id == 0] == []
+    assert [d for d in silent if d.node_id == 1 and d.cmd == Cmd.HEARTBEAT]  # node 1 talks
+    host.request(0, Cmd.GET_ERROR)  # nobody answers while booting
+    host.send(0, SetAxisState(CLOSED))  # nor takes commands
+    after = _cycles(plant, host, 12)
+    hb = _last(after, 0, Heartbeat)
+    assert hb == Heartbeat(0, AxisState.IDLE, 0, True)
+    assert not [d for d in after if d.node_id == 0 and d.cmd == Cmd.GET_ERROR]
     enc_before = [d.msg for d in before if d.node_id == 0 and d.cmd == Cmd.GET_ENCODER_ESTIMATES]
-    enc = [d.msg for d in frames if d.node_id == 0 and d.cmd == Cmd.GET_ENCODER_ESTIMATES]
-    # The reboot is handled before the next cycle's feedback goes out: from then on the
-    # position restarts at 0 (the wheel still rolls on: 2.4 rev/s for one 10 ms cycle).
+    enc = [d.msg for d in after if d.node_id == 0 and d.cmd == Cmd.GET_ENCODER_ESTIMATES]
+    # Boot: the position restarts at 0 and the boot control mode (torque) is back.
     assert abs(enc_before[-1].pos) > 0.1
-    assert abs(enc[0].pos) < 0.05
+    assert abs(enc[0].pos) < abs(enc_before[-1].pos) / 4
+    assert plant.axes[0].control_mode == ControlMode.TORQUE_CONTROL
+    assert plant.axes[0].counters.reboots == 1
+    assert plant.time - t_reboot >= reboot_time
 
 
 def _axis(**kw) -> DriveAxis:
@@ -275,7 +322,7 @@ def test_true_motor_curve_reaches_the_wheel(direction):
     for v, sign, expected in cases:
         axis.observe(0.0, v / 0.2)
         axis.input_torque = sign * big
-        wheel = axis.wheel_torque()
+        wheel = axis.wheel_torque(0.005)
         assert axis.applied_force == pytest.approx(expected), (v, sign)
         assert wheel == pytest.approx(expected * 0.2)
         # Torque estimate at the motor in the drive's own sign convention.
@@ -286,7 +333,7 @@ def test_current_limit_caps_below_the_curve():
     axis = _axis(stall_force=300.0, current_limit=30.0, torque_constant=0.05)
     axis.observe(0.0, 0.0)
     axis.input_torque = 5.0
-    axis.wheel_torque()
+    axis.wheel_torque(0.005)
     assert axis.applied_force == pytest.approx(0.05 * 30.0 * 20 / 0.2)  # 150 N
 
 

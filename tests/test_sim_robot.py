@@ -249,7 +249,7 @@ def _drive_at(speed: float, seconds: float, gain: float, max_force: float = 300.
             fl, fr = f_total / 2 - turn / 0.6, f_total / 2 + turn / 0.6
             for axis, f in zip(plant.axes, (fl, fr), strict=True):
                 axis.input_torque = f * 0.2 / 20 * axis.params.direction
-                axis.last_torque_time = plant.time
+                axis.last_command_time = plant.time
             plant.cycle_lockstep()  # no bus: feedback dropped, no waiting
             zmax = max(zmax, plant.truth.z)
         return plant.truth.x, zmax
@@ -323,7 +323,7 @@ def test_free_caster_swings_round_to_trail_its_swivel():
         assert abs(plant.robot.state().caster_angle - math.pi / 2) < 1e-9
         for _ in range(300):
             for a in plant.axes:
-                a.last_torque_time = plant.time
+                a.last_command_time = plant.time
             plant.step_physics()
         s = plant.robot.state()
         # The (offset-COM) robot is turning; a free caster trails its swivel point, whose
