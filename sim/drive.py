@@ -314,7 +314,9 @@ class DriveAxis:
 
     def _powers(self):
         p = self.params
-        return powers(self.torque_estimate, self._motor_vel(), p.torque_constant, p.phase_resistance)
+        return powers(
+            self.torque_estimate, self._motor_vel(), p.torque_constant, p.phase_resistance
+        )
 
     # -- state machine --------------------------------------------------------------------
 
