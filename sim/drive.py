@@ -506,7 +506,8 @@ class DriveAxis:
                     self.drive.torque_to_force(out.torque), self._wheel_speed * self.radius
                 )
         self.applied_force = force
-        self.torque_estimate = self.drive.force_to_torque(force)
+        # + 0.0: no negative zero from a mirrored axis in the read-outs.
+        self.torque_estimate = self.drive.force_to_torque(force) + 0.0
         p = self.params
         self.thermal.step(self.torque_estimate / p.torque_constant, p.phase_resistance, dt)
         return force * self.radius

@@ -14,6 +14,10 @@ Timed faults (simulated time `at` [s]):
   - Disarm(node, at, error): that axis drops to IDLE with `error` (an AxisError name).
   - PayloadShift(at, dx, dy, mass): the payload moves by (dx, dy) [m] in {B} and,
     if mass is given, becomes that many kg (inertia scaled with it).
+Misbehaving drives (the host's tests): MisbehavingDrive is the emulated drive of
+sim/drive.py departing from the firmware in one declared way (Misbehaviour): silent,
+refusing state requests, failing to arm with an error, dropping out of closed loop,
+stuck in closed loop, or reaching requested states late.
 """
 
 from __future__ import annotations
@@ -24,11 +28,18 @@ from dataclasses import dataclass, field
 
 import can
 
+from diffbot_hw.protocol.codec import Decoded
+from diffbot_hw.protocol.enums import AxisError, AxisState
+from sim.drive import DriveAxis
+
 __all__ = [
     "BusFaults",
     "Disarm",
     "EncoderFreeze",
     "FaultConfig",
+    "MISBEHAVIOURS",
+    "Misbehaviour",
+    "MisbehavingDrive",
     "PayloadShift",
     "TimedFaults",
 ]
@@ -155,3 +166,85 @@ class TimedFaults:
         while self._pending and self._pending[0].at <= now + 1e-9:
             out.append(self._pending.pop(0))
         return out
+
+
+#: What a misbehaving drive does instead of the firmware's behaviour:
+MISBEHAVIOURS = {
+    "normal": "behaves as the emulated firmware",
+    "silent": "sends nothing (not there, or its feedback line cut); still hears commands",
+    "refuse": "heartbeats, but ignores state requests",
+    "error": "a CLOSED_LOOP request sets error_bits and leaves the axis IDLE",
+    "drop": "reaches CLOSED_LOOP, then after drop_after s falls to IDLE with drop_error "
+    "(0: a silent drop, no error)",
+    "stuck_closed": "once in CLOSED_LOOP ignores every other state request and its watchdog",
+}
+
+
+@dataclass(frozen=True)
+class Misbehaviour:
+    """One declared departure from the firmware (MISBEHAVIOURS names `kind`);
+    error_bits / drop_error are AxisError bits, drop_after [s]."""
+
+    kind: str = "normal"
+    error_bits: int = int(AxisError.DRV_FAULT)
+    drop_after: float = 0.15
+    drop_error: int = 0
+
+    def __post_init__(self) -> None:
+        if self.kind not in MISBEHAVIOURS:
+            raise ValueError(f"misbehaviour {self.kind!r}: known {sorted(MISBEHAVIOURS)}")
+
+
+class MisbehavingDrive(DriveAxis):
+    """The emulated drive of sim/drive.py with one Misbehaviour. `silent` can be set at any
+    time (a feedback line cut mid-run); `state_delay` [s] delays every state request."""
+
+    def __init__(self, *args, how: Misbehaviour = Misbehaviour(), state_delay: float = 0.0):
+        self.how = how
+        self.silent = how.kind == "silent"
+        self.state_delay = state_delay
+        self._pending: tuple[float, int] | None = None
+        self._drop_at: float | None = None
+        super().__init__(*args)
+
+    def request_state(self, requested: int, now: float) -> None:
+        kind = self.how.kind
+        closed = AxisState.CLOSED_LOOP_CONTROL
+        if kind == "refuse":
+            return
+        if kind == "error" and requested == closed:
+            self.disarm(self.how.error_bits, now)
+            return
+        if kind == "stuck_closed" and self.state == closed:
+            return
+        if self.state_delay > 0.0:
+            self._pending = (now + self.state_delay, int(requested))
+            return
+        self._reach(int(requested), now)
+
+    def _reach(self, requested: int, now: float) -> None:
+        super().request_state(requested, now)
+        if self.how.kind == "drop" and self.state == AxisState.CLOSED_LOOP_CONTROL:
+            self._drop_at = now + self.how.drop_after
+
+    def update(self, now: float) -> None:
+        if self._pending is not None and now >= self._pending[0]:
+            requested, self._pending = self._pending[1], None
+            self._reach(requested, now)
+        if self._drop_at is not None and now >= self._drop_at:
+            self._drop_at = None
+            if self.how.drop_error:
+                self.disarm(self.how.drop_error, now)
+            else:
+                super().request_state(AxisState.IDLE, now)
+        if self.how.kind == "stuck_closed" and self.state == AxisState.CLOSED_LOOP_CONTROL:
+            return
+        super().update(now)
+
+    def handle(self, decoded: Decoded, now: float) -> list[can.Message]:
+        answers = super().handle(decoded, now)
+        return [] if self.silent else answers
+
+    def feedback(self, now: float) -> list[can.Message]:
+        frames = super().feedback(now)
+        return [] if self.silent else frames

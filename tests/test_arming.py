@@ -6,7 +6,7 @@ from __future__ import annotations
 import can
 import pytest
 from conftest import CODEC, fresh_channel, wait_for
-from drive_peer import DrivePeer, PeerNode
+from drive_peer import DriveRig, bench_drive
 
 from diffbot_hw.arming import Armed, ArmingError
 from diffbot_hw.bus import DriveBus
@@ -17,11 +17,11 @@ from diffbot_hw.protocol.enums import AxisState
 
 @pytest.fixture
 def drives(request):
-    nodes = request.param
+    nodes = [bench_drive(*spec) for spec in request.param]
     channel = fresh_channel("arming")
     peer_bus = can.Bus(interface="virtual", channel=channel)
     drive_bus = DriveBus(can.Bus(interface="virtual", channel=channel), CODEC).start()
-    peer = DrivePeer(peer_bus, nodes).start()
+    peer = DriveRig(peer_bus, nodes, codec=CODEC).start()
     axes = [Axis(drive_bus, AxisConfig(node_id=n.node_id)) for n in nodes]
     yield peer, axes
     peer.stop()
@@ -29,9 +29,8 @@ def drives(request):
     peer_bus.shutdown()
 
 
-def _ends_in_zero_then_idle(peer: DrivePeer, node: int) -> None:
-    with peer.lock:
-        seq = [m for n, m in peer.received if n == node]
+def _ends_in_zero_then_idle(peer: DriveRig, node: int) -> None:
+    seq = peer.commands(node)
     idles = [i for i, m in enumerate(seq) if m == C.SetAxisState(AxisState.IDLE)]
     assert idles, f"node {node}: no IDLE request"
     before = [m for m in seq[: idles[-1]] if isinstance(m, C.SetInputTorque)]
@@ -39,35 +38,35 @@ def _ends_in_zero_then_idle(peer: DrivePeer, node: int) -> None:
     assert not [m for m in seq[idles[-1] :] if isinstance(m, C.SetInputTorque) and m.torque]
 
 
-@pytest.mark.parametrize("drives", [[PeerNode(1), PeerNode(2)]], indirect=True)
+@pytest.mark.parametrize("drives", [[(1,), (2,)]], indirect=True)
 def test_arms_both_and_disarms_on_an_exception_in_the_body(drives):
     peer, axes = drives
     with pytest.raises(RuntimeError, match="boom"):  # noqa: PT012
         with Armed(axes, startup_timeout=2.0, state_timeout=1.0) as armed:
             assert armed.armed
-            assert [peer.nodes[n].state for n in (1, 2)] == [AxisState.CLOSED_LOOP_CONTROL] * 2
+            assert [peer.by_node[n].state for n in (1, 2)] == [AxisState.CLOSED_LOOP_CONTROL] * 2
             assert all(a.expected_state == AxisState.CLOSED_LOOP_CONTROL for a in axes)
             axes[0].set_torque(0.5)
             raise RuntimeError("boom")
-    assert wait_for(lambda: all(peer.nodes[n].state == AxisState.IDLE for n in (1, 2)))
+    assert wait_for(lambda: all(peer.by_node[n].state == AxisState.IDLE for n in (1, 2)))
     assert sorted(armed.idle_confirmed) == [1, 2] and armed.unconfirmed == []
     for node in (1, 2):
         _ends_in_zero_then_idle(peer, node)
-        assert peer.nodes[node].torque == 0.0
+        assert peer.by_node[node].input_torque == 0.0
 
 
-@pytest.mark.parametrize("drives", [[PeerNode(1), PeerNode(2, "refuse")]], indirect=True)
+@pytest.mark.parametrize("drives", [[(1,), (2, "refuse")]], indirect=True)
 def test_a_drive_that_does_not_arm_fails_arming_and_both_end_idle(drives):
     peer, axes = drives
     with pytest.raises(ArmingError, match="node 2"):
         with Armed(axes, startup_timeout=2.0, state_timeout=0.2):
             pytest.fail("the body must not run")
-    assert wait_for(lambda: peer.nodes[1].state == AxisState.IDLE)
+    assert wait_for(lambda: peer.by_node[1].state == AxisState.IDLE)
     for node in (1, 2):
         _ends_in_zero_then_idle(peer, node)
 
 
-@pytest.mark.parametrize("drives", [[PeerNode(1), PeerNode(3, "silent")]], indirect=True)
+@pytest.mark.parametrize("drives", [[(1,), (3, "silent")]], indirect=True)
 def test_a_missing_heartbeat_names_the_node(drives):
     _peer, axes = drives
     with pytest.raises(ArmingError, match=r"no heartbeat from node\(s\) 3 within 0.2 s"):

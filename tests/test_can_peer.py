@@ -1,156 +1,27 @@
-"""A minimal scripted CANSimple peer for the diffbot-can tests, and checks of the peer itself.
+"""Drives for the diffbot-can tests, and checks of those drives themselves.
 
-Not a plant: one thread per drive on a python-can bus, heartbeat and encoder frames on a
-wall-clock schedule, a first-order wheel (velocity follows torque), state requests obeyed
-at once, estop disarms, RTRs answered. It exists so the tools' tests do not depend on
-PyBullet timing; the tests against sim's emulated drives live beside the others.
+`scripted_drives` runs sim's emulated drives (sim/drive.py, misbehaving ones from
+sim/faults.py) on a bench rig (sim/drive_rig.py): free wheels instead of the robot, real
+time, a 100 ms heartbeat and a 0.3 s watchdog. It exists so the tools' tests do not
+depend on PyBullet timing; `plant` is sim's PyBullet plant with the same drives on the
+robot.
 """
 
 from __future__ import annotations
 
 import struct
-import threading
 import time
 from contextlib import contextmanager
 
 import can
 import pytest
+from conftest import fresh_channel
+from drive_peer import bench_rig
 
-from diffbot_hw.protocol.codec import (
-    BusVoltageCurrent,
-    CanSimpleCodec,
-    ClearErrors,
-    Cmd,
-    EncoderEstimates,
-    Estop,
-    FrameKind,
-    GetError,
-    Heartbeat,
-    SetAxisState,
-    SetInputTorque,
-    Torques,
-)
+from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState
 from diffbot_hw.protocol.enums import AxisError, AxisState
 
-_channel_seq = iter(range(1_000_000))
-
-
-def fresh_channel(prefix: str = "can-tools") -> str:
-    """A virtual channel name no other test uses."""
-    return f"{prefix}-{next(_channel_seq)}-{time.monotonic_ns()}"
-
-
-class ScriptedDrive:
-    """One emulated axis on its own virtual-bus handle."""
-
-    def __init__(
-        self,
-        channel: str,
-        node: int,
-        *,
-        hb_period: float = 0.1,
-        enc_period: float = 0.01,
-        gain: float = 10.0,
-        watchdog: float = 0.3,
-        ignore_idle: bool = False,
-    ) -> None:
-        self.node = node
-        self.codec = CanSimpleCodec()
-        self.bus = can.Bus(interface="virtual", channel=channel)
-        self.hb_period, self.enc_period = hb_period, enc_period
-        self.gain = gain  # rev/s per Nm at steady state
-        self.watchdog = watchdog
-        self.ignore_idle = ignore_idle  # a broken drive that never leaves closed loop
-        self.silent = False  # True: still listens, sends nothing (a cut feedback line)
-        self.state = int(AxisState.IDLE)
-        self.errors = 0
-        self.torque = 0.0
-        self.pos = 0.0
-        self.vel = 0.0
-        self.last_torque = 0.0
-        self.received: list[tuple[float, object]] = []  # (time, typed message) from the host
-        self.extra_frames: list[can.Message] = []  # sent once, at the next cycle
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True, name=f"peer {node}")
-
-    def start(self) -> ScriptedDrive:
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-        self.bus.shutdown()
-
-    def _send(self, msg) -> None:
-        if not self.silent:
-            self.bus.send(self.codec.encode(self.node, msg))
-
-    def _run(self) -> None:
-        now = time.monotonic()
-        next_hb, next_enc, last = now, now, now
-        while not self._stop.is_set():
-            frame = self.bus.recv(timeout=0.002)
-            now = time.monotonic()
-            if frame is not None:
-                self._handle(frame, now)
-            dt, last = now - last, now
-            closed = self.state == AxisState.CLOSED_LOOP_CONTROL
-            if closed and not self.ignore_idle and now - self.last_torque > self.watchdog:
-                self.state, self.torque = int(AxisState.IDLE), 0.0
-                self.errors |= int(AxisError.WATCHDOG_TIMER_EXPIRED)
-            target = self.gain * self.torque if closed else 0.0
-            self.vel += (target - self.vel) * min(1.0, dt / 0.05)
-            self.pos += self.vel * dt
-            while self.extra_frames:
-                self.bus.send(self.extra_frames.pop(0))
-            if self.silent:
-                next_hb = next_enc = now
-                continue
-            if now >= next_enc:
-                self._send(EncoderEstimates(self.pos, self.vel))
-                next_enc += self.enc_period
-            if now >= next_hb:
-                self._send(Heartbeat(self.errors, self.state, 0, True))
-                next_hb += self.hb_period
-
-    def _handle(self, frame: can.Message, now: float) -> None:
-        d = self.codec.decode(frame)
-        if d.node_id != self.node:
-            return
-        if d.kind is FrameKind.RTR:
-            answers = {
-                Cmd.HEARTBEAT: Heartbeat(self.errors, self.state, 0, True),
-                Cmd.GET_ERROR: GetError(self.errors, self.errors),
-                Cmd.GET_ENCODER_ESTIMATES: EncoderEstimates(self.pos, self.vel),
-                Cmd.GET_BUS_VOLTAGE_CURRENT: BusVoltageCurrent(24.0, 0.5),
-                Cmd.GET_TORQUES: Torques(self.torque, 0.9 * self.torque),
-            }
-            if d.cmd in answers:
-                self._send(answers[d.cmd])
-            return
-        if d.kind is not FrameKind.OK:
-            return
-        msg = d.msg
-        self.received.append((now, msg))
-        if isinstance(msg, SetAxisState):
-            if msg.requested_state == AxisState.CLOSED_LOOP_CONTROL and self.errors:
-                return
-            if self.ignore_idle and self.state == AxisState.CLOSED_LOOP_CONTROL:
-                return
-            self.state = int(msg.requested_state)
-            if self.state == AxisState.CLOSED_LOOP_CONTROL:
-                self.last_torque = now
-            else:
-                self.torque = 0.0
-        elif isinstance(msg, SetInputTorque):
-            self.torque = msg.torque
-            self.last_torque = now
-        elif isinstance(msg, Estop):
-            self.state, self.torque = int(AxisState.IDLE), 0.0
-            self.errors |= int(AxisError.ESTOP_REQUESTED)
-        elif isinstance(msg, ClearErrors):
-            self.errors = 0
+__all__ = ["bad_dlc_frame", "fresh_channel", "plant", "plant_on_virtual_bus", "scripted_drives"]
 
 
 @contextmanager
@@ -182,13 +53,13 @@ def plant():
 
 
 @contextmanager
-def scripted_drives(channel: str, nodes=(0, 1), **kwargs):
-    drives = [ScriptedDrive(channel, n, **kwargs).start() for n in nodes]
-    try:
-        yield drives
-    finally:
-        for d in drives:
-            d.stop()
+def scripted_drives(channel: str, nodes=(0, 1), **drive_kw):
+    """A running DriveRig on `channel` with one emulated drive per node (bench_drive
+    keywords; here a 100 ms heartbeat and a 0.3 s watchdog unless given)."""
+    drive_kw.setdefault("heartbeat_period", 0.1)
+    drive_kw.setdefault("watchdog_timeout", 0.3)
+    with bench_rig(channel, nodes, **drive_kw) as rig:
+        yield rig
 
 
 def test_peer_answers_rtr_and_sends_cyclic_frames():
@@ -211,15 +82,18 @@ def test_peer_answers_rtr_and_sends_cyclic_frames():
     assert voltage == 24.0
 
 
-def test_peer_watchdog_disarms_without_torque_commands():
+def test_peer_watchdog_disarms_without_commands():
     channel = fresh_channel()
     codec = CanSimpleCodec()
-    with scripted_drives(channel, nodes=(0,), watchdog=0.1) as (drive,):
+    with scripted_drives(channel, nodes=(0,), watchdog_timeout=0.1) as rig:
+        (drive,) = rig.axes
         with can.Bus(interface="virtual", channel=channel) as bus:
             bus.send(codec.encode(0, SetAxisState(int(AxisState.CLOSED_LOOP_CONTROL))))
+            time.sleep(0.02)
+            assert drive.state == AxisState.CLOSED_LOOP_CONTROL
             time.sleep(0.3)
     assert drive.state == AxisState.IDLE
-    assert drive.errors & AxisError.WATCHDOG_TIMER_EXPIRED
+    assert drive.active_errors & AxisError.WATCHDOG_TIMER_EXPIRED
 
 
 def bad_dlc_frame(node: int) -> can.Message:

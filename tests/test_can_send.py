@@ -323,7 +323,8 @@ def test_absent_node_fails_without_commanding(plant, capsys):  # noqa: F811
 def test_a_drive_that_will_not_idle_is_reported_loudly(capsys):
     """Scripted peer that ignores IDLE while in closed loop: the tool must say so."""
     channel = fresh_channel()
-    with scripted_drives(channel, nodes=(0,), ignore_idle=True) as (drive,):
+    with scripted_drives(channel, nodes=(0,), behaviour="stuck_closed") as rig:
+        (drive,) = rig.axes
         status = main(
             ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.1"]
             + ["--duration", "0.2", "--timeout", "0.3"]
@@ -331,7 +332,7 @@ def test_a_drive_that_will_not_idle_is_reported_loudly(capsys):
         assert drive.state == AxisState.CLOSED_LOOP_CONTROL
         idles = [
             m
-            for _, m in drive.received
+            for m in rig.commands(0)
             if isinstance(m, SetAxisState) and m.requested_state == AxisState.IDLE
         ]
     assert status == 1
@@ -344,7 +345,8 @@ def test_lost_feedback_stops_the_torque_and_says_why(capsys):
     within the feedback timeout, sends zero torque and IDLE, and reports both the cause
     and that IDLE could not be confirmed."""
     channel = fresh_channel()
-    with scripted_drives(channel, nodes=(0,)) as (drive,):
+    with scripted_drives(channel, nodes=(0,)) as rig:
+        (drive,) = rig.axes
 
         def cut_when_running():
             end = time.monotonic() + 10
@@ -358,7 +360,7 @@ def test_lost_feedback_stops_the_torque_and_says_why(capsys):
             ["send", "torque", *bus_args(channel), "-n", "0", "--torque", "0.1"]
             + ["--duration", "5", "--feedback-timeout", "0.25", "--timeout", "0.3"]
         )
-        cmds = [m for _, m in drive.received]
+        cmds = rig.commands(0)
     err = capsys.readouterr().err
     assert status == 1
     assert err.count("\n") == 1
@@ -435,22 +437,18 @@ def test_bad_config_is_a_usage_error(tmp_path, capsys):
 def test_axis_armed_first_is_fed_while_the_other_is_confirmed(capsys):
     """Node 1 confirms slowly (heartbeat every 0.4 s); node 0 has a 0.15 s watchdog. Zero
     torque keeps node 0 armed while node 1's closed loop is being confirmed."""
-    from test_can_peer import ScriptedDrive
-
     channel = fresh_channel()
-    fast = ScriptedDrive(channel, 0, watchdog=0.15).start()
-    slow = ScriptedDrive(channel, 1, hb_period=0.4, watchdog=1.0).start()
-    try:
+    with (
+        scripted_drives(channel, nodes=(0,), watchdog_timeout=0.15) as fast,
+        scripted_drives(channel, nodes=(1,), heartbeat_period=0.4, watchdog_timeout=1.0) as slow,
+    ):
         time.sleep(0.05)
         status = main(
             ["send", "torque", *bus_args(channel), "-n", "0", "-n", "1", "--torque", "0.1"]
             + ["--duration", "0.3", "--timeout", "1.5", "--feedback-timeout", "1.0"]
         )
-    finally:
-        fast.stop()
-        slow.stop()
     assert status == 0, capsys.readouterr().err
-    assert fast.errors == 0 and slow.errors == 0
+    assert fast.axes[0].active_errors == 0 and slow.axes[0].active_errors == 0
 
 
 def test_get_idles_a_drive_another_host_armed(plant, capsys):  # noqa: F811

@@ -143,7 +143,7 @@ def test_scan_probe_finds_drives_with_slow_heartbeats(capsys):
     """Scripted drives with a 30 s heartbeat: after their first one, only a heartbeat RTR
     to every node id finds them."""
     channel = fresh_channel()
-    with scripted_drives(channel, nodes=(4, 9), hb_period=30.0):
+    with scripted_drives(channel, nodes=(4, 9), heartbeat_period=30.0):
         time.sleep(0.2)
         assert main(["scan", *bus_args(channel), "--timeout", "0.3"]) == 1
         capsys.readouterr()

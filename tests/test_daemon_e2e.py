@@ -54,7 +54,7 @@ from daemon_fixtures import (
     run_in_process,
     script,
 )
-from drive_peer import DrivePeer, PeerNode
+from drive_peer import DriveRig, bench_drive
 
 from controller.feasibility import FeasibilityCase
 from controller.path import load_path
@@ -420,7 +420,7 @@ def test_one_drive_missing_exits_4_naming_it(tmp_path, capsys):
     channel = f"half-{uuid.uuid4().hex[:10]}"
     bus = can.Bus(interface="virtual", channel=channel)
     try:
-        with DrivePeer(bus, [PeerNode(0), PeerNode(1, behaviour="silent")]):
+        with DriveRig(bus, [bench_drive(0), bench_drive(1, "silent")]):
             status = main(["--config", str(_config(tmp_path, channel))])
     finally:
         bus.shutdown()
@@ -433,7 +433,7 @@ def test_drive_refusing_closed_loop_exits_4_naming_node_and_state(tmp_path, caps
     channel = f"refuse-{uuid.uuid4().hex[:10]}"
     bus = can.Bus(interface="virtual", channel=channel)
     try:
-        with DrivePeer(bus, [PeerNode(0), PeerNode(1, behaviour="refuse")]) as peer:
+        with DriveRig(bus, [bench_drive(0), bench_drive(1, "refuse")]) as peer:
             status = main(["--config", str(_config(tmp_path, channel))])
     finally:
         bus.shutdown()
@@ -441,7 +441,7 @@ def test_drive_refusing_closed_loop_exits_4_naming_node_and_state(tmp_path, caps
     err = capsys.readouterr().err
     assert re.search(r"node 1: requested CLOSED_LOOP_CONTROL: axis stayed in IDLE", err), err
     # Whatever came up is put back to IDLE.
-    assert peer.nodes[0].state == IDLE
+    assert peer.by_node[0].state == IDLE
 
 
 def test_bus_that_cannot_be_opened_exits_3(tmp_path, capsys):

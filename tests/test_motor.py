@@ -1,4 +1,4 @@
-"""Axis over a virtual bus against the scripted drive peer; clamping properties."""
+"""Axis over a virtual bus against sim's emulated drives on a bench rig; clamping properties."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import can
 import pytest
 from conftest import CODEC, wait_for
-from drive_peer import DrivePeer, PeerNode
+from drive_peer import DriveRig, FreeWheel, bench_drive
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -34,13 +34,14 @@ _channels = itertools.count()
 
 @pytest.fixture
 def rig(request):
-    """(drive_bus, peer, make_axis): a DriveBus and a DrivePeer on a fresh virtual channel."""
+    """(drive_bus, peer, make_axis): a DriveBus and a DriveRig (emulated drives on free
+    wheels) on a fresh virtual channel."""
     channel = f"motor-{next(_channels)}"
-    nodes = getattr(request, "param", [PeerNode(1)])
+    nodes = [bench_drive(**spec) for spec in getattr(request, "param", [{"node_id": 1}])]
     peer_bus = can.Bus(interface="virtual", channel=channel)
     drive_bus = DriveBus(can.Bus(interface="virtual", channel=channel), CODEC, name=channel)
     drive_bus.start()
-    peer = DrivePeer(peer_bus, nodes).start()
+    peer = DriveRig(peer_bus, nodes, FreeWheel(inertia=0.1, damping=2.0), codec=CODEC).start()
     axes = []
 
     def make_axis(**kw):
@@ -219,6 +220,9 @@ def test_commands_reach_the_drive(rig):
     assert cmd.sent and cmd.torque == 1.25 and cmd.force == pytest.approx(125.0)
     assert axis.reboot()
     assert wait_for(lambda: peer.messages(1, C.Reboot))
+    # The drive is silent while it reboots, then heartbeats IDLE again.
+    assert wait_for(lambda: peer.by_node[1].counters.reboots == 1)
+    assert wait_for(lambda: not peer.by_node[1].rebooting)
     assert peer.messages(1, C.ClearErrors) == [C.ClearErrors(1)]
     assert peer.messages(1, C.SetControllerMode) == [C.SetControllerMode(1, 1)]
     assert peer.messages(1, C.SetLimits) == [C.SetLimits(30.0, 12.5)]
@@ -232,16 +236,16 @@ def test_commands_reach_the_drive(rig):
 def test_request_state_confirmed(rig):
     drive_bus, peer, make_axis = rig
     axis = make_axis()
-    peer.nodes[1].transition_delay = 0.05
+    peer.by_node[1].state_delay = 0.05
     hb = axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=1.0)
     assert hb.axis_state == AxisState.CLOSED_LOOP_CONTROL
-    assert peer.nodes[1].state == AxisState.CLOSED_LOOP_CONTROL
+    assert peer.by_node[1].state == AxisState.CLOSED_LOOP_CONTROL
     assert axis.read().judge(0.5, 0.5) is None
     assert axis.idle(timeout=1.0)
-    assert peer.nodes[1].state == AxisState.IDLE and peer.nodes[1].torque == 0.0
+    assert peer.by_node[1].state == AxisState.IDLE and peer.by_node[1].input_torque == 0.0
 
 
-@pytest.mark.parametrize("rig", [[PeerNode(4, "silent")]], indirect=True)
+@pytest.mark.parametrize("rig", [[{"node_id": 4, "behaviour": "silent"}]], indirect=True)
 def test_drive_that_never_answers(rig):
     drive_bus, peer, make_axis = rig
     axis = make_axis()
@@ -256,7 +260,7 @@ def test_drive_that_never_answers(rig):
     assert not axis.idle(timeout=0.1)
 
 
-@pytest.mark.parametrize("rig", [[PeerNode(6, "refuse")]], indirect=True)
+@pytest.mark.parametrize("rig", [[{"node_id": 6, "behaviour": "refuse"}]], indirect=True)
 def test_drive_that_stays_idle_names_the_state(rig):
     drive_bus, peer, make_axis = rig
     axis = make_axis()
@@ -267,7 +271,9 @@ def test_drive_that_stays_idle_names_the_state(rig):
 
 
 @pytest.mark.parametrize(
-    "rig", [[PeerNode(2, "error", error_bits=AxisError.DRV_FAULT | 0x80)]], indirect=True
+    "rig",
+    [[{"node_id": 2, "behaviour": "error", "error_bits": AxisError.DRV_FAULT | 0x80}]],
+    indirect=True,
 )
 def test_drive_that_reports_an_error(rig):
     drive_bus, peer, make_axis = rig
@@ -292,7 +298,16 @@ def test_drive_that_reports_an_error(rig):
 
 @pytest.mark.parametrize(
     "rig",
-    [[PeerNode(3, "drop", drop_after=0.1, drop_error=AxisError.WATCHDOG_TIMER_EXPIRED)]],
+    [
+        [
+            {
+                "node_id": 3,
+                "behaviour": "drop",
+                "drop_after": 0.1,
+                "drop_error": AxisError.WATCHDOG_TIMER_EXPIRED,
+            }
+        ]
+    ],
     indirect=True,
 )
 def test_drive_that_drops_to_idle(rig):
@@ -306,7 +321,9 @@ def test_drive_that_drops_to_idle(rig):
     assert "WATCHDOG_TIMER_EXPIRED" in fault.detail
 
 
-@pytest.mark.parametrize("rig", [[PeerNode(3, "drop", drop_after=0.1)]], indirect=True)
+@pytest.mark.parametrize(
+    "rig", [[{"node_id": 3, "behaviour": "drop", "drop_after": 0.1}]], indirect=True
+)
 def test_silent_drop_to_idle_is_a_fault(rig):
     drive_bus, peer, make_axis = rig
     axis = make_axis()
@@ -320,16 +337,23 @@ def test_silent_drop_to_idle_is_a_fault(rig):
 def test_rtr_feedback(rig):
     drive_bus, peer, make_axis = rig
     axis = make_axis()
-    axis.set_torque(0.0)
-    assert wait_for(lambda: axis.encoder is not None)
-    peer.nodes[1].vel = 0.0
+    axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=1.0)
     axis.set_torque(-0.5)
-    assert wait_for(lambda: peer.nodes[1].torque == -0.5)
-    torques = axis.fetch(C.Cmd.GET_TORQUES, timeout=1.0)
+    assert wait_for(lambda: peer.by_node[1].input_torque == -0.5)
+    # Get_Torques' target is the controller's output of its latest step.
+    got = []
+    assert wait_for(
+        lambda: got.append(t := axis.fetch(C.Cmd.GET_TORQUES, timeout=1.0)) or t.value.target != 0.0
+    )
+    torques = got[-1]
     assert isinstance(torques, Stamped)
-    assert torques.value.target == -0.5 and torques.value.estimate == pytest.approx(-0.45)
+    # The free wheel settles at -5 rad/s (-1 m/s), where the true motor's window
+    # (300 N stall, 5 m/s no-load: 240 N = 2.4 N m) does not bind: all of it is delivered.
+    assert torques.value.target == -0.5 and torques.value.estimate == pytest.approx(-0.5)
     vi = axis.fetch(C.Cmd.GET_BUS_VOLTAGE_CURRENT, timeout=1.0)
-    assert vi.value == C.BusVoltageCurrent(24.0, 1.5)
+    # Motoring: the bus supplies at least the copper loss 3/2 R Iq^2, Iq = 0.5 / 0.05 A.
+    assert vi.value.voltage == 24.0
+    assert vi.value.current >= 1.5 * 0.05 * 10.0**2 / 24.0 * (1 - 1e-6)
     sample = axis.read()
     assert sample.bus_voltage_current is vi
     assert sample.time - vi.time < 1.0
@@ -343,9 +367,9 @@ def test_feedback_ages_and_encoder_callback(rig):
     seen = []
     axis = make_axis()
     axis.on_encoder = lambda ax, st_: seen.append((ax.node_id, st_.value))
-    # A small step: a teleporting wheel would (rightly) be judged implausible.
-    peer.nodes[1].pos, peer.nodes[1].vel = 0.015625, -4.0
-    assert wait_for(lambda: len(seen) > 3 and seen[-1][1] == C.EncoderEstimates(0.015625, -4.0))
+    # Spun backwards by hand: the callback sees the wheel turn back and slow down.
+    peer.turn(1, -2.0)
+    assert wait_for(lambda: len(seen) > 3 and seen[-1][1].vel < -1.0 and seen[-1][1].pos < 0.0)
     sample = axis.read()
     assert 0.0 <= sample.encoder_age < 0.5 and 0.0 <= sample.heartbeat_age < 0.5
     assert sample.judge(0.5, 0.5) is None

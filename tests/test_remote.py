@@ -60,10 +60,13 @@ def test_axis_round_trip_across_processes(remote_plant):
     with DriveBus.open(BusConfig("remote", url)) as drive_bus:
         left = Axis(drive_bus, AxisConfig(node_id=1))
         right = Axis(drive_bus, AxisConfig(node_id=2, direction=-1))
-        # Cyclic feedback arrives from the other process (pos 1 rev, vel 20 rev/s).
+        # Cyclic feedback arrives from the other process: the free wheels turn at
+        # 1 rev/s (20 motor rev/s), the position advancing with them.
         assert wait_for(lambda: left.encoder is not None and right.heartbeat is not None)
-        assert left.encoder.value == C.EncoderEstimates(1.0, 20.0)
-        assert left.wheel_speed() == pytest.approx(2 * 3.141592653589793 * 0.2)
+        first = left.encoder.value
+        assert first.vel == pytest.approx(20.0, rel=1e-6)
+        assert left.wheel_speed() == pytest.approx(2 * 3.141592653589793 * 0.2, rel=1e-6)
+        assert wait_for(lambda: left.encoder.value.pos > first.pos + 1.0)
         assert left.set_controller_mode()
         hb = left.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=2.0)
         assert hb.axis_state == AxisState.CLOSED_LOOP_CONTROL
