@@ -430,3 +430,70 @@ def test_realtime_mode_holds_commands_and_publishes_on_schedule():
         plant.close()
         host.close()
         plant_bus.shutdown()
+
+
+def _feed(axis: DriveAxis, frame: can.Message, now: float) -> None:
+    axis.handle(CODEC.decode(frame), now)
+    axis.update(now)
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        SetLimits(100.0, 80.0),
+        SetInputVel(0.0),
+        SetControllerMode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH),
+        SetInputTorque(0.0),
+    ],
+    ids=lambda m: type(m).__name__,
+)
+def test_every_command_feeds_the_watchdog_and_requests_do_not(command):
+    """Firmware 0.6: any command frame to the axis feeds it (0.2 s here); RTR requests
+    (reads) do not, so a reading tool never keeps a drive armed."""
+    axis = _axis()
+    for k in range(1, 11):  # 1 s of a command every 0.1 s: still armed
+        _feed(axis, CODEC.encode(0, command), 0.1 * k)
+    assert axis.state == CLOSED
+    for k in range(1, 6):  # then reads only, every 0.05 s
+        _feed(axis, CODEC.request(0, Cmd.GET_ENCODER_ESTIMATES), 1.0 + 0.05 * k)
+    assert axis.state == AxisState.IDLE
+    assert axis.disarm_reason == AxisError.WATCHDOG_TIMER_EXPIRED
+    # A command for another node feeds nobody here.
+    other = _axis()
+    _feed(other, CODEC.encode(1, command), 0.15)
+    _feed(other, CODEC.encode(1, command), 0.3)
+    assert other.state == AxisState.IDLE
+
+
+def test_cyclic_rates_from_the_sim_toml(tmp_path):
+    """[drive] *_period keys make any Get_ message cyclic, at its own period."""
+    from sim.scenario import load_config
+
+    toml = tmp_path / "sim.toml"
+    toml.write_text(
+        "[drive]\niq_period = 0.02\ntorques_period = 0.05\nheartbeat_period = 0.2\n"
+        "[drive.right]\nencoder_period = 0.0\n"
+    )
+    cfg = replace(load_config(toml), lockstep_timeout=0.0)
+    plant, host, plant_bus = _open(cfg)
+    try:
+        frames = _cycles(plant, host, 100, torques=(0.0, 0.0))  # 1 s
+    finally:
+        plant.close()
+        host.close()
+        plant_bus.shutdown()
+    count = {}
+    for d in frames:
+        count[d.node_id, d.cmd] = count.get((d.node_id, d.cmd), 0) + 1
+    for node in (0, 1):
+        assert count[node, Cmd.GET_IQ] == 50
+        assert count[node, Cmd.GET_TORQUES] == 20
+        assert count[node, Cmd.HEARTBEAT] == 5
+        assert (node, Cmd.GET_POWERS) not in count  # not configured: RTR only
+    assert count[0, Cmd.GET_ENCODER_ESTIMATES] == 100
+    assert (1, Cmd.GET_ENCODER_ESTIMATES) not in count
+
+
+def test_bad_cyclic_period_names_the_key():
+    with pytest.raises(ValueError, match="iq_period"):
+        DriveParams(node_id=0, direction=1, iq_period=-0.01)
