@@ -46,7 +46,7 @@ motor turns [rev] and turns/s, with the same sign.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import can
 
@@ -157,12 +157,12 @@ class DriveParams:
     powers_period: float = 0.0
     bus_voltage: float = 24.0
     phase_resistance: float = 0.05
-    vel_gain: float = 1.0 / 6.0
-    vel_integrator_gain: float = 1.0 / 3.0
-    vel_integrator_limit: float = math.inf
-    vel_ramp_rate: float = 1.0
-    torque_ramp_rate: float = 0.01
-    vel_limit_tolerance: float = 1.2
+    vel_gain: float = ControllerConfig.vel_gain
+    vel_integrator_gain: float = ControllerConfig.vel_integrator_gain
+    vel_integrator_limit: float = ControllerConfig.vel_integrator_limit
+    vel_ramp_rate: float = ControllerConfig.vel_ramp_rate
+    torque_ramp_rate: float = ControllerConfig.torque_ramp_rate
+    vel_limit_tolerance: float = ControllerConfig.vel_limit_tolerance
     control_mode: int = ControlMode.TORQUE_CONTROL
     input_mode: int = InputMode.PASSTHROUGH
 
@@ -178,20 +178,14 @@ class DriveParams:
         self.controller_config()  # the controller's own checks name the bad key
 
     def controller_config(self) -> ControllerConfig:
-        """The boot configuration of this axis's controller."""
-        return ControllerConfig(
-            vel_gain=self.vel_gain,
-            vel_integrator_gain=self.vel_integrator_gain,
-            vel_integrator_limit=self.vel_integrator_limit,
-            vel_limit=self.vel_limit,
-            vel_limit_tolerance=self.vel_limit_tolerance,
-            vel_ramp_rate=self.vel_ramp_rate,
-            torque_ramp_rate=self.torque_ramp_rate,
-            current_soft_max=self.current_limit,
-            torque_constant=self.torque_constant,
-            control_mode=int(self.control_mode),
-            input_mode=int(self.input_mode),
-        )
+        """The boot configuration of this axis's controller: the fields the two share by
+        name, and the current limit as the controller's current_soft_max."""
+        shared = _CONTROLLER_FIELDS & {f.name for f in fields(self)}
+        values = {name: getattr(self, name) for name in shared}
+        return ControllerConfig(**values, current_soft_max=self.current_limit)
+
+
+_CONTROLLER_FIELDS = frozenset(f.name for f in fields(ControllerConfig))
 
 
 @dataclass

@@ -25,15 +25,15 @@ __all__ = ["bad_dlc_frame", "fresh_channel", "plant", "plant_on_virtual_bus", "s
 
 
 @contextmanager
-def plant_on_virtual_bus():
-    """sim's PyBullet plant (realtime mode) with its two emulated drives, nodes 0 and 1, on
-    a fresh virtual channel; yields (channel, plant)."""
+def plant_on_virtual_bus(config=None):
+    """sim's PyBullet plant (realtime mode, or the SimConfig given) with its two emulated
+    drives, nodes 0 and 1, on a fresh virtual channel; yields (channel, plant)."""
     from sim.plant import Plant
     from sim.scenario import SimConfig
 
     channel = fresh_channel("plant")
     bus = can.Bus(interface="virtual", channel=channel)
-    plant = Plant(SimConfig(mode="realtime"), bus)
+    plant = Plant(config or SimConfig(mode="realtime"), bus)
     plant.start()
     try:
         yield channel, plant

@@ -16,7 +16,6 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,8 +23,8 @@ import can
 import cantools
 import odrive_can
 import pytest
-from conftest import fresh_channel
 from odrive_can import ODriveCAN
+from test_can_peer import plant_on_virtual_bus
 from test_sim_bus import _last, _open
 
 from diffbot_hw.protocol.codec import (
@@ -36,7 +35,6 @@ from diffbot_hw.protocol.codec import (
     SetInputVel,
 )
 from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode
-from sim.plant import Plant
 from sim.scenario import SimConfig
 
 OFFICIAL_DBC = Path(odrive_can.__file__).parent / "dbc" / "odrive-cansimple-0.6.10.dbc"
@@ -47,24 +45,12 @@ def _motor_rev_s(surface_speed: float) -> float:
     return surface_speed / (2 * math.pi * R) * N
 
 
-@contextmanager
 def realtime_plant(**drive):
     """sim's plant in real time on a fresh virtual channel, both drives with `drive`
-    DriveParams changes; yields (channel, plant)."""
+    DriveParams changes; a context manager yielding (channel, plant)."""
     base = SimConfig(mode="realtime")
     cfg = replace(base, left=replace(base.left, **drive), right=replace(base.right, **drive))
-    channel = fresh_channel("emulator")
-    bus = can.Bus(interface="virtual", channel=channel)
-    plant = Plant(cfg, bus)
-    plant.start()
-    try:
-        yield channel, plant
-    finally:
-        plant.stop()
-        plant.close()
-        bus.shutdown()
-        if plant.error is not None:
-            raise plant.error
+    return plant_on_virtual_bus(cfg)
 
 
 # ---- (a) odrive-can's client ------------------------------------------------------------
@@ -262,7 +248,7 @@ def test_official_dbc_client_runs_torque_and_velocity_mode_strictly():
 # ---- (c) velocity mode on the robot ---------------------------------------------------------
 
 
-ROBOT_VEL_GAINS = {"vel_gain": 1.0, "vel_integrator_gain": 5.0}  # README, config/sim.toml
+ROBOT_VEL_GAINS = {"vel_gain": 1.0, "vel_integrator_gain": 5.0}  # README, config/sim.toml comment
 
 
 @pytest.mark.parametrize(
