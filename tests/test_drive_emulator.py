@@ -237,12 +237,14 @@ def test_official_dbc_client_runs_torque_and_velocity_mode_strictly():
     assert enc["Vel_Estimate"] == pytest.approx(-3.0, rel=0.05)
     assert version["Protocol_Version"] == 2 and version["Fw_Version_Minor"] == 6
     assert str(client.last("Heartbeat")["Axis_State"]) == "IDLE"
-    # Every cyclic message came at its period (median interval, within 20 % under load).
+    # Every cyclic message came at its period: counted against the encoder frames (the
+    # plant's simulated clock; wall-clock pacing under load does not enter).
+    n_enc = sum(1 for _, n in window if n == "Get_Encoder_Estimates")
+    assert n_enc > 100
     for key, name in CYCLIC.items():
-        stamps = [t for t, n in window if n == name]
-        assert len(stamps) >= 2, name
-        gaps = sorted(b - a for a, b in zip(stamps, stamps[1:], strict=False))
-        assert gaps[len(gaps) // 2] == pytest.approx(periods[key], rel=0.2), name
+        n = sum(1 for _, m in window if m == name)
+        expected = n_enc * periods["encoder_period"] / periods[key]
+        assert n == pytest.approx(expected, abs=1.5), (name, n, expected)
 
 
 # ---- (c) velocity mode on the robot ---------------------------------------------------------
