@@ -1,7 +1,8 @@
 """Third-party clients against the emulated ODrive (sim/drive.py) in sim's plant, and the
 drive's velocity mode on the robot.
 
-(a) odrive-can's own client (ODriveCAN, handed a python-can virtual bus) runs torque and
+(a) odrive-can's own client (ODriveCAN, handed a python-can virtual bus, or a remote one to a
+    `diffbot-sim --realtime` process) runs torque and
     velocity mode and reads every Get_ message it knows, without timeouts;
 (b) a generic python-can client that encodes with the official 0.6.10 DBC shipped in the
     odrive_can package and decodes everything it receives strictly (no truncation, every
@@ -15,6 +16,10 @@ from __future__ import annotations
 
 import asyncio
 import math
+import select
+import signal
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -23,6 +28,7 @@ import can
 import cantools
 import odrive_can
 import pytest
+from daemon_fixtures import free_port
 from odrive_can import ODriveCAN
 from test_can_peer import plant_on_virtual_bus
 from test_sim_bus import _last, _open
@@ -56,10 +62,9 @@ def realtime_plant(**drive):
 # ---- (a) odrive-can's client ------------------------------------------------------------
 
 
-async def _odrive_can_session(channel: str) -> dict:
+async def _odrive_can_session(bus: can.BusABC) -> dict:
     """An odrive-can user's session on axis 0: torque mode, then velocity mode (its
     example's VEL_RAMP), a setpoint every 50 ms, reads by its own request path."""
-    bus = can.Bus(interface="virtual", channel=channel)
     drv = ODriveCAN(axis_id=0, can_bus=bus)
     out: dict = {}
     await drv.start()
@@ -100,8 +105,12 @@ async def _odrive_can_session(channel: str) -> dict:
 def test_odrive_can_client_runs_torque_and_velocity_mode():
     # The watchdog on, at a period the client's own state polling (0.1 s) fits in.
     with realtime_plant(watchdog_timeout=1.0, vel_ramp_rate=10.0) as (channel, plant):
-        out = asyncio.run(_odrive_can_session(channel))
+        out = asyncio.run(_odrive_can_session(can.Bus(interface="virtual", channel=channel)))
         assert plant.axes[0].state == AxisState.IDLE  # drv.stop() idled it
+    _check_odrive_can_session(out)
+
+
+def _check_odrive_can_session(out: dict) -> None:
     iq = out["torque_iq"]
     assert iq["Iq_Setpoint"] == pytest.approx(0.5 / 0.05, rel=1e-6)  # tau / Kt
     assert 0.0 < iq["Iq_Measured"] <= iq["Iq_Setpoint"] * (1 + 1e-6)
@@ -114,6 +123,41 @@ def test_odrive_can_client_runs_torque_and_velocity_mode():
     assert out["vel_state"] == "CLOSED_LOOP_CONTROL"
     vel = out["vel_encoder"]["Vel_Estimate"]
     assert vel == pytest.approx(4.0, rel=0.05), out
+
+
+def test_odrive_can_client_against_the_diffbot_sim_process(tmp_path):
+    """The same session over python-can-remote against `diffbot-sim --realtime`, as a user
+    would run it (a sim TOML that sets the watchdog and the ramp rate)."""
+    config = tmp_path / "sim.toml"
+    config.write_text("[drive]\nwatchdog_timeout = 1.0\nvel_ramp_rate = 10.0\n")
+    script = Path(sys.executable).parent / "diffbot-sim"
+    command = [str(script)] if script.exists() else [sys.executable, "-m", "sim.cli"]
+    port = free_port()
+    proc = subprocess.Popen(
+        [*command, "--interface", "remote", "--port", str(port), "--realtime"]
+        + ["--config", str(config)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        ready, _, _ = select.select([proc.stdout], [], [], 30.0)
+        assert ready, "diffbot-sim did not report ready in 30 s"
+        line = proc.stdout.readline()
+        assert line.startswith("diffbot-sim ready remote ws://127.0.0.1:"), line
+        bus = can.Bus(interface="remote", channel=f"ws://127.0.0.1:{port}/")
+        try:
+            out = asyncio.run(_odrive_can_session(bus))
+        finally:
+            bus.shutdown()  # while the server is up (the client would on __del__, later)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    _check_odrive_can_session(out)
 
 
 # ---- (b) a generic python-can client with the official DBC --------------------------------
