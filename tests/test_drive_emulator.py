@@ -1,9 +1,9 @@
 """Third-party clients against the emulated ODrive (sim/drive.py) in sim's plant, and the
 drive's velocity mode on the robot.
 
-(a) odrive-can's own client (ODriveCAN, handed a python-can virtual bus, or a remote one to a
-    `diffbot-sim --realtime` process) runs torque and
-    velocity mode and reads every Get_ message it knows, without timeouts;
+(a) odrive-can's own client (ODriveCAN, handed a python-can virtual bus, or a remote one
+    to a `diffbot-sim --realtime` process) runs torque and velocity mode and reads every
+    Get_ message it knows, without timeouts;
 (b) a generic python-can client that encodes with the official 0.6.10 DBC shipped in the
     odrive_can package and decodes everything it receives strictly (no truncation, every
     frame id known, every choice named) runs both modes; every cyclic message arrives at

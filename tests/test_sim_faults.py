@@ -127,3 +127,28 @@ def test_payload_shift(clean):
     late = [(a.vel, b.vel) for (k, a), (_, b) in zip(got, ref, strict=True) if k >= 45]
     assert all(a != b for a, b in late)
     assert all(d.kind == FrameKind.OK for *_, d in frames)
+
+
+def test_misbehaviours_are_declared_and_checked():
+    from diffbot_hw.protocol.codec import CanSimpleCodec
+    from diffbot_hw.protocol.enums import AxisError, AxisState
+    from sim.drive import DriveParams
+    from sim.faults import MisbehavingDrive, Misbehaviour
+
+    with pytest.raises(ValueError, match="misbehaviour 'sulk'"):
+        Misbehaviour("sulk")
+    params = DriveParams(node_id=0, direction=1, watchdog_timeout=0.2)
+    closed = AxisState.CLOSED_LOOP_CONTROL
+    stuck = MisbehavingDrive(params, 0.2, 20.0, CanSimpleCodec(), how=Misbehaviour("stuck_closed"))
+    stuck.request_state(closed, 0.0)
+    stuck.request_state(AxisState.IDLE, 0.1)
+    stuck.update(1.0)  # neither IDLE nor its watchdog takes it out
+    assert stuck.state == closed
+    late = MisbehavingDrive(params, 0.2, 20.0, CanSimpleCodec(), state_delay=0.05)
+    late.request_state(closed, 0.0)
+    late.update(0.04)
+    assert late.state == AxisState.IDLE
+    late.update(0.05)
+    assert late.state == closed
+    late.update(0.3)  # the emulated firmware's watchdog still runs
+    assert late.state == AxisState.IDLE and late.disarm_reason == AxisError.WATCHDOG_TIMER_EXPIRED
