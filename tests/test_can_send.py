@@ -321,7 +321,7 @@ def test_absent_node_fails_without_commanding(plant, capsys):  # noqa: F811
 
 
 def test_a_drive_that_will_not_idle_is_reported_loudly(capsys):
-    """Scripted peer that ignores IDLE while in closed loop: the tool must say so."""
+    """An emulated drive stuck in closed loop (ignores IDLE): the tool must say so."""
     channel = fresh_channel()
     with scripted_drives(channel, nodes=(0,), behaviour="stuck_closed") as rig:
         (drive,) = rig.axes
@@ -341,7 +341,7 @@ def test_a_drive_that_will_not_idle_is_reported_loudly(capsys):
 
 
 def test_lost_feedback_stops_the_torque_and_says_why(capsys):
-    """Scripted peer that goes silent mid-run (it still hears commands): the tool stops
+    """An emulated drive that goes silent mid-run (it still hears commands): the tool stops
     within the feedback timeout, sends zero torque and IDLE, and reports both the cause
     and that IDLE could not be confirmed."""
     channel = fresh_channel()

@@ -1,8 +1,8 @@
 """Round trip across processes over python-can-remote on 127.0.0.1.
 
 The fixture starts tests/drive_peer.py in a subprocess: a loopback python-can-remote server
-with the scripted drives on its virtual channel. This process drives them as the daemon
-would, through DriveBus/Axis on the "remote" interface.
+with sim's emulated drives (a bench rig) on its virtual channel. This process drives them
+as the daemon would, through DriveBus/Axis on the "remote" interface.
 """
 
 from __future__ import annotations
