@@ -1,8 +1,7 @@
 """The path follower of Pitkänen et al. as pure functions and one stateful PathFollower.
 
-Imports numpy, scipy and filterpy only: no CAN, no clocks, no printing. The one edge is
-:func:`controller.path.load_path`, which reads a control-point file; everything else takes
-and returns values.
+Imports numpy, scipy and filterpy only: no CAN, no clocks, no files, no printing: everything
+takes and returns values (path files are read by :mod:`diffbot_hw.pathfile`).
 
 - :mod:`controller.path`: Bézier path, arc-length tables, run-time interpolation (III.A)
 - :mod:`controller.spatial`: planar spatial algebra and dynamics (eqs. 1-7, 24)

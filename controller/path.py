@@ -36,39 +36,22 @@ exact curve, not the interpolated one.
 Cost (bench/path_at.py, shared 2-core machine): at() median 4.9 µs, p99 7 µs;
 nearest() median 50-60 µs.
 
-Path files (:func:`load_path`, ``.json`` or ``.toml``), units metres::
-
-    {"closed": true, "segments": [[[x0, y0], [x1, y1], [x2, y2], [x3, y3]], ...]}
-
-or, chained, each segment's end point shared with the next segment's start::
-
-    {"closed": false, "points": [[x, y], ...]}   # 3n + 1 points for n open segments
-    {"closed": true,  "points": [[x, y], ...]}   # 3n points; the last segment ends at points[0]
-
-The same keys at the top level of a TOML file (``closed = true``, ``segments = [...]``).
-``closed`` is required, exactly one of ``segments``/``points`` must be given, and the
-optional free-text keys ``name`` and ``description`` are ignored. Anything else is a
-:class:`PathError`.
-
-Rejected (``PathError``, one line ``file: segment i: problem``, the offending segment index
-in ``.segment``): malformed or too deeply nested JSON/TOML, wrong shapes, empty lists,
-non-finite numbers, coordinates beyond ``MAX_COORDINATE`` (1e6 m), zero-length segments,
-segments whose derivative B'(u) vanishes (a cusp; includes a handle coinciding with its
-end point), gaps between consecutive segments (and, when closed, last to first), tangent
-reversals at a joint and, unless ``max_kink`` is raised, corners at a joint.
+Input (:class:`BezierPath`): control points (n, 4, 2) [m]; path files are read by
+:mod:`diffbot_hw.pathfile` (this package reads no files). Rejected
+(:class:`PathGeometryError`, the offending segment index in ``.segment``): wrong shapes,
+empty input, non-finite numbers, coordinates beyond ``MAX_COORDINATE`` (1e6 m),
+zero-length segments, segments whose derivative B'(u) vanishes (a cusp; includes a handle
+coinciding with its end point), gaps between consecutive segments (and, when closed, last
+to first), tangent reversals at a joint and, unless ``max_kink`` is raised, corners at a
+joint.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import reprlib
-import tomllib
 from bisect import bisect_left, bisect_right
 from collections.abc import Sequence
 from dataclasses import dataclass
-from os import PathLike
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -78,11 +61,9 @@ __all__ = [
     "MAX_COORDINATE",
     "TABLE_COLUMNS",
     "BezierPath",
-    "PathError",
+    "PathGeometryError",
     "PathPoint",
     "figure_eight",
-    "load_path",
-    "path_from_dict",
 ]
 
 TABLE_COLUMNS = ("s", "u", "x", "y", "dx_du", "dy_du", "d2x_du2", "d2y_du2", "c", "dc_du")
@@ -101,32 +82,17 @@ _MIN_SEGMENT_LENGTH = 1e-9
 MAX_COORDINATE = 1e6
 
 
-_REPR = reprlib.Repr()
-_REPR.maxlevel, _REPR.maxlist, _REPR.maxstring, _REPR.maxother = 3, 5, 40, 40
-_REPR.maxlong = 40
-
-
-def _short(value: Any) -> str:
-    """A bounded repr for messages: a deeply nested or huge value must not blow up."""
-    return _REPR.repr(value)
-
-
-class PathError(ValueError):
-    """A path that cannot be followed or parsed, as one line: ``file: segment i: problem``.
+class PathGeometryError(ValueError):
+    """Control points that do not make a followable path: ``segment i: problem``.
 
     ``segment`` names the offending segment (None when the problem is not a segment's),
-    ``file`` the path file (None for paths built in code), ``detail`` the problem alone.
+    ``detail`` the problem alone (:mod:`diffbot_hw.pathfile` adds the file to it).
     """
 
-    def __init__(
-        self, message: str, segment: int | None = None, file: str | PathLike[str] | None = None
-    ) -> None:
-        where = "" if file is None else f"{file}: "
-        if segment is not None:
-            where += f"segment {segment}: "
+    def __init__(self, message: str, segment: int | None = None) -> None:
+        where = "" if segment is None else f"segment {segment}: "
         super().__init__(where + " ".join(str(message).split()))
         self.segment = segment
-        self.file = file
         self.detail = message
 
 
@@ -236,46 +202,32 @@ def _curvature(d1: NDArray, d2: NDArray, d3: NDArray) -> tuple[NDArray, NDArray]
 
 
 def _as_segments(segments: Any) -> NDArray[np.float64]:
-    """Validate the nesting (n, 4, 2) segment by segment so errors can name the segment."""
-    if isinstance(segments, np.ndarray):
-        if segments.ndim != 3 or segments.shape[1:] != (4, 2):
-            raise PathError(f"segments must have shape (n, 4, 2), got {segments.shape}")
-        rows = list(segments)
-    elif isinstance(segments, Sequence) and not isinstance(segments, str | bytes):
-        rows = list(segments)
-    else:
-        raise PathError(f"segments must be a sequence of 4 control points, got {_short(segments)}")
-    if not rows:
-        raise PathError("a path needs at least one segment")
-    out = np.empty((len(rows), 4, 2))
-    for i, seg in enumerate(rows):
-        if isinstance(seg, str | bytes) or len(seg) != 4:
-            raise PathError("needs exactly 4 control points [[x, y], ...]", i)
-        for k, pt in enumerate(seg):
-            if isinstance(pt, str | bytes) or len(pt) != 2:
-                raise PathError(f"control point {k} must be [x, y], got {_short(pt)}", i)
-            for j, v in enumerate(pt):
-                if isinstance(v, bool) or not isinstance(v, int | float | np.number):
-                    raise PathError(f"control point {k} has a non-number {_short(v)}", i)
-                try:
-                    out[i, k, j] = float(v)
-                except OverflowError:
-                    raise PathError(
-                        f"control point {k} has a number too large: {_short(v)}", i
-                    ) from None
-                if not math.isfinite(out[i, k, j]):
-                    raise PathError(f"control point {k} is non-finite: {_short(pt)}", i)
-                if abs(out[i, k, j]) > MAX_COORDINATE:
-                    raise PathError(
-                        f"control point {k} = {_short(pt)} lies beyond +-{MAX_COORDINATE:g} m", i
-                    )
+    """Control points as a float array (n, 4, 2); a bad one names its segment."""
+    if isinstance(segments, str | bytes):
+        raise PathGeometryError("segments must be numbers (n, 4, 2), not a string")
+    try:
+        out = np.array(segments, dtype=float)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise PathGeometryError(f"segments must be numbers of shape (n, 4, 2): {exc}") from None
+    if out.ndim != 3 or out.shape[1:] != (4, 2):
+        if out.size == 0:
+            raise PathGeometryError("a path needs at least one segment")
+        raise PathGeometryError(f"segments must have shape (n, 4, 2), got {out.shape}")
+    bad = ~(np.abs(out) <= MAX_COORDINATE)  # also catches NaN
+    if bad.any():
+        i, k, _ = (int(v) for v in np.argwhere(bad)[0])
+        pt = out[i, k].tolist()
+        what = "is non-finite" if not np.isfinite(out[i, k]).all() else "lies beyond"
+        raise PathGeometryError(
+            f"control point {k} = {pt} {what} (limit +-{MAX_COORDINATE:g} m)", i
+        )
     return out
 
 
 def _check_segment(i: int, seg: NDArray[np.float64], coef: NDArray[np.float64]) -> None:
     polygon = float(np.sum(np.hypot(*np.diff(seg, axis=0).T)))
     if polygon <= _MIN_SEGMENT_LENGTH:
-        raise PathError("zero length (all four control points coincide)", i)
+        raise PathGeometryError("zero length (all four control points coincide)", i)
     # |B'(t)|² is a quartic; its minimum on [0, 1] is at an end or a real root of its
     # derivative, so this finds a cusp exactly rather than by sampling.
     a, b, c = coef[1], 2.0 * coef[2], 3.0 * coef[3]  # B'(t) = a + b t + c t²
@@ -294,7 +246,7 @@ def _check_segment(i: int, seg: NDArray[np.float64], coef: NDArray[np.float64]) 
             if t[k] == 0.0
             else ("control point 2 equals control point 3" if t[k] == 1.0 else "a cusp")
         )
-        raise PathError(f"B'(u) vanishes at local u = {t[k]:.6g} ({where})", i)
+        raise PathGeometryError(f"B'(u) vanishes at local u = {t[k]:.6g} ({where})", i)
 
 
 def _check_joint(
@@ -304,7 +256,7 @@ def _check_joint(
     gap = float(np.hypot(*(start - end)))
     label = f"(joint with segment {prev}{', closing the path' if nxt < prev else ''})"
     if gap > joint_tol:
-        raise PathError(
+        raise PathGeometryError(
             f"starts at {start.tolist()} but segment {prev} ends at {end.tolist()}, "
             f"gap {gap:.3g} m > joint_tol {joint_tol:g} m {label}",
             nxt,
@@ -313,9 +265,11 @@ def _check_joint(
     t_out = segments[nxt, 1] - segments[nxt, 0]
     turn = math.atan2(float(t_in[0] * t_out[1] - t_in[1] * t_out[0]), float(t_in @ t_out))
     if abs(turn) >= math.pi / 2:
-        raise PathError(f"tangent reversal (cusp) of {math.degrees(turn):.1f} deg {label}", nxt)
+        raise PathGeometryError(
+            f"tangent reversal (cusp) of {math.degrees(turn):.1f} deg {label}", nxt
+        )
     if abs(turn) > max_kink:
-        raise PathError(
+        raise PathGeometryError(
             f"corner of {math.degrees(turn):.3g} deg > max_kink "
             f"{math.degrees(max_kink):.3g} deg {label}",
             nxt,
@@ -343,13 +297,13 @@ class BezierPath:
         max_kink: float = math.radians(1.0),
     ) -> None:
         if not isinstance(closed, bool | np.bool_):
-            raise PathError(f"closed must be true or false, got {_short(closed)}")
+            raise PathGeometryError(f"closed must be true or false, not {type(closed).__name__}")
         if not (math.isfinite(samples_per_metre) and samples_per_metre > 0):
-            raise PathError(f"samples_per_metre must be > 0, got {samples_per_metre!r}")
+            raise PathGeometryError(f"samples_per_metre must be > 0, got {samples_per_metre!r}")
         if min_samples_per_segment < 1:
-            raise PathError("min_samples_per_segment must be >= 1")
+            raise PathGeometryError("min_samples_per_segment must be >= 1")
         if not (max_kink >= 0.0 and joint_tol >= 0.0):
-            raise PathError("max_kink and joint_tol must be >= 0")
+            raise PathGeometryError("max_kink and joint_tol must be >= 0")
         seg = _as_segments(segments)
         coefs = _bezier_power(seg)
         for i in range(len(seg)):
@@ -370,7 +324,7 @@ class BezierPath:
         for i in range(n):
             arc = _ArcLength(coefs[i])
             if arc.length <= _MIN_SEGMENT_LENGTH:
-                raise PathError(f"zero arc length ({arc.length:.3g} m)", i)
+                raise PathGeometryError(f"zero arc length ({arc.length:.3g} m)", i)
             m = max(min_samples_per_segment, math.ceil(arc.length * samples_per_metre))
             s_local = arc.length * np.arange(m + 1) / m
             s_local[-1] = arc.length  # so the joint rows of both segments share one s
@@ -409,23 +363,6 @@ class BezierPath:
         self._kv0: list[float] = np.concatenate([v[:-1] for v in speeds]).tolist()
         self._kv1: list[float] = np.concatenate([v[1:] for v in speeds]).tolist()
         self._pcoef = [tuple(map(float, c.ravel())) for c in coefs]
-
-    # ------------------------------------------------------------------ construction
-    @classmethod
-    def from_points(cls, points: ArrayLike, closed: bool, **kwargs: Any) -> BezierPath:
-        """Chained control points: 3n + 1 (open) or 3n (closed, ends at points[0])."""
-        if isinstance(points, str | bytes) or not isinstance(points, Sequence | np.ndarray):
-            raise PathError(f"points must be a list of [x, y], got {_short(points)}")
-        pts = list(points)
-        m = len(pts)
-        if closed:
-            if m < 3 or m % 3:
-                raise PathError(f"a closed chain needs 3n points (n >= 1), got {m}")
-            pts = pts + [pts[0]]
-        elif m < 4 or (m - 1) % 3:
-            raise PathError(f"an open chain needs 3n + 1 points (n >= 1), got {m}")
-        segs = [pts[3 * i : 3 * i + 4] for i in range((len(pts) - 1) // 3)]
-        return cls(segs, closed, **kwargs)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -743,84 +680,9 @@ class BezierPath:
         )
         return s + lap * self._length
 
-    # ------------------------------------------------------------------ serialisation
-    def to_dict(self) -> dict[str, Any]:
-        """``{"closed": bool, "segments": [[[x, y] * 4] * n]}``, the file schema."""
-        return {"closed": self._closed, "segments": self._segments.tolist()}
-
-    def to_json(self, **extra: Any) -> str:
-        """The file schema as JSON, one segment per line; ``extra`` adds e.g. a name."""
-        head = "".join(f"  {json.dumps(k)}: {json.dumps(v)},\n" for k, v in extra.items())
-        segs = ",\n".join(f"    {json.dumps(seg)}" for seg in self._segments.tolist())
-        closed = "true" if self._closed else "false"
-        return f'{{\n{head}  "closed": {closed},\n  "segments": [\n{segs}\n  ]\n}}\n'
-
-    def to_toml(self) -> str:
-        lines = [f"closed = {'true' if self._closed else 'false'}", "segments = ["]
-        for seg in self._segments:
-            pts = ", ".join(f"[{float(x)!r}, {float(y)!r}]" for x, y in seg)
-            lines.append(f"  [{pts}],")
-        lines.append("]")
-        return "\n".join(lines) + "\n"
-
     def __repr__(self) -> str:
         kind = "closed" if self._closed else "open"
         return f"BezierPath({self.n_segments} segments, {kind}, length={self._length:.6g} m)"
-
-
-def path_from_dict(data: Any, **kwargs: Any) -> BezierPath:
-    """A :class:`BezierPath` from the file schema (see the module docstring)."""
-    if not isinstance(data, dict):
-        raise PathError(f"a path file must hold a table/object, got {type(data).__name__}")
-    unknown = set(data) - {"closed", "segments", "points", "name", "description"}
-    if unknown:
-        raise PathError(f"unknown keys {sorted(unknown)} (expected closed, segments|points)")
-    if "closed" not in data:
-        raise PathError("missing key 'closed' (true or false)")
-    closed = data["closed"]
-    if not isinstance(closed, bool):
-        raise PathError(f"'closed' must be true or false, got {_short(closed)}")
-    if ("segments" in data) == ("points" in data):
-        raise PathError("give exactly one of 'segments' and 'points'")
-    if "segments" in data:
-        return BezierPath(data["segments"], closed, **kwargs)
-    return BezierPath.from_points(_check_points(data["points"]), closed, **kwargs)
-
-
-def _check_points(points: Any) -> list[Any]:
-    if isinstance(points, str | bytes) or not isinstance(points, Sequence):
-        raise PathError(f"'points' must be a list of [x, y], got {_short(points)}")
-    for j, pt in enumerate(points):
-        if isinstance(pt, str | bytes) or not isinstance(pt, Sequence) or len(pt) != 2:
-            raise PathError(f"point {j} must be [x, y], got {_short(pt)}", max(j - 1, 0) // 3)
-    return list(points)
-
-
-def load_path(file: str | PathLike[str], **kwargs: Any) -> BezierPath:
-    """Read a path file (``.json`` or ``.toml``, schema in the module docstring)."""
-    p = Path(file)
-    suffix = p.suffix.lower()
-    if suffix not in (".json", ".toml"):
-        raise PathError(f"unknown path file type {p.suffix!r} (use .json or .toml)", file=p)
-    kind = suffix[1:].upper()
-    try:
-        if suffix == ".json":
-            data = json.loads(p.read_text(encoding="utf-8"))
-        else:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise PathError(f"malformed {kind}: {exc}", file=p) from None
-    except RecursionError:
-        raise PathError(f"malformed {kind}: nested too deeply", file=p) from None
-    try:
-        return path_from_dict(data, **kwargs)
-    except PathError as exc:
-        raise PathError(exc.detail, exc.segment, file=p) from None
-    except RecursionError:
-        raise PathError("nested too deeply to be a path", file=p) from None
-    except (ArithmeticError, ValueError, TypeError) as exc:
-        # anything the checks above let through must still name the file
-        raise PathError(f"cannot be used as a path: {exc}", file=p) from None
 
 
 def figure_eight(
@@ -841,9 +703,9 @@ def figure_eight(
 
     for name, v in (("length_x", length_x), ("width_y", width_y)):
         if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-            raise PathError(f"{name} must be a positive number, got {v!r}")
+            raise PathGeometryError(f"{name} must be a positive number, got {v!r}")
     if not (isinstance(n_segments, int) and n_segments >= 4):
-        raise PathError(f"n_segments must be an integer >= 4, got {n_segments!r}")
+        raise PathGeometryError(f"n_segments must be an integer >= 4, got {n_segments!r}")
     theta = np.linspace(0.0, 2.0 * np.pi, n_segments + 1)
     pts = np.column_stack([0.5 * length_x * np.sin(theta), 0.5 * width_y * np.sin(2 * theta)])
     pts[-1] = pts[0]

@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable, Sequence
 
 from controller.follower import Command, PathFollower
-from controller.path import BezierPath, figure_eight, load_path
+from controller.path import BezierPath, figure_eight
 from controller.spatial import Inertia, corrupted
 from controller.speed_plan import MotorLimits, plan_for_follower
 from diffbot_hw import realtime
@@ -51,6 +51,7 @@ from diffbot_hw.loop import (
 from diffbot_hw.mcap_log import FoxgloveLog, RunClock, Scene
 from diffbot_hw.motor import Axis
 from diffbot_hw.odometry import Pose, wrap_angle
+from diffbot_hw.pathfile import load_path
 from diffbot_hw.telemetry import TelemetryWriter
 
 log = logging.getLogger("diffbotd")

@@ -38,7 +38,7 @@ from diffbot_hw.bus import serve_remote  # the one loopback bridge server
 from sim.faults import Disarm, EncoderFreeze, PayloadShift
 from sim.imu import ImuBiasStep, ImuSilence, ImuStuck
 from sim.scenario import SimConfig, load_config
-from sim.world import Obstacle, load_path_json, obstacles_on_path
+from sim.world import Obstacle, load_path_points, obstacles_on_path
 
 __all__ = ["main", "parse_args", "config_from_args"]
 
@@ -103,7 +103,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     run.add_argument("--gui", action="store_true", help="PyBullet GUI (default headless)")
     run.add_argument("--duration", type=float, default=None, help="simulated seconds")
     run.add_argument("--config", type=Path, default=None, help=f"TOML (default {DEFAULT_CONFIG})")
-    run.add_argument("--path", type=Path, default=None, help="Bezier control-point JSON to draw")
+    run.add_argument(
+        "--path", type=Path, default=None, help="Bezier control-point file (.json or .toml) to draw"
+    )
     run.add_argument("--lockstep-timeout", type=float, default=None, help="wall seconds")
     run.add_argument(
         "--foxglove",
@@ -304,8 +306,8 @@ def main(argv: list[str] | None = None) -> int:
     points, closed = ([], False)
     if path_file:
         try:
-            points, closed = load_path_json(path_file, per_segment=12)
-        except (OSError, ValueError, KeyError) as exc:
+            points, closed = load_path_points(path_file, per_segment=12)
+        except (OSError, ValueError) as exc:
             log.warning("path %s not drawn: %s", path_file, exc)
 
     from sim.plant import Plant  # PyBullet is imported only once the arguments are good

@@ -1,8 +1,9 @@
 """The world the robot drives in: ground, optional slope, 10 cm cuboid obstacles, the path.
 
 The path is only drawn (the simulator never follows it): it comes in as points or as a
-callable returning points, so sim/ needs nothing from controller/. `load_path_json` reads
-the project's Bezier control-point files (config/paths/*.json) and samples them.
+callable returning points, so sim/ needs nothing from controller/. `load_path_points` reads
+the project's Bezier control-point files (config/paths/*.json, *.toml) with the robot side's
+reader, `diffbot_hw.pathfile`, and samples them.
 
 Slope: an infinite uniform incline is modelled by tilting gravity, g = -g0 (cos b z +
 sin b u) with u the horizontal uphill direction; the contact geometry stays that of a
@@ -11,18 +12,19 @@ flat floor, which is exact for a uniform slope and keeps obstacles and path draw
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from diffbot_hw.pathfile import read_path
 
 __all__ = [
     "Obstacle",
     "World",
     "WorldParams",
     "bezier_points",
-    "load_path_json",
+    "load_path_points",
     "obstacles_on_path",
 ]
 
@@ -110,12 +112,11 @@ def obstacles_on_path(
     return tuple(out)
 
 
-def load_path_json(path: str | Path, per_segment: int = 40) -> tuple[list[Point], bool]:
-    """Sampled points and the closed flag of a {"closed": bool, "segments": [[[x, y]*4]...]}
-    control-point file."""
-    data = json.loads(Path(path).read_text())
-    segments = [[(float(p[0]), float(p[1])) for p in seg] for seg in data["segments"]]
-    return bezier_points(segments, per_segment), bool(data.get("closed", False))
+def load_path_points(path: str | Path, per_segment: int = 40) -> tuple[list[Point], bool]:
+    """Sampled points and the closed flag of a path file (``diffbot_hw.pathfile``; a bad
+    file raises its ``PathError``, a ValueError naming the file and the segment)."""
+    cp = read_path(path)
+    return bezier_points(cp.segments, per_segment), cp.closed
 
 
 class World:

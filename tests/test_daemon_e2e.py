@@ -57,9 +57,9 @@ from daemon_fixtures import (
 from drive_peer import DrivePeer, PeerNode
 
 from controller.feasibility import FeasibilityCase
-from controller.path import load_path
 from diffbot_hw.bus import serve_remote
 from diffbot_hw.daemon import main
+from diffbot_hw.pathfile import load_path
 from diffbot_hw.protocol.enums import AxisError
 from sim.plant import GroundTruth, Plant
 from sim.scenario import SimConfig

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from controller.path import load_path
+from diffbot_hw.pathfile import load_path
 from sim.faults import PayloadShift
-from sim.world import load_path_json
+from sim.world import load_path_points
 from tools import experiment
 from tools.experiments.metrics import lap_metrics, read_telemetry
 from tools.experiments.report import REPORT_SET
@@ -42,7 +42,7 @@ def report(tmp_path_factory):
 
 def _polyline_distance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Distance of each point to a dense polyline of the figure-eight (segments, exact)."""
-    pts, _ = load_path_json(FIGURE_EIGHT, per_segment=400)
+    pts, _ = load_path_points(FIGURE_EIGHT, per_segment=400)
     p = np.array(pts)
     a, b = p[:-1], p[1:]
     ab = b - a

@@ -9,7 +9,8 @@ import pytest
 
 from controller.follower import PathFollower, RobotState, WheelLimits
 from controller.params import FollowerParams
-from controller.path import figure_eight, load_path
+from controller.path import figure_eight
+from diffbot_hw.pathfile import load_path
 from sim.rigid_body import PlantParams, RigidBodyPlant
 
 ROOT = Path(__file__).resolve().parents[1]

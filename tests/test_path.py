@@ -18,9 +18,7 @@ c 2.8e-4 1/m (bound 3.0e-4), c' 4.3e-4 1/m² (bound 8.4e-4).
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,14 +30,10 @@ from scipy.optimize import brentq
 from controller.path import (
     TABLE_COLUMNS,
     BezierPath,
-    PathError,
+    PathGeometryError,
     PathPoint,
     figure_eight,
-    load_path,
-    path_from_dict,
 )
-
-CONFIG = Path(__file__).resolve().parents[1] / "config" / "paths"
 
 
 # ---------------------------------------------------------------- independent reference
@@ -155,7 +149,7 @@ def s_curve() -> BezierPath:
         [8, 0],
         [9, 0],
     ]
-    return BezierPath.from_points(pts, closed=False)
+    return BezierPath([pts[i : i + 4] for i in range(0, len(pts) - 1, 3)], closed=False)
 
 
 def max_row_spacing(path: BezierPath) -> float:
@@ -445,7 +439,7 @@ def test_figure_eight_scales_and_rejects_bad_sizes():
     assert p.length == pytest.approx(2 * 30.486, rel=1e-4)
     assert p.n_segments == 32
     for kw in ({"length_x": 0.0}, {"width_y": -1.0}, {"length_x": math.nan}, {"n_segments": 2}):
-        with pytest.raises(PathError):
+        with pytest.raises(PathGeometryError):
             figure_eight(**kw)
 
 
@@ -597,13 +591,10 @@ def replaced(i: int, seg: list) -> list:
         (GOOD, True, 0, "closing"),
         (replaced(1, [[3, 0], [2, 0], [2, -1], [3, -1]]), False, 1, "reversal"),
         (replaced(1, [[3, 0], [4, 1], [5, 1], [6, 1]]), False, 1, "corner"),
-        (replaced(2, [[6, 1], [7, 1], [8, 1]]), False, 2, "4 control points"),
-        (replaced(1, [[3, 0], [4, 0, 0], [5, 1], [6, 1]]), False, 1, "control point 1"),
-        (replaced(0, [[0, 0], [1, "a"], [2, 0], [3, 0]]), False, 0, "non-number"),
     ],
 )
 def test_bad_segments_name_the_segment(segments, closed, index, words):
-    with pytest.raises(PathError, match=words) as err:
+    with pytest.raises(PathGeometryError, match=words) as err:
         BezierPath(segments, closed)
     assert err.value.segment == index
     assert f"segment {index}" in str(err.value)
@@ -611,32 +602,32 @@ def test_bad_segments_name_the_segment(segments, closed, index, words):
 
 def test_closed_single_segment_with_cusps():
     # B' stays parallel to (2, 1) and vanishes twice: the "loop" is a doubled-back line.
-    with pytest.raises(PathError, match="vanishes") as err:
+    with pytest.raises(PathGeometryError, match="vanishes") as err:
         BezierPath([[[0, 0], [2, 1], [-2, -1], [0, 0]]], True)
     assert err.value.segment == 0
     # A single closed cubic cannot be G1 at its start without degenerating like that;
     # with a 60 deg corner there it is a valid loop once max_kink allows the corner.
     tear = [[0, 0], [2, 0], [-1, -math.sqrt(3)], [0, 0]]
-    with pytest.raises(PathError, match="corner"):
+    with pytest.raises(PathGeometryError, match="corner"):
         BezierPath([tear], True)
     loop = BezierPath([tear], True, max_kink=math.radians(61))
     assert loop.closed and loop.n_segments == 1 and loop.length > 2.0
 
 
 def test_other_bad_input():
-    with pytest.raises(PathError, match="at least one"):
+    with pytest.raises(PathGeometryError, match="at least one"):
         BezierPath([], False)
-    with pytest.raises(PathError, match="shape"):
+    with pytest.raises(PathGeometryError, match="shape"):
         BezierPath(np.zeros((2, 3, 2)), False)
-    with pytest.raises(PathError):
+    with pytest.raises(PathGeometryError):
         BezierPath("not a path", False)
-    with pytest.raises(PathError, match="closed"):
+    with pytest.raises(PathGeometryError, match="closed"):
         BezierPath(GOOD, "yes")  # type: ignore[arg-type]
-    with pytest.raises(PathError, match="3n"):
-        BezierPath.from_points([[0, 0], [1, 0], [2, 0]], closed=False)
-    with pytest.raises(PathError, match="3n"):
-        BezierPath.from_points([[0, 0], [1, 0], [2, 0], [3, 0]], closed=True)
-    assert issubclass(PathError, ValueError)
+    with pytest.raises(PathGeometryError, match="non-finite"):
+        BezierPath([[[0, 0], [1, 0], [2, 0], [3, "nan"]]], False)
+    with pytest.raises(PathGeometryError, match="numbers"):
+        BezierPath([[[0, 0], [1, 0], [2, 0], [3, "a"]]], False)
+    assert issubclass(PathGeometryError, ValueError)
 
 
 def test_corner_accepted_when_allowed_but_reversal_never():
@@ -644,94 +635,15 @@ def test_corner_accepted_when_allowed_but_reversal_never():
     path = BezierPath(corner, False, max_kink=math.radians(60))
     assert path.at(3.0 + 1e-9).alpha == pytest.approx(math.pi / 4, abs=1e-6)
     reversal = replaced(1, [[3, 0], [2, 0], [2, -1], [3, -1]])
-    with pytest.raises(PathError, match="reversal"):
+    with pytest.raises(PathGeometryError, match="reversal"):
         BezierPath(reversal, False, max_kink=math.pi)
 
 
 def test_tiny_gap_within_tolerance_is_accepted():
     segs = replaced(2, [[6, 1 + 1e-8], [7, 1], [8, 1], [9, 1]])
     assert BezierPath(segs, False).n_segments == 3
-    with pytest.raises(PathError, match="gap"):
+    with pytest.raises(PathGeometryError, match="gap"):
         BezierPath(segs, False, joint_tol=1e-9)
-
-
-# ---------------------------------------------------------------- files
-def test_json_round_trip(tmp_path, eight):
-    f = tmp_path / "p.json"
-    f.write_text(eight.to_json(name="x"))
-    back = load_path(f)
-    assert back.closed and np.array_equal(back.segments, eight.segments)
-    assert back.length == eight.length
-    assert back.at(12.3) == eight.at(12.3)
-
-
-def test_toml_round_trip(tmp_path):
-    path = s_curve()
-    f = tmp_path / "p.toml"
-    f.write_text(path.to_toml())
-    back = load_path(f)
-    assert not back.closed and np.array_equal(back.segments, path.segments)
-    assert back.at(4.4) == path.at(4.4)
-
-
-def test_chained_points_form(tmp_path):
-    pts = [[0, 0], [1, 0], [1, 2], [0, 2], [-1, 2], [-1, 0]]
-    closed = BezierPath.from_points(pts, closed=True)
-    assert closed.n_segments == 2
-    assert np.array_equal(closed.segments[-1, 3], [0, 0])
-    f = tmp_path / "c.json"
-    f.write_text(json.dumps({"closed": True, "points": pts}))
-    assert np.array_equal(load_path(f).segments, closed.segments)
-    opened = path_from_dict({"closed": False, "points": pts[:4]})
-    assert opened.n_segments == 1 and not opened.closed
-
-
-def test_default_path_files():
-    eight = load_path(CONFIG / "figure_eight.json")
-    ref = figure_eight()
-    assert eight.closed
-    np.testing.assert_allclose(eight.segments, ref.segments, atol=1e-12)
-    lane = load_path(CONFIG / "example_open.toml")
-    assert not lane.closed and lane.n_segments == 3
-    end = lane.at(lane.length)
-    assert (end.x, end.y) == (8.0, 1.0)
-
-
-@pytest.mark.parametrize(
-    ("name", "text", "words"),
-    [
-        ("p.yaml", "closed: true", "unknown path file type"),
-        ("p.json", '{"closed": true, "segments": [', "malformed JSON"),
-        ("p.toml", "closed = true\nsegments = [[[0, 0]", "malformed TOML"),
-        ("p.json", "[1, 2]", "table/object"),
-        ("p.json", '{"segments": []}', "missing key 'closed'"),
-        ("p.json", '{"closed": 1, "segments": []}', "true or false"),
-        ("p.json", '{"closed": false}', "exactly one"),
-        ("p.json", '{"closed": false, "segment": []}', "unknown keys"),
-        ("p.json", '{"closed": false, "segments": []}', "at least one"),
-        ("p.json", '{"closed": false, "points": [[0, 0], [1, 0]]}', "3n"),
-        ("p.toml", "closed = false\npoints = [[0, 0], [1, 0], [2, 0], [3]]", "point 3"),
-        (
-            "p.json",
-            '{"closed": false, "segments": [[[0,0],[1,0],[2,0],[3,0]], [[3,1],[4,1],[5,1],[6,1]]]}',
-            "segment 1",
-        ),
-    ],
-)
-def test_bad_files(tmp_path, name, text, words):
-    f = tmp_path / name
-    f.write_text(text)
-    with pytest.raises(PathError, match=words) as err:
-        load_path(f)
-    assert str(f) in str(err.value)
-
-
-def test_bad_file_error_keeps_segment(tmp_path):
-    f = tmp_path / "p.json"
-    f.write_text(json.dumps({"closed": False, "segments": replaced(2, [[6, 1], [7, 1], [8, 1]])}))
-    with pytest.raises(PathError) as err:
-        load_path(f)
-    assert err.value.segment == 2
 
 
 # ---------------------------------------------------------------- properties
@@ -757,7 +669,7 @@ def random_paths(draw):
 def test_random_paths_are_monotone_and_unit_tangent(segs, fractions):
     try:
         path = BezierPath(segs, False)
-    except PathError:
+    except PathGeometryError:
         assume(False)
         return
     tab = path.table
@@ -779,43 +691,3 @@ def test_random_paths_are_monotone_and_unit_tangent(segs, fractions):
             # Chords are never longer than the arc: interpolated positions are 1-Lipschitz.
             assert math.hypot(pt.x - prev.x, pt.y - prev.y) <= (pt.s - prev.s) * (1 + 1e-9) + 1e-12
         prev = pt
-
-
-# ---------------------------------------------------------------- hostile files
-@pytest.mark.parametrize(
-    ("text", "words", "segment"),
-    [
-        ('{"closed": true, "segments": ' + "[" * 100_000 + "]" * 100_000 + "}",
-         "nested too deeply", None),
-        ('{"closed": false, "segments": [[[0,0],[1,0],[2,0],' + "[" * 5000 + "]" * 5000
-         + "]]}", "nested too deeply", None),
-        ('{"closed": false, "segments": [[[0,0],[1,0],[2,0],[' + "[" * 50 + "]" * 50
-         + ', 0]]]}', "control point 3 has a non-number", 0),
-        ('{"closed": false, "segments": [[[0,0],[1,0],[2,0],[3,0]], '
-         '[[3,0],[1e308,0],[5,0],[6,0]]]}', "beyond", 1),
-        ('{"closed": false, "segments": [[[0,0],[1,0],[2,0],[1e999,0]]]}', "non-finite", 0),
-        ('{"closed": false, "segments": [[[0,0],[1,0],[2,0],[' + "9" * 400 + ',0]]]}',
-         "too large", 0),
-        ('{"closed": false, "points": [' + "[" * 50 + "]" * 50 + "]}", "point 0", 0),
-    ],
-)  # fmt: skip
-def test_hostile_files_give_one_line_naming_file_and_segment(tmp_path, text, words, segment):
-    f = tmp_path / "evil.json"
-    f.write_text(text)
-    with pytest.raises(PathError, match=words) as err:
-        load_path(f)
-    msg = str(err.value)
-    assert msg.startswith(f"{f}: ") and "\n" not in msg and len(msg) < 400, msg
-    assert err.value.segment == segment and err.value.file == f
-    if segment is not None:
-        assert msg.count("segment") == 1, msg
-        assert msg.startswith(f"{f}: segment {segment}: "), msg
-
-
-def test_file_errors_name_the_segment_once(tmp_path):
-    f = tmp_path / "p.json"
-    f.write_text(json.dumps({"closed": False, "segments": replaced(2, [[6, 1], [7, 1], [8, 1]])}))
-    with pytest.raises(PathError) as err:
-        load_path(f)
-    assert str(err.value).startswith(f"{f}: segment 2: ")
-    assert str(err.value).count("segment 2") == 1

@@ -138,3 +138,29 @@ def test_cli_virtual_runs_for_a_duration_and_exits():
     )
     assert res.returncode == 0, res.stderr
     assert "ready virtual" in res.stdout
+
+
+def test_cli_reads_toml_paths_with_the_robot_side_reader():
+    # Obstacles on the path need the path's points: before the plant shared the daemon's
+    # reader it could not read TOML paths and refused this with exit 2.
+    res = subprocess.run(
+        [
+            *_command(),
+            "--interface",
+            "virtual",
+            "--duration",
+            "0.1",
+            "--lockstep-timeout",
+            "0",
+            "--path",
+            "config/paths/example_open.toml",
+            "--obstacles-on-path",
+            "0.5",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "not drawn" not in res.stderr and "ready virtual" in res.stdout

@@ -29,7 +29,7 @@ import sys
 import time
 from pathlib import Path
 
-from controller.path import load_path
+from diffbot_hw.pathfile import load_path
 from tools.runs import format_laps, lap_summary, plot_run, read_telemetry
 
 ROOT = Path(__file__).resolve().parents[1]

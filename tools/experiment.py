@@ -39,8 +39,8 @@ from tools.experiments.scenarios import ROOT, SCENARIOS, Scenario, run_scenario
 
 
 def _progress(sc: Scenario, laps: int, duration: float, stream=sys.stderr):
-    from controller.path import load_path
     from diffbot_hw.daemon import Progress
+    from diffbot_hw.pathfile import load_path
     from tools.experiments.scenarios import FIGURE_EIGHT
 
     length = load_path(FIGURE_EIGHT).length

@@ -23,7 +23,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from controller.path import BezierPath, load_path  # noqa: E402
+from controller.path import BezierPath  # noqa: E402
+from diffbot_hw.pathfile import load_path  # noqa: E402
 from tools.experiments.metrics import read_telemetry, true_errors  # noqa: E402
 from tools.experiments.scenarios import FIGURE_EIGHT  # noqa: E402
 

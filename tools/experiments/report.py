@@ -17,7 +17,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-from controller.path import load_path
+from diffbot_hw.pathfile import load_path
 from tools.experiments.metrics import lap_metrics, overall, read_telemetry
 from tools.experiments.scenarios import FIGURE_EIGHT, ROOT, RunOutput, Scenario, paper_lap
 

@@ -53,7 +53,7 @@ from sim.faults import FaultConfig, PayloadShift
 from sim.plant import Plant
 from sim.robot import RobotParams
 from sim.scenario import SimConfig
-from sim.world import Obstacle, WorldParams, load_path_json, obstacles_on_path
+from sim.world import Obstacle, WorldParams, load_path_points, obstacles_on_path
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE_EIGHT = ROOT / "config" / "paths" / "figure_eight.json"
@@ -277,7 +277,7 @@ def sim_config(sc: Scenario) -> SimConfig:
         # Bullet multiplies the two bodies' coefficients: the floor's factor sets the mu
         world = replace(world, ground_friction=sc.tyre_mu / RobotParams().wheel_friction)
     if sc.obstacles:
-        points, _ = load_path_json(FIGURE_EIGHT)
+        points, _ = load_path_points(FIGURE_EIGHT)
         world = replace(
             world,
             obstacles=obstacles_on_path(points, OBSTACLE_FRACTIONS, height=sc.obstacle_height),
@@ -297,7 +297,7 @@ def sim_config(sc: Scenario) -> SimConfig:
 
 def start_pose() -> tuple[float, float, float]:
     """Pose of {B} at the start: on the path at :data:`START_S`, along its tangent."""
-    from controller.path import load_path
+    from diffbot_hw.pathfile import load_path
 
     pt = load_path(FIGURE_EIGHT).at(START_S)
     return pt.x, pt.y, pt.alpha
@@ -460,7 +460,7 @@ def paper_lap(sc: Scenario) -> float | None:
 def time_limit(sc: Scenario, laps: int) -> float:
     """Simulated time after which a run is cut [s]: twice the nominal lap time per lap plus
     20 s; a run cut this way ends with the reason "duration"."""
-    from controller.path import load_path
+    from diffbot_hw.pathfile import load_path
 
     return 2.0 * laps * nominal_lap(load_path(FIGURE_EIGHT).length, sc) + 20.0
 

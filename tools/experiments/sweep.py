@@ -224,8 +224,8 @@ def _int(value: Any, key: str, path: Path) -> int:
 
 def plant_and_overrides(spec: RunSpec) -> tuple[Scenario, Any, dict[str, Any]]:
     """The scenario, plant config and daemon-config overrides of a run."""
-    from controller.path import load_path
     from controller.spatial import TABLE_I_INERTIA, Inertia
+    from diffbot_hw.pathfile import load_path
     from sim.faults import FaultConfig, PayloadShift
     from tools.experiments.scenarios import sim_config
 
@@ -271,7 +271,7 @@ def execute(spec: RunSpec, keep: str | None = None) -> dict[str, Any]:
     default they go to a temporary directory that is removed."""
     import socket
 
-    from controller.path import load_path
+    from diffbot_hw.pathfile import load_path
     from tools.experiments.metrics import lap_metrics, overall, read_telemetry
     from tools.experiments.scenarios import run_scenario
 

@@ -107,8 +107,8 @@ from pathlib import Path
 
 from controller.follower import RobotState, WheelLimits
 from controller.params import SETUP_A_SPEED, SETUP_B_SPEED
-from controller.path import load_path
 from controller.pure_pursuit import PurePursuitFollower, PurePursuitParams
+from diffbot_hw.pathfile import load_path
 from sim.rigid_body import PlantParams, RigidBodyPlant
 from tools.experiments.scenarios import FIGURE_EIGHT
 
