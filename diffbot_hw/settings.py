@@ -63,6 +63,8 @@ def _describe_type(tp: Any) -> str:
 
 def _coerce(value: Any, tp: Any, key: str) -> Any:
     """Check ``value`` against annotation ``tp``; ints are accepted where floats are."""
+    if dataclasses.is_dataclass(tp):  # a nested table, or one entry of an array of tables
+        return value if isinstance(value, tp) else from_table(tp, value, key)
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(tp)
@@ -159,7 +161,6 @@ def from_table(cls: type[T], table: Mapping[str, Any] | None, prefix: str) -> T:
     table = {} if table is None else table
     if not isinstance(table, Mapping):
         raise ConfigError(f"config section '{prefix}' must be a table, got {table!r}")
-    hints = _hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(table) - set(fields))
     if unknown:
@@ -170,7 +171,6 @@ def from_table(cls: type[T], table: Mapping[str, Any] | None, prefix: str) -> T:
     kwargs: dict[str, Any] = {}
     for name, field in fields.items():
         key = f"{prefix}.{name}" if prefix else name
-        tp = hints[name]
         if name not in table:
             if (
                 field.default is dataclasses.MISSING
@@ -178,17 +178,24 @@ def from_table(cls: type[T], table: Mapping[str, Any] | None, prefix: str) -> T:
             ):
                 raise ConfigError(f"config key '{key}' is required")
             continue
-        value = table[name]
-        if dataclasses.is_dataclass(tp):
-            kwargs[name] = from_table(tp, value, key)
-            continue
-        value = _coerce(value, tp, key)
-        _check_limits(value, field.metadata, key)
-        kwargs[name] = value
+        kwargs[name] = field_value(cls, name, table[name], key)
     try:
         return cls(**kwargs)
     except (ValueError, TypeError) as exc:
         raise ConfigError(f"config section '{prefix}': {exc}") from exc
+
+
+def field_value(cls: type, name: str, value: Any, key: str) -> Any:
+    """``value`` checked and coerced for field ``name`` of dataclass ``cls`` (annotation
+    and :func:`spec` limits); a :class:`ConfigError` names ``key``. For a table whose
+    keys are some of a dataclass's fields, e.g. a section that sets a few top-level
+    options of a larger config."""
+    field = next((f for f in dataclasses.fields(cls) if f.name == name), None)
+    if field is None:
+        raise ConfigError(f"config key '{key}' is unknown")
+    value = _coerce(value, _hints(cls)[name], key)
+    _check_limits(value, field.metadata, key)
+    return value
 
 
 def describe(cls: type) -> list[tuple[str, str, str]]:

@@ -1,7 +1,9 @@
 """Everything a simulated run is made of, as one dataclass, and its TOML form.
 
-`load_config(path)` reads a file laid out like config/sim.toml; any key it does not know
-is an error (a typo must not silently fall back to a default). Sections:
+`load_config(path)` reads a file laid out like config/sim.toml with the daemon's config
+machinery (`diffbot_hw.settings.from_table`): any key it does not know, a wrong type or a
+bad value is a ConfigError naming the key (a typo must not silently fall back to a
+default). Sections:
   [robot] (+ [robot.caster])      RobotParams, CasterParams   (sim/robot.py)
   [motor]                         the true motor of both drives (DriveParams fields)
   [drive], [drive.left/right]     drive settings shared / per axis (DriveParams fields)
@@ -11,7 +13,7 @@ is an error (a typo must not silently fall back to a default). Sections:
                                   solver_iterations, cone_friction,
                                   mode ("lockstep" | "realtime")
   [faults] (+ [[faults.encoder_freeze]], [[faults.disarm]], [[faults.payload_shift]])
-  [path]                          file: Bezier control-point JSON drawn on the floor
+  [path]                          file: Bezier control-point file (.json or .toml) drawn
   [imu] (+ [[imu.silence]], [[imu.stuck]], [[imu.bias_step]])
                                   ImuConfig (sim/imu.py); enabled = false removes the IMU
 """
@@ -20,17 +22,18 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from diffbot_hw.settings import ConfigError, check_fields, field_value, from_table, spec
 from sim.drive import DriveParams
-from sim.faults import Disarm, EncoderFreeze, FaultConfig, PayloadShift
-from sim.imu import ImuBiasStep, ImuConfig, ImuSilence, ImuStuck
-from sim.robot import CasterParams, RobotParams
-from sim.world import Obstacle, WorldParams
+from sim.faults import FaultConfig
+from sim.imu import ImuConfig
+from sim.robot import RobotParams
+from sim.world import WorldParams
 
-__all__ = ["SimConfig", "load_config", "config_from_dict"]
+__all__ = ["ConfigError", "SimConfig", "config_from_dict", "load_config"]
 
 
 def _default_left() -> DriveParams:
@@ -59,22 +62,21 @@ class SimConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     imu: ImuConfig = field(default_factory=ImuConfig)
     start: tuple[float, float, float] = (0.0, 0.0, math.pi / 4)  # figure-eight start
-    physics_dt: float = 0.005
-    cycle: float = 0.01
-    lockstep_timeout: float = 0.05
-    solver_iterations: int = 50
+    physics_dt: float = spec(0.005, gt=0.0)
+    cycle: float = spec(0.01, gt=0.0)
+    lockstep_timeout: float = spec(0.05, min=0.0)
+    solver_iterations: int = spec(50, min=1)
     cone_friction: bool = True
-    mode: str = "lockstep"
+    mode: str = spec("lockstep", choices=("lockstep", "realtime"))
     path_file: str | None = None
 
     def __post_init__(self) -> None:
+        check_fields(self)
         ratio = self.cycle / self.physics_dt
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(
                 f"cycle {self.cycle} must be a whole number of physics steps {self.physics_dt}"
             )
-        if self.mode not in ("lockstep", "realtime"):
-            raise ValueError(f"mode must be lockstep or realtime, got {self.mode!r}")
         if self.left.node_id == self.right.node_id:
             raise ValueError("left and right drives need different node ids")
 
@@ -83,107 +85,90 @@ class SimConfig:
         return round(self.cycle / self.physics_dt)
 
 
-def _build(cls: type, table: dict[str, Any], where: str, **extra: Any) -> Any:
-    names = {f.name for f in fields(cls)}
-    unknown = set(table) - names
-    if unknown:
-        raise ValueError(f"[{where}]: unknown keys {sorted(unknown)} (known: {sorted(names)})")
-    values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in table.items()}
-    values.update(extra)
-    return cls(**values)
+@dataclass(frozen=True)
+class _Start:
+    """[start]: the pose of {B}, x, y [m] and heading [rad]; a key left out is 0."""
+
+    x: float = 0.0
+    y: float = 0.0
+    heading: float = 0.0
 
 
-def _split(table: dict[str, Any], *subtables: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    own = {k: v for k, v in table.items() if k not in subtables}
-    subs = {k: table[k] for k in subtables if k in table}
-    return own, subs
+# [stepping] sets these top-level fields of SimConfig.
+_STEPPING = (
+    "physics_dt",
+    "cycle",
+    "lockstep_timeout",
+    "solver_iterations",
+    "cone_friction",
+    "mode",
+)
+
+
+def _section(data: dict[str, Any], name: str) -> dict[str, Any]:
+    table = data.get(name, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"config section '{name}' must be a table, got {table!r}")
+    return dict(table)
+
+
+def _degrees(table: dict[str, Any], name: str, key: str) -> None:
+    """``name_deg`` in degrees (the file's unit) becomes ``name`` in radians."""
+    if f"{name}_deg" in table:
+        value = table.pop(f"{name}_deg")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"config key '{key}.{name}_deg' = {value!r}: must be a number")
+        table[name] = math.radians(value)
 
 
 def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> SimConfig:
-    """SimConfig from a parsed TOML document (sections as in the module docstring)."""
+    """SimConfig from a parsed TOML document (sections as in the module docstring).
+
+    Every section is built by :func:`diffbot_hw.settings.from_table`, the daemon's config
+    machinery: unknown keys, wrong types and bad values raise :class:`ConfigError` (a
+    ValueError) naming the key, e.g. ``config key 'drive.left.node_id' = 70: ...``."""
     cfg = base or SimConfig()
     known = {"robot", "motor", "drive", "world", "start", "stepping", "faults", "path", "imu"}
     unknown = set(data) - known
     if unknown:
-        raise ValueError(f"unknown sections {sorted(unknown)} (known: {sorted(known)})")
+        raise ConfigError(f"unknown sections {sorted(unknown)} (known: {sorted(known)})")
     changes: dict[str, Any] = {}
-    if "robot" in data:
-        own, subs = _split(data["robot"], "caster")
-        caster = _build(CasterParams, subs.get("caster", {}), "robot.caster")
-        changes["robot"] = _build(RobotParams, own, "robot", caster=caster)
-    motor = data.get("motor", {})
-    drive_own, drive_sides = _split(data.get("drive", {}), "left", "right")
-    for side, default in (("left", cfg.left), ("right", cfg.right)):
-        table = {**motor, **drive_own, **drive_sides.get(side, {})}
-        if table:
-            base_vals = {"node_id": default.node_id, "direction": default.direction}
-            base_vals.update(table)
-            changes[side] = _build(DriveParams, base_vals, f"drive.{side}")
+    for name, cls in (("robot", RobotParams), ("faults", FaultConfig), ("imu", ImuConfig)):
+        if name in data:
+            changes[name] = from_table(cls, data[name], name)
     if "world" in data:
-        own, subs = _split(data["world"], "obstacles")
-        if "slope_deg" in own:
-            own["slope"] = math.radians(own.pop("slope_deg"))
-        if "slope_azimuth_deg" in own:
-            own["slope_azimuth"] = math.radians(own.pop("slope_azimuth_deg"))
-        obstacles = tuple(_build(Obstacle, o, "world.obstacles") for o in subs.get("obstacles", []))
-        changes["world"] = _build(WorldParams, own, "world", obstacles=obstacles)
+        world = _section(data, "world")
+        _degrees(world, "slope", "world")
+        _degrees(world, "slope_azimuth", "world")
+        changes["world"] = from_table(WorldParams, world, "world")
+    # [motor] and [drive] hold what both drives share, [drive.left/right] each one's own.
+    shared = {**_section(data, "motor"), **_section(data, "drive")}
+    sides = {side: shared.pop(side, {}) for side in ("left", "right")}
+    for side in sides:
+        table = {**shared, **sides[side]}
+        if table:
+            own = getattr(cfg, side)
+            base_vals = {"node_id": own.node_id, "direction": own.direction}
+            changes[side] = from_table(DriveParams, {**base_vals, **table}, f"drive.{side}")
     if "start" in data:
-        s = data["start"]
-        extra = set(s) - {"x", "y", "heading"}
-        if extra:
-            raise ValueError(f"[start]: unknown keys {sorted(extra)}")
-        changes["start"] = (
-            float(s.get("x", 0.0)),
-            float(s.get("y", 0.0)),
-            float(s.get("heading", 0.0)),
-        )
-    if "stepping" in data:
-        allowed = {
-            "physics_dt",
-            "cycle",
-            "lockstep_timeout",
-            "solver_iterations",
-            "cone_friction",
-            "mode",
-        }
-        extra = set(data["stepping"]) - allowed
-        if extra:
-            raise ValueError(f"[stepping]: unknown keys {sorted(extra)}")
-        changes.update(data["stepping"])
-    if "faults" in data:
-        own, subs = _split(data["faults"], "encoder_freeze", "disarm", "payload_shift")
-        changes["faults"] = _build(
-            FaultConfig,
-            own,
-            "faults",
-            encoder_freeze=tuple(
-                _build(EncoderFreeze, e, "faults.encoder_freeze")
-                for e in subs.get("encoder_freeze", [])
-            ),
-            disarm=tuple(_build(Disarm, e, "faults.disarm") for e in subs.get("disarm", [])),
-            payload_shift=tuple(
-                _build(PayloadShift, e, "faults.payload_shift")
-                for e in subs.get("payload_shift", [])
-            ),
-        )
-    if "imu" in data:
-        own, subs = _split(data["imu"], "silence", "stuck", "bias_step")
-        changes["imu"] = _build(
-            ImuConfig,
-            own,
-            "imu",
-            silence=tuple(_build(ImuSilence, e, "imu.silence") for e in subs.get("silence", [])),
-            stuck=tuple(_build(ImuStuck, e, "imu.stuck") for e in subs.get("stuck", [])),
-            bias_step=tuple(
-                _build(ImuBiasStep, e, "imu.bias_step") for e in subs.get("bias_step", [])
-            ),
-        )
-    if "path" in data:
-        extra = set(data["path"]) - {"file"}
-        if extra:
-            raise ValueError(f"[path]: unknown keys {sorted(extra)}")
-        changes["path_file"] = data["path"].get("file")
-    return replace(cfg, **changes)
+        start = from_table(_Start, data["start"], "start")
+        changes["start"] = (start.x, start.y, start.heading)
+    stepping = _section(data, "stepping")
+    for key, value in stepping.items():
+        if key not in _STEPPING:
+            raise ConfigError(
+                f"config section 'stepping': unknown key(s) {key}; allowed: {', '.join(_STEPPING)}"
+            )
+        changes[key] = field_value(SimConfig, key, value, f"stepping.{key}")
+    path = _section(data, "path")
+    if set(path) - {"file"}:
+        raise ConfigError(f"config section 'path': unknown key(s) {sorted(set(path) - {'file'})}")
+    if "file" in path:
+        changes["path_file"] = field_value(SimConfig, "path_file", path["file"], "path.file")
+    try:
+        return replace(cfg, **changes)
+    except ValueError as exc:
+        raise ConfigError(f"config: {exc}") from None
 
 
 def load_config(path: str | Path, base: SimConfig | None = None) -> SimConfig:

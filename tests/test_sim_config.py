@@ -4,6 +4,7 @@ the CLI's flags land in the SimConfig."""
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -35,6 +36,25 @@ def test_sim_toml_states_exactly_the_defaults():
 )
 def test_unknown_keys_are_errors(doc):
     with pytest.raises((ValueError, TypeError)):
+        config_from_dict(doc)
+
+
+@pytest.mark.parametrize(
+    ("doc", "key"),
+    [
+        ({"robot": {"caster": {"x": "a"}}}, "'robot.caster.x' = 'a': must be a number"),
+        ({"motor": {"stall_force": True}}, "'drive.left.stall_force' = True"),
+        ({"world": {"obstacles": [{"x": 1.0, "z": 2.0}]}}, "'world.obstacles[0]': unknown"),
+        ({"world": {"slope_deg": "steep"}}, "'world.slope_deg'"),
+        ({"stepping": {"mode": "fast"}}, "'stepping.mode' = 'fast': must be one of"),
+        ({"stepping": {"cycle": -0.01}}, "'stepping.cycle' = -0.01: must be greater than 0"),
+        ({"start": {"heading": "north"}}, "'start.heading'"),
+        ({"faults": {"disarm": [{"node": 0, "at": "x"}]}}, "'faults.disarm[0].at'"),
+        ({"path": {"file": 3}}, "'path.file' = 3: must be a string"),
+    ],
+)
+def test_bad_values_are_errors_naming_the_key(doc, key):
+    with pytest.raises(ValueError, match=re.escape(key)):
         config_from_dict(doc)
 
 
