@@ -1,8 +1,11 @@
 """A rigid-body plant of a differential-drive robot for fast closed-loop tests.
 
-Independent of ``controller`` on purpose: it is the reference the controller is tested
-against, so its dynamics are derived here from Newton-Euler at the centre of mass with
-the no-slip constraint, not from the controller's spatial algebra.
+Independent of ``controller``'s dynamics on purpose: it is the reference the controller is
+tested against, so its dynamics are derived here from Newton-Euler at the centre of mass
+with the no-slip constraint, not from the controller's spatial algebra. What it shares with
+the robot side is the convention for angles (headings wrapped to (-pi, pi], DESIGN.md),
+through ``diffbot_hw.odometry.wrap_angle``, and the motor curve of
+``diffbot_hw.torque_model``.
 
 Model (body frame {B}: middle of the axle, x forward, y left; COM at ``(x_o, y_o)``):
 
@@ -35,6 +38,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from diffbot_hw.odometry import wrap_angle
 from diffbot_hw.torque_model import TorqueModel
 
 __all__ = ["PlantParams", "PlantState", "RigidBodyPlant", "motor_window", "accelerations"]
@@ -140,13 +144,6 @@ def accelerations(
     return alpha_dd, a, lam
 
 
-def _wrap(a: float) -> float:
-    w = math.fmod(a + math.pi, 2.0 * math.pi)
-    if w <= 0.0:
-        w += 2.0 * math.pi
-    return w - math.pi
-
-
 class RigidBodyPlant:
     """Constrained planar rigid-body robot with torque-limited wheels.
 
@@ -199,7 +196,9 @@ class RigidBodyPlant:
 
     def _snapshot(self) -> PlantState:
         x, y, h, v, w = self._s
-        return PlantState(self._t, x, y, _wrap(h), v, w, self._f_applied[0], self._f_applied[1])
+        return PlantState(
+            self._t, x, y, wrap_angle(h), v, w, self._f_applied[0], self._f_applied[1]
+        )
 
     def _deriv(self, t: float, s: list[float], f1: float, f2: float) -> tuple[float, ...]:
         p = self.params
