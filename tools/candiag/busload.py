@@ -21,10 +21,8 @@ from diffbot_hw.protocol.codec import CanSimpleCodec
 from tools.candiag.bits import frame_bits_of
 from tools.candiag.format import FrameText
 from tools.candiag.source import (
-    HelpFormatter,
     ToolError,
-    add_bus_args,
-    add_log_arg,
+    add_tool_parser,
     iter_live,
     iter_log_sorted,
     opened_bus,
@@ -40,7 +38,8 @@ examples:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    p = add_tool_parser(
+        sub,
         "busload",
         help="bus load per message and total (exact and worst-case bit stuffing)",
         description="Bus load computed from each frame's length on the wire: SOF..CRC with "
@@ -48,11 +47,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "delimiter, ACK, EOF and intermission; also with worst-case stuffing. Relative to "
         "--bitrate, per message and in total, over a window of the live bus or over a log. "
         "The J1939 IMU's frames are named (ARI, ACCS), its source address as their node.",
-        epilog=EXAMPLES,
-        formatter_class=HelpFormatter,
+        examples=EXAMPLES,
+        run=run,
     )
-    add_bus_args(p)
-    add_log_arg(p)
     p.add_argument(
         "--duration", type=float, default=2.0, help="live: measure this long [s] (default 2)"
     )
@@ -61,7 +58,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=float,
         help="live: print a report every WINDOW s; log: also report the busiest window",
     )
-    p.set_defaults(run=run)
 
 
 @dataclass

@@ -11,10 +11,8 @@ import can
 from diffbot_hw.protocol.codec import CanSimpleCodec
 from tools.candiag.format import FrameText, raw_line
 from tools.candiag.source import (
-    HelpFormatter,
     ToolError,
-    add_bus_args,
-    add_log_arg,
+    add_tool_parser,
     iter_live,
     iter_log,
     opened_bus,
@@ -31,17 +29,16 @@ examples:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    p = add_tool_parser(
+        sub,
         "dump",
         help="print decoded frames, one per line",
         description="Print every frame on the bus (or in a log) decoded with the project's "
         "DBC: time, id, node, message, signals with units. Error frames and malformed "
         "frames are shown, never dropped.",
-        epilog=EXAMPLES,
-        formatter_class=HelpFormatter,
+        examples=EXAMPLES,
+        run=run,
     )
-    add_bus_args(p)
-    add_log_arg(p)
     p.add_argument(
         "-n",
         "--node",
@@ -60,7 +57,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--absolute", action="store_true", help="absolute timestamps (decoded mode)")
     p.add_argument("--duration", type=float, help="stop after this many seconds (live bus)")
     p.add_argument("--count", type=int, help="stop after this many printed frames")
-    p.set_defaults(run=run)
 
 
 def frame_filter(text: FrameText, nodes: list[int] | None, messages: list[str] | None):

@@ -26,10 +26,8 @@ import numpy as np
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd
 from tools.candiag.source import (
-    HelpFormatter,
     ToolError,
-    add_bus_args,
-    add_log_arg,
+    add_tool_parser,
     iter_live,
     iter_log_sorted,
     opened_bus,
@@ -52,17 +50,16 @@ METRICS = (
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    p = add_tool_parser(
+        sub,
         "latency",
         help="feedback period and command/feedback latency statistics per axis",
         description="Per axis: encoder and heartbeat periods, encoder-to-torque-command "
         "(host reaction), torque-command-to-encoder and RTR request-to-answer delays, as "
         "count, median, p99 and max in ms, from the live bus or a log.",
-        epilog=EXAMPLES,
-        formatter_class=HelpFormatter,
+        examples=EXAMPLES,
+        run=run,
     )
-    add_bus_args(p)
-    add_log_arg(p)
     p.add_argument(
         "--duration", type=float, default=3.0, help="live: listen this long [s] (default 3)"
     )
@@ -74,7 +71,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="live: send Get_Torques RTRs to each drive seen at HZ and time the answers",
     )
     p.add_argument("-n", "--node", type=int, action="append", help="only these node ids")
-    p.set_defaults(run=run)
 
 
 @dataclass

@@ -42,10 +42,8 @@ from diffbot_hw.protocol.j1939_imu import ImuAccel, ImuCodec, ImuFrameKind, ImuR
 from tools.candiag.bits import frame_bits_of
 from tools.candiag.format import error_counters, errors_text, state_name
 from tools.candiag.source import (
-    HelpFormatter,
     ToolError,
-    add_bus_args,
-    add_log_arg,
+    add_tool_parser,
     iter_log_sorted,
     open_bus_from_args,
     reference_bitrate,
@@ -80,7 +78,8 @@ _HEALTH_KEYS = _BUS_ERROR_KEYS + _BAD_FRAME_KEYS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    p = add_tool_parser(
+        sub,
         "monitor",
         help="live table per axis and bus totals (q or Ctrl-C quits)",
         description="A table per axis (state, errors by name, position, velocity, torque "
@@ -88,11 +87,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "(frames/s, bus load, error counters), refreshed in place. Listen-only unless "
         "--poll, which sends Get_Torques, Get_Bus_Voltage_Current and Get_Error RTRs. "
         "When stdout is not a terminal it prints one plain table, as with --once.",
-        epilog=EXAMPLES,
-        formatter_class=HelpFormatter,
+        examples=EXAMPLES,
+        run=run,
     )
-    add_bus_args(p)
-    add_log_arg(p)
     p.add_argument(
         "--poll",
         type=float,
@@ -108,7 +105,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--duration", type=float, help="exit after this many seconds (default with --once: 1)"
     )
-    p.set_defaults(run=run)
 
 
 @dataclass

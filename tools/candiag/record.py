@@ -24,9 +24,8 @@ from diffbot_hw.protocol.codec import CanSimpleCodec, SetAxisState, SetInputTorq
 from diffbot_hw.protocol.enums import AxisState
 from diffbot_hw.settings import ConfigError
 from tools.candiag.source import (
-    HelpFormatter,
     ToolError,
-    add_bus_args,
+    add_tool_parser,
     iter_live,
     iter_log_sorted,
     opened_bus,
@@ -56,7 +55,8 @@ def _host_cmds() -> frozenset[int]:
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    p = add_tool_parser(
+        sub,
         "record",
         help="record the bus to a log file (.log, .asc, .blf, .mcap, ...)",
         description="Write every frame received to FILE in the python-can format chosen by "
@@ -64,10 +64,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         ".txt, and .gz-compressed text formats) or as MCAP (.mcap, channel /can/rx, for "
         "Foxglove and --log), until --duration or Ctrl-C, in time order and with the bus's "
         "channel name. Frames this process sends are not seen on some interfaces (virtual).",
-        epilog=RECORD_EXAMPLES,
-        formatter_class=HelpFormatter,
+        examples=RECORD_EXAMPLES,
+        run=run_record,
+        log=False,
     )
-    add_bus_args(p)
     p.add_argument("file", help="output log file; the extension selects the format")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--count", type=int, help="stop after this many frames")
@@ -90,19 +90,19 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         type=int,
         help="node whose encoder frames keep the time (default: the first one heard)",
     )
-    p.set_defaults(run=run_record)
 
-    p = sub.add_parser(
+    p = add_tool_parser(
+        sub,
         "replay",
         help="send a recorded log onto the bus with its original timing",
         description="Send the frames of a python-can log with their recorded spacing "
         "(python-can MessageSync). Only frames the drives sent are replayed unless "
         "--with-commands; after a replay with commands every commanded node gets zero "
         "torque and IDLE.",
-        epilog=REPLAY_EXAMPLES,
-        formatter_class=HelpFormatter,
+        examples=REPLAY_EXAMPLES,
+        run=run_replay,
+        log=False,
     )
-    add_bus_args(p)
     p.add_argument("file", help="log file to replay (.log, .asc, .blf, ...)")
     p.add_argument("--duration", type=float, help="replay only the first DURATION s of the log")
     p.add_argument(
@@ -117,7 +117,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="compress silent gaps longer than SKIP s (MessageSync; default 60)",
     )
     p.add_argument("--node", type=int, action="append", help="only these node ids")
-    p.set_defaults(run=run_replay)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

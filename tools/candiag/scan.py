@@ -17,10 +17,8 @@ from diffbot_hw.protocol.enums import ProcedureResult
 from diffbot_hw.protocol.j1939_imu import ImuAccel, ImuCodec, ImuFrameKind, ImuRate
 from tools.candiag.format import errors_text, state_name
 from tools.candiag.source import (
-    HelpFormatter,
     ToolError,
-    add_bus_args,
-    add_log_arg,
+    add_tool_parser,
     iter_log_sorted,
     opened_bus,
 )
@@ -36,7 +34,8 @@ IMUs are listed below the drives; exit status 1 when no drive answers.
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    p = add_tool_parser(
+        sub,
         "scan",
         help="list the drives present (by heartbeat) with state and errors",
         description="Listen for heartbeats and list each drive's node id, axis state, axis "
@@ -45,11 +44,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "disarm reason. Lists J1939 IMUs (Angular Rate, Acceleration Sensor frames) by "
         "source address with their message rates and latest values. Exits non-zero when "
         "no drive answers.",
-        epilog=EXAMPLES,
-        formatter_class=HelpFormatter,
+        examples=EXAMPLES,
+        run=run,
     )
-    add_bus_args(p)
-    add_log_arg(p)
     p.add_argument("--timeout", type=float, default=0.5, help="listen this long [s] (default 0.5)")
     p.add_argument("--passive", action="store_true", help="send nothing (no Get_Error RTR)")
     p.add_argument(
@@ -58,7 +55,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="also send a heartbeat RTR to every node id 0..63 (finds drives with the "
         "cyclic heartbeat disabled)",
     )
-    p.set_defaults(run=run)
 
 
 @dataclass

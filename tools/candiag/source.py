@@ -26,6 +26,7 @@ __all__ = [
     "ToolError",
     "add_bus_args",
     "add_log_arg",
+    "add_tool_parser",
     "bus_config_from_args",
     "finalize_bus_args",
     "iter_live",
@@ -191,6 +192,30 @@ def add_log_arg(parser: argparse.ArgumentParser, *, required: bool = False) -> N
         required=required,
         help="read a recorded log (.log candump, .asc, .blf, .mcap, ...) instead of the live bus",
     )
+
+
+def add_tool_parser(
+    sub: argparse._SubParsersAction,
+    name: str,
+    *,
+    help: str,  # noqa: A002 - argparse's own name for it
+    description: str,
+    examples: str,
+    run: Callable[[argparse.Namespace], int],
+    log: bool = True,
+) -> argparse.ArgumentParser:
+    """One ``diffbot-can`` command's subparser: its one-line ``help``, ``description`` and
+    ``examples`` (the epilog, shown by :class:`HelpFormatter`), the bus options of
+    :func:`add_bus_args` and, with ``log``, ``--log FILE``; ``run(args)`` is what the
+    command does. The caller adds the command's own options to what this returns."""
+    p = sub.add_parser(
+        name, help=help, description=description, epilog=examples, formatter_class=HelpFormatter
+    )
+    add_bus_args(p)
+    if log:
+        add_log_arg(p)
+    p.set_defaults(run=run)
+    return p
 
 
 def bus_config_from_args(args: argparse.Namespace):
