@@ -22,16 +22,12 @@ import threading
 import time
 
 import can
+from _common import percentile
 
 from diffbot_hw.bus import BusConfig, DriveBus, serve_remote
 from diffbot_hw.protocol import codec as C
 
 NODE = 1
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(round(q * (len(ordered) - 1))))]
 
 
 class Echo:
@@ -107,7 +103,7 @@ def measure(name: str, drive_bus: DriveBus, rounds: int, flood: int) -> str:
     lost = "" if n == flood else f" (received {n}/{flood})"
     return (
         f"bus {name:8s} frames/s {fps:9.0f}{lost}   round trip ms median "
-        f"{statistics.median(rtts):.3f} p99 {percentile(rtts, 0.99):.3f}  "
+        f"{statistics.median(rtts):.3f} p99 {percentile(rtts, 99):.3f}  "
         f"(n={rounds})"
     )
 
@@ -135,8 +131,8 @@ def codec_cost(batches: int = 200, per_batch: int = 500) -> list[str]:
             dec.append((t2 - t1) / per_batch * 1e6)
         lines.append(
             f"codec {type(msg).__name__:17s} encode us median {statistics.median(enc):.2f} "
-            f"p99 {percentile(enc, 0.99):.2f}   decode us median {statistics.median(dec):.2f} "
-            f"p99 {percentile(dec, 0.99):.2f}"
+            f"p99 {percentile(enc, 99):.2f}   decode us median {statistics.median(dec):.2f} "
+            f"p99 {percentile(dec, 99):.2f}"
         )
     # The whole receive path without the interface: decode, route, Axis feedback update.
     from diffbot_hw.motor import Axis, AxisConfig
@@ -153,7 +149,7 @@ def codec_cost(batches: int = 200, per_batch: int = 500) -> list[str]:
     drive_bus.close()
     lines.append(
         f"rx path EncoderEstimates→Axis  us median {statistics.median(per):.2f} "
-        f"p99 {percentile(per, 0.99):.2f}  (decode + route + feedback swap, no interface)"
+        f"p99 {percentile(per, 99):.2f}  (decode + route + feedback swap, no interface)"
     )
     return lines
 

@@ -12,8 +12,9 @@ from __future__ import annotations
 import argparse
 import gc
 import math
-import statistics
 import time
+
+from _common import report
 
 from controller.follower import PathFollower, RobotState, WheelLimits
 from controller.params import WHEEL_WINDOWS, FollowerParams
@@ -22,19 +23,6 @@ from controller.spatial import TABLE_I_INERTIA, corrupted
 from controller.speed_plan import MotorLimits, PlanParams, plan_speed
 from controller.ukf import EnvironmentUKF
 from sim.rigid_body import PlantParams, RigidBodyPlant
-
-
-def percentile(xs: list[float], q: float) -> float:
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(math.ceil(q / 100.0 * len(xs))) - 1)]
-
-
-def report(name: str, samples: list[float]) -> None:
-    us = [s * 1e6 for s in samples]
-    print(
-        f"{name:<22} n={len(us):6d}  median {statistics.median(us):7.1f} us"
-        f"  p99 {percentile(us, 99):7.1f} us  max {max(us):8.1f} us"
-    )
 
 
 def main() -> None:

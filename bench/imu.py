@@ -10,26 +10,13 @@ from __future__ import annotations
 
 import argparse
 import gc
-import math
-import statistics
 import time
+
+from _common import report
 
 from diffbot_hw.imu import ImuNode
 from diffbot_hw.odometry import GyroOdometry
 from diffbot_hw.protocol.j1939_imu import ImuAccel, ImuCodec, ImuRate
-
-
-def percentile(xs: list[float], q: float) -> float:
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(math.ceil(q / 100.0 * len(xs))) - 1)]
-
-
-def report(name: str, samples: list[float]) -> None:
-    us = [s * 1e6 for s in samples]
-    print(
-        f"{name:<28} n={len(us):6d}  median {statistics.median(us):7.1f} us"
-        f"  p99 {percentile(us, 99):7.1f} us"
-    )
 
 
 def timed(fn, n: int) -> list[float]:

@@ -8,19 +8,15 @@ ablation, the motor-only plan. Usage: ``python bench/speed_planner.py [--runs N]
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import time
+
+from _common import percentile
 
 from controller.params import GroundParams
 from controller.path import figure_eight
 from controller.spatial import TABLE_I_INERTIA
 from controller.speed_plan import MotorLimits, PlanParams, plan_speed
-
-
-def percentile(xs: list[float], q: float) -> float:
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(math.ceil(q / 100.0 * len(xs))) - 1)]
 
 
 def main() -> None:

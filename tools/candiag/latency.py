@@ -28,6 +28,7 @@ from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd
 from tools.candiag.source import (
     ToolError,
     add_tool_parser,
+    every,
     iter_live,
     iter_log_sorted,
     opened_bus,
@@ -169,14 +170,8 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         codec = CanSimpleCodec()
         with opened_bus(args) as bus:
             seen: set[int] = set()
-            period = 1.0 / args.probe if args.probe > 0 else None
-            next_probe = time.monotonic()
 
-            def probe(now: float) -> None:
-                nonlocal next_probe
-                if period is None or now < next_probe:
-                    return
-                next_probe = now + period
+            def probe() -> None:
                 for node in sorted(seen):
                     frame = codec.request(node, Cmd.GET_TORQUES)
                     # Stamped with the clock python-can stamps received frames with
@@ -188,7 +183,8 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
                         continue
                     stats.add(frame, t_sent)
 
-            for frame in iter_live(bus, args.duration, poll=0.01, on_idle=probe):
+            on_idle = every(args.probe, probe)
+            for frame in iter_live(bus, args.duration, poll=0.01, on_idle=on_idle):
                 if (frame.arbitration_id & 0x1F) == Cmd.HEARTBEAT and not frame.is_extended_id:
                     seen.add((frame.arbitration_id >> 5) & 0x3F)
                 stats.add(frame)

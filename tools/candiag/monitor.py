@@ -44,6 +44,7 @@ from tools.candiag.format import error_counters, errors_text, state_name
 from tools.candiag.source import (
     ToolError,
     add_tool_parser,
+    every,
     iter_log_sorted,
     open_bus_from_args,
     reference_bitrate,
@@ -424,19 +425,12 @@ def _is_tty(out: TextIO) -> bool:
 
 
 def _poller(args: argparse.Namespace, drive_bus: DriveBus, model: MonitorModel):
-    period = 1.0 / args.poll if args.poll and args.poll > 0 else None
-    next_at = time.monotonic()
-
-    def tick(now: float) -> None:
-        nonlocal next_at
-        if period is None or now < next_at:
-            return
-        next_at = now + period
+    def poll() -> None:
         for node in model.nodes():
             for cmd in _POLLED:
                 drive_bus.request(node, cmd)
 
-    return tick
+    return every(args.poll, poll)
 
 
 def _header(where: str, t: float, hint: str) -> str:

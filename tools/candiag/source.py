@@ -28,6 +28,7 @@ __all__ = [
     "add_log_arg",
     "add_tool_parser",
     "bus_config_from_args",
+    "every",
     "finalize_bus_args",
     "iter_live",
     "iter_log",
@@ -216,6 +217,23 @@ def add_tool_parser(
         add_log_arg(p)
     p.set_defaults(run=run)
     return p
+
+
+def every(hz: float | None, action: Callable[[], None]) -> Callable[[float], None]:
+    """A callback of a monotonic time ``now`` [s] that runs ``action`` at ``hz`` at most
+    (the first call runs it at once); ``hz`` None or <= 0: never. For the RTR probes and
+    polls the tools send from their receive loops' idle moments."""
+    period = 1.0 / hz if hz is not None and hz > 0 else None
+    next_at = time.monotonic()
+
+    def tick(now: float) -> None:
+        nonlocal next_at
+        if period is None or now < next_at:
+            return
+        next_at = now + period
+        action()
+
+    return tick
 
 
 def bus_config_from_args(args: argparse.Namespace):
