@@ -1,6 +1,8 @@
 """Shared pytest configuration, and helpers the bus-level tests share
-(``from conftest import CODEC, fresh_channel, wait_for``)."""
+(``from conftest import CODEC, fresh_channel, wait_for``) and the PyBullet-level tests
+share (``pybullet_floor``)."""
 
+import contextlib
 import itertools
 import os
 import time
@@ -37,3 +39,28 @@ def wait_for(pred, timeout: float = 2.0, poll: float = 0.002) -> bool:
 def fresh_channel(prefix: str = "test") -> str:
     """A virtual channel name no other test in this process uses."""
     return f"{prefix}-{next(_channels)}-{time.monotonic_ns()}"
+
+
+@contextlib.contextmanager
+def pybullet_floor(gravity: float = 9.81):
+    """A DIRECT PyBullet client with the engine settings the plant uses (SimConfig's
+    physics step, solver iterations, friction cone), gravity [m/s²] along -z and a ground
+    plane: yields ``(client, plane)``, disconnects on the way out."""
+    import pybullet as pb
+
+    from sim.scenario import SimConfig
+
+    cfg = SimConfig()
+    cid = pb.connect(pb.DIRECT)
+    try:
+        pb.setGravity(0, 0, -gravity, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=cfg.physics_dt,
+            numSolverIterations=cfg.solver_iterations,
+            enableConeFriction=int(cfg.cone_friction),
+            physicsClientId=cid,
+        )
+        shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
+        yield cid, pb.createMultiBody(0, shape, physicsClientId=cid)
+    finally:
+        pb.disconnect(cid)

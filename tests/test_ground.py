@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pybullet as pb
 import pytest
+from conftest import pybullet_floor
 
 from controller.ground import com_acceleration, traction_limits, wheel_loads
 from controller.params import GroundParams
@@ -106,20 +107,8 @@ def test_traction_limits_are_the_friction_circle_with_load_shared_lateral_force(
 
 @pytest.fixture(scope="module")
 def plant():
-    cid = pb.connect(pb.DIRECT)
-    pb.setGravity(0, 0, -G, physicsClientId=cid)
-    cfg = SimConfig()
-    pb.setPhysicsEngineParameter(
-        fixedTimeStep=cfg.physics_dt,
-        numSolverIterations=cfg.solver_iterations,
-        enableConeFriction=int(cfg.cone_friction),
-        physicsClientId=cid,
-    )
-    plane = pb.createMultiBody(
-        0, pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid
-    )
-    yield cid, plane, cfg.physics_dt
-    pb.disconnect(cid)
+    with pybullet_floor(G) as (cid, plane):
+        yield cid, plane, SimConfig().physics_dt
 
 
 def _drive(plant, phases):

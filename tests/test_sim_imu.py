@@ -11,6 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pybullet as pb
 import pytest
+from conftest import pybullet_floor
 
 from diffbot_hw.imu import ImuNode, ImuParams, Mounting
 from diffbot_hw.protocol.j1939_imu import ImuCodec
@@ -34,19 +35,8 @@ RPY = (10.0, -5.0, 90.0)  # a sensor mounted yawed and tilted
 
 @pytest.fixture()
 def robot():
-    cid = pb.connect(pb.DIRECT)
-    pb.setGravity(0, 0, -G, physicsClientId=cid)
-    cfg = SimConfig()
-    pb.setPhysicsEngineParameter(
-        fixedTimeStep=cfg.physics_dt,
-        numSolverIterations=cfg.solver_iterations,
-        enableConeFriction=1,
-        physicsClientId=cid,
-    )
-    plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
-    pb.createMultiBody(0, plane, physicsClientId=cid)
-    yield SimRobot(cid, RobotParams(), (0.5, -0.2, 0.3))
-    pb.disconnect(cid)
+    with pybullet_floor(G) as (cid, _):
+        yield SimRobot(cid, RobotParams(), (0.5, -0.2, 0.3))
 
 
 def _speed_control(robot: SimRobot, targets, steps: int, imu=None, every: int = 2):

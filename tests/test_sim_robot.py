@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pybullet as pb
 import pytest
+from conftest import pybullet_floor
 from scipy.integrate import solve_ivp
 
 from sim.plant import Plant
@@ -21,19 +22,8 @@ G = 9.81
 
 @pytest.fixture(scope="module")
 def client():
-    cid = pb.connect(pb.DIRECT)
-    pb.setGravity(0, 0, -G, physicsClientId=cid)
-    cfg = SimConfig()  # the engine settings the plant uses
-    pb.setPhysicsEngineParameter(
-        fixedTimeStep=cfg.physics_dt,
-        numSolverIterations=cfg.solver_iterations,
-        enableConeFriction=int(cfg.cone_friction),
-        physicsClientId=cid,
-    )
-    plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
-    pb.createMultiBody(0, plane, physicsClientId=cid)
-    yield cid
-    pb.disconnect(cid)
+    with pybullet_floor(G) as (cid, _):
+        yield cid
 
 
 def _fresh_robot(cid: int, params: RobotParams, pose=(0.0, 0.0, 0.0)) -> SimRobot:
