@@ -5,6 +5,7 @@ share (``pybullet_floor``)."""
 import contextlib
 import itertools
 import os
+import socket
 import time
 
 from hypothesis import HealthCheck, settings
@@ -34,6 +35,13 @@ def wait_for(pred, timeout: float = 2.0, poll: float = 0.002) -> bool:
             return True
         time.sleep(poll)
     return bool(pred())
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 the OS has just handed out (free for the test to bind)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def fresh_channel(prefix: str = "test") -> str:

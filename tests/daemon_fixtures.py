@@ -20,7 +20,6 @@ import csv
 import dataclasses
 import logging
 import math
-import socket
 import threading
 import time
 import uuid
@@ -53,12 +52,6 @@ FIGURE_EIGHT = REPO / "config" / "paths" / "figure_eight.json"
 CODEC = CanSimpleCodec()
 IDLE = int(AxisState.IDLE)
 CLOSED_LOOP = int(AxisState.CLOSED_LOOP_CONTROL)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def script(name: str) -> Path:

@@ -40,6 +40,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from conftest import free_port
 from daemon_fixtures import (
     DIRECTION,
     FIGURE_EIGHT,
@@ -49,7 +50,6 @@ from daemon_fixtures import (
     Outcome,
     Sniffer,
     assert_torques_inside_window,
-    free_port,
     read_rows,
     run_in_process,
     script,

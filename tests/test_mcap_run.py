@@ -19,7 +19,8 @@ import threading
 import uuid
 
 import pytest
-from daemon_fixtures import ROBOT_SIM_TOML, daemon_config, free_port, run_in_process
+from conftest import free_port
+from daemon_fixtures import ROBOT_SIM_TOML, daemon_config, run_in_process
 from foxglove_client import FoxgloveClient
 from test_mcap_log import read_back, tf_pose
 

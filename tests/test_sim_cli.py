@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import free_port
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState, SetInputTorque
 from diffbot_hw.protocol.enums import AxisState
@@ -21,15 +21,16 @@ CODEC = CanSimpleCodec()
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _command() -> list[str]:
     script = Path(sys.executable).parent / "diffbot-sim"
     return [str(script)] if script.exists() else [sys.executable, "-m", "sim.cli"]
+
+
+def _run(*argv: str) -> subprocess.CompletedProcess:
+    """The plant run to its end with these arguments, from the repository root."""
+    return subprocess.run(
+        [*_command(), *argv], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
 
 
 def _heartbeats(bus: can.BusABC, seconds: float, send=None) -> list:
@@ -52,7 +53,7 @@ def _heartbeats(bus: can.BusABC, seconds: float, send=None) -> list:
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_cli_remote_serves_and_stops_cleanly(signum):
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen(
         [
             *_command(),
@@ -105,36 +106,15 @@ def test_cli_remote_serves_and_stops_cleanly(signum):
 def test_cli_rejects_bad_config(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[robot]\nwheel_radiuss = 0.2\n")
-    res = subprocess.run(
-        [*_command(), "--config", str(bad), "--interface", "virtual", "--duration", "0.1"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    res = _run("--config", str(bad), "--interface", "virtual", "--duration", "0.1")
     assert res.returncode == 2
     assert "wheel_radiuss" in res.stderr
 
 
 def test_cli_virtual_runs_for_a_duration_and_exits():
-    res = subprocess.run(
-        [
-            *_command(),
-            "--interface",
-            "virtual",
-            "--duration",
-            "0.2",
-            "--lockstep-timeout",
-            "0",
-            "--disarm",
-            "0@0.1:DRV_FAULT",
-            "--loss",
-            "5",
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=60,
+    res = _run(
+        *("--interface", "virtual", "--duration", "0.2", "--lockstep-timeout", "0"),
+        *("--disarm", "0@0.1:DRV_FAULT", "--loss", "5"),
     )
     assert res.returncode == 0, res.stderr
     assert "ready virtual" in res.stdout
@@ -143,24 +123,9 @@ def test_cli_virtual_runs_for_a_duration_and_exits():
 def test_cli_reads_toml_paths_with_the_robot_side_reader():
     # Obstacles on the path need the path's points: before the plant shared the daemon's
     # reader it could not read TOML paths and refused this with exit 2.
-    res = subprocess.run(
-        [
-            *_command(),
-            "--interface",
-            "virtual",
-            "--duration",
-            "0.1",
-            "--lockstep-timeout",
-            "0",
-            "--path",
-            "config/paths/example_open.toml",
-            "--obstacles-on-path",
-            "0.5",
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=60,
+    res = _run(
+        *("--interface", "virtual", "--duration", "0.1", "--lockstep-timeout", "0"),
+        *("--path", "config/paths/example_open.toml", "--obstacles-on-path", "0.5"),
     )
     assert res.returncode == 0, res.stderr
     assert "not drawn" not in res.stderr and "ready virtual" in res.stdout

@@ -15,15 +15,16 @@ import subprocess
 import threading
 import time
 
+from conftest import free_port
 from foxglove_client import FoxgloveClient
 from test_mcap_log import tf_pose
-from test_sim_cli import REPO, _command, _free_port
+from test_sim_cli import REPO, _command
 
 from diffbot_hw import mcap_log
 
 
 def test_sim_serves_truth_and_its_frames_live():
-    port, fox = _free_port(), _free_port()
+    port, fox = free_port(), free_port()
     proc = subprocess.Popen(
         [
             *_command(),
