@@ -105,10 +105,10 @@ _FOM_OK3 = (FigureOfMerit.FULLY_FUNCTIONAL,) * 3
 
 
 @dataclass(frozen=True, slots=True)
-class ImuRate:
-    """Angular rate about the sensor's x, y, z axes [rad/s] (ARI, PGN 61482).
-
-    A value is NaN where its status is not VALID. latency [s] or None (not available)."""
+class _Triad:
+    """What ARI and ACCS both carry: a value per sensor axis x, y, z (NaN where its status
+    is not VALID), a figure of merit and a status per axis, and latency [s] or None (not
+    available). A subclass names its PGN, its DBC signal prefix and its SI -> DBC scale."""
 
     x: float
     y: float
@@ -116,9 +116,6 @@ class ImuRate:
     fom: tuple[FigureOfMerit, FigureOfMerit, FigureOfMerit] = _FOM_OK3
     latency: float | None = None
     status: tuple[SignalStatus, SignalStatus, SignalStatus] = _VALID3
-    PGN = PGN_ARI
-    PREFIX = "Rate"
-    TO_DBC = 180.0 / math.pi  # rad/s -> deg/s
 
     @property
     def values(self) -> tuple[float, float, float]:
@@ -126,25 +123,22 @@ class ImuRate:
 
 
 @dataclass(frozen=True, slots=True)
-class ImuAccel:
+class ImuRate(_Triad):
+    """Angular rate about the sensor's x, y, z axes [rad/s] (ARI, PGN 61482)."""
+
+    PGN = PGN_ARI
+    PREFIX = "Rate"
+    TO_DBC = 180.0 / math.pi  # rad/s -> deg/s
+
+
+@dataclass(frozen=True, slots=True)
+class ImuAccel(_Triad):
     """Specific force along the sensor's x, y, z axes [m/s²] (ACCS, PGN 61485): what an
-    accelerometer measures, a − g, so a sensor at rest with z up reads +9.81 on z.
+    accelerometer measures, a − g, so a sensor at rest with z up reads +9.81 on z."""
 
-    A value is NaN where its status is not VALID. latency [s] or None (not available)."""
-
-    x: float
-    y: float
-    z: float
-    fom: tuple[FigureOfMerit, FigureOfMerit, FigureOfMerit] = _FOM_OK3
-    latency: float | None = None
-    status: tuple[SignalStatus, SignalStatus, SignalStatus] = _VALID3
     PGN = PGN_ACCS
     PREFIX = "Accel"
     TO_DBC = 1.0
-
-    @property
-    def values(self) -> tuple[float, float, float]:
-        return (self.x, self.y, self.z)
 
 
 class ImuFrameKind(Enum):

@@ -107,6 +107,25 @@ def stuff_count(bits: Sequence[int]) -> int:
     return len(stuff(bits)) - len(bits)
 
 
+def _checked(
+    arbitration_id: int, data: bytes, extended: bool, remote: bool, dlc: int | None
+) -> tuple[bytes, int, int]:
+    """(data field, DLC, RTR bit) of a classic CAN frame; ValueError for what no classic
+    frame can carry. ``dlc`` defaults to len(data); a remote frame has no data field."""
+    if dlc is None:
+        dlc = len(data)
+    if not 0 <= dlc <= 15:
+        raise ValueError(f"DLC {dlc} outside 0..15")
+    if remote:
+        data = b""
+    elif len(data) > 8:
+        raise ValueError("classic CAN carries at most 8 data bytes")
+    if not 0 <= arbitration_id < 1 << (29 if extended else 11):
+        kind = "extended" if extended else "standard"
+        raise ValueError(f"{kind} id 0x{arbitration_id:x} out of range")
+    return data, dlc, 1 if remote else 0
+
+
 def frame_bits(
     arbitration_id: int,
     data: bytes = b"",
@@ -119,26 +138,14 @@ def frame_bits(
 
     `dlc` defaults to len(data); a remote frame sends its DLC but no data field.
     """
-    if dlc is None:
-        dlc = len(data)
-    if not 0 <= dlc <= 15:
-        raise ValueError(f"DLC {dlc} outside 0..15")
-    if remote:
-        data = b""
-    elif len(data) > 8:
-        raise ValueError("classic CAN carries at most 8 data bytes")
-    rtr = 1 if remote else 0
+    data, dlc, rtr = _checked(arbitration_id, data, extended, remote, dlc)
     bits = [0]  # SOF
     if extended:
-        if not 0 <= arbitration_id < 1 << 29:
-            raise ValueError(f"extended id 0x{arbitration_id:x} out of range")
         bits += _int_bits(arbitration_id >> 18, 11)
         bits += [1, 1]  # SRR, IDE
         bits += _int_bits(arbitration_id & 0x3FFFF, 18)
         bits += [rtr, 0, 0]  # RTR, r1, r0
     else:
-        if not 0 <= arbitration_id < 1 << 11:
-            raise ValueError(f"standard id 0x{arbitration_id:x} out of range")
         bits += _int_bits(arbitration_id, 11)
         bits += [rtr, 0, 0]  # RTR, IDE, r0
     bits += _int_bits(dlc, 4)
@@ -217,18 +224,8 @@ def frame_bits_of(
     with a byte-wise CRC so that the monitor can afford it for every frame of a busy bus
     (tests check it against the bit-by-bit reference).
     """
-    if dlc is None:
-        dlc = len(data)
-    if not 0 <= dlc <= 15:
-        raise ValueError(f"DLC {dlc} outside 0..15")
-    if remote:
-        data = b""
-    elif len(data) > 8:
-        raise ValueError("classic CAN carries at most 8 data bytes")
-    rtr = 1 if remote else 0
+    data, dlc, rtr = _checked(arbitration_id, data, extended, remote, dlc)
     if extended:
-        if not 0 <= arbitration_id < 1 << 29:
-            raise ValueError(f"extended id 0x{arbitration_id:x} out of range")
         # SOF 0, ID-A, SRR 1, IDE 1, ID-B, RTR, r1 0, r0 0, DLC
         head = (
             (arbitration_id >> 18) << 27
@@ -239,8 +236,6 @@ def frame_bits_of(
         )
         n_head = 39
     else:
-        if not 0 <= arbitration_id < 1 << 11:
-            raise ValueError(f"standard id 0x{arbitration_id:x} out of range")
         head = arbitration_id << 7 | rtr << 6 | dlc  # SOF 0 on top, IDE 0, r0 0
         n_head = 19
     reg = 0
