@@ -12,6 +12,7 @@ import re
 import can
 import pytest
 from test_can_peer import fresh_channel, plant, scripted_drives  # noqa: F401  (fixture)
+from test_can_tools import assert_ten_heartbeats_busload
 from test_mcap_log import read_back
 
 from diffbot_hw import mcap_log
@@ -53,16 +54,7 @@ def test_busload_of_an_mcap_log_matches_the_hand_computed_figures(tmp_path, caps
         (1.0 + 0.1 * i, can.Message(arbitration_id=0x001, is_extended_id=False, dlc=0))
         for i in range(10)
     ]
-    log = write_mcap(tmp_path / "l.mcap", frames)
-    assert main(["busload", "--log", log, "--bitrate", "1000"]) == 0
-    out = capsys.readouterr().out
-    row = next(ln for ln in out.splitlines() if ln.strip().startswith("0x001"))
-    fields = row.split()
-    assert fields[:3] == ["0x001", "0", "Heartbeat"]
-    assert int(fields[3]) == 10
-    assert float(fields[7]) == pytest.approx(55.56, abs=0.01)
-    assert float(fields[8]) == pytest.approx(61.11, abs=0.01)
-    assert "over 0.900 s" in out
+    assert_ten_heartbeats_busload(write_mcap(tmp_path / "l.mcap", frames), capsys)
 
 
 def test_frames_round_trip_with_their_flags(tmp_path):

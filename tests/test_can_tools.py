@@ -300,6 +300,11 @@ def test_busload_of_a_hand_written_log(tmp_path, capsys):
     10 * 55 / 900 = 61.11 %. Its message is node 0's Heartbeat, cut to DLC 0.
     """
     log = write_log(tmp_path / "l.log", [f"(0.{i}00000) can0 001#" for i in range(10)])
+    assert_ten_heartbeats_busload(log, capsys)
+
+
+def assert_ten_heartbeats_busload(log: str, capsys) -> None:
+    """busload of the log of test_busload_of_a_hand_written_log, in any log format."""
     assert main(["busload", "--log", log, "--bitrate", "1000"]) == 0
     out = capsys.readouterr().out
     row = next(ln for ln in out.splitlines() if ln.strip().startswith("0x001"))
