@@ -153,6 +153,19 @@ _CRTL_TX_OVERFLOW = 0x02
 _CRTL_WARNING = 0x04 | 0x08
 _CRTL_PASSIVE = 0x10 | 0x20
 _CRTL_ACTIVE = 0x40
+# What each bit reports, in the order they are reported.
+_ERROR_CLASSES = (
+    (_CAN_ERR_BUSOFF, BusEventKind.BUS_OFF),
+    (_CAN_ERR_RESTARTED, BusEventKind.RESTARTED),
+    (_CAN_ERR_TX_TIMEOUT, BusEventKind.TX_TIMEOUT),
+    (_CAN_ERR_ACK, BusEventKind.NO_ACK),
+)
+_CONTROLLER_STATES = (
+    (_CRTL_PASSIVE, BusEventKind.ERROR_PASSIVE),
+    (_CRTL_WARNING, BusEventKind.ERROR_WARNING),
+    (_CRTL_ACTIVE, BusEventKind.ERROR_ACTIVE),
+    (_CRTL_RX_OVERFLOW | _CRTL_TX_OVERFLOW, BusEventKind.RX_OVERFLOW),
+)
 
 # Kinds that may repeat at frame rate: logged once per (kind, node, cmd), always counted.
 _LOG_ONCE = {
@@ -540,23 +553,13 @@ class DriveBus:
         crtl = data[1] if len(data) > 1 else 0
         detail = f"class=0x{cls_bits:x} data={bytes(data).hex()}"
         self._report(BusEventKind.ERROR_FRAME, detail=detail)
-        if cls_bits & _CAN_ERR_BUSOFF:
-            self._report(BusEventKind.BUS_OFF, detail=detail)
-        if cls_bits & _CAN_ERR_RESTARTED:
-            self._report(BusEventKind.RESTARTED, detail=detail)
-        if cls_bits & _CAN_ERR_TX_TIMEOUT:
-            self._report(BusEventKind.TX_TIMEOUT, detail=detail)
-        if cls_bits & _CAN_ERR_ACK:
-            self._report(BusEventKind.NO_ACK, detail=detail)
+        for bits, kind in _ERROR_CLASSES:
+            if cls_bits & bits:
+                self._report(kind, detail=detail)
         if cls_bits & _CAN_ERR_CRTL:
-            if crtl & _CRTL_PASSIVE:
-                self._report(BusEventKind.ERROR_PASSIVE, detail=detail)
-            if crtl & _CRTL_WARNING:
-                self._report(BusEventKind.ERROR_WARNING, detail=detail)
-            if crtl & _CRTL_ACTIVE:
-                self._report(BusEventKind.ERROR_ACTIVE, detail=detail)
-            if crtl & (_CRTL_RX_OVERFLOW | _CRTL_TX_OVERFLOW):
-                self._report(BusEventKind.RX_OVERFLOW, detail=detail)
+            for bits, kind in _CONTROLLER_STATES:
+                if crtl & bits:
+                    self._report(kind, detail=detail)
 
 
 def _is_buffer_full(exc: can.CanOperationError) -> bool:

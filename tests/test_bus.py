@@ -30,17 +30,17 @@ NAN_PAIR = struct.pack("<ff", math.nan, 0.0)
 _channels = itertools.count()
 
 
+def _virtual_drive_bus(channel: str, events: list, **kwargs) -> DriveBus:
+    """A DriveBus on a virtual channel whose events go to ``events``."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    return DriveBus(bus, CODEC, on_event=events.append, **kwargs)
+
+
 @pytest.fixture
 def pair():
     """A started DriveBus and a raw peer bus on the same virtual channel."""
-    channel = f"bus-{next(_channels)}"
-    events = []
-    drive_bus = DriveBus(
-        can.Bus(interface="virtual", channel=channel),
-        CODEC,
-        on_event=events.append,
-        event_log_size=8,
-    )
+    channel, events = f"bus-{next(_channels)}", []
+    drive_bus = _virtual_drive_bus(channel, events, event_log_size=8)
     peer = can.Bus(interface="virtual", channel=channel)
     drive_bus.start()
     yield drive_bus, peer, events
@@ -178,14 +178,8 @@ def test_handler_and_callback_failures_do_not_stop_the_reader(pair):
 
 
 def test_send_failures_counted_never_raised():
-    channel = f"bus-{next(_channels)}"
-    events = []
-    drive_bus = DriveBus(
-        can.Bus(interface="virtual", channel=channel),
-        CODEC,
-        on_event=events.append,
-        send_timeout=0.001,
-    )
+    channel, events = f"bus-{next(_channels)}", []
+    drive_bus = _virtual_drive_bus(channel, events, send_timeout=0.001)
     # A listener that never reads and holds one frame: the second send finds it full.
     stuck = can.Bus(interface="virtual", channel=channel, rx_queue_size=1)
     try:
