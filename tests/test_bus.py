@@ -348,3 +348,30 @@ def test_a_burst_of_foreign_garbage_logs_a_bounded_number_of_lines(caplog):
         assert axis.fault is None
     finally:
         bus.shutdown()
+
+
+def test_error_frames_report_each_class_and_controller_state(pair):
+    # <linux/can/error.h>: class bits in the id (0x040 bus-off, 0x020 no ACK, 0x004
+    # controller), controller status in data[1] (0x10 RX passive, 0x01 RX overflow).
+    drive_bus, peer, events = pair
+    frame = can.Message(
+        arbitration_id=0x040 | 0x020 | 0x004,
+        is_error_frame=True,
+        is_extended_id=False,
+        data=bytes([0, 0x10 | 0x01, 0, 0, 0, 0, 0, 0]),
+    )
+    peer.send(frame)
+    assert wait_for(lambda: any(e.kind == BusEventKind.RX_OVERFLOW for e in events))
+    kinds = [e.kind for e in events]
+    assert kinds == [
+        BusEventKind.ERROR_FRAME,
+        BusEventKind.BUS_OFF,
+        BusEventKind.NO_ACK,
+        BusEventKind.ERROR_PASSIVE,
+        BusEventKind.RX_OVERFLOW,
+    ]
+    # without the controller class bit, data[1] is not a controller status
+    events.clear()
+    peer.send(can.Message(arbitration_id=0x100, is_error_frame=True, data=bytes([0, 0x10])))
+    assert wait_for(lambda: BusEventKind.RESTARTED in [e.kind for e in events])
+    assert [e.kind for e in events] == [BusEventKind.ERROR_FRAME, BusEventKind.RESTARTED]
