@@ -416,38 +416,31 @@ def plan_speed(
     def prv(k: int) -> int:
         return (k - 1) % m_unique if path.closed else k - 1
 
-    def forward(start: int, x0: float, steps: int) -> list[float]:
-        # explicit steps at u_hi of the current point, kept on or below the MVC
+    def integrate(start: int, x0: float, steps: int, backward: bool = False) -> list[float]:
+        """x = ṡ² from ``start``: forward at u_hi of the current point or, backward (then
+        reversed into path order), braking at u_lo; kept on or below the MVC."""
         out = [x0]
         x, k = x0, start
         for _ in range(steps):
             lo, hi = _u_interval_one(rows[k], x, ground, motor, p)
-            k = nxt(k)
-            if lo <= hi and math.isfinite(hi):
-                x += 2.0 * ds * hi
+            k = prv(k) if backward else nxt(k)
+            u = -lo if backward else hi
+            if lo <= hi and math.isfinite(u):
+                x += 2.0 * ds * u
             x = min(mvc[k], x)
             out.append(max(x, 0.0))
-        return out
-
-    def backward(end: int, x_end: float, steps: int) -> list[float]:
-        out = [x_end]
-        x, k = x_end, end
-        for _ in range(steps):
-            lo, hi = _u_interval_one(rows[k], x, ground, motor, p)
-            k = prv(k)
-            if lo <= hi and math.isfinite(lo):
-                x -= 2.0 * ds * lo
-            x = min(mvc[k], x)
-            out.append(max(x, 0.0))
-        out.reverse()
+        if backward:
+            out.reverse()
         return out
 
     mvc_a = np.asarray(mvc)
     if path.closed:
         m = n - 1
         k0 = int(np.argmin(mvc_a[:-1]))
-        fw = np.asarray(forward(k0, mvc[k0], 2 * m)[m:])  # second lap, k0 .. k0 + m
-        bw = np.asarray(backward(k0, mvc[k0], 2 * m)[: m + 1])  # first lap of the two
+        fw = np.asarray(integrate(k0, mvc[k0], 2 * m)[m:])  # second lap, k0 .. k0 + m
+        bw = np.asarray(
+            integrate(k0, mvc[k0], 2 * m, backward=True)[: m + 1]
+        )  # first lap of the two
         idx = (k0 + np.arange(m + 1)) % m
         x_fw = np.empty(m)
         x_bw = np.empty(m)
@@ -456,8 +449,8 @@ def plan_speed(
         x_fw = np.append(x_fw, x_fw[0])
         x_bw = np.append(x_bw, x_bw[0])
     else:
-        x_bw = np.asarray(backward(n - 1, 0.0, n - 1))
-        x_fw = np.asarray(forward(0, 0.0, n - 1))
+        x_bw = np.asarray(integrate(n - 1, 0.0, n - 1, backward=True))
+        x_fw = np.asarray(integrate(0, 0.0, n - 1))
     x_lim = np.minimum(mvc_a, x_bw)
     x_plan = np.minimum(x_lim, x_fw)
     v_lim = np.sqrt(np.maximum(x_lim, 0.0))
