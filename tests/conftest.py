@@ -5,8 +5,13 @@ share (``pybullet_floor``)."""
 import contextlib
 import itertools
 import os
+import queue
 import socket
+import subprocess
+import sys
+import threading
 import time
+from pathlib import Path
 
 from hypothesis import HealthCheck, settings
 
@@ -23,6 +28,7 @@ settings.register_profile(
 settings.load_profile("diffbot")
 
 
+REPO = Path(__file__).resolve().parents[1]
 CODEC = CanSimpleCodec()  # loading the DBC once keeps the property tests fast
 _channels = itertools.count()
 
@@ -42,6 +48,23 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def plant_command() -> list[str]:
+    """How to start the plant: the venv's diffbot-sim, or its module where not installed."""
+    script = Path(sys.executable).parent / "diffbot-sim"
+    return [str(script)] if script.exists() else [sys.executable, "-m", "sim.cli"]
+
+
+def spawn(argv: list[str]) -> tuple[subprocess.Popen, queue.Queue]:
+    """A child process started in the repository root, and a queue of its stdout lines
+    (read by a daemon thread, so a test can wait for "ready" with a timeout)."""
+    proc = subprocess.Popen(
+        argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+    return proc, lines
 
 
 def fresh_channel(prefix: str = "test") -> str:

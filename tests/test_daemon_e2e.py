@@ -27,12 +27,10 @@ gives metres).
 from __future__ import annotations
 
 import math
-import queue
 import re
 import signal
 import subprocess
 import textwrap
-import threading
 import time
 import uuid
 from pathlib import Path
@@ -40,7 +38,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from conftest import free_port
+from conftest import free_port, plant_command, spawn
 from daemon_fixtures import (
     DIRECTION,
     FIGURE_EIGHT,
@@ -220,12 +218,6 @@ def test_every_torque_finite_inside_window_and_limit(two_laps):
 # ---- (b) across processes over python-can-remote -----------------------------------------------
 
 
-def _lines(proc: subprocess.Popen) -> queue.Queue[str]:
-    lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
-    return lines
-
-
 def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> int:
     if proc.poll() is None:
         proc.send_signal(sig)
@@ -240,24 +232,12 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> int:
 
 def test_one_lap_across_processes_over_remote(tmp_path):
     port = free_port()
-    sim = subprocess.Popen(
-        [
-            str(script("diffbot-sim")),
-            "--interface",
-            "remote",
-            "--port",
-            str(port),
-            "--lockstep",
-            "--setup",
-            "A",
-        ],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    sim, lines = spawn(
+        [*plant_command(), "--interface", "remote", "--port", str(port), "--lockstep"]
+        + ["--setup", "A"]
     )
     try:
-        ready = _lines(sim).get(timeout=30)
+        ready = lines.get(timeout=30)
         assert ready.startswith(f"diffbot-sim ready remote ws://127.0.0.1:{port}/"), ready
         csv_path = tmp_path / "remote.csv"
         daemon = subprocess.run(

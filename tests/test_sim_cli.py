@@ -2,34 +2,24 @@
 
 from __future__ import annotations
 
-import queue
 import signal
 import subprocess
-import sys
-import threading
 import time
-from pathlib import Path
 
 import can
 import pytest
-from conftest import free_port
+from conftest import REPO, free_port, plant_command, spawn
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState, SetInputTorque
 from diffbot_hw.protocol.enums import AxisState
 
 CODEC = CanSimpleCodec()
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _command() -> list[str]:
-    script = Path(sys.executable).parent / "diffbot-sim"
-    return [str(script)] if script.exists() else [sys.executable, "-m", "sim.cli"]
 
 
 def _run(*argv: str) -> subprocess.CompletedProcess:
     """The plant run to its end with these arguments, from the repository root."""
     return subprocess.run(
-        [*_command(), *argv], cwd=REPO, capture_output=True, text=True, timeout=60
+        [*plant_command(), *argv], cwd=REPO, capture_output=True, text=True, timeout=60
     )
 
 
@@ -54,24 +44,10 @@ def _heartbeats(bus: can.BusABC, seconds: float, send=None) -> list:
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_cli_remote_serves_and_stops_cleanly(signum):
     port = free_port()
-    proc = subprocess.Popen(
-        [
-            *_command(),
-            "--interface",
-            "remote",
-            "--port",
-            str(port),
-            "--lockstep",
-            "--lockstep-timeout",
-            "0.02",
-        ],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    proc, lines = spawn(
+        [*plant_command(), "--interface", "remote", "--port", str(port), "--lockstep"]
+        + ["--lockstep-timeout", "0.02"]
     )
-    lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
     bus = None
     try:
         ready = lines.get(timeout=30)

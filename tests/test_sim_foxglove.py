@@ -9,32 +9,22 @@ simulated time.
 from __future__ import annotations
 
 import json
-import queue
 import signal
-import subprocess
-import threading
 import time
 
-from conftest import free_port
+from conftest import free_port, plant_command, spawn
 from foxglove_client import FoxgloveClient
 from test_mcap_log import tf_pose
-from test_sim_cli import REPO, _command
 
 from diffbot_hw import mcap_log
 
 
 def test_sim_serves_truth_and_its_frames_live():
     port, fox = free_port(), free_port()
-    proc = subprocess.Popen(
-        [
-            *_command(),
-            "--interface", "remote", "--port", str(port), "--lockstep",
-            "--lockstep-timeout", "0", "--foxglove", str(fox), "--start", "1.5,-0.5,0.3",
-        ],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+    proc, lines = spawn(
+        [*plant_command(), "--interface", "remote", "--port", str(port), "--lockstep"]
+        + ["--lockstep-timeout", "0", "--foxglove", str(fox), "--start", "1.5,-0.5,0.3"]
+    )
     client = None
     try:
         assert lines.get(timeout=30).startswith("diffbot-sim ready")
