@@ -120,26 +120,24 @@ def test_every_cmd_has_a_type_and_a_dbc_message():
         assert sorted(s.name for s in msg.signals) == sorted(cls.SIGNALS)
 
 
-def _layout(message):
+def signal_layout(s) -> tuple:
+    """Everything that places and scales a cantools signal on the wire, and its choices."""
     return (
-        message.length,
-        message.name.split("_", 1)[1],
-        [
-            (
-                s.name,
-                s.start,
-                s.length,
-                s.byte_order,
-                s.is_signed,
-                s.is_float,
-                s.scale,
-                s.offset,
-                s.unit,
-                dict(s.choices or {}),
-            )
-            for s in message.signals
-        ],
+        s.name,
+        s.start,
+        s.length,
+        s.byte_order,
+        s.is_signed,
+        s.is_float,
+        s.scale,
+        s.offset,
+        dict(s.choices or {}),
     )
+
+
+def _layout(message):
+    signals = [(*signal_layout(s), s.unit) for s in message.signals]
+    return (message.length, message.name.split("_", 1)[1], signals)
 
 
 @pytest.mark.parametrize("n", range(1, 8))

@@ -14,6 +14,7 @@ import cantools
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_codec import signal_layout
 
 from diffbot_hw.protocol import codec as C
 
@@ -31,20 +32,7 @@ def _short(message) -> str:
 
 
 def _signals(message):
-    return sorted(
-        (
-            s.name,
-            s.start,
-            s.length,
-            s.byte_order,
-            s.is_signed,
-            s.is_float,
-            s.scale,
-            s.offset,
-            dict(s.choices or {}),
-        )
-        for s in message.signals
-    )
+    return sorted(signal_layout(s) for s in message.signals)
 
 
 def test_official_dbc_is_the_0_6_10_file():
