@@ -77,15 +77,21 @@ def _flaky_task(attempts: Path, raising: str = "", dying: str = ""):
     return task
 
 
-def test_a_raising_run_is_retried_once_then_recorded_failed(tmp_path):
+def _two_runs_one_failing(tmp_path, how: str):
+    """A two-run sweep whose first run fails ``how`` ("raising" or "dying") every time:
+    the summary, the two run ids and the run id of every attempt."""
     grid = _tiny(tmp_path)
     grid = replace(grid, runs=grid.runs[:2])
-    raising, fine = (s.run_id for s in grid.runs)
+    ids = tuple(s.run_id for s in grid.runs)
     attempts = tmp_path / "attempts.txt"
-    task = _flaky_task(attempts, raising=raising)
+    task = _flaky_task(attempts, **{how: ids[0]})
     summary = run_sweep(grid, tmp_path / "s", workers=1, task=task, progress=False)
+    return summary, ids, attempts.read_text().split()
+
+
+def test_a_raising_run_is_retried_once_then_recorded_failed(tmp_path):
+    summary, (raising, fine), tries = _two_runs_one_failing(tmp_path, "raising")
     assert (summary.done, summary.failed) == (1, 1)
-    tries = attempts.read_text().split()
     assert (tries.count(raising), tries.count(fine)) == (2, 1)  # the first try, one retry
     rows = {r["run_id"]: r for r in read_results(summary.table)}
     assert len(rows) == 2
@@ -97,14 +103,9 @@ def test_a_run_whose_worker_dies_is_retried_once_then_recorded_failed(tmp_path):
     """The worker process exits mid-run (a segfaulting plant, an OOM kill): the run goes
     to the restarted worker once more, then it is a failed row; the other run finishes
     (Dask may recompute a finished run whose result died with the worker: one row)."""
-    grid = _tiny(tmp_path)
-    grid = replace(grid, runs=grid.runs[:2])
-    dying, fine = (s.run_id for s in grid.runs)
-    attempts = tmp_path / "attempts.txt"
-    task = _flaky_task(attempts, dying=dying)
-    summary = run_sweep(grid, tmp_path / "s", workers=1, task=task, progress=False)
+    summary, (dying, fine), tries = _two_runs_one_failing(tmp_path, "dying")
     assert (summary.done, summary.failed) == (1, 1)
-    assert attempts.read_text().split().count(dying) == 2
+    assert tries.count(dying) == 2
     rows = read_results(summary.table)
     assert sorted(r["run_id"] for r in rows) == sorted([dying, fine])
     by_id = {r["run_id"]: r for r in rows}
