@@ -159,7 +159,9 @@ class DriveParams:
     phase_resistance: float = 0.05
     vel_gain: float = ControllerConfig.vel_gain
     vel_integrator_gain: float = ControllerConfig.vel_integrator_gain
-    vel_integrator_limit: float = ControllerConfig.vel_integrator_limit
+    # The firmware's default is inf (no limit); config values must be finite, and 1e6 Nm
+    # is never reached by this robot's integrator.
+    vel_integrator_limit: float = 1e6
     vel_ramp_rate: float = ControllerConfig.vel_ramp_rate
     torque_ramp_rate: float = ControllerConfig.torque_ramp_rate
     vel_limit_tolerance: float = ControllerConfig.vel_limit_tolerance

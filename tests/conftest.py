@@ -1,9 +1,17 @@
 """Shared pytest configuration, and helpers the bus-level tests share
-(``from conftest import CODEC, fresh_channel, wait_for``)."""
+(``from conftest import CODEC, fresh_channel, wait_for``) and the PyBullet-level tests
+share (``pybullet_floor``)."""
 
+import contextlib
 import itertools
 import os
+import queue
+import socket
+import subprocess
+import sys
+import threading
 import time
+from pathlib import Path
 
 from hypothesis import HealthCheck, settings
 
@@ -20,6 +28,7 @@ settings.register_profile(
 settings.load_profile("diffbot")
 
 
+REPO = Path(__file__).resolve().parents[1]
 CODEC = CanSimpleCodec()  # loading the DBC once keeps the property tests fast
 _channels = itertools.count()
 
@@ -34,6 +43,55 @@ def wait_for(pred, timeout: float = 2.0, poll: float = 0.002) -> bool:
     return bool(pred())
 
 
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 the OS has just handed out (free for the test to bind)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def plant_command() -> list[str]:
+    """How to start the plant: the venv's diffbot-sim, or its module where not installed."""
+    script = Path(sys.executable).parent / "diffbot-sim"
+    return [str(script)] if script.exists() else [sys.executable, "-m", "sim.cli"]
+
+
+def spawn(argv: list[str]) -> tuple[subprocess.Popen, queue.Queue]:
+    """A child process started in the repository root, and a queue of its stdout lines
+    (read by a daemon thread, so a test can wait for "ready" with a timeout)."""
+    proc = subprocess.Popen(
+        argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+    return proc, lines
+
+
 def fresh_channel(prefix: str = "test") -> str:
     """A virtual channel name no other test in this process uses."""
     return f"{prefix}-{next(_channels)}-{time.monotonic_ns()}"
+
+
+@contextlib.contextmanager
+def pybullet_floor(gravity: float = 9.81):
+    """A DIRECT PyBullet client with the engine settings the plant uses (SimConfig's
+    physics step, solver iterations, friction cone), gravity [m/s²] along -z and a ground
+    plane: yields ``(client, plane)``, disconnects on the way out."""
+    import pybullet as pb
+
+    from sim.scenario import SimConfig
+
+    cfg = SimConfig()
+    cid = pb.connect(pb.DIRECT)
+    try:
+        pb.setGravity(0, 0, -gravity, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=cfg.physics_dt,
+            numSolverIterations=cfg.solver_iterations,
+            enableConeFriction=int(cfg.cone_friction),
+            physicsClientId=cid,
+        )
+        shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
+        yield cid, pb.createMultiBody(0, shape, physicsClientId=cid)
+    finally:
+        pb.disconnect(cid)

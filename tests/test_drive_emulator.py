@@ -28,7 +28,7 @@ import can
 import cantools
 import odrive_can
 import pytest
-from daemon_fixtures import free_port
+from conftest import free_port
 from odrive_can import ODriveCAN
 from test_can_peer import plant_on_virtual_bus
 from test_sim_bus import _last, _open

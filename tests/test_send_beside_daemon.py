@@ -12,7 +12,8 @@ import subprocess
 import threading
 from contextlib import redirect_stdout
 
-from daemon_fixtures import REPO, ROBOT_SIM_TOML, free_port, run_in_process, script, when_driving
+from conftest import free_port
+from daemon_fixtures import REPO, ROBOT_SIM_TOML, run_in_process, script, when_driving
 
 from diffbot_hw.loop import StopKind
 from diffbot_hw.protocol.codec import Cmd

@@ -26,10 +26,9 @@ import numpy as np
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd
 from tools.candiag.source import (
-    HelpFormatter,
     ToolError,
-    add_bus_args,
-    add_log_arg,
+    add_tool_parser,
+    every,
     iter_live,
     iter_log_sorted,
     opened_bus,
@@ -52,17 +51,16 @@ METRICS = (
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    p = add_tool_parser(
+        sub,
         "latency",
         help="feedback period and command/feedback latency statistics per axis",
         description="Per axis: encoder and heartbeat periods, encoder-to-torque-command "
         "(host reaction), torque-command-to-encoder and RTR request-to-answer delays, as "
         "count, median, p99 and max in ms, from the live bus or a log.",
-        epilog=EXAMPLES,
-        formatter_class=HelpFormatter,
+        examples=EXAMPLES,
+        run=run,
     )
-    add_bus_args(p)
-    add_log_arg(p)
     p.add_argument(
         "--duration", type=float, default=3.0, help="live: listen this long [s] (default 3)"
     )
@@ -74,7 +72,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="live: send Get_Torques RTRs to each drive seen at HZ and time the answers",
     )
     p.add_argument("-n", "--node", type=int, action="append", help="only these node ids")
-    p.set_defaults(run=run)
 
 
 @dataclass
@@ -173,14 +170,8 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         codec = CanSimpleCodec()
         with opened_bus(args) as bus:
             seen: set[int] = set()
-            period = 1.0 / args.probe if args.probe > 0 else None
-            next_probe = time.monotonic()
 
-            def probe(now: float) -> None:
-                nonlocal next_probe
-                if period is None or now < next_probe:
-                    return
-                next_probe = now + period
+            def probe() -> None:
                 for node in sorted(seen):
                     frame = codec.request(node, Cmd.GET_TORQUES)
                     # Stamped with the clock python-can stamps received frames with
@@ -192,7 +183,8 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
                         continue
                     stats.add(frame, t_sent)
 
-            for frame in iter_live(bus, args.duration, poll=0.01, on_idle=probe):
+            on_idle = every(args.probe, probe)
+            for frame in iter_live(bus, args.duration, poll=0.01, on_idle=on_idle):
                 if (frame.arbitration_id & 0x1F) == Cmd.HEARTBEAT and not frame.is_extended_id:
                     seen.add((frame.arbitration_id >> 5) & 0x3F)
                 stats.add(frame)

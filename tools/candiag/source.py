@@ -26,7 +26,9 @@ __all__ = [
     "ToolError",
     "add_bus_args",
     "add_log_arg",
+    "add_tool_parser",
     "bus_config_from_args",
+    "every",
     "finalize_bus_args",
     "iter_live",
     "iter_log",
@@ -191,6 +193,47 @@ def add_log_arg(parser: argparse.ArgumentParser, *, required: bool = False) -> N
         required=required,
         help="read a recorded log (.log candump, .asc, .blf, .mcap, ...) instead of the live bus",
     )
+
+
+def add_tool_parser(
+    sub: argparse._SubParsersAction,
+    name: str,
+    *,
+    help: str,  # noqa: A002 - argparse's own name for it
+    description: str,
+    examples: str,
+    run: Callable[[argparse.Namespace], int],
+    log: bool = True,
+) -> argparse.ArgumentParser:
+    """One ``diffbot-can`` command's subparser: its one-line ``help``, ``description`` and
+    ``examples`` (the epilog, shown by :class:`HelpFormatter`), the bus options of
+    :func:`add_bus_args` and, with ``log``, ``--log FILE``; ``run(args)`` is what the
+    command does. The caller adds the command's own options to what this returns."""
+    p = sub.add_parser(
+        name, help=help, description=description, epilog=examples, formatter_class=HelpFormatter
+    )
+    add_bus_args(p)
+    if log:
+        add_log_arg(p)
+    p.set_defaults(run=run)
+    return p
+
+
+def every(hz: float | None, action: Callable[[], None]) -> Callable[[float], None]:
+    """A callback of a monotonic time ``now`` [s] that runs ``action`` at ``hz`` at most
+    (the first call runs it at once); ``hz`` None or <= 0: never. For the RTR probes and
+    polls the tools send from their receive loops' idle moments."""
+    period = 1.0 / hz if hz is not None and hz > 0 else None
+    next_at = time.monotonic()
+
+    def tick(now: float) -> None:
+        nonlocal next_at
+        if period is None or now < next_at:
+            return
+        next_at = now + period
+        action()
+
+    return tick
 
 
 def bus_config_from_args(args: argparse.Namespace):
