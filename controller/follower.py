@@ -104,7 +104,12 @@ class Command:
     ``k`` (NaN when not on the line); ``laps`` completed laps of a closed path.
     ``v_limit`` [m/s]: the speed plan's ``v_plan`` at the previewed path point (NaN
     without a plan); ``load_left``, ``load_right`` [N]: the predicted wheel normal loads the
-    traction window used (NaN with the motor-only window).
+    traction window used (NaN with the motor-only window); ``traction_left``,
+    ``traction_right`` [N]: the half-widths ``t`` of the traction windows ``[-t, t]``
+    (NaN with the motor-only window); ``wheel_window`` [N]: ``(lo_left, hi_left, lo_right,
+    hi_right)``, the effective wheel force window, the motor window (eq. 33) intersected
+    with the traction window, before the eq. 25 shift (None where a controller used the
+    given limits unchanged).
     """
 
     f_left: float
@@ -126,6 +131,9 @@ class Command:
     v_limit: float = math.nan
     load_left: float = math.nan
     load_right: float = math.nan
+    traction_left: float = math.nan
+    traction_right: float = math.nan
+    wheel_window: tuple[float, float, float, float] | None = None
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -464,7 +472,7 @@ class PathFollower:
         fx_lp = -m * yo * add_lp + m * a_lp
         f1_lp, f2_lp = wheel_forces(tau_lp, fx_lp, y1, y2)
         lo1, hi1, lo2, hi2 = limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi
-        n1 = n2 = math.nan
+        n1 = n2 = t1 = t2 = math.nan
         if p.wheel_window == "ground":
             # Loads at the acceleration measured over the last cycle (what the wheels
             # actually deliver; the demanded one, before feasibility scaling, would
@@ -522,6 +530,9 @@ class PathFollower:
             v_limit=v_limit,
             load_left=n1,
             load_right=n2,
+            traction_left=t1,
+            traction_right=t2,
+            wheel_window=(lo1, hi1, lo2, hi2),
         )
 
     def _safe_command(self, limits: WheelLimits) -> Command:

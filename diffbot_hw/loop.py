@@ -417,5 +417,12 @@ class ControlLoop:
                 period,
                 latency,
                 *truth,
+                cmd.v_limit,
+                cmd.load_left,
+                cmd.load_right,
+                cmd.traction_left,
+                cmd.traction_right,
+                # a controller that used the limits unchanged: the motor window is it
+                *(window if cmd.wheel_window is None else cmd.wheel_window),
             )
         )

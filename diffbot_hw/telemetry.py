@@ -64,6 +64,15 @@ FIELDS: tuple[Field, ...] = (
     Field("true_x", "m", "the plant's ground truth where available, else NaN"),
     Field("true_y", "m"),
     Field("true_heading", "rad"),
+    Field("v_limit", "m/s", "the speed plan's v_plan at the previewed point; NaN without a plan"),
+    Field("load_left", "N", "predicted wheel normal load, left (ground window; else NaN)"),
+    Field("load_right", "N"),
+    Field("traction_left", "N", "traction window half-width t of [-t, t], left; else NaN"),
+    Field("traction_right", "N"),
+    Field("f_left_eff_lo", "N", "effective wheel window: motor window and traction window"),
+    Field("f_left_eff_hi", "N"),
+    Field("f_right_eff_lo", "N"),
+    Field("f_right_eff_hi", "N"),
 )
 
 #: Column names of the daemon's telemetry CSV, SI units (m, rad, s, N, m/s, rad/s).

@@ -75,6 +75,8 @@ ISSUE_COLUMNS = (
     "feasibility sat_left sat_right lap period latency true_x true_y true_heading"
 ).split()
 TEXT_COLUMNS = {"feasibility"}
+#: The record's planner column (issue 10): NaN where the controller ran without a plan.
+PLAN_COLUMNS = {"v_limit"}
 
 
 def floats(rows: list[dict[str, str]], name: str) -> np.ndarray:
@@ -103,7 +105,9 @@ def rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(a))))
 
 
-def assert_telemetry_rows(rows: list[dict[str, str]], cycles: int, truth: bool) -> None:
+def assert_telemetry_rows(
+    rows: list[dict[str, str]], cycles: int, truth: bool, plan: bool = False
+) -> None:
     """Header with the issue's columns, one row per cycle at one period of control time
     each, every value finite (the first row's period has no previous cycle)."""
     assert rows, "no telemetry rows"
@@ -123,10 +127,25 @@ def assert_telemetry_rows(rows: list[dict[str, str]], cycles: int, truth: bool) 
             if name.startswith("true_") and not truth:
                 assert math.isnan(float(text)), (i, name, text)
                 continue
+            if name in PLAN_COLUMNS and not plan:
+                assert math.isnan(float(text)), (i, name, text)
+                continue
             assert math.isfinite(float(text)), (i, name, text)
         f_l, f_r = float(row["f_left"]), float(row["f_right"])
         assert float(row["f_left_lo"]) - 1e-6 <= f_l <= float(row["f_left_hi"]) + 1e-6
         assert float(row["f_right_lo"]) - 1e-6 <= f_r <= float(row["f_right_hi"]) + 1e-6
+        for side, f in (("left", f_l), ("right", f_r)):
+            # the effective window is the motor window narrowed by the traction window
+            # [-t, t] (or the motor's bound nearest zero where they do not overlap), and
+            # the command lies in it
+            lo, hi = float(row[f"f_{side}_lo"]), float(row[f"f_{side}_hi"])
+            e_lo, e_hi = float(row[f"f_{side}_eff_lo"]), float(row[f"f_{side}_eff_hi"])
+            t_w = float(row[f"traction_{side}"])
+            assert lo - 1e-9 <= e_lo <= e_hi <= hi + 1e-9, (i, side, lo, e_lo, e_hi, hi)
+            assert e_lo - 1e-6 <= f <= e_hi + 1e-6, (i, side, e_lo, f, e_hi)
+            assert t_w >= 0.0 and float(row[f"load_{side}"]) >= 0.0
+            if lo <= t_w and hi >= -t_w:
+                assert e_lo >= -t_w - 1e-9 and e_hi <= t_w + 1e-9, (i, side, e_lo, e_hi, t_w)
 
 
 # ---- (a) two laps in process, lockstep over the virtual bus ------------------------------------

@@ -107,6 +107,31 @@ def test_metrics_agree_with_an_independent_recomputation(report, name):
     assert lap["max_cte"] == pytest.approx(np.max(ref), abs=2e-4)
 
 
+@pytest.mark.parametrize("name", ["A", "B", "B_lap2"])
+def test_wheel_load_and_plan_lap_time_per_lap(report, name):
+    work, _, _ = report
+    s = json.loads((work / name / "summary.json").read_text())
+    with open(work / name / "telemetry.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    loads = [float(r[c]) for r in rows for c in ("load_left", "load_right")]
+    lap = s["laps"][0]
+    if SCENARIOS[name].controller.get("wheel_window") == "motor":
+        assert lap["min_wheel_load"] is None  # NaN in the JSON: no loads predicted
+    else:
+        assert lap["min_wheel_load"] == pytest.approx(min(loads))
+        # statics bound: two wheels and a caster share the weight, so the least wheel load
+        # at this pace lies between 0 and the whole weight (m = 35 kg in setups A and B)
+        assert 0.0 < lap["min_wheel_load"] < 35.0 * 9.81
+    if SCENARIOS[name].controller.get("speed_planner"):
+        # a lap can be no faster than the whole path at the wheels' no-load speed (5 m/s)
+        length = load_path(FIGURE_EIGHT).length
+        assert length / 5.0 < lap["plan_lap_time"] < 120.0
+        assert all(math.isfinite(float(r["v_limit"])) for r in rows)
+    else:
+        assert lap["plan_lap_time"] is None
+        assert all(math.isnan(float(r["v_limit"])) for r in rows)
+
+
 def test_scenarios_differ_where_they_should(report):
     work, _, _ = report
     cfg = {n: json.loads((work / n / "config.json").read_text()) for n in REPORT_SET}

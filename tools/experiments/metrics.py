@@ -13,7 +13,15 @@ For each lap (the ``lap`` column: laps completed by the controller's progress):
   ``heading_error`` column (Pitkänen: against the target {T}, which may lead or lag);
 - ``saturation`` [0..1]: share of cycles in which at least one wheel force was at its limit
   (``sat_left`` or ``sat_right``);
-- ``mean_speed`` [m/s] and ``complete`` (False for a lap the run stopped in).
+- ``mean_speed`` [m/s] and ``complete`` (False for a lap the run stopped in);
+- ``min_wheel_load`` [N]: the least predicted normal load of either wheel in the lap (the
+  ``load_left``/``load_right`` columns; NaN with the motor-only window or in telemetry
+  written before those columns existed);
+- ``plan_lap_time`` [s]: the speed planner's own lap-time bound (``SpeedPlan.lap_time``,
+  passed in by the caller; NaN without a plan), the same for every lap.
+
+Slip share is not reported: the telemetry's truth columns hold the plant's pose only, not
+the wheel slip (the plant's GroundTruth has wheel and body speeds but no slip measure).
 """
 
 from __future__ import annotations
@@ -67,15 +75,25 @@ def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a * a))) if a.size else math.nan
 
 
+def _min(a: np.ndarray) -> float:
+    a = a[np.isfinite(a)]
+    return float(np.min(a)) if a.size else math.nan
+
+
 def _max(a: np.ndarray) -> float:
     a = a[np.isfinite(a)]
     return float(np.max(np.abs(a))) if a.size else math.nan
 
 
 def lap_metrics(
-    tel: dict[str, np.ndarray], path: BezierPath, finished: bool, n_laps: int | None = None
+    tel: dict[str, np.ndarray],
+    path: BezierPath,
+    finished: bool,
+    n_laps: int | None = None,
+    plan_lap_time: float = math.nan,
 ) -> tuple[list[dict[str, Any]], np.ndarray, np.ndarray]:
-    """Metrics per lap; ``finished``: the run ended at the end of its last lap.
+    """Metrics per lap; ``finished``: the run ended at the end of its last lap;
+    ``plan_lap_time`` [s]: the speed plan's lap time where the run had one.
 
     ``n_laps``: the laps the run was asked for; cycles counted beyond them (the target
     wraps at the stop point when the run starts a little past s = 0, and the robot brakes
@@ -87,6 +105,8 @@ def lap_metrics(
         laps = np.minimum(laps, n_laps - 1)
     t = tel["t"]
     sat = (tel["sat_left"] > 0) | (tel["sat_right"] > 0)
+    nan_col = np.full(t.shape, math.nan)
+    load = np.fmin(tel.get("load_left", nan_col), tel.get("load_right", nan_col))
     out = []
     last = int(laps.max()) if laps.size else -1
     for k in range(last + 1):
@@ -112,6 +132,8 @@ def lap_metrics(
                 "rms_heading_daemon": _rms(tel["heading_error"][m]),
                 "saturation": float(np.mean(sat[m])),
                 "mean_speed": float(dist / duration) if duration > 0 else math.nan,
+                "min_wheel_load": _min(load[m]),
+                "plan_lap_time": float(plan_lap_time),
             }
         )
     return out, cte, head

@@ -46,7 +46,7 @@ def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[
     path = load_path(FIGURE_EIGHT)
     tel = read_telemetry(run.csv)
     finished = run.reason.startswith("finished")
-    per_lap, cte, head = lap_metrics(tel, path, finished, laps)
+    per_lap, cte, head = lap_metrics(tel, path, finished, laps, run.plan_lap_time)
     summary = {
         "scenario": sc.name,
         "title": sc.title,

@@ -209,6 +209,7 @@ class RunOutput:
     wall: float
     plant_events: list[str]
     z_range: tuple[float, float] = (math.nan, math.nan)
+    plan_lap_time: float = math.nan  # [s] the speed planner's own lap time; NaN without
 
     @property
     def tipped(self) -> bool:
@@ -443,7 +444,11 @@ def run_scenario(
     reason = "" if res.reason is None else f"{res.reason.kind.value}: {res.reason.detail}"
     if res.messages:
         reason = (reason + "; " if reason else "") + "; ".join(res.messages)
-    return RunOutput(out, csv, res.exit_code, reason, res.cycles, wall, events, (z[0], z[1]))
+    plan = getattr(res.loop.follower, "speed_plan", None) if res.loop is not None else None
+    plan_lap = plan.lap_time if plan is not None else math.nan
+    return RunOutput(
+        out, csv, res.exit_code, reason, res.cycles, wall, events, (z[0], z[1]), plan_lap
+    )
 
 
 def _obstacle_json(o: Obstacle) -> dict[str, float]:

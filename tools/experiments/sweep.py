@@ -28,7 +28,8 @@ runs does not change its result.
 
 Results go to ``DIR/results.csv``, one row per run, appended as runs finish (see
 :data:`BASE_COLUMNS`; per-lap columns ``lapK_time``, ``lapK_rms_cte``, ``lapK_max_cte``,
-``lapK_saturation``). A task that raises is retried once (Dask ``retries=1``); a worker
+``lapK_saturation``, ``lapK_min_wheel_load``). A task that raises is retried once (Dask
+``retries=1``); a worker
 that dies takes its task to another worker once (``distributed.scheduler.allowed-failures
 = 1`` and ``worker-saturation = 1.0`` on a cluster this module starts; start a remote
 scheduler with the same settings, see README); after that the run is recorded with status
@@ -83,10 +84,11 @@ BASE_COLUMNS = (
     "tipped_over",
     "wall_s",
     "sim_s",
+    "plan_lap_time",  # the speed planner's lap-time bound [s]; empty without a planner
     "worker",
     "error",
 )
-LAP_FIELDS = ("time", "rms_cte", "max_cte", "saturation")
+LAP_FIELDS = ("time", "rms_cte", "max_cte", "saturation", "min_wheel_load")
 
 
 class GridError(ValueError):
@@ -297,7 +299,7 @@ def execute(spec: RunSpec, keep: str | None = None) -> dict[str, Any]:
             return row
         finished = out.reason.startswith("finished")
         path = load_path(PATHS / f"{spec.path}.json")
-        per_lap, cte, head = lap_metrics(tel, path, finished, spec.laps)
+        per_lap, cte, head = lap_metrics(tel, path, finished, spec.laps, out.plan_lap_time)
         allm = overall(tel, cte, head)
         complete = [lap for lap in per_lap if lap["complete"]]
         rms = [lap["rms_cte"] for lap in per_lap]
@@ -308,6 +310,7 @@ def execute(spec: RunSpec, keep: str | None = None) -> dict[str, Any]:
             worst_max_cte=max(lap["max_cte"] for lap in per_lap) if per_lap else math.nan,
             rms_cte=allm["rms_cte"],
             sim_s=float(tel["t"][-1]),
+            plan_lap_time=out.plan_lap_time,
         )
         for lap in per_lap:
             k = lap["lap"]
@@ -317,6 +320,7 @@ def execute(spec: RunSpec, keep: str | None = None) -> dict[str, Any]:
             row[f"lap{k}_rms_cte"] = lap["rms_cte"]
             row[f"lap{k}_max_cte"] = lap["max_cte"]
             row[f"lap{k}_saturation"] = lap["saturation"]
+            row[f"lap{k}_min_wheel_load"] = lap["min_wheel_load"]
         return row
     finally:
         if not keep:
