@@ -48,7 +48,9 @@ def realtime(seconds: float, sync: str, out: Path) -> None:
         cfg = load_config(
             CONFIG,
             merge(
-                remote_overrides(port, sync=sync, max_duration=seconds, feedback_timeout=0.05),
+                remote_overrides(
+                    port, sync=sync, clock="wall", max_duration=seconds, feedback_timeout=0.05
+                ),
                 {"path": {"laps": 100}},
             ),
         )

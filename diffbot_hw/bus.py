@@ -353,6 +353,11 @@ class DriveBus:
         """The clock receive times are taken with (time.monotonic unless injected)."""
         return self._clock
 
+    @clock.setter
+    def clock(self, clock: Callable[[], float]) -> None:
+        # before the axes are built: each Axis keeps the clock it was made with
+        self._clock = clock
+
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()

@@ -40,6 +40,7 @@ from diffbot_hw import realtime
 from diffbot_hw.arming import Armed, ArmingError
 from diffbot_hw.bus import BusOpenError, DriveBus
 from diffbot_hw.canlog import CanLogWriter
+from diffbot_hw.clock import FeedbackClock
 from diffbot_hw.config import ConfigError, DaemonConfig, load_config, parse_config
 from diffbot_hw.loop import (
     ControlLoop,
@@ -176,6 +177,15 @@ class Daemon:
         except BusOpenError as exc:
             log.error("%s", exc)
             return RunResult(EXIT_BUS, None, messages=[str(exc)])
+        if cfg.loop.clock == "feedback":
+            # simulated time against a lockstep plant: ages count encoder pairs (clock.py)
+            feedback_clock = FeedbackClock(
+                cfg.loop.period,
+                (cfg.left.node_id, cfg.right.node_id),
+                liveness=cfg.loop.liveness_timeout,
+            )
+            bus.clock = feedback_clock
+            bus.add_frame_listener(feedback_clock.on_frame)
         can_log = None
         telemetry = None
         arming = contextlib.ExitStack()

@@ -46,6 +46,7 @@ from collections.abc import Callable
 
 from controller.follower import Command, PathFollower, RobotState, WheelLimits
 from controller.path import BezierPath
+from diffbot_hw.clock import CLOCKS
 from diffbot_hw.fault import Fault, FaultKind
 from diffbot_hw.motor import Axis, AxisSample
 from diffbot_hw.odometry import Pose, WheelOdometry
@@ -112,6 +113,19 @@ class LoopOptions:
 
     rate_hz: float = spec(100.0, min=1.0, max=2000.0, doc="control rate [Hz]")
     sync: str = spec("feedback", choices=("feedback", "timer"), doc="cycle trigger")
+    clock: str = spec(
+        "wall",
+        choices=CLOCKS,
+        doc="time base of frame stamps and ages: wall, or feedback (one period per encoder "
+        "pair: simulated time against a lockstep plant; needs sync = feedback)",
+    )
+    liveness_timeout: float = spec(
+        3.0,
+        gt=0.0,
+        max=MAX_STATE_TIMEOUT,
+        doc="clock = feedback: wall seconds without an encoder pair after which time runs "
+        "on at the wall rate (a dead plant then ends the run via the feedback timeout)",
+    )
     feedback_timeout: float = spec(
         0.05, gt=0.0, max=MAX_FEEDBACK_TIMEOUT, doc="max age of encoder feedback [s]"
     )
@@ -141,6 +155,9 @@ class LoopOptions:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.clock == "feedback" and self.sync != "feedback":
+            # a timer's deadlines on a clock that only the feedback advances never expire
+            raise ValueError(f"clock = 'feedback' needs sync = 'feedback', not {self.sync!r}")
 
     @property
     def period(self) -> float:

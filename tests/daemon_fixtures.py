@@ -390,11 +390,15 @@ def captured_logs() -> Iterator[ListHandler]:
 def daemon_config(channel: str, csv_path: Path, **sections: dict[str, Any]) -> DaemonConfig:
     """config/robot-sim.toml (the shipped simulation config) on a virtual channel.
 
-    ``sections`` are merged into the file's sections (e.g. ``path={"laps": 2}``).
+    ``sections`` are merged into the file's sections (e.g. ``path={"laps": 2}``), over
+    ``loop.clock = "wall"``.
     """
     overrides: dict[str, Any] = {
         "bus": {"interface": "virtual", "channel": channel},
         "telemetry": {"csv": str(csv_path)},
+        # the robot's wall clock: the safety cases bound reactions in wall time; the
+        # file's feedback clock (simulated time, make demo) is tested on its own
+        "loop": {"clock": "wall"},
     }
     for name, table in sections.items():
         overrides.setdefault(name, {}).update(table)
