@@ -233,6 +233,15 @@ class ControlLoop:
         self._trigger_time = 0.0
         self._t_prev = 0.0
         self._last_cmd: Command | None = None
+        # sync = "feedback": cycles run in the bus reader thread once run() has begun
+        self._inline = False
+        self._cycle_lock = threading.Lock()
+        self._wake = threading.Event()  # a stop reason, or stop()
+        self._reason: StopReason | None = None
+        self._error: BaseException | None = None
+        self._t_ctrl = 0.0
+        self._total = 0.0
+        self._last_pair = 0.0  # time.monotonic() of the latest inline cycle's start
 
     # ---- trigger (bus reader thread) --------------------------------------------------
 
@@ -243,76 +252,147 @@ class ControlLoop:
             self._trigger_time = stamped.time
             for key in fresh:
                 fresh[key] = False
-            self._trigger.set()
+            if self._inline:
+                # sync = "feedback": the cycle runs here, in the reader thread, the moment
+                # its pair is complete (no hand-off to another thread and its GIL wait)
+                self._inline_cycle()
+            else:
+                self._trigger.set()
 
     def stop(self, detail: str = "stop requested") -> None:
         """Ask the loop to end after the current cycle (thread- and signal-safe)."""
         self._stop_detail = detail
         self._stop.set()
         self._trigger.set()
+        self._wake.set()
 
     # ---- run ----------------------------------------------------------------------------
 
     def run(self) -> StopReason:
         """Run cycles until a stop; returns why. Never raises for faults it can name."""
         opts = self.options
-        period = opts.period
         left, right = self.left, self.right
+        path = self.follower.path
+        self._total = path.length * self.laps if path.closed else path.length
+        self.follower.set_stop(self._total, self.stop_decel)
         left.on_encoder = self._on_encoder
         right.on_encoder = self._on_encoder
-        path = self.follower.path
-        total = path.length * self.laps if path.closed else path.length
-        self.follower.set_stop(total, self.stop_decel)
+        try:
+            if opts.sync == "feedback":
+                return self._run_feedback()
+            return self._run_timer()
+        finally:
+            self._inline = False
+            left.on_encoder = None
+            right.on_encoder = None
+
+    def _run_feedback(self) -> StopReason:
+        """Cycles in the bus reader thread (:meth:`_inline_cycle`); this thread watches:
+        a stop request, and every ``feedback_timeout`` of wall time the samples' ages (a
+        run whose feedback stopped has no cycle left to notice it)."""
+        opts = self.options
+        with self._cycle_lock:
+            self._inline = True
+            # a pair completed before run() began (the hand-over at arming): its cycle
+            pending = self._trigger.is_set()
+            self._trigger.clear()
+        judged = self._last_pair = time.monotonic()
+        if pending:
+            self._inline_cycle()
+        while True:
+            if self._stop.is_set():
+                with self._cycle_lock:  # after the cycle in progress, if one is
+                    self._finish(StopReason(StopKind.REQUESTED, self._stop_detail, self._t_ctrl))
+            if self._reason is not None:
+                break
+            # the wait of the feedback timeout starts at the latest pair (or judgement),
+            # as a wait for the next pair would
+            delay = max(self._last_pair, judged) + opts.feedback_timeout - time.monotonic()
+            if delay > 0.0:
+                if self._wake.wait(delay):
+                    self._wake.clear()
+                continue
+            with self._cycle_lock:
+                judged = time.monotonic()
+                if self._reason is None:
+                    fault = self._judge(self.left.read(), self.right.read())
+                    if fault is not None:
+                        self._finish(StopReason.of(fault, self._t_ctrl))
+        if self._error is not None:
+            raise self._error
+        return self._reason  # type: ignore[return-value]
+
+    def _finish(self, reason: StopReason) -> None:
+        """The run's stop reason, once: no cycle runs after it (callers hold the lock or
+        are the only thread still cycling)."""
+        if self._reason is None:
+            self._reason = reason
+            self._inline = False
+        self._wake.set()
+
+    def _inline_cycle(self) -> None:
+        """One feedback-synced cycle; the control time advances one period per cycle."""
+        with self._cycle_lock:
+            if self._reason is not None:
+                return
+            if self._stop.is_set():
+                self._finish(StopReason(StopKind.REQUESTED, self._stop_detail, self._t_ctrl))
+                return
+            self._last_pair = time.monotonic()
+            try:
+                now = self.clock()
+                measured = self.stats.start(now)
+                if self.cycles:
+                    self._t_ctrl += self.options.period
+                self._t_prev = now
+                t = self._t_ctrl
+                reason = self._cycle(t, now, self._trigger_time, self._total, measured)
+                limit = self.options.max_duration
+                if reason is None and limit and t >= limit:
+                    reason = StopReason(StopKind.DURATION, f"max_duration {limit:g} s", t)
+            except BaseException as exc:  # re-raised by run(), as a cycle in it would
+                self._error = exc
+                reason = StopReason(StopKind.CONTROLLER_ERROR, repr(exc), self._t_ctrl)
+            if reason is not None:
+                self._finish(reason)
+
+    def _run_timer(self) -> StopReason:
+        opts = self.options
+        period = opts.period
+        left, right = self.left, self.right
         clock = self.clock
         t_ctrl = 0.0
         next_deadline = clock() + period
-        # Wait for a first encoder pair so that odometry has its baseline.
-        try:
-            while True:
+        while True:
+            if self._stop.is_set():
+                return StopReason(StopKind.REQUESTED, self._stop_detail, t_ctrl)
+            now = clock()
+            delay = next_deadline - now
+            if delay > 0:
+                self._stop.wait(delay)
                 if self._stop.is_set():
-                    return StopReason(StopKind.REQUESTED, self._stop_detail, t_ctrl)
-                if opts.sync == "feedback":
-                    if not self._trigger.wait(opts.feedback_timeout):
-                        fault = self._judge(left.read(), right.read())
-                        if fault is not None:
-                            return StopReason.of(fault, t_ctrl)
-                        continue
-                    self._trigger.clear()
-                    if self._stop.is_set():
-                        continue
-                    now = clock()
-                    t_trigger = self._trigger_time
-                else:
-                    now = clock()
-                    delay = next_deadline - now
-                    if delay > 0:
-                        self._stop.wait(delay)
-                        if self._stop.is_set():
-                            continue
-                    now = clock()
-                    # Absolute deadlines: a late cycle is not followed by a burst.
-                    next_deadline += period
-                    if next_deadline < now:
-                        next_deadline = now + period
-                    enc_l, enc_r = left.encoder, right.encoder
-                    t_trigger = max(
-                        enc_l.time if enc_l is not None else now,
-                        enc_r.time if enc_r is not None else now,
-                    )
-                measured = self.stats.start(now)
-                if self.cycles:
-                    t_ctrl += period if opts.sync == "feedback" else (now - self._t_prev)
-                self._t_prev = now
-                reason = self._cycle(t_ctrl, now, t_trigger, total, measured)
-                if reason is not None:
-                    return reason
-                if opts.max_duration and t_ctrl >= opts.max_duration:
-                    return StopReason(
-                        StopKind.DURATION, f"max_duration {opts.max_duration:g} s", t_ctrl
-                    )
-        finally:
-            left.on_encoder = None
-            right.on_encoder = None
+                    continue
+            now = clock()
+            # Absolute deadlines: a late cycle is not followed by a burst.
+            next_deadline += period
+            if next_deadline < now:
+                next_deadline = now + period
+            enc_l, enc_r = left.encoder, right.encoder
+            t_trigger = max(
+                enc_l.time if enc_l is not None else now,
+                enc_r.time if enc_r is not None else now,
+            )
+            measured = self.stats.start(now)
+            if self.cycles:
+                t_ctrl += now - self._t_prev
+            self._t_prev = now
+            reason = self._cycle(t_ctrl, now, t_trigger, self._total, measured)
+            if reason is not None:
+                return reason
+            if opts.max_duration and t_ctrl >= opts.max_duration:
+                return StopReason(
+                    StopKind.DURATION, f"max_duration {opts.max_duration:g} s", t_ctrl
+                )
 
     def _judge(self, *samples: AxisSample) -> Fault | None:
         """The earliest fault of the samples (latched on receipt, or missing/stale
