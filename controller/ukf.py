@@ -17,13 +17,12 @@ Measurement models ``G``:
 The model input ``u = f_cl - b`` is passed per call through filterpy's ``update(**hx_args)``
 so no closure is rebuilt each cycle.
 
-Speed: filterpy's generic code costs about 330 us a cycle on the development machine,
-mostly scipy's Cholesky wrapper, per-point Python loops and ``np.outer``. For this
-2-state, 2-measurement filter the subclasses below replace exactly those pieces with
-closed-form 2x2 algebra (Cholesky, inverse, weighted sums) and write the predict step of
-the identity process model in closed form (``P += Q``); the update, the weights and the
-filter equations remain filterpy's. ``tests/test_ukf.py`` checks the result
-against the stock filterpy objects.
+Speed: filterpy's generic code costs about 330 us a cycle on the development machine
+(scipy's Cholesky wrapper, per-point Python loops, ``np.outer``, copies of x, P and z).
+For this 2-state, 2-measurement filter :class:`_ScalarUKF2` writes filterpy's equations
+out in float arithmetic (closed-form 2x2 Cholesky and inverse, the identity process
+model's predict ``P += Q``), with filterpy's weights. ``fast=False`` runs the stock
+filterpy objects; ``tests/test_ukf.py`` checks the two agree.
 """
 
 from __future__ import annotations
@@ -50,73 +49,6 @@ def _chol2(a: float, b: float, c: float) -> tuple[float, float, float]:
     return r, q, math.sqrt(t2)
 
 
-def _sqrt2(P: np.ndarray) -> np.ndarray:
-    """Upper Cholesky factor ``U`` (``U.T @ U = P``) of a 2x2 SPD matrix, as scipy returns."""
-    r, q, t = _chol2(float(P[0, 0]), float(P[0, 1]), float(P[1, 1]))
-    return np.array(((r, q), (0.0, t)))
-
-
-def _inv2(S: np.ndarray) -> np.ndarray:
-    a, b, c, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 0]), float(S[1, 1])
-    det = a * d - b * c
-    return np.array(((d / det, -b / det), (-c / det, a / det)))
-
-
-def _unscented_transform(sigmas, Wm, Wc, noise_cov=None, mean_fn=None, residual_fn=None):
-    """filterpy's ``unscented_transform`` for five 2-D sigma points, in scalar arithmetic."""
-    pts = sigmas.tolist()
-    wm = Wm.tolist()
-    wc = Wc.tolist()
-    m0 = m1 = 0.0
-    for w, (p0, p1) in zip(wm, pts, strict=True):
-        m0 += w * p0
-        m1 += w * p1
-    c00 = c01 = c11 = 0.0
-    for w, (p0, p1) in zip(wc, pts, strict=True):
-        d0 = p0 - m0
-        d1 = p1 - m1
-        c00 += w * d0 * d0
-        c01 += w * d0 * d1
-        c11 += w * d1 * d1
-    if noise_cov is not None:
-        c00 += noise_cov[0, 0]
-        c01 += noise_cov[0, 1]
-        c11 += noise_cov[1, 1]
-    return np.array((m0, m1)), np.array(((c00, c01), (c01, c11)))
-
-
-class _MerwePoints2(MerweScaledSigmaPoints):
-    """Van der Merwe's scaled sigma points (filterpy weights), in scalar arithmetic for n = 2."""
-
-    def __init__(self, alpha: float, beta: float, kappa: float) -> None:
-        super().__init__(n=2, alpha=alpha, beta=beta, kappa=kappa, sqrt_method=_sqrt2)
-        self._gamma2 = alpha**2 * (2 + kappa)  # lambda + n
-
-    def sigma_points(self, x, P):
-        g = self._gamma2
-        r, q, t = _chol2(g * float(P[0, 0]), g * float(P[0, 1]), g * float(P[1, 1]))
-        x0, x1 = float(x[0]), float(x[1])
-        return np.array(((x0, x1), (x0 + r, x1 + q), (x0, x1 + t), (x0 - r, x1 - q), (x0, x1 - t)))
-
-
-class _UKF2(UnscentedKalmanFilter):
-    """filterpy's UKF with a vectorised cross covariance (plain residuals) and the
-    closed form of its predict step for the identity (random-walk) process model."""
-
-    def predict(self, dt=None, UT=None, fx=None, **fx_args):
-        if fx is not None and fx is not _fx:
-            return super().predict(dt, UT, fx, **fx_args)
-        # The unscented transform of the sigma points of (x, P) through the identity is
-        # (x, P) exactly; filterpy then adds Q and redraws the sigma points.
-        self.P = self.P + self.Q
-        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
-        self.x_prior = self.x.copy()
-        self.P_prior = self.P.copy()
-
-    def cross_variance(self, x, z, sigmas_f, sigmas_h):
-        return ((sigmas_f - x).T * self.Wc) @ (sigmas_h - z)
-
-
 def _fx(x: np.ndarray, dt: float) -> np.ndarray:
     return x
 
@@ -132,6 +64,90 @@ def _hx_paper(
     w: np.ndarray, u_tau: float, u_fx: float, u_fy: float, inertia: Inertia
 ) -> tuple[float, float]:
     return forward_dynamics_paper_scalar(u_tau + w[0], u_fx + w[1], u_fy, inertia)
+
+
+class _ScalarUKF2:
+    """filterpy's UKF (Van der Merwe points) with its equations written out for n = 2
+    in float arithmetic: no arrays, copies or dispatch per cycle (the per-cycle cost of
+    the controller is mostly this filter). ``x`` (2), ``P`` (row-major 2x2) as floats.
+
+    Per cycle (filterpy's order): ``P += Q``; sigma points of ``(x, P)``; ``z_k = G(chi_k)``;
+    ``z_hat, S`` their weighted mean and covariance plus ``R``; ``P_xz`` the cross
+    covariance; ``K = P_xz S^-1``; ``x += K (z - z_hat)``; ``P -= K S K^T``.
+    """
+
+    def __init__(self, alpha, beta, kappa, q, r, hx) -> None:
+        n = 2
+        lam = alpha**2 * (n + kappa) - n
+        self.wm0 = lam / (n + lam)
+        self.wc0 = self.wm0 + (1.0 - alpha**2 + beta)
+        self.wi = 0.5 / (n + lam)
+        self.gamma2 = n + lam
+        self.q, self.r, self.hx = q, r, hx
+        self.x0 = self.x1 = 0.0
+        self.p = (0.0, 0.0, 0.0, 0.0)
+
+    def step(self, z0, z1, u_tau, u_fx, u_fy, inertia) -> None:
+        q, g, hx = self.q, self.gamma2, self.hx
+        p00, p01, p10, p11 = self.p
+        p00 += q
+        p11 += q
+        r, c, t = _chol2(g * p00, g * p01, g * p11)
+        x0, x1 = self.x0, self.x1
+        pts = ((x0, x1), (x0 + r, x1 + c), (x0, x1 + t), (x0 - r, x1 - c), (x0, x1 - t))
+        hs = [hx(a, b, u_tau, u_fx, u_fy, inertia) for a, b in pts]
+        wm0, wc0, wi = self.wm0, self.wc0, self.wi
+        h0 = hs[0]
+        m0 = wm0 * h0[0]
+        m1 = wm0 * h0[1]
+        for h in hs[1:]:
+            m0 += wi * h[0]
+            m1 += wi * h[1]
+        s00 = s01 = s11 = 0.0
+        c00 = c01 = c10 = c11 = 0.0
+        for k in range(5):
+            w = wc0 if k == 0 else wi
+            d0 = hs[k][0] - m0
+            d1 = hs[k][1] - m1
+            e0 = pts[k][0] - x0
+            e1 = pts[k][1] - x1
+            s00 += w * d0 * d0
+            s01 += w * d0 * d1
+            s11 += w * d1 * d1
+            c00 += w * e0 * d0
+            c01 += w * e0 * d1
+            c10 += w * e1 * d0
+            c11 += w * e1 * d1
+        s00 += self.r
+        s11 += self.r
+        det = s00 * s11 - s01 * s01
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+        k00 = c00 * i00 + c01 * i01
+        k01 = c00 * i01 + c01 * i11
+        k10 = c10 * i00 + c11 * i01
+        k11 = c10 * i01 + c11 * i11
+        y0, y1 = z0 - m0, z1 - m1
+        self.x0 = x0 + k00 * y0 + k01 * y1
+        self.x1 = x1 + k10 * y0 + k11 * y1
+        # P - K S K^T, as filterpy forms it
+        a00 = s00 * k00 + s01 * k01
+        a01 = s00 * k10 + s01 * k11
+        a10 = s01 * k00 + s11 * k01
+        a11 = s01 * k10 + s11 * k11
+        self.p = (
+            p00 - (k00 * a00 + k01 * a10),
+            p01 - (k00 * a01 + k01 * a11),
+            p10 - (k10 * a00 + k11 * a10),
+            p11 - (k10 * a01 + k11 * a11),
+        )
+
+
+def _g_constrained(w0, w1, u_tau, u_fx, u_fy, inertia):
+    return forward_dynamics_scalar(u_tau + w0, u_fx + w1, inertia)
+
+
+def _g_paper(w0, w1, u_tau, u_fx, u_fy, inertia):
+    return forward_dynamics_paper_scalar(u_tau + w0, u_fx + w1, u_fy, inertia)
 
 
 class EnvironmentUKF:
@@ -159,15 +175,13 @@ class EnvironmentUKF:
             raise ValueError(f"unknown UKF model {model!r}; expected 'constrained' or 'paper'")
         self._p_init = p_init
         hx = _hx_constrained if model == "constrained" else _hx_paper
+        self._scalar: _ScalarUKF2 | None = None
         if fast:
-            points = _MerwePoints2(alpha=alpha, beta=beta, kappa=kappa)
-            self._ukf = _UKF2(dim_x=2, dim_z=2, dt=dt, hx=hx, fx=_fx, points=points)
-            self._ukf.inv = _inv2
-            self._ut = _unscented_transform
-        else:
-            points = MerweScaledSigmaPoints(n=2, alpha=alpha, beta=beta, kappa=kappa)
-            self._ukf = UnscentedKalmanFilter(dim_x=2, dim_z=2, dt=dt, hx=hx, fx=_fx, points=points)
-            self._ut = None
+            g = _g_constrained if model == "constrained" else _g_paper
+            self._scalar = _ScalarUKF2(alpha, beta, kappa, pnc, mnc, g)
+        points = MerweScaledSigmaPoints(n=2, alpha=alpha, beta=beta, kappa=kappa)
+        self._ukf = UnscentedKalmanFilter(dim_x=2, dim_z=2, dt=dt, hx=hx, fx=_fx, points=points)
+        self._ut = None
         self._ukf.Q = pnc * np.eye(2)
         self._ukf.R = mnc * np.eye(2)
         self.reset()
@@ -176,15 +190,23 @@ class EnvironmentUKF:
         """Back to ``w_0 = 0`` with ``P = P_init I``."""
         self._ukf.x = np.zeros(2)
         self._ukf.P = self._p_init * np.eye(2)
+        if self._scalar is not None:
+            self._scalar.x0 = self._scalar.x1 = 0.0
+            self._scalar.p = (self._p_init, 0.0, 0.0, self._p_init)
 
     @property
     def estimate(self) -> tuple[float, float]:
         """Current ``(tau_env [Nm], f_x,env [N])``."""
+        if self._scalar is not None:
+            return self._scalar.x0, self._scalar.x1
         x = self._ukf.x
         return float(x[0]), float(x[1])
 
     @property
     def covariance(self) -> np.ndarray:
+        if self._scalar is not None:
+            p = self._scalar.p
+            return np.array(((p[0], p[1]), (p[2], p[3])))
         return self._ukf.P.copy()
 
     def step(
@@ -197,6 +219,16 @@ class EnvironmentUKF:
         inertia: Inertia,
     ) -> tuple[float, float]:
         """Predict (random walk) and update with one measurement; returns the estimate."""
+        sc = self._scalar
+        if sc is not None:
+            try:
+                sc.step(float(z_alpha_ddot), float(z_a), u_tau, u_fx, u_fy, inertia)
+            except (np.linalg.LinAlgError, ZeroDivisionError):
+                self.reset()
+            if not all(math.isfinite(v) for v in (sc.x0, sc.x1, *sc.p)):
+                # A non-finite measurement must not poison every later cycle.
+                self.reset()
+            return sc.x0, sc.x1
         ukf = self._ukf
         try:
             ukf.predict(UT=self._ut)
