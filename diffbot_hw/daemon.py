@@ -260,6 +260,11 @@ class Daemon:
                 # The clock the bus stamps frames with: feedback ages are differences of
                 # the two (an injected simulated-time clock in lockstep experiments).
                 clock=bus.clock,
+                cycle_thread_setup=(
+                    (lambda: _log_realtime(realtime.apply_thread(rt_request), "cycle thread"))
+                    if rt_request.priority or rt_request.cpus
+                    else None
+                ),
             )
             # Real-time settings (a gc pass among them) before arming too: once armed, the
             # first encoder pair waits for the loop, and its age counts against the
@@ -406,6 +411,11 @@ def _scene(path: BezierPath, cfg: DaemonConfig, spacing: float = 0.05) -> Scene:
 
 
 # ---- command line ------------------------------------------------------------------------
+
+
+def _log_realtime(report: realtime.RealtimeReport, where: str) -> None:
+    for line in report.lines():
+        log.info("real-time (%s): %s", where, line)
 
 
 class Progress:

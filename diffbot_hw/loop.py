@@ -189,7 +189,8 @@ class ControlLoop:
     (the plant's ground truth in simulation), otherwise from wheel odometry.
     ``truth_source``, where the embedding program has one, only fills the telemetry's
     true-pose columns. ``on_cycle(t, command, travelled)`` is called after each cycle's
-    write (progress display); it must be quick.
+    write (progress display); it must be quick. With ``sync = "feedback"`` cycles run in
+    the bus reader thread (``cycle_thread_setup`` is called there once, before the first).
     """
 
     def __init__(
@@ -208,6 +209,7 @@ class ControlLoop:
         telemetry: TelemetryWriter | None = None,
         on_cycle: Callable[[float, Command, float], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        cycle_thread_setup: Callable[[], None] | None = None,
     ) -> None:
         self.left = left
         self.right = right
@@ -221,6 +223,9 @@ class ControlLoop:
         self.telemetry = telemetry
         self.on_cycle = on_cycle
         self.clock = clock
+        # called once in the thread the feedback-synced cycles run in (the bus reader):
+        # real-time scheduling is per thread
+        self._thread_setup = cycle_thread_setup
         self.odometry = WheelOdometry(track, initial_pose or Pose())
         self.stats = CycleStats(options.period)
         self.cycles = 0
@@ -338,6 +343,9 @@ class ControlLoop:
             if self._stop.is_set():
                 self._finish(StopReason(StopKind.REQUESTED, self._stop_detail, self._t_ctrl))
                 return
+            if self._thread_setup is not None:
+                setup, self._thread_setup = self._thread_setup, None
+                setup()
             self._last_pair = time.monotonic()
             try:
                 now = self.clock()

@@ -50,6 +50,24 @@ class RealtimeReport:
 
 def apply(request: RealtimeRequest) -> RealtimeReport:
     """Apply ``request`` to the calling thread/process; never raises for a refusal."""
+    report = apply_thread(request)
+    if request.lock_memory:
+        ok, detail = _mlockall()
+        report.add("mlockall", ok, detail)
+    if request.freeze_gc:
+        # Objects alive now move to the permanent generation; with the collector disabled
+        # no collection pause can land inside a cycle. The loop allocates little, so memory
+        # growth over a run stays bounded (checked by bench/loop.py).
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        report.add("gc", True, "frozen and disabled for the loop")
+    return report
+
+
+def apply_thread(request: RealtimeRequest) -> RealtimeReport:
+    """The per-thread part of ``request`` (Linux: scheduling policy and affinity belong to
+    the calling thread), e.g. for the bus reader thread the feedback-synced cycles run in."""
     report = RealtimeReport()
     if request.priority:
         try:
@@ -63,17 +81,6 @@ def apply(request: RealtimeRequest) -> RealtimeReport:
             report.add("CPU affinity", True, f"cpus {sorted(request.cpus)}")
         except (OSError, ValueError, AttributeError) as exc:
             report.add("CPU affinity", False, f"cpus {sorted(request.cpus)}: {exc}")
-    if request.lock_memory:
-        ok, detail = _mlockall()
-        report.add("mlockall", ok, detail)
-    if request.freeze_gc:
-        # Objects alive now move to the permanent generation; with the collector disabled
-        # no collection pause can land inside a cycle. The loop allocates little, so memory
-        # growth over a run stays bounded (checked by bench/loop.py).
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        report.add("gc", True, "frozen and disabled for the loop")
     return report
 
 
