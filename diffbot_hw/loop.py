@@ -226,6 +226,7 @@ class ControlLoop:
         # called once in the thread the feedback-synced cycles run in (the bus reader):
         # real-time scheduling is per thread
         self._thread_setup = cycle_thread_setup
+        self._runner: threading.Thread | None = None  # the thread in run()
         self.odometry = WheelOdometry(track, initial_pose or Pose())
         self.stats = CycleStats(options.period)
         self.cycles = 0
@@ -296,6 +297,7 @@ class ControlLoop:
         a stop request, and every ``feedback_timeout`` of wall time the samples' ages (a
         run whose feedback stopped has no cycle left to notice it)."""
         opts = self.options
+        self._runner = threading.current_thread()
         with self._cycle_lock:
             self._inline = True
             # a pair completed before run() began (the hand-over at arming): its cycle
@@ -343,7 +345,7 @@ class ControlLoop:
             if self._stop.is_set():
                 self._finish(StopReason(StopKind.REQUESTED, self._stop_detail, self._t_ctrl))
                 return
-            if self._thread_setup is not None:
+            if self._thread_setup is not None and threading.current_thread() is not self._runner:
                 setup, self._thread_setup = self._thread_setup, None
                 setup()
             self._last_pair = time.monotonic()
