@@ -17,8 +17,16 @@ Trigger. ``sync = "feedback"``: the cycle starts when both axes have sent an enc
 since the last cycle (what a drive's cyclic encoder message gives, and what the lockstep
 plant waits on). The control time then advances by exactly one nominal period per cycle:
 the drives' feedback period is the time base, so host scheduling jitter does not leak into
-the controller's v_B,cl(t) or its finite differences. ``sync = "timer"``: an absolute-
-deadline timer on the monotonic clock, the control time is the measured time.
+the controller's v_B,cl(t) or its finite differences. The cycle runs in the bus reader
+thread, inside the handler of the pair's second frame: no hand-off to another thread
+(and no wait for the interpreter lock it holds) between the frame and the torque frames;
+the thread that called :meth:`ControlLoop.run` only watches for a stop request and for
+feedback that stopped coming. ``sync = "timer"``: an absolute-deadline timer on the
+monotonic clock in the calling thread, the control time is the measured time.
+
+Clock. Frame stamps and ages use the bus's clock: ``[loop] clock = "wall"`` the host's
+monotonic clock, ``"feedback"`` :class:`diffbot_hw.clock.FeedbackClock` (one period per
+encoder pair: simulated time against a lockstep plant, with a wall-clock liveness limit).
 
 Safety. Frames are judged when they arrive (non-finite or short frames, an encoder
 estimate faster than ``max_speed_factor`` times the no-load speed or a position jump no
