@@ -36,7 +36,10 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "robot-sim.toml"
 PATH_FILE = ROOT / "config" / "paths" / "figure_eight.json"
 PAPER_LAP_A = 29.0  # [s], Section IV.B
-LOCKSTEP_TIMEOUT = 0.5  # [s of wall time]
+#: [s of wall time] the plant's wait for a cycle's commands: as long as the daemon's own
+#: liveness limit (robot-sim.toml [loop] liveness_timeout), so that a host stalled by load
+#: for less than that changes neither process's trajectory (clock = "feedback").
+LOCKSTEP_TIMEOUT = 3.0
 
 
 def free_port() -> int:
