@@ -10,6 +10,10 @@ written to the CSV). Short runs: a few seconds of simulated time each.
 from __future__ import annotations
 
 import csv
+import os
+import signal
+import threading
+import time
 from pathlib import Path
 
 from sim.plant import Plant
@@ -43,12 +47,62 @@ def _assert_same(a: Path, b: Path, min_rows: int) -> None:
     assert max(abs(float(r[i_v])) for r in ra) > 0.5
 
 
+def _children(cmd_part: str) -> list[int]:
+    """Pids of this process's children whose command line contains ``cmd_part``."""
+    pids = []
+    for task in Path(f"/proc/{os.getpid()}/task").iterdir():
+        try:
+            kids = (task / "children").read_text().split()
+        except OSError:
+            continue
+        for pid in kids:
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if cmd_part in cmd:
+                pids.append(int(pid))
+    return pids
+
+
+def _stall_plant_once(csv_path: Path, after_rows: int, seconds: float, done: list) -> None:
+    """SIGSTOP the plant's process for ``seconds`` of wall time once the daemon has written
+    ``after_rows`` rows: an overloaded machine, 3x the daemon's feedback timeout."""
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        try:
+            rows = csv_path.read_text().count("\n") - 1
+        except OSError:
+            rows = 0
+        if rows >= after_rows:
+            pids = _children("sim.cli")
+            for pid in pids:
+                os.kill(pid, signal.SIGSTOP)
+            time.sleep(seconds)
+            for pid in pids:
+                os.kill(pid, signal.SIGCONT)
+            done.append(pids)
+            return
+        time.sleep(0.01)
+
+
 def test_two_process_demo_runs_are_identical(tmp_path):
+    """The second run's plant is stopped for 0.6 s of wall time mid-run (robot-sim.toml's
+    clock = "feedback" counts ages in simulated time): still the same telemetry."""
     runs = []
+    stalled: list = []
     for name in ("a", "b"):
+        staller = None
+        if name == "b":
+            csv_b = tmp_path / name / "telemetry.csv"
+            staller = threading.Thread(target=_stall_plant_once, args=(csv_b, 100, 0.6, stalled))
+            staller.start()
         csv_path, status, _wall = drive(tmp_path / name, laps=1, duration=3.0)
+        if staller is not None:
+            staller.join()
         assert status == 0, (tmp_path / name / "sim.log").read_text()[-2000:]
         runs.append(csv_path)
+    assert stalled and stalled[0], "the plant's process was not found to stall it"
     _assert_same(*runs, min_rows=290)
 
 
