@@ -306,14 +306,14 @@ class ControlLoop:
         run whose feedback stopped has no cycle left to notice it)."""
         opts = self.options
         self._runner = threading.current_thread()
-        with self._cycle_lock:
-            self._inline = True
-            # a pair completed before run() began (the hand-over at arming): its cycle
-            pending = self._trigger.is_set()
-            self._trigger.clear()
         judged = self._last_pair = time.monotonic()
-        if pending:
-            self._inline_cycle()
+        with self._cycle_lock:
+            # from now on pairs start their cycles; one completed before run() began (the
+            # hand-over at arming) has its cycle here, before any later pair's
+            self._inline = True
+            if self._trigger.is_set():
+                self._trigger.clear()
+                self._locked_cycle()
         while True:
             if self._stop.is_set():
                 with self._cycle_lock:  # after the cycle in progress, if one is
@@ -348,31 +348,34 @@ class ControlLoop:
     def _inline_cycle(self) -> None:
         """One feedback-synced cycle; the control time advances one period per cycle."""
         with self._cycle_lock:
-            if self._reason is not None:
-                return
-            if self._stop.is_set():
-                self._finish(StopReason(StopKind.REQUESTED, self._stop_detail, self._t_ctrl))
-                return
-            if self._thread_setup is not None and threading.current_thread() is not self._runner:
-                setup, self._thread_setup = self._thread_setup, None
-                setup()
-            self._last_pair = time.monotonic()
-            try:
-                now = self.clock()
-                measured = self.stats.start(now)
-                if self.cycles:
-                    self._t_ctrl += self.options.period
-                self._t_prev = now
-                t = self._t_ctrl
-                reason = self._cycle(t, now, self._trigger_time, self._total, measured)
-                limit = self.options.max_duration
-                if reason is None and limit and t >= limit:
-                    reason = StopReason(StopKind.DURATION, f"max_duration {limit:g} s", t)
-            except BaseException as exc:  # re-raised by run(), as a cycle in it would
-                self._error = exc
-                reason = StopReason(StopKind.CONTROLLER_ERROR, repr(exc), self._t_ctrl)
-            if reason is not None:
-                self._finish(reason)
+            self._locked_cycle()
+
+    def _locked_cycle(self) -> None:
+        if self._reason is not None:
+            return
+        if self._stop.is_set():
+            self._finish(StopReason(StopKind.REQUESTED, self._stop_detail, self._t_ctrl))
+            return
+        if self._thread_setup is not None and threading.current_thread() is not self._runner:
+            setup, self._thread_setup = self._thread_setup, None
+            setup()
+        self._last_pair = time.monotonic()
+        try:
+            now = self.clock()
+            measured = self.stats.start(now)
+            if self.cycles:
+                self._t_ctrl += self.options.period
+            self._t_prev = now
+            t = self._t_ctrl
+            reason = self._cycle(t, now, self._trigger_time, self._total, measured)
+            limit = self.options.max_duration
+            if reason is None and limit and t >= limit:
+                reason = StopReason(StopKind.DURATION, f"max_duration {limit:g} s", t)
+        except BaseException as exc:  # re-raised by run(), as a cycle in it would
+            self._error = exc
+            reason = StopReason(StopKind.CONTROLLER_ERROR, repr(exc), self._t_ctrl)
+        if reason is not None:
+            self._finish(reason)
 
     def _run_timer(self) -> StopReason:
         opts = self.options
