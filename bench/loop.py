@@ -1,7 +1,8 @@
 """Benchmark of the control daemon against the PyBullet plant (issue 5).
 
 Real time: diffbot-sim --realtime in its own process (python-can-remote on 127.0.0.1),
-the daemon in this process, for ``--seconds`` of wall time, once per sync mode. Prints the
+the daemon in this process (``[loop] clock = "wall"``, the robot's time base; the file's
+"feedback" clock serves lockstep), for ``--seconds`` of wall time, once per sync mode. Prints the
 cycle period's jitter against the nominal 10 ms, the latency from the receipt of the later
 encoder frame to the send of the second torque frame (median, p99, max in ms) and the
 daemon's CPU share (process CPU time / wall time: this process is only the daemon).
@@ -9,7 +10,8 @@ daemon's CPU share (process CPU time / wall time: this process is only the daemo
 Lockstep, in one run side by side: the plant's physics alone (no bus), the closed loop
 with plant and daemon in one process (through sim.link.PlantLink, as diffbot-experiment
 runs, and over the python-can virtual bus with the plant in its own thread), and as two
-processes over the remote bridge (as `make demo` runs them); real-time factors
+processes over the remote bridge (as `make demo` runs them, ``clock = "feedback"``); with
+``sync = "feedback"`` the daemon's cycles run in its bus reader thread; real-time factors
 (simulated time / wall time, start-up excluded) and which bound each is against.
 
     python bench/loop.py [--seconds 20] [--lockstep-seconds 30] [--only lockstep|realtime]
