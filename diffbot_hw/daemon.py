@@ -40,6 +40,7 @@ from diffbot_hw import realtime
 from diffbot_hw.arming import Armed, ArmingError
 from diffbot_hw.bus import BusOpenError, DriveBus
 from diffbot_hw.canlog import CanLogWriter
+from diffbot_hw.clock import FeedbackClock
 from diffbot_hw.config import ConfigError, DaemonConfig, load_config, parse_config
 from diffbot_hw.loop import (
     ControlLoop,
@@ -201,6 +202,15 @@ class Daemon:
         except BusOpenError as exc:
             log.error("%s", exc)
             return RunResult(EXIT_BUS, None, messages=[str(exc)])
+        if cfg.loop.clock == "feedback":
+            # simulated time against a lockstep plant: ages count encoder pairs (clock.py)
+            feedback_clock = FeedbackClock(
+                cfg.loop.period,
+                (cfg.left.node_id, cfg.right.node_id),
+                liveness=cfg.loop.liveness_timeout,
+            )
+            bus.clock = feedback_clock
+            bus.add_frame_listener(feedback_clock.on_frame)
         can_log = None
         telemetry = None
         arming = contextlib.ExitStack()
@@ -284,6 +294,11 @@ class Daemon:
                 # The clock the bus stamps frames with: feedback ages are differences of
                 # the two (an injected simulated-time clock in lockstep experiments).
                 clock=bus.clock,
+                cycle_thread_setup=(
+                    (lambda: _log_realtime(realtime.apply_thread(rt_request), "cycle thread"))
+                    if rt_request.priority or rt_request.cpus
+                    else None
+                ),
             )
             # Real-time settings (a gc pass among them) before arming too: once armed, the
             # first encoder pair waits for the loop, and its age counts against the
@@ -438,6 +453,11 @@ def _scene(path: BezierPath, cfg: DaemonConfig, spacing: float = 0.05) -> Scene:
 
 
 # ---- command line ------------------------------------------------------------------------
+
+
+def _log_realtime(report: realtime.RealtimeReport, where: str) -> None:
+    for line in report.lines():
+        log.info("real-time (%s): %s", where, line)
 
 
 class Progress:
