@@ -19,12 +19,16 @@ bad key or value is reported with its dotted name, the value and what is allowed
 ``[loop]``       rate, sync mode, timeouts, real-time settings.
 ``[pose]``       pose source: wheel odometry or an external source.
 ``[telemetry]``  CSV path, optional raw CAN log, MCAP file and live Foxglove port.
+``[imu]``        optional: the J1939 IMU node (source address, mounting, timeout,
+                 ``required``) and ``[imu.odometry]``, the gyro odometry's options. Without
+                 it the pose is wheel odometry alone.
 
 The sections that configure runtime objects are those objects' own classes, declared once
 with their schema where they are used: ``[bus]`` is :class:`diffbot_hw.bus.BusConfig`,
 ``[axes.*]`` :class:`diffbot_hw.drive.WheelDrive`, ``[loop]``
-:class:`diffbot_hw.loop.LoopOptions` (``BusSection``, ``AxisSection``, ``LoopSection`` are
-the same classes under their section names).
+:class:`diffbot_hw.loop.LoopOptions`, ``[imu]`` :class:`diffbot_hw.imu.ImuParams`
+(``BusSection``, ``AxisSection``, ``LoopSection``, ``ImuSection`` are the same classes
+under their section names).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from controller.params import FollowerParams, GroundParams
 from diffbot_hw.bus import BusConfig
 from diffbot_hw.canlog import check_log_path
 from diffbot_hw.drive import WheelDrive
+from diffbot_hw.imu import ImuParams
 from diffbot_hw.loop import LoopOptions
 from diffbot_hw.settings import ConfigError, from_table, spec
 
@@ -48,6 +53,7 @@ __all__ = [
     "ConfigError",
     "DaemonConfig",
     "GroundSection",
+    "ImuSection",
     "LoopSection",
     "PathSection",
     "PoseSection",
@@ -62,6 +68,7 @@ __all__ = [
 BusSection = BusConfig
 AxisSection = WheelDrive
 LoopSection = LoopOptions
+ImuSection = ImuParams
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,6 +169,7 @@ class DaemonConfig:
     pose: PoseSection
     telemetry: TelemetrySection
     base_dir: Path
+    imu: ImuParams | None = None  # None: no [imu] section, wheel odometry alone
 
     def path_file(self) -> Path | None:
         return (self.base_dir / self.path.file) if self.path.file else None
@@ -180,7 +188,7 @@ def controller_params_class(kind: str) -> type:
 
 
 _SECTIONS = (
-    "bus", "robot", "ground", "axes", "path", "controller", "loop", "pose", "telemetry"
+    "bus", "robot", "ground", "axes", "path", "controller", "loop", "pose", "telemetry", "imu"
 )  # fmt: skip
 
 
@@ -235,6 +243,19 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
             **dataclasses.asdict(ground),
         }
     controller = from_table(controller_params_class(kind), ctrl_table, "controller")
+    imu = None
+    if "imu" in doc:
+        imu_table = doc["imu"]
+        if not isinstance(imu_table, Mapping):
+            raise ConfigError(f"config section 'imu' must be a table, got {imu_table!r}")
+        odo = imu_table.get("odometry", {})
+        if not isinstance(odo, Mapping):
+            raise ConfigError(f"config section 'imu.odometry' must be a table, got {odo!r}")
+        if "track" in odo:
+            raise ConfigError(
+                "config key 'imu.odometry.track' is derived from 'robot.track'; set that instead"
+            )
+        imu = from_table(ImuParams, {**imu_table, "odometry": {**odo, "track": robot.track}}, "imu")
     return DaemonConfig(
         bus=from_table(BusConfig, doc.get("bus"), "bus"),
         robot=robot,
@@ -248,6 +269,7 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
         pose=from_table(PoseSection, doc.get("pose"), "pose"),
         telemetry=from_table(TelemetrySection, doc.get("telemetry"), "telemetry"),
         base_dir=Path(base_dir),
+        imu=imu,
     )
 
 

@@ -32,13 +32,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Any
 
 import can
 
 from diffbot_hw.bus import DriveBus
+from diffbot_hw.odometry import GyroOdometryParams
 from diffbot_hw.protocol.j1939_imu import (
     DEFAULT_SOURCE_ADDRESS,
     PGN_ARI,
@@ -49,6 +50,7 @@ from diffbot_hw.protocol.j1939_imu import (
     ImuRate,
     SignalStatus,
 )
+from diffbot_hw.settings import check_fields, from_table, spec
 
 __all__ = [
     "ImuCycle",
@@ -141,51 +143,54 @@ def _det(m: tuple[tuple[float, ...], ...]) -> float:
 
 @dataclass(frozen=True)
 class ImuParams:
-    """The IMU node. source_address 0..255 (J1939); mounting sensor → {B}; timeout [s]
-    without a good rate frame before the IMU is stale (also the largest latency a frame may
-    report); max_rate [rad/s] about any body axis and max_accel [m/s²] along any body axis
-    before a frame is implausible; required: whether the daemon must stop (True) or fall
-    back to the encoders (False) when the IMU is stale or faulty (policy of the daemon)."""
+    """The ``[imu]`` config section and the IMU node's runtime parameters: one class.
 
-    source_address: int = DEFAULT_SOURCE_ADDRESS
-    mounting: Mounting = field(default_factory=Mounting)
-    timeout: float = 0.1
-    max_rate: float = 4.0
-    max_accel: float = 40.0
-    required: bool = False
+    source_address 0..255 (J1939); mounting sensor → {B} ([roll, pitch, yaw] in degrees or
+    a 3x3 matrix in the file, a :class:`Mounting` at run time); timeout [s] without a good
+    rate frame before the IMU is stale (also the largest latency a frame may report);
+    max_rate [rad/s] about any body axis and max_accel [m/s²] along any body axis before a
+    frame is implausible; stuck_frames: that many consecutive rate frames with the same
+    three raw values are a stuck sensor (a live gyro's noise moves its last bits every
+    frame), 0 = no check; required: whether the daemon must stop (True) or fall back to
+    the encoders (False) when the IMU is silent or faulty; odometry: the
+    :class:`~diffbot_hw.odometry.GyroOdometryParams` (``[imu.odometry]``; its ``track`` is
+    the robot's)."""
+
+    source_address: int = spec(DEFAULT_SOURCE_ADDRESS, min=0, max=0xFF, doc="J1939 source address")
+    # The file's form ([roll, pitch, yaw] or rows) is turned into a Mounting on construction.
+    mounting: Mounting | tuple = spec(
+        default_factory=Mounting, doc="sensor axes in {B}: [roll, pitch, yaw] deg or a 3x3 matrix"
+    )
+    timeout: float = spec(0.1, gt=0.0, doc="[s] without a good rate frame: the IMU is silent")
+    max_rate: float = spec(4.0, gt=0.0, doc="[rad/s] body rate beyond which a frame is implausible")
+    max_accel: float = spec(
+        40.0, gt=0.0, doc="[m/s^2] specific force beyond which a frame is implausible"
+    )
+    stuck_frames: int = spec(
+        50, min=0, doc="identical consecutive rate frames that mean a stuck sensor; 0 = off"
+    )
+    required: bool = spec(
+        False, doc="true: IMU silence or a bad frame stops the robot; false: encoders"
+    )
+    odometry: GyroOdometryParams = spec(
+        default_factory=GyroOdometryParams, doc="[imu.odometry]: GyroOdometryParams"
+    )
 
     def __post_init__(self) -> None:
-        sa = self.source_address
-        if isinstance(sa, bool) or not isinstance(sa, int) or not 0 <= sa <= 0xFF:
-            raise ValueError(f"imu.source_address must be an integer 0..255, got {sa!r}")
-        for name in ("timeout", "max_rate", "max_accel"):
-            v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, int | float)
-                or not (math.isfinite(v) and v > 0)
-            ):
-                raise ValueError(f"imu.{name} must be finite and > 0, got {v!r}")
-        if not isinstance(self.required, bool):
-            raise ValueError(f"imu.required must be true or false, got {self.required!r}")
         if not isinstance(self.mounting, Mounting):
-            raise ValueError(f"imu.mounting must be a Mounting, got {self.mounting!r}")
+            try:
+                object.__setattr__(self, "mounting", Mounting.parse(self.mounting))
+            except ValueError as exc:
+                raise ValueError(f"imu.mounting: {exc}") from None
+        try:
+            check_fields(self)
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("config key '", "config key 'imu.")) from None
 
     @classmethod
     def from_mapping(cls, section: Mapping[str, Any]) -> ImuParams:
-        """From a config table [imu]: source_address, mounting ([roll, pitch, yaw] deg or a
-        3x3 matrix), timeout, max_rate, max_accel, required. Unknown keys are errors."""
-        known = {"source_address", "mounting", "timeout", "max_rate", "max_accel", "required"}
-        unknown = set(section) - known
-        if unknown:
-            raise ValueError(f"[imu]: unknown keys {sorted(unknown)} (known: {sorted(known)})")
-        values = dict(section)
-        if "mounting" in values:
-            try:
-                values["mounting"] = Mounting.parse(values["mounting"])
-            except ValueError as exc:
-                raise ValueError(f"imu.mounting: {exc}") from None
-        return cls(**values)
+        """From a config table [imu] (diffbot_hw.settings.from_table; errors name the key)."""
+        return from_table(cls, section, "imu")
 
 
 class ImuFaultKind(Enum):
@@ -239,6 +244,7 @@ class ImuSample:
     rate_frames: int = 0
     accel_frames: int = 0
     bad_frames: int = 0
+    latched: ImuFault | None = None  # the first bad frame's fault, kept (like an axis's)
 
     @property
     def fault(self) -> ImuFault | None:
@@ -304,6 +310,8 @@ class ImuNode:
         # z for the rate (yaw), x for the acceleration (slip along the wheels).
         self._needs_rate = m.row_uses(2)
         self._needs_accel = m.row_uses(0)
+        self._same_raw = 0  # consecutive rate frames with the previous frame's raw values
+        self._last_raw: tuple | None = None
 
     def attach(self, bus: DriveBus) -> ImuNode:
         """Listen to every frame `bus` receives (DriveBus.add_frame_listener)."""
@@ -346,6 +354,16 @@ class ImuNode:
         if msg.latency is not None and msg.latency > self.params.timeout:
             detail = f"{what} latency {msg.latency * 1e3:.1f} ms"
             return self._bad(is_rate, ImuFaultKind.STALE, detail, rx_time)
+        if is_rate and self.params.stuck_frames:
+            # A live gyro's noise (several LSB of 1/128 deg/s) changes some axis's raw
+            # value every frame; the same three values frame after frame are a frozen
+            # sensor or a gateway repeating its last frame.
+            raw = tuple(msg.values)
+            self._same_raw = self._same_raw + 1 if raw == self._last_raw else 0
+            self._last_raw = raw
+            if self._same_raw >= self.params.stuck_frames:
+                detail = f"rate values unchanged for {self._same_raw + 1} frames"
+                return self._bad(is_rate, ImuFaultKind.IMPLAUSIBLE, detail, rx_time)
         reading = ImuReading(body, rx_time, msg.latency, msg)
         s = self._sample
         if is_rate:
@@ -359,10 +377,15 @@ class ImuNode:
     def _bad(self, is_rate: bool, kind: ImuFaultKind, detail: str, t: float) -> ImuFault:
         fault = ImuFault(kind, self.params.source_address, detail, t)
         s = self._sample
+        latched = s.latched or fault
         if is_rate:
-            self._sample = replace(s, rate_fault=fault, bad_frames=s.bad_frames + 1)
+            self._sample = replace(
+                s, rate_fault=fault, bad_frames=s.bad_frames + 1, latched=latched
+            )
         else:
-            self._sample = replace(s, accel_fault=fault, bad_frames=s.bad_frames + 1)
+            self._sample = replace(
+                s, accel_fault=fault, bad_frames=s.bad_frames + 1, latched=latched
+            )
         return fault
 
     def fault(self, now: float) -> ImuFault | None:

@@ -56,7 +56,7 @@ def test_mounting_rejects_non_rotations():
 def test_params_from_mapping_names_the_key():
     p = ImuParams.from_mapping({"source_address": 0x80, "mounting": [180, 0, 0], "timeout": 0.1})
     assert p.mounting.matrix[2][2] == pytest.approx(-1.0)
-    with pytest.raises(ValueError, match="unknown keys.*mountig"):
+    with pytest.raises(ValueError, match="unknown key.*mountig"):
         ImuParams.from_mapping({"mountig": [0, 0, 0]})
     with pytest.raises(ValueError, match="imu.source_address"):
         ImuParams.from_mapping({"source_address": 300})
