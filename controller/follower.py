@@ -63,7 +63,11 @@ __all__ = ["RobotState", "WheelLimits", "Command", "PathFollower", "safe_command
 @dataclass(frozen=True)
 class RobotState:
     """Measured robot state: time ``t`` [s], pose of {B} ``(x, y)`` [m] and ``heading`` [rad]
-    in {G}, forward speed ``v`` [m/s] and yaw rate ``omega`` [rad/s]."""
+    in {G}, forward speed ``v`` [m/s] and yaw rate ``omega`` [rad/s].
+
+    ``slip``: a wheel slips (the estimator's judgement, e.g. wheels against a gyro). The
+    measured accelerations of III.H are then not the body's, so the UKF's update with the
+    interval ending or starting in such a state is skipped and the estimate held."""
 
     t: float
     x: float
@@ -71,6 +75,7 @@ class RobotState:
     heading: float
     v: float
     omega: float
+    slip: bool = False
 
 
 @dataclass(frozen=True)
@@ -357,6 +362,11 @@ class PathFollower:
             return
         h = state.t - prev.t
         if not h > 0.0:
+            return
+        if state.slip or prev.slip:
+            # A slipping wheel's speed is not the body's: (v, ω) differences would feed
+            # the UKF accelerations that never happened (1000 N m swings on the plant).
+            # Neither the filtered measurement nor the estimate takes this interval.
             return
         inertia = self._inertia
         z0 = (state.omega - prev.omega) / h

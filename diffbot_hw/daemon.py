@@ -41,6 +41,7 @@ from diffbot_hw.arming import Armed, ArmingError
 from diffbot_hw.bus import BusOpenError, DriveBus
 from diffbot_hw.canlog import CanLogWriter
 from diffbot_hw.config import ConfigError, DaemonConfig, load_config, parse_config
+from diffbot_hw.imu import ImuNode
 from diffbot_hw.loop import (
     ControlLoop,
     PoseSource,
@@ -206,6 +207,17 @@ class Daemon:
             if fox is not None:
                 bus.add_frame_listener(fox.on_rx)
                 bus.add_send_listener(fox.on_tx)
+            imu = None
+            if cfg.imu is not None:
+                # Listening before the reader starts: no frame of the IMU is missed.
+                imu = ImuNode(cfg.imu).attach(bus)
+                log.info(
+                    "IMU: J1939 source address 0x%02X, %s, heading %s, timeout %g s",
+                    cfg.imu.source_address,
+                    "required" if cfg.imu.required else "optional (encoders without it)",
+                    cfg.imu.odometry.heading,
+                    cfg.imu.timeout,
+                )
             bus.start()
             # Everything the loop needs is built before the drives are armed, so that the
             # loop is in charge from the first encoder pair after both axes are in closed
@@ -250,6 +262,7 @@ class Daemon:
                 # The clock the bus stamps frames with: feedback ages are differences of
                 # the two (an injected simulated-time clock in lockstep experiments).
                 clock=bus.clock,
+                imu=imu,
             )
             # Real-time settings (a gc pass among them) before arming too: once armed, the
             # first encoder pair waits for the loop, and its age counts against the
@@ -298,6 +311,17 @@ class Daemon:
             log_fn("stopped at t=%.2f s: %s: %s", reason.t, reason.kind.value, reason.detail)
             if reason.fault is not None:
                 log.debug("fault: %r", reason.fault)
+            if imu is not None:
+                log.info(
+                    "IMU: %d rate, %d accel, %d bad frames; slip in %d of %d cycles; "
+                    "fell back to the encoders %d time(s)",
+                    imu.sample.rate_frames,
+                    imu.sample.accel_frames,
+                    imu.sample.bad_frames,
+                    loop.slip_cycles,
+                    loop.cycles,
+                    loop.imu_lost,
+                )
             return result
         except StartupError as exc:
             log.error("start-up failed: %s", exc)

@@ -23,12 +23,15 @@ class FaultKind(enum.Enum):
     CORRUPT_FRAME = "corrupt_frame"  # a frame of the node with a non-finite value or bad length
     IMPLAUSIBLE = "implausible"  # finite encoder data no real wheel makes (speed, jump)
     SEND_FAILED = "send_failed"  # a command frame did not go out
+    IMU_SILENT = "imu_silent"  # a required IMU sent no good rate frame within its timeout
+    IMU_FAULT = "imu_fault"  # a required IMU sent a bad frame (implausible, error, stuck)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class Fault:
-    """One fault. node is the CANSimple node id (-1 where none); time the local monotonic
-    time [s] it was seen (receive time for frames)."""
+    """One fault. node is the CANSimple node id (-1 where none: the IMU, a J1939 node,
+    names its source address in the detail); time the local monotonic time [s] it was
+    seen (receive time for frames)."""
 
     kind: FaultKind
     node: int

@@ -151,7 +151,9 @@ class ImuParams:
     max_rate [rad/s] about any body axis and max_accel [m/s²] along any body axis before a
     frame is implausible; stuck_frames: that many consecutive rate frames with the same
     three raw values are a stuck sensor (a live gyro's noise moves its last bits every
-    frame), 0 = no check; required: whether the daemon must stop (True) or fall back to
+    frame), 0 = no check; settle [s]: the daemon holds the robot still (zero torque) this
+    long before it starts on the path, so that the odometry measures the gyro's bias at
+    standstill; required: whether the daemon must stop (True) or fall back to
     the encoders (False) when the IMU is silent or faulty; odometry: the
     :class:`~diffbot_hw.odometry.GyroOdometryParams` (``[imu.odometry]``; its ``track`` is
     the robot's)."""
@@ -168,6 +170,12 @@ class ImuParams:
     )
     stuck_frames: int = spec(
         50, min=0, doc="identical consecutive rate frames that mean a stuck sensor; 0 = off"
+    )
+    settle: float = spec(
+        0.0,
+        min=0.0,
+        max=60.0,
+        doc="[s] the daemon holds still (zero torque) at the start: the gyro bias is measured",
     )
     required: bool = spec(
         False, doc="true: IMU silence or a bad frame stops the robot; false: encoders"

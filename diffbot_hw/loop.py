@@ -6,6 +6,11 @@ One cycle:
    what the bus reader thread received and judged on receipt, with ages and any latched
    :class:`~diffbot_hw.fault.Fault`; everything below computes from these two samples only;
 2. state: wheel speeds → v_B, ω_B; wheel odometry (or an external pose source) → pose;
+   with an IMU (``[imu]``, :class:`~diffbot_hw.imu.ImuNode`): the cycle's
+   :meth:`~diffbot_hw.imu.ImuNode.reading` feeds :class:`~diffbot_hw.odometry.GyroOdometry`
+   (heading from the gyro, bias at standstill, slip), ω_B is the gyro's less its bias,
+   and while a wheel slips v_B is the odometry's and the follower is told (its UKF
+   skips those measurements);
 3. limits: the samples' force windows (the drive's eq. 33 window at the sampled speed,
    narrowed by its absolute torque limit: :class:`~diffbot_hw.drive.WheelDrive`);
 4. step: ``PathFollower.step(state, limits, dt)``;
@@ -28,7 +33,12 @@ hides nothing. Each cycle (and each expired feedback wait) the loop stops on the
 fault of the two samples, or on encoder feedback older than ``feedback_timeout`` or a
 heartbeat older than ``heartbeat_timeout``; also on a failed send or an exception in the
 controller. The :class:`StopReason` carries the :class:`~diffbot_hw.fault.Fault`; its
-kind maps to the stop kind (``FAULT_STOPS``) and so to the exit status. The caller's
+kind maps to the stop kind (``FAULT_STOPS``) and so to the exit status. An IMU with
+``required = true`` is judged with the axes: a bad frame (latched on receipt: implausible,
+sensor error, not available, stuck values) is an ``IMU_FAULT``, no good rate frame for its
+``timeout`` an ``IMU_SILENT`` (a lost feedback). Without ``required`` the same conditions
+make the cycle use the encoders (one warning when the gyro is lost, one line when it is
+back). The caller's
 :class:`~diffbot_hw.arming.Armed` then sends zero torque and IDLE to both axes. A fault
 received before a cycle's read stops that cycle; one received during a cycle stops the
 next, so the stop follows within one control period plus, for lost feedback, the timeout.
@@ -47,8 +57,9 @@ from collections.abc import Callable
 from controller.follower import Command, PathFollower, RobotState, WheelLimits
 from controller.path import BezierPath
 from diffbot_hw.fault import Fault, FaultKind
+from diffbot_hw.imu import ImuCycle, ImuFaultKind, ImuNode
 from diffbot_hw.motor import Axis, AxisSample
-from diffbot_hw.odometry import Pose, WheelOdometry
+from diffbot_hw.odometry import GyroOdometry, GyroOdometryState, Pose, WheelOdometry
 from diffbot_hw.settings import check_fields, spec
 from diffbot_hw.telemetry import COLUMNS, TelemetryWriter
 from diffbot_hw.timing import CycleStats
@@ -67,6 +78,7 @@ class StopKind(enum.Enum):
     SEND_FAILED = "send_failed"
     CONTROLLER_ERROR = "controller_error"
     DURATION = "duration"  # max_duration reached
+    SENSOR_FAULT = "sensor_fault"  # a required IMU sent a bad frame
 
 
 #: Stops after which the run counts as successful (exit status 0).
@@ -81,7 +93,12 @@ FAULT_STOPS = {
     FaultKind.CORRUPT_FRAME: StopKind.AXIS_FAULT,
     FaultKind.IMPLAUSIBLE: StopKind.AXIS_FAULT,
     FaultKind.SEND_FAILED: StopKind.SEND_FAILED,
+    FaultKind.IMU_SILENT: StopKind.FEEDBACK_LOST,
+    FaultKind.IMU_FAULT: StopKind.SENSOR_FAULT,
 }
+
+#: IMU fault kinds that mean "nothing (good) arrived" rather than "a bad frame arrived".
+_IMU_SILENCE = (ImuFaultKind.NO_DATA, ImuFaultKind.STALE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,7 +189,9 @@ class ControlLoop:
     (the plant's ground truth in simulation), otherwise from wheel odometry.
     ``truth_source``, where the embedding program has one, only fills the telemetry's
     true-pose columns. ``on_cycle(t, command, travelled)`` is called after each cycle's
-    write (progress display); it must be quick.
+    write (progress display); it must be quick. ``imu``: an attached
+    :class:`~diffbot_hw.imu.ImuNode`; odometry is then
+    :class:`~diffbot_hw.odometry.GyroOdometry` with the node's ``params.odometry``.
     """
 
     def __init__(
@@ -191,6 +210,7 @@ class ControlLoop:
         telemetry: TelemetryWriter | None = None,
         on_cycle: Callable[[float, Command, float], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        imu: ImuNode | None = None,
     ) -> None:
         self.left = left
         self.right = right
@@ -204,7 +224,17 @@ class ControlLoop:
         self.telemetry = telemetry
         self.on_cycle = on_cycle
         self.clock = clock
-        self.odometry = WheelOdometry(track, initial_pose or Pose())
+        self.imu = imu
+        self.odometry: WheelOdometry | GyroOdometry
+        if imu is None:
+            self.odometry = WheelOdometry(track, initial_pose or Pose())
+        else:
+            self.odometry = GyroOdometry(imu.params.odometry, initial_pose or Pose())
+        self.gyro_state: GyroOdometryState | None = None  # the latest GyroOdometry update
+        self.imu_lost = 0  # times the cycle fell back to the encoders
+        self.slip_cycles = 0
+        self._imu_ok: bool | None = None  # None: not judged yet
+        self._t_first: float | None = None  # bus time of the first cycle
         self.stats = CycleStats(options.period)
         self.cycles = 0
         self.saturated = [0, 0]  # cycles with each wheel's command at a window bound
@@ -308,6 +338,51 @@ class ControlLoop:
         ]
         return min(faults, key=lambda f: f.time) if faults else None
 
+    def _judge_imu(self, cyc: ImuCycle, now: float) -> Fault | None:
+        """A required IMU's fault: the first bad frame (latched on receipt, as an axis's),
+        or no good rate frame for ``timeout`` (before the first frame: ``timeout`` after the
+        first cycle). None when the IMU is not required: the cycle falls back instead."""
+        imu = self.imu
+        assert imu is not None
+        p = imu.params
+        if not p.required:
+            return None
+        who = f"IMU 0x{p.source_address:02X}"
+        latched = imu.sample.latched
+        if latched is not None:
+            return Fault(
+                FaultKind.IMU_FAULT, -1, f"{who}: {latched.kind.value}: {latched.detail}",
+                latched.time,
+            )  # fmt: skip
+        f = cyc.fault
+        if f is not None and f.kind in _IMU_SILENCE:
+            if f.kind is ImuFaultKind.NO_DATA and now - (self._t_first or now) <= p.timeout:
+                return None
+            return Fault(FaultKind.IMU_SILENT, -1, f"{who}: {f.detail}", now)
+        return None
+
+    def _note_imu(self, cyc: ImuCycle, t: float) -> None:
+        """One warning when the gyro is lost (the encoders take over), one line when it is
+        back: a flapping sensor is visible without flooding the log."""
+        ok = cyc.yaw_rate is not None
+        if ok == self._imu_ok:
+            return
+        first = self._imu_ok is None
+        self._imu_ok = ok
+        if ok:
+            if not first:
+                log.info("t=%.2f s: IMU back: heading and yaw rate from the gyro again", t)
+        elif first and cyc.fault is not None and cyc.fault.kind is ImuFaultKind.NO_DATA:
+            self._imu_ok = None  # the first frames may still be on their way
+        else:
+            self.imu_lost += 1
+            why = cyc.fault.detail if cyc.fault is not None else "no usable rate"
+            log.warning(
+                "t=%.2f s: IMU lost (%s): falling back to wheel odometry and encoder yaw rate",
+                t,
+                why,
+            )
+
     def _cycle(
         self, t: float, now: float, t_trigger: float, total: float, period: float
     ) -> StopReason | None:
@@ -316,22 +391,59 @@ class ControlLoop:
         # 1. read: one sample per axis; everything below computes from these only.
         s_l, s_r = left.read(now), right.read(now)
         fault = self._judge(s_l, s_r)
+        imu = self.imu
+        cyc = None
+        if imu is not None:
+            if self._t_first is None:
+                self._t_first = now
+            cyc = imu.reading(now)
+            if fault is None:
+                fault = self._judge_imu(cyc, now)
         if fault is not None:
             return StopReason.of(fault, t)
         # 2. state (a fault-free sample has a plausible encoder estimate)
         v_l, v_r = s_l.wheel_speed, s_r.wheel_speed
-        pose = self.odometry.update(s_l.wheel_position, s_r.wheel_position)
+        v = 0.5 * (v_l + v_r)
+        omega = (v_r - v_l) / self.track
+        slip = False
+        gyro = math.nan
+        if cyc is None:
+            pose = self.odometry.update(s_l.wheel_position, s_r.wheel_position)
+        else:
+            self._note_imu(cyc, t)
+            dt = opts.period if opts.sync == "feedback" or not period > 0.0 else period
+            st = self.odometry.update(
+                s_l.wheel_position, s_r.wheel_position, dt,
+                cyc.yaw_rate, cyc.accel_x, cyc.accel_y,
+            )  # fmt: skip
+            self.gyro_state = st
+            pose = st.pose
+            slip = st.slip
+            self.slip_cycles += slip
+            if cyc.yaw_rate is not None:
+                gyro = cyc.yaw_rate
+                omega = st.yaw_rate  # the gyro's, less the bias estimate
+            if slip:
+                v = st.speed  # a spinning wheel's speed is not the body's
         if self.pose_source is not None:
             x, y, heading = self.pose_source()
         else:
             x, y, heading = pose.x, pose.y, pose.heading
-        v = 0.5 * (v_l + v_r)
-        omega = (v_r - v_l) / self.track
+        if imu is not None and t < imu.params.settle:
+            # Still on purpose (zero torque, no follower step, no record): GyroOdometry
+            # sees standstill and measures the gyro's bias before the path starts.
+            sent = (left.write(0.0, s_l).sent, right.write(0.0, s_r).sent)
+            if not all(sent):
+                node = (left if not sent[0] else right).node_id
+                fault = Fault(FaultKind.SEND_FAILED, node, "torque frame not sent", now)
+                return StopReason(StopKind.SEND_FAILED, fault.detail, t, fault)
+            self.cycles += 1
+            return None
         # 3. limits
         (lo_l, hi_l), (lo_r, hi_r) = s_l.force_window, s_r.force_window
         try:
             limits = WheelLimits(lo_l, hi_l, lo_r, hi_r)
-            state = RobotState(t, x, y, heading, v, omega)
+            state = RobotState(t, x, y, heading, v, omega, slip)
             # 4. update
             cmd = self.follower.step(state, limits, opts.period)
             f_l, f_r = cmd.f_left, cmd.f_right
@@ -362,7 +474,10 @@ class ControlLoop:
         # 6. telemetry (after the frames are out: none of this delays the write)
         if self.telemetry is not None:
             window = (lo_l, hi_l, lo_r, hi_r)
-            self._record(t, x, y, heading, v, omega, cmd, window, sat_l, sat_r, period, latency)
+            self._record(
+                t, x, y, heading, v, omega, cmd, window, sat_l, sat_r, period, latency,
+                slip, gyro,
+            )  # fmt: skip
         if self.on_cycle is not None:
             self.on_cycle(t, cmd, self.follower.travelled)
         if (
@@ -386,6 +501,8 @@ class ControlLoop:
         sat_r: bool,
         period: float,
         latency: float,
+        slip: bool = False,
+        gyro: float = math.nan,
     ) -> None:
         # The cross-track error is filled in by the writer thread (cross_track_filler).
         cross = math.nan
@@ -417,5 +534,8 @@ class ControlLoop:
                 period,
                 latency,
                 *truth,
+                int(slip),
+                gyro,
+                self.gyro_state.bias if self.gyro_state is not None else math.nan,
             )
         )

@@ -120,7 +120,9 @@ class GyroOdometryParams:
         to ±bias_limit (a larger offset is a broken sensor, not a bias).
     still_speed [m/s], still_time [s]: both wheels slower than still_speed for still_time
         is standstill. At standstill the heading is held and the gyro's reading is the bias:
-        b ← b + (ω_gyro − b)·dt/(bias_tau_still + dt); the longitudinal accelerometer's
+        b ← b + (ω_gyro − b)·g with g = max(dt/(bias_tau_still + dt), 1/n), n the still
+        samples so far (the first standstill is a plain mean: a start-up hold of a second or
+        two measures the bias to ~σ/√n instead of e^(−T/τ) of it); the longitudinal accelerometer's
         reading is likewise taken as its offset (sensor bias plus g·sin(pitch) on a slope).
     bias_tau_moving [s]: while moving straight (|ω_wheels| < track_max_rate) and not slipping,
         the bias is tracked slowly against the wheels: b ← b + (ω_gyro − ω_wheels −
@@ -138,6 +140,14 @@ class GyroOdometryParams:
         "slower_wheel": the wheel turning slower (a spinning wheel overstates its travel)
         carried to {B} with the gyro, v_B = v_left + ω w/2 = v_right − ω w/2.
         "mean": the wheels' mean, as without slip.
+    scale_tau [s]: the gyro's scale factor k (ω_gyro − b = k·ω_true) is estimated against
+        the wheels by least squares with an intercept (which takes the wheels' own small
+        yaw offset from tyre creep, so that it reaches neither k nor b), over the samples
+        moving without slip, forgetting with time constant scale_tau; 0 = off (k = 1).
+        scale_limit: |k − 1| is clamped to it; scale_min_rate [rad/s]: k is used only once
+        the wheels' yaw rates seen have at least this standard deviation (turns to learn
+        from). The heading step is then (ω_gyro − b)/k: a 0.2 % scale error on the plant
+        costs a figure-eight lap ~5 cm of drift in one direction (the loops' errors add).
     heading: "gyro": every heading step from the gyro (less bias). "wheels_unless_slip":
         from the wheels while no slip is flagged, from the gyro while it is: on a floor
         where the wheels grip, the wheels' heading does not carry the gyro's scale error
@@ -159,6 +169,9 @@ class GyroOdometryParams:
     imu_position: tuple[float, float] = (0.0, 0.0)
     slip_distance: str = "accel"
     heading: str = "gyro"
+    scale_tau: float = 0.0
+    scale_limit: float = 0.05
+    scale_min_rate: float = 0.2
 
     def __post_init__(self) -> None:
         positive = (
@@ -175,7 +188,7 @@ class GyroOdometryParams:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and v > 0 and not math.isnan(v)):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
-        for name in ("still_time", "slip_filter_tau", "slip_hold"):
+        for name in ("still_time", "slip_filter_tau", "slip_hold", "scale_tau"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
@@ -187,6 +200,11 @@ class GyroOdometryParams:
             )
         if self.heading not in ("gyro", "wheels_unless_slip"):
             raise ValueError(f"heading must be gyro or wheels_unless_slip, got {self.heading!r}")
+        if not (0.0 < self.scale_limit < 1.0 and self.scale_min_rate > 0.0):
+            raise ValueError(
+                f"scale_limit must be in (0, 1) and scale_min_rate > 0, got "
+                f"{self.scale_limit!r}, {self.scale_min_rate!r}"
+            )
         if len(self.imu_position) != 2 or not all(math.isfinite(c) for c in self.imu_position):
             raise ValueError(f"imu_position must be (x, y) finite, got {self.imu_position!r}")
 
@@ -214,6 +232,7 @@ class GyroOdometryState:
     rate_error: float
     accel_error: float
     gyro_used: bool
+    scale: float = 1.0
 
 
 class GyroOdometry:
@@ -244,6 +263,9 @@ class GyroOdometry:
         self._acc_imu = 0.0
         self._acc_seeded = False
         self._slip_left = 0.0  # s the slip flag still stays up
+        self._still_n = 0  # standstill samples seen (the bias's fast start)
+        self._ls = [0.0, 0.0, 0.0, 0.0, 0.0]  # forgetting sums: 1, x, y, xx, xy (scale)
+        self._scale = 1.0
         self._state: GyroOdometryState | None = None
 
     @property
@@ -253,6 +275,11 @@ class GyroOdometry:
     @property
     def bias(self) -> float:
         return self._bias
+
+    @property
+    def scale(self) -> float:
+        """The gyro's estimated scale factor k (1 until learnt or with scale_tau = 0)."""
+        return self._scale
 
     def set_pose(self, pose: Pose) -> None:
         """Set the pose (e.g. from an external fix); the wheel baseline and bias are kept."""
@@ -306,7 +333,9 @@ class GyroOdometry:
         # wheels (slowly, and never while slipping).
         if yaw_rate is not None:
             if still:
-                self._bias += (yaw_rate - self._bias) * dt / (p.bias_tau_still + dt)
+                self._still_n += 1
+                gain = max(dt / (p.bias_tau_still + dt), 1.0 / self._still_n)
+                self._bias += (yaw_rate - self._bias) * gain
             elif (
                 math.isfinite(p.bias_tau_moving)
                 and not self._slip_left > 0.0
@@ -315,7 +344,9 @@ class GyroOdometry:
                 err = yaw_rate - wheel_rate - self._bias
                 self._bias += err * dt / (p.bias_tau_moving + dt)
             self._bias = min(max(self._bias, -p.bias_limit), p.bias_limit)
-            gyro = yaw_rate - self._bias
+            if p.scale_tau > 0.0 and moving and not self._slip_left > 0.0:
+                self._learn_scale(wheel_rate, yaw_rate - self._bias, dt)
+            gyro = (yaw_rate - self._bias) / self._scale
         else:
             gyro = None
 
@@ -408,8 +439,24 @@ class GyroOdometry:
             rate_error=rate_err,
             accel_error=acc_err,
             gyro_used=gyro is not None and not still and (slip or p.heading == "gyro"),
+            scale=self._scale,
         )
         return self._state
+
+    def _learn_scale(self, x: float, y: float, dt: float) -> None:
+        # Weighted least squares y = k x + c with exponential forgetting (time constant
+        # scale_tau): k is the gyro's scale against the wheels, c absorbs their offset.
+        p = self.params
+        keep = 1.0 - dt / (p.scale_tau + dt)
+        ls = self._ls
+        for i, v in enumerate((1.0, x, y, x * x, x * y)):
+            ls[i] = ls[i] * keep + v
+        n, sx, sy, sxx, sxy = ls
+        var = sxx / n - (sx / n) ** 2
+        if var < p.scale_min_rate**2:
+            return
+        k = (sxy / n - sx * sy / (n * n)) / var
+        self._scale = min(max(k, 1.0 - p.scale_limit), 1.0 + p.scale_limit)
 
     def _integrate(self, ds: float, da: float) -> None:
         # The WheelOdometry arc with the heading step from the gyro: d_right − d_left = w·da.

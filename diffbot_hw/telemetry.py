@@ -38,8 +38,8 @@ FIELDS: tuple[Field, ...] = (
     Field("x", "m", "pose of {B} the controller used"),
     Field("y", "m"),
     Field("heading", "rad"),
-    Field("v", "m/s", "v_B from the wheel speeds"),
-    Field("omega", "rad/s", "omega_B from the wheel speeds"),
+    Field("v", "m/s", "v_B from the wheel speeds (with [imu], while slipping: the odometry's)"),
+    Field("omega", "rad/s", "omega_B: the gyro less its bias with [imu], else the wheel speeds"),
     Field("target_x", "m", "the target on the path (eqs. 9-12)"),
     Field("target_y", "m"),
     Field("target_heading", "rad"),
@@ -64,6 +64,9 @@ FIELDS: tuple[Field, ...] = (
     Field("true_x", "m", "the plant's ground truth where available, else NaN"),
     Field("true_y", "m"),
     Field("true_heading", "rad"),
+    Field("slip", "", "a wheel slips (wheels against the IMU); the UKF skips the cycle", "boolean"),
+    Field("gyro_yaw_rate", "rad/s", "the IMU's body yaw rate as received; NaN without or lost"),
+    Field("gyro_bias", "rad/s", "GyroOdometry's gyro bias estimate; NaN without [imu]"),
 )
 
 #: Column names of the daemon's telemetry CSV, SI units (m, rad, s, N, m/s, rad/s).

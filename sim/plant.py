@@ -284,10 +284,12 @@ class Plant:
         if self.bus is None:
             return
         frames = []
-        for axis in self.axes:
-            frames.extend(axis.feedback(now))
+        # The IMU's frames go first: a host whose cycle starts on the encoder pair then has
+        # this cycle's gyro reading, not a race with its own reader thread (determinism).
         if self.imu is not None:
             frames.extend(self.imu.frames(now, self.robot.raw_state))
+        for axis in self.axes:
+            frames.extend(axis.feedback(now))
         self._send(frames, now)
 
     def _receive(self, frame: can.Message, now: float, faults: bool = True) -> int | None:

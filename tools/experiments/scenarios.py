@@ -103,6 +103,9 @@ class Scenario:
     obstacle_height: float = 0.10
     tyre_mu: float | None = None  # tyre-floor friction of the plant (None: sim.robot's)
     payload_shift: tuple[PayloadShift, ...] = ()
+    #: the daemon's [imu] section (the plant always carries its IMU); None: no [imu],
+    #: wheel odometry and encoder yaw rate alone (the behaviour before issue 11)
+    imu: dict[str, Any] | None = field(default_factory=lambda: dict(IMU))
 
     @property
     def stall_force(self) -> float:
@@ -116,6 +119,22 @@ class Scenario:
     def controller_label(self) -> str:
         return "pure pursuit + PI" if self.kind == "pure_pursuit" else "Pitkänen"
 
+
+#: The daemon's [imu] for the plant's default IMU (sim.imu.ImuConfig, source address 0x80),
+#: as config/robot-sim.toml has it. Measured on setup A, 2 laps, --pose odometry (true RMS
+#: cross-track per lap): heading from the wheels unless slipping 7.9 / 8.7 cm (the wheels'
+#: creep turns the pose as much as without the IMU); from the gyro with the bias measured
+#: while moving 14 / 32 cm; with a 2 s standstill for the bias and the gyro's scale learnt
+#: against the wheels (scale_tau 60 s) 2.6 / 2.0 cm.
+IMU: dict[str, Any] = {
+    "settle": 2.0,
+    "odometry": {
+        "heading": "gyro",
+        "bias_tau_moving": 1e9,  # never against the wheels: their creep would become bias
+        "scale_tau": 60.0,
+        "scale_min_rate": 0.4,
+    },
+}
 
 #: Moderate on purpose: 48 kg moved (+0.4, -0.4) m tips the robot over in the next turn.
 _SHIFT = (PayloadShift(at=12.0, dx=0.2, dy=-0.2, mass=38.0),)
@@ -188,6 +207,11 @@ SCENARIOS.update(
 )  # fmt: skip
 for _s in _BASE:
     SCENARIOS[f"pp_{_s.name}"] = _pp(_s)
+for _s in _BASE[:2]:
+    # Issue 11: the same runs without the IMU, side by side on the results page.
+    SCENARIOS[f"{_s.name}_no_imu"] = replace(
+        _s, name=f"{_s.name}_no_imu", title=_s.title + "; no IMU (wheel odometry)", imu=None
+    )
 #: The baseline with the least bad gains of the PyBullet search (tune_pure_pursuit.py).
 SCENARIOS["pp_B_soft"] = replace(
     SCENARIOS["pp_B"],
@@ -267,6 +291,7 @@ def daemon_doc(
             "heading": start[2],
         },
         "telemetry": {"csv": str(csv)},
+        **({} if sc.imu is None else {"imu": sc.imu}),
     }
 
 
