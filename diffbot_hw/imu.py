@@ -153,8 +153,10 @@ class ImuParams:
     three raw values are a stuck sensor (a live gyro's noise moves its last bits every
     frame), 0 = no check; settle [s]: the daemon holds the robot still (zero torque) this
     long before it starts on the path, so that the odometry measures the gyro's bias at
-    standstill; required: whether the daemon must stop (True) or fall back to
-    the encoders (False) when the IMU is silent or faulty; odometry: the
+    standstill; max_slip_time [s]: the odometry's slip flag up for longer than this is
+    a gyro that disagrees with the wheels (a bias step, a broken sensor), not slip;
+    required: whether the daemon must stop (True) or fall back to the encoders (False) when
+    the IMU is silent or faulty; odometry: the
     :class:`~diffbot_hw.odometry.GyroOdometryParams` (``[imu.odometry]``; its ``track`` is
     the robot's)."""
 
@@ -176,6 +178,11 @@ class ImuParams:
         min=0.0,
         max=60.0,
         doc="[s] the daemon holds still (zero torque) at the start: the gyro bias is measured",
+    )
+    max_slip_time: float = spec(
+        2.0,
+        gt=0.0,
+        doc="[s] wheels and gyro disagreeing longer than this is a faulty gyro, not slip",
     )
     required: bool = spec(
         False, doc="true: IMU silence or a bad frame stops the robot; false: encoders"

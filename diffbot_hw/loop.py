@@ -145,7 +145,9 @@ class LoopOptions:
     cpus: tuple[int, ...] = spec((), doc="CPU affinity of the daemon")
     lock_memory: bool = spec(False, doc="mlockall(MCL_CURRENT|MCL_FUTURE)")
     freeze_gc: bool = spec(True, doc="freeze and disable the garbage collector while running")
-    max_duration: float = spec(0.0, min=0.0, doc="stop after this many seconds; 0 = no limit")
+    max_duration: float = spec(
+        0.0, min=0.0, doc="stop after this many seconds (after [imu] settle); 0 = no limit"
+    )
     stop_speed: float = spec(
         0.02, gt=0.0, doc="[m/s] both wheels below this at the end of the path: finished"
     )
@@ -235,6 +237,8 @@ class ControlLoop:
         self.slip_cycles = 0
         self._imu_ok: bool | None = None  # None: not judged yet
         self._t_first: float | None = None  # bus time of the first cycle
+        self._slip_for = 0.0  # [s] the slip flag has been up without a break
+        self._gyro_dropped = False  # the gyro disagreed with the wheels too long
         self.stats = CycleStats(options.period)
         self.cycles = 0
         self.saturated = [0, 0]  # cycles with each wheel's command at a window bound
@@ -319,7 +323,8 @@ class ControlLoop:
                 reason = self._cycle(t_ctrl, now, t_trigger, total, measured)
                 if reason is not None:
                     return reason
-                if opts.max_duration and t_ctrl >= opts.max_duration:
+                settle = self.imu.params.settle if self.imu is not None else 0.0
+                if opts.max_duration and t_ctrl >= opts.max_duration + settle:
                     return StopReason(
                         StopKind.DURATION, f"max_duration {opts.max_duration:g} s", t_ctrl
                     )
@@ -410,8 +415,10 @@ class ControlLoop:
         if cyc is None:
             pose = self.odometry.update(s_l.wheel_position, s_r.wheel_position)
         else:
-            self._note_imu(cyc, t)
             dt = opts.period if opts.sync == "feedback" or not period > 0.0 else period
+            if self._gyro_dropped:
+                cyc = ImuCycle(None, None, None, cyc.fault)
+            self._note_imu(cyc, t)
             st = self.odometry.update(
                 s_l.wheel_position, s_r.wheel_position, dt,
                 cyc.yaw_rate, cyc.accel_x, cyc.accel_y,
@@ -425,6 +432,20 @@ class ControlLoop:
                 omega = st.yaw_rate  # the gyro's, less the bias estimate
             if slip:
                 v = st.speed  # a spinning wheel's speed is not the body's
+            self._slip_for = self._slip_for + dt if slip else 0.0
+            if self._slip_for > imu.params.max_slip_time and not self._gyro_dropped:
+                # No wheel slips for seconds on end: the gyro is wrong (a bias step, a
+                # sensor failing without saying so).
+                detail = (
+                    f"IMU 0x{imu.params.source_address:02X}: gyro disagrees with the wheels "
+                    f"for {self._slip_for:.2f} s (rate error {st.rate_error:+.3f} rad/s)"
+                )
+                if imu.params.required:
+                    return StopReason.of(Fault(FaultKind.IMU_FAULT, -1, detail, now), t)
+                self._gyro_dropped = True
+                self.imu_lost += 1
+                self._imu_ok = False
+                log.warning("t=%.2f s: %s: wheel odometry for the rest of the run", t, detail)
         if self.pose_source is not None:
             x, y, heading = self.pose_source()
         else:

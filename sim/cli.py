@@ -85,6 +85,26 @@ def _floats(text: str) -> tuple[float, ...]:
     return tuple(float(v) for v in text.split(","))
 
 
+class TruthWriter:
+    """``--truth FILE.csv``: one row per cycle, ``t,x,y,heading`` of {B} [s, m, m, rad] at
+    simulated time t, written on the stepping thread (buffered). In lockstep the daemon's
+    control time is the same simulated time (cycle k at k periods, the hold before cycle 0
+    takes none), so a tool merges the daemon's telemetry with this file by ``t``."""
+
+    HEADER = ("t", "x", "y", "heading")
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = path.open("w", encoding="utf-8", newline="")
+        self._fh.write(",".join(self.HEADER) + "\n")
+
+    def on_cycle(self, gt) -> None:
+        self._fh.write(f"{gt.t:.6f},{gt.x!r},{gt.y!r},{gt.heading!r}\n")
+
+    def close(self) -> None:
+        self._fh.close()
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="diffbot-sim", description=__doc__.split("\n\n")[0])
     bus = ap.add_argument_group("bus")
@@ -112,6 +132,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         const=8765,
         metavar="PORT",
         help="serve a live Foxglove view of the plant on 127.0.0.1 (default port 8765)",
+    )
+    run.add_argument(
+        "--truth",
+        type=Path,
+        default=None,
+        metavar="FILE.csv",
+        help="write the ground truth (t, x, y, heading of {B}; simulated time) every cycle",
     )
     run.add_argument("-v", "--verbose", action="store_true")
     sc = ap.add_argument_group("scenario")
@@ -351,14 +378,27 @@ def main(argv: list[str] | None = None) -> int:
                 remote.close()
             return 2
         bus = live.tap(bus)
+    truth = None
+    if args.truth is not None:
+        try:
+            truth = TruthWriter(args.truth)
+        except OSError as exc:
+            print(f"diffbot-sim: cannot write --truth {args.truth}: {exc}", file=sys.stderr)
+            bus.shutdown()
+            if remote is not None:
+                remote.stop(close_clients=False)
+            return 2
+    hooks = [h.on_cycle for h in (live, truth) if h is not None]
     plant = Plant(
         cfg,
         bus,
         gui=args.gui,
         path=points,
         closed=closed,
-        on_cycle=live.on_cycle if live is not None else None,
+        on_cycle=(lambda gt: [h(gt) for h in hooks]) if hooks else None,
     )
+    if truth is not None:
+        truth.on_cycle(plant.truth)  # t = 0: what cycle 0's feedback shows
     if live is not None:
         live.clock = lambda: plant.time
     stop_requested = threading.Event()
@@ -385,6 +425,8 @@ def main(argv: list[str] | None = None) -> int:
         bus.shutdown()
         if live is not None:
             live.close()
+        if truth is not None:
+            truth.close()
     s = plant.stats
     log.info(
         "simulated %.2f s: %d cycles, %d rx, %d tx, %d lockstep timeouts, %d overruns",

@@ -4,9 +4,13 @@ Starts ``diffbot-sim`` headless in lockstep, hosting a python-can-remote bridge 
 127.0.0.1, and ``diffbotd`` with ``config/robot-sim.toml`` as a second process on that
 bridge, exactly as the daemon would run against the robot. The robot follows the
 figure-eight with setup A for two laps (``--laps``) and stops; the daemon shows its
-progress, then this prints a per-lap summary (lap time, RMS and max cross-track error,
-saturation share) and writes the telemetry (CSV, and ``run.mcap`` to open in Foxglove) and
-a plot of the driven path. ``--foxglove[=PORT]`` also serves the daemon's live view.
+progress, then this prints a per-lap summary (lap time, RMS and max cross-track error of
+the daemon's own pose -- its belief -- and of the plant's true pose, saturation share) and
+writes the telemetry (CSV, and ``run.mcap`` to open in Foxglove) and
+a plot of the driven path. The truth comes from the plant's process: ``diffbot-sim --truth``
+writes it per cycle at simulated time, and it is merged with the daemon's telemetry by time
+(:func:`tools.runs.merge_truth`); the daemon never sees it. ``--foxglove[=PORT]`` also
+serves the daemon's live view.
 
     python -m tools.demo [--laps N] [--duration S] [--out DIR] [--realtime] [--no-plot]
                          [--port N] [--foxglove[=PORT]]
@@ -30,7 +34,7 @@ import time
 from pathlib import Path
 
 from controller.path import load_path
-from tools.runs import format_laps, lap_summary, plot_run, read_telemetry
+from tools.runs import format_laps, lap_summary, merge_truth, plot_run, read_telemetry
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "robot-sim.toml"
@@ -45,8 +49,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_sim(port: int, mode: str, log_file: Path) -> subprocess.Popen:
-    """diffbot-sim as a child process; returns once it says it is ready."""
+def start_sim(port: int, mode: str, log_file: Path, truth: Path | None = None) -> subprocess.Popen:
+    """diffbot-sim as a child process (writing its ground truth to ``truth``); returns
+    once it says it is ready."""
     log = log_file.open("w")
     proc = subprocess.Popen(
         [
@@ -62,6 +67,7 @@ def start_sim(port: int, mode: str, log_file: Path) -> subprocess.Popen:
             # machine does not make the plant hold a command (determinism).
             "--lockstep-timeout",
             str(LOCKSTEP_TIMEOUT),
+            *([] if truth is None else ["--truth", str(truth)]),
         ],
         stdout=subprocess.PIPE,
         stderr=log,
@@ -100,14 +106,15 @@ def drive(
     foxglove: int | None = None,
 ) -> tuple[Path, int, float]:
     """diffbot-sim and diffbotd as two processes over the bridge on 127.0.0.1:`port` (a
-    free one by default); the daemon writes ``telemetry.csv`` and ``run.mcap`` in `out`
+    free one by default); the daemon writes ``telemetry.csv`` and ``run.mcap`` in `out`,
+    the plant ``truth.csv``
     (and serves a live Foxglove view on `foxglove`). Returns the telemetry CSV, the
     daemon's exit status and the wall seconds the daemon ran."""
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "telemetry.csv"
     mcap_path = out / "run.mcap"
     port = free_port() if port is None else port
-    sim = start_sim(port, mode, out / "sim.log")
+    sim = start_sim(port, mode, out / "sim.log", out / "truth.csv")
     extra = [] if duration is None else ["--duration", str(duration)]
     if foxglove is not None:
         extra += ["--foxglove", str(foxglove)]
@@ -166,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"no telemetry written; diffbotd exited {returncode}")
         return returncode or 1
     tel = read_telemetry(csv_path)
+    truth_csv = args.out / "truth.csv"
+    matched = merge_truth(tel, truth_csv) if truth_csv.exists() else 0
     path = load_path(PATH_FILE)
     laps = lap_summary(tel, path)
     print()
@@ -173,8 +182,10 @@ def main(argv: list[str] | None = None) -> int:
     sim_time = float(tel["t"][-1]) if tel["t"].size else 0.0
     print(
         f"(paper, setup A: lap about {PAPER_LAP_A:.0f} s; {sim_time:.1f} s simulated in "
-        f"{wall:.1f} s wall; the cross-track error is of the daemon's odometry pose: the "
-        "plant's truth stays in its own process)"
+        f"{wall:.1f} s wall)\n"
+        "belief: the daemon's cross-track error of its own odometry pose (all a robot has);\n"
+        f"truth:  the plant's true pose ({truth_csv.name}, {matched} of {tel['t'].size} cycles "
+        "matched by simulated time), the number a user cares about"
     )
     if not args.no_plot:
         png = plot_run(tel, path, args.out / "demo.png", "diffbotd on the PyBullet plant, setup A")

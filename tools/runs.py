@@ -49,6 +49,30 @@ def read_telemetry(csv_path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+def merge_truth(tel: dict[str, np.ndarray], truth_csv: str | Path, tolerance: float = 1e-4) -> int:
+    """Fill the telemetry's ``true_x``, ``true_y``, ``true_heading`` from the plant's ground
+    truth file (``diffbot-sim --truth``: ``t,x,y,heading`` at simulated time), matching rows
+    by time: in lockstep the daemon's control time is the plant's simulated time. A row
+    without a truth row within ``tolerance`` [s] keeps NaN. Returns the rows matched."""
+    truth = read_telemetry(truth_csv)
+    tt = truth["t"]
+    t = tel["t"]
+    n = t.size
+    for name in ("true_x", "true_y", "true_heading"):
+        tel[name] = np.full(n, math.nan)
+    if tt.size == 0 or n == 0:
+        return 0
+    order = np.argsort(tt, kind="stable")
+    tt = tt[order]
+    j = np.clip(np.searchsorted(tt, t), 1, tt.size - 1) if tt.size > 1 else np.zeros(n, int)
+    if tt.size > 1:
+        j = np.where(np.abs(tt[j - 1] - t) <= np.abs(tt[j] - t), j - 1, j)
+    ok = np.abs(tt[j] - t) <= tolerance
+    for name, col in (("true_x", "x"), ("true_y", "y"), ("true_heading", "heading")):
+        tel[name][ok] = truth[col][order][j[ok]]
+    return int(ok.sum())
+
+
 def true_cross_track(tel: dict[str, np.ndarray], path: BezierPath) -> np.ndarray:
     """Distance of the plant's true {B} to the path, searched near the target's s."""
     tx, ty, s = tel["true_x"], tel["true_y"], tel["target_s"]
@@ -103,14 +127,18 @@ def lap_summary(tel: dict[str, np.ndarray], path: BezierPath) -> list[LapSummary
 
 
 def format_laps(laps: list[LapSummary]) -> str:
-    """A table of the laps; the true-pose columns only where the run had ground truth."""
+    """A table of the laps: the cross-track error of the daemon's own pose ("belief") and,
+    where the run had ground truth, of the plant's true pose ("truth")."""
     truth = any(math.isfinite(lap.true_rms) for lap in laps)
+    head0 = f"{'':>3} {'':>9} {'cross-track, belief':^19} "
     head1 = f"{'lap':>3} {'time [s]':>9} {'RMS [mm]':>9} {'max [mm]':>9} "
     head2 = f"{'':>3} {'':>9} {'':>9} {'':>9} "
     if truth:
+        head0 += f"{'cross-track, truth':^19} "
         head1 += f"{'true RMS':>9} {'true max':>9} "
         head2 += f"{'[mm]':>9} {'[mm]':>9} "
-    lines = [head1 + f"{'heading':>9} {'saturated':>10}", head2 + f"{'RMS [deg]':>9}"]
+    lines = [head0.rstrip()]
+    lines += [head1 + f"{'heading':>9} {'saturated':>10}", head2 + f"{'RMS [deg]':>9}"]
     for lap in laps:
         row = f"{lap.lap:3d} {lap.time:9.2f} {1e3 * lap.rms:9.1f} {1e3 * lap.max:9.1f} "
         if truth:
