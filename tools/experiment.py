@@ -60,6 +60,7 @@ def run_one(
     sc = SCENARIOS[name]
     bar = _progress(sc, laps, duration) if progress else None
     print(f"{name}: {sc.title} [{sc.controller_label}]", file=sys.stderr)
+    pose = sc.pose or pose
     res = run_scenario(sc, out, laps=laps, duration=duration, pose=pose, on_cycle=bar, mcap=mcap)
     if bar is not None:
         bar.done()
@@ -67,10 +68,16 @@ def run_one(
     ov = summary["overall"]
     print(
         f"{name}: {res.reason or 'no reason'}; {res.cycles} cycles in {res.wall:.1f} s wall; "
-        f"RMS CTE {ov['rms_cte']:.3f} m, max {ov['max_cte']:.3f} m, "
-        f"saturation {100 * ov['saturation']:.1f} %",
+        f"pose {pose}; saturation {100 * ov['saturation']:.1f} %",
         file=sys.stderr,
     )
+    for lap in summary["laps"]:
+        print(
+            f"{name}: lap {lap['lap']}: cross-track truth RMS {lap['rms_cte']:.4f} m, max "
+            f"{lap['max_cte']:.4f} m | belief (the daemon's pose) RMS "
+            f"{lap['rms_cte_daemon']:.4f} m, max {lap['max_cte_daemon']:.4f} m",
+            file=sys.stderr,
+        )
     return summary
 
 

@@ -38,6 +38,10 @@ REPORT_SET = (
     "ukf_paper",
     "payload_shift",
     "pp_payload_shift",
+    "A_odometry",
+    "A_odometry_no_imu",
+    "B_odometry",
+    "B_odometry_no_imu",
 )
 
 
@@ -239,7 +243,9 @@ def write_results(
         f"(this page and its figures: {wall:.0f} s).",
         "- Every run: the unchanged daemon (`diffbotd`'s `Daemon`) and the PyBullet plant in "
         "lockstep in one process (sim.link.PlantLink), 100 Hz; the daemon's pose is the "
-        "plant's ground truth (ideal localisation, as in the paper's V-REP runs).",
+        "plant's ground truth (ideal localisation, as in the paper's V-REP runs), except in "
+        "the `*_odometry` rows: there it is the daemon's own odometry, with the gyro "
+        "(`[imu]`) or, in `*_odometry_no_imu`, from the wheels alone (issue 11).",
         "- Cross-track error (CTE) is the distance of the plant's true pose to the nearest "
         "path point; *daemon* is the same from the pose the daemon used. Heading error is "
         "against the tangent at that nearest point. Saturation: share of cycles with a wheel "

@@ -27,6 +27,10 @@ daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
 ``ukf_paper``        setup B, the paper's literal UKF measurement model
 ``payload_shift``    setup A speed and motors, true inertia estimate, the 28 kg payload
                      moved by (+0.2, -0.2) m and made 38 kg at t = 12 s
+``A_no_imu``,        the same without the daemon's [imu] (wheel odometry, encoder yaw rate;
+``B_no_imu``         the plant still carries its IMU)
+``*_odometry``       A or B on the daemon's own pose (odometry + gyro); ``*_odometry_no_imu``
+                     on wheel odometry alone: the gain of the IMU (issue 11)
 ``pp_*``             the pure-pursuit baseline on the same plant and bus (A, B, obstacles,
                      obstacles_5cm, payload_shift); ``pp_B_soft`` with the soft gains of
                      the PyBullet search
@@ -106,6 +110,9 @@ class Scenario:
     #: the daemon's [imu] section (the plant always carries its IMU); None: no [imu],
     #: wheel odometry and encoder yaw rate alone (the behaviour before issue 11)
     imu: dict[str, Any] | None = field(default_factory=lambda: dict(IMU))
+    #: the daemon's pose source when the scenario fixes it ("odometry" for the rows that
+    #: show what the IMU gains); None: the caller's (--pose, truth by default)
+    pose: str | None = None
 
     @property
     def stall_force(self) -> float:
@@ -208,10 +215,19 @@ SCENARIOS.update(
 for _s in _BASE:
     SCENARIOS[f"pp_{_s.name}"] = _pp(_s)
 for _s in _BASE[:2]:
-    # Issue 11: the same runs without the IMU, side by side on the results page.
+    # Issue 11: the same runs without the IMU, and both on the daemon's own odometry (the
+    # pose a real robot has), side by side on the results page.
     SCENARIOS[f"{_s.name}_no_imu"] = replace(
         _s, name=f"{_s.name}_no_imu", title=_s.title + "; no IMU (wheel odometry)", imu=None
     )
+    SCENARIOS[f"{_s.name}_odometry"] = replace(
+        _s, name=f"{_s.name}_odometry", title=_s.title + "; pose: odometry + gyro",
+        pose="odometry",
+    )  # fmt: skip
+    SCENARIOS[f"{_s.name}_odometry_no_imu"] = replace(
+        _s, name=f"{_s.name}_odometry_no_imu",
+        title=_s.title + "; pose: wheel odometry, no IMU", pose="odometry", imu=None,
+    )  # fmt: skip
 #: The baseline with the least bad gains of the PyBullet search (tune_pure_pursuit.py).
 SCENARIOS["pp_B_soft"] = replace(
     SCENARIOS["pp_B"],
