@@ -153,8 +153,10 @@ class ImuParams:
     three raw values are a stuck sensor (a live gyro's noise moves its last bits every
     frame), 0 = no check; settle [s]: the daemon holds the robot still (zero torque) this
     long before it starts on the path, so that the odometry measures the gyro's bias at
-    standstill; max_slip_time [s]: the odometry's slip flag up for longer than this is
-    a gyro that disagrees with the wheels (a bias step, a broken sensor), not slip;
+    standstill (cycles not counted, no telemetry; the control time starts after them, so
+    the plant's simulated time leads it by round(settle · rate_hz) periods);
+    max_slip_time [s]: the odometry's slip flag up for longer than this is a gyro that
+    disagrees with the wheels (a bias step, a broken sensor), not slip;
     required: whether the daemon must stop (True) or fall back to the encoders (False) when
     the IMU is silent or faulty; odometry: the
     :class:`~diffbot_hw.odometry.GyroOdometryParams` (``[imu.odometry]``; its ``track`` is

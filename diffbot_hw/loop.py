@@ -238,6 +238,10 @@ class ControlLoop:
         self._imu_ok: bool | None = None  # None: not judged yet
         self._t_first: float | None = None  # bus time of the first cycle
         self._slip_for = 0.0  # [s] the slip flag has been up without a break
+        #: cycles of the IMU's settle (standstill before the run; not counted in `cycles`,
+        #: the control time starts after them)
+        self.settle_cycles = 0
+        self._settle_total = round(imu.params.settle * options.rate_hz) if imu else 0
         self._gyro_dropped = False  # the gyro disagreed with the wheels too long
         self.stats = CycleStats(options.period)
         self.cycles = 0
@@ -323,8 +327,7 @@ class ControlLoop:
                 reason = self._cycle(t_ctrl, now, t_trigger, total, measured)
                 if reason is not None:
                     return reason
-                settle = self.imu.params.settle if self.imu is not None else 0.0
-                if opts.max_duration and t_ctrl >= opts.max_duration + settle:
+                if opts.max_duration and t_ctrl >= opts.max_duration:
                     return StopReason(
                         StopKind.DURATION, f"max_duration {opts.max_duration:g} s", t_ctrl
                     )
@@ -450,15 +453,16 @@ class ControlLoop:
             x, y, heading = self.pose_source()
         else:
             x, y, heading = pose.x, pose.y, pose.heading
-        if imu is not None and t < imu.params.settle:
-            # Still on purpose (zero torque, no follower step, no record): GyroOdometry
-            # sees standstill and measures the gyro's bias before the path starts.
+        if self.settle_cycles < self._settle_total:
+            # Still on purpose before the run (zero torque, no follower step, no record,
+            # control time held at 0): GyroOdometry sees standstill and measures the
+            # gyro's bias. Every check above ran as in any cycle.
             sent = (left.write(0.0, s_l).sent, right.write(0.0, s_r).sent)
             if not all(sent):
                 node = (left if not sent[0] else right).node_id
                 fault = Fault(FaultKind.SEND_FAILED, node, "torque frame not sent", now)
                 return StopReason(StopKind.SEND_FAILED, fault.detail, t, fault)
-            self.cycles += 1
+            self.settle_cycles += 1
             return None
         # 3. limits
         (lo_l, hi_l), (lo_r, hi_r) = s_l.force_window, s_r.force_window

@@ -35,7 +35,10 @@ def _run(tmp_path, imu_fault: dict, required: bool, caplog, **imu_keys):
     sc = replace(sc, imu=imu)
     with caplog.at_level(logging.INFO, logger="diffbot_hw"):
         out = run_scenario(sc, tmp_path, laps=1, duration=DRIVE, plant=plant)
-    return out, read_telemetry(out.csv)
+    tel = read_telemetry(out.csv)
+    # The control time starts after the settle; the faults are at the plant's time.
+    tel["t"] = tel["t"] + SETTLE
+    return out, tel
 
 
 def _warnings(caplog, text: str) -> list[str]:

@@ -141,6 +141,17 @@ def drive(
     return csv_path, daemon.returncode, wall
 
 
+def settle_offset(config: Path = CONFIG) -> float:
+    """[s] the plant's simulated time leads the daemon's control time by: the cycles of the
+    IMU's settle (standstill for the gyro bias, before control time starts)."""
+    from diffbot_hw.config import load_config
+
+    cfg = load_config(config)
+    if cfg.imu is None:
+        return 0.0
+    return round(cfg.imu.settle * cfg.loop.rate_hz) / cfg.loop.rate_hz
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__.split("\n")[0])
     ap.add_argument("--laps", type=int, default=2)
@@ -174,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         return returncode or 1
     tel = read_telemetry(csv_path)
     truth_csv = args.out / "truth.csv"
-    matched = merge_truth(tel, truth_csv) if truth_csv.exists() else 0
+    matched = merge_truth(tel, truth_csv, settle_offset()) if truth_csv.exists() else 0
     path = load_path(PATH_FILE)
     laps = lap_summary(tel, path)
     print()

@@ -49,14 +49,21 @@ def read_telemetry(csv_path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
-def merge_truth(tel: dict[str, np.ndarray], truth_csv: str | Path, tolerance: float = 1e-4) -> int:
+def merge_truth(
+    tel: dict[str, np.ndarray],
+    truth_csv: str | Path,
+    offset: float = 0.0,
+    tolerance: float = 1e-4,
+) -> int:
     """Fill the telemetry's ``true_x``, ``true_y``, ``true_heading`` from the plant's ground
     truth file (``diffbot-sim --truth``: ``t,x,y,heading`` at simulated time), matching rows
-    by time: in lockstep the daemon's control time is the plant's simulated time. A row
-    without a truth row within ``tolerance`` [s] keeps NaN. Returns the rows matched."""
+    by time: in lockstep the daemon's control time plus ``offset`` [s] (the IMU's settle
+    before control time starts, :class:`diffbot_hw.imu.ImuParams`) is the plant's simulated
+    time. A row without a truth row within ``tolerance`` [s] keeps NaN. Returns the rows
+    matched."""
     truth = read_telemetry(truth_csv)
     tt = truth["t"]
-    t = tel["t"]
+    t = tel["t"] + offset
     n = t.size
     for name in ("true_x", "true_y", "true_heading"):
         tel[name] = np.full(n, math.nan)
