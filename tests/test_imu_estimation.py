@@ -1,0 +1,147 @@
+"""Issue 11 phase 2, the pure parts: the follower's UKF and a slip flag, GyroOdometry's
+bias fast start and scale estimation, and the truth-beside-belief merge of the demo."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.follower import PathFollower, RobotState, WheelLimits
+from controller.path import figure_eight
+from diffbot_hw.odometry import GyroOdometry, GyroOdometryParams, Pose
+from tools.runs import LapSummary, format_laps, merge_truth, read_telemetry
+
+LIMITS = WheelLimits(-300.0, 300.0, -300.0, 300.0)
+
+
+def _states(n: int, slip_from: int = -1, slip_to: int = -1) -> list[RobotState]:
+    """A robot on the figure-eight's start with speeds that no force explains (the UKF's
+    measurement moves its estimate every cycle)."""
+    out = []
+    for k in range(n):
+        t = 0.01 * k
+        v = 0.3 + 0.5 * math.sin(3.0 * t)
+        w = 0.4 * math.cos(2.0 * t)
+        out.append(RobotState(t, 0.0, 0.0, math.pi / 4, v, w, slip_from <= k < slip_to))
+    return out
+
+
+def test_slip_holds_the_ukf_estimate_and_no_slip_moves_it():
+    follower = PathFollower(figure_eight())
+    env = [
+        (c.tau_env, c.fx_env)
+        for c in (follower.step(s, LIMITS, 0.01) for s in _states(120, 40, 80))
+    ]
+    held = env[40:81]  # the intervals ending or starting in a slipping state
+    assert all(e == held[0] for e in held), "the estimate moved while a wheel slipped"
+    before = np.diff(np.array(env[5:40]), axis=0)
+    after = np.diff(np.array(env[82:120]), axis=0)
+    assert (np.abs(before).sum(axis=1) > 0).all()
+    assert (np.abs(after).sum(axis=1) > 0).all()
+
+
+def test_without_slip_flag_the_estimate_equals_a_run_without_the_field():
+    a = PathFollower(figure_eight())
+    b = PathFollower(figure_eight())
+    for s in _states(60):
+        ca = a.step(s, LIMITS, 0.01)
+        cb = b.step(RobotState(s.t, s.x, s.y, s.heading, s.v, s.omega), LIMITS, 0.01)
+        assert (ca.tau_env, ca.fx_env, ca.f_left) == (cb.tau_env, cb.fx_env, cb.f_left)
+
+
+def _drive(params: GyroOdometryParams, scale: float, bias: float, seconds: float, noise=1.7e-3):
+    """Exact wheels on a path of varying curvature; a gyro reading scale·ω + bias + noise.
+    2 s standstill first. Returns the odometry and the true heading (the exact integral)."""
+    rng = np.random.default_rng(1)
+    dt = 0.01
+    odo = GyroOdometry(params, Pose())
+    left = right = 0.0
+    heading = 0.0
+    w_half = 0.5 * params.track
+    for k in range(int((seconds + 2.0) / dt)):
+        t = k * dt - 2.0
+        if t < 0.0:
+            v = w = 0.0
+        else:
+            v = 1.0
+            w = 0.8 * math.sin(0.5 * t)
+        left += (v - w * w_half) * dt
+        right += (v + w * w_half) * dt
+        heading += w * dt
+        gyro = scale * w + bias + rng.normal(0.0, noise)
+        odo.update(left, right, dt, gyro)
+    return odo, heading
+
+
+def test_standstill_measures_the_bias_as_a_mean():
+    p = GyroOdometryParams(bias_tau_moving=1e9)
+    odo, _ = _drive(p, 1.0, 0.004, 0.0)
+    # 170 still samples (2 s less still_time) of 1.7e-3 rad/s noise: sigma 1.3e-4 rad/s;
+    # an exponential filter of tau 1 s would still miss 18 % (7e-4 rad/s) of the bias.
+    assert odo.bias == pytest.approx(0.004, abs=4e-4)
+
+
+def test_scale_is_learnt_against_the_wheels_and_keeps_the_heading():
+    p = GyroOdometryParams(bias_tau_moving=1e9, scale_tau=60.0, scale_min_rate=0.4)
+    odo, _ = _drive(p, 1.01, 0.004, 120.0)  # with the gyro's noise
+    assert odo.scale == pytest.approx(1.01, abs=1e-3)
+
+    # Without noise the standstill bias is exact: what remains is the scale's effect. Once
+    # learnt, the heading error no longer changes with the heading turned (the error of
+    # the first seconds stays); without learning it is 1 % of every turn.
+    def err(params, seconds):
+        odo, heading = _drive(params, 1.01, 0.004, seconds, noise=0.0)
+        return math.remainder(odo.pose.heading - heading, 2 * math.pi), heading
+
+    off = GyroOdometryParams(bias_tau_moving=1e9)
+    (e30, h30), (e60, h60) = err(p, 30.0), err(p, 60.0)
+    (o30, _), (o60, _) = err(off, 30.0), err(off, 60.0)
+    assert abs(h60 - h30) > 1.0
+    assert abs(o60 - o30) == pytest.approx(0.01 * abs(h60 - h30), rel=0.05)
+    assert abs(e60 - e30) < 0.05 * abs(o60 - o30), (e30, e60, o30, o60)
+
+
+def test_merge_truth_matches_by_simulated_time_with_the_settle_offset(tmp_path):
+    truth = tmp_path / "truth.csv"
+    rows = ["t,x,y,heading"] + [f"{0.01 * k:.6f},{k},{-k},{0.1 * k}" for k in range(400)]
+    truth.write_text("\n".join(rows) + "\n")
+    t = np.round(np.arange(0, 150) * 0.01, 6)
+    tel = {"t": t, "true_x": np.zeros_like(t), "true_y": t, "true_heading": t}
+    matched = merge_truth(tel, truth, offset=2.0)
+    assert matched == 150
+    k = np.arange(150) + 200  # the truth row 2 s later
+    assert np.array_equal(tel["true_x"], k.astype(float))
+    assert np.array_equal(tel["true_y"], -k.astype(float))
+    # Rows past the end of the truth keep NaN.
+    tel2 = {"t": np.array([0.0, 5.0])}
+    assert merge_truth(tel2, truth, offset=0.0) == 1
+    assert math.isnan(tel2["true_x"][1])
+
+
+def test_lap_table_labels_belief_and_truth():
+    laps = [LapSummary(1, 29.0, 0.003, 0.009, 0.021, 0.05, 0.01, 0.0, True)]
+    text = format_laps(laps)
+    assert "belief" in text and "truth" in text
+    assert "3.0" in text and "21.0" in text  # mm
+    no_truth = format_laps([LapSummary(1, 29.0, 0.003, 0.009, math.nan, math.nan, 0, 0, True)])
+    assert "belief" in no_truth and "truth" not in no_truth
+
+
+def test_demo_prints_belief_and_truth(tmp_path, capsys):
+    from tools import demo
+
+    code = demo.main(["--laps", "1", "--duration", "2", "--out", str(tmp_path), "--no-plot"])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "belief" in out and "truth" in out
+    tel = read_telemetry(tmp_path / "telemetry.csv")
+    matched = merge_truth(tel, tmp_path / "truth.csv", demo.settle_offset())
+    assert matched == tel["t"].size > 150
+    assert f"{matched} of {tel['t'].size} cycles" in out
+    # The truth is the plant's, not the daemon's belief: they differ, but by little.
+    d = np.hypot(tel["true_x"] - tel["x"], tel["true_y"] - tel["y"])
+    assert 0.0 < np.max(d) < 0.05
+    # At the start both are the path's start (the merge is aligned, not a cycle off).
+    assert d[0] < 1e-3
