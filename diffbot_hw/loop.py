@@ -320,7 +320,9 @@ class ControlLoop:
                         enc_l.time if enc_l is not None else now,
                         enc_r.time if enc_r is not None else now,
                     )
-                measured = self.stats.start(now)
+                # The settle's cycles are not the run's: no timing statistics either.
+                settling = self.settle_cycles < self._settle_total
+                measured = math.nan if settling else self.stats.start(now)
                 if self.cycles:
                     t_ctrl += period if opts.sync == "feedback" else (now - self._t_prev)
                 self._t_prev = now
