@@ -129,12 +129,15 @@ class Scenario:
 
 #: The daemon's [imu] for the plant's default IMU (sim.imu.ImuConfig, source address 0x80),
 #: as config/robot-sim.toml has it. Measured on setup A, 2 laps, --pose odometry (true RMS
-#: cross-track per lap): heading from the wheels unless slipping 7.9 / 8.7 cm (the wheels'
-#: creep turns the pose as much as without the IMU); from the gyro with the bias measured
-#: while moving 14 / 32 cm; with a 2 s standstill for the bias and the gyro's scale learnt
-#: against the wheels (scale_tau 60 s) 2.6 / 2.0 cm.
+#: cross-track per lap; without [imu] 7.3 / 8.8 cm): heading from the wheels unless
+#: slipping 7.9 / 8.7 cm (the wheels' creep turns the pose as without the IMU); from the
+#: gyro with its bias tracked while moving 14 / 32 cm; with a 2 s standstill for the bias
+#: and the gyro's scale learnt against the wheels (scale_tau 60 s) 2.6 / 2.0 cm; with a
+#: 3 s standstill 1.8 / 1.6 cm (IMU noise seeds 1 and 2: 3.1 / 2.8 and 3.4 / 2.9 cm: the
+#: bias measured in 3 s, ~1e-4 rad/s, is what is left). scale_min_rate 0.3 instead of
+#: 0.4 learns a wrong scale in the first turn (10 / 11 cm).
 IMU: dict[str, Any] = {
-    "settle": 2.0,
+    "settle": 3.0,
     "odometry": {
         "heading": "gyro",
         "bias_tau_moving": 1e9,  # never against the wheels: their creep would become bias
