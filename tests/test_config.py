@@ -90,6 +90,8 @@ def test_readme_documents_every_config_key() -> None:
         "loop": c.LoopSection,
         "pose": c.PoseSection,
         "telemetry": c.TelemetrySection,
+        "imu": c.ImuSection,
+        "imu.odometry": c.ImuSection.__dataclass_fields__["odometry"].default_factory,
     }
     missing = [
         f"{name}.{f.name}"
