@@ -366,12 +366,15 @@ class ControlLoop:
             )  # fmt: skip
         f = cyc.fault
         if f is not None and f.kind in _IMU_SILENCE:
-            if f.kind is ImuFaultKind.NO_DATA and now - (self._t_first or now) <= p.timeout:
+            if (
+                f.kind is ImuFaultKind.NO_DATA
+                and now - (now if self._t_first is None else self._t_first) <= p.timeout
+            ):
                 return None
             return Fault(FaultKind.IMU_SILENT, -1, f"{who}: {f.detail}", now)
         return None
 
-    def _note_imu(self, cyc: ImuCycle, t: float) -> None:
+    def _note_imu(self, cyc: ImuCycle, t: float, now: float) -> None:
         """One warning when the gyro is lost (the encoders take over), one line when it is
         back: a flapping sensor is visible without flooding the log."""
         ok = cyc.yaw_rate is not None
@@ -382,7 +385,12 @@ class ControlLoop:
         if ok:
             if not first:
                 log.info("t=%.2f s: IMU back: heading and yaw rate from the gyro again", t)
-        elif first and cyc.fault is not None and cyc.fault.kind is ImuFaultKind.NO_DATA:
+        elif (
+            first
+            and cyc.fault is not None
+            and cyc.fault.kind is ImuFaultKind.NO_DATA
+            and now - (now if self._t_first is None else self._t_first) <= self.imu.params.timeout  # type: ignore[union-attr]
+        ):
             self._imu_ok = None  # the first frames may still be on their way
         else:
             self.imu_lost += 1
@@ -423,7 +431,7 @@ class ControlLoop:
             dt = opts.period if opts.sync == "feedback" or not period > 0.0 else period
             if self._gyro_dropped:
                 cyc = ImuCycle(None, None, None, cyc.fault)
-            self._note_imu(cyc, t)
+            self._note_imu(cyc, t, now)
             st = self.odometry.update(
                 s_l.wheel_position, s_r.wheel_position, dt,
                 cyc.yaw_rate, cyc.accel_x, cyc.accel_y,

@@ -199,3 +199,23 @@ def test_no_fault_no_warning(tmp_path, caplog, required):
     assert not _warnings(caplog, "IMU")
     assert np.isfinite(tel["gyro_yaw_rate"]).all()
     assert tel["t"][0] == pytest.approx(SETTLE, abs=0.011)  # the settle is not recorded
+
+
+def test_no_imu_on_the_bus_warns_once_or_stops_when_required(tmp_path, caplog):
+    """[imu] configured, the plant without one (diffbot-sim --no-imu)."""
+    sc = SCENARIOS["A"]
+    plant = replace(sim_config(sc), imu=replace(ImuConfig(), enabled=False))
+    for required in (False, True):
+        caplog.clear()
+        imu = {**IMU, "settle": SETTLE, "required": required}
+        with caplog.at_level(logging.INFO, logger="diffbot_hw"):
+            out = run_scenario(
+                replace(sc, imu=imu), tmp_path / str(required), laps=1, duration=1.0,
+                plant=plant,
+            )  # fmt: skip
+        if required:
+            assert out.exit_code == 1 and out.reason.startswith("feedback_lost"), out.reason
+            assert "no good rate frame yet" in out.reason
+        else:
+            assert out.exit_code == 0, out.reason
+            assert len(_warnings(caplog, "IMU lost")) == 1
