@@ -61,6 +61,7 @@ def test_silence_with_required_imu_stops_like_lost_feedback(tmp_path, caplog):
     assert out.exit_code == 1, out.reason
     assert out.reason.startswith("feedback_lost"), out.reason
     assert "IMU 0x80" in out.reason and "old" in out.reason
+    assert _infos(caplog, "zero torque, IDLE"), "no safe stop of the axes logged"
     # The last cycle is within the timeout (0.2 s) and a couple of cycles of the silence.
     assert FAULT_AT < tel["t"][-1] <= FAULT_AT + 0.2 + 0.03
     # Driving until then, with the gyro in use.
@@ -91,6 +92,7 @@ def test_stuck_values_with_required_imu_stop_as_a_sensor_fault(tmp_path, caplog)
     assert out.exit_code == 1, out.reason
     assert out.reason.startswith("sensor_fault"), out.reason
     assert "unchanged" in out.reason
+    assert _infos(caplog, "zero torque, IDLE"), "no safe stop of the axes logged"
     # stuck_frames = 50 frames at 100 Hz: half a second, and a cycle or two.
     assert FAULT_AT + 0.45 <= tel["t"][-1] <= FAULT_AT + 0.55
 
