@@ -27,6 +27,10 @@ daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
 ``ukf_paper``        setup B, the paper's literal UKF measurement model
 ``payload_shift``    setup A speed and motors, true inertia estimate, the 28 kg payload
                      moved by (+0.2, -0.2) m and made 38 kg at t = 12 s
+``A_no_imu``,        the same without the daemon's [imu] (wheel odometry, encoder yaw rate;
+``B_no_imu``         the plant still carries its IMU)
+``*_odometry``       A or B on the daemon's own pose (odometry + gyro); ``*_odometry_no_imu``
+                     on wheel odometry alone: the gain of the IMU (issue 11)
 ``pp_*``             the pure-pursuit baseline on the same plant and bus (A, B, obstacles,
                      obstacles_5cm, payload_shift); ``pp_B_soft`` with the soft gains of
                      the PyBullet search
@@ -103,6 +107,12 @@ class Scenario:
     obstacle_height: float = 0.10
     tyre_mu: float | None = None  # tyre-floor friction of the plant (None: sim.robot's)
     payload_shift: tuple[PayloadShift, ...] = ()
+    #: the daemon's [imu] section (the plant always carries its IMU); None: no [imu],
+    #: wheel odometry and encoder yaw rate alone (the behaviour before issue 11)
+    imu: dict[str, Any] | None = field(default_factory=lambda: dict(IMU))
+    #: the daemon's pose source when the scenario fixes it ("odometry" for the rows that
+    #: show what the IMU gains); None: the caller's (--pose, truth by default)
+    pose: str | None = None
 
     @property
     def stall_force(self) -> float:
@@ -116,6 +126,25 @@ class Scenario:
     def controller_label(self) -> str:
         return "pure pursuit + PI" if self.kind == "pure_pursuit" else "Pitkänen"
 
+
+#: The daemon's [imu] for the plant's default IMU (sim.imu.ImuConfig, source address 0x80),
+#: as config/robot-sim.toml has it. Measured on setup A, 2 laps, --pose odometry (true RMS
+#: cross-track per lap; without [imu] 7.3 / 8.8 cm): heading from the wheels unless
+#: slipping 7.9 / 8.7 cm (the wheels' creep turns the pose as without the IMU); from the
+#: gyro with its bias tracked while moving 14 / 32 cm; with a 2 s standstill for the bias
+#: and the gyro's scale learnt against the wheels (scale_tau 60 s) 2.6 / 2.0 cm; with a
+#: 3 s standstill 1.8 / 1.6 cm (IMU noise seeds 1 and 2: 3.1 / 2.8 and 3.4 / 2.9 cm: the
+#: bias measured in 3 s, ~1e-4 rad/s, is what is left). scale_min_rate 0.3 instead of
+#: 0.4 learns a wrong scale in the first turn (10 / 11 cm).
+IMU: dict[str, Any] = {
+    "settle": 3.0,
+    "odometry": {
+        "heading": "gyro",
+        "bias_tau_moving": 1e9,  # never against the wheels: their creep would become bias
+        "scale_tau": 60.0,
+        "scale_min_rate": 0.4,
+    },
+}
 
 #: Moderate on purpose: 48 kg moved (+0.4, -0.4) m tips the robot over in the next turn.
 _SHIFT = (PayloadShift(at=12.0, dx=0.2, dy=-0.2, mass=38.0),)
@@ -188,6 +217,20 @@ SCENARIOS.update(
 )  # fmt: skip
 for _s in _BASE:
     SCENARIOS[f"pp_{_s.name}"] = _pp(_s)
+for _s in _BASE[:2]:
+    # Issue 11: the same runs without the IMU, and both on the daemon's own odometry (the
+    # pose a real robot has), side by side on the results page.
+    SCENARIOS[f"{_s.name}_no_imu"] = replace(
+        _s, name=f"{_s.name}_no_imu", title=_s.title + "; no IMU (wheel odometry)", imu=None
+    )
+    SCENARIOS[f"{_s.name}_odometry"] = replace(
+        _s, name=f"{_s.name}_odometry", title=_s.title + "; pose: odometry + gyro",
+        pose="odometry",
+    )  # fmt: skip
+    SCENARIOS[f"{_s.name}_odometry_no_imu"] = replace(
+        _s, name=f"{_s.name}_odometry_no_imu",
+        title=_s.title + "; pose: wheel odometry, no IMU", pose="odometry", imu=None,
+    )  # fmt: skip
 #: The baseline with the least bad gains of the PyBullet search (tune_pure_pursuit.py).
 SCENARIOS["pp_B_soft"] = replace(
     SCENARIOS["pp_B"],
@@ -268,6 +311,7 @@ def daemon_doc(
             "heading": start[2],
         },
         "telemetry": {"csv": str(csv)},
+        **({} if sc.imu is None else {"imu": sc.imu}),
     }
 
 
