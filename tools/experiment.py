@@ -41,9 +41,8 @@ from tools.experiments.scenarios import ROOT, SCENARIOS, Scenario, run_scenario
 def _progress(sc: Scenario, laps: int, duration: float, stream=sys.stderr):
     from controller.path import load_path
     from diffbot_hw.daemon import Progress
-    from tools.experiments.scenarios import FIGURE_EIGHT
 
-    length = load_path(FIGURE_EIGHT).length
+    length = load_path(sc.path_file).length
     total = length * laps
     if duration > 0:
         total = min(total, duration * sc.speed_profile[0])

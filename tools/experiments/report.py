@@ -19,7 +19,7 @@ from typing import Any
 
 from controller.path import load_path
 from tools.experiments.metrics import lap_metrics, overall, read_telemetry
-from tools.experiments.scenarios import FIGURE_EIGHT, ROOT, RunOutput, Scenario, paper_lap
+from tools.experiments.scenarios import ROOT, RunOutput, Scenario, paper_lap
 
 #: Scenarios of the report in table order.
 REPORT_SET = (
@@ -43,7 +43,7 @@ REPORT_SET = (
 
 def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[str, Any]:
     """summary.json content of one run (also written to ``run.out / 'summary.json'``)."""
-    path = load_path(FIGURE_EIGHT)
+    path = load_path(sc.path_file)
     tel = read_telemetry(run.csv)
     finished = run.reason.startswith("finished")
     per_lap, cte, head = lap_metrics(tel, path, finished, laps)

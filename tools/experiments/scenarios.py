@@ -25,6 +25,8 @@ daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
                      controller
 ``no_feasibility``   setup B, ``feasibility = false`` (Fig. 8 right)
 ``ukf_paper``        setup B, the paper's literal UKF measurement model
+``A_stadium``        setup A with the planner on a closed stadium (straights meeting arcs:
+                     curvature jumps); ``A_hook`` the same on an open hook
 ``payload_shift``    setup A speed and motors, true inertia estimate, the 28 kg payload
                      moved by (+0.2, -0.2) m and made 38 kg at t = 12 s
 ``pp_*``             the pure-pursuit baseline on the same plant and bus (A, B, obstacles,
@@ -56,7 +58,8 @@ from sim.scenario import SimConfig
 from sim.world import Obstacle, WorldParams, load_path_json, obstacles_on_path
 
 ROOT = Path(__file__).resolve().parents[2]
-FIGURE_EIGHT = ROOT / "config" / "paths" / "figure_eight.json"
+PATHS = ROOT / "config" / "paths"
+FIGURE_EIGHT = PATHS / "figure_eight.json"
 
 #: Arc-length fractions of the figure-eight where the obstacles sit: on both diagonals,
 #: about 2 m past the crossing, where the path is nearly straight.
@@ -103,6 +106,12 @@ class Scenario:
     obstacle_height: float = 0.10
     tyre_mu: float | None = None  # tyre-floor friction of the plant (None: sim.robot's)
     payload_shift: tuple[PayloadShift, ...] = ()
+    path: str = "figure_eight.json"  # a file of config/paths/
+    loop: dict[str, Any] = field(default_factory=dict)  # extra [loop] keys
+
+    @property
+    def path_file(self) -> Path:
+        return PATHS / self.path
 
     @property
     def stall_force(self) -> float:
@@ -180,6 +189,22 @@ SCENARIOS.update(
             estimate=TABLE_I_INERTIA, speed=(6.0, 0.0), tyre_mu=0.8,
             controller={"speed_planner": True},
         ),
+        # curvature jumps (straights meeting arcs) at setup A, the planner slowing the
+        # robot for them; the paths of tests/test_speed_plan.py
+        "A_stadium": Scenario(
+            "A_stadium", "setup A, IV.A corruption, speed planner, closed stadium "
+            "(3 m straights, r = 1.5 m semicircles)", "A",
+            controller={"speed_planner": True}, path="stadium.json",
+        ),
+        "A_hook": Scenario(
+            "A_hook", "setup A, IV.A corruption, speed planner, open hook (3 m straight, "
+            "r = 1.5 m quarter circle, 3 m straight) ending at rest", "A",
+            controller={"speed_planner": True}, path="hook.json",
+            # the follower's end-of-path cap (set_stop) brings the target to rest 0.10 m
+            # before the end when the plan has already slowed the robot to a crawl, which
+            # the default 0.05 m would never count as the end
+            loop={"finish_distance": 0.15},
+        ),
         "ukf_paper": Scenario(
             "ukf_paper", "setup B, the paper's literal UKF model (top 2 of Phi(f - b))", "B",
             controller={"ukf_model": "paper"},
@@ -226,7 +251,7 @@ def daemon_doc(
     pose: str,
 ) -> dict[str, Any]:
     """The daemon's config document (what a TOML file would hold) for a scenario."""
-    start = start_pose()
+    start = start_pose(sc)
     base, amp = sc.speed_profile
     robot: dict[str, Any] = {"inertia_schedule": "paper" if sc.estimate is None else "fixed"}
     if sc.estimate is not None:
@@ -251,7 +276,7 @@ def daemon_doc(
             "left": {"node_id": 0, **axis},
             "right": {"node_id": 1, "direction": -1, **axis},
         },
-        "path": {"file": str(FIGURE_EIGHT), "laps": laps},
+        "path": {"file": str(sc.path_file), "laps": laps},
         "controller": controller,
         "loop": {
             "feedback_timeout": 0.5,
@@ -259,6 +284,7 @@ def daemon_doc(
             "state_timeout": 5.0,
             "max_duration": duration,
             "freeze_gc": False,
+            **sc.loop,
         },
         "pose": {
             "source": "external" if pose == "truth" else "odometry",
@@ -277,7 +303,7 @@ def sim_config(sc: Scenario) -> SimConfig:
         # Bullet multiplies the two bodies' coefficients: the floor's factor sets the mu
         world = replace(world, ground_friction=sc.tyre_mu / RobotParams().wheel_friction)
     if sc.obstacles:
-        points, _ = load_path_json(FIGURE_EIGHT)
+        points, _ = load_path_json(sc.path_file)
         world = replace(
             world,
             obstacles=obstacles_on_path(points, OBSTACLE_FRACTIONS, height=sc.obstacle_height),
@@ -291,15 +317,16 @@ def sim_config(sc: Scenario) -> SimConfig:
         # A loaded machine must not make the plant hold a command (determinism), yet the
         # cycles before the daemon answers and after it stops each wait this long.
         lockstep_timeout=LOCKSTEP_TIMEOUT,
-        start=start_pose(),
+        start=start_pose(sc),
     )
 
 
-def start_pose() -> tuple[float, float, float]:
-    """Pose of {B} at the start: on the path at :data:`START_S`, along its tangent."""
+def start_pose(sc: Scenario | None = None) -> tuple[float, float, float]:
+    """Pose of {B} at the start: on the scenario's path (default the figure-eight) at
+    :data:`START_S`, along its tangent."""
     from controller.path import load_path
 
-    pt = load_path(FIGURE_EIGHT).at(START_S)
+    pt = load_path(FIGURE_EIGHT if sc is None else sc.path_file).at(START_S)
     return pt.x, pt.y, pt.alpha
 
 
@@ -452,7 +479,7 @@ def _obstacle_json(o: Obstacle) -> dict[str, float]:
 
 def paper_lap(sc: Scenario) -> float | None:
     """The paper's lap time for the scenario's setup when it reports one [s]."""
-    if sc.obstacles or sc.speed is not None:
+    if sc.obstacles or sc.speed is not None or sc.path_file != FIGURE_EIGHT:
         return None
     return PAPER_LAP.get(sc.setup)
 
@@ -462,7 +489,7 @@ def time_limit(sc: Scenario, laps: int) -> float:
     20 s; a run cut this way ends with the reason "duration"."""
     from controller.path import load_path
 
-    return 2.0 * laps * nominal_lap(load_path(FIGURE_EIGHT).length, sc) + 20.0
+    return 2.0 * laps * nominal_lap(load_path(sc.path_file).length, sc) + 20.0
 
 
 def nominal_lap(length: float, sc: Scenario) -> float:
