@@ -13,7 +13,9 @@ For each lap (the ``lap`` column: laps completed by the controller's progress):
   ``heading_error`` column (Pitkänen: against the target {T}, which may lead or lag);
 - ``saturation`` [0..1]: share of cycles in which at least one wheel force was at its limit
   (``sat_left`` or ``sat_right``);
-- ``mean_speed`` [m/s] and ``complete`` (False for a lap the run stopped in).
+- ``mean_speed`` [m/s] and ``complete`` (False for a lap the run stopped in);
+- ``t_start``, ``t_end`` [s]: the lap's span (what ``lap_time`` measures), to match other
+  per-cycle records of the run (the plant's, :mod:`tools.experiments.contact`).
 """
 
 from __future__ import annotations
@@ -103,6 +105,8 @@ def lap_metrics(
             {
                 "lap": k + 1,
                 "complete": bool(k < last or finished),
+                "t_start": float(tk[0]),
+                "t_end": float(end),
                 "lap_time": duration,
                 "rms_cte": _rms(cte[m]),
                 "max_cte": _max(cte[m]),

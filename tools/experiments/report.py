@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.path import load_path
+from tools.experiments.contact import lap_contact, read_contact
 from tools.experiments.metrics import lap_metrics, overall, read_telemetry
 from tools.experiments.scenarios import ROOT, RunOutput, Scenario, paper_lap
 
@@ -38,7 +39,17 @@ REPORT_SET = (
     "ukf_paper",
     "payload_shift",
     "pp_payload_shift",
+    "B_paper",
+    "fastest",
+    "fastest_slippery",
+    "A_stadium",
+    "A_hook",
 )
+
+#: Scenarios with a per-lap table, in page order.
+PER_LAP = ("B", "B_paper", "fastest", "fastest_slippery", "A", "A_stadium", "A_hook", "pp_A",
+           "pp_B", "pp_B_soft", "obstacles_5cm", "pp_obstacles_5cm", "payload_shift",
+           "pp_payload_shift")  # fmt: skip
 
 
 def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[str, Any]:
@@ -47,6 +58,17 @@ def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[
     tel = read_telemetry(run.csv)
     finished = run.reason.startswith("finished")
     per_lap, cte, head = lap_metrics(tel, path, finished, laps)
+    contact_file = run.out / "plant.csv"
+    contact = read_contact(contact_file) if contact_file.exists() else None
+    doc = json.loads((run.out / "config.json").read_text())["daemon"]
+    bound = plan_bound(doc)
+    for lap in per_lap:
+        lap["plan_lap_time"] = bound
+        if contact is not None:
+            lap.update(lap_contact(contact, lap["t_start"], lap["t_end"]))
+    whole = overall(tel, cte, head)
+    if contact is not None:
+        whole.update(lap_contact(contact, -math.inf, math.inf))
     summary = {
         "scenario": sc.name,
         "title": sc.title,
@@ -63,11 +85,26 @@ def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[
         "plant_events": run.plant_events,
         "z_range": list(run.z_range),
         "tipped_over": run.tipped,
+        "plan_lap_time": bound,
         "laps": per_lap,
-        "overall": overall(tel, cte, head),
+        "overall": whole,
     }
     (run.out / "summary.json").write_text(json.dumps(_finite(summary), indent=2))
     return summary
+
+
+def plan_bound(doc: dict[str, Any]) -> float | None:
+    """The speed planner's flying-lap time [s] (:attr:`controller.speed_plan.SpeedPlan.
+    lap_time`) of the run's daemon config ``doc``, planned as the daemon plans it
+    (:func:`diffbot_hw.daemon.build_follower`); None without a planner."""
+    from diffbot_hw.config import parse_config
+    from diffbot_hw.daemon import build_follower
+
+    cfg = parse_config(doc)
+    if cfg.controller_kind != "pitkanen" or not cfg.controller.speed_planner:
+        return None
+    plan = build_follower(cfg, load_path(cfg.path.file)).speed_plan
+    return None if plan is None else float(plan.lap_time)
 
 
 def _finite(obj: Any) -> Any:
@@ -132,20 +169,96 @@ def _end(s: dict) -> str:
     return end + (", tipped over" if s.get("tipped_over") else "")
 
 
+def _pct(v: Any) -> str:
+    return "–" if v is None else _f(100 * v, ".1f")
+
+
 def _lap_table(s: dict) -> list[str]:
+    paper = s.get("paper_lap_time")
     lines = [
-        "| lap | time [s] | RMS CTE [m] | max CTE [m] | RMS CTE daemon [m] | RMS heading [rad] "
-        "| saturation [%] |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        "| lap | time [s] | paper [s] | plan bound [s] | RMS CTE [m] | max CTE [m] "
+        "| RMS CTE daemon [m] | RMS heading [rad] | saturation [%] | min wheel load [N] "
+        "| lift-off [%] | slip [%] | max slip [m/s] |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for lap in s["laps"]:
         mark = "" if lap["complete"] else " (incomplete)"
         lines.append(
-            f"| {lap['lap']}{mark} | {_f(lap['lap_time'], '.1f')} | {_f(lap['rms_cte'])} "
+            f"| {lap['lap']}{mark} | {_f(lap['lap_time'], '.2f')} | {_f(paper, '.0f')} "
+            f"| {_f(lap.get('plan_lap_time'), '.2f')} | {_f(lap['rms_cte'])} "
             f"| {_f(lap['max_cte'])} | {_f(lap['rms_cte_daemon'])} | {_f(lap['rms_heading'])} "
-            f"| {_f(100 * lap['saturation'], '.1f')} |"
+            f"| {_pct(lap['saturation'])} | {_f(lap.get('min_wheel_load'), '.0f')} "
+            f"| {_pct(lap.get('lift_share'))} | {_pct(lap.get('slip_share'))} "
+            f"| {_f(lap.get('max_slip'), '.2f')} |"
         )
     return lines
+
+
+def _laps_of(s: dict, flying: bool = False) -> list[dict]:
+    """Complete laps (after the standing start with ``flying``)."""
+    laps = [lap for lap in s["laps"] if lap["complete"]]
+    return laps[1:] if flying else laps
+
+
+def targets(sums: dict[str, dict]) -> list[str]:
+    """Issue 10's targets checked against the numbers (true pose, every complete lap)."""
+    out: list[str] = []
+
+    def ok(flag: bool) -> str:
+        return "**met**" if flag else "**not met**"
+
+    def errors(name: str, rms: float, mx: float | None) -> tuple[bool, str]:
+        laps = _laps_of(sums[name]) or sums[name]["laps"]
+        r = [lap["rms_cte"] for lap in laps]
+        m = [lap["max_cte"] for lap in laps]
+        good = bool(laps) and max(r) <= rms and (mx is None or max(m) <= mx)
+        text = f"lap RMS {_f(min(r))}-{_f(max(r))} m (≤ {rms:g})"
+        if mx is not None:
+            text += f", lap max {_f(min(m))}-{_f(max(m))} m (≤ {mx:g})"
+        return good, text
+
+    def lift(name: str) -> tuple[bool, str]:
+        ov = sums[name]["overall"]
+        if ov.get("min_wheel_load") is None:
+            return False, "wheel loads not recorded"
+        good = (ov.get("lift_share") or 0.0) == 0.0
+        return good, (
+            f"min wheel load {_f(ov['min_wheel_load'], '.0f')} N, lift-off in "
+            f"{_pct(ov.get('lift_share'))} % of cycles"
+        )
+
+    if "B" in sums:
+        good, text = errors("B", 0.01, 0.03)
+        lgood, ltext = lift("B")
+        times = ", ".join(_f(lap["lap_time"], ".1f") for lap in _laps_of(sums["B"]))
+        out.append(
+            f"- `B`: every lap RMS ≤ 1 cm, max ≤ 3 cm, no lift-off: {ok(good and lgood)} "
+            f"({text}; {ltext}); lap times {times} s beside the paper's 22 s."
+        )
+    for name, limit in (("fastest", 14.0), ("fastest_slippery", 15.0)):
+        if name in sums:
+            fly = _laps_of(sums[name], flying=True)
+            times = [lap["lap_time"] for lap in fly]
+            tgood = bool(fly) and max(times) <= limit
+            good, text = errors(name, 0.03, 0.10)
+            tt = ", ".join(_f(v, ".2f") for v in times) or "none"
+            bound = sums[name].get("plan_lap_time")
+            out.append(
+                f"- `{name}`: flying laps ≤ {limit:g} s: {ok(tgood)} ({tt} s; the plan's "
+                f"bound {_f(bound, '.2f')} s); every lap RMS ≤ 3 cm, max ≤ 10 cm: "
+                f"{ok(good)} ({text})."
+            )
+    if "A" in sums:
+        good, text = errors("A", 0.005, None)
+        out.append(f"- `A`: every lap RMS ≤ 5 mm: {ok(good)} ({text}).")
+    for name in ("A_stadium", "A_hook"):
+        if name in sums:
+            good, text = errors(name, 0.015, 0.05)
+            out.append(
+                f"- `{name}` (curvature jumps, setup A): RMS ≤ 1.5 cm, max ≤ 5 cm: "
+                f"{ok(good)} ({text}; end: {_end(sums[name])})."
+            )
+    return out
 
 
 def expectations(sums: dict[str, dict]) -> list[str]:
@@ -248,17 +361,21 @@ def write_results(
         "",
         "## Table",
         "",
-        "| scenario | controller | laps | lap time [s] | RMS CTE [m] | worst-lap RMS [m] "
-        "| max CTE [m] | RMS CTE daemon [m] | RMS heading [rad] | saturation [%] | end |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| scenario | controller | laps | lap time [s] | plan bound [s] | RMS CTE [m] "
+        "| worst-lap RMS [m] | max CTE [m] | RMS CTE daemon [m] | RMS heading [rad] "
+        "| saturation [%] | min wheel load [N] | slip [%] | end |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for name, s in sums.items():
         m = row_metrics(s)
+        ov = s["overall"]
         lines.append(
             f"| `{name}` | {s['controller']} | {m['laps']} | {_f(m['lap_time'], '.1f')} "
+            f"| {_f(s.get('plan_lap_time'), '.1f')} "
             f"| {_f(m['rms_cte'])} | {_f(m['worst_lap_rms'])} | {_f(m['max_cte'])} "
             f"| {_f(m['rms_cte_daemon'])} | {_f(m['rms_heading'])} "
-            f"| {_f(100 * m['saturation'], '.1f')} | {_end(s)} |"
+            f"| {_pct(m['saturation'])} | {_f(ov.get('min_wheel_load'), '.0f')} "
+            f"| {_pct(ov.get('slip_share'))} | {_end(s)} |"
         )
     lines += ["", "Scenarios:", ""]
     lines += [f"- `{name}`: {s['title']}." for name, s in sums.items()]
@@ -289,10 +406,21 @@ def write_results(
     ]
     lines += ["", "## The paper's expectations, checked", ""]
     lines += expectations(sums)
+    lines += ["", "## Targets (issue 10), checked", ""]
+    lines += targets(sums)
     lines += ["", "## Per lap", ""]
-    per_lap = ("A", "B", "pp_A", "pp_B", "pp_B_soft", "obstacles_5cm", "pp_obstacles_5cm",
-               "payload_shift", "pp_payload_shift")  # fmt: skip
-    for name in per_lap:
+    lines += [
+        "Per lap: the lap time beside the paper's (setups A and B on the figure-eight) and "
+        "the speed planner's flying-lap bound (`SpeedPlan.lap_time`, where a plan is used; "
+        "it bounds laps after the standing start); true cross-track error; saturation; "
+        "from the plant (`plant.csv`, `tools/experiments/contact.py`): the smaller drive "
+        "wheel's normal load from PyBullet's contacts (min over the lap), the share of "
+        "cycles with a drive wheel below 1 N (lift-off), the share of cycles slipping (a "
+        "tyre's slip speed or {B}'s sideways speed above 0.05 m/s) and the largest slip "
+        "speed.",
+        "",
+    ]
+    for name in PER_LAP:
         if name in sums:
             lines += [f"### `{name}` ({sums[name]['controller']})", ""]
             lines += _lap_table(sums[name]) + [""]

@@ -56,6 +56,7 @@ from sim.plant import Plant
 from sim.robot import RobotParams
 from sim.scenario import SimConfig
 from sim.world import Obstacle, WorldParams, load_path_json, obstacles_on_path
+from tools.experiments.contact import ContactProbe
 
 ROOT = Path(__file__).resolve().parents[2]
 PATHS = ROOT / "config" / "paths"
@@ -343,8 +344,9 @@ def run_scenario(
     transport: str = "link",
     mcap: bool = False,
 ) -> RunOutput:
-    """Run one scenario in lockstep; writes ``telemetry.csv`` and ``config.json`` in ``out``
-    (and ``run.mcap``, simulated time, with ``mcap``).
+    """Run one scenario in lockstep; writes ``telemetry.csv``, ``plant.csv`` (the tyres'
+    loads and slip, :mod:`tools.experiments.contact`) and ``config.json`` in ``out`` (and
+    ``run.mcap``, simulated time, with ``mcap``).
 
     ``duration`` [s of simulated time] > 0 stops the run early (short test versions);
     otherwise a run stops after :func:`time_limit` (a robot stuck at an obstacle).
@@ -392,8 +394,11 @@ def run_scenario(
     )
     z = [math.inf, -math.inf]
     holder: list[Daemon] = []
+    probe: list[ContactProbe] = []
 
     def watch(g: Any) -> None:
+        if probe:
+            probe[0](g)
         z[0] = min(z[0], g.z)
         z[1] = max(z[1], g.z)
         if z[1] - z[0] > TIP_HEIGHT and holder:
@@ -406,6 +411,7 @@ def run_scenario(
         from sim.link import PlantLink
 
         sim = Plant(simcfg, None, on_cycle=watch)
+        probe.append(ContactProbe(sim))
         link = PlantLink(sim, channel)
         drive_bus = DriveBus(link.host, name=channel, clock=lambda: sim.time)
         try:
@@ -439,6 +445,7 @@ def run_scenario(
     else:
         bus = can.Bus(interface="virtual", channel=channel)
         sim = Plant(simcfg, bus, on_cycle=watch)
+        probe.append(ContactProbe(sim))
         try:
             sim.start()
             seen: list[tuple[float, float, float]] = []
@@ -467,6 +474,7 @@ def run_scenario(
         if sim.error is not None:
             raise RuntimeError(f"plant failed: {sim.error!r}") from sim.error
     wall = time.perf_counter() - wall
+    probe[0].write(out / "plant.csv")
     reason = "" if res.reason is None else f"{res.reason.kind.value}: {res.reason.detail}"
     if res.messages:
         reason = (reason + "; " if reason else "") + "; ".join(res.messages)
@@ -492,7 +500,12 @@ def time_limit(sc: Scenario, laps: int) -> float:
     return 2.0 * laps * nominal_lap(load_path(sc.path_file).length, sc) + 20.0
 
 
+#: The fastest mean speed [m/s] a run's time limit assumes: a planner scenario's request
+#: (6 m/s in ``fastest``) is not what the robot drives (~2.1 m/s on the figure-eight).
+MAX_NOMINAL_SPEED = 2.0
+
+
 def nominal_lap(length: float, sc: Scenario) -> float:
-    """Path length over the mean commanded speed [s]."""
+    """Path length over the mean commanded speed, at most :data:`MAX_NOMINAL_SPEED` [s]."""
     base, _ = sc.speed_profile
-    return length / base if base > 0 else math.inf
+    return length / min(base, MAX_NOMINAL_SPEED) if base > 0 else math.inf

@@ -1,0 +1,115 @@
+"""Issue 10's experiment metrics: the plant's tyre record (tools.experiments.contact), the
+planner's bound in the summary, the curvature-jump path files, and the targets' verdicts."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from test_speed_plan import hook, stadium
+
+from controller.path import load_path
+from sim.robot import RobotParams
+from tools.experiments.contact import LIFT_LOAD, SLIP_SPEED, lap_contact, read_contact
+from tools.experiments.report import targets
+from tools.experiments.scenarios import PATHS, SCENARIOS, run_scenario
+
+G = 9.81
+
+
+@pytest.mark.parametrize(("file", "make"), [("stadium.json", stadium), ("hook.json", hook)])
+def test_curvature_jump_files_are_the_tested_paths(file, make) -> None:
+    assert load_path(PATHS / file).to_dict() == make().to_dict()
+
+
+@pytest.fixture(scope="module")
+def short_b(tmp_path_factory):
+    out = tmp_path_factory.mktemp("b")
+    run = run_scenario(SCENARIOS["B"], out, laps=1, duration=3.0)
+    assert run.exit_code == 0, run.reason
+    return out
+
+
+def test_plant_loads_carry_the_weight_and_the_tyres_roll(short_b) -> None:
+    """Statics: the floor carries the whole robot (mean over the run; the chassis barely
+    moves vertically), every contact pushes; setup B with the planner neither lifts a
+    wheel nor slips in its first 3 s, and rolling tyres creep far below the threshold."""
+    c = read_contact(short_b / "plant.csv")
+    total = c["load_left"] + c["load_right"] + c["load_caster"]
+    assert len(total) >= 300
+    weight = RobotParams().total_mass * G
+    assert np.mean(total[20:]) == pytest.approx(weight, rel=0.02)
+    assert np.all(c["load_left"] > LIFT_LOAD) and np.all(c["load_right"] > LIFT_LOAD)
+    for k in ("slip_left", "slip_right", "lateral"):
+        assert np.max(np.abs(c[k])) < 0.5 * SLIP_SPEED, k
+    m = lap_contact(c, -math.inf, math.inf)
+    assert m["lift_share"] == 0.0 and m["slip_share"] == 0.0
+    assert m["min_wheel_load"] == pytest.approx(min(c["load_left"].min(), c["load_right"].min()))
+
+
+def test_summary_holds_the_plan_bound_and_the_tyres(short_b) -> None:
+    from tools.experiments.report import summarize
+    from tools.experiments.scenarios import RunOutput
+
+    run = RunOutput(short_b, short_b / "telemetry.csv", 0, "duration", 300, 1.0, [])
+    s = summarize(SCENARIOS["B"], run, 1, 3.0)
+    # the figure-eight at 150 N: a flying lap well under the request's 22 s, and no
+    # faster than its length at the 5 m/s no-load speed
+    assert load_path(PATHS / "figure_eight.json").length / 5.0 < s["plan_lap_time"] < 20.0
+    lap = s["laps"][0]
+    assert lap["plan_lap_time"] == s["plan_lap_time"]
+    for k in ("min_wheel_load", "lift_share", "slip_share", "max_slip"):
+        assert math.isfinite(lap[k]), k
+    doc = json.loads((short_b / "config.json").read_text())["daemon"]
+    doc["controller"]["speed_planner"] = False
+    from tools.experiments.report import plan_bound
+
+    assert plan_bound(doc) is None
+
+
+def test_lap_contact_windows_and_thresholds() -> None:
+    t = np.arange(10) * 0.01
+    c = {
+        "t": t,
+        "load_left": np.array([100, 90, 0.5, 80, 70, 60, 50, 40, 30, 20], float),
+        "load_right": np.full(10, 150.0),
+        "load_caster": np.full(10, 100.0),
+        "slip_left": np.array([0, 0, 0.2, 0, 0, 0, 0, 0, 0, 0], float),
+        "slip_right": np.array([0, 0, 0, -0.06, 0, 0, 0, 0, 0, 0], float),
+        "lateral": np.array([0, 0, 0, 0, 0.04, 0, 0, 0, 0, 0], float),
+    }
+    first = lap_contact(c, 0.0, 0.045)  # rows 0-4
+    assert first["min_wheel_load"] == 0.5
+    assert first["lift_share"] == pytest.approx(1 / 5)
+    assert first["slip_share"] == pytest.approx(2 / 5)  # 0.2 and 0.06; 0.04 is below
+    assert first["max_slip"] == pytest.approx(0.2)
+    rest = lap_contact(c, 0.05, 1.0)
+    assert rest["min_wheel_load"] == 20.0 and rest["slip_share"] == 0.0
+    assert math.isnan(lap_contact(c, 5.0, 6.0)["min_wheel_load"])
+
+
+def _sum(laps, load=100.0, lift=0.0, bound=None):
+    rows = [{"lap": i + 1, "complete": True, "lap_time": t, "rms_cte": r, "max_cte": m}
+            for i, (t, r, m) in enumerate(laps)]  # fmt: skip
+    return {"laps": rows, "plan_lap_time": bound, "reason": "finished: x",
+            "overall": {"min_wheel_load": load, "lift_share": lift}}  # fmt: skip
+
+
+def test_target_verdicts() -> None:
+    good_b = _sum([(22.5, 0.004, 0.012), (22.4, 0.009, 0.029)])
+    bad_b = _sum([(22.5, 0.004, 0.012), (22.4, 0.009, 0.031)])
+    lifted = _sum([(22.5, 0.004, 0.012)], load=0.0, lift=0.01)
+    for sums, met in ((good_b, True), (bad_b, False), (lifted, False)):
+        line = targets({"B": sums})[0]
+        assert ("**met**" in line) == met, line
+    # the standing start does not count for the lap time, every lap counts for the error
+    fast = _sum([(15.3, 0.003, 0.005), (13.9, 0.003, 0.005)], bound=13.2)
+    slow = _sum([(13.0, 0.003, 0.005), (14.1, 0.003, 0.005)], bound=13.2)
+    wild = _sum([(15.3, 0.003, 0.11), (13.9, 0.003, 0.005)], bound=13.2)
+    assert targets({"fastest": fast})[0].count("**met**") == 2
+    assert "≤ 14 s: **not met**" in targets({"fastest": slow})[0]
+    assert targets({"fastest": wild})[0].count("**not met**") == 1
+    assert "**not met**" in targets({"A": _sum([(31.0, 0.004, 0.01), (30.0, 0.006, 0.01)])})[0]
+    assert "**met**" in targets({"A_stadium": _sum([(20.0, 0.007, 0.02)])})[0]
