@@ -151,8 +151,15 @@ class FollowerParams:
     - ``y_left`` / ``y_right`` [m], the wheel y-positions in {B} (track 0.6 m);
     - ``accel_filter_tau`` [s]: time constant of the matched first-order low-pass applied
       to the finite-difference accelerations and, identically, to the UKF's model input
-      (see :mod:`controller.follower`); 0 (default) disables it, 0.02-0.05 s suits
-      noisy encoder speeds.
+      (see :mod:`controller.follower`); 0 disables it (the paper literally). Default
+      0.01 s, measured on the PyBullet plant with traction respected (issue 10,
+      ``tools/experiments/tune_accel_filter.py``, 5 laps, true worst-lap RMS / max
+      cross-track): setup B 4.3 / 13.2 mm at 0, 4.6 / 13.9 at 0.01, 5.3 / 16.7 at
+      0.03 s; setup A 2.9 / 8.1, 2.9 / 8.7, 3.8 / 9.9; on the μ 0.8 floor at the
+      planner's pace (``fastest_slippery``) 0 lets the wheel forces chatter (26.9 /
+      116 mm, flying laps 16.2 s) and 0.005 s is marginal (4.3 / 18.2 mm), while
+      0.01-0.03 s track to 2.5-2.7 / 4.9-6.6 mm in 15.5 s laps. The earlier 0.03 s
+      filtered what was slip, not encoder noise.
 
     What the ground allows (beyond the paper): ``ground`` (:class:`GroundParams`) and
     ``wheel_window``: ``"ground"`` (default) hands the feasibility step (III.G) the motor
@@ -185,7 +192,7 @@ class FollowerParams:
     y_left: float = 0.3
     y_right: float = -0.3
     speed: SpeedProfile = field(default_factory=lambda: SETUP_A_SPEED)
-    accel_filter_tau: float = 0.0
+    accel_filter_tau: float = 0.01
     estimate_environment: bool = True
     feasibility: bool = True
     feasibility_rule: str = "robust"

@@ -388,19 +388,21 @@ def write_results(
         "- The plant is PyBullet (issue 5): 0.2 m wheels with their rotating mass, a free "
         "caster, tyre mu 2.5, obstacle edges mu 0.9; the paper used V-REP/Vortex. The "
         "paper's Table I gains and UKF settings are used unchanged, with the matched "
-        "acceleration low-pass `accel_filter_tau = 0.03` s for the plant's encoder speeds.",
+        "acceleration low-pass at its default `accel_filter_tau = 0.01` s (chosen from "
+        "the measurements in the section *Re-tune: accel_filter_tau* below).",
+        "- Setup-B rows other than `B_paper`, `no_env` and `B_lap2` use the traction "
+        'window (`wheel_window = "ground"`, the default); `B`, `fastest`, '
+        "`fastest_slippery`, `A_stadium` and `A_hook` also the speed planner "
+        "(`speed_planner = true`).",
         "- A 10 cm step is half the wheel radius: statically a wheel needs tan 60° = 1.73 "
         "times its load to climb it, and the edge impact keeps only (r - h)/r = 1/2 of the "
         "speed, so 1.5 m/s gives ~18 J of the ~69 J the climb needs. `obstacles_5cm` is the "
         "same run with 5 cm cuboids. A run is cut at twice its nominal time plus 20 s "
         "(end = `duration`); *tipped over*: {B} left its ride height by > 0.15 m.",
-        "- Runs are not bit-reproducible: how many plant cycles pass during the daemon's "
-        "start-up depends on wall-clock timing, and setup B amplifies the difference. "
-        "Earlier runs on this machine, started 0.5 m along the path, gave for `B` RMS CTE "
-        "0.170-0.192 m over four runs (`no_feasibility` 0.172-0.196, `ukf_paper` "
-        "0.129-0.158 m); `no_env` finished all laps at 0.122 m twice, and `pp_B` tipped "
-        "over once in two runs. Differences of a few centimetres between setup-B rows, and "
-        "whether a marginal run tips over, are within that spread.",
+        "- Runs are deterministic: the daemon and the plant step in lockstep in one "
+        "process on the plant's simulated clock (sim.link), so a run repeats bit for bit "
+        "whatever the machine's load (the same scenario's first laps agree to the last "
+        "digit between a 2-lap and a 5-lap run).",
         "- The baseline's gains: `controller/pure_pursuit.py` docstring and "
         "`tools/experiments/tune_pure_pursuit.py`.",
     ]

@@ -261,10 +261,6 @@ def daemon_doc(
             com_y=sc.estimate.y_o,
         )  # fmt: skip
     controller: dict[str, Any] = {"kind": sc.kind, "speed": {"base": base, "amplitude": amp}}
-    if sc.kind == "pitkanen":
-        # The plant's encoder speeds are noisy differences: the matched low-pass of
-        # controller.follower (0.02-0.05 s recommended for noisy encoders).
-        controller["accel_filter_tau"] = 0.03
     controller.update(sc.controller)
     # one friction for both: the plant's floor (sim_config) and the controller's [ground]
     ground = {} if sc.tyre_mu is None else {"mu": sc.tyre_mu}
