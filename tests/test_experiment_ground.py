@@ -90,7 +90,7 @@ def test_lap_contact_windows_and_thresholds() -> None:
     assert math.isnan(lap_contact(c, 5.0, 6.0)["min_wheel_load"])
 
 
-def _sum(laps, load=100.0, lift=0.0, bound=None):
+def _sum(laps, bound=None, load=100.0, lift=0.0):
     rows = [{"lap": i + 1, "complete": True, "lap_time": t, "rms_cte": r, "max_cte": m}
             for i, (t, r, m) in enumerate(laps)]  # fmt: skip
     return {"laps": rows, "plan_lap_time": bound, "reason": "finished: x",
@@ -104,10 +104,11 @@ def test_target_verdicts() -> None:
     for sums, met in ((good_b, True), (bad_b, False), (lifted, False)):
         line = targets({"B": sums})[0]
         assert ("**met**" in line) == met, line
-    # the standing start does not count for the lap time, every lap counts for the error
-    fast = _sum([(15.3, 0.003, 0.005), (13.9, 0.003, 0.005)], bound=13.2)
-    slow = _sum([(13.0, 0.003, 0.005), (14.1, 0.003, 0.005)], bound=13.2)
-    wild = _sum([(15.3, 0.003, 0.11), (13.9, 0.003, 0.005)], bound=13.2)
+    # neither the standing start nor the last lap (ending at rest) count for the lap
+    # time, every lap counts for the error
+    fast = _sum([(15.3, 0.003, 0.005), (13.9, 0.003, 0.005), (17.0, 0.003, 0.005)], 13.2)
+    slow = _sum([(13.0, 0.003, 0.005), (14.1, 0.003, 0.005), (13.0, 0.003, 0.005)], 13.2)
+    wild = _sum([(15.3, 0.003, 0.11), (13.9, 0.003, 0.005), (17.0, 0.003, 0.005)], 13.2)
     assert targets({"fastest": fast})[0].count("**met**") == 2
     assert "≤ 14 s: **not met**" in targets({"fastest": slow})[0]
     assert targets({"fastest": wild})[0].count("**not met**") == 1

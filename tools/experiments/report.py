@@ -195,9 +195,10 @@ def _lap_table(s: dict) -> list[str]:
 
 
 def _laps_of(s: dict, flying: bool = False) -> list[dict]:
-    """Complete laps (after the standing start with ``flying``)."""
+    """Complete laps; with ``flying`` those between the standing start and the last lap,
+    which ends at rest (the lap time includes the braking)."""
     laps = [lap for lap in s["laps"] if lap["complete"]]
-    return laps[1:] if flying else laps
+    return laps[1:-1] if flying else laps
 
 
 def targets(sums: dict[str, dict]) -> list[str]:
@@ -244,7 +245,8 @@ def targets(sums: dict[str, dict]) -> list[str]:
             tt = ", ".join(_f(v, ".2f") for v in times) or "none"
             bound = sums[name].get("plan_lap_time")
             out.append(
-                f"- `{name}`: flying laps ≤ {limit:g} s: {ok(tgood)} ({tt} s; the plan's "
+                f"- `{name}`: flying laps (between the standing start and the last lap) "
+                f"≤ {limit:g} s: {ok(tgood)} ({tt} s; the plan's "
                 f"bound {_f(bound, '.2f')} s); every lap RMS ≤ 3 cm, max ≤ 10 cm: "
                 f"{ok(good)} ({text})."
             )

@@ -132,7 +132,9 @@ _SHIFT = (PayloadShift(at=12.0, dx=0.2, dy=-0.2, mass=38.0),)
 
 
 def _pp(s: Scenario) -> Scenario:
-    return replace(s, name=f"pp_{s.name}", kind="pure_pursuit", controller={})
+    # the baseline has neither the planner nor the traction window
+    title = s.title.replace(", speed planner", "")
+    return replace(s, name=f"pp_{s.name}", title=title, kind="pure_pursuit", controller={})
 
 
 _BASE = [
