@@ -114,3 +114,20 @@ def test_target_verdicts() -> None:
     assert targets({"fastest": wild})[0].count("**not met**") == 1
     assert "**not met**" in targets({"A": _sum([(31.0, 0.004, 0.01), (30.0, 0.006, 0.01)])})[0]
     assert "**met**" in targets({"A_stadium": _sum([(20.0, 0.007, 0.02)])})[0]
+
+
+# Measured (PyBullet, true pose, setup A with the planner): hook to its end RMS 9 mm, max
+# 36 mm; stadium laps RMS 5.7 / 7.1 mm, max 19 / 20 mm (issue 10: <= 1.5 cm, <= 5 cm).
+@pytest.mark.parametrize(("name", "laps"), [("A_hook", 1), ("A_stadium", 1)])
+def test_curvature_jumps_on_the_plant(tmp_path, name, laps) -> None:
+    from tools.experiments.metrics import lap_metrics, read_telemetry
+
+    sc = SCENARIOS[name]
+    run = run_scenario(sc, tmp_path, laps=laps)
+    assert run.reason.startswith("finished"), run.reason
+    per_lap, cte, _ = lap_metrics(read_telemetry(run.csv), load_path(sc.path_file), True, laps)
+    assert len(per_lap) == laps and all(lap["complete"] for lap in per_lap)
+    c = read_contact(tmp_path / "plant.csv")
+    assert lap_contact(c, -math.inf, math.inf)["slip_share"] == 0.0
+    e = cte[np.isfinite(cte)]
+    assert np.sqrt(np.mean(e**2)) <= 0.015 and e.max() <= 0.05, (np.sqrt(np.mean(e**2)), e.max())
