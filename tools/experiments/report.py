@@ -392,10 +392,13 @@ def write_results(
         "paper's Table I gains and UKF settings are used unchanged, with the matched "
         "acceleration low-pass at its default `accel_filter_tau = 0.01` s (chosen from "
         "the measurements in the section *Re-tune: accel_filter_tau* below).",
-        "- Setup-B rows other than `B_paper`, `no_env` and `B_lap2` use the traction "
-        'window (`wheel_window = "ground"`, the default); `B`, `fastest`, '
-        "`fastest_slippery`, `A_stadium` and `A_hook` also the speed planner "
-        "(`speed_planner = true`).",
+        "- Every Pitkänen row uses the traction window (`wheel_window = 'ground'`, the "
+        "default) except `B_paper`, `no_env` and `B_lap2` (the paper's motor window: the "
+        "latter two hold a corrupted estimate, the only robot description the daemon gets, "
+        "so the window's loads would be a 35 kg robot's). The speed planner "
+        "(`speed_planner = true`) runs in `B`, `no_feasibility`, `ukf_paper`, `fastest`, "
+        "`fastest_slippery`, `A_stadium` and `A_hook`; the setup-A rows `A`, "
+        "`obstacles*` and `payload_shift` run the paper's request unplanned.",
         "- A 10 cm step is half the wheel radius: statically a wheel needs tan 60° = 1.73 "
         "times its load to climb it, and the edge impact keeps only (r - h)/r = 1/2 of the "
         "speed, so 1.5 m/s gives ~18 J of the ~69 J the climb needs. `obstacles_5cm` is the "

@@ -175,8 +175,9 @@ SCENARIOS.update(
             estimate=corrupted(1), controller={"wheel_window": "motor"},
         ),
         "no_feasibility": Scenario(
-            "no_feasibility", "setup B, no feasibility scaling (per-wheel clamp)", "B",
-            controller={"feasibility": False},
+            "no_feasibility", "setup B, no feasibility scaling (per-wheel clamp), speed planner",
+            "B",
+            controller={"feasibility": False, "speed_planner": True},
         ),
         "B_paper": Scenario(
             "B_paper", "setup B, IV.A corruption, the paper's controller (motor window only)",
@@ -209,8 +210,10 @@ SCENARIOS.update(
             loop={"finish_distance": 0.15},
         ),
         "ukf_paper": Scenario(
-            "ukf_paper", "setup B, the paper's literal UKF model (top 2 of Phi(f - b))", "B",
-            controller={"ukf_model": "paper"},
+            "ukf_paper",
+            "setup B, the paper's literal UKF model (top 2 of Phi(f - b)), speed planner",
+            "B",
+            controller={"ukf_model": "paper", "speed_planner": True},
         ),
     }
 )  # fmt: skip
