@@ -116,12 +116,12 @@ def test_wheel_load_and_plan_lap_time_per_lap(report, name):
     loads = [float(r[c]) for r in rows for c in ("load_left", "load_right")]
     lap = s["laps"][0]
     if SCENARIOS[name].controller.get("wheel_window") == "motor":
-        assert lap["min_wheel_load"] is None  # NaN in the JSON: no loads predicted
+        assert lap["min_predicted_load"] is None  # NaN in the JSON: no loads predicted
     else:
-        assert lap["min_wheel_load"] == pytest.approx(min(loads))
+        assert lap["min_predicted_load"] == pytest.approx(min(loads))
         # statics bound: two wheels and a caster share the weight, so the least wheel load
         # at this pace lies between 0 and the whole weight (m = 35 kg in setups A and B)
-        assert 0.0 < lap["min_wheel_load"] < 35.0 * 9.81
+        assert 0.0 < lap["min_predicted_load"] < 35.0 * 9.81
     if SCENARIOS[name].controller.get("speed_planner"):
         # a lap can be no faster than the whole path at the wheels' no-load speed (5 m/s)
         length = load_path(FIGURE_EIGHT).length

@@ -14,14 +14,15 @@ For each lap (the ``lap`` column: laps completed by the controller's progress):
 - ``saturation`` [0..1]: share of cycles in which at least one wheel force was at its limit
   (``sat_left`` or ``sat_right``);
 - ``mean_speed`` [m/s] and ``complete`` (False for a lap the run stopped in);
-- ``min_wheel_load`` [N]: the least predicted normal load of either wheel in the lap (the
+- ``min_predicted_load`` [N]: the least predicted normal load of either wheel in the lap (the
   ``load_left``/``load_right`` columns; NaN with the motor-only window or in telemetry
-  written before those columns existed);
+  written before those columns existed; the plant's measured loads are in
+  :mod:`tools.experiments.contact`);
 - ``plan_lap_time`` [s]: the speed planner's own lap-time bound (``SpeedPlan.lap_time``,
-  passed in by the caller; NaN without a plan), the same for every lap.
-
-Slip share is not reported: the telemetry's truth columns hold the plant's pose only, not
-the wheel slip (the plant's GroundTruth has wheel and body speeds but no slip measure).
+  passed in by the caller; NaN without a plan), the same for every lap;
+- ``t_start``, ``t_end`` [s]: the lap's span (what ``lap_time`` measures), to match other
+  per-cycle records of the run (the plant's, :mod:`tools.experiments.contact`, which also
+  gives the slip share from PyBullet's contacts).
 """
 
 from __future__ import annotations
@@ -123,6 +124,8 @@ def lap_metrics(
             {
                 "lap": k + 1,
                 "complete": bool(k < last or finished),
+                "t_start": float(tk[0]),
+                "t_end": float(end),
                 "lap_time": duration,
                 "rms_cte": _rms(cte[m]),
                 "max_cte": _max(cte[m]),
@@ -132,7 +135,7 @@ def lap_metrics(
                 "rms_heading_daemon": _rms(tel["heading_error"][m]),
                 "saturation": float(np.mean(sat[m])),
                 "mean_speed": float(dist / duration) if duration > 0 else math.nan,
-                "min_wheel_load": _min(load[m]),
+                "min_predicted_load": _min(load[m]),
                 "plan_lap_time": float(plan_lap_time),
             }
         )

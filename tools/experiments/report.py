@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from diffbot_hw.pathfile import load_path
+from tools.experiments.contact import lap_contact, read_contact
 from tools.experiments.metrics import lap_metrics, overall, read_telemetry
-from tools.experiments.scenarios import FIGURE_EIGHT, ROOT, RunOutput, Scenario, paper_lap
+from tools.experiments.scenarios import ROOT, RunOutput, Scenario, paper_lap
 
 #: Scenarios of the report in table order.
 REPORT_SET = (
@@ -42,15 +43,34 @@ REPORT_SET = (
     "A_odometry_no_imu",
     "B_odometry",
     "B_odometry_no_imu",
+    "B_paper",
+    "fastest",
+    "fastest_slippery",
+    "A_stadium",
+    "A_hook",
 )
+
+#: Scenarios with a per-lap table, in page order.
+PER_LAP = ("B", "B_paper", "fastest", "fastest_slippery", "A", "A_stadium", "A_hook", "pp_A",
+           "pp_B", "pp_B_soft", "obstacles_5cm", "pp_obstacles_5cm", "payload_shift",
+           "pp_payload_shift")  # fmt: skip
 
 
 def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[str, Any]:
     """summary.json content of one run (also written to ``run.out / 'summary.json'``)."""
-    path = load_path(FIGURE_EIGHT)
+    path = load_path(sc.path_file)
     tel = read_telemetry(run.csv)
     finished = run.reason.startswith("finished")
     per_lap, cte, head = lap_metrics(tel, path, finished, laps, run.plan_lap_time)
+    contact_file = run.out / "plant.csv"
+    contact = read_contact(contact_file) if contact_file.exists() else None
+    bound = run.plan_lap_time
+    for lap in per_lap:
+        if contact is not None:
+            lap.update(lap_contact(contact, lap["t_start"], lap["t_end"]))
+    whole = overall(tel, cte, head)
+    if contact is not None:
+        whole.update(lap_contact(contact, -math.inf, math.inf))
     summary = {
         "scenario": sc.name,
         "title": sc.title,
@@ -67,8 +87,9 @@ def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[
         "plant_events": run.plant_events,
         "z_range": list(run.z_range),
         "tipped_over": run.tipped,
+        "plan_lap_time": bound,
         "laps": per_lap,
-        "overall": overall(tel, cte, head),
+        "overall": whole,
     }
     (run.out / "summary.json").write_text(json.dumps(_finite(summary), indent=2))
     return summary
@@ -136,20 +157,98 @@ def _end(s: dict) -> str:
     return end + (", tipped over" if s.get("tipped_over") else "")
 
 
+def _pct(v: Any) -> str:
+    return "–" if v is None else _f(100 * v, ".1f")
+
+
 def _lap_table(s: dict) -> list[str]:
+    paper = s.get("paper_lap_time")
     lines = [
-        "| lap | time [s] | RMS CTE [m] | max CTE [m] | RMS CTE daemon [m] | RMS heading [rad] "
-        "| saturation [%] |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        "| lap | time [s] | paper [s] | plan bound [s] | RMS CTE [m] | max CTE [m] "
+        "| RMS CTE daemon [m] | RMS heading [rad] | saturation [%] | min wheel load [N] "
+        "| lift-off [%] | slip [%] | max slip [m/s] |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for lap in s["laps"]:
         mark = "" if lap["complete"] else " (incomplete)"
         lines.append(
-            f"| {lap['lap']}{mark} | {_f(lap['lap_time'], '.1f')} | {_f(lap['rms_cte'])} "
+            f"| {lap['lap']}{mark} | {_f(lap['lap_time'], '.2f')} | {_f(paper, '.0f')} "
+            f"| {_f(lap.get('plan_lap_time'), '.2f')} | {_f(lap['rms_cte'])} "
             f"| {_f(lap['max_cte'])} | {_f(lap['rms_cte_daemon'])} | {_f(lap['rms_heading'])} "
-            f"| {_f(100 * lap['saturation'], '.1f')} |"
+            f"| {_pct(lap['saturation'])} | {_f(lap.get('min_wheel_load'), '.0f')} "
+            f"| {_pct(lap.get('lift_share'))} | {_pct(lap.get('slip_share'))} "
+            f"| {_f(lap.get('max_slip'), '.2f')} |"
         )
     return lines
+
+
+def _laps_of(s: dict, flying: bool = False) -> list[dict]:
+    """Complete laps; with ``flying`` those between the standing start and the last lap,
+    which ends at rest (the lap time includes the braking)."""
+    laps = [lap for lap in s["laps"] if lap["complete"]]
+    return laps[1:-1] if flying else laps
+
+
+def targets(sums: dict[str, dict]) -> list[str]:
+    """Issue 10's targets checked against the numbers (true pose, every complete lap)."""
+    out: list[str] = []
+
+    def ok(flag: bool) -> str:
+        return "**met**" if flag else "**not met**"
+
+    def errors(name: str, rms: float, mx: float | None) -> tuple[bool, str]:
+        laps = _laps_of(sums[name]) or sums[name]["laps"]
+        r = [lap["rms_cte"] for lap in laps]
+        m = [lap["max_cte"] for lap in laps]
+        good = bool(laps) and max(r) <= rms and (mx is None or max(m) <= mx)
+        text = f"lap RMS {_f(min(r))}-{_f(max(r))} m (≤ {rms:g})"
+        if mx is not None:
+            text += f", lap max {_f(min(m))}-{_f(max(m))} m (≤ {mx:g})"
+        return good, text
+
+    def lift(name: str) -> tuple[bool, str]:
+        ov = sums[name]["overall"]
+        if ov.get("min_wheel_load") is None:
+            return False, "wheel loads not recorded"
+        good = (ov.get("lift_share") or 0.0) == 0.0
+        return good, (
+            f"min wheel load {_f(ov['min_wheel_load'], '.0f')} N, lift-off in "
+            f"{_pct(ov.get('lift_share'))} % of cycles"
+        )
+
+    if "B" in sums:
+        good, text = errors("B", 0.01, 0.03)
+        lgood, ltext = lift("B")
+        times = ", ".join(_f(lap["lap_time"], ".1f") for lap in _laps_of(sums["B"]))
+        out.append(
+            f"- `B`: every lap RMS ≤ 1 cm, max ≤ 3 cm, no lift-off: {ok(good and lgood)} "
+            f"({text}; {ltext}); lap times {times} s beside the paper's 22 s."
+        )
+    for name, limit in (("fastest", 14.0), ("fastest_slippery", 15.0)):
+        if name in sums:
+            fly = _laps_of(sums[name], flying=True)
+            times = [lap["lap_time"] for lap in fly]
+            tgood = bool(fly) and max(times) <= limit
+            good, text = errors(name, 0.03, 0.10)
+            tt = ", ".join(_f(v, ".2f") for v in times) or "none"
+            bound = sums[name].get("plan_lap_time")
+            out.append(
+                f"- `{name}`: flying laps (between the standing start and the last lap) "
+                f"≤ {limit:g} s: {ok(tgood)} ({tt} s; the plan's "
+                f"bound {_f(bound, '.2f')} s); every lap RMS ≤ 3 cm, max ≤ 10 cm: "
+                f"{ok(good)} ({text})."
+            )
+    if "A" in sums:
+        good, text = errors("A", 0.005, None)
+        out.append(f"- `A`: every lap RMS ≤ 5 mm: {ok(good)} ({text}).")
+    for name in ("A_stadium", "A_hook"):
+        if name in sums:
+            good, text = errors(name, 0.015, 0.05)
+            out.append(
+                f"- `{name}` (curvature jumps, setup A): RMS ≤ 1.5 cm, max ≤ 5 cm: "
+                f"{ok(good)} ({text}; end: {_end(sums[name])})."
+            )
+    return out
 
 
 def expectations(sums: dict[str, dict]) -> list[str]:
@@ -254,17 +353,21 @@ def write_results(
         "",
         "## Table",
         "",
-        "| scenario | controller | laps | lap time [s] | RMS CTE [m] | worst-lap RMS [m] "
-        "| max CTE [m] | RMS CTE daemon [m] | RMS heading [rad] | saturation [%] | end |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| scenario | controller | laps | lap time [s] | plan bound [s] | RMS CTE [m] "
+        "| worst-lap RMS [m] | max CTE [m] | RMS CTE daemon [m] | RMS heading [rad] "
+        "| saturation [%] | min wheel load [N] | slip [%] | end |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for name, s in sums.items():
         m = row_metrics(s)
+        ov = s["overall"]
         lines.append(
             f"| `{name}` | {s['controller']} | {m['laps']} | {_f(m['lap_time'], '.1f')} "
+            f"| {_f(s.get('plan_lap_time'), '.1f')} "
             f"| {_f(m['rms_cte'])} | {_f(m['worst_lap_rms'])} | {_f(m['max_cte'])} "
             f"| {_f(m['rms_cte_daemon'])} | {_f(m['rms_heading'])} "
-            f"| {_f(100 * m['saturation'], '.1f')} | {_end(s)} |"
+            f"| {_pct(m['saturation'])} | {_f(ov.get('min_wheel_load'), '.0f')} "
+            f"| {_pct(ov.get('slip_share'))} | {_end(s)} |"
         )
     lines += ["", "Scenarios:", ""]
     lines += [f"- `{name}`: {s['title']}." for name, s in sums.items()]
@@ -277,28 +380,44 @@ def write_results(
         "- The plant is PyBullet (issue 5): 0.2 m wheels with their rotating mass, a free "
         "caster, tyre mu 2.5, obstacle edges mu 0.9; the paper used V-REP/Vortex. The "
         "paper's Table I gains and UKF settings are used unchanged, with the matched "
-        "acceleration low-pass `accel_filter_tau = 0.03` s for the plant's encoder speeds.",
+        "acceleration low-pass at its default `accel_filter_tau = 0.01` s (chosen from "
+        "the measurements in the section *Re-tune: accel_filter_tau* below).",
+        "- Every Pitkänen row uses the traction window (`wheel_window = 'ground'`, the "
+        "default) except `B_paper`, `no_env` and `B_lap2` (the paper's motor window: the "
+        "latter two hold a corrupted estimate, the only robot description the daemon gets, "
+        "so the window's loads would be a 35 kg robot's). The speed planner "
+        "(`speed_planner = true`) runs in `B`, `no_feasibility`, `ukf_paper`, `fastest`, "
+        "`fastest_slippery`, `A_stadium` and `A_hook`; the setup-A rows `A`, "
+        "`obstacles*` and `payload_shift` run the paper's request unplanned.",
         "- A 10 cm step is half the wheel radius: statically a wheel needs tan 60° = 1.73 "
         "times its load to climb it, and the edge impact keeps only (r - h)/r = 1/2 of the "
         "speed, so 1.5 m/s gives ~18 J of the ~69 J the climb needs. `obstacles_5cm` is the "
         "same run with 5 cm cuboids. A run is cut at twice its nominal time plus 20 s "
         "(end = `duration`); *tipped over*: {B} left its ride height by > 0.15 m.",
-        "- Runs are not bit-reproducible: how many plant cycles pass during the daemon's "
-        "start-up depends on wall-clock timing, and setup B amplifies the difference. "
-        "Earlier runs on this machine, started 0.5 m along the path, gave for `B` RMS CTE "
-        "0.170-0.192 m over four runs (`no_feasibility` 0.172-0.196, `ukf_paper` "
-        "0.129-0.158 m); `no_env` finished all laps at 0.122 m twice, and `pp_B` tipped "
-        "over once in two runs. Differences of a few centimetres between setup-B rows, and "
-        "whether a marginal run tips over, are within that spread.",
+        "- Runs are deterministic: the daemon and the plant step in lockstep in one "
+        "process on the plant's simulated clock (sim.link), so a run repeats bit for bit "
+        "whatever the machine's load (the same scenario's first laps agree to the last "
+        "digit between a 2-lap and a 5-lap run).",
         "- The baseline's gains: `controller/pure_pursuit.py` docstring and "
         "`tools/experiments/tune_pure_pursuit.py`.",
     ]
     lines += ["", "## The paper's expectations, checked", ""]
     lines += expectations(sums)
+    lines += ["", "## Targets (issue 10), checked", ""]
+    lines += targets(sums)
     lines += ["", "## Per lap", ""]
-    per_lap = ("A", "B", "pp_A", "pp_B", "pp_B_soft", "obstacles_5cm", "pp_obstacles_5cm",
-               "payload_shift", "pp_payload_shift")  # fmt: skip
-    for name in per_lap:
+    lines += [
+        "Per lap: the lap time beside the paper's (setups A and B on the figure-eight) and "
+        "the speed planner's flying-lap bound (`SpeedPlan.lap_time`, where a plan is used; "
+        "it bounds laps after the standing start); true cross-track error; saturation; "
+        "from the plant (`plant.csv`, `tools/experiments/contact.py`): the smaller drive "
+        "wheel's normal load from PyBullet's contacts (min over the lap), the share of "
+        "cycles with a drive wheel below 1 N (lift-off), the share of cycles slipping (a "
+        "tyre's slip speed or {B}'s sideways speed above 0.05 m/s) and the largest slip "
+        "speed.",
+        "",
+    ]
+    for name in PER_LAP:
         if name in sums:
             lines += [f"### `{name}` ({sums[name]['controller']})", ""]
             lines += _lap_table(sums[name]) + [""]

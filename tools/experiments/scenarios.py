@@ -25,6 +25,8 @@ daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
                      controller
 ``no_feasibility``   setup B, ``feasibility = false`` (Fig. 8 right)
 ``ukf_paper``        setup B, the paper's literal UKF measurement model
+``A_stadium``        setup A with the planner on a closed stadium (straights meeting arcs:
+                     curvature jumps); ``A_hook`` the same on an open hook
 ``payload_shift``    setup A speed and motors, true inertia estimate, the 28 kg payload
                      moved by (+0.2, -0.2) m and made 38 kg at t = 12 s
 ``A_no_imu``,        the same without the daemon's [imu] (wheel odometry, encoder yaw rate;
@@ -58,9 +60,11 @@ from sim.plant import Plant
 from sim.robot import RobotParams
 from sim.scenario import SimConfig
 from sim.world import Obstacle, WorldParams, load_path_points, obstacles_on_path
+from tools.experiments.contact import ContactProbe
 
 ROOT = Path(__file__).resolve().parents[2]
-FIGURE_EIGHT = ROOT / "config" / "paths" / "figure_eight.json"
+PATHS = ROOT / "config" / "paths"
+FIGURE_EIGHT = PATHS / "figure_eight.json"
 
 #: Arc-length fractions of the figure-eight where the obstacles sit: on both diagonals,
 #: about 2 m past the crossing, where the path is nearly straight.
@@ -113,6 +117,12 @@ class Scenario:
     #: the daemon's pose source when the scenario fixes it ("odometry" for the rows that
     #: show what the IMU gains); None: the caller's (--pose, truth by default)
     pose: str | None = None
+    path: str = "figure_eight.json"  # a file of config/paths/
+    loop: dict[str, Any] = field(default_factory=dict)  # extra [loop] keys
+
+    @property
+    def path_file(self) -> Path:
+        return PATHS / self.path
 
     @property
     def stall_force(self) -> float:
@@ -151,7 +161,9 @@ _SHIFT = (PayloadShift(at=12.0, dx=0.2, dy=-0.2, mass=38.0),)
 
 
 def _pp(s: Scenario) -> Scenario:
-    return replace(s, name=f"pp_{s.name}", kind="pure_pursuit", controller={})
+    # the baseline has neither the planner nor the traction window
+    title = s.title.replace(", speed planner", "")
+    return replace(s, name=f"pp_{s.name}", title=title, kind="pure_pursuit", controller={})
 
 
 _BASE = [
@@ -192,8 +204,9 @@ SCENARIOS.update(
             estimate=corrupted(1), controller={"wheel_window": "motor"},
         ),
         "no_feasibility": Scenario(
-            "no_feasibility", "setup B, no feasibility scaling (per-wheel clamp)", "B",
-            controller={"feasibility": False},
+            "no_feasibility", "setup B, no feasibility scaling (per-wheel clamp), speed planner",
+            "B",
+            controller={"feasibility": False, "speed_planner": True},
         ),
         "B_paper": Scenario(
             "B_paper", "setup B, IV.A corruption, the paper's controller (motor window only)",
@@ -209,9 +222,27 @@ SCENARIOS.update(
             estimate=TABLE_I_INERTIA, speed=(6.0, 0.0), tyre_mu=0.8,
             controller={"speed_planner": True},
         ),
+        # curvature jumps (straights meeting arcs) at setup A, the planner slowing the
+        # robot for them; the paths of tests/test_speed_plan.py
+        "A_stadium": Scenario(
+            "A_stadium", "setup A, IV.A corruption, speed planner, closed stadium "
+            "(3 m straights, r = 1.5 m semicircles)", "A",
+            controller={"speed_planner": True}, path="stadium.json",
+        ),
+        "A_hook": Scenario(
+            "A_hook", "setup A, IV.A corruption, speed planner, open hook (3 m straight, "
+            "r = 1.5 m quarter circle, 3 m straight) ending at rest", "A",
+            controller={"speed_planner": True}, path="hook.json",
+            # the follower's end-of-path cap (set_stop) brings the target to rest 0.10 m
+            # before the end when the plan has already slowed the robot to a crawl, which
+            # the default 0.05 m would never count as the end
+            loop={"finish_distance": 0.15},
+        ),
         "ukf_paper": Scenario(
-            "ukf_paper", "setup B, the paper's literal UKF model (top 2 of Phi(f - b))", "B",
-            controller={"ukf_model": "paper"},
+            "ukf_paper",
+            "setup B, the paper's literal UKF model (top 2 of Phi(f - b)), speed planner",
+            "B",
+            controller={"ukf_model": "paper", "speed_planner": True},
         ),
     }
 )  # fmt: skip
@@ -270,7 +301,7 @@ def daemon_doc(
     pose: str,
 ) -> dict[str, Any]:
     """The daemon's config document (what a TOML file would hold) for a scenario."""
-    start = start_pose()
+    start = start_pose(sc)
     base, amp = sc.speed_profile
     robot: dict[str, Any] = {"inertia_schedule": "paper" if sc.estimate is None else "fixed"}
     if sc.estimate is not None:
@@ -279,10 +310,6 @@ def daemon_doc(
             com_y=sc.estimate.y_o,
         )  # fmt: skip
     controller: dict[str, Any] = {"kind": sc.kind, "speed": {"base": base, "amplitude": amp}}
-    if sc.kind == "pitkanen":
-        # The plant's encoder speeds are noisy differences: the matched low-pass of
-        # controller.follower (0.02-0.05 s recommended for noisy encoders).
-        controller["accel_filter_tau"] = 0.03
     controller.update(sc.controller)
     # one friction for both: the plant's floor (sim_config) and the controller's [ground]
     ground = {} if sc.tyre_mu is None else {"mu": sc.tyre_mu}
@@ -295,7 +322,7 @@ def daemon_doc(
             "left": {"node_id": 0, **axis},
             "right": {"node_id": 1, "direction": -1, **axis},
         },
-        "path": {"file": str(FIGURE_EIGHT), "laps": laps},
+        "path": {"file": str(sc.path_file), "laps": laps},
         "controller": controller,
         "loop": {
             "feedback_timeout": 0.5,
@@ -303,6 +330,7 @@ def daemon_doc(
             "state_timeout": 5.0,
             "max_duration": duration,
             "freeze_gc": False,
+            **sc.loop,
         },
         "pose": {
             "source": "external" if pose == "truth" else "odometry",
@@ -322,7 +350,7 @@ def sim_config(sc: Scenario) -> SimConfig:
         # Bullet multiplies the two bodies' coefficients: the floor's factor sets the mu
         world = replace(world, ground_friction=sc.tyre_mu / RobotParams().wheel_friction)
     if sc.obstacles:
-        points, _ = load_path_points(FIGURE_EIGHT)
+        points, _ = load_path_points(sc.path_file)
         world = replace(
             world,
             obstacles=obstacles_on_path(points, OBSTACLE_FRACTIONS, height=sc.obstacle_height),
@@ -336,15 +364,16 @@ def sim_config(sc: Scenario) -> SimConfig:
         # A loaded machine must not make the plant hold a command (determinism), yet the
         # cycles before the daemon answers and after it stops each wait this long.
         lockstep_timeout=LOCKSTEP_TIMEOUT,
-        start=start_pose(),
+        start=start_pose(sc),
     )
 
 
-def start_pose() -> tuple[float, float, float]:
-    """Pose of {B} at the start: on the path at :data:`START_S`, along its tangent."""
+def start_pose(sc: Scenario | None = None) -> tuple[float, float, float]:
+    """Pose of {B} at the start: on the scenario's path (default the figure-eight) at
+    :data:`START_S`, along its tangent."""
     from diffbot_hw.pathfile import load_path
 
-    pt = load_path(FIGURE_EIGHT).at(START_S)
+    pt = load_path(FIGURE_EIGHT if sc is None else sc.path_file).at(START_S)
     return pt.x, pt.y, pt.alpha
 
 
@@ -361,8 +390,9 @@ def run_scenario(
     transport: str = "link",
     mcap: bool = False,
 ) -> RunOutput:
-    """Run one scenario in lockstep; writes ``telemetry.csv`` and ``config.json`` in ``out``
-    (and ``run.mcap``, simulated time, with ``mcap``).
+    """Run one scenario in lockstep; writes ``telemetry.csv``, ``plant.csv`` (the tyres'
+    loads and slip, :mod:`tools.experiments.contact`) and ``config.json`` in ``out`` (and
+    ``run.mcap``, simulated time, with ``mcap``).
 
     ``duration`` [s of simulated time] > 0 stops the run early (short test versions);
     otherwise a run stops after :func:`time_limit` (a robot stuck at an obstacle).
@@ -410,8 +440,11 @@ def run_scenario(
     )
     z = [math.inf, -math.inf]
     holder: list[Daemon] = []
+    probe: list[ContactProbe] = []
 
     def watch(g: Any) -> None:
+        if probe:
+            probe[0](g)
         z[0] = min(z[0], g.z)
         z[1] = max(z[1], g.z)
         if z[1] - z[0] > TIP_HEIGHT and holder:
@@ -424,6 +457,7 @@ def run_scenario(
         from sim.link import PlantLink
 
         sim = Plant(simcfg, None, on_cycle=watch)
+        probe.append(ContactProbe(sim))
         link = PlantLink(sim, channel)
         drive_bus = DriveBus(link.host, name=channel, clock=lambda: sim.time)
         try:
@@ -457,6 +491,7 @@ def run_scenario(
     else:
         bus = can.Bus(interface="virtual", channel=channel)
         sim = Plant(simcfg, bus, on_cycle=watch)
+        probe.append(ContactProbe(sim))
         try:
             sim.start()
             seen: list[tuple[float, float, float]] = []
@@ -485,6 +520,7 @@ def run_scenario(
         if sim.error is not None:
             raise RuntimeError(f"plant failed: {sim.error!r}") from sim.error
     wall = time.perf_counter() - wall
+    probe[0].write(out / "plant.csv")
     reason = "" if res.reason is None else f"{res.reason.kind.value}: {res.reason.detail}"
     if res.messages:
         reason = (reason + "; " if reason else "") + "; ".join(res.messages)
@@ -501,7 +537,7 @@ def _obstacle_json(o: Obstacle) -> dict[str, float]:
 
 def paper_lap(sc: Scenario) -> float | None:
     """The paper's lap time for the scenario's setup when it reports one [s]."""
-    if sc.obstacles or sc.speed is not None:
+    if sc.obstacles or sc.speed is not None or sc.path_file != FIGURE_EIGHT:
         return None
     return PAPER_LAP.get(sc.setup)
 
@@ -511,10 +547,15 @@ def time_limit(sc: Scenario, laps: int) -> float:
     20 s; a run cut this way ends with the reason "duration"."""
     from diffbot_hw.pathfile import load_path
 
-    return 2.0 * laps * nominal_lap(load_path(FIGURE_EIGHT).length, sc) + 20.0
+    return 2.0 * laps * nominal_lap(load_path(sc.path_file).length, sc) + 20.0
+
+
+#: The fastest mean speed [m/s] a run's time limit assumes: a planner scenario's request
+#: (6 m/s in ``fastest``) is not what the robot drives (~2.1 m/s on the figure-eight).
+MAX_NOMINAL_SPEED = 2.0
 
 
 def nominal_lap(length: float, sc: Scenario) -> float:
-    """Path length over the mean commanded speed [s]."""
+    """Path length over the mean commanded speed, at most :data:`MAX_NOMINAL_SPEED` [s]."""
     base, _ = sc.speed_profile
-    return length / base if base > 0 else math.inf
+    return length / min(base, MAX_NOMINAL_SPEED) if base > 0 else math.inf

@@ -28,7 +28,7 @@ runs does not change its result.
 
 Results go to ``DIR/results.csv``, one row per run, appended as runs finish (see
 :data:`BASE_COLUMNS`; per-lap columns ``lapK_time``, ``lapK_rms_cte``, ``lapK_max_cte``,
-``lapK_saturation``, ``lapK_min_wheel_load``). A task that raises is retried once (Dask
+``lapK_saturation``, ``lapK_min_predicted_load``). A task that raises is retried once (Dask
 ``retries=1``); a worker
 that dies takes its task to another worker once (``distributed.scheduler.allowed-failures
 = 1`` and ``worker-saturation = 1.0`` on a cluster this module starts; start a remote
@@ -88,7 +88,7 @@ BASE_COLUMNS = (
     "worker",
     "error",
 )
-LAP_FIELDS = ("time", "rms_cte", "max_cte", "saturation", "min_wheel_load")
+LAP_FIELDS = ("time", "rms_cte", "max_cte", "saturation", "min_predicted_load")
 
 
 class GridError(ValueError):
@@ -320,7 +320,7 @@ def execute(spec: RunSpec, keep: str | None = None) -> dict[str, Any]:
             row[f"lap{k}_rms_cte"] = lap["rms_cte"]
             row[f"lap{k}_max_cte"] = lap["max_cte"]
             row[f"lap{k}_saturation"] = lap["saturation"]
-            row[f"lap{k}_min_wheel_load"] = lap["min_wheel_load"]
+            row[f"lap{k}_min_predicted_load"] = lap["min_predicted_load"]
         return row
     finally:
         if not keep:
