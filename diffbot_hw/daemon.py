@@ -216,7 +216,12 @@ class Daemon:
         telemetry = None
         arming = contextlib.ExitStack()
         fox = None
-        run_clock = RunClock(cfg.telemetry.time_base, 1.0 / cfg.loop.rate_hz)
+        run_clock = RunClock(
+            cfg.telemetry.time_base,
+            1.0 / cfg.loop.rate_hz,
+            # the loop's settle is a whole number of cycles before control time 0
+            lead=(round(cfg.imu.settle * cfg.loop.rate_hz) / cfg.loop.rate_hz if cfg.imu else 0.0),
+        )
         result = RunResult(EXIT_FAULT, None)
         rt_request = realtime.RealtimeRequest(
             priority=cfg.loop.priority,
@@ -303,6 +308,7 @@ class Daemon:
                 truth_source=self.truth_source,
                 telemetry=telemetry if telemetry is not None else fox,
                 on_cycle=self._cycle_hook(follower, run_clock),
+                on_settle=run_clock.cycle,
                 # The clock the bus stamps frames with: feedback ages are differences of
                 # the two (an injected simulated-time clock in lockstep experiments).
                 clock=bus.clock,

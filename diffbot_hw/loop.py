@@ -240,6 +240,7 @@ class ControlLoop:
         clock: Callable[[], float] = time.monotonic,
         cycle_thread_setup: Callable[[], None] | None = None,
         imu: ImuNode | None = None,
+        on_settle: Callable[[float], None] | None = None,
     ) -> None:
         self.left = left
         self.right = right
@@ -258,6 +259,7 @@ class ControlLoop:
         self._thread_setup = cycle_thread_setup
         self._runner: threading.Thread | None = None  # the thread in run()
         self.imu = imu
+        self.on_settle = on_settle  # after each settle cycle's write, with its (negative) t
         self.odometry: WheelOdometry | GyroOdometry
         if imu is None:
             self.odometry = WheelOdometry(track, initial_pose or Pose())
@@ -592,6 +594,9 @@ class ControlLoop:
                 fault = Fault(FaultKind.SEND_FAILED, node, "torque frame not sent", now)
                 return StopReason(StopKind.SEND_FAILED, fault.detail, t, fault)
             self.settle_cycles += 1
+            if self.on_settle is not None:
+                # control time of this settle cycle: negative, 0 is the first counted one
+                self.on_settle((self.settle_cycles - 1 - self._settle_total) * opts.period)
             return None
         # 3. limits
         (lo_l, hi_l), (lo_r, hi_r) = s_l.force_window, s_r.force_window

@@ -703,13 +703,21 @@ class RunClock:
     """
 
     def __init__(
-        self, base: str = "sim", period: float = 0.01, wall: Callable[[], float] = time.time
+        self,
+        base: str = "sim",
+        period: float = 0.01,
+        wall: Callable[[], float] = time.time,
+        lead: float = 0.0,
     ) -> None:
         if base not in ("sim", "wall"):
             raise ValueError(f"time base must be 'sim' or 'wall', got {base!r}")
         self.base = base
         self.period = period
         self.wall = wall
+        #: [s] simulated time before control time 0 (the IMU settle: cycles that hold the
+        #: robot still and are not counted); in "sim" the logs' time is lead + control
+        #: time, so they run on through the settle at the drives' period
+        self.lead = lead
         self.origin = 0.0
         self._t = 0.0
         self._rx = 0.0
@@ -720,12 +728,15 @@ class RunClock:
 
     def start(self) -> float:
         """Fix the origin of the records' times (just before the first cycle)."""
-        self.origin = self.wall() if self.base == "wall" else 0.0
+        self.origin = self.wall() if self.base == "wall" else self.lead
         self._started = True
         return self.origin
 
     def cycle(self, t: float) -> None:
-        """After cycle ``t``'s write: what follows belongs to the next cycle."""
+        """After cycle ``t``'s write: what follows belongs to the next cycle. ``t`` is the
+        control time, negative in the settle before it (``-lead`` at its first cycle)."""
+        if self.base == "sim":
+            t += self.lead
         self._t = max(self._t, t + self.period)
 
     def finish(self) -> None:

@@ -420,6 +420,9 @@ class Outcome:
     extra: dict[str, Any]
     period: float
     feedback_timeout: float
+    #: [s] simulated time before control time 0 (the [imu] settle); the logs' "sim" time
+    #: base is lead + control time
+    lead: float = 0.0
 
     def column(self, name: str) -> list[float]:
         return [float(r[name]) for r in self.rows]
@@ -519,6 +522,7 @@ def run_in_process(
         extra=extra if extra is not None else {},
         period=1.0 / cfg.loop.rate_hz,
         feedback_timeout=cfg.loop.feedback_timeout,
+        lead=round(cfg.imu.settle * cfg.loop.rate_hz) / cfg.loop.rate_hz if cfg.imu else 0.0,
     )
 
 

@@ -157,8 +157,9 @@ def test_a_recorded_lockstep_run_decodes_strictly_with_the_official_dbc(tmp_path
 def test_a_lockstep_log_carries_simulated_time_and_the_channel(tmp_path):
     """The daemon's own .log of a lockstep run (telemetry.time_base = "sim"): stamped with
     the control time (the run's one time base, shared with MCAP), so node 0's encoder
-    estimates are exactly 10 ms apart, also in the shutdown after the last cycle, and the
-    last frame is just past 2 s, not at a compressed wall time; never a backward step
+    estimates are exactly 10 ms apart, through the [imu] settle before control time 0 and
+    the shutdown after the last cycle, and the last frame is just past settle + 2 s, not
+    at a compressed wall time; never a backward step
     although two threads write it; the real channel name, not "vcan0"; and 0 errors
     decoding every frame strictly with the official DBC."""
     from daemon_fixtures import run_in_process
@@ -182,9 +183,10 @@ def test_a_lockstep_log_carries_simulated_time_and_the_channel(tmp_path):
     periods = [b - a for a, b in zip(encoder, encoder[1:], strict=False)]
     assert len(periods) > 150
     assert periods == pytest.approx([0.01] * len(periods), abs=1e-9)
-    # From cycle 0 at t = 0 through the shutdown (zero torque, IDLE, its confirmation).
+    # From the settle's first cycle at 0 through the shutdown (zero torque, IDLE, its
+    # confirmation).
     assert encoder[0] == 0.0
-    assert 2.0 < stamps[-1] < 2.5
+    assert outcome.lead + 2.0 < stamps[-1] < outcome.lead + 2.5
     errors = 0
     for frame in frames:
         if frame.is_extended_id:

@@ -83,7 +83,8 @@ def test_mcap_records_are_the_csv_rows_at_simulated_time(mcap_run) -> None:
     for msg, tf, row in zip(messages[mcap_log.CYCLE], messages[mcap_log.TF], out.rows, strict=True):
         rec = json.loads(msg.data)
         t = float(row["t"])
-        assert msg.log_time == round(t * 1e9) == tf.log_time
+        # the run's time base: the [imu] settle's simulated time, then the control time
+        assert msg.log_time == round((out.lead + t) * 1e9) == tf.log_time
         for name in ("x", "y", "f_left", "f_right", "f_left_lo", "f_right_hi", "v_cmd"):
             assert rec[name] == pytest.approx(float(row[name]), rel=1e-12, abs=1e-12), name
         assert rec["cross_track_error"] == pytest.approx(float(row["cross_track_error"]))
@@ -180,7 +181,7 @@ def test_live_view_serves_pose_and_forces_during_a_lockstep_run(tmp_path) -> Non
         assert len(poses) > 50 and len(records) > 50
         assert all(math.isfinite(r["f_left"]) and math.isfinite(r["f_right"]) for r in records)
         assert any(abs(r["f_left"]) > 1.0 for r in records)  # the robot was being driven
-        by_time = {round(r["t"] * 1e9): r for r in records}
+        by_time = {round((out.lead + r["t"]) * 1e9): r for r in records}
         matched = 0
         for t_ns, data in poses:
             rec = by_time.get(t_ns)
