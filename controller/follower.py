@@ -109,7 +109,9 @@ class Command:
     (NaN with the motor-only window); ``wheel_window`` [N]: ``(lo_left, hi_left, lo_right,
     hi_right)``, the effective wheel force window, the motor window (eq. 33) intersected
     with the traction window, before the eq. 25 shift (None where a controller used the
-    given limits unchanged).
+    given limits unchanged). ``speed_left``, ``speed_right`` [m/s]: wheel speed setpoints
+    for the drives' velocity loops, finite only from a controller that runs the drives in
+    velocity mode (then ``f_*`` are the feed-forward forces sent with them).
     """
 
     f_left: float
@@ -134,6 +136,8 @@ class Command:
     traction_left: float = math.nan
     traction_right: float = math.nan
     wheel_window: tuple[float, float, float, float] | None = None
+    speed_left: float = math.nan
+    speed_right: float = math.nan
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:

@@ -28,9 +28,14 @@ One cycle (:meth:`PurePursuitFollower.step`):
    drive away), ``v = 0`` and ``omega = +-rotate_speed`` towards it.
 5. diff_drive_controller: ``v`` and ``omega`` rate-limited to ``max_accel`` [m/s^2] and
    ``max_angular_accel`` [rad/s^2]; wheel speed references ``v_i = v - omega y_i``.
-6. drive PI per wheel: ``f_i = kp e_i + I_i``, ``e_i = v_i,ref - v_i``, clamped to the
-   wheel's force window [lo_i, hi_i]. Anti-windup by conditional integration (clamping):
-   the integrator does not integrate while the output is saturated and the error pushes
+6. ``drive_velocity = True`` (the default, the baseline as people run it: diff_drive_controller
+   with odrive_ros2_control): the wheel speed references are the command
+   (``Command.speed_left``/``speed_right``, zero feed-forward force); the drive's own
+   velocity loop (ODrive's vel_gain / vel_integrator_gain, set from ``[axes.*]`` at arming,
+   :class:`diffbot_hw.drive.WheelDrive`) turns them into torque. ``drive_velocity = False``:
+   the drive PI runs here, per wheel: ``f_i = kp e_i + I_i``, ``e_i = v_i,ref - v_i``,
+   clamped to the wheel's force window [lo_i, hi_i]. Anti-windup by conditional integration
+   (clamping): the integrator does not integrate while the output is saturated and the error pushes
    further into the limit, and is itself kept inside the window.
 
 Gains (defaults) come from the grid search ``tools/experiments/tune_pure_pursuit.py`` on
@@ -63,13 +68,13 @@ the experiments also run the soft PyBullet gains on setup B (``pp_B_soft``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 from controller.accelerations import wrap_angle
 from controller.feasibility import FeasibilityCase, Window
 from controller.follower import Command, RobotState, WheelLimits, safe_command
 from controller.params import SETUP_A_SPEED, SpeedProfile
-from controller.path import BezierPath
+from controller.path import BezierPath, PathPoint
 from controller.spatial import Inertia
 
 __all__ = ["PurePursuitParams", "PurePursuitFollower", "WheelPI"]
@@ -87,7 +92,9 @@ class PurePursuitParams:
     Drive PI per wheel: ``kp`` [N/(m/s)], ``ki`` [N/m] (force at the wheel from wheel speed
     error). ``progress_window`` [m]: nearest-point search around the last progress.
     ``y_left``/``y_right`` [m]: wheel y-positions in {B} (the daemon sets them from the
-    track). ``speed``: desired ``v_B,cl(t)``.
+    track). ``speed``: desired ``v_B,cl(t)``. ``drive_velocity``: output wheel speeds for
+    the drives' velocity mode (default) rather than forces from the PI here (``kp``, ``ki``
+    then unused).
     """
 
     lookahead_time: float = 0.6
@@ -107,10 +114,17 @@ class PurePursuitParams:
     y_left: float = 0.3
     y_right: float = -0.3
     speed: SpeedProfile = field(default_factory=lambda: SETUP_A_SPEED)
+    drive_velocity: bool = True
 
     def __post_init__(self) -> None:
         for f in fields(self):
             val = getattr(self, f.name)
+            if f.name == "drive_velocity":
+                if not isinstance(val, bool):
+                    raise ValueError(
+                        f"PurePursuitParams.drive_velocity must be a bool, got {val!r}"
+                    )
+                continue
             if isinstance(val, float | int) and not isinstance(val, bool):
                 if not math.isfinite(val):
                     raise ValueError(f"PurePursuitParams.{f.name} must be finite, got {val!r}")
@@ -232,6 +246,11 @@ class PurePursuitFollower:
             return 0.0
         s = self._s - self._s_origin
         return self._laps * self.path.length + s if self.path.closed else s
+
+    @property
+    def drive_velocity(self) -> bool:
+        """True: the commands are wheel speeds for drives in velocity mode."""
+        return self.params.drive_velocity
 
     @property
     def integrators(self) -> tuple[float, float]:
@@ -363,11 +382,16 @@ class PurePursuitFollower:
         v_ref, w_ref = self._v_ref, self._w_ref
 
         y1, y2 = p.y_left, p.y_right
-        f1 = self._pi[0].step(
-            v_ref - w_ref * y1, state.v - state.omega * y1, limits.left_lo, limits.left_hi, dt
-        )
+        ref1, ref2 = v_ref - w_ref * y1, v_ref - w_ref * y2
+        if p.drive_velocity:
+            return self._command(
+                _clamp(0.0, limits.left_lo, limits.left_hi),
+                _clamp(0.0, limits.right_lo, limits.right_hi),
+                limits, pt, s, v_ref, v, v_des, cross, False, ref1, ref2, state.heading,
+            )  # fmt: skip
+        f1 = self._pi[0].step(ref1, state.v - state.omega * y1, limits.left_lo, limits.left_hi, dt)
         f2 = self._pi[1].step(
-            v_ref - w_ref * y2, state.v - state.omega * y2, limits.right_lo, limits.right_hi, dt
+            ref2, state.v - state.omega * y2, limits.right_lo, limits.right_hi, dt
         )
         tol = 1e-6
         saturated = (
@@ -376,6 +400,38 @@ class PurePursuitFollower:
             or f2 <= limits.right_lo + tol
             or f2 >= limits.right_hi - tol
         )
+        return self._command(
+            f1,
+            f2,
+            limits,
+            pt,
+            s,
+            v_ref,
+            v,
+            v_des,
+            cross,
+            saturated,
+            math.nan,
+            math.nan,
+            state.heading,
+        )
+
+    def _command(
+        self,
+        f1: float,
+        f2: float,
+        limits: WheelLimits,
+        pt: PathPoint,
+        s: float,
+        v_ref: float,
+        v: float,
+        v_des: float,
+        cross: float,
+        saturated: bool,
+        speed_left: float,
+        speed_right: float,
+        heading: float,
+    ) -> Command:
         return Command(
             f_left=f1,
             f_right=f2,
@@ -386,15 +442,26 @@ class PurePursuitFollower:
             v_t=v_ref,
             v_cmd=v,
             position_error=cross,
-            heading_error=wrap_angle(state.heading - pt.alpha),
+            heading_error=wrap_angle(heading - pt.alpha),
             tau_env=0.0,
             fx_env=0.0,
             case=FeasibilityCase.SATURATED if saturated else FeasibilityCase.INSIDE,
             window=Window(limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi),
             scale=v / v_des if v_des > 0.0 else math.nan,
             laps=self._laps,
+            speed_left=speed_left,
+            speed_right=speed_right,
         )
 
     def _safe_command(self, limits: WheelLimits) -> Command:
-        """Zero force (clipped into the window) for a non-finite state or period."""
-        return safe_command(limits, self._s, (0.0, 0.0), self._laps)
+        """Zero force (clipped into the window) for a non-finite state or period; in
+        velocity mode also zero wheel speeds (a stop, not the last setpoint)."""
+        cmd = safe_command(limits, self._s, (0.0, 0.0), self._laps)
+        if self.params.drive_velocity:
+            self._v_ref = self._w_ref = 0.0
+            cmd = replace(cmd, speed_left=0.0, speed_right=0.0)
+        return cmd
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x

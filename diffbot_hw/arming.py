@@ -7,9 +7,16 @@ passthrough input, zero torque, request CLOSED_LOOP_CONTROL and wait for the hea
 confirm it on each axis; then forget faults latched before arming. Failures raise
 :class:`ArmingError` naming the node.
 
+``control_mode=ControlMode.VELOCITY_CONTROL`` (a controller that sends wheel speeds, the
+baseline as people run it): the same sequence with the drive's velocity loop gains set
+first (``Set_Vel_Gains`` from each axis's :class:`~diffbot_hw.drive.WheelDrive`), velocity
+control with passthrough input, and "zero" meaning ``Set_Input_Vel`` 0 rev/s with 0 Nm
+feed-forward (a zero-torque frame would leave the last speed setpoint in force).
+
 Exit, on every way out (normal end, exception, a failure during entry itself): zero
-torque to every axis, then IDLE, then wait a little for the heartbeats to confirm it
-(resending IDLE ``retries`` times); never raises. Used by diffbotd and ``diffbot-can send``.
+(torque, or velocity in velocity mode) to every axis, then IDLE, then wait a little for
+the heartbeats to confirm it (resending IDLE ``retries`` times); never raises. Used by
+diffbotd and ``diffbot-can send``.
 """
 
 from __future__ import annotations
@@ -32,6 +39,14 @@ class ArmingError(RuntimeError):
     """The drives did not come up (no heartbeat, a command not sent, state not confirmed)."""
 
 
+def _zero_torque(axis: Axis) -> bool:
+    return axis.zero()
+
+
+def _zero_velocity(axis: Axis) -> bool:
+    return axis.zero_velocity()
+
+
 class _ZeroHold:
     """Encoder responder: once every axis has reported since the last answer, zero torque
     to all of them (one answer per feedback cycle, as the loop gives).
@@ -42,9 +57,15 @@ class _ZeroHold:
     thread takes to notice (DESIGN.md "Lockstep contract": no zero-torque cycles whose
     number depends on wall time)."""
 
-    def __init__(self, axes: Sequence[Axis], then: EncoderHandler | None = None) -> None:
+    def __init__(
+        self,
+        axes: Sequence[Axis],
+        then: EncoderHandler | None = None,
+        zero: Callable[[Axis], bool] | None = None,
+    ) -> None:
         self.axes = axes
         self.then = then
+        self.zero = zero if zero is not None else _zero_torque
         self._fresh = {a.node_id: False for a in axes}
 
     def __call__(self, axis: Axis, stamped: object) -> None:
@@ -57,8 +78,9 @@ class _ZeroHold:
         if all(fresh.values()):
             for key in fresh:
                 fresh[key] = False
+            zero = self.zero
             for a in self.axes:
-                a.zero()
+                zero(a)
 
 
 class Armed:
@@ -73,7 +95,8 @@ class Armed:
     ``then`` (the control loop's encoder trigger) takes the encoder frames over from the
     zero-torque answers the moment every axis is in CLOSED_LOOP_CONTROL.
     ``clear_errors=False`` arms only a drive without errors (an operator's tool must not
-    clear them unasked: the request then fails naming the error).
+    clear them unasked: the request then fails naming the error). ``control_mode``:
+    TORQUE_CONTROL (default) or VELOCITY_CONTROL (see the module docstring).
     """
 
     def __init__(
@@ -89,7 +112,13 @@ class Armed:
         hold: bool = True,
         clear_errors: bool = True,
         then: EncoderHandler | None = None,
+        control_mode: int = ControlMode.TORQUE_CONTROL,
     ) -> None:
+        if control_mode not in (ControlMode.TORQUE_CONTROL, ControlMode.VELOCITY_CONTROL):
+            raise ValueError(f"Armed: control mode {control_mode!r} is not supported")
+        self.control_mode = ControlMode(control_mode)
+        self.velocity = self.control_mode == ControlMode.VELOCITY_CONTROL
+        self._zero = _zero_velocity if self.velocity else _zero_torque
         self.axes = tuple(axes)
         self.startup_timeout = startup_timeout
         self.state_timeout = state_timeout
@@ -118,7 +147,7 @@ class Armed:
     # ---- arming ---------------------------------------------------------------------------
 
     def _keep_alive(self, then: EncoderHandler | None = None) -> None:
-        hold = _ZeroHold(self.axes, then)
+        hold = _ZeroHold(self.axes, then, self._zero)
         for axis in self.axes:
             axis.on_encoder = hold
 
@@ -140,10 +169,15 @@ class Armed:
                 f"{self.startup_timeout:g} s{where}"
             )
         for axis in axes:
+            drive = axis.drive
             if not (
                 (not self.clear_errors or axis.clear_errors())
-                and axis.set_controller_mode(ControlMode.TORQUE_CONTROL, InputMode.PASSTHROUGH)
-                and axis.zero()
+                and (
+                    not self.velocity
+                    or axis.set_vel_gains(drive.vel_gain, drive.vel_integrator_gain)
+                )
+                and axis.set_controller_mode(self.control_mode, InputMode.PASSTHROUGH)
+                and self._zero(axis)
             ):
                 raise ArmingError(f"node {axis.node_id}: could not send the start-up commands")
         for axis in axes:
@@ -160,13 +194,15 @@ class Armed:
     # ---- disarming ------------------------------------------------------------------------
 
     def disarm(self) -> None:
-        """Zero torque to every axis, then IDLE, then wait for confirmation; never raises."""
+        """Zero (torque, or velocity in velocity mode) to every axis, then IDLE, then wait
+        for confirmation; never raises."""
         axes = self.axes
+        what = "zero velocity" if self.velocity else "zero torque"
         for axis in axes:
             try:
-                axis.zero()
+                self._zero(axis)
             except Exception:  # noqa: BLE001 - the next axis must still be stopped
-                log.exception("node %d: zero torque failed", axis.node_id)
+                log.exception("node %d: %s failed", axis.node_id, what)
         for attempt in range(self.retries + 1):
             for axis in axes:
                 if attempt and axis.state == AxisState.IDLE:
@@ -176,7 +212,7 @@ class Armed:
                         log.error("node %d: IDLE request could not be sent", axis.node_id)
                 except Exception:  # noqa: BLE001
                     log.exception("node %d: IDLE request failed", axis.node_id)
-            # Zero torque keeps answering the encoder frames meanwhile (ignored in IDLE),
+            # Zero keeps answering the encoder frames meanwhile (ignored in IDLE),
             # so a lockstep plant keeps stepping and its next heartbeat comes at once.
             self._keep_alive()
             deadline = time.monotonic() + self.confirm_timeout
@@ -192,4 +228,4 @@ class Armed:
         for node in self.unconfirmed:
             log.warning("node %d: IDLE not confirmed by heartbeat yet", node)
         if axes:
-            log.info("axes %s: zero torque, IDLE", ", ".join(str(a.node_id) for a in axes))
+            log.info("axes %s: %s, IDLE", ", ".join(str(a.node_id) for a in axes), what)

@@ -53,6 +53,7 @@ from diffbot_hw.mcap_log import FoxgloveLog, RunClock, Scene
 from diffbot_hw.motor import Axis
 from diffbot_hw.odometry import Pose, wrap_angle
 from diffbot_hw.pathfile import load_path
+from diffbot_hw.protocol.enums import ControlMode
 from diffbot_hw.telemetry import TelemetryWriter
 
 log = logging.getLogger("diffbotd")
@@ -315,10 +316,18 @@ class Daemon:
                     cancelled=self._stop_requested.is_set,
                     where=f"{cfg.bus.interface}:{cfg.bus.channel}",
                     then=loop._on_encoder,
+                    control_mode=(
+                        ControlMode.VELOCITY_CONTROL
+                        if loop.velocity
+                        else ControlMode.TORQUE_CONTROL
+                    ),
                 )
             )
             if armed.armed:
-                log.info("both axes in CLOSED_LOOP_CONTROL (torque mode, passthrough)")
+                log.info(
+                    "both axes in CLOSED_LOOP_CONTROL (%s mode, passthrough)",
+                    "velocity" if loop.velocity else "torque",
+                )
             if self._stop_requested.is_set():
                 result = RunResult(EXIT_OK, StopReason(StopKind.REQUESTED, self._stop_detail, 0))
                 return result

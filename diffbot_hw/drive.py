@@ -65,7 +65,14 @@ class WheelDrive:
 
     node_id 0..63; direction +1/-1; gear_ratio motor turns per wheel turn; wheel_radius [m];
     stall_force [N] and no_load_speed [m/s] at the wheel (eq. 33); torque_limit [Nm] at the
-    motor, an absolute limit applied on top of the window.
+    motor, an absolute limit applied on top of the window. vel_gain [Nm/(rev/s)] and
+    vel_integrator_gain [Nm/rev] at the motor: the drive's own PI in velocity mode (sent with
+    Set_Vel_Gains when a controller arms the axes in VELOCITY_CONTROL); the defaults are the
+    gains tuned for this robot (config/sim.toml: 0.5 m/s within 1 % in ~1 s), not the
+    firmware's 1/6, 1/3. At the wheel 1 Nm/(rev/s) is ``gear_ratio² / (2π r²)`` N/(m/s)
+    (1592 with the defaults). The ramp rate of input mode VEL_RAMP has no CANSimple message
+    (it is the drive's configuration): the velocity path arms in PASSTHROUGH and the
+    controller rate-limits the speeds itself, as diff_drive_controller does.
     """
 
     node_id: int = spec(doc="CANSimple node id", min=0, max=63)
@@ -75,6 +82,12 @@ class WheelDrive:
     stall_force: float = spec(300.0, gt=0.0, doc="f_stall at the wheel, eq. 33 [N]")
     no_load_speed: float = spec(5.0, gt=0.0, doc="v_max at the wheel, eq. 33 [m/s]")
     torque_limit: float = spec(3.5, gt=0.0, doc="absolute motor torque limit [Nm]")
+    vel_gain: float = spec(
+        1.0, gt=0.0, doc="drive velocity loop gain, sent at arming in velocity mode [Nm/(rev/s)]"
+    )
+    vel_integrator_gain: float = spec(
+        5.0, min=0.0, doc="drive velocity loop integrator gain, idem [Nm/rev]"
+    )
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -103,6 +116,18 @@ class WheelDrive:
     def metres_to_turns(self, metres: float) -> float:
         """Wheel travel [m] (or m/s) → motor turns [rev] (or rev/s)."""
         return metres / self.metres_per_turn
+
+    def speed_to_vel(self, wheel_speed: float) -> float:
+        """Wheel speed [m/s] → velocity setpoint [rev/s at the motor], clamped to ± the
+        no-load speed (eq. 33: beyond it the motor only brakes, no setpoint should ask for
+        it). NaN/inf raise ValueError."""
+        if not math.isfinite(wheel_speed):
+            raise ValueError(
+                f"node {self.node_id}: wheel speed must be finite, got {wheel_speed!r}"
+            )
+        limit = self.no_load_speed
+        v = -limit if wheel_speed < -limit else limit if wheel_speed > limit else wheel_speed
+        return v / self.metres_per_turn
 
     def force_to_torque(self, force: float) -> float:
         """Wheel force [N] → motor torque [Nm]."""

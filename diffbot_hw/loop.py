@@ -10,7 +10,9 @@ One cycle:
    narrowed by its absolute torque limit: :class:`~diffbot_hw.drive.WheelDrive`);
 4. step: ``PathFollower.step(state, limits, dt)``;
 5. write: ``Axis.write(force, sample)``, clamped against the same sample's window, one
-   Set_Input_Torque frame per axis;
+   Set_Input_Torque frame per axis; or, for a controller with ``drive_velocity`` (the
+   baseline in the drives' velocity mode), ``Axis.write_velocity(speed, sample, force)``,
+   one Set_Input_Vel frame per axis (the speed setpoint, the force as feed-forward);
 6. telemetry: one record, handed to a background writer.
 
 Trigger. ``sync = "feedback"``: the cycle starts when both axes have sent an encoder frame
@@ -222,6 +224,8 @@ class ControlLoop:
         self.left = left
         self.right = right
         self.follower = follower
+        # a controller that sends wheel speeds to drives armed in VELOCITY_CONTROL
+        self.velocity = bool(getattr(follower, "drive_velocity", False))
         self.track = track
         self.options = options
         self.laps = laps  # closed paths: stop after this many laps
@@ -455,12 +459,24 @@ class ControlLoop:
             f_l, f_r = cmd.f_left, cmd.f_right
             if not (math.isfinite(f_l) and math.isfinite(f_r)):
                 raise ValueError(f"controller returned non-finite forces ({f_l}, {f_r})")
+            if self.velocity and not (
+                math.isfinite(cmd.speed_left) and math.isfinite(cmd.speed_right)
+            ):
+                raise ValueError(
+                    f"controller returned non-finite wheel speeds "
+                    f"({cmd.speed_left}, {cmd.speed_right})"
+                )
         except Exception as exc:  # noqa: BLE001 - any controller failure stops the robot
             log.exception("controller failed at t=%.3f s", t)
             return StopReason(StopKind.CONTROLLER_ERROR, f"{type(exc).__name__}: {exc}", t)
-        # 5. write
-        sent_l = left.write(f_l, s_l)
-        sent_r = right.write(f_r, s_r)
+        # 5. write: speeds (with the forces as feed-forward) to drives in velocity mode,
+        # else forces
+        if self.velocity:
+            sent_l = left.write_velocity(cmd.speed_left, s_l, f_l)
+            sent_r = right.write_velocity(cmd.speed_right, s_r, f_r)
+        else:
+            sent_l = left.write(f_l, s_l)
+            sent_r = right.write(f_r, s_r)
         t_sent = self.clock()
         latency = t_sent - t_trigger
         self.stats.latency(latency)
@@ -471,7 +487,8 @@ class ControlLoop:
                 f"node {a.node_id}" for a, c in ((left, sent_l), (right, sent_r)) if not c.sent
             )
             node = (left if not sent_l.sent else right).node_id
-            fault = Fault(FaultKind.SEND_FAILED, node, f"torque frame not sent to {which}", t_sent)
+            what = "velocity" if self.velocity else "torque"
+            fault = Fault(FaultKind.SEND_FAILED, node, f"{what} frame not sent to {which}", t_sent)
             return StopReason(StopKind.SEND_FAILED, fault.detail, t, fault)
         sat_l = f_l <= lo_l + 1e-6 or f_l >= hi_l - 1e-6
         sat_r = f_r <= lo_r + 1e-6 or f_r >= hi_r - 1e-6
@@ -542,5 +559,7 @@ class ControlLoop:
                 cmd.traction_right,
                 # a controller that used the limits unchanged: the motor window is it
                 *(window if cmd.wheel_window is None else cmd.wheel_window),
+                cmd.speed_left,
+                cmd.speed_right,
             )
         )

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from diffbot_hw.bus import DriveBus
-from diffbot_hw.drive import WheelDrive
+from diffbot_hw.drive import WheelDrive, f32
 from diffbot_hw.fault import Fault, FaultKind
 from diffbot_hw.protocol.codec import (
     BusVoltageCurrent,
@@ -45,7 +45,9 @@ from diffbot_hw.protocol.codec import (
     SetAxisState,
     SetControllerMode,
     SetInputTorque,
+    SetInputVel,
     SetLimits,
+    SetVelGains,
     Torques,
 )
 from diffbot_hw.protocol.enums import (
@@ -66,6 +68,7 @@ __all__ = [
     "AxisStateTimeout",
     "Stamped",
     "TorqueCommand",
+    "VelocityCommand",
 ]
 
 
@@ -89,6 +92,18 @@ class TorqueCommand(NamedTuple):
     lo: float  # Nm, window used (torque model at the measured speed ∩ ±torque_limit)
     hi: float
     sent: bool  # the frame went out
+
+
+class VelocityCommand(NamedTuple):
+    """What write_velocity did: the wheel speed asked for [m/s], the setpoint sent [rev/s at
+    the motor, float32 as on the wire, inside ± the no-load speed], the torque feed-forward
+    sent [Nm, clamped to the sample's torque window], whether the frame went out."""
+
+    requested: float  # m/s asked for
+    vel: float  # rev/s sent
+    speed: float  # m/s at the wheel corresponding to `vel`
+    torque_ff: float  # Nm sent
+    sent: bool
 
 
 @dataclass(frozen=True, slots=True)
@@ -435,6 +450,34 @@ class Axis:
         t = self.drive.clamp_to(nm, (lo, hi))
         sent = self.bus.send_msg(self.node_id, SetInputTorque(t))
         return TorqueCommand(float(nm), t, self.drive.torque_to_force(t), lo, hi, sent)
+
+    def write_velocity(
+        self, wheel_speed: float, sample: AxisSample, torque_ff: float = 0.0
+    ) -> VelocityCommand:
+        """Send a wheel speed [m/s] as Set_Input_Vel (the drive's own PI closes the loop, in
+        VELOCITY_CONTROL): one conversion, :meth:`WheelDrive.speed_to_vel` (gear, radius,
+        direction; bounded by the no-load speed), and a feed-forward wheel force
+        `torque_ff` [N] converted and clamped to `sample`'s torque window. NaN/inf raise
+        ValueError and send nothing."""
+        if not math.isfinite(torque_ff):
+            raise ValueError(f"axis node {self.node_id}: feed-forward must be finite")
+        drive = self.drive
+        vel = f32(drive.speed_to_vel(wheel_speed))
+        ff = drive.clamp_to(drive.force_to_torque(torque_ff), sample.torque_window)
+        sent = self.bus.send_msg(self.node_id, SetInputVel(vel, ff))
+        return VelocityCommand(float(wheel_speed), vel, drive.turns_to_metres(vel), ff, sent)
+
+    def zero_velocity(self) -> bool:
+        """A literal 0 rev/s, 0 Nm feed-forward frame (the velocity-mode stop)."""
+        return self.bus.send_msg(self.node_id, SetInputVel(0.0, 0.0))
+
+    def set_vel_gains(self, vel_gain: float, vel_integrator_gain: float) -> bool:
+        """The drive's velocity loop gains [Nm/(rev/s)], [Nm/rev]. Non-finite raise."""
+        if not (math.isfinite(vel_gain) and math.isfinite(vel_integrator_gain)):
+            raise ValueError(f"axis node {self.node_id}: gains must be finite")
+        return self.bus.send_msg(
+            self.node_id, SetVelGains(float(vel_gain), float(vel_integrator_gain))
+        )
 
     def set_torque(self, nm: float) -> TorqueCommand:
         """write_torque against a fresh sample (tools; the loop uses read/write)."""

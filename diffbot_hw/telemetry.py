@@ -73,6 +73,8 @@ FIELDS: tuple[Field, ...] = (
     Field("f_left_eff_hi", "N"),
     Field("f_right_eff_lo", "N"),
     Field("f_right_eff_hi", "N"),
+    Field("speed_left", "m/s", "commanded wheel speed (drive velocity mode), else NaN"),
+    Field("speed_right", "m/s"),
 )
 
 #: Column names of the daemon's telemetry CSV, SI units (m, rad, s, N, m/s, rad/s).

@@ -72,7 +72,7 @@ def run(
 
 
 def test_follows_a_straight_line_from_an_offset():
-    params = PurePursuitParams(speed=SpeedProfile(1.0, 0.0))
+    params = PurePursuitParams(drive_velocity=False, speed=SpeedProfile(1.0, 0.0))
     plant = RigidBodyPlant(PlantParams(rolling_coeff=0.01), x=0.0, y=0.4, heading=0.0)
     _, rows = run(line(30.0), params, plant, 15.0, record=True)
     st_ = plant.state
@@ -87,7 +87,7 @@ def test_follows_a_straight_line_from_an_offset():
 def test_follows_a_circle_at_its_curvature():
     radius = 3.0
     path = circle(radius)
-    params = PurePursuitParams(speed=SpeedProfile(1.0, 0.0))
+    params = PurePursuitParams(drive_velocity=False, speed=SpeedProfile(1.0, 0.0))
     plant = RigidBodyPlant(PlantParams(rolling_coeff=0.01), x=radius, y=0.0, heading=math.pi / 2)
     pp, rows = run(path, params, plant, 40.0, record=True)
     late = [r[0] for r in rows if r[0].t > 10.0]
@@ -107,7 +107,7 @@ def test_curvature_regulation_slows_on_a_tight_circle():
     # On a circle the pure-pursuit arc through a lookahead point on the circle is the
     # circle itself: kappa = 1/R, so below r_min the speed is v R / r_min (Nav2's rule).
     radius, r_min = 0.6, 0.9
-    params = PurePursuitParams(speed=SpeedProfile(1.0, 0.0), min_radius=r_min)
+    params = PurePursuitParams(drive_velocity=False, speed=SpeedProfile(1.0, 0.0), min_radius=r_min)
     plant = RigidBodyPlant(PlantParams(), x=radius, y=0.0, heading=math.pi / 2)
     _, rows = run(circle(radius), params, plant, 20.0, record=True)
     late = [r for r in rows if r[0].t > 8.0]
@@ -117,7 +117,7 @@ def test_curvature_regulation_slows_on_a_tight_circle():
 
 
 def test_stops_at_the_end_of_an_open_path():
-    params = PurePursuitParams(speed=SpeedProfile(1.0, 0.0))
+    params = PurePursuitParams(drive_velocity=False, speed=SpeedProfile(1.0, 0.0))
     plant = RigidBodyPlant(PlantParams(rolling_coeff=0.01), x=0.0, y=0.0, heading=0.0)
     run(line(6.0), params, plant, 14.0, stop=6.0)
     st_ = plant.state
@@ -129,7 +129,7 @@ def test_stops_at_the_end_of_an_open_path():
 
 def test_commands_stay_inside_the_wheel_limits_and_report_saturation():
     # Setup B's speed with 80 N motors (setup B's 150 N saturate only ~6 cycles here).
-    params = PurePursuitParams(speed=SETUP_B_SPEED)
+    params = PurePursuitParams(drive_velocity=False, speed=SETUP_B_SPEED)
     path = figure_eight()
     start = path.at(0.0)
     plant = RigidBodyPlant(
@@ -163,7 +163,7 @@ SMALL_EIGHT = figure_eight(n_segments=16)
     t=st.floats(0, 100),
 )  # fmt: skip
 def test_any_state_gives_a_command_inside_the_limits(x, y, h, v, w, lo, hi, t):
-    pp = PurePursuitFollower(SMALL_EIGHT, PurePursuitParams())
+    pp = PurePursuitFollower(SMALL_EIGHT, PurePursuitParams(drive_velocity=False))
     lim = WheelLimits(lo, hi, 0.5 * lo, 0.5 * hi)
     for k in range(3):
         cmd = pp.step(RobotState(t + k * DT, x, y, h, v, w), lim, DT)
@@ -227,7 +227,7 @@ def test_inertia_estimate_is_ignored():
     lim = WheelLimits(-300, 300, -300, 300)
     out = []
     for inertia in (Inertia(), Inertia(m=10.0, I_o=2.0, x_o=0.5, y_o=-0.4)):
-        pp = PurePursuitFollower(path, PurePursuitParams(), inertia)
+        pp = PurePursuitFollower(path, PurePursuitParams(drive_velocity=False), inertia)
         pp.set_inertia(inertia)
         out.append([pp.step(RobotState(k * DT, 0.1, 0.0, 0.7, 0.5, 0.1), lim, DT).f_left
                     for k in range(5)])  # fmt: skip
@@ -248,10 +248,62 @@ def test_params_validation():
 def test_turns_round_when_the_path_lies_behind():
     # Facing away from the path direction: kappa of a point straight behind is 0, so plain
     # pure pursuit would drive away; rotate-to-heading turns on the spot first.
-    params = PurePursuitParams(speed=SpeedProfile(1.0, 0.0))
+    params = PurePursuitParams(drive_velocity=False, speed=SpeedProfile(1.0, 0.0))
     plant = RigidBodyPlant(PlantParams(rolling_coeff=0.01), x=3.0, y=0.05, heading=math.pi)
     _, rows = run(line(30.0), params, plant, 15.0, record=True)
     st_ = plant.state
     assert max(abs(r[0].x - 3.0) for r in rows[:100]) < 0.3  # turned near where it stood
     assert st_.x > 12.0
     assert abs(st_.y) < 0.02 and abs(st_.heading) < 0.02
+
+
+def _ideal_velocity_drives(plant: RigidBodyPlant, cmd, gain: float = 4000.0):
+    """A stiff velocity loop at the wheel (independent of the controller): force towards
+    the commanded wheel speed, clipped to the plant's motor window."""
+    st_ = plant.state
+    (lo1, hi1), (lo2, hi2) = plant.motor_limits()
+    y = 0.3
+    v1, v2 = st_.v - st_.omega * y, st_.v + st_.omega * y
+    f1 = min(max(gain * (cmd.speed_left - v1), lo1), hi1)
+    f2 = min(max(gain * (cmd.speed_right - v2), lo2), hi2)
+    return f1, f2
+
+
+def test_velocity_mode_commands_wheel_speeds_of_the_twist_on_a_circle():
+    # On a circle of radius R at speed v the wheel speeds are v (1 -+ y/R): the reference
+    # is the circle's own geometry, the drives an ideal velocity loop outside the controller.
+    radius, speed = 2.0, 0.8
+    path = circle(radius)
+    params = PurePursuitParams(speed=SpeedProfile(speed, 0.0), min_radius=0.5)
+    assert params.drive_velocity  # the default: the drives' velocity mode
+    pp = PurePursuitFollower(path, params)
+    plant = RigidBodyPlant(PlantParams(rolling_coeff=0.01), x=radius, y=0.0, heading=math.pi / 2)
+    lim = WheelLimits(-300, 300, -300, 300)
+    errs, cmds = [], []
+    while plant.state.t < 15.0:
+        st_ = plant.state
+        cmd = pp.step(RobotState(st_.t, st_.x, st_.y, st_.heading, st_.v, st_.omega), lim, DT)
+        assert (cmd.f_left, cmd.f_right) == (0.0, 0.0)  # no feed-forward force
+        plant.step(*_ideal_velocity_drives(plant, cmd), DT)
+        if st_.t > 8.0:
+            errs.append(abs(math.hypot(st_.x, st_.y) - radius))
+            cmds.append((cmd.speed_left, cmd.speed_right))
+    assert max(errs) < 0.01  # measured 0.0008 m
+    left, right = np.mean(cmds, axis=0)
+    # counter-clockwise: the left wheel (y = +0.3) is on the inside
+    assert left == pytest.approx(speed * (1 - 0.3 / radius), abs=0.02)
+    assert right == pytest.approx(speed * (1 + 0.3 / radius), abs=0.02)
+
+
+def test_velocity_mode_non_finite_state_commands_zero_speed():
+    pp = PurePursuitFollower(line(5.0))
+    cmd = pp.step(RobotState(0.0, math.nan, 0.0, 0.0, 0.0, 0.0), WheelLimits(10, 20, -5, 5), DT)
+    assert (cmd.speed_left, cmd.speed_right) == (0.0, 0.0)
+    assert (cmd.f_left, cmd.f_right) == (10.0, 0.0)
+
+
+def test_pi_variant_commands_no_speeds():
+    pp = PurePursuitFollower(line(5.0), PurePursuitParams(drive_velocity=False))
+    cmd = pp.step(RobotState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), WheelLimits(-9, 9, -9, 9), DT)
+    assert math.isnan(cmd.speed_left) and math.isnan(cmd.speed_right)
+    assert not pp.drive_velocity
