@@ -225,8 +225,11 @@ def report_figures(root: Path, out: Path, path: BezierPath | None = None) -> lis
     if cmp_:
         fig, axes = plt.subplots(len(cmp_), 1, figsize=(9, 2.8 * len(cmp_)), squeeze=False)
         for ax, n in zip(axes[:, 0], cmp_, strict=True):
-            for name, color, label in ((n, "k", "Pitkänen"), (f"pp_{n}", "tab:purple",
-                                        "pure pursuit + PI")):  # fmt: skip
+            lines = ((n, "k", "Pitkänen"), (f"pp_{n}", "tab:purple", "pure pursuit (vel)"),
+                     (f"pp_{n}_pi", "tab:orange", "pure pursuit + PI"))  # fmt: skip
+            for name, color, label in lines:
+                if name not in runs:
+                    continue
                 tel, _, cte, _ = get(name)
                 ax.plot(tel["t"], cte, lw=0.7, color=color, label=f"{label}: cross-track [m]")
             ax.set_title(f"true cross-track error, setup {n}", fontsize=9)
@@ -237,7 +240,7 @@ def report_figures(root: Path, out: Path, path: BezierPath | None = None) -> lis
         fig, axes = plt.subplots(1, len(cmp_), figsize=(6 * len(cmp_), 3.6), squeeze=False)
         for ax, n in zip(axes[0], cmp_, strict=True):
             tel, _, _, _ = get(f"pp_{n}")
-            plot_path(ax, tel, path, f"pure pursuit + PI, setup {n}")
+            plot_path(ax, tel, path, f"pure pursuit (drive velocity mode), setup {n}")
         files.append(_save(fig, out / "fig9_baseline_path.png"))
     if "payload_shift" in runs:
         tel, cfg, cte, _ = get("payload_shift")

@@ -25,8 +25,10 @@ from tools.experiments.scenarios import FIGURE_EIGHT, ROOT, RunOutput, Scenario,
 REPORT_SET = (
     "A",
     "pp_A",
+    "pp_A_pi",
     "B",
     "pp_B",
+    "pp_B_pi",
     "pp_B_soft",
     "obstacles",
     "pp_obstacles",
@@ -196,7 +198,8 @@ def expectations(sums: dict[str, dict]) -> list[str]:
                 f"worse than the full controller: {ok(worse)}."
             )
     pairs = [(n, f"pp_{n}") for n in ("A", "B", "obstacles", "obstacles_5cm", "payload_shift")]
-    pairs.insert(2, ("B", "pp_B_soft"))
+    pairs[1:1] = [("A", "pp_A_pi")]
+    pairs[3:3] = [("B", "pp_B_pi"), ("B", "pp_B_soft")]
     for n, pp in pairs:
         if n in m and pp in m:
             a, b = m[n], m[pp]
@@ -204,7 +207,8 @@ def expectations(sums: dict[str, dict]) -> list[str]:
             out.append(
                 f"- `{n}` vs `{pp}`: Pitkänen RMS / max cross-track {_f(a['rms_cte'])} / "
                 f"{_f(a['max_cte'])} m "
-                f"in {_f(a['lap_time'], '.1f')} s laps; pure pursuit + PI {_f(b['rms_cte'])} / "
+                f"in {_f(a['lap_time'], '.1f')} s laps; {sums[pp]['controller']} "
+                f"{_f(b['rms_cte'])} / "
                 f"{_f(b['max_cte'])} m in {_f(b['lap_time'], '.1f')} s laps; Pitkänen lower RMS: "
                 f"{ok(a['rms_cte'] < b['rms_cte'])}{ends}."
             )
@@ -285,13 +289,16 @@ def write_results(
         "over once in two runs. Differences of a few centimetres between setup-B rows, and "
         "whether a marginal run tips over, are within that spread.",
         "- The baseline's gains: `controller/pure_pursuit.py` docstring and "
-        "`tools/experiments/tune_pure_pursuit.py`.",
+        "`tools/experiments/tune_pure_pursuit.py`. `pp_*` rows send wheel speeds to the "
+        "drives' velocity mode (vel_gain 1.0 Nm/(rev/s), vel_integrator_gain 5.0 Nm/rev, "
+        "set at arming from `[axes.*]`), as diff_drive_controller with odrive_ros2_control "
+        "does; `pp_*_pi` rows run the per-wheel PI in the daemon and send forces.",
     ]
     lines += ["", "## The paper's expectations, checked", ""]
     lines += expectations(sums)
     lines += ["", "## Per lap", ""]
-    per_lap = ("A", "B", "pp_A", "pp_B", "pp_B_soft", "obstacles_5cm", "pp_obstacles_5cm",
-               "payload_shift", "pp_payload_shift")  # fmt: skip
+    per_lap = ("A", "B", "pp_A", "pp_A_pi", "pp_B", "pp_B_pi", "pp_B_soft", "obstacles_5cm",
+               "pp_obstacles_5cm", "payload_shift", "pp_payload_shift")  # fmt: skip
     for name in per_lap:
         if name in sums:
             lines += [f"### `{name}` ({sums[name]['controller']})", ""]

@@ -28,8 +28,12 @@ daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
 ``payload_shift``    setup A speed and motors, true inertia estimate, the 28 kg payload
                      moved by (+0.2, -0.2) m and made 38 kg at t = 12 s
 ``pp_*``             the pure-pursuit baseline on the same plant and bus (A, B, obstacles,
-                     obstacles_5cm, payload_shift); ``pp_B_soft`` with the soft gains of
-                     the PyBullet search
+                     obstacles_5cm, payload_shift) as people run it: wheel speeds to the
+                     drives' velocity mode (their vel_gain 1.0, vel_integrator_gain 5.0
+                     from ``[axes.*]``, set at arming)
+``pp_A_pi``,         the same baseline with the per-wheel PI in the daemon sending forces
+``pp_B_pi``          (``drive_velocity = false``, the comparison of issue 7)
+``pp_B_soft``        ``pp_B_pi`` with the soft gains of the PyBullet search
 ===================  =========================================================================
 """
 
@@ -114,7 +118,11 @@ class Scenario:
 
     @property
     def controller_label(self) -> str:
-        return "pure pursuit + PI" if self.kind == "pure_pursuit" else "Pitkänen"
+        if self.kind != "pure_pursuit":
+            return "Pitkänen"
+        if self.controller.get("drive_velocity", True):
+            return "pure pursuit (vel)"
+        return "pure pursuit + PI"
 
 
 #: Moderate on purpose: 48 kg moved (+0.4, -0.4) m tips the robot over in the next turn.
@@ -188,13 +196,25 @@ SCENARIOS.update(
 )  # fmt: skip
 for _s in _BASE:
     SCENARIOS[f"pp_{_s.name}"] = _pp(_s)
-#: The baseline with the least bad gains of the PyBullet search (tune_pure_pursuit.py).
+#: The daemon-side PI variant (forces; the gains of controller.pure_pursuit).
+for _name in ("A", "B"):
+    SCENARIOS[f"pp_{_name}_pi"] = replace(
+        SCENARIOS[f"pp_{_name}"],
+        name=f"pp_{_name}_pi",
+        title=SCENARIOS[_name].title + "; PI in the daemon (forces)",
+        controller={"drive_velocity": False},
+    )
+#: The PI variant with the least bad gains of the PyBullet search (tune_pure_pursuit.py).
 SCENARIOS["pp_B_soft"] = replace(
     SCENARIOS["pp_B"],
     name="pp_B_soft",
-    title=SCENARIOS["pp_B"].title + "; soft gains kp 300, ki 0, lookahead 1.5 s / max 1.5 m",
-    controller={"kp": 300.0, "ki": 0.0, "lookahead_time": 1.5, "max_lookahead": 1.5},
-)
+    title=SCENARIOS["pp_B"].title
+    + "; PI in the daemon, soft gains kp 300, ki 0, lookahead 1.5 s / max 1.5 m",
+    controller={
+        "drive_velocity": False, "kp": 300.0, "ki": 0.0, "lookahead_time": 1.5,
+        "max_lookahead": 1.5,
+    },
+)  # fmt: skip
 
 
 @dataclass
