@@ -24,6 +24,7 @@ from drive_peer import DriveRig, bench_drive
 from controller.pure_pursuit import PurePursuitFollower
 from diffbot_hw.arming import Armed, ArmingError
 from diffbot_hw.bus import DriveBus
+from diffbot_hw.config import ConfigError, parse_config
 from diffbot_hw.drive import WheelDrive
 from diffbot_hw.loop import StopKind
 from diffbot_hw.motor import Axis, AxisConfig
@@ -266,3 +267,22 @@ def test_velocity_mode_baseline_completes_a_lap_at_setup_a(tmp_path):
     step = 10  # every 10th row: 0.1 s apart
     cte = _true_cross_track(tel["true_x"][::step], tel["true_y"][::step])
     assert np.max(cte) < 0.15  # measured 0.049 m
+
+
+def test_config_keys_of_the_velocity_path():
+    doc = {
+        "axes": {"left": {"node_id": 0, "vel_gain": 0.5}, "right": {"node_id": 1}},
+        "path": {"file": str(FIGURE_EIGHT)},
+        "controller": {"kind": "pure_pursuit"},
+    }
+    cfg = parse_config(doc)
+    assert cfg.controller.drive_velocity is True  # the default: as people run it
+    assert (cfg.left.vel_gain, cfg.left.vel_integrator_gain) == (0.5, 5.0)
+    assert (cfg.right.vel_gain, cfg.right.vel_integrator_gain) == (1.0, 5.0)
+    doc["controller"]["drive_velocity"] = "yes"
+    with pytest.raises(ConfigError, match="controller.drive_velocity"):
+        parse_config(doc)
+    doc["controller"]["drive_velocity"] = False
+    doc["axes"]["right"]["vel_integrator_gain"] = -1.0
+    with pytest.raises(ConfigError, match="axes.right.vel_integrator_gain"):
+        parse_config(doc)
