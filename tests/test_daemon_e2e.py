@@ -75,6 +75,8 @@ ISSUE_COLUMNS = (
 TEXT_COLUMNS = {"feasibility"}
 #: The record's planner column (issue 10): NaN where the controller ran without a plan.
 PLAN_COLUMNS = {"v_limit"}
+# commanded wheel speeds: NaN for a controller that sends forces (this file's Pitkänen)
+SPEED_COLUMNS = {"speed_left", "speed_right"}
 
 
 def floats(rows: list[dict[str, str]], name: str) -> np.ndarray:
@@ -126,6 +128,9 @@ def assert_telemetry_rows(
                 assert math.isnan(float(text)), (i, name, text)
                 continue
             if name in PLAN_COLUMNS and not plan:
+                assert math.isnan(float(text)), (i, name, text)
+                continue
+            if name in SPEED_COLUMNS:
                 assert math.isnan(float(text)), (i, name, text)
                 continue
             assert math.isfinite(float(text)), (i, name, text)
