@@ -38,7 +38,7 @@ One cycle (:meth:`PurePursuitFollower.step`):
    (clamping): the integrator does not integrate while the output is saturated and the error pushes
    further into the limit, and is itself kept inside the window.
 
-Gains (defaults) come from the grid search ``tools/experiments/tune_pure_pursuit.py`` on
+The PI gains ``kp``, ``ki`` (used with ``drive_velocity = False``) come from the grid search ``tools/experiments/tune_pure_pursuit.py`` on
 the rigid-body plant ``sim/rigid_body.py`` (figure-eight, one lap each of setup A and B
 of Table I, true motor = believed motor, rolling resistance 0.01; score = mean of the two
 laps' RMS cross-track error [m] + 0.01 per second of lap time above the nominal, a run
@@ -63,6 +63,13 @@ score, ``kp = 300``, ``ki = 0``, ``lookahead_time = 1.5`` s, ``max_lookahead = 1
 chaotic in its neighbours (max_lookahead 0.9 m: B max 0.83 m, no lap in 40 s). The
 defaults stay the rigid-body winner, which on PyBullet tracks setup A best (RMS 0.013 m);
 the experiments also run the soft PyBullet gains on setup B (``pp_B_soft``).
+
+With ``drive_velocity = True`` the speed loop is the drive's (ODrive 0.6's vel_gain 1.0
+Nm/(rev/s) = 1592 N/(m/s) at the wheel, vel_integrator_gain 5.0 Nm/rev; no grid search:
+the gains tuned for the drive's step response, README "The emulated drives"). On the
+PyBullet plant, two laps (docs/results.md): setup A RMS 0.015 m, max 0.053 m (PI in the
+daemon: 0.013 / 0.050 m); setup B finishes both laps, RMS 0.11 m, max 0.47 m (PI in the
+daemon: RMS 0.16 m, max 0.46 m, 66 % saturated, first lap 72 s).
 """
 
 from __future__ import annotations
