@@ -38,15 +38,16 @@ One cycle (:meth:`PurePursuitFollower.step`):
    (clamping): the integrator does not integrate while the output is saturated and the error pushes
    further into the limit, and is itself kept inside the window.
 
-The PI gains ``kp``, ``ki`` (used with ``drive_velocity = False``) come from the grid search ``tools/experiments/tune_pure_pursuit.py`` on
-the rigid-body plant ``sim/rigid_body.py`` (figure-eight, one lap each of setup A and B
-of Table I, true motor = believed motor, rolling resistance 0.01; score = mean of the two
-laps' RMS cross-track error [m] + 0.01 per second of lap time above the nominal, a run
-over 0.5 m or not finishing disqualified). Grid: ``kp`` in {600, 1200, 2400, 4800}
-N/(m/s), ``ki`` in {0, 1500, 6000, 24000} N/m, ``lookahead_time`` in {0.3, 0.6, 1.0} s
-(a first grid with kp from 300 and lookahead_time up to 1.5 s had its best at the
-smallest lookahead, hence this one); the rest at Nav2's defaults (min/max lookahead 0.3 /
-0.9 m, r_min 0.9 m). Result (full table in the script's docstring)::
+The PI gains ``kp``, ``ki`` (used with ``drive_velocity = False``) come from the grid search
+``tools/experiments/tune_pure_pursuit.py`` on the rigid-body plant ``sim/rigid_body.py``
+(figure-eight, one lap each of setup A and B of Table I, true motor = believed motor,
+rolling resistance 0.01; score = mean of the two laps' RMS cross-track error [m] + 0.01 per
+second of lap time above the nominal, a run over 0.5 m or not finishing disqualified). Grid:
+``kp`` in {600, 1200, 2400, 4800} N/(m/s), ``ki`` in {0, 1500, 6000, 24000} N/m,
+``lookahead_time`` in {0.3, 0.6, 1.0} s (a first grid with kp from 300 and lookahead_time up
+to 1.5 s had its best at the smallest lookahead, hence this one); the rest at Nav2's
+defaults (min/max lookahead 0.3 / 0.9 m, r_min 0.9 m). Result (full table in the script's
+docstring)::
 
     best: kp = 2400 N/(m/s), ki = 1500 N/m, lookahead_time = 0.6 s   score 0.021
     setup A: lap 31.1 s, RMS 0.014 m, max 0.05 m; setup B: lap 20.6 s, RMS 0.021 m, max 0.06 m
