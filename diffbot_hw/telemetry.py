@@ -76,6 +76,8 @@ FIELDS: tuple[Field, ...] = (
     Field("slip", "", "a wheel slips (wheels against the IMU); the UKF skips the cycle", "boolean"),
     Field("gyro_yaw_rate", "rad/s", "the IMU's body yaw rate as received; NaN without or lost"),
     Field("gyro_bias", "rad/s", "GyroOdometry's gyro bias estimate; NaN without [imu]"),
+    Field("speed_left", "m/s", "commanded wheel speed (drive velocity mode), else NaN"),
+    Field("speed_right", "m/s"),
 )
 
 #: Column names of the daemon's telemetry CSV, SI units (m, rad, s, N, m/s, rad/s).

@@ -34,8 +34,12 @@ daemon's torque model, v_B,cl = 1.5 + 0.5 cos t):
 ``*_odometry``       A or B on the daemon's own pose (odometry + gyro); ``*_odometry_no_imu``
                      on wheel odometry alone: the gain of the IMU (issue 11)
 ``pp_*``             the pure-pursuit baseline on the same plant and bus (A, B, obstacles,
-                     obstacles_5cm, payload_shift); ``pp_B_soft`` with the soft gains of
-                     the PyBullet search
+                     obstacles_5cm, payload_shift) as people run it: wheel speeds to the
+                     drives' velocity mode (their vel_gain 1.0, vel_integrator_gain 5.0
+                     from ``[axes.*]``, set at arming)
+``pp_A_pi``,         the same baseline with the per-wheel PI in the daemon sending forces
+``pp_B_pi``          (``drive_velocity = false``, the comparison of issue 7)
+``pp_B_soft``        ``pp_B_pi`` with the soft gains of the PyBullet search
 ===================  =========================================================================
 """
 
@@ -134,7 +138,11 @@ class Scenario:
 
     @property
     def controller_label(self) -> str:
-        return "pure pursuit + PI" if self.kind == "pure_pursuit" else "Pitkänen"
+        if self.kind != "pure_pursuit":
+            return "Pitkänen"
+        if self.controller.get("drive_velocity", True):
+            return "pure pursuit (vel)"
+        return "pure pursuit + PI"
 
 
 #: The daemon's [imu] for the plant's default IMU (sim.imu.ImuConfig, source address 0x80),
@@ -262,13 +270,25 @@ for _s in _BASE[:2]:
         _s, name=f"{_s.name}_odometry_no_imu",
         title=_s.title + "; pose: wheel odometry, no IMU", pose="odometry", imu=None,
     )  # fmt: skip
-#: The baseline with the least bad gains of the PyBullet search (tune_pure_pursuit.py).
+#: The daemon-side PI variant (forces; the gains of controller.pure_pursuit).
+for _name in ("A", "B"):
+    SCENARIOS[f"pp_{_name}_pi"] = replace(
+        SCENARIOS[f"pp_{_name}"],
+        name=f"pp_{_name}_pi",
+        title=SCENARIOS[_name].title + "; PI in the daemon (forces)",
+        controller={"drive_velocity": False},
+    )
+#: The PI variant with the least bad gains of the PyBullet search (tune_pure_pursuit.py).
 SCENARIOS["pp_B_soft"] = replace(
     SCENARIOS["pp_B"],
     name="pp_B_soft",
-    title=SCENARIOS["pp_B"].title + "; soft gains kp 300, ki 0, lookahead 1.5 s / max 1.5 m",
-    controller={"kp": 300.0, "ki": 0.0, "lookahead_time": 1.5, "max_lookahead": 1.5},
-)
+    title=SCENARIOS["pp_B"].title
+    + "; PI in the daemon, soft gains kp 300, ki 0, lookahead 1.5 s / max 1.5 m",
+    controller={
+        "drive_velocity": False, "kp": 300.0, "ki": 0.0, "lookahead_time": 1.5,
+        "max_lookahead": 1.5,
+    },
+)  # fmt: skip
 
 
 @dataclass
