@@ -78,7 +78,11 @@ def run(args: argparse.Namespace) -> tuple[list[LapStats], dict[str, list[float]
         feasibility=not args.no_feasibility,
     )
     schedule = not args.no_corruption
-    follower = PathFollower(path, params, corrupted(0) if schedule else TABLE_I_INERTIA)
+    # the estimate is corrupted per lap (IV.A); the wheel loads of the traction window are
+    # the physical robot's
+    follower = PathFollower(
+        path, params, corrupted(0) if schedule else TABLE_I_INERTIA, load_inertia=TABLE_I_INERTIA
+    )
     t_max = 2.0 * lap_nominal * args.laps
     series: dict[str, list[float]] = {
         k: [] for k in ("t", "x", "y", "err", "fl", "fr", "fl_lo", "fl_hi", "fr_lo", "fr_hi")
@@ -110,15 +114,19 @@ def run(args: argparse.Namespace) -> tuple[list[LapStats], dict[str, list[float]
             n_sat += sat_l or sat_r
             sq += err * err
             mx = max(mx, err)
-            tel.put(
-                (
-                    s.t, s.x, s.y, s.heading, s.v, s.omega,
-                    cmd.target_x, cmd.target_y, cmd.target_heading, cmd.s, cmd.v_cmd,
-                    err, cmd.heading_error, cmd.f_left, cmd.f_right, l1, h1, l2, h2,
-                    cmd.tau_env, cmd.fx_env, cmd.case.value, int(sat_l), int(sat_r),
-                    cmd.laps, DT, 0.0, s.x, s.y, s.heading,
-                )
+            # by name: columns this plant has no value for (IMU, plan, ...) are NaN
+            record = dict(
+                t=s.t, x=s.x, y=s.y, heading=s.heading, v=s.v, omega=s.omega,
+                target_x=cmd.target_x, target_y=cmd.target_y,
+                target_heading=cmd.target_heading, target_s=cmd.s, v_cmd=cmd.v_cmd,
+                cross_track_error=err, heading_error=cmd.heading_error,
+                f_left=cmd.f_left, f_right=cmd.f_right, f_left_lo=l1, f_left_hi=h1,
+                f_right_lo=l2, f_right_hi=h2, tau_env=cmd.tau_env, fx_env=cmd.fx_env,
+                feasibility=cmd.case.value, sat_left=int(sat_l), sat_right=int(sat_r),
+                lap=cmd.laps, period=DT, latency=0.0, true_x=s.x, true_y=s.y,
+                true_heading=s.heading,
             )  # fmt: skip
+            tel.put(tuple(record.get(c, math.nan) for c in COLUMNS))
             for k, val in zip(
                 series, (s.t, s.x, s.y, err, cmd.f_left, cmd.f_right, l1, h1, l2, h2), strict=True
             ):
@@ -134,8 +142,6 @@ def run(args: argparse.Namespace) -> tuple[list[LapStats], dict[str, list[float]
                 next_progress += 1.0
             s = plant.step(cmd.f_left, cmd.f_right, DT)
     print(file=sys.stderr)
-    if len(COLUMNS) != 30:  # the record above is written in COLUMNS order
-        raise RuntimeError("telemetry columns changed; update tools/rigid_demo.py")
     return laps, series, done >= args.laps
 
 
