@@ -21,7 +21,15 @@ from sim.drive import DriveParams
 from sim.drive_rig import DriveRig, FreeWheel
 from sim.faults import MisbehavingDrive, Misbehaviour
 
-__all__ = ["GEAR_RATIO", "WHEEL_RADIUS", "DriveRig", "FreeWheel", "bench_drive", "bench_rig"]
+__all__ = [
+    "GEAR_RATIO",
+    "WHEEL_RADIUS",
+    "DriveRig",
+    "FreeWheel",
+    "bench_axes",
+    "bench_drive",
+    "bench_rig",
+]
 
 # diffbot_hw.motor.AxisConfig's defaults, so the host's conversions match the drive's.
 GEAR_RATIO = 20.0
@@ -70,6 +78,28 @@ def bench_rig(channel: str, nodes=(0, 1), wheel: FreeWheel | None = None, **driv
         bus.shutdown()
         if rig.error is not None:
             raise rig.error
+
+
+@contextmanager
+def bench_axes(specs, name: str = "bench"):
+    """``bench_drive(*spec)`` for each spec served on a fresh virtual channel, and the
+    robot side's :class:`Axis` of each on a started DriveBus: yields (rig, axes)."""
+    from conftest import fresh_channel
+
+    from diffbot_hw.bus import DriveBus
+    from diffbot_hw.motor import Axis, AxisConfig
+
+    nodes = [bench_drive(*spec) for spec in specs]
+    channel = fresh_channel(name)
+    peer_bus = can.Bus(interface="virtual", channel=channel)
+    drive_bus = DriveBus(can.Bus(interface="virtual", channel=channel), CODEC).start()
+    peer = DriveRig(peer_bus, nodes, codec=CODEC).start()
+    try:
+        yield peer, [Axis(drive_bus, AxisConfig(node_id=n.node_id)) for n in nodes]
+    finally:
+        peer.stop()
+        drive_bus.close()
+        peer_bus.shutdown()
 
 
 def main() -> None:

@@ -3,30 +3,19 @@ every way out (normal end, an exception in the body, a failure while arming)."""
 
 from __future__ import annotations
 
-import can
 import pytest
-from conftest import CODEC, fresh_channel, wait_for
-from drive_peer import DriveRig, bench_drive
+from conftest import wait_for
+from drive_peer import DriveRig, bench_axes
 
 from diffbot_hw.arming import Armed, ArmingError
-from diffbot_hw.bus import DriveBus
-from diffbot_hw.motor import Axis, AxisConfig
 from diffbot_hw.protocol import codec as C
 from diffbot_hw.protocol.enums import AxisState
 
 
 @pytest.fixture
 def drives(request):
-    nodes = [bench_drive(*spec) for spec in request.param]
-    channel = fresh_channel("arming")
-    peer_bus = can.Bus(interface="virtual", channel=channel)
-    drive_bus = DriveBus(can.Bus(interface="virtual", channel=channel), CODEC).start()
-    peer = DriveRig(peer_bus, nodes, codec=CODEC).start()
-    axes = [Axis(drive_bus, AxisConfig(node_id=n.node_id)) for n in nodes]
-    yield peer, axes
-    peer.stop()
-    drive_bus.close()
-    peer_bus.shutdown()
+    with bench_axes(request.param, "arming") as (peer, axes):
+        yield peer, axes
 
 
 def _ends_in_zero_then_idle(peer: DriveRig, node: int) -> None:

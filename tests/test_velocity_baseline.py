@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from conftest import CODEC, fresh_channel, wait_for
 from daemon_fixtures import CLOSED_LOOP, IDLE, run_in_process
-from drive_peer import DriveRig, bench_drive
+from drive_peer import bench_axes
 
 from controller.pure_pursuit import PurePursuitFollower
 from diffbot_hw.arming import Armed, ArmingError
@@ -85,16 +85,8 @@ def test_write_velocity_sends_one_set_input_vel():
 
 @pytest.fixture
 def drives(request):
-    nodes = [bench_drive(*spec) for spec in request.param]
-    channel = fresh_channel("velarm")
-    peer_bus = can.Bus(interface="virtual", channel=channel)
-    drive_bus = DriveBus(can.Bus(interface="virtual", channel=channel), CODEC).start()
-    peer = DriveRig(peer_bus, nodes, codec=CODEC).start()
-    axes = [Axis(drive_bus, AxisConfig(node_id=n.node_id)) for n in nodes]
-    yield peer, axes
-    peer.stop()
-    drive_bus.close()
-    peer_bus.shutdown()
+    with bench_axes(request.param, "velarm") as (peer, axes):
+        yield peer, axes
 
 
 def _ends_in_zero_velocity_then_idle(seq: list, node: int) -> None:
