@@ -601,6 +601,13 @@ class ControlLoop:
             if self.on_settle is not None:
                 # control time of this settle cycle: negative, 0 is the first counted one
                 self.on_settle((self.settle_cycles - 1 - self._settle_total) * opts.period)
+            if self.settle_cycles == self._settle_total:
+                bias = self.gyro_state.bias if self.gyro_state is not None else math.nan
+                log.info(
+                    "IMU settle: %d cycles at standstill, gyro bias %.5f rad/s; driving",
+                    self._settle_total,
+                    bias,
+                )
             return None
         # 3. limits
         (lo_l, hi_l), (lo_r, hi_r) = s_l.force_window, s_r.force_window

@@ -15,6 +15,7 @@ from contextlib import redirect_stdout
 from conftest import free_port
 from daemon_fixtures import REPO, ROBOT_SIM_TOML, run_in_process, script, when_driving
 
+from diffbot_hw.config import load_config
 from diffbot_hw.loop import StopKind
 from diffbot_hw.protocol.codec import Cmd
 from tools.can_cli import main
@@ -101,6 +102,9 @@ def test_send_get_mid_run_over_remote_leaves_the_daemon_running():
         )
         log = _lines(daemon.stderr)
         seen = _wait_for(log, "running:")
+        if load_config(ROBOT_SIM_TOML).imu is not None:
+            # the [imu] settle holds the robot still at zero torque first
+            seen += _wait_for(log, "IMU settle:")
         get = subprocess.run(
             [str(script("diffbot-can")), "send", "get", "-i", "remote", "-c", url]
             + ["-n", "0", "torques"],
