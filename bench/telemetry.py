@@ -90,7 +90,9 @@ def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[float, floa
         tele = telemetry_section(on, tmp, tag)
         over = {
             "bus": {"channel": f"ws://127.0.0.1:{port}/"},
-            "loop": {"max_duration": seconds, "feedback_timeout": 0.2},
+            # the robot's wall clock: the file's "feedback" clock (lockstep) would count
+            # latency in whole periods
+            "loop": {"max_duration": seconds, "feedback_timeout": 0.2, "clock": "wall"},
             "path": {"laps": 100},
             "telemetry": tele,
         }
