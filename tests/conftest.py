@@ -95,3 +95,26 @@ def pybullet_floor(gravity: float = 9.81):
         yield cid, pb.createMultiBody(0, shape, physicsClientId=cid)
     finally:
         pb.disconnect(cid)
+
+
+def polyline_distance(x, y, path_file=None):
+    """Distance of each point (x[i], y[i]) to a dense polyline of a path file (400 points
+    a segment, exact point-to-segment distances): an independent reference for the
+    cross-track error, not the controller's own nearest-point search."""
+    import numpy as np
+
+    from sim.world import load_path_points
+
+    if path_file is None:
+        path_file = REPO / "config" / "paths" / "figure_eight.json"
+    pts, _ = load_path_points(path_file, per_segment=400)
+    p = np.array(pts)
+    a, ab = p[:-1], p[1:] - p[:-1]
+    ab2 = np.sum(ab * ab, axis=1)
+    out = np.empty(len(x))
+    for i, (px, py) in enumerate(zip(x, y, strict=True)):
+        ap = np.array([px, py]) - a
+        u = np.clip(np.sum(ap * ab, axis=1) / ab2, 0.0, 1.0)
+        d = ap - u[:, None] * ab
+        out[i] = np.sqrt(np.min(np.sum(d * d, axis=1)))
+    return out

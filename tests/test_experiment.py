@@ -15,11 +15,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import polyline_distance
 from mcap.reader import make_reader
 
 from diffbot_hw.pathfile import load_path
 from sim.faults import PayloadShift
-from sim.world import load_path_points
 from tools import experiment
 from tools.experiments.metrics import lap_metrics, read_telemetry
 from tools.experiments.report import REPORT_SET
@@ -38,22 +38,6 @@ def report(tmp_path_factory):
     )  # fmt: skip
     assert code == 0
     return work, figs, results
-
-
-def _polyline_distance(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Distance of each point to a dense polyline of the figure-eight (segments, exact)."""
-    pts, _ = load_path_points(FIGURE_EIGHT, per_segment=400)
-    p = np.array(pts)
-    a, b = p[:-1], p[1:]
-    ab = b - a
-    ab2 = np.sum(ab * ab, axis=1)
-    out = np.empty(len(x))
-    for i, (px, py) in enumerate(zip(x, y, strict=True)):
-        ap = np.array([px, py]) - a
-        u = np.clip(np.sum(ap * ab, axis=1) / ab2, 0.0, 1.0)
-        d = ap - u[:, None] * ab
-        out[i] = np.sqrt(np.min(np.sum(d * d, axis=1)))
-    return out
 
 
 @pytest.mark.parametrize("name", REPORT_SET)
@@ -102,7 +86,7 @@ def test_metrics_agree_with_an_independent_recomputation(report, name):
     # a segment: chord sagitta < 1e-6 m), not the controller's path code.
     x = np.array([float(r["true_x"]) for r in rows])
     y = np.array([float(r["true_y"]) for r in rows])
-    ref = _polyline_distance(x, y)
+    ref = polyline_distance(x, y)
     assert lap["rms_cte"] == pytest.approx(np.sqrt(np.mean(ref**2)), abs=2e-4)
     assert lap["max_cte"] == pytest.approx(np.max(ref), abs=2e-4)
 

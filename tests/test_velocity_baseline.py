@@ -17,7 +17,7 @@ import can
 import daemon_fixtures
 import numpy as np
 import pytest
-from conftest import CODEC, fresh_channel, wait_for
+from conftest import CODEC, fresh_channel, polyline_distance, wait_for
 from daemon_fixtures import CLOSED_LOOP, IDLE, run_in_process
 from drive_peer import bench_axes
 
@@ -31,7 +31,6 @@ from diffbot_hw.motor import Axis, AxisConfig
 from diffbot_hw.protocol import codec as C
 from diffbot_hw.protocol.codec import Cmd
 from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode
-from sim.world import load_path_points
 from tools.experiments.metrics import read_telemetry
 from tools.experiments.scenarios import FIGURE_EIGHT, SCENARIOS, run_scenario
 
@@ -235,20 +234,6 @@ def test_daemon_velocity_mode_feedback_loss_ends_idle(velocity_daemon):
 # ---- a lap ----------------------------------------------------------------------------------
 
 
-def _true_cross_track(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    pts, _ = load_path_points(FIGURE_EIGHT, per_segment=400)
-    p = np.array(pts)
-    a, ab = p[:-1], p[1:] - p[:-1]
-    ab2 = np.sum(ab * ab, axis=1)
-    out = np.empty(len(x))
-    for i, (px, py) in enumerate(zip(x, y, strict=True)):
-        ap = np.array([px, py]) - a
-        u = np.clip(np.sum(ap * ab, axis=1) / ab2, 0.0, 1.0)
-        d = ap - u[:, None] * ab
-        out[i] = np.sqrt(np.min(np.sum(d * d, axis=1)))
-    return out
-
-
 def test_velocity_mode_baseline_completes_a_lap_at_setup_a(tmp_path):
     sc = SCENARIOS["pp_A"]
     assert sc.controller_label == "pure pursuit (vel)"
@@ -262,7 +247,7 @@ def test_velocity_mode_baseline_completes_a_lap_at_setup_a(tmp_path):
     # a lap at setup A's pace (v = 1 + 0.5 cos t, ~29 s nominal); measured 31.1 s
     assert 25.0 < tel["t"][-1] < 40.0
     step = 10  # every 10th row: 0.1 s apart
-    cte = _true_cross_track(tel["true_x"][::step], tel["true_y"][::step])
+    cte = polyline_distance(tel["true_x"][::step], tel["true_y"][::step])
     assert np.max(cte) < 0.15  # measured 0.049 m
 
 
