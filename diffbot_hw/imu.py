@@ -64,6 +64,9 @@ __all__ = [
 ]
 
 _IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+_VALID = SignalStatus.VALID
+_VALID3 = (_VALID,) * 3
+_ALL_VALID = (True, True, True)
 _BAD_FOM = (FigureOfMerit.ERROR, FigureOfMerit.NOT_AVAILABLE)
 
 
@@ -88,6 +91,11 @@ class Mounting:
         if _det(rows) < 0:
             raise ValueError(f"mounting must be a rotation, not a reflection: {m!r}")
         object.__setattr__(self, "matrix", rows)
+        # to_body runs for every IMU frame: which terms each body axis sums, worked out once.
+        terms = tuple(
+            tuple((rows[i][j], j) for j in range(3) if abs(rows[i][j]) > 1e-12) for i in range(3)
+        )
+        object.__setattr__(self, "_terms", terms)
 
     @classmethod
     def from_rpy(cls, roll: float, pitch: float, yaw: float) -> Mounting:
@@ -124,10 +132,10 @@ class Mounting:
     def to_body(self, v: Sequence[float], valid: Sequence[bool] = (True, True, True)) -> tuple:
         """R · v; a body component is NaN if a sensor axis it depends on is not valid."""
         out = []
-        for i, row in enumerate(self.matrix):
-            uses = self.row_uses(i)
-            if all(valid[j] for j in uses):
-                out.append(sum(row[j] * v[j] for j in uses))
+        all_valid = valid[0] and valid[1] and valid[2]
+        for terms in self._terms:  # type: ignore[attr-defined]
+            if all_valid or all(valid[j] for _, j in terms):
+                out.append(sum([c * v[j] for c, j in terms]))
             else:
                 out.append(math.nan)
         return tuple(out)
@@ -361,7 +369,8 @@ class ImuNode:
             if status is not SignalStatus.VALID or fom in _BAD_FOM:
                 detail = f"{what} {axis}: {status.name.lower()}, fom {fom.name.lower()}"
                 return self._bad(is_rate, ImuFaultKind.NOT_AVAILABLE, detail, rx_time)
-        valid = tuple(st is SignalStatus.VALID for st in msg.status)
+        status = msg.status
+        valid = _ALL_VALID if status == _VALID3 else tuple(st is _VALID for st in status)
         body = self.params.mounting.to_body(msg.values, valid)
         limit = self.params.max_rate if is_rate else self.params.max_accel
         for i, v in enumerate(body):

@@ -38,6 +38,21 @@ class _HostBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._link._from_host(msg)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        # The host's reader takes every frame of every cycle through here: without filters
+        # skip BusABC.recv's timing loop and logging (the same frames, in the same order).
+        if self._filters is not None:
+            return super().recv(timeout)
+        q = self._link._to_host
+        try:
+            if timeout is None:
+                return q.get()
+            if timeout <= 0:
+                return q.get_nowait()
+            return q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
             if timeout is None:

@@ -187,6 +187,7 @@ class Plant:
         self._armed_timeouts = 0
         self._handshake_done = False
         self._wheel_torque = (0.0, 0.0)
+        self._raw: tuple | None = None  # SimRobot.raw_state() since the last step, if taken
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
@@ -215,14 +216,16 @@ class Plant:
         self._pb.stepSimulation(physicsClientId=self.client)
         self._step_count += 1
         self.stats.physics_steps += 1
+        self._raw = None
         self._observe()
 
     def _capture(self) -> tuple:
         """Everything ground truth needs, as PyBullet and the drives report it now."""
         a0, a1 = self.axes
+        self._raw = raw = self.robot.raw_state()
         return (
             self.time,
-            self.robot.raw_state(),
+            raw,
             (a0.applied_force, a1.applied_force),
             (a0.input_torque, a1.input_torque),
             (int(a0.state), int(a1.state)),
@@ -237,6 +240,14 @@ class Plant:
             cache = (cache[0], _truth_from_capture(cache[0]))
             self._truth_cache = cache
         return cache[1]
+
+    def _raw_state(self) -> tuple:
+        """SimRobot.raw_state(), the capture's while no physics step (or body change) came
+        after it: the IMU of a cycle reads the state its truth snapshot already queried."""
+        raw = self._raw
+        if raw is None:
+            raw = self._raw = self.robot.raw_state()
+        return raw
 
     def _snapshot(self) -> None:
         self._truth_cache = (self._capture(), None)
@@ -256,6 +267,7 @@ class Plant:
             axis.update(now)
 
     def _apply_event(self, event: EncoderFreeze | Disarm | PayloadShift, now: float) -> None:
+        self._raw = None  # a payload shift re-creates the body
         if isinstance(event, EncoderFreeze):
             axis = self._by_node.get(event.node)
             if axis is not None:
@@ -295,7 +307,7 @@ class Plant:
         # The IMU's frames go first: a host whose cycle starts on the encoder pair then has
         # this cycle's gyro reading, not a race with its own reader thread (determinism).
         if self.imu is not None:
-            frames.extend(self.imu.frames(now, self.robot.raw_state))
+            frames.extend(self.imu.frames(now, self._raw_state))
         for axis in self.axes:
             frames.extend(axis.feedback(now))
         self._send(frames, now)

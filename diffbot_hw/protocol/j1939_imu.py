@@ -26,6 +26,7 @@ shows.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from enum import Enum, IntEnum
 from importlib import resources
@@ -197,9 +198,14 @@ _RAW8 = {SignalStatus.NOT_AVAILABLE: 0xFF, SignalStatus.ERROR: 0xFE}
 
 
 class _Group:
-    """One parameter group: its cantools Message, value/FOM/latency signals and type."""
+    """One parameter group: its cantools Message, value/FOM/latency signals and type, and
+    (where the DBC's layout allows one) the struct fast path compiled from those signals."""
 
-    __slots__ = ("cls", "message", "values", "foms", "latency", "reserved", "lo", "hi")
+    __slots__ = (
+        "cls", "message", "values", "foms", "latency", "reserved", "lo", "hi",
+        "fast", "scales", "offsets", "fom_shifts", "fom_mask", "reserved_bits", "lat_scale",
+        "lat_offset", "lat_lo", "lat_hi", "to_si", "to_dbc",
+    )  # fmt: skip
 
     def __init__(self, cls: type, message: cantools.database.Message) -> None:
         self.cls = cls
@@ -215,6 +221,46 @@ class _Group:
             raise ValueError(f"DBC message {message.name} lacks signal {exc}") from None
         self.lo = tuple(float(s.minimum) for s in self.values)
         self.hi = tuple(float(s.maximum) for s in self.values)
+        self.to_dbc = cls.TO_DBC
+        self.to_si = 1.0 / cls.TO_DBC
+        self.scales = tuple(s.conversion.scale for s in self.values)
+        self.offsets = tuple(s.conversion.offset for s in self.values)
+        lat = self.latency
+        self.lat_scale, self.lat_offset = lat.conversion.scale, lat.conversion.offset
+        self.lat_lo, self.lat_hi = float(lat.minimum), float(lat.maximum)
+        self.fom_shifts = tuple(s.start - 48 for s in self.foms)
+        self.fom_mask = sum(3 << k for k in self.fom_shifts)
+        self.reserved_bits = 3 << (self.reserved.start - 48)
+        # Every frame of the IMU goes through encode (plant) and decode (host): cantools'
+        # generic bit packing cost ~15 us a frame, struct ~2 (tests/test_j1939_imu_fast.py
+        # checks the two agree bit for bit on this DBC).
+        self.fast = _fast_layout(message, self.values, self.foms, self.reserved, lat)
+
+
+# Bytes 0-5: three u16 values; byte 6: three 2-bit figures of merit and 2 reserved bits;
+# byte 7: the u8 latency. The DBC must say exactly that for the fast path to be used.
+_FAST = struct.Struct("<HHHBB")
+
+
+def _fast_layout(message, values, foms, reserved, latency) -> struct.Struct | None:
+    """_FAST if `message`'s signals lay out as it does (little-endian, unsigned, integer
+    scaling handled by the caller), else None (cantools then encodes and decodes)."""
+    sigs = (*values, *foms, reserved, latency)
+    if message.length != _FAST.size or len(message.signals) != len(sigs):
+        return None
+    if any(s.byte_order != "little_endian" or s.is_signed or s.is_float for s in sigs):
+        return None
+    if [(s.start, s.length) for s in values] != [(0, 16), (16, 16), (32, 16)]:
+        return None
+    bits = sorted((s.start, s.length) for s in (*foms, reserved))
+    if [length for _, length in bits] != [2] * 4 or [b for b, _ in bits] != [48, 50, 52, 54]:
+        return None
+    if (latency.start, latency.length) != (56, 8):
+        return None
+    return _FAST
+
+
+_FOM_BY_VALUE = tuple(FigureOfMerit(i) for i in range(4))
 
 
 class ImuCodec:
@@ -271,6 +317,11 @@ class ImuCodec:
         a status of ERROR or NOT_AVAILABLE sends that indicator whatever the value.
         latency None is "not available", else clamped to 0..125 ms."""
         group = self._groups[msg.PGN]
+        if group.fast is not None:
+            data = self._encode_fast(group, msg)
+            return can.Message(
+                arbitration_id=self.id_for(msg.PGN), is_extended_id=True, data=data, dlc=8
+            )
         raw: dict[str, int] = {}
         for i, sig in enumerate(group.values):
             value = msg.values[i]
@@ -314,12 +365,71 @@ class ImuCodec:
             data = bytes(frame.data)
             if len(data) < group.message.length:
                 return ImuDecoded(ImuFrameKind.BAD_DLC, pgn, sa, None)
+            if group.fast is not None:
+                return ImuDecoded(ImuFrameKind.OK, pgn, sa, self._decode_fast(group, data))
             raw = group.message.decode_simple(
                 data[: group.message.length], decode_choices=False, scaling=False
             )
             return ImuDecoded(ImuFrameKind.OK, pgn, sa, self._typed(group, raw))
         except Exception:  # the receive path must never raise
             return ImuDecoded(ImuFrameKind.MALFORMED, -1, -1, None)
+
+    @staticmethod
+    def _encode_fast(group: _Group, msg: ImuRate | ImuAccel) -> bytes:
+        """encode's bytes by struct: the same clamping and rounding as cantools' conversion
+        ((scaled - offset) / scale, rounded) on the DBC's scale and offset."""
+        raws = []
+        values = msg.values
+        for i in range(3):
+            status = msg.status[i]
+            if status in _RAW16:
+                raws.append(_RAW16[status])
+                continue
+            value = values[i]
+            if math.isnan(value):
+                raws.append(0xFFFF)
+                continue
+            scaled = min(max(value * group.to_dbc, group.lo[i]), group.hi[i])
+            raws.append(int(round((scaled - group.offsets[i]) / group.scales[i])))
+        foms = msg.fom
+        shifts = group.fom_shifts
+        bits = group.reserved_bits
+        for k in range(3):
+            bits |= int(foms[k]) << shifts[k]
+        lat = msg.latency
+        if lat is None or math.isnan(lat):
+            lat_raw = 0xFF
+        else:
+            ms = min(max(lat * 1000.0, group.lat_lo), group.lat_hi)
+            lat_raw = int(round((ms - group.lat_offset) / group.lat_scale))
+        return group.fast.pack(raws[0], raws[1], raws[2], bits, lat_raw)
+
+    @staticmethod
+    def _decode_fast(group: _Group, data: bytes | bytearray) -> ImuRate | ImuAccel:
+        """_typed of a struct unpack: raw * scale + offset, as cantools scales."""
+        r0, r1, r2, bits, lat_raw = group.fast.unpack_from(data)
+        to_si = group.to_si
+        sc, off = group.scales, group.offsets
+        if r0 < 0xFB00 and r1 < 0xFB00 and r2 < 0xFB00:
+            status = _VALID3
+            values = ((r0 * sc[0] + off[0]) * to_si, (r1 * sc[1] + off[1]) * to_si,
+                      (r2 * sc[2] + off[2]) * to_si)  # fmt: skip
+        else:
+            status = (_status16(r0), _status16(r1), _status16(r2))
+            values = tuple(
+                (r * sc[i] + off[i]) * to_si if status[i] is SignalStatus.VALID else math.nan
+                for i, r in enumerate((r0, r1, r2))
+            )
+        sh = group.fom_shifts
+        fom = (
+            _FOM_OK3
+            if bits & group.fom_mask == 0
+            else tuple(_FOM_BY_VALUE[(bits >> sh[k]) & 3] for k in range(3))
+        )
+        latency = (
+            (lat_raw * group.lat_scale + group.lat_offset) / 1000.0 if lat_raw <= 0xFA else None
+        )
+        return group.cls(values[0], values[1], values[2], fom, latency, status)
 
     @staticmethod
     def _typed(group: _Group, raw: dict) -> ImuRate | ImuAccel:
