@@ -14,8 +14,10 @@ interface alike.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import logging
+import queue
 import socket
 import threading
 import time
@@ -27,6 +29,7 @@ from enum import Enum
 from typing import Any
 
 import can
+import can.interfaces
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, Decoded, FrameKind
 from diffbot_hw.settings import spec
@@ -42,7 +45,10 @@ __all__ = [
     "RemoteServerHandle",
     "open_bus",
     "remote_server",
+    "serve_hub",
     "serve_remote",
+    "BridgeHub",
+    "HUB_INTERFACE",
 ]
 
 log = logging.getLogger(__name__)
@@ -411,6 +417,12 @@ class DriveBus:
         self._report(failure[0], fid >> 5 & 0x3F, fid & 0x1F, failure[1], count=False)
         return False
 
+    def corked(self) -> contextlib.AbstractContextManager[None]:
+        """Frames sent inside ``with bus.corked():`` leave together (one TCP segment for
+        the remote bridge: the far end wakes once per cycle's commands, not per frame);
+        a no-op on other interfaces."""
+        return corked(self.bus)
+
     def _link_closed(self) -> bool:
         # The remote client's websocket drops frames silently once closed; say so instead.
         protocol = getattr(self.bus, "remote_protocol", None)
@@ -567,6 +579,38 @@ class DriveBus:
                     self._report(kind, detail=detail)
 
 
+_TCP_CORK = getattr(socket, "TCP_CORK", None)
+
+
+@contextmanager
+def _cork(sock: socket.socket) -> Iterator[None]:
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, _TCP_CORK, 1)
+    except OSError:  # closed, or not TCP: send as is
+        yield
+        return
+    try:
+        yield
+    finally:
+        try:
+            sock.setsockopt(socket.IPPROTO_TCP, _TCP_CORK, 0)  # sends what is held
+        except OSError:
+            pass
+
+
+def corked(bus: Any) -> contextlib.AbstractContextManager[None]:
+    """Hold what `bus` sends inside the block and send it as one TCP segment at its end,
+    where `bus` writes to a TCP socket (python-can-remote's client, a BridgeHub's local
+    end); else a no-op. Fewer, fuller segments: the receiver wakes once per batch."""
+    hold = getattr(bus, "corked", None)
+    if hold is not None:
+        return hold()
+    sock = getattr(bus, "socket", None)
+    if _TCP_CORK is None or not isinstance(sock, socket.socket):
+        return contextlib.nullcontext()
+    return _cork(sock)
+
+
 def _is_buffer_full(exc: can.CanOperationError) -> bool:
     code = getattr(exc, "error_code", None)
     if code in (errno.ENOBUFS, errno.EAGAIN):
@@ -586,6 +630,7 @@ class RemoteServerHandle:
     server: Any
     thread: threading.Thread
     url: str
+    hub: BridgeHub | None = None  # serve_hub's: closed with the server
 
     def stop(self, *, close_clients: bool = True) -> None:
         """Stop accepting, release the port, end every client handler; with close_clients
@@ -602,10 +647,17 @@ class RemoteServerHandle:
                 log.debug("closing remote client: %s", exc)
         self.server.server_close()
         self.thread.join(2.0)
+        if self.hub is not None:
+            self.hub.close()
 
 
 def serve_remote(
-    channel: str, *, interface: str = "virtual", port: int = 0, host: str = "127.0.0.1"
+    channel: str,
+    *,
+    interface: str = "virtual",
+    port: int = 0,
+    host: str = "127.0.0.1",
+    **bus_config: Any,
 ) -> RemoteServerHandle:
     """Start a python-can-remote server bridging websocket clients to `interface:channel`.
 
@@ -616,7 +668,7 @@ def serve_remote(
         raise ValueError(f"remote server must bind loopback, not {host!r}")
     from can_remote import RemoteServer
 
-    server = RemoteServer(host=host, port=port, channel=channel, interface=interface)
+    server = RemoteServer(host=host, port=port, channel=channel, interface=interface, **bus_config)
     thread = threading.Thread(
         target=server.serve_forever,
         kwargs={"poll_interval": 0.05},
@@ -635,3 +687,178 @@ def remote_server(channel: str, **kwargs: Any) -> Iterator[RemoteServerHandle]:
         yield handle
     finally:
         handle.stop()
+
+
+# ---- a bridge hub: remote clients and one local end, without a virtual bus -------------
+
+#: python-can interface name of a BridgeHub's client ends (registered by serve_hub).
+HUB_INTERFACE = "diffbot-hub"
+_HUBS: dict[str, BridgeHub] = {}
+_HUBS_LOCK = threading.Lock()
+# can.Bus(interface=HUB_INTERFACE) finds HubPort here (python-can's own registry)
+can.interfaces.BACKENDS.setdefault(HUB_INTERFACE, (__name__, "HubPort"))
+
+
+class BridgeHub:
+    """One CAN channel shared by a local end (`local`, e.g. the plant's bus) and the
+    clients of a python-can-remote server (serve_hub): what a virtual channel behind
+    serve_remote gives (every frame reaches every other end, stamped with the wall time
+    of its sending, in the order each end sent), with fewer hand-offs.
+
+    A virtual channel deep-copies each frame once per receiver and hands the local end's
+    frames to a sender thread per client, which writes them to the client's websocket.
+    Here frames are not copied (a sender must not change a frame after sending it) and,
+    once a client's sender thread has drained what was queued for it, the thread that
+    sends a frame writes it to that client's websocket itself: the plant's feedback goes
+    out from the plant's thread, one thread switch per frame less (bench/loop.py).
+    A client whose websocket fails is dropped from then on (it is gone)."""
+
+    def __init__(self, channel: str) -> None:
+        self.channel = channel
+        self._lock = threading.Lock()
+        self._ports: list[HubPort] = []
+        self.server: Any = None  # the RemoteServer, for its clients' protocols
+        self.local = _HubLocal(self)
+
+    def _fan_out(self, msg: can.Message, source: object) -> None:
+        msg.timestamp = time.time()
+        direct = []
+        with self._lock:
+            if source is not self.local:
+                self.local._queue.put(msg)
+            for port in self._ports:
+                if port is source or port._dead:
+                    continue
+                if port._proto is None:
+                    port._queue.put(msg)
+                else:
+                    direct.append(port)
+        for port in direct:
+            try:
+                port._proto.send_msg(msg)
+            except Exception as exc:  # the client went away: its handler ends the port
+                port._dead = True
+                log.debug("%s: client dropped: %s", self.channel, exc)
+
+    def _bind(self, port: HubPort) -> None:
+        """Send to `port`'s websocket directly from now on, once nothing queued for it is
+        left (so frames keep their order) and its protocol is among the server's clients."""
+        server = self.server
+        if server is None:
+            return
+        with self._lock:
+            if port._proto is not None or not port._queue.empty():
+                return
+            for proto in list(getattr(server, "clients", ())):
+                if getattr(proto, "bus", None) is port:
+                    port._proto = proto
+                    return
+
+    def close(self) -> None:
+        with _HUBS_LOCK:
+            if _HUBS.get(self.channel) is self:
+                del _HUBS[self.channel]
+
+
+class HubPort(can.BusABC):
+    """A client's end of a BridgeHub (python-can-remote's server opens one per client
+    with ``interface=HUB_INTERFACE``)."""
+
+    def __init__(self, channel: str, **_config: Any) -> None:
+        with _HUBS_LOCK:
+            hub = _HUBS.get(channel)
+        if hub is None:
+            raise can.CanInitializationError(f"no bridge hub {channel!r}")
+        self._hub = hub
+        self._queue: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self._proto: Any = None
+        self._dead = False
+        self.channel_info = f"bridge hub {channel}"
+        super().__init__(channel=channel)
+        with hub._lock:
+            hub._ports.append(self)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._hub._fan_out(msg, self)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self._proto is None:
+            self._hub._bind(self)
+        return _get(self._queue, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return _get(self._queue, timeout), False
+
+    def shutdown(self) -> None:
+        hub = self._hub
+        with hub._lock:
+            if self in hub._ports:
+                hub._ports.remove(self)
+        super().shutdown()
+
+
+class _HubLocal(can.BusABC):
+    """The local end of a BridgeHub: a python-can bus for the plant."""
+
+    def __init__(self, hub: BridgeHub) -> None:
+        self._hub = hub
+        self._queue: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self.channel_info = f"bridge hub {hub.channel} (local end)"
+        super().__init__(channel=hub.channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._hub._fan_out(msg, self)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return _get(self._queue, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return _get(self._queue, timeout), False
+
+    @contextmanager
+    def corked(self) -> Iterator[None]:
+        """What the local end sends inside the block reaches each client in one segment."""
+        with contextlib.ExitStack() as stack:
+            with self._hub._lock:
+                ports = [p for p in self._hub._ports if p._proto is not None and not p._dead]
+            for port in ports:
+                sock = getattr(getattr(port._proto, "_ws", None), "socket", None)
+                if _TCP_CORK is not None and isinstance(sock, socket.socket):
+                    stack.enter_context(_cork(sock))
+            yield
+
+
+def _get(q: queue.SimpleQueue, timeout: float | None) -> can.Message | None:
+    try:
+        if timeout is None:
+            return q.get()
+        if timeout <= 0:
+            return q.get_nowait()
+        return q.get(timeout=timeout)
+    except queue.Empty:
+        return None
+
+
+def serve_hub(
+    channel: str, *, port: int = 0, host: str = "127.0.0.1"
+) -> tuple[RemoteServerHandle, can.BusABC]:
+    """A python-can-remote server (loopback only, as serve_remote) whose clients share a
+    BridgeHub with the returned local bus: serve_remote and a virtual bus on its channel,
+    without the virtual bus's copies and thread hand-offs."""
+    hub = BridgeHub(channel)
+    with _HUBS_LOCK:
+        if channel in _HUBS:
+            raise ValueError(f"bridge hub {channel!r} exists")
+        _HUBS[channel] = hub
+    try:
+        # ignore_config: python-can's config loading accepts only its own interfaces; the
+        # hub's name is found in can.interfaces.BACKENDS by can.Bus itself.
+        handle = serve_remote(
+            channel, interface=HUB_INTERFACE, port=port, host=host, ignore_config=True
+        )
+    except BaseException:
+        hub.close()
+        raise
+    hub.server = handle.server
+    handle.hub = hub
+    return handle, hub.local

@@ -56,6 +56,7 @@ next, so the stop follows within one control period plus, for lost feedback, the
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import logging
@@ -245,6 +246,8 @@ class ControlLoop:
         on_settle: Callable[[float], None] | None = None,
     ) -> None:
         self.left = left
+        # both torque frames of a cycle in one segment over the remote bridge (DriveBus)
+        self._corked = getattr(left.bus, "corked", contextlib.nullcontext)
         self.right = right
         self.follower = follower
         # a controller that sends wheel speeds to drives armed in VELOCITY_CONTROL
@@ -631,12 +634,13 @@ class ControlLoop:
             return StopReason(StopKind.CONTROLLER_ERROR, f"{type(exc).__name__}: {exc}", t)
         # 5. write: speeds (with the forces as feed-forward) to drives in velocity mode,
         # else forces
-        if self.velocity:
-            sent_l = left.write_velocity(cmd.speed_left, s_l, f_l)
-            sent_r = right.write_velocity(cmd.speed_right, s_r, f_r)
-        else:
-            sent_l = left.write(f_l, s_l)
-            sent_r = right.write(f_r, s_r)
+        with self._corked():
+            if self.velocity:
+                sent_l = left.write_velocity(cmd.speed_left, s_l, f_l)
+                sent_r = right.write_velocity(cmd.speed_right, s_r, f_r)
+            else:
+                sent_l = left.write(f_l, s_l)
+                sent_r = right.write(f_r, s_r)
         t_sent = self.clock()
         latency = t_sent - t_trigger
         self.stats.latency(latency)

@@ -8,7 +8,8 @@
     diffbot-sim --imu-silence 5 --imu-bias-step 8:0.02
 
 interface "remote" hosts a python-can-remote server on 127.0.0.1 (never another address)
-bridged to an in-process virtual channel; the daemon connects with
+bridged to the plant (diffbot_hw.bus.serve_hub: a virtual channel's semantics without its
+copies and thread hand-offs); the daemon connects with
 `can.Bus(interface="remote", channel="ws://127.0.0.1:PORT/")`. Once the plant is ready the
 CLI prints one line "diffbot-sim ready <interface> <channel-or-url>" on stdout.
 SIGINT/SIGTERM: drives to IDLE (announced by heartbeat), server stopped, exit status 0.
@@ -34,7 +35,7 @@ from pathlib import Path
 
 import can
 
-from diffbot_hw.bus import serve_remote  # the one loopback bridge server
+from diffbot_hw.bus import serve_hub  # the one loopback bridge server
 from sim.faults import Disarm, EncoderFreeze, PayloadShift
 from sim.imu import ImuBiasStep, ImuSilence, ImuStuck
 from sim.scenario import SimConfig, load_config
@@ -360,11 +361,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.interface == "remote":
         channel = args.channel or f"diffbot-sim-{uuid.uuid4().hex[:8]}"
         try:
-            remote = serve_remote(channel, port=args.port)
+            remote, bus = serve_hub(channel, port=args.port)
         except OSError as exc:
             print(f"diffbot-sim: cannot listen on 127.0.0.1:{args.port}: {exc}", file=sys.stderr)
             return 2
-        bus = can.Bus(interface="virtual", channel=channel)
         where = remote.url
     else:
         channel = args.channel or ("vcan0" if args.interface == "socketcan" else "diffbot-sim")

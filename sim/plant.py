@@ -51,6 +51,7 @@ In-process use (daemon and plant in one process, python-can virtual bus):
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -293,12 +294,19 @@ class Plant:
         if self.bus is None:
             return
         # tx() also releases delayed frames that are due, so it runs even with no frames.
-        for frame in self.bus_faults.tx(frames, now):
-            try:
-                self.bus.send(frame)
-                self.stats.frames_tx += 1
-            except can.CanError:
-                self.stats.send_errors += 1
+        out = self.bus_faults.tx(frames, now)
+        if not out:
+            return
+        # A cycle's feedback leaves as one batch where the bus can (the remote bridge: one
+        # TCP segment, one wake-up of the host's reader instead of one per frame).
+        hold = getattr(self.bus, "corked", None)
+        with hold() if hold is not None else contextlib.nullcontext():
+            for frame in out:
+                try:
+                    self.bus.send(frame)
+                    self.stats.frames_tx += 1
+                except can.CanError:
+                    self.stats.send_errors += 1
 
     def _publish(self, now: float) -> None:
         if self.bus is None:
