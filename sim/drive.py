@@ -237,6 +237,13 @@ class DriveAxis:
         self._wheel_speed = 0.0
         self.rebooting = False
         self.silent_until = -math.inf  # rebooting until this simulated time
+        # The cyclic messages this drive sends (period > 0), looked up once: feedback()
+        # runs every cycle.
+        self._cyclic = tuple(
+            (name, cmd, getattr(params, name))
+            for name, cmd in CYCLIC_MESSAGES.items()
+            if getattr(params, name) > 0
+        )
         self._boot(0.0)
 
     def _boot(self, now: float) -> None:
@@ -474,11 +481,9 @@ class DriveAxis:
         if self.rebooting:
             return []
         out = []
-        p = self.params
         due = self._next_due
-        for name, cmd in CYCLIC_MESSAGES.items():
-            period = getattr(p, name)
-            if period > 0 and now + _EPS >= due[name]:
+        for name, cmd, period in self._cyclic:
+            if now + _EPS >= due[name]:
                 out.append(self.codec.encode(self.node_id, self.message(cmd)))
                 due[name] = _next_due(due[name], period, now)
         return out

@@ -178,7 +178,7 @@ class ImuEmulator:
         self.frames_sent = 0
 
     def _active(self, faults, now: float):
-        return any(f.at - _EPS <= now < f.at + f.duration - _EPS for f in faults)
+        return bool(faults) and any(f.at - _EPS <= now < f.at + f.duration - _EPS for f in faults)
 
     def measure(self, now: float, raw: tuple) -> ImuMeasurement:
         """Sample at `now` from `SimRobot.raw_state()` (advances noise, walk and the

@@ -289,6 +289,7 @@ class ImuCodec:
             self._groups[cls.PGN] = _Group(cls, message)
         self.rate_id = self.id_for(PGN_ARI)
         self.accel_id = self.id_for(PGN_ACCS)
+        self._ids = {PGN_ARI: self.rate_id, PGN_ACCS: self.accel_id}
 
     def id_for(self, pgn: int, source_address: int | None = None) -> int:
         """29-bit id of `pgn` from `source_address` (default: the codec's) at its priority."""
@@ -320,7 +321,7 @@ class ImuCodec:
         if group.fast is not None:
             data = self._encode_fast(group, msg)
             return can.Message(
-                arbitration_id=self.id_for(msg.PGN), is_extended_id=True, data=data, dlc=8
+                arbitration_id=self._ids[msg.PGN], is_extended_id=True, data=data, dlc=8
             )
         raw: dict[str, int] = {}
         for i, sig in enumerate(group.values):
