@@ -170,6 +170,7 @@ class ImuEmulator:
         self._walk = (config.gyro_bias_walk * sq, config.accel_bias_walk * sq)
         self._noise = (config.gyro_noise_density / sq, config.accel_noise_density / sq)
         self._scale = (1.0 + config.gyro_scale_error, 1.0 + config.accel_scale_error)
+        self._draws = 3 * sum(bool(x) for x in (*self._walk, *self._noise))
         self._steps = sorted(config.bias_step, key=lambda s: s.at)
         self._next: float | None = None
         self._prev: tuple[float, Vec3] | None = None  # (t, point velocity in world)
@@ -209,18 +210,20 @@ class ImuEmulator:
             for k in range(3):
                 self._gyro_bias[k] += step.gyro[k]
                 self._accel_bias[k] += step.accel[k]
-        gauss = self._rng.gauss
         wg, wa = self._walk
         ng, na = self._noise
         kg, ka = self._scale
         gb, ab = self._gyro_bias, self._accel_bias
+        # The draws random.gauss(0, sigma) would make, in the same order (walks x, y, z
+        # interleaved, then the rate's and the acceleration's noise), one batch a sample.
+        z = iter(_normals(self._rng, self._draws))
         for k in range(3):
-            gb[k] += gauss(0.0, wg) if wg else 0.0
-            ab[k] += gauss(0.0, wa) if wa else 0.0
+            gb[k] += 0.0 + next(z) * wg if wg else 0.0
+            ab[k] += 0.0 + next(z) * wa if wa else 0.0
         rs = _mul(self._mt, rate_body)
         fs = _mul(self._mt, accel_body)
-        rate = tuple(kg * rs[k] + gb[k] + (gauss(0.0, ng) if ng else 0.0) for k in range(3))
-        accel = tuple(ka * fs[k] + ab[k] + (gauss(0.0, na) if na else 0.0) for k in range(3))
+        rate = tuple(kg * rs[k] + gb[k] + (0.0 + next(z) * ng if ng else 0.0) for k in range(3))
+        accel = tuple(ka * fs[k] + ab[k] + (0.0 + next(z) * na if na else 0.0) for k in range(3))
         m = ImuMeasurement(now, rate_body, accel_body, rate, accel)
         self.last = m
         return m
@@ -248,6 +251,29 @@ class ImuEmulator:
             self._last_sent = (rate_msg, accel_msg)
         self.frames_sent += 2
         return [self.codec.encode(rate_msg), self.codec.encode(accel_msg)]
+
+
+_TWO_PI = 2.0 * math.pi  # random.gauss's constant
+
+
+def _normals(rng: random.Random, n: int) -> list[float]:
+    """n standard normal draws, exactly those n calls of rng.gauss(0.0, 1.0) would return
+    (Box-Muller pairs, the spare kept in rng.gauss_next), without n method calls."""
+    out = []
+    spare = rng.gauss_next
+    rng.gauss_next = None
+    uniform = rng.random
+    while len(out) < n:
+        if spare is not None:
+            out.append(spare)
+            spare = None
+            continue
+        x2pi = uniform() * _TWO_PI
+        g2rad = math.sqrt(-2.0 * math.log(1.0 - uniform()))
+        out.append(math.cos(x2pi) * g2rad)
+        spare = math.sin(x2pi) * g2rad
+    rng.gauss_next = spare
+    return out
 
 
 def _mul(m, v) -> Vec3:

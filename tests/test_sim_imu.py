@@ -290,3 +290,39 @@ def test_on_a_slope_the_accelerometer_sees_tilted_gravity():
     acc = node.sample.accel.body
     assert acc[2] == pytest.approx(G * math.cos(slope), abs=0.02)
     assert abs(acc[0]) < 0.1
+
+
+def test_batched_normals_are_the_draws_of_random_gauss():
+    """sim.imu._normals (the emulator's noise, batched) against random.gauss itself."""
+    import random
+
+    from sim.imu import _normals
+
+    a, b = random.Random(5), random.Random(5)
+    for n in (1, 12, 3, 0, 7, 6, 9, 1, 1):
+        assert _normals(a, n) == [b.gauss(0.0, 1.0) for _ in range(n)]
+    assert a.random() == b.random()  # the streams end in step
+
+
+def test_emulator_noise_is_random_gauss_noise_in_the_documented_order():
+    """The emulated IMU's reading against a by-hand model drawing with random.gauss."""
+    import random
+
+    from sim.imu import ImuConfig, ImuEmulator
+
+    cfg = ImuConfig(seed=9, accel_bias_walk=0.0)  # one stream without draws: the skip
+    emu = ImuEmulator(cfg)
+    rng = random.Random(9)
+    dt = 1.0 / cfg.rate_hz
+    gb, ab = list(cfg.gyro_bias), list(cfg.accel_bias)
+    raw = (((0, 0, 0.1), (0.0, 0.0, 0.0, 1.0)), ((0.0, 0.0, 0.0), (0.0, 0.0, 0.2)), None, (0, 0, 0))
+    for k in range(5):
+        m = emu.measure(k * dt, raw)
+        for i in range(3):
+            gb[i] += rng.gauss(0.0, cfg.gyro_bias_walk * math.sqrt(dt))
+        noise_g = [rng.gauss(0.0, cfg.gyro_noise_density / math.sqrt(dt)) for _ in range(3)]
+        noise_a = [rng.gauss(0.0, cfg.accel_noise_density / math.sqrt(dt)) for _ in range(3)]
+        kg = 1.0 + cfg.gyro_scale_error
+        assert m.rate[2] == pytest.approx(kg * 0.2 + gb[2] + noise_g[2], abs=1e-12)
+        assert m.rate[0] == pytest.approx(gb[0] + noise_g[0], abs=1e-12)
+        assert m.accel[0] == pytest.approx(ab[0] + noise_a[0], abs=1e-9)
