@@ -12,9 +12,13 @@ with plant and daemon in one process (through sim.link.PlantLink, as diffbot-exp
 runs, and over the python-can virtual bus with the plant in its own thread), and as two
 processes over the remote bridge (as `make demo` runs them, ``clock = "feedback"``); with
 ``sync = "feedback"`` the daemon's cycles run in its bus reader thread; real-time factors
-(simulated time / wall time, start-up excluded) and which bound each is against.
+(simulated time / wall time, start-up excluded) and CPU factors (simulated time / CPU
+time of both ends: robust against the other load of a shared machine), the median and
+p99 of a cycle's wall time, each interleaved --repeats times, the load average, and
+which bound each figure is against.
 
-    python bench/loop.py [--seconds 20] [--lockstep-seconds 30] [--only lockstep|realtime]
+    python bench/loop.py [--seconds 20] [--lockstep-seconds 30] [--repeats 3]
+                         [--only lockstep|realtime]
 
 Targets (issues 5, 14): latency p99 <= 0.5 ms, jitter p99 <= 0.5 ms; lockstep >= 35x in
 one process (>= 0.6 of physics only) and >= 20x across two.
@@ -24,7 +28,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -32,11 +38,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+sys.path.insert(0, str(ROOT / "bench"))
+
+from _common import percentile  # noqa: E402
+
 from diffbot_hw.config import load_config, merge  # noqa: E402
 from diffbot_hw.daemon import Daemon  # noqa: E402
 from tools.demo import free_port, start_sim, stop  # noqa: E402
 
 CONFIG = ROOT / "config" / "robot-sim.toml"
+CONTROLLER_US = 50.0  # the daemon's controller step a cycle (issue 14)
+BRIDGE_US = 260.0  # one python-can-remote round trip, median (bench/bus_roundtrip.py)
 
 
 def remote_overrides(port: int, **loop) -> dict:
@@ -75,7 +87,9 @@ def realtime(seconds: float, sync: str, out: Path) -> None:
 
 
 class _Cycles:
-    """Daemon on_cycle hook: wall time of the first and the latest control cycle."""
+    """Daemon on_cycle hook: wall time of the first and the latest control cycle, every
+    cycle's wall interval, and the CPU time (this process, and the plant's where it has
+    its own) between cycle 0 and the latest multiple of 500."""
 
     def __init__(self, other_pid: int | None = None) -> None:
         self.first: float | None = None
@@ -83,8 +97,10 @@ class _Cycles:
         self.n = 0
         self.t = 0.0
         self.t0 = 0.0
+        self.t1 = 0.0
         self.other_pid = other_pid
         self.cpu0 = self.cpu1 = 0.0
+        self.intervals: list[float] = []  # wall seconds between consecutive cycles
 
     def _cpu(self) -> float:
         cpu = time.process_time()
@@ -98,6 +114,8 @@ class _Cycles:
             self.first = now
             self.t0 = t
             self.cpu0 = self._cpu()
+        else:
+            self.intervals.append(now - self.last)
         self.last = now
         self.n += 1
         self.t = t
@@ -130,7 +148,20 @@ def _proc_cpu(pid: int) -> float:
         return float("nan")
 
 
-def physics_only(seconds: float) -> tuple[float, float]:
+class _Physics:
+    """physics_only's figures, shaped like _Cycles' (factor, cpu_factor, intervals)."""
+
+    def __init__(self, seconds: float, wall: float, cpu: float, intervals: list[float]):
+        self.seconds, self.wall, self.cpu, self.intervals = seconds, wall, cpu, intervals
+
+    def factor(self) -> float:
+        return self.seconds / self.wall
+
+    def cpu_factor(self) -> float:
+        return self.seconds / self.cpu
+
+
+def physics_only(seconds: float) -> _Physics:
     """The plant's cycle with no bus: 2 PyBullet steps with the drive model, the
     ground-truth snapshot, and a speed loop feeding the drives directly."""
     from diffbot_hw.protocol.enums import AxisState
@@ -139,20 +170,25 @@ def physics_only(seconds: float) -> tuple[float, float]:
 
     plant = Plant(SimConfig(), None)
     ref, gain = (14.3, -17.5), 0.05  # motor rev/s (a 1 m/s arc), N m per rev/s
+    intervals = []
     try:
         for axis in plant.axes:
             axis.request_state(AxisState.CLOSED_LOOP_CONTROL, 0.0)
         n = round(seconds / plant.config.cycle)
         t0, c0 = time.perf_counter(), time.process_time()
+        last = t0
         for _ in range(n):
             for axis, r in zip(plant.axes, ref, strict=True):
                 axis.input_torque = gain * (r - axis.encoder().vel)
                 axis.last_command_time = plant.time
             plant.cycle_lockstep()
+            now = time.perf_counter()
+            intervals.append(now - last)
+            last = now
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:
         plant.close()
-    return seconds / wall, seconds / cpu
+    return _Physics(seconds, wall, cpu, intervals)
 
 
 def lockstep_remote(seconds: float, out: Path) -> _Cycles:
@@ -192,35 +228,72 @@ def lockstep_in_process(seconds: float, transport: str) -> _Cycles:
     return cycles
 
 
-def lockstep_figures(seconds: float, out: Path) -> None:
-    """In one run, side by side: physics alone, lockstep in one process, across two."""
-    phys, phys_cpu = physics_only(seconds)
-    link = lockstep_in_process(seconds, "link")
-    virtual = lockstep_in_process(seconds, "virtual")
-    remote = lockstep_remote(seconds, out)
-    # Per 10 ms cycle: physics (measured here), controller ~50 us, and across processes
-    # one python-can-remote round trip (~0.26 ms median, bench/bus_roundtrip.py).
+def _load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _per_cycle(intervals: list[float]) -> str:
+    if not intervals:
+        return "no cycles"
+    us = [x * 1e6 for x in intervals]
+    m = statistics.median(us)
+    # 10 ms over the median cycle: the rate the loop runs at when nothing else takes the
+    # core (a shared machine's preemptions land in the p99, and in the wall factor)
+    return f"cycle wall median {m:5.0f} us (= {1e4 / m:5.1f}x), p99 {percentile(us, 99):6.0f} us"
+
+
+def lockstep_figures(seconds: float, out: Path, repeats: int = 3) -> None:
+    """In one run, side by side and interleaved `repeats` times: physics alone, lockstep
+    in one process (plant link, virtual bus), across two processes. Wall and CPU factors
+    (median of the repeats, with their range), each cycle's wall time (median, p99 over
+    all repeats), the ratio to physics only, and the bound each figure is against."""
+    runs: dict[str, list] = {k: [] for k in ("phys", "link", "virtual", "remote")}
+    print(f"lockstep, {seconds:g} s simulated a run, {repeats} repeats; at start {_load()}")
+    for _ in range(repeats):
+        runs["phys"].append(physics_only(seconds))
+        runs["link"].append(lockstep_in_process(seconds, "link"))
+        runs["virtual"].append(lockstep_in_process(seconds, "virtual"))
+        runs["remote"].append(lockstep_remote(seconds, out))
+
+    def med(key: str, what: str) -> tuple[float, float, float]:
+        xs = [getattr(r, what)() for r in runs[key]]
+        xs = [x for x in xs if math.isfinite(x)] or [math.nan]
+        return statistics.median(xs), min(xs), max(xs)
+
+    phys_wall, phys_cpu = med("phys", "factor")[0], med("phys", "cpu_factor")[0]
     phys_us = 0.01 / phys_cpu * 1e6
-    bridge_bound = 0.01 / ((phys_us + 50.0 + 260.0) * 1e-6)
-    print(f"lockstep, {seconds:g} s simulated each (start-up excluded); wall | CPU factor:")
+    # Per 10 ms cycle: physics (measured here), the controller ~50 us, and across processes
+    # one python-can-remote round trip (~0.26 ms median, bench/bus_roundtrip.py).
+    in_bound = 0.01 / ((phys_us + CONTROLLER_US) * 1e-6)
+    bridge_bound = 0.01 / ((phys_us + CONTROLLER_US + BRIDGE_US) * 1e-6)
     print(
-        f"  physics only (no bus)         {phys:6.1f}x | {phys_cpu:6.1f}x  ({phys_us:.0f} us of "
-        "CPU a cycle): the bound of the others"
+        f"bounds a 10 ms cycle: physics {phys_us:.0f} us of CPU measured here (issue 14: "
+        f"~175 us), controller ~{CONTROLLER_US:.0f} us, one bridge round trip "
+        f"~{BRIDGE_US:.0f} us (two processes only)"
     )
+    print("real-time factor: wall median [min-max] | CPU median; per-cycle wall; of physics")
     rows = (
-        ("in process, plant link       ", link,
-         "targets >= 35x and >= 0.6 of physics only; bound: physics only"),
-        ("in process, virtual bus      ", virtual,
-         "plant thread + python-can virtual bus; bound: physics only"),
-        ("two processes, remote bridge ", remote,
-         f"target >= 20x; bound: physics + controller + one bridge round trip"
-         f" = {bridge_bound:.1f}x"),
+        ("physics only (no bus)        ", "phys",
+         f"{phys_us:.0f} us CPU a cycle: the bound of the rows below"),
+        ("in process, plant link       ", "link",
+         f"target >= 35x and >= 0.6 of physics only; bound: physics + controller = "
+         f"{in_bound:.0f}x"),
+        ("in process, virtual bus      ", "virtual",
+         f"plant thread + python-can virtual bus; bound: physics + controller = "
+         f"{in_bound:.0f}x"),
+        ("two processes, remote bridge ", "remote",
+         f"target >= 20x; bound: physics + controller + one bridge round trip = "
+         f"{bridge_bound:.1f}x"),
     )  # fmt: skip
-    for name, c, note in rows:
+    for name, key, note in rows:
+        (w, w_lo, w_hi), (c, _, _) = med(key, "factor"), med(key, "cpu_factor")
+        intervals = [x for r in runs[key] for x in r.intervals]
+        ratio = "" if key == "phys" else f" = {w / phys_wall:.2f} | {c / phys_cpu:.2f} of physics"
         print(
-            f"  {name} {c.factor():6.1f}x | {c.cpu_factor():6.1f}x  = {c.factor() / phys:.2f} "
-            f"| {c.cpu_factor() / phys_cpu:.2f} of physics only  ({note})"
+            f"  {name} {w:6.1f}x [{w_lo:5.1f}-{w_hi:5.1f}] | {c:6.1f}x  "
+            f"{_per_cycle(intervals)}{ratio}\n      ({note})"
         )
+    print(f"at end {_load()}")
 
 
 def main() -> int:
@@ -230,6 +303,9 @@ def main() -> int:
         "--lockstep-seconds", type=float, default=30.0, help="simulated s per lockstep run"
     )
     ap.add_argument("--only", choices=("realtime", "lockstep"), help="one half of the bench")
+    ap.add_argument(
+        "--repeats", type=int, default=3, help="lockstep: interleaved repeats of each run"
+    )
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     out = ROOT / "out" / "bench"
@@ -240,7 +316,7 @@ def main() -> int:
         for sync in ("feedback", "timer"):
             realtime(args.seconds, sync, out)
     if args.only != "realtime":
-        lockstep_figures(args.lockstep_seconds, out)
+        lockstep_figures(args.lockstep_seconds, out, max(1, args.repeats))
     return 0
 
 

@@ -496,8 +496,10 @@ class DriveAxis:
         window (module docstring). Also advances the thermal model."""
         force = 0.0
         if self.state == AxisState.CLOSED_LOOP_CONTROL:
-            # The controller sees what the firmware sees: the encoder's estimate.
-            out = self.ctrl.step(self.encoder().vel, dt)
+            # The controller sees what the firmware sees: the encoder's estimate (encoder()'s
+            # velocity, without building the message every physics step).
+            vel = 0.0 if self.encoder_frozen else self._motor_vel()
+            out = self.ctrl.step(vel, dt)
             if out.error:
                 self.disarm(out.error, math.nan)
             else:
