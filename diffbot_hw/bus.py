@@ -107,7 +107,63 @@ def open_bus(config: BusConfig) -> can.BusABC:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         except OSError as exc:
             log.warning("remote bus %s: cannot set TCP_NODELAY: %s", config.channel, exc)
+        _buffer_reads(bus)
     return bus
+
+
+def _buffer_reads(bus: can.BusABC) -> None:
+    """Make the remote client read its websocket through a buffer (_BufferedWebSocket)."""
+    _buffer_websocket(getattr(getattr(bus, "remote_protocol", None), "_ws", None))
+
+
+def _buffer_websocket(ws: Any) -> None:
+    """Turn a python-can-remote WebSocket into a _BufferedWebSocket. Safe while another
+    thread reads it: the unbuffered reads take exactly a frame's bytes from the socket, so
+    the buffer starts empty at whatever point the next read begins."""
+    try:
+        from can_remote.websocket import WebSocket
+    except ImportError:
+        return
+    if type(ws) is WebSocket:
+        ws._rbuf = bytearray()
+        ws.__class__ = _buffered_websocket_class()
+
+
+_BUFFERED_WS: type | None = None
+
+
+def _buffered_websocket_class() -> type:
+    """python-can-remote's client WebSocket, reading the socket in large chunks.
+
+    Its own reader asks the socket for each frame's header, length and payload apart and
+    selects before every frame: three or four system calls a CAN frame, where a cycle's
+    feedback (several frames) arrives as one TCP segment (the plant sends it corked). This
+    subclass keeps what one recv returned and serves the frames from it: the same bytes,
+    the same frames, in order; select only when the buffer is empty."""
+    global _BUFFERED_WS
+    if _BUFFERED_WS is not None:
+        return _BUFFERED_WS
+    from can_remote.websocket import WebSocket, WebsocketClosed
+
+    class _BufferedWebSocket(WebSocket):
+        _rbuf: bytearray
+
+        def wait(self, timeout: float | None = None) -> bool:
+            return bool(self._rbuf) or super().wait(timeout)
+
+        def _read_exactly(self, n: int) -> bytearray:
+            buf = self._rbuf
+            while len(buf) < n:
+                chunk = self.socket.recv(65536)
+                if not chunk:
+                    raise WebsocketClosed(1006, "Socket closed unexpectedly")
+                buf += chunk
+            out = buf[:n]
+            del buf[:n]
+            return out
+
+    _BUFFERED_WS = _BufferedWebSocket
+    return _BUFFERED_WS
 
 
 class BusEventKind(Enum):
@@ -752,6 +808,10 @@ class BridgeHub:
             for proto in list(getattr(server, "clients", ())):
                 if getattr(proto, "bus", None) is port:
                     port._proto = proto
+                    # The client's commands of a cycle arrive as one segment (it sends
+                    # them corked): read them in one go, so that its handler thread hands
+                    # the local end both at once instead of a thread switch for each.
+                    _buffer_websocket(getattr(proto, "_ws", None))
                     return
 
     def close(self) -> None:

@@ -116,3 +116,26 @@ def test_the_hub_interface_needs_a_served_channel():
     assert can.interfaces.BACKENDS[HUB_INTERFACE][1] == "HubPort"
     with pytest.raises(can.CanInitializationError):
         can.Bus(interface=HUB_INTERFACE, channel="no-such-hub", ignore_config=True)
+
+
+def test_the_daemons_remote_client_reads_whole_batches_in_order(hub):
+    """open_bus's remote client (buffered reads) gets every frame of corked batches, in
+    order, also when a batch ends mid-frame in the buffer."""
+    from diffbot_hw.bus import BusConfig, open_bus
+
+    handle, local, _connect = hub
+    client = open_bus(BusConfig(interface="remote", channel=handle.url))
+    try:
+        assert type(client.remote_protocol._ws).__name__ == "_BufferedWebSocket"
+        _wait_bound(handle, 1)
+        sent = [_frame(i % 200) for i in range(300)]
+        for k in range(0, 300, 30):
+            with corked(local):
+                for f in sent[k : k + 30]:
+                    local.send(f)
+        assert _ids(_recv_n(client, 300)) == _ids(sent)
+        assert client.recv(0.2) is None
+        client.send(_frame(3))
+        assert _ids(_recv_n(local, 1)) == _ids([_frame(3)])
+    finally:
+        client.shutdown()
