@@ -662,9 +662,18 @@ def corked(bus: Any) -> contextlib.AbstractContextManager[None]:
     if hold is not None:
         return hold()
     sock = getattr(bus, "socket", None)
-    if _TCP_CORK is None or not isinstance(sock, socket.socket):
+    if not _is_tcp(sock):  # SocketCAN's socket, say: nothing to hold
         return contextlib.nullcontext()
     return _cork(sock)
+
+
+def _is_tcp(sock: Any) -> bool:
+    return (
+        _TCP_CORK is not None
+        and isinstance(sock, socket.socket)
+        and sock.family in (socket.AF_INET, socket.AF_INET6)
+        and sock.type == socket.SOCK_STREAM
+    )
 
 
 def _is_buffer_full(exc: can.CanOperationError) -> bool:
@@ -883,7 +892,7 @@ class _HubLocal(can.BusABC):
                 ports = [p for p in self._hub._ports if p._proto is not None and not p._dead]
             for port in ports:
                 sock = getattr(getattr(port._proto, "_ws", None), "socket", None)
-                if _TCP_CORK is not None and isinstance(sock, socket.socket):
+                if _is_tcp(sock):
                     stack.enter_context(_cork(sock))
             yield
 
