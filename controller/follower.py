@@ -177,9 +177,13 @@ class PathFollower:
     middle of a figure-eight).
 
     ``load_inertia``: the robot's mass properties for the wheel-load model of the traction
-    window (default ``inertia``). It describes the physical robot and is not replaced by
-    :meth:`set_inertia`: the paper's deliberately corrupted estimates (IV.A) must not
-    shrink or grow what the tyres can take.
+    window. It describes the physical robot and is not replaced by :meth:`set_inertia`:
+    the paper's deliberately corrupted estimates (IV.A) must not shrink or grow what the
+    tyres can take (with IV.A's first estimate, a quarter of the mass, the window starved
+    the wheels and stalled the robot at the start). Without it the loads are Table I's
+    robot's, which is allowed only when the estimate ``inertia`` is that robot too; any
+    other estimate with the traction window (``wheel_window = "ground"``) is refused
+    (ValueError): the follower cannot tell a corrupted estimate from a different robot.
 
     ``speed_plan``: a :class:`controller.speed_plan.SpeedPlan` of ``path`` (computed once,
     e.g. by :func:`controller.speed_plan.plan_speed`). With it the requested ``v_B,cl(t)``
@@ -201,9 +205,18 @@ class PathFollower:
         self.path = path
         if load_inertia is not None and not isinstance(load_inertia, Inertia):
             raise TypeError(f"expected Inertia, got {type(load_inertia).__name__}")
-        self._load_inertia = inertia if load_inertia is None else load_inertia
-        self.set_speed_plan(speed_plan)
         self.params = params if params is not None else FollowerParams()
+        if load_inertia is None:
+            if self.params.wheel_window == "ground" and inertia != TABLE_I_INERTIA:
+                raise ValueError(
+                    "PathFollower: the traction window (wheel_window 'ground') needs "
+                    "load_inertia, the physical robot's mass properties, when the estimate "
+                    f"is not Table I's robot (got {inertia}); pass load_inertia=inertia if "
+                    "the estimate is the true robot"
+                )
+            load_inertia = TABLE_I_INERTIA
+        self._load_inertia = load_inertia
+        self.set_speed_plan(speed_plan)
         self._inertia = inertia
         p = self.params
         self._ukf = EnvironmentUKF(

@@ -184,7 +184,12 @@ def test_command_always_finite_and_inside_limits(path, x, y, h, v, w, a, b, c, d
     lo1, hi1 = sorted((a, b))
     lo2, hi2 = sorted((c, d))
     limits = WheelLimits(lo1, hi1, lo2, hi2)
-    f = PathFollower(path, FollowerParams(feasibility_rule=rule, feasibility=feas), corrupted(4))
+    f = PathFollower(
+        path,
+        FollowerParams(feasibility_rule=rule, feasibility=feas),
+        corrupted(4),
+        load_inertia=TABLE_I_INERTIA,
+    )
     for k in range(3):
         cmd = f.step(RobotState(k * DT, x, y, h, v + 0.3 * k, w - 0.2 * k), limits, DT)
         assert math.isfinite(cmd.f_left) and math.isfinite(cmd.f_right)
@@ -255,6 +260,32 @@ class Run:
     t: list[float] = field(default_factory=list)
     err: list[float] = field(default_factory=list)
     env: list[tuple[float, float]] = field(default_factory=list)
+
+
+def test_traction_window_needs_the_physical_robot(path):
+    """A corrupted estimate without load_inertia is refused, not silently used for the
+    wheel loads: IV.A's first estimate (a quarter of the mass) gives a quarter of the loads
+    and so a quarter of the traction window."""
+    with pytest.raises(ValueError, match="load_inertia"):
+        PathFollower(path, FollowerParams(), corrupted(0))
+    # the paper's motor-only window needs no loads
+    PathFollower(path, FollowerParams(wheel_window="motor"), corrupted(0))
+    limits = WheelLimits(-300.0, 300.0, -300.0, 300.0)
+    state = RobotState(0.0, 0.0, 0.0, math.pi / 4, 0.0, 0.0)
+    # the estimate does not move the loads: statics of the Table I robot at rest
+    cmds = [
+        PathFollower(path, FollowerParams(), est, load_inertia=TABLE_I_INERTIA).step(
+            state, limits, DT
+        )
+        for est in (corrupted(0), corrupted(4))
+    ] + [PathFollower(path).step(state, limits, DT)]
+    for c in cmds:
+        total = c.load_left + c.load_right
+        assert total == pytest.approx(cmds[0].load_left + cmds[0].load_right)
+        assert c.load_left == pytest.approx(cmds[0].load_left)
+    # statics: the caster (x_c = -0.70 m) carries m g x_o / x_c of the 70 kg robot's weight
+    m, g, xo, xc = 70.0, 9.81, -0.17, -0.70
+    assert cmds[0].load_left + cmds[0].load_right == pytest.approx(m * g * (1 - xo / xc))
 
 
 def closed_loop(
