@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 from controller.feasibility import RULES
 
@@ -43,9 +44,20 @@ SETUP_A_SPEED = SpeedProfile(1.0, 0.5)
 SETUP_B_SPEED = SpeedProfile(1.5, 0.5)
 
 
+def _param(default: float, doc: str, **limits: float) -> Any:
+    """A field with the schema a config reader validates against (``doc`` and the limits
+    ``min``, ``max``, ``gt`` in the field's metadata, as ``diffbot_hw.settings.spec``
+    writes them): :class:`GroundParams` is the daemon's ``[ground]`` section itself, and
+    ``controller`` imports nothing of the project to declare it."""
+    return field(default=default, metadata={"doc": doc, **limits})
+
+
 @dataclass(frozen=True)
 class GroundParams:
     """What the ground allows (DESIGN.md, "What the ground allows"; not in the paper).
+
+    It is also the daemon's ``[ground]`` config section (its fields carry their schema),
+    except that the robot's ``com_height`` and ``caster_x`` are written in ``[robot]``.
 
     Robot geometry the wheel-load model needs (:mod:`controller.ground`):
     - ``com_height`` h [m]: the *effective* height of the centre of mass for load
@@ -55,7 +67,7 @@ class GroundParams:
       contact forces (tests/test_ground.py calibrates it).
     - ``caster_x`` x_c [m]: the caster's ground contact along {B}'s x (the PyBullet
       robot: swivel at -0.65 m, trail 0.05 m, trailing).
-    - ``gravity`` g [m/s^2].
+    - ``gravity`` g [m/s^2] (the plant's gravity when that is changed).
 
     Tyres and floor:
     - ``mu``: Coulomb friction tyre-floor (the PyBullet tyre: 2.5).
@@ -79,13 +91,17 @@ class GroundParams:
       driver's full one).
     """
 
-    com_height: float = 0.40
-    caster_x: float = -0.70
-    gravity: float = 9.81
-    mu: float = 2.5
-    min_wheel_load: float = 70.0
-    traction_margin: float = 0.55
-    motor_margin: float = 0.9
+    com_height: float = _param(0.40, "effective COM height for load transfer [m]", gt=0.0)
+    caster_x: float = _param(-0.70, "caster ground contact along {B}'s x [m]")
+    gravity: float = _param(9.81, "g [m/s^2]", gt=0.0)
+    mu: float = _param(2.5, "tyre-floor friction coefficient", gt=0.0)
+    min_wheel_load: float = _param(70.0, "planner's lift-off guard [N]", min=0.0)
+    traction_margin: float = _param(
+        0.55, "fraction of the friction circle the planner uses", gt=0.0, max=1.0
+    )
+    motor_margin: float = _param(
+        0.9, "fraction of the motor window (eq. 33) the planner uses", gt=0.0, max=1.0
+    )
 
     def __post_init__(self) -> None:
         for f in fields(self):

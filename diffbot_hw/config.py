@@ -8,7 +8,8 @@ bad key or value is reported with its dotted name, the value and what is allowed
 ``[bus]``        python-can: interface, channel, bitrate, ``[bus.kwargs]``.
 ``[robot]``      the controller's estimate of the robot: mass, inertia, COM, wheel track,
                  COM height and caster position (wheel loads).
-``[ground]``     tyre friction and the speed planner's margins (what the ground allows).
+``[ground]``     tyre friction, gravity and the speed planner's margins (what the ground
+                 allows): :class:`controller.params.GroundParams` itself.
 ``[axes.left]`` / ``[axes.right]``  one drive each: node id, direction, gearing, motor curve.
 ``[path]``       control-point file (relative to the config file) or the built-in figure-eight,
                  number of laps of a closed path.
@@ -45,7 +46,7 @@ from diffbot_hw.canlog import check_log_path
 from diffbot_hw.drive import WheelDrive
 from diffbot_hw.imu import ImuParams
 from diffbot_hw.loop import LoopOptions
-from diffbot_hw.settings import ConfigError, from_table, spec
+from diffbot_hw.settings import ConfigError, field_value, from_table, spec
 
 __all__ = [
     "AxisSection",
@@ -69,47 +70,28 @@ BusSection = BusConfig
 AxisSection = WheelDrive
 LoopSection = LoopOptions
 ImuSection = ImuParams
+GroundSection = GroundParams
+
+#: Fields of :class:`GroundParams` that describe the robot's body, not the floor: they are
+#: written in ``[robot]`` (beside the rest of its mass properties), never in ``[ground]``.
+ROBOT_GROUND_KEYS = ("com_height", "caster_x")
 
 
 @dataclasses.dataclass(frozen=True)
 class RobotSection:
-    """The controller's inertia estimate (Table I) and the wheel geometry."""
+    """The controller's inertia estimate (Table I) and the wheel geometry. ``[robot]`` also
+    takes ``com_height`` and ``caster_x`` (:data:`ROBOT_GROUND_KEYS`), declared once in
+    :class:`controller.params.GroundParams` and handed to it."""
 
     mass: float = spec(70.0, gt=0.0, doc="m [kg]")
     inertia: float = spec(21.0, gt=0.0, doc="I_o about the COM [kg m^2]")
     com_x: float = spec(-0.17, doc="x_o of the COM in {B} [m]")
     com_y: float = spec(0.10, doc="y_o of the COM in {B} [m]")
     track: float = spec(0.6, gt=0.0, doc="wheel separation [m]; wheels at y = +-track/2")
-    com_height: float = spec(
-        GroundParams.com_height, gt=0.0, doc="effective COM height for load transfer [m]"
-    )
-    caster_x: float = spec(GroundParams.caster_x, doc="caster ground contact along {B}'s x [m]")
     inertia_schedule: str = spec(
         "fixed",
         choices=("fixed", "paper"),
         doc="'paper': corrupt the estimate per lap as in IV.A (experiments)",
-    )
-
-
-@dataclasses.dataclass(frozen=True)
-class GroundSection:
-    """What the ground allows; see :class:`controller.params.GroundParams`."""
-
-    mu: float = spec(GroundParams.mu, gt=0.0, doc="tyre-floor friction coefficient")
-    min_wheel_load: float = spec(
-        GroundParams.min_wheel_load, min=0.0, doc="planner's lift-off guard [N]"
-    )
-    traction_margin: float = spec(
-        GroundParams.traction_margin,
-        gt=0.0,
-        max=1.0,
-        doc="fraction of the friction circle the planner uses",
-    )
-    motor_margin: float = spec(
-        GroundParams.motor_margin,
-        gt=0.0,
-        max=1.0,
-        doc="fraction of the motor window (eq. 33) the planner uses",
     )
 
 
@@ -161,7 +143,7 @@ class TelemetrySection:
 class DaemonConfig:
     bus: BusConfig
     robot: RobotSection
-    ground: GroundSection
+    ground: GroundParams  # [ground] with robot.com_height and robot.caster_x
     left: WheelDrive
     right: WheelDrive
     path: PathSection
@@ -217,8 +199,7 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
             f"config keys 'axes.left.node_id' and 'axes.right.node_id' are both "
             f"{left.node_id}: each drive needs its own node id"
         )
-    robot = from_table(RobotSection, doc.get("robot"), "robot")
-    ground = from_table(GroundSection, doc.get("ground"), "ground")
+    robot, ground = _robot_and_ground(doc.get("robot"), doc.get("ground"))
     ctrl_table = dict(doc.get("controller", {}) or {})
     kind = ctrl_table.pop("kind", "pitkanen")
     if kind not in CONTROLLER_KINDS:
@@ -239,11 +220,7 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
                 "config key 'controller.ground' is derived from '[ground]' and "
                 "'robot.com_height'/'robot.caster_x'; set those instead"
             )
-        ctrl_table["ground"] = {
-            "com_height": robot.com_height,
-            "caster_x": robot.caster_x,
-            **dataclasses.asdict(ground),
-        }
+        ctrl_table["ground"] = ground
     controller = from_table(controller_params_class(kind), ctrl_table, "controller")
     imu = None
     if "imu" in doc:
@@ -272,6 +249,27 @@ def parse_config(doc: Mapping[str, Any], base_dir: Path | str = ".") -> DaemonCo
         telemetry=from_table(TelemetrySection, doc.get("telemetry"), "telemetry"),
         base_dir=Path(base_dir),
         imu=imu,
+    )
+
+
+def _robot_and_ground(robot: Any, ground: Any) -> tuple[RobotSection, GroundParams]:
+    """``[robot]`` and ``[ground]``: the body's :data:`ROBOT_GROUND_KEYS` move from the
+    first into :class:`GroundParams`, each checked under its own key."""
+    for name, table in (("robot", robot), ("ground", ground)):
+        if table is not None and not isinstance(table, Mapping):
+            raise ConfigError(f"config section '{name}' must be a table, got {table!r}")
+    robot_table = dict(robot or {})
+    ground_table = dict(ground or {})
+    for key in ROBOT_GROUND_KEYS:
+        if key in ground_table:
+            raise ConfigError(
+                f"config key 'ground.{key}' describes the robot: set 'robot.{key}' instead"
+            )
+        if key in robot_table:
+            ground_table[key] = field_value(GroundParams, key, robot_table.pop(key), f"robot.{key}")
+    return (
+        from_table(RobotSection, robot_table, "robot"),
+        from_table(GroundParams, ground_table, "ground"),
     )
 
 

@@ -169,3 +169,16 @@ def test_ground_and_robot_keys_reach_the_follower_and_only_there() -> None:
         parse_config(merge(MINIMAL, {"controller": {"ground": {"mu": 0.8}}}))
     with pytest.raises(ConfigError, match="ground.traction_margin"):
         parse_config(merge(MINIMAL, {"ground": {"traction_margin": 1.5}}))
+    # one declaration: the [ground] section is the controller's GroundParams, the same
+    # object the follower gets
+    from controller.params import GroundParams
+
+    cfg = parse_config(doc)
+    assert isinstance(cfg.ground, GroundParams) and cfg.ground is cfg.controller.ground
+    # the body's keys are checked under [robot] and refused under [ground]
+    with pytest.raises(ConfigError, match=r"'robot\.com_height' = -0\.1: must be greater"):
+        parse_config(merge(MINIMAL, {"robot": {"com_height": -0.1}}))
+    with pytest.raises(ConfigError, match=r"'ground\.caster_x'.*'robot\.caster_x'"):
+        parse_config(merge(MINIMAL, {"ground": {"caster_x": -0.6}}))
+    with pytest.raises(ConfigError, match=r"'ground\.gravity' = 0\.0"):
+        parse_config(merge(MINIMAL, {"ground": {"gravity": 0.0}}))
