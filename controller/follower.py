@@ -187,10 +187,11 @@ class PathFollower:
 
     ``speed_plan``: a :class:`controller.speed_plan.SpeedPlan` of ``path`` (computed once,
     e.g. by :func:`controller.speed_plan.plan_speed`). With it the requested ``v_B,cl(t)``
-    stays the request but is capped, at the robot's path point ``speed_preview`` seconds
-    ahead, by the speed for which eq. (14) (``a_max tanh(k_bv e / 2)`` of the speed error
-    ``e``) produces the plan's acceleration (:meth:`_capped_speed`): a cap of ``v_limit``
-    alone would reach a braking point too fast by eq. 14's lag of ``2/(a_max k_bv)`` s.
+    stays the request but is capped, at the robot's path point (``speed_preview`` seconds
+    ahead, default 0), by the speed for which eq. (14) (``a_max tanh(k_bv e / 2)`` of the
+    speed error ``e``) produces the plan's acceleration (:meth:`_capped_speed`): a cap of
+    ``v_limit`` alone would reach a braking point too fast by eq. 14's lag of
+    ``2/(a_max k_bv)`` s.
     """
 
     def __init__(
@@ -270,23 +271,33 @@ class PathFollower:
         self._stop_at = distance
         self._stop_decel = decel
 
-    def _stop_speed(self, remaining: float) -> float:
-        """Largest v_B,cl [m/s] from which the robot still stops within ``remaining`` [m].
+    def _stop_speed(self, remaining: float, v: float) -> float:
+        """Largest v_B,cl [m/s] from which the robot at speed ``v`` [m/s] still stops within
+        ``remaining`` [m].
 
         Eq. (14) tracks v_B,cl like a first-order lag of time constant
         ``tau = 2 / (a_max k_bv)`` (its slope at zero error is ``a_max k_bv / 2``): while
         v_B,cl falls at ``d`` [m/s^2] the robot runs ``tau d`` faster than it, and once
-        v_B,cl is zero it coasts another ``tau^2 d``. Braking from ``v_B,cl + tau d`` thus
+        v_B,cl is zero it coasts another ``v tau``. Braking from ``v_B,cl + tau d`` thus
         takes ``(v_B,cl + tau d)^2 / (2 d) + tau^2 d / 2`` metres; solved for v_B,cl:
         ``d (sqrt(2 remaining / d - tau^2) - tau)``, zero where that is negative.
+
+        The last ``tau^2 d`` metres are that coast, which ends at the stop only for a robot
+        that arrives at ``tau d``. One that arrives slower (a speed plan that already
+        slowed it to a crawl) would halt short of the end (measured: 0.10 m on the open
+        hook at setup A). So within those metres the cap is ``remaining / tau - v``, the
+        v_B,cl under which eq. (14) keeps the robot on the coast ``v = remaining / tau``
+        (zero on it, as the formula at its start) and draws a slower robot onto it: every
+        robot closes the remaining distance with time constant tau.
         """
         p = self.params
         tau = 2.0 / (p.a_max * p.k_bv)
         d = self._stop_decel
         q = 2.0 * remaining / d - tau * tau
-        if q <= tau * tau:
-            return 0.0
-        return d * (math.sqrt(q) - tau)
+        if q > tau * tau:
+            return d * (math.sqrt(q) - tau)
+        coast = remaining / tau - v
+        return coast if coast > 0.0 else 0.0
 
     @property
     def travelled(self) -> float:
@@ -468,7 +479,7 @@ class PathFollower:
         if self._stop_at is not None:
             # The robot is hxc [m] ahead of the target along the path (eq. 10): stop it,
             # not the target, at the end.
-            v_cl = min(v_cl, self._stop_speed(self._stop_at - self.travelled - hxc))
+            v_cl = min(v_cl, self._stop_speed(self._stop_at - self.travelled - hxc, v))
         v_limit = math.nan
         if self._plan is not None and not at_end:
             s_robot = s + hxc + (v if v > 0.0 else 0.0) * p.speed_preview

@@ -79,13 +79,20 @@ class GroundParams:
       window is the driver's full one (the margins are the feedback's headroom).
 
     The two guards were chosen from PyBullet runs (``fastest`` / ``fastest_slippery``
-    scenarios, three laps, true pose; flying lap, RMS / max cross-track error):
-    N_min 50 N: 14.00 s, 22 / 100 mm; 60 N: 14.06 s, 10 / 49 mm; 70 N: 14.22 s,
-    2.6 / 4.4 mm (mu 2.5, where lift-off binds). At mu 0.8 friction binds: traction
-    margin 0.85: 15.19 s, 30 / 128 mm; 0.7: 15.26 s, 21 / 92 mm; 0.62: 15.35 s,
-    10 / 46 mm; 0.55: 15.49 s, 2.3 / 4.5 mm. On the rigid-body plant (tyres that never
-    slip) 50 N already tracks to 1 mm: the plant's wheels need the headroom, not the
-    controller.
+    scenarios, true pose; flying lap, RMS / max cross-track error). With the follower's
+    old 0.1 s ``speed_preview`` (three laps): N_min 50 N: 14.00 s, 22 / 100 mm; 60 N:
+    14.06 s, 10 / 49 mm; 70 N: 14.22 s, 2.6 / 4.4 mm (mu 2.5, where lift-off binds).
+    At mu 0.8 friction binds. With the preview 0 (four laps; share of cycles in which
+    a tyre of the plant slips): traction margin 0.55: 15.13 s, 2.4 / 4.6 mm, no slip;
+    0.6: 14.87 s, 2.5 / 4.8 mm, no slip; 0.65: 14.68 s, 2.5 / 4.8 mm, no slip; 0.7:
+    14.52 s, 2.5 / 4.6 mm, no slip; 0.8: 14.33 s, 2.1 / 3.9 mm, slip 1.7 %; 0.9:
+    14.63 s, 26 / 104 mm, slip 3.8 %; 1.0: 15.12 s, 44 / 137 mm, slip 8.0 %. The
+    plant's tyres begin to slip between 0.7 and 0.8 of the nominal circle (the caster's
+    swivel and the body's roll are not in the quasi-static model); 0.6 keeps a quarter
+    below that onset. (The older choice 0.55 was made with the preview, whose early
+    braking and catching up had 0.62 track at 10 / 46 mm.) On the rigid-body plant
+    (tyres that never slip) 50 N already tracks to 1 mm: the plant's wheels need the
+    headroom, not the controller.
     - ``motor_margin`` in (0, 1]: fraction of the motor window (eq. 33) the speed planner
       plans with, leaving the rest to the feedback (the controller's own window is the
       driver's full one).
@@ -97,7 +104,7 @@ class GroundParams:
     mu: float = _param(2.5, "tyre-floor friction coefficient", gt=0.0)
     min_wheel_load: float = _param(70.0, "planner's lift-off guard [N]", min=0.0)
     traction_margin: float = _param(
-        0.55, "fraction of the friction circle the planner uses", gt=0.0, max=1.0
+        0.6, "fraction of the friction circle the planner uses", gt=0.0, max=1.0
     )
     motor_margin: float = _param(
         0.9, "fraction of the motor window (eq. 33) the planner uses", gt=0.0, max=1.0
@@ -185,7 +192,13 @@ class FollowerParams:
     the speed profile with ``plan`` (:class:`PlanParams`,
     :func:`controller.speed_plan.plan_for_follower`) and hands it to the follower.
     ``speed_preview`` [s]: with a speed plan (:mod:`controller.speed_plan`) the cap on
-    ``v_B,cl`` is read this far ahead of the robot, to cover eq. (14)'s lag.
+    ``v_B,cl`` is read this far ahead of the robot. Default 0: the cap already undoes
+    eq. (14)'s lag with the plan's acceleration, and any preview makes the robot track
+    the plan shifted that far ahead, i.e. brake early into every turn. Measured on the
+    PyBullet plant (``fastest`` / ``fastest_slippery``, four laps, true pose; flying
+    laps, plan bounds 13.88 / 15.12 s): preview 0.1 s 14.22 / 15.47 s, 0.05 s 14.04 /
+    15.29 s, 0.02 s 13.95 / 15.19 s, 0 13.89 / 15.13 s, with RMS 2.2-2.8 mm, max
+    4.3-5.0 mm, no slip and the plant's smallest wheel load 67 N (61 N at 0.1 s) at 0.
 
     Switches (the paper's ablations): ``estimate_environment`` (False: ``f_env = 0``),
     ``feasibility`` (False: plain per-wheel saturation, Fig. 8 right), ``feasibility_rule``
@@ -217,7 +230,7 @@ class FollowerParams:
     plan: PlanParams = field(default_factory=PlanParams)
     speed_planner: bool = False
     wheel_window: str = "ground"
-    speed_preview: float = 0.1
+    speed_preview: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -62,14 +62,16 @@ def test_setup_b_request_capped_by_the_plan_tracks_to_the_millimetre() -> None:
     assert min_load > 0.0
 
 
-# Measured: flying lap 14.22 s against a 13.88 s plan (mu 2.5), 15.47 s against 15.12 s
-# (mu 0.8); RMS 0.4 mm, max 1.0-1.1 mm.
+# Measured: flying lap 13.86 s against a 13.88 s plan (mu 2.5), 14.84 s against 14.86 s
+# (mu 0.8); RMS 0.4 mm, max 1.0-1.1 mm. The robot runs 2-3 mm/s above the plan, which it
+# may: the plan carries the motor and traction margins, the follower's windows do not.
+# (With the former 0.1 s speed preview it braked early into every turn: 14.22 / 15.47 s.)
 @pytest.mark.parametrize("mu", [2.5, 0.8])
 def test_fastest_request_drives_the_plan(mu: float) -> None:
     laps, plan, min_load = _laps(SpeedProfile(6.0, 0.0), GroundParams(mu=mu))
     assert len(laps) == 2
     flying = laps[1]
-    assert plan.lap_time <= flying[0] <= 1.06 * plan.lap_time, (flying, plan.lap_time)
+    assert 0.99 * plan.lap_time <= flying[0] <= 1.01 * plan.lap_time, (flying, plan.lap_time)
     for t, rms, mx in laps:
         assert rms <= 0.003 and mx <= 0.01, (t, rms, mx)
     assert min_load > 0.0
@@ -97,5 +99,11 @@ def test_curvature_jumps_at_setup_a(make) -> None:
         if s.t > 5.0 and abs(s.v) < 0.003:
             break
     assert follower.travelled > (1.9 * path.length if path.closed else 0.95 * path.length)
+    if not path.closed:
+        # at rest at the end, within the daemon's default finish_distance (0.05 m): the
+        # plan's crawl into the end must not halt the robot short of it (it did, 0.10 m)
+        end = path.at(path.length)
+        assert path.length - follower.travelled < 0.05
+        assert math.hypot(s.x - end.x, s.y - end.y) < 0.05
     e = np.array(err)
     assert np.sqrt(np.mean(e**2)) <= 0.015 and e.max() <= 0.05

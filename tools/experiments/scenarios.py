@@ -241,10 +241,6 @@ SCENARIOS.update(
             "A_hook", "setup A, IV.A corruption, speed planner, open hook (3 m straight, "
             "r = 1.5 m quarter circle, 3 m straight) ending at rest", "A",
             controller={"speed_planner": True}, path="hook.json",
-            # the follower's end-of-path cap (set_stop) brings the target to rest 0.10 m
-            # before the end when the plan has already slowed the robot to a crawl, which
-            # the default 0.05 m would never count as the end
-            loop={"finish_distance": 0.15},
         ),
         "ukf_paper": Scenario(
             "ukf_paper",
