@@ -36,6 +36,7 @@ Time. ``v_B,cl(t)`` is evaluated at ``t`` since the first :meth:`step`.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from controller.accelerations import (
@@ -49,7 +50,7 @@ from controller.accelerations import (
 )
 from controller.allocation import resultant, wheel_forces
 from controller.feasibility import FeasibilityCase, Window, fit_forces, saturate
-from controller.ground import traction_limits, wheel_loads
+from controller.ground import delivered_acceleration, traction_limits, wheel_loads
 from controller.params import FollowerParams
 from controller.path import BezierPath
 from controller.spatial import TABLE_I_INERTIA, Inertia, bias_force_scalar
@@ -252,6 +253,7 @@ class PathFollower:
         self._acc = (0.0, 0.0)  # (alpha_ddot, a) measured over the last cycle
         self._uf: tuple[float, float, float] | None = None  # filtered model input
         self._env = (0.0, 0.0)
+        self._env_hist: deque[tuple[float, tuple[float, float]]] = deque()
         self._ukf.reset()
         self._stop_at: float | None = None
         self._stop_decel = 0.5
@@ -403,6 +405,8 @@ class PathFollower:
             # A slipping wheel's speed is not the body's: (v, ω) differences would feed
             # the UKF accelerations that never happened (1000 N m swings on the plant).
             # Neither the filtered measurement nor the estimate takes this interval.
+            if state.slip and not prev.slip:
+                self._rewind_environment(state.t)
             return
         inertia = self._inertia
         z0 = (state.omega - prev.omega) / h
@@ -426,6 +430,31 @@ class PathFollower:
         if not (math.isfinite(z0) and math.isfinite(z1)):
             return
         self._env = self._ukf.step(z0, z1, u[0], u[1], u[2], inertia)
+        if self.params.slip_rewind > 0.0:
+            hist = self._env_hist
+            hist.append((state.t, self._env))
+            while len(hist) > 1 and hist[1][0] <= state.t - self.params.slip_rewind:
+                hist.popleft()
+
+    def _rewind_environment(self, t: float) -> None:
+        """At the start of a slip, go back to the estimate of ``slip_rewind`` seconds ago.
+
+        The slip flag rises a few cycles after what caused it (the estimator's filter and
+        threshold), and those cycles' measurements (a wheel meeting an edge, 170 rad/s^2)
+        have already pulled the estimate: held through the slip, such an estimate pushed
+        the robot 0.3 m/s over its request for two seconds after a 5 cm step
+        (``obstacles_5cm``, fx_env held at -46 N). The estimate from before the event is
+        the one to hold; the UKF restarts from it when the slip ends."""
+        hist = self._env_hist
+        if self.params.slip_rewind <= 0.0 or not hist:
+            return
+        t_then, env = hist[0]
+        if t_then > t - self.params.slip_rewind:
+            return  # not enough history (a slip right after the start)
+        self._ukf.set_estimate(*env)
+        self._env = env
+        self._zf = self._uf = None
+        hist.clear()
 
     def step(self, state: RobotState, limits: WheelLimits, dt: float) -> Command:
         """One control cycle (steps 1-9); ``dt`` [s] is the control period."""
@@ -512,13 +541,15 @@ class PathFollower:
         lo1, hi1, lo2, hi2 = limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi
         n1 = n2 = t1 = t2 = math.nan
         if p.wheel_window == "ground":
-            # Loads at the acceleration measured over the last cycle (what the wheels
-            # actually deliver; the demanded one, before feasibility scaling, would
-            # predict unloading that never happens), with the COM's acceleration of
+            # Loads at the acceleration the last cycle's wheel forces give the robot
+            # (controller.ground, "Which acceleration"), with the COM's acceleration of
             # controller.ground.com_acceleration written out; no braking credit.
             li = self._load_inertia
             xo, yo_l = li.x_o, li.y_o
-            add_m, a_m = self._acc
+            if p.load_acceleration == "measured":
+                add_m, a_m = self._acc
+            else:
+                add_m, a_m = delivered_acceleration(*self._prev_cl, v, w, li)
             w2 = w * w
             a_x = a_m - add_m * yo_l - w2 * xo
             a_y = add_m * xo + w * v - w2 * yo_l

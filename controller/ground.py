@@ -30,11 +30,21 @@ planner's ``traction_margin``; the follower uses the full circle). A lifted whee
 (:mod:`controller.speed_plan`): here the window shrinks continuously with the load, so
 the feasibility step sees no jump as a wheel unloads.
 
-The follower evaluates the loads at the acceleration measured over the last cycle
-(what the wheels delivered), not at the one it is about to demand: the demand before
-feasibility scaling (eq. 14 saturated at a_max, the orientation spring) predicts an
-unloading that never happens and starves the feedback (measured on the rigid-body
-plant at the "fastest" request: 65 mm RMS with the demanded, 6 mm with the measured).
+Which acceleration. Load transfer is the moment of the floor's forces, so the loads
+follow the acceleration those forces give the body. The follower takes it from the
+wheel forces it commanded in the last cycle, which are the floor's longitudinal forces
+while the tyres grip, through the constrained 2x2 model of III.H on the physical
+robot's inertia (:func:`delivered_acceleration`). Not from the one it is about to
+demand: the demand before feasibility scaling (eq. 14 saturated at a_max, the
+orientation spring) predicts an unloading that never happens and starves the feedback
+(measured on the rigid-body plant at the "fastest" request: 65 mm RMS with the demanded,
+6 mm with the measured acceleration). And not from the accelerations differenced from
+the measured speeds (``load_acceleration = "measured"``, the earlier choice), which
+are the body's only while the floor is the only thing that pushes it: a wheel meeting
+a 5 cm step turns the encoders' yaw rate by 1.7 rad/s in one cycle, the differenced
+170 rad/s^2 predicted -1481 N on the right wheel, its window collapsed to zero, the
+left wheel alone drove and the two windows then collapsed in turn every cycle until the
+robot rolled over (``obstacles_5cm``, without the IMU, at the first cuboid).
 """
 
 from __future__ import annotations
@@ -44,7 +54,21 @@ import math
 from controller.params import GroundParams
 from controller.spatial import Inertia
 
-__all__ = ["com_acceleration", "wheel_loads", "traction_limits"]
+__all__ = ["com_acceleration", "delivered_acceleration", "wheel_loads", "traction_limits"]
+
+
+def delivered_acceleration(
+    tau: float, f_x: float, v: float, omega: float, inertia: Inertia
+) -> tuple[float, float]:
+    """``(alpha_ddot [rad/s^2], a [m/s^2])`` of {B} under the wheels' resultant ``tau``
+    [Nm], ``f_x`` [N] (eq. 31) at ``v`` [m/s], ``omega`` [rad/s]: the constrained 2x2
+    forward dynamics of III.H (DESIGN.md), ``[[I_B, -m y_o], [-m y_o, m]] [alpha_ddot, a]
+    = [tau, f_x] - b_top2`` with ``b = [m x_o v omega, -m x_o omega^2]``, no environment."""
+    m, xo, yo, ib = inertia.m, inertia.x_o, inertia.y_o, inertia.I_b
+    rt = tau - m * xo * v * omega
+    rx = f_x + m * xo * omega * omega
+    det = m * ib - m * m * yo * yo  # = m I_o
+    return (m * rt + m * yo * rx) / det, (m * yo * rt + ib * rx) / det
 
 
 def com_acceleration(

@@ -14,6 +14,7 @@ __all__ = [
     "PlanParams",
     "FollowerParams",
     "WHEEL_WINDOWS",
+    "LOAD_ACCELERATIONS",
     "SETUP_A_SPEED",
     "SETUP_B_SPEED",
     "UKF_MODELS",
@@ -21,6 +22,7 @@ __all__ = [
 
 UKF_MODELS = ("constrained", "paper")
 WHEEL_WINDOWS = ("ground", "motor")
+LOAD_ACCELERATIONS = ("delivered", "measured")
 
 
 @dataclass(frozen=True)
@@ -200,6 +202,16 @@ class FollowerParams:
     15.29 s, 0.02 s 13.95 / 15.19 s, 0 13.89 / 15.13 s, with RMS 2.2-2.8 mm, max
     4.3-5.0 mm, no slip and the plant's smallest wheel load 67 N (61 N at 0.1 s) at 0.
 
+    ``load_acceleration``: where the traction window's wheel loads take the body's
+    acceleration from (:mod:`controller.ground`, "Which acceleration"): ``"delivered"``
+    (default), the last cycle's wheel forces through the 2x2 model on ``load_inertia``;
+    ``"measured"``, the speeds' differences (the earlier choice: a wheel meeting a 5 cm
+    step gave -1481 N on the other and the robot rolled over, ``obstacles_5cm``).
+    ``slip_rewind`` [s]: at the start of a slip (:class:`controller.follower.RobotState`
+    ``slip``) the environmental estimate goes back to its value this long ago, which
+    the measurements that raised the flag have not yet pulled; 0 holds the estimate
+    where the flag found it.
+
     Switches (the paper's ablations): ``estimate_environment`` (False: ``f_env = 0``),
     ``feasibility`` (False: plain per-wheel saturation, Fig. 8 right), ``feasibility_rule``
     (``"robust"`` | ``"paper"``), ``ukf_model`` (``"constrained"`` | ``"paper"``).
@@ -231,6 +243,8 @@ class FollowerParams:
     speed_planner: bool = False
     wheel_window: str = "ground"
     speed_preview: float = 0.0
+    load_acceleration: str = "delivered"
+    slip_rewind: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -269,6 +283,13 @@ class FollowerParams:
             raise ValueError(
                 f"wheel_window must be one of {WHEEL_WINDOWS}, got {self.wheel_window!r}"
             )
+        if self.load_acceleration not in LOAD_ACCELERATIONS:
+            raise ValueError(
+                f"load_acceleration must be one of {LOAD_ACCELERATIONS}, "
+                f"got {self.load_acceleration!r}"
+            )
+        if self.slip_rewind < 0.0:
+            raise ValueError(f"FollowerParams.slip_rewind must be >= 0 s, got {self.slip_rewind}")
         if self.speed_preview < 0.0:
             raise ValueError(
                 f"FollowerParams.speed_preview must be >= 0 s, got {self.speed_preview}"

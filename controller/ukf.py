@@ -194,6 +194,13 @@ class EnvironmentUKF:
             self._scalar.x0 = self._scalar.x1 = 0.0
             self._scalar.p = (self._p_init, 0.0, 0.0, self._p_init)
 
+    def set_estimate(self, tau_env: float, fx_env: float) -> None:
+        """Put the estimate at ``(tau_env [Nm], f_x,env [N])``, covariance unchanged (the
+        follower's rewind at the start of a slip)."""
+        self._ukf.x = np.array([tau_env, fx_env], dtype=float)
+        if self._scalar is not None:
+            self._scalar.x0, self._scalar.x1 = float(tau_env), float(fx_env)
+
     @property
     def estimate(self) -> tuple[float, float]:
         """Current ``(tau_env [Nm], f_x,env [N])``."""

@@ -288,6 +288,52 @@ def test_traction_window_needs_the_physical_robot(path):
     assert cmds[0].load_left + cmds[0].load_right == pytest.approx(m * g * (1 - xo / xc))
 
 
+@pytest.mark.parametrize("source", ["delivered", "measured"])
+def test_an_encoder_spike_at_a_step_does_not_empty_a_wheel_window(path, source):
+    """A wheel meeting a 5 cm step turned the encoders' yaw rate from -0.1 to 1.6 rad/s in
+    one cycle (PyBullet, ``obstacles_5cm``). The differenced 170 rad/s^2 is not what the
+    floor's forces did; loads from the forces the wheels were commanded keep both windows
+    open (the wheel forces of a robot cruising at 1.45 m/s are far below its tyres'
+    limits), loads from the differenced speeds empty the right wheel's."""
+    follower = PathFollower(path, FollowerParams(load_acceleration=source))
+    limits = WheelLimits(-300.0, 300.0, -300.0, 300.0)
+    s0 = 2.0
+    for k in range(6):
+        pt = path.at(s0 + 1.45 * k * DT)
+        w = -0.1 if k < 5 else 1.6  # the spike in the last cycle
+        cmd = follower.step(RobotState(k * DT, pt.x, pt.y, pt.alpha, 1.45, w), limits, DT)
+    if source == "delivered":
+        assert min(cmd.load_left, cmd.load_right) > 50.0, (cmd.load_left, cmd.load_right)
+        assert min(cmd.traction_left, cmd.traction_right) > 100.0
+    else:
+        assert cmd.load_right < 0.0 and cmd.traction_right == 0.0
+
+
+@pytest.mark.parametrize("rewind", [0.1, 0.0])
+def test_a_slip_holds_the_estimate_from_before_what_raised_it(path, rewind):
+    """Three cycles of an impact (-10 m/s^2, not yet flagged) pull the UKF; when the slip
+    flag rises, the estimate held through the slip is the one of ``slip_rewind`` before
+    (0: where the flag found it)."""
+    follower = PathFollower(path, FollowerParams(slip_rewind=rewind))
+    limits = WheelLimits(-300.0, 300.0, -300.0, 300.0)
+    est, v = [], 1.0
+    for k in range(40):
+        if 30 <= k < 33:
+            v -= 0.1
+        pt = path.at(2.0 + 0.01 * k)
+        follower.step(RobotState(k * DT, pt.x, pt.y, pt.alpha, v, 0.0, slip=k >= 33), limits, DT)
+        est.append(follower.environment_estimate)
+    # the last update before the flag was at k = 32; 0.1 s before it, k = 22
+    before, pulled = est[22], est[32]
+    assert abs(pulled[1] - before[1]) > 20.0  # the impact moved f_x,env
+    held = est[33:]
+    assert all(h == held[0] for h in held)  # nothing learnt while slipping
+    if rewind > 0.0:
+        assert held[0] == pytest.approx(before, abs=1e-9)
+    else:
+        assert held[0] == pytest.approx(pulled, abs=1e-9)
+
+
 def closed_loop(
     path,
     stall: float,

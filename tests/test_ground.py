@@ -12,9 +12,14 @@ import pybullet as pb
 import pytest
 from conftest import pybullet_floor
 
-from controller.ground import com_acceleration, traction_limits, wheel_loads
+from controller.ground import (
+    com_acceleration,
+    delivered_acceleration,
+    traction_limits,
+    wheel_loads,
+)
 from controller.params import GroundParams
-from controller.spatial import TABLE_I_INERTIA, Inertia
+from controller.spatial import TABLE_I_INERTIA, Inertia, inverse_dynamics
 from sim.robot import RobotParams, SimRobot
 from sim.scenario import SimConfig
 
@@ -88,6 +93,20 @@ def test_com_acceleration_matches_rigid_body_kinematics() -> None:
     ref = (c * acx + s * acy, -s * acx + c * acy)
     got = com_acceleration(a, wd, v[k], w[k], inertia)
     assert got == pytest.approx(ref, abs=2e-3)
+
+
+@pytest.mark.parametrize(
+    "inertia", [TABLE_I_INERTIA, Inertia(40.0, 9.0, 0.12, -0.2)], ids=["table-I", "other"]
+)
+@pytest.mark.parametrize(
+    "add, a, v, w",
+    [(0.0, 0.0, 0.0, 0.0), (1.3, -0.7, 1.2, 0.8), (-4.0, 2.0, 3.1, -1.9), (0.5, 0.0, -0.4, 2.5)],
+)
+def test_delivered_acceleration_inverts_the_inverse_dynamics(inertia, add, a, v, w) -> None:
+    """Forward dynamics of the wheels' resultant against eq. (24)'s inverse dynamics on the
+    3x3 spatial inertia (controller.spatial), whose lateral row is the constraint force."""
+    tau, fx, _ = inverse_dynamics(inertia, add, a, v, w)
+    assert delivered_acceleration(tau, fx, v, w, inertia) == pytest.approx((add, a), abs=1e-9)
 
 
 def test_traction_limits_are_the_friction_circle_with_load_shared_lateral_force() -> None:

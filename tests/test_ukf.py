@@ -48,6 +48,22 @@ def test_fast_filter_equals_stock_filterpy(model):
         np.testing.assert_allclose(fast.covariance, stock.covariance, rtol=1e-7, atol=1e-9)
 
 
+def test_set_estimate_moves_the_mean_of_both_filters_alike():
+    fast = EnvironmentUKF()
+    stock = EnvironmentUKF(fast=False)
+    rng = np.random.default_rng(4)
+    for k in range(30):
+        if k == 10:
+            for f in (fast, stock):
+                f.set_estimate(12.5, -30.0)
+                assert f.estimate == (12.5, -30.0)
+        z = rng.normal(size=2)
+        u = rng.normal(scale=50.0, size=3)
+        a = fast.step(z[0], z[1], *u, TABLE_I_INERTIA)
+        b = stock.step(z[0], z[1], *u, TABLE_I_INERTIA)
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-7)
+
+
 def test_converges_to_constant_environment_with_true_inertia():
     ukf = EnvironmentUKF()
     env = (12.0, -35.0)
