@@ -128,3 +128,26 @@ def test_curvature_jumps_on_the_plant(tmp_path, name, laps) -> None:
     assert lap_contact(c, -math.inf, math.inf)["slip_share"] == 0.0
     e = cte[np.isfinite(cte)]
     assert np.sqrt(np.mean(e**2)) <= 0.015 and e.max() <= 0.05, (np.sqrt(np.mean(e**2)), e.max())
+
+
+# Measured (PyBullet, 8 s, no IMU so no slip flag intervenes): with the loads from the
+# delivered acceleration the robot crosses the first 5 cm cuboid (s = 2.1 m) and is at
+# s = 8.1 m, {B} lifted 0.06 m, max cross-track 50 mm; with the differenced speeds a wheel's
+# window collapses at the edge and the robot rolls over at t = 4.82 s.
+@pytest.mark.parametrize("source", ["delivered", "measured"])
+def test_a_wheel_meeting_a_step_keeps_its_traction_window(tmp_path, source) -> None:
+    from dataclasses import replace
+
+    from tools.experiments.metrics import read_telemetry
+
+    sc = replace(SCENARIOS["obstacles_5cm"], imu=None)
+    run = run_scenario(
+        sc, tmp_path, laps=1, duration=8.0, overrides={"controller": {"load_acceleration": source}}
+    )
+    tel = read_telemetry(run.csv)
+    if source == "measured":
+        assert run.tipped, run.z_range
+        return
+    assert not run.tipped and run.reason.startswith("duration"), run.reason
+    assert tel["target_s"][-1] > 6.0  # past the first cuboid and on along the path
+    assert np.nanmax(tel["cross_track_error"]) < 0.1
