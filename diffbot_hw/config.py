@@ -267,10 +267,17 @@ def _robot_and_ground(robot: Any, ground: Any) -> tuple[RobotSection, GroundPara
             )
         if key in robot_table:
             ground_table[key] = field_value(GroundParams, key, robot_table.pop(key), f"robot.{key}")
-    return (
-        from_table(RobotSection, robot_table, "robot"),
-        from_table(GroundParams, ground_table, "ground"),
-    )
+    robot_section = from_table(RobotSection, robot_table, "robot")
+    try:
+        return robot_section, from_table(GroundParams, ground_table, "ground")
+    except ConfigError as exc:
+        # GroundParams' own checks (e.g. caster_x != 0) name the field: name its key
+        for key in ROBOT_GROUND_KEYS:
+            if f"GroundParams.{key}" in str(exc):
+                raise ConfigError(
+                    f"config key 'robot.{key}' = {ground_table[key]!r}: {exc.__cause__}"
+                ) from exc
+        raise
 
 
 def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None) -> DaemonConfig:

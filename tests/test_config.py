@@ -180,5 +180,7 @@ def test_ground_and_robot_keys_reach_the_follower_and_only_there() -> None:
         parse_config(merge(MINIMAL, {"robot": {"com_height": -0.1}}))
     with pytest.raises(ConfigError, match=r"'ground\.caster_x'.*'robot\.caster_x'"):
         parse_config(merge(MINIMAL, {"ground": {"caster_x": -0.6}}))
+    with pytest.raises(ConfigError, match=r"'robot\.caster_x' = 0\.0: .*must not be 0"):
+        parse_config(merge(MINIMAL, {"robot": {"caster_x": 0.0}}))
     with pytest.raises(ConfigError, match=r"'ground\.gravity' = 0\.0"):
         parse_config(merge(MINIMAL, {"ground": {"gravity": 0.0}}))
