@@ -36,6 +36,7 @@ Time. ``v_B,cl(t)`` is evaluated at ``t`` since the first :meth:`step`.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from controller.accelerations import (
@@ -49,7 +50,7 @@ from controller.accelerations import (
 )
 from controller.allocation import resultant, wheel_forces
 from controller.feasibility import FeasibilityCase, Window, fit_forces, saturate
-from controller.ground import traction_limits, wheel_loads
+from controller.ground import delivered_acceleration, traction_limits, wheel_loads
 from controller.params import FollowerParams
 from controller.path import BezierPath
 from controller.spatial import TABLE_I_INERTIA, Inertia, bias_force_scalar
@@ -177,16 +178,21 @@ class PathFollower:
     middle of a figure-eight).
 
     ``load_inertia``: the robot's mass properties for the wheel-load model of the traction
-    window (default ``inertia``). It describes the physical robot and is not replaced by
-    :meth:`set_inertia`: the paper's deliberately corrupted estimates (IV.A) must not
-    shrink or grow what the tyres can take.
+    window. It describes the physical robot and is not replaced by :meth:`set_inertia`:
+    the paper's deliberately corrupted estimates (IV.A) must not shrink or grow what the
+    tyres can take (with IV.A's first estimate, a quarter of the mass, the window starved
+    the wheels and stalled the robot at the start). Without it the loads are Table I's
+    robot's, which is allowed only when the estimate ``inertia`` is that robot too; any
+    other estimate with the traction window (``wheel_window = "ground"``) is refused
+    (ValueError): the follower cannot tell a corrupted estimate from a different robot.
 
     ``speed_plan``: a :class:`controller.speed_plan.SpeedPlan` of ``path`` (computed once,
     e.g. by :func:`controller.speed_plan.plan_speed`). With it the requested ``v_B,cl(t)``
-    stays the request but is capped, at the robot's path point ``speed_preview`` seconds
-    ahead, by the speed for which eq. (14) (``a_max tanh(k_bv e / 2)`` of the speed error
-    ``e``) produces the plan's acceleration (:meth:`_capped_speed`): a cap of ``v_limit``
-    alone would reach a braking point too fast by eq. 14's lag of ``2/(a_max k_bv)`` s.
+    stays the request but is capped, at the robot's path point (``speed_preview`` seconds
+    ahead, default 0), by the speed for which eq. (14) (``a_max tanh(k_bv e / 2)`` of the
+    speed error ``e``) produces the plan's acceleration (:meth:`_capped_speed`): a cap of
+    ``v_limit`` alone would reach a braking point too fast by eq. 14's lag of
+    ``2/(a_max k_bv)`` s.
     """
 
     def __init__(
@@ -201,9 +207,18 @@ class PathFollower:
         self.path = path
         if load_inertia is not None and not isinstance(load_inertia, Inertia):
             raise TypeError(f"expected Inertia, got {type(load_inertia).__name__}")
-        self._load_inertia = inertia if load_inertia is None else load_inertia
-        self.set_speed_plan(speed_plan)
         self.params = params if params is not None else FollowerParams()
+        if load_inertia is None:
+            if self.params.wheel_window == "ground" and inertia != TABLE_I_INERTIA:
+                raise ValueError(
+                    "PathFollower: the traction window (wheel_window 'ground') needs "
+                    "load_inertia, the physical robot's mass properties, when the estimate "
+                    f"is not Table I's robot (got {inertia}); pass load_inertia=inertia if "
+                    "the estimate is the true robot"
+                )
+            load_inertia = TABLE_I_INERTIA
+        self._load_inertia = load_inertia
+        self.set_speed_plan(speed_plan)
         self._inertia = inertia
         p = self.params
         self._ukf = EnvironmentUKF(
@@ -238,6 +253,7 @@ class PathFollower:
         self._acc = (0.0, 0.0)  # (alpha_ddot, a) measured over the last cycle
         self._uf: tuple[float, float, float] | None = None  # filtered model input
         self._env = (0.0, 0.0)
+        self._env_hist: deque[tuple[float, tuple[float, float]]] = deque()
         self._ukf.reset()
         self._stop_at: float | None = None
         self._stop_decel = 0.5
@@ -257,23 +273,33 @@ class PathFollower:
         self._stop_at = distance
         self._stop_decel = decel
 
-    def _stop_speed(self, remaining: float) -> float:
-        """Largest v_B,cl [m/s] from which the robot still stops within ``remaining`` [m].
+    def _stop_speed(self, remaining: float, v: float) -> float:
+        """Largest v_B,cl [m/s] from which the robot at speed ``v`` [m/s] still stops within
+        ``remaining`` [m].
 
         Eq. (14) tracks v_B,cl like a first-order lag of time constant
         ``tau = 2 / (a_max k_bv)`` (its slope at zero error is ``a_max k_bv / 2``): while
         v_B,cl falls at ``d`` [m/s^2] the robot runs ``tau d`` faster than it, and once
-        v_B,cl is zero it coasts another ``tau^2 d``. Braking from ``v_B,cl + tau d`` thus
+        v_B,cl is zero it coasts another ``v tau``. Braking from ``v_B,cl + tau d`` thus
         takes ``(v_B,cl + tau d)^2 / (2 d) + tau^2 d / 2`` metres; solved for v_B,cl:
         ``d (sqrt(2 remaining / d - tau^2) - tau)``, zero where that is negative.
+
+        The last ``tau^2 d`` metres are that coast, which ends at the stop only for a robot
+        that arrives at ``tau d``. One that arrives slower (a speed plan that already
+        slowed it to a crawl) would halt short of the end (measured: 0.10 m on the open
+        hook at setup A). So within those metres the cap is ``remaining / tau - v``, the
+        v_B,cl under which eq. (14) keeps the robot on the coast ``v = remaining / tau``
+        (zero on it, as the formula at its start) and draws a slower robot onto it: every
+        robot closes the remaining distance with time constant tau.
         """
         p = self.params
         tau = 2.0 / (p.a_max * p.k_bv)
         d = self._stop_decel
         q = 2.0 * remaining / d - tau * tau
-        if q <= tau * tau:
-            return 0.0
-        return d * (math.sqrt(q) - tau)
+        if q > tau * tau:
+            return d * (math.sqrt(q) - tau)
+        coast = remaining / tau - v
+        return coast if coast > 0.0 else 0.0
 
     @property
     def travelled(self) -> float:
@@ -379,6 +405,8 @@ class PathFollower:
             # A slipping wheel's speed is not the body's: (v, ω) differences would feed
             # the UKF accelerations that never happened (1000 N m swings on the plant).
             # Neither the filtered measurement nor the estimate takes this interval.
+            if state.slip and not prev.slip:
+                self._rewind_environment(state.t)
             return
         inertia = self._inertia
         z0 = (state.omega - prev.omega) / h
@@ -402,6 +430,31 @@ class PathFollower:
         if not (math.isfinite(z0) and math.isfinite(z1)):
             return
         self._env = self._ukf.step(z0, z1, u[0], u[1], u[2], inertia)
+        if self.params.slip_rewind > 0.0:
+            hist = self._env_hist
+            hist.append((state.t, self._env))
+            while len(hist) > 1 and hist[1][0] <= state.t - self.params.slip_rewind:
+                hist.popleft()
+
+    def _rewind_environment(self, t: float) -> None:
+        """At the start of a slip, go back to the estimate of ``slip_rewind`` seconds ago.
+
+        The slip flag rises a few cycles after what caused it (the estimator's filter and
+        threshold), and those cycles' measurements (a wheel meeting an edge, 170 rad/s^2)
+        have already pulled the estimate: held through the slip, such an estimate pushed
+        the robot 0.3 m/s over its request for two seconds after a 5 cm step
+        (``obstacles_5cm``, fx_env held at -46 N). The estimate from before the event is
+        the one to hold; the UKF restarts from it when the slip ends."""
+        hist = self._env_hist
+        if self.params.slip_rewind <= 0.0 or not hist:
+            return
+        t_then, env = hist[0]
+        if t_then > t - self.params.slip_rewind:
+            return  # not enough history (a slip right after the start)
+        self._ukf.set_estimate(*env)
+        self._env = env
+        self._zf = self._uf = None
+        hist.clear()
 
     def step(self, state: RobotState, limits: WheelLimits, dt: float) -> Command:
         """One control cycle (steps 1-9); ``dt`` [s] is the control period."""
@@ -455,7 +508,7 @@ class PathFollower:
         if self._stop_at is not None:
             # The robot is hxc [m] ahead of the target along the path (eq. 10): stop it,
             # not the target, at the end.
-            v_cl = min(v_cl, self._stop_speed(self._stop_at - self.travelled - hxc))
+            v_cl = min(v_cl, self._stop_speed(self._stop_at - self.travelled - hxc, v))
         v_limit = math.nan
         if self._plan is not None and not at_end:
             s_robot = s + hxc + (v if v > 0.0 else 0.0) * p.speed_preview
@@ -488,13 +541,15 @@ class PathFollower:
         lo1, hi1, lo2, hi2 = limits.left_lo, limits.left_hi, limits.right_lo, limits.right_hi
         n1 = n2 = t1 = t2 = math.nan
         if p.wheel_window == "ground":
-            # Loads at the acceleration measured over the last cycle (what the wheels
-            # actually deliver; the demanded one, before feasibility scaling, would
-            # predict unloading that never happens), with the COM's acceleration of
+            # Loads at the acceleration the last cycle's wheel forces give the robot
+            # (controller.ground, "Which acceleration"), with the COM's acceleration of
             # controller.ground.com_acceleration written out; no braking credit.
             li = self._load_inertia
             xo, yo_l = li.x_o, li.y_o
-            add_m, a_m = self._acc
+            if p.load_acceleration == "measured":
+                add_m, a_m = self._acc
+            else:
+                add_m, a_m = delivered_acceleration(*self._prev_cl, v, w, li)
             w2 = w * w
             a_x = a_m - add_m * yo_l - w2 * xo
             a_y = add_m * xo + w * v - w2 * yo_l

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 from controller.feasibility import RULES
 
@@ -13,6 +14,7 @@ __all__ = [
     "PlanParams",
     "FollowerParams",
     "WHEEL_WINDOWS",
+    "LOAD_ACCELERATIONS",
     "SETUP_A_SPEED",
     "SETUP_B_SPEED",
     "UKF_MODELS",
@@ -20,6 +22,7 @@ __all__ = [
 
 UKF_MODELS = ("constrained", "paper")
 WHEEL_WINDOWS = ("ground", "motor")
+LOAD_ACCELERATIONS = ("delivered", "measured")
 
 
 @dataclass(frozen=True)
@@ -43,9 +46,20 @@ SETUP_A_SPEED = SpeedProfile(1.0, 0.5)
 SETUP_B_SPEED = SpeedProfile(1.5, 0.5)
 
 
+def _param(default: float, doc: str, **limits: float) -> Any:
+    """A field with the schema a config reader validates against (``doc`` and the limits
+    ``min``, ``max``, ``gt`` in the field's metadata, as ``diffbot_hw.settings.spec``
+    writes them): :class:`GroundParams` is the daemon's ``[ground]`` section itself, and
+    ``controller`` imports nothing of the project to declare it."""
+    return field(default=default, metadata={"doc": doc, **limits})
+
+
 @dataclass(frozen=True)
 class GroundParams:
     """What the ground allows (DESIGN.md, "What the ground allows"; not in the paper).
+
+    It is also the daemon's ``[ground]`` config section (its fields carry their schema),
+    except that the robot's ``com_height`` and ``caster_x`` are written in ``[robot]``.
 
     Robot geometry the wheel-load model needs (:mod:`controller.ground`):
     - ``com_height`` h [m]: the *effective* height of the centre of mass for load
@@ -55,7 +69,7 @@ class GroundParams:
       contact forces (tests/test_ground.py calibrates it).
     - ``caster_x`` x_c [m]: the caster's ground contact along {B}'s x (the PyBullet
       robot: swivel at -0.65 m, trail 0.05 m, trailing).
-    - ``gravity`` g [m/s^2].
+    - ``gravity`` g [m/s^2] (the plant's gravity when that is changed).
 
     Tyres and floor:
     - ``mu``: Coulomb friction tyre-floor (the PyBullet tyre: 2.5).
@@ -67,25 +81,36 @@ class GroundParams:
       window is the driver's full one (the margins are the feedback's headroom).
 
     The two guards were chosen from PyBullet runs (``fastest`` / ``fastest_slippery``
-    scenarios, three laps, true pose; flying lap, RMS / max cross-track error):
-    N_min 50 N: 14.00 s, 22 / 100 mm; 60 N: 14.06 s, 10 / 49 mm; 70 N: 14.22 s,
-    2.6 / 4.4 mm (mu 2.5, where lift-off binds). At mu 0.8 friction binds: traction
-    margin 0.85: 15.19 s, 30 / 128 mm; 0.7: 15.26 s, 21 / 92 mm; 0.62: 15.35 s,
-    10 / 46 mm; 0.55: 15.49 s, 2.3 / 4.5 mm. On the rigid-body plant (tyres that never
-    slip) 50 N already tracks to 1 mm: the plant's wheels need the headroom, not the
-    controller.
+    scenarios, true pose; flying lap, RMS / max cross-track error). With the follower's
+    old 0.1 s ``speed_preview`` (three laps): N_min 50 N: 14.00 s, 22 / 100 mm; 60 N:
+    14.06 s, 10 / 49 mm; 70 N: 14.22 s, 2.6 / 4.4 mm (mu 2.5, where lift-off binds).
+    At mu 0.8 friction binds. With the preview 0 (four laps; share of cycles in which
+    a tyre of the plant slips): traction margin 0.55: 15.13 s, 2.4 / 4.6 mm, no slip;
+    0.6: 14.87 s, 2.5 / 4.8 mm, no slip; 0.65: 14.68 s, 2.5 / 4.8 mm, no slip; 0.7:
+    14.52 s, 2.5 / 4.6 mm, no slip; 0.8: 14.33 s, 2.1 / 3.9 mm, slip 1.7 %; 0.9:
+    14.63 s, 26 / 104 mm, slip 3.8 %; 1.0: 15.12 s, 44 / 137 mm, slip 8.0 %. The
+    plant's tyres begin to slip between 0.7 and 0.8 of the nominal circle (the caster's
+    swivel and the body's roll are not in the quasi-static model); 0.6 keeps a quarter
+    below that onset. (The older choice 0.55 was made with the preview, whose early
+    braking and catching up had 0.62 track at 10 / 46 mm.) On the rigid-body plant
+    (tyres that never slip) 50 N already tracks to 1 mm: the plant's wheels need the
+    headroom, not the controller.
     - ``motor_margin`` in (0, 1]: fraction of the motor window (eq. 33) the speed planner
       plans with, leaving the rest to the feedback (the controller's own window is the
       driver's full one).
     """
 
-    com_height: float = 0.40
-    caster_x: float = -0.70
-    gravity: float = 9.81
-    mu: float = 2.5
-    min_wheel_load: float = 70.0
-    traction_margin: float = 0.55
-    motor_margin: float = 0.9
+    com_height: float = _param(0.40, "effective COM height for load transfer [m]", gt=0.0)
+    caster_x: float = _param(-0.70, "caster ground contact along {B}'s x [m]")
+    gravity: float = _param(9.81, "g [m/s^2]", gt=0.0)
+    mu: float = _param(2.5, "tyre-floor friction coefficient", gt=0.0)
+    min_wheel_load: float = _param(70.0, "planner's lift-off guard [N]", min=0.0)
+    traction_margin: float = _param(
+        0.6, "fraction of the friction circle the planner uses", gt=0.0, max=1.0
+    )
+    motor_margin: float = _param(
+        0.9, "fraction of the motor window (eq. 33) the planner uses", gt=0.0, max=1.0
+    )
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -169,7 +194,23 @@ class FollowerParams:
     the speed profile with ``plan`` (:class:`PlanParams`,
     :func:`controller.speed_plan.plan_for_follower`) and hands it to the follower.
     ``speed_preview`` [s]: with a speed plan (:mod:`controller.speed_plan`) the cap on
-    ``v_B,cl`` is read this far ahead of the robot, to cover eq. (14)'s lag.
+    ``v_B,cl`` is read this far ahead of the robot. Default 0: the cap already undoes
+    eq. (14)'s lag with the plan's acceleration, and any preview makes the robot track
+    the plan shifted that far ahead, i.e. brake early into every turn. Measured on the
+    PyBullet plant (``fastest`` / ``fastest_slippery``, four laps, true pose; flying
+    laps, plan bounds 13.88 / 15.12 s): preview 0.1 s 14.22 / 15.47 s, 0.05 s 14.04 /
+    15.29 s, 0.02 s 13.95 / 15.19 s, 0 13.89 / 15.13 s, with RMS 2.2-2.8 mm, max
+    4.3-5.0 mm, no slip and the plant's smallest wheel load 67 N (61 N at 0.1 s) at 0.
+
+    ``load_acceleration``: where the traction window's wheel loads take the body's
+    acceleration from (:mod:`controller.ground`, "Which acceleration"): ``"delivered"``
+    (default), the last cycle's wheel forces through the 2x2 model on ``load_inertia``;
+    ``"measured"``, the speeds' differences (the earlier choice: a wheel meeting a 5 cm
+    step gave -1481 N on the other and the robot rolled over, ``obstacles_5cm``).
+    ``slip_rewind`` [s]: at the start of a slip (:class:`controller.follower.RobotState`
+    ``slip``) the environmental estimate goes back to its value this long ago, which
+    the measurements that raised the flag have not yet pulled; 0 holds the estimate
+    where the flag found it.
 
     Switches (the paper's ablations): ``estimate_environment`` (False: ``f_env = 0``),
     ``feasibility`` (False: plain per-wheel saturation, Fig. 8 right), ``feasibility_rule``
@@ -201,7 +242,9 @@ class FollowerParams:
     plan: PlanParams = field(default_factory=PlanParams)
     speed_planner: bool = False
     wheel_window: str = "ground"
-    speed_preview: float = 0.1
+    speed_preview: float = 0.0
+    load_acceleration: str = "delivered"
+    slip_rewind: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -240,6 +283,13 @@ class FollowerParams:
             raise ValueError(
                 f"wheel_window must be one of {WHEEL_WINDOWS}, got {self.wheel_window!r}"
             )
+        if self.load_acceleration not in LOAD_ACCELERATIONS:
+            raise ValueError(
+                f"load_acceleration must be one of {LOAD_ACCELERATIONS}, "
+                f"got {self.load_acceleration!r}"
+            )
+        if self.slip_rewind < 0.0:
+            raise ValueError(f"FollowerParams.slip_rewind must be >= 0 s, got {self.slip_rewind}")
         if self.speed_preview < 0.0:
             raise ValueError(
                 f"FollowerParams.speed_preview must be >= 0 s, got {self.speed_preview}"

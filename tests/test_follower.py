@@ -184,7 +184,12 @@ def test_command_always_finite_and_inside_limits(path, x, y, h, v, w, a, b, c, d
     lo1, hi1 = sorted((a, b))
     lo2, hi2 = sorted((c, d))
     limits = WheelLimits(lo1, hi1, lo2, hi2)
-    f = PathFollower(path, FollowerParams(feasibility_rule=rule, feasibility=feas), corrupted(4))
+    f = PathFollower(
+        path,
+        FollowerParams(feasibility_rule=rule, feasibility=feas),
+        corrupted(4),
+        load_inertia=TABLE_I_INERTIA,
+    )
     for k in range(3):
         cmd = f.step(RobotState(k * DT, x, y, h, v + 0.3 * k, w - 0.2 * k), limits, DT)
         assert math.isfinite(cmd.f_left) and math.isfinite(cmd.f_right)
@@ -255,6 +260,78 @@ class Run:
     t: list[float] = field(default_factory=list)
     err: list[float] = field(default_factory=list)
     env: list[tuple[float, float]] = field(default_factory=list)
+
+
+def test_traction_window_needs_the_physical_robot(path):
+    """A corrupted estimate without load_inertia is refused, not silently used for the
+    wheel loads: IV.A's first estimate (a quarter of the mass) gives a quarter of the loads
+    and so a quarter of the traction window."""
+    with pytest.raises(ValueError, match="load_inertia"):
+        PathFollower(path, FollowerParams(), corrupted(0))
+    # the paper's motor-only window needs no loads
+    PathFollower(path, FollowerParams(wheel_window="motor"), corrupted(0))
+    limits = WheelLimits(-300.0, 300.0, -300.0, 300.0)
+    state = RobotState(0.0, 0.0, 0.0, math.pi / 4, 0.0, 0.0)
+    # the estimate does not move the loads: statics of the Table I robot at rest
+    cmds = [
+        PathFollower(path, FollowerParams(), est, load_inertia=TABLE_I_INERTIA).step(
+            state, limits, DT
+        )
+        for est in (corrupted(0), corrupted(4))
+    ] + [PathFollower(path).step(state, limits, DT)]
+    for c in cmds:
+        total = c.load_left + c.load_right
+        assert total == pytest.approx(cmds[0].load_left + cmds[0].load_right)
+        assert c.load_left == pytest.approx(cmds[0].load_left)
+    # statics: the caster (x_c = -0.70 m) carries m g x_o / x_c of the 70 kg robot's weight
+    m, g, xo, xc = 70.0, 9.81, -0.17, -0.70
+    assert cmds[0].load_left + cmds[0].load_right == pytest.approx(m * g * (1 - xo / xc))
+
+
+@pytest.mark.parametrize("source", ["delivered", "measured"])
+def test_an_encoder_spike_at_a_step_does_not_empty_a_wheel_window(path, source):
+    """A wheel meeting a 5 cm step turned the encoders' yaw rate from -0.1 to 1.6 rad/s in
+    one cycle (PyBullet, ``obstacles_5cm``). The differenced 170 rad/s^2 is not what the
+    floor's forces did; loads from the forces the wheels were commanded keep both windows
+    open (the wheel forces of a robot cruising at 1.45 m/s are far below its tyres'
+    limits), loads from the differenced speeds empty the right wheel's."""
+    follower = PathFollower(path, FollowerParams(load_acceleration=source))
+    limits = WheelLimits(-300.0, 300.0, -300.0, 300.0)
+    s0 = 2.0
+    for k in range(6):
+        pt = path.at(s0 + 1.45 * k * DT)
+        w = -0.1 if k < 5 else 1.6  # the spike in the last cycle
+        cmd = follower.step(RobotState(k * DT, pt.x, pt.y, pt.alpha, 1.45, w), limits, DT)
+    if source == "delivered":
+        assert min(cmd.load_left, cmd.load_right) > 50.0, (cmd.load_left, cmd.load_right)
+        assert min(cmd.traction_left, cmd.traction_right) > 100.0
+    else:
+        assert cmd.load_right < 0.0 and cmd.traction_right == 0.0
+
+
+@pytest.mark.parametrize("rewind", [0.1, 0.0])
+def test_a_slip_holds_the_estimate_from_before_what_raised_it(path, rewind):
+    """Three cycles of an impact (-10 m/s^2, not yet flagged) pull the UKF; when the slip
+    flag rises, the estimate held through the slip is the one of ``slip_rewind`` before
+    (0: where the flag found it)."""
+    follower = PathFollower(path, FollowerParams(slip_rewind=rewind))
+    limits = WheelLimits(-300.0, 300.0, -300.0, 300.0)
+    est, v = [], 1.0
+    for k in range(40):
+        if 30 <= k < 33:
+            v -= 0.1
+        pt = path.at(2.0 + 0.01 * k)
+        follower.step(RobotState(k * DT, pt.x, pt.y, pt.alpha, v, 0.0, slip=k >= 33), limits, DT)
+        est.append(follower.environment_estimate)
+    # the last update before the flag was at k = 32; 0.1 s before it, k = 22
+    before, pulled = est[22], est[32]
+    assert abs(pulled[1] - before[1]) > 20.0  # the impact moved f_x,env
+    held = est[33:]
+    assert all(h == held[0] for h in held)  # nothing learnt while slipping
+    if rewind > 0.0:
+        assert held[0] == pytest.approx(before, abs=1e-9)
+    else:
+        assert held[0] == pytest.approx(pulled, abs=1e-9)
 
 
 def closed_loop(
