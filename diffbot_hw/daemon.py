@@ -296,6 +296,10 @@ class Daemon:
                     transform=filler,
                     forward=fox.put if fox is not None else None,
                 )
+                if fox is not None:
+                    telemetry.on_drained = fox.kick  # the records it forwarded, in the same gap
+            # Each cycle's items are written right after it (background.py: "Why kick").
+            kick = tuple(w.kick for w in (telemetry, fox, can_log) if w is not None)
             loop = ControlLoop(
                 left,
                 right,
@@ -308,8 +312,8 @@ class Daemon:
                 pose_source=self.pose_source if cfg.pose.source == "external" else None,
                 truth_source=self.truth_source,
                 telemetry=telemetry if telemetry is not None else fox,
-                on_cycle=self._cycle_hook(follower, run_clock),
-                on_settle=run_clock.cycle,
+                on_cycle=self._cycle_hook(follower, run_clock, kick),
+                on_settle=_kicking(run_clock.cycle, kick, cfg.loop.period),
                 # The clock the bus stamps frames with: feedback ages are differences of
                 # the two (an injected simulated-time clock in lockstep experiments).
                 clock=bus.clock,
@@ -410,7 +414,10 @@ class Daemon:
             self._close(telemetry, can_log, bus, result, fox)
 
     def _cycle_hook(
-        self, follower: PathFollower, run_clock: RunClock | None = None
+        self,
+        follower: PathFollower,
+        run_clock: RunClock | None = None,
+        kick: Sequence[Callable[[], None]] = (),
     ) -> Callable[[float, Command, float], None]:
         schedule = self.cfg.robot.inertia_schedule == "paper"
         base = Inertia(
@@ -418,6 +425,8 @@ class Daemon:
         )
         user = self.on_cycle
         last_lap = [0]
+        last_kick = [-math.inf]
+        period = self.cfg.loop.period
 
         def hook(t: float, cmd: Command, travelled: float) -> None:
             if run_clock is not None:
@@ -429,6 +438,16 @@ class Daemon:
                 log.info("lap %d: inertia estimate now %s", cmd.laps, follower.inertia)
             if user is not None:
                 user(t, cmd, travelled)
+            if kick:
+                # Paced in real time, the writers run in the idle time after the cycle
+                # (background.py, "Why kick"). Faster than real time (lockstep) there is
+                # no idle time: kicked writers would only contend with the next cycle, so
+                # there they write at their interval, in batches.
+                now = time.monotonic()
+                if now - last_kick[0] >= 0.5 * period:
+                    for k in kick:
+                        k()
+                last_kick[0] = now
 
         return hook
 
@@ -462,6 +481,26 @@ class Daemon:
         else:
             for node in (self.cfg.left.node_id, self.cfg.right.node_id):
                 bus.unregister(node)
+
+
+def _kicking(
+    fn: Callable[[float], None], kick: Sequence[Callable[[], None]], period: float
+) -> Callable[[float], None]:
+    """``fn``, then the writers' kicks when paced in real time (see ``Daemon._cycle_hook``):
+    a settle cycle's frames are written after it too."""
+    if not kick:
+        return fn
+    last = [-math.inf]
+
+    def call(t: float) -> None:
+        fn(t)
+        now = time.monotonic()
+        if now - last[0] >= 0.5 * period:
+            for k in kick:
+                k()
+        last[0] = now
+
+    return call
 
 
 def _open_foxglove(cfg: DaemonConfig, run_clock: RunClock) -> FoxgloveLog | None:
