@@ -26,8 +26,19 @@ passes (:class:`RunClock` keeps the daemon's). The writer reads no clock for a t
 
 Loss. With an MCAP file nothing is dropped (the queue is unbounded, as for the CSV). Live
 only, the queue holds at most ``live_queue`` items and drops the oldest, counted in
-:attr:`FoxgloveLog.dropped`; the server's per-client backlog (``message_backlog_size``)
-likewise drops a slow client's oldest messages inside the SDK and never blocks.
+:attr:`FoxgloveLog.dropped`. Past the queue, what can be counted is counted: every message
+handed to the live server (:attr:`FoxgloveLog.live_sent`). The server's per-client backlog
+(``message_backlog_size``) drops a slow viewer's oldest messages inside the SDK and never
+blocks; foxglove-sdk 0.30 reports that drop to no caller (no counter, no callback; only a
+rate-limited warning in its own Rust log, which reaches Python logging only if
+``foxglove.set_log_level`` ran before any sink started), so a viewer's loss is
+``live_sent`` less what it received, known only at the viewer (bench/telemetry.py prints
+both).
+
+Sinks. The file and the live view are two contexts (``foxglove.Context``) with the same channels
+(:class:`_Topic`): a message is built once and logged on each, on the live one only while a
+viewer is subscribed. So a viewer that subscribes to ``/scene`` late gets the static scene
+again without it landing in the file a second time: the file holds it once.
 
 Shared with ``sim`` (``diffbot-sim --foxglove``): this module imports no controller code,
 only :mod:`diffbot_hw.background` and :mod:`diffbot_hw.telemetry` of ours.
@@ -243,25 +254,75 @@ _BLUE = Color(r=0.2, g=0.45, b=0.9, a=1.0)
 _RED = Color(r=0.9, g=0.15, b=0.1, a=1.0)
 
 
-class _Channels:
-    """The channels of one run on one context, and how each item becomes messages."""
+class _Topic:
+    """One topic on each of the run's contexts: the file's and the live view's.
 
-    def __init__(self, context: foxglove.Context, columns: Sequence[str]) -> None:
+    Two contexts, not one with both sinks: a message logged on a context goes to all of its
+    sinks (the SDK names no sink of a client from Python), and what only a viewer needs,
+    the static scene again for one that subscribed late, must not land in the file a
+    second time. A message is built once and logged on each; the live channel only while
+    a viewer is subscribed to it (a cheap check), so a live view nobody watches costs
+    nothing but the check.
+    """
+
+    __slots__ = ("file", "live", "live_sent")
+
+    def __init__(self, make: Callable[[foxglove.Context], Any], file_ctx, live_ctx) -> None:
+        self.file = None if file_ctx is None else make(file_ctx)
+        self.live = None if live_ctx is None else make(live_ctx)
+        self.live_sent = 0  # messages handed to the live server (a viewer subscribed)
+
+    def log(self, msg: Any, log_time: int) -> None:
+        if self.file is not None:
+            self.file.log(msg, log_time=log_time)
+        live = self.live
+        if live is not None and live.has_sinks():
+            live.log(msg, log_time=log_time)
+            self.live_sent += 1
+
+    def log_live(self, msg: Any, log_time: int) -> bool:
+        """To the live view only; False when no viewer is subscribed."""
+        live = self.live
+        if live is None or not live.has_sinks():
+            return False
+        live.log(msg, log_time=log_time)
+        self.live_sent += 1
+        return True
+
+
+class _Channels:
+    """The channels of one run, on the file's context and/or the live view's, and how each
+    item becomes messages."""
+
+    def __init__(
+        self,
+        file_ctx: foxglove.Context | None,
+        live_ctx: foxglove.Context | None,
+        columns: Sequence[str],
+    ) -> None:
         self.columns = tuple(columns)
         self._encode = _record_encoder(self.columns)
         index = {c: i for i, c in enumerate(self.columns)}
         self._pose = tuple(index.get(c) for c in ("x", "y", "heading"))
         self._target = tuple(index.get(c) for c in ("target_x", "target_y", "target_heading"))
         self._truth = tuple(index.get(c) for c in ("true_x", "true_y", "true_heading"))
-        self.tf = FrameTransformChannel(TF, context=context)
-        self.scene = SceneUpdateChannel(SCENE, context=context)
-        self.truth = PoseInFrameChannel(TRUTH, context=context)
-        self.log = LogChannel(LOG, context=context)
-        self.cycle = foxglove.Channel(CYCLE, schema=record_schema(columns), context=context)
-        self.rx = foxglove.Channel(CAN_RX, schema=frame_schema(), context=context)
-        self.tx = foxglove.Channel(CAN_TX, schema=frame_schema(), context=context)
-        self.rate = foxglove.Channel(CAN_RATE, schema=_rate_schema(), context=context)
+        cycle_schema = record_schema(columns)
+
+        def topic(make: Callable[[foxglove.Context], Any]) -> _Topic:
+            return _Topic(make, file_ctx, live_ctx)
+
+        self.tf = topic(lambda c: FrameTransformChannel(TF, context=c))
+        self.scene = topic(lambda c: SceneUpdateChannel(SCENE, context=c))
+        self.truth = topic(lambda c: PoseInFrameChannel(TRUTH, context=c))
+        self.log = topic(lambda c: LogChannel(LOG, context=c))
+        self.cycle = topic(lambda c: foxglove.Channel(CYCLE, schema=cycle_schema, context=c))
+        self.rx = topic(lambda c: foxglove.Channel(CAN_RX, schema=frame_schema(), context=c))
+        self.tx = topic(lambda c: foxglove.Channel(CAN_TX, schema=frame_schema(), context=c))
+        self.rate = topic(lambda c: foxglove.Channel(CAN_RATE, schema=_rate_schema(), context=c))
+        #: messages logged per topic (each once, whatever the number of sinks)
         self.counts: collections.Counter[str] = collections.Counter()
+        #: static scenes sent again to the live view for viewers that subscribed late
+        self.resent = 0
         self._rate_end: int | None = None
         self._rate_n = [0, 0]
         self.static: Scene | None = None
@@ -359,12 +420,11 @@ class _Channels:
         self._scene_ns = max(self._scene_ns, ns)
 
     def resend_static(self) -> None:
-        """The static scene once more (a viewer subscribed late), at the latest /scene time.
-        It also lands in the MCAP file: one more /scene message per late subscription."""
+        """The static scene once more, to the live view only (a viewer subscribed late), at
+        the latest /scene time; the file has it once, from :meth:`_scene`."""
         if self.static is not None:
             ns = self._scene_ns
-            self.scene.log(self.static_update(_stamp(ns)), log_time=ns)
-            self.counts[SCENE] += 1
+            self.resent += self.scene.log_live(self.static_update(_stamp(ns)), log_time=ns)
 
     def static_update(self, stamp: Timestamp) -> SceneUpdate:
         """The path and the footprint as one SceneUpdate (also re-sent to late viewers)."""
@@ -540,8 +600,10 @@ class FoxgloveLog(BackgroundWriter):
         self._looks = 0
         self.resend_static = False
         self._forwarding: list[tuple[logging.Handler, tuple[str, ...]]] = []
-        self._context = foxglove.Context()
-        self.channels = _Channels(self._context, columns)
+        # one context per sink (see _Topic): the file's and the live view's
+        self._file_context = foxglove.Context() if self.path is not None else None
+        self._live_context = foxglove.Context() if live_port is not None else None
+        self.channels = _Channels(self._file_context, self._live_context, columns)
         self._mcap = None
         self.server = None
         try:
@@ -550,7 +612,7 @@ class FoxgloveLog(BackgroundWriter):
                 self._mcap = foxglove.open_mcap(
                     self.path,
                     allow_overwrite=True,
-                    context=self._context,
+                    context=self._file_context,
                     writer_options=MCAPWriteOptions(profile="", compression_threads=0),
                 )
                 if metadata:
@@ -560,7 +622,7 @@ class FoxgloveLog(BackgroundWriter):
                     name=name,
                     host="127.0.0.1",
                     port=live_port,
-                    context=self._context,
+                    context=self._live_context,
                     server_listener=_Listener(self),
                     message_backlog_size=live_queue,
                 )
@@ -616,8 +678,17 @@ class FoxgloveLog(BackgroundWriter):
 
     @property
     def counts(self) -> dict[str, int]:
-        """Messages logged so far per topic."""
+        """Messages logged so far per topic (each once: the file holds exactly these)."""
         return dict(self.channels.counts)
+
+    @property
+    def live_sent(self) -> int:
+        """Messages handed to the live server for subscribed viewers (static scenes resent
+        to late viewers included). What a viewer receives is this less what the server's
+        per-client backlog dropped, which the SDK does not report (see the module's Loss)."""
+        ch = self.channels
+        topics = (ch.tf, ch.scene, ch.truth, ch.log, ch.cycle, ch.rx, ch.tx, ch.rate)
+        return sum(t.live_sent for t in topics)
 
     # -- writer thread ----------------------------------------------------------------------
 

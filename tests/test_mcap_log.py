@@ -239,10 +239,12 @@ def test_live_only_queue_is_bounded_and_counts_what_it_dropped() -> None:
     assert log.counts[mcap_log.CYCLE] == 50
 
 
-def test_a_viewer_that_subscribes_late_still_gets_the_path() -> None:
+def test_a_viewer_that_subscribes_late_still_gets_the_path(tmp_path) -> None:
+    """... live, while the file holds the static scene once (the resend is the viewer's)."""
     from foxglove_client import FoxgloveClient
 
-    log = FoxgloveLog(live_port=0, flush_interval=0.005)
+    path = tmp_path / "late.mcap"
+    log = FoxgloveLog(path, live_port=0, flush_interval=0.005)
     client = None
     try:
         log.set_scene(0.0, Scene(path=((0.0, 0.0), (2.0, 1.0)), closed=False))
@@ -268,3 +270,9 @@ def test_a_viewer_that_subscribes_late_still_gets_the_path() -> None:
         if client is not None:
             client.close()
         log.close()
+    assert log.channels.resent >= 1  # the viewer's copy went out
+    _, messages = read_back(path)
+    in_file = [m.data for m in messages[mcap_log.SCENE]]
+    assert sum(b"footprint" in d for d in in_file) == 1
+    assert len(in_file) == log.counts[mcap_log.SCENE] == i + 1  # the static scene + a target each
+    assert log.live_sent >= len(scenes)
