@@ -73,7 +73,7 @@ from diffbot_hw.motor import Axis, AxisSample
 from diffbot_hw.odometry import GyroOdometry, GyroOdometryState, Pose, WheelOdometry
 from diffbot_hw.settings import check_fields, spec
 from diffbot_hw.telemetry import COLUMNS, TelemetryWriter
-from diffbot_hw.timing import CycleStats
+from diffbot_hw.timing import CycleStats, position_at
 
 log = logging.getLogger(__name__)
 
@@ -280,6 +280,8 @@ class ControlLoop:
         self.settle_cycles = 0
         self._settle_total = round(imu.params.settle * options.rate_hz) if imu else 0
         self._gyro_dropped = False  # the gyro disagreed with the wheels too long
+        # sync = "timer": the time of the latest odometry step (timing.position_at)
+        self._odo_time: float | None = None
         self.stats = CycleStats(options.period)
         self.cycles = 0
         self.saturated = [0, 0]  # cycles with each wheel's command at a window bound
@@ -550,17 +552,22 @@ class ControlLoop:
         omega = (v_r - v_l) / self.track
         slip = False
         gyro = math.nan
+        p_l, p_r = s_l.wheel_position, s_r.wheel_position
+        dt = opts.period
+        if opts.sync == "timer":
+            # both wheels at the cycle's own time, over its measured period (position_at)
+            p_l = position_at(p_l, v_l, s_l.encoder.time, now)  # type: ignore[union-attr]
+            p_r = position_at(p_r, v_r, s_r.encoder.time, now)  # type: ignore[union-attr]
+            if self._odo_time is not None and now > self._odo_time:
+                dt = now - self._odo_time
+            self._odo_time = now
         if cyc is None:
-            pose = self.odometry.update(s_l.wheel_position, s_r.wheel_position)
+            pose = self.odometry.update(p_l, p_r)
         else:
-            dt = opts.period if opts.sync == "feedback" or not period > 0.0 else period
             if self._gyro_dropped:
                 cyc = ImuCycle(None, None, None, cyc.fault)
             self._note_imu(cyc, t, now)
-            st = self.odometry.update(
-                s_l.wheel_position, s_r.wheel_position, dt,
-                cyc.yaw_rate, cyc.accel_x, cyc.accel_y,
-            )  # fmt: skip
+            st = self.odometry.update(p_l, p_r, dt, cyc.yaw_rate, cyc.accel_x, cyc.accel_y)
             self.gyro_state = st
             pose = st.pose
             slip = st.slip
