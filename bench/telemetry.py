@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -43,8 +45,10 @@ sys.path.insert(0, str(ROOT))
 
 from diffbot_hw.config import load_config, merge, parse_config  # noqa: E402
 from diffbot_hw.daemon import Daemon  # noqa: E402
+from diffbot_hw.loop import ControlLoop  # noqa: E402
 from diffbot_hw.mcap_log import FoxgloveLog  # noqa: E402
 from diffbot_hw.telemetry import COLUMNS, TelemetryWriter  # noqa: E402
+from diffbot_hw.timing import CycleStats  # noqa: E402
 from tools.demo import free_port, start_sim, stop  # noqa: E402
 
 CONFIG = ROOT / "config" / "robot-sim.toml"
@@ -82,7 +86,54 @@ def telemetry_section(on: bool, tmp: Path, tag: str) -> dict:
     return section
 
 
-def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[float, float, int, str]:
+PRIORITY = 0  # --priority: SCHED_FIFO of the daemon's cycle thread (0: the default)
+
+
+class CycleProbe:
+    """Per counted cycle, from its start in the cycle thread to its second torque frame
+    sent: the wall time and that thread's CPU time. Their difference is time the thread
+    was ready but not running: waiting for the interpreter lock (what the writer threads
+    cost the cycle) or, without SCHED_FIFO, for a core (what other processes cost it).
+    Instruments the class for the duration of a ``with`` (one daemon at a time)."""
+
+    def __init__(self) -> None:
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+        self._start = (math.nan, math.nan)
+
+    def __enter__(self) -> CycleProbe:
+        self._cycle, self._latency = ControlLoop._cycle, CycleStats.latency
+        probe = self
+
+        def cycle(loop, *args):
+            probe._start = (time.monotonic(), time.thread_time())
+            return probe._cycle(loop, *args)
+
+        def latency(stats, seconds):  # right after the second torque frame went out
+            wall, cpu = time.monotonic(), time.thread_time()
+            probe.wall.append(wall - probe._start[0])
+            probe.cpu.append(cpu - probe._start[1])
+            return probe._latency(stats, seconds)
+
+        ControlLoop._cycle, CycleStats.latency = cycle, latency
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        ControlLoop._cycle, CycleStats.latency = self._cycle, self._latency
+
+    def figures(self) -> dict[str, float]:
+        wall, cpu = np.array(self.wall) * 1e3, np.array(self.cpu) * 1e3
+        stall = wall - cpu
+        if not wall.size:
+            return dict.fromkeys(("cpu", "stall", "stall99"), math.nan)
+        return {
+            "cpu": float(np.median(cpu)),
+            "stall": float(np.median(stall)),
+            "stall99": float(np.percentile(stall, 99)),
+        }
+
+
+def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[dict, int, str]:
     port = free_port()
     sim = start_sim(port, "realtime", tmp / f"sim-{tag}.log")
     viewer = None
@@ -92,14 +143,20 @@ def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[float, floa
             "bus": {"channel": f"ws://127.0.0.1:{port}/"},
             # the robot's wall clock: the file's "feedback" clock (lockstep) would count
             # latency in whole periods
-            "loop": {"max_duration": seconds, "feedback_timeout": 0.2, "clock": "wall"},
+            "loop": {
+                "max_duration": seconds,
+                "feedback_timeout": 0.2,
+                "clock": "wall",
+                "priority": PRIORITY,
+            },
             "path": {"laps": 100},
             "telemetry": tele,
         }
         cfg = load_config(CONFIG, merge(over, {}))
         if on:
             viewer = Viewer(tele["foxglove"])
-        result = Daemon(cfg).run()
+        with CycleProbe() as probe:
+            result = Daemon(cfg).run()
     finally:
         stop(sim)
     if viewer is not None:
@@ -107,19 +164,22 @@ def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[float, floa
     got = viewer.received() if viewer is not None else 0
     loop = result.loop
     if loop is None or not loop.cycles:
-        return float("nan"), float("nan"), 0, f"no cycles ({result.messages})"
+        return {}, 0, f"no cycles ({result.messages})"
     s = loop.stats.latency_summary()
     note = f"{loop.cycles} cycles" + (f", viewer got {got} messages" if on else "")
-    return s.median_ms, s.p99_ms, loop.cycles, note
+    return {"median": s.median_ms, "p99": s.p99_ms, **probe.figures()}, loop.cycles, note
 
 
-def realtime_retry(seconds: float, on: bool, tmp: Path, tag: str):
+FIGURES = ("median", "p99", "cpu", "stall", "stall99")
+
+
+def realtime_retry(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[dict, str]:
     for attempt in range(3):
-        med, p99, cycles, note = realtime(seconds, on, tmp, f"{tag}-{attempt}")
+        fig, cycles, note = realtime(seconds, on, tmp, f"{tag}-{attempt}")
         if cycles >= 0.8 * seconds * 100:
-            return med, p99, note
+            return fig, note
         print(f"  ({tag}: ended early after {cycles} cycles, {note}; again)")
-    return float("nan"), float("nan"), "no complete run"
+    return dict.fromkeys(FIGURES, math.nan), "no complete run"
 
 
 def writer_cost(tmp: Path, n: int = 3000) -> float:
@@ -205,31 +265,50 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="real-time run length [s]")
     ap.add_argument("--repeat", type=int, default=2, help="off/on pairs of real-time runs")
     ap.add_argument("--laps", type=int, default=1, help="laps of the lockstep runs")
+    ap.add_argument(
+        "--priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the real-time runs' cycle thread (needs CAP_SYS_NICE): "
+        "other processes then cannot preempt it, so what is left of the on/off difference "
+        "is this process's own (the writers' share of the GIL)",
+    )
     args = ap.parse_args()
+    global PRIORITY
+    PRIORITY = args.priority
     logging.basicConfig(level=logging.WARNING)
+    print(f"load average {os.getloadavg()[0]:.2f}, cycle thread priority {PRIORITY or 'default'}")
     print("target: control-cycle cost with MCAP + live view within 10 % of off")
     with tempfile.TemporaryDirectory(prefix="bench-telemetry-") as d:
         tmp = Path(d)
-        rows: dict[bool, list[tuple[float, float]]] = {False: [], True: []}
+        rows: dict[bool, list[dict]] = {False: [], True: []}
         for k in range(args.repeat):
             for on in (False, True):
                 tag = f"rt-{'on' if on else 'off'}-{k}"
-                med, p99, note = realtime_retry(args.seconds, on, tmp, tag)
-                rows[on].append((med, p99))
+                fig, note = realtime_retry(args.seconds, on, tmp, tag)
+                rows[on].append(fig)
                 print(
-                    f"real time, {'on ' if on else 'off'} #{k + 1}: latency median {med:.3f} ms, "
-                    f"p99 {p99:.3f} ms ({note})"
+                    f"real time, {'on ' if on else 'off'} #{k + 1}: latency median "
+                    f"{fig['median']:.3f} ms, p99 {fig['p99']:.3f} ms; cycle start to 2nd torque: "
+                    f"CPU {fig['cpu']:.3f} ms, stall median {fig['stall']:.3f} ms, p99 "
+                    f"{fig['stall99']:.3f} ms ({note}; load {os.getloadavg()[0]:.2f})"
                 )
-        off = np.array(rows[False])
-        on_ = np.array(rows[True])
         # Medians over the runs that completed (a loaded machine may have cut some short).
-        med_off, med_on = np.nanmedian(off[:, 0]), np.nanmedian(on_[:, 0])
-        p99_off, p99_on = np.nanmedian(off[:, 1]), np.nanmedian(on_[:, 1])
-        print(
-            f"real time: latency median {med_off:.3f} -> {med_on:.3f} ms "
-            f"(ratio {med_on / med_off:.3f}), p99 {p99_off:.3f} -> {p99_on:.3f} ms "
-            f"(ratio {p99_on / p99_off:.3f})"
-        )
+        med = {
+            on: {f: float(np.nanmedian([r[f] for r in rows[on]])) for f in FIGURES} for on in rows
+        }
+        off, on_ = med[False], med[True]
+        for f, what in (
+            ("median", "latency median"),
+            ("p99", "latency p99"),
+            ("cpu", "cycle CPU median"),
+            ("stall", "cycle stall median"),
+            ("stall99", "cycle stall p99"),
+        ):
+            print(
+                f"real time, median of {args.repeat} runs: {what} {off[f]:.3f} -> {on_[f]:.3f} ms "
+                f"(ratio {on_[f] / off[f]:.3f})"
+            )
         w_off, n_off, lat_off = lockstep(args.laps, False, tmp, "ls-off")
         w_on, n_on, lat_on = lockstep(args.laps, True, tmp, "ls-on")
         print(
