@@ -73,7 +73,7 @@ from diffbot_hw.motor import Axis, AxisSample
 from diffbot_hw.odometry import GyroOdometry, GyroOdometryState, Pose, WheelOdometry
 from diffbot_hw.settings import check_fields, spec
 from diffbot_hw.telemetry import COLUMNS, TelemetryWriter
-from diffbot_hw.timing import CycleStats, position_at
+from diffbot_hw.timing import CycleStats
 
 log = logging.getLogger(__name__)
 
@@ -280,8 +280,9 @@ class ControlLoop:
         self.settle_cycles = 0
         self._settle_total = round(imu.params.settle * options.rate_hz) if imu else 0
         self._gyro_dropped = False  # the gyro disagreed with the wheels too long
-        # sync = "timer": the time of the latest odometry step (timing.position_at)
-        self._odo_time: float | None = None
+        # sync = "timer": (encoder pairs completed, the latest pair), pairs used by odometry
+        self._pair: tuple = (0, None, None)
+        self._pairs_used = 0
         self.stats = CycleStats(options.period)
         self.cycles = 0
         self.saturated = [0, 0]  # cycles with each wheel's command at a window bound
@@ -317,6 +318,9 @@ class ControlLoop:
                 # its pair is complete (no hand-off to another thread and its GIL wait)
                 self._inline_cycle()
             else:
+                # sync = "timer": the pair for the odometry, on the drives' time base
+                # (one assignment: the timer thread reads count and pair as one)
+                self._pair = (self._pair[0] + 1, self.left.encoder, self.right.encoder)
                 self._trigger.set()
 
     def stop(self, detail: str = "stop requested") -> None:
@@ -528,6 +532,32 @@ class ControlLoop:
                 why,
             )
 
+    def _timer_odometry_input(self, p_l: float, p_r: float) -> tuple[float | None, float, float]:
+        """``sync = "timer"``: (dt, left, right) for the odometry, on the drives' time base.
+
+        The timer is not locked to the feedback: a cycle may find the estimates of the
+        cycle before (the next pair not in yet), then two periods' worth of travel, or
+        one axis's new estimate beside the other's old one. Differenced over the timer's
+        measured period those read as a wheel speed of 0, then twice the truth, and a yaw
+        rate from one wheel alone; GyroOdometry's slip checks (wheels against gyro and
+        accelerometer) saw slip that was not there, and a timer phase where that repeated
+        for seconds dropped the gyro as faulty (issue 14). Host jitter does the same in a
+        milder form. So the odometry steps on encoder pairs as they completed in the
+        reader thread (:meth:`_on_encoder`): the latest pair's positions, one nominal
+        period per pair since the previous step (the drives' feedback period is the time
+        base, as with ``sync = "feedback"``), and no step (None) when no pair completed.
+        Before the first pair (the hand-over at arming) the sample's positions are used.
+        """
+        pairs, enc_l, enc_r = self._pair
+        n = pairs - self._pairs_used
+        if not n:
+            return (None if pairs else self.options.period), p_l, p_r
+        self._pairs_used = pairs
+        if enc_l is not None and enc_r is not None:
+            p_l = self.left.turns_to_metres(enc_l.value.pos)
+            p_r = self.right.turns_to_metres(enc_r.value.pos)
+        return n * self.options.period, p_l, p_r
+
     def _cycle(
         self, t: float, now: float, t_trigger: float, total: float, period: float
     ) -> StopReason | None:
@@ -553,21 +583,20 @@ class ControlLoop:
         slip = False
         gyro = math.nan
         p_l, p_r = s_l.wheel_position, s_r.wheel_position
-        dt = opts.period
+        dt: float | None = opts.period
         if opts.sync == "timer":
-            # both wheels at the cycle's own time, over its measured period (position_at)
-            p_l = position_at(p_l, v_l, s_l.encoder.time, now)  # type: ignore[union-attr]
-            p_r = position_at(p_r, v_r, s_r.encoder.time, now)  # type: ignore[union-attr]
-            if self._odo_time is not None and now > self._odo_time:
-                dt = now - self._odo_time
-            self._odo_time = now
+            dt, p_l, p_r = self._timer_odometry_input(p_l, p_r)
         if cyc is None:
             pose = self.odometry.update(p_l, p_r)
         else:
             if self._gyro_dropped:
                 cyc = ImuCycle(None, None, None, cyc.fault)
             self._note_imu(cyc, t, now)
-            st = self.odometry.update(p_l, p_r, dt, cyc.yaw_rate, cyc.accel_x, cyc.accel_y)
+            if dt is None:  # no encoder pair since the latest step: nothing to add
+                st = self.gyro_state
+                dt = 0.0
+            else:
+                st = self.odometry.update(p_l, p_r, dt, cyc.yaw_rate, cyc.accel_x, cyc.accel_y)
             self.gyro_state = st
             pose = st.pose
             slip = st.slip

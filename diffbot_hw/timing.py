@@ -81,23 +81,3 @@ class CycleStats:
 
     def latency_summary(self) -> Summary:
         return summarize(np.frombuffer(self._latency, dtype=float))
-
-
-def position_at(position: float, speed: float, received: float, now: float) -> float:
-    """An encoder's wheel position [m] carried from its receipt (``received`` [s]) to
-    ``now`` [s] with its own speed estimate [m/s]: for odometry driven by a timer
-    (``sync = "timer"``).
-
-    The timer is not locked to the drives' feedback, and each drive publishes on its own
-    clock. A cycle may find the same estimates as the one before (the next frame not in
-    yet), then two periods' worth of travel, or one axis's new estimate beside the other's
-    old one. Differenced over the timer's period as they are, those read as a wheel speed
-    of 0, then twice the truth, and a yaw rate from one wheel alone; GyroOdometry's slip
-    checks (wheels against gyro and accelerometer) see slip that is not there, and a
-    timer phase where that repeats for seconds drops the gyro as faulty (issue 14). Both
-    wheels carried to the cycle's own time are positions at one instant, so their
-    difference over the cycle's measured period is the travel in it. The error is the
-    acceleration times half the age squared (0.1 mm at 2 m/s^2 and 10 ms) plus the speed
-    times the receipt stamp's own delay.
-    """
-    return position + speed * (now - received)
