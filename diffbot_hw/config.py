@@ -152,6 +152,12 @@ class TelemetrySection:
         doc="MCAP/live and CAN log stamps: 'wall' clock, or 'sim' = control time "
         "(simulated in lockstep)",
     )
+    writer: str = spec(
+        "process",
+        choices=("process", "thread"),
+        doc="MCAP/live messages built in a 'process' of their own (off the control "
+        "process's GIL) or a 'thread' of the daemon (diffbot_hw.mcap_process)",
+    )
 
     def __post_init__(self) -> None:
         check_log_path(self.can_log, key="telemetry.can_log")

@@ -51,6 +51,7 @@ from diffbot_hw.loop import (
     cross_track_filler,
 )
 from diffbot_hw.mcap_log import FoxgloveLog, RunClock, Scene
+from diffbot_hw.mcap_process import FoxgloveProcessLog
 from diffbot_hw.motor import Axis
 from diffbot_hw.odometry import Pose, wrap_angle
 from diffbot_hw.pathfile import load_path
@@ -503,13 +504,16 @@ def _kicking(
     return call
 
 
-def _open_foxglove(cfg: DaemonConfig, run_clock: RunClock) -> FoxgloveLog | None:
+def _open_foxglove(
+    cfg: DaemonConfig, run_clock: RunClock
+) -> FoxgloveLog | FoxgloveProcessLog | None:
     """The MCAP log and/or live view of ``[telemetry]`` (None when neither is asked for);
     the daemon's log lines go to its /log channel too."""
     tc = cfg.telemetry
     if not tc.mcap and tc.foxglove < 0:
         return None
-    fox = FoxgloveLog(
+    kind = FoxgloveProcessLog if tc.writer == "process" else FoxgloveLog
+    fox = kind(
         tc.mcap or None,
         live_port=tc.foxglove if tc.foxglove >= 0 else None,
         rx_clock=run_clock.rx_time,

@@ -549,94 +549,48 @@ class _Listener(foxglove.websocket.ServerListener):
             self._owner.resend_static = True
 
 
-class FoxgloveLog(BackgroundWriter):
-    """The run's telemetry as Foxglove channels, to an MCAP file and/or a live server.
-
-    ``mcap``: file to write (``.mcap``; replaced if it exists). ``live_port``: serve the
-    same channels over the Foxglove WebSocket protocol on 127.0.0.1 (0 = a free port, see
-    :attr:`port`). ``columns``: the record's fields (:data:`diffbot_hw.telemetry.COLUMNS`).
-    ``can_clock``: the run time [s] to stamp CAN frames with, called in the thread that
-    hands over the frame (the caller's time base). ``transform`` completes each record in
-    the writer thread (as :class:`diffbot_hw.telemetry.TelemetryWriter` does), ``forward``
-    gets each completed record after it was logged (another writer's ``put``).
-
-    Producer side (any thread, one append each): :meth:`put` (a record, the loop's
-    ``telemetry.put``), :meth:`on_rx` / :meth:`on_tx` (DriveBus frame and send
-    listeners), :meth:`frame` (a frame with its time), :meth:`log_line`, :meth:`set_scene`.
-    """
+class _Source(BackgroundWriter):
+    """The producer side of a Foxglove log and its queue: what the loop, the bus reader
+    and logging hand over (one append each, any thread), the record's completion
+    (``transform``, the time ``origin + t``, ``forward``) and the live-only queue's
+    bound. Subclasses log the completed items: :class:`FoxgloveLog` in its writer thread,
+    :class:`diffbot_hw.mcap_process.FoxgloveProcessLog` in a process of its own."""
 
     def __init__(
         self,
-        mcap: str | Path | None = None,
-        *,
-        live_port: int | None = None,
-        columns: Sequence[str] = COLUMNS,
-        rx_clock: Callable[[], float] | None = None,
-        tx_clock: Callable[[], float] | None = None,
-        origin: float = 0.0,
-        transform: Callable[[tuple], tuple] | None = None,
-        forward: Callable[[tuple], None] | None = None,
-        flush_interval: float = 0.05,
-        live_queue: int = 4096,
-        name: str = "diffbot",
-        metadata: dict[str, str] | None = None,
+        thread_name: str,
+        mcap: str | Path | None,
+        live_port: int | None,
+        columns: Sequence[str],
+        rx_clock: Callable[[], float] | None,
+        tx_clock: Callable[[], float] | None,
+        origin: float,
+        transform: Callable[[tuple], tuple] | None,
+        forward: Callable[[tuple], None] | None,
+        flush_interval: float,
+        live_queue: int,
     ) -> None:
         if mcap is None and live_port is None:
             raise ValueError("FoxgloveLog needs an MCAP file, a live port or both")
-        super().__init__("foxglove-log", flush_interval)
+        super().__init__(thread_name, flush_interval)
         self.path = None if mcap is None else Path(mcap)
         if self.path is not None and self.path.suffix.lower() != ".mcap":
             raise ValueError(f"MCAP log {self.path}: the file name must end in .mcap")
+        self.columns = tuple(columns)
         self.origin = origin
         self.rx_clock = rx_clock
         self.tx_clock = tx_clock
         self.transform = transform
         self.forward = forward
-        self._t_index = tuple(columns).index("t") if "t" in columns else 0
+        self._t_index = self.columns.index("t") if "t" in self.columns else 0
         if self.path is None:
             # Live only: bounded, the oldest item goes when a new one arrives on a full queue.
             self._queue = collections.deque(maxlen=live_queue)
         self._puts = itertools.count()
         self._looks = 0
-        self.resend_static = False
         self._forwarding: list[tuple[logging.Handler, tuple[str, ...]]] = []
-        # one context per sink (see _Topic): the file's and the live view's
-        self._file_context = foxglove.Context() if self.path is not None else None
-        self._live_context = foxglove.Context() if live_port is not None else None
-        self.channels = _Channels(self._file_context, self._live_context, columns)
-        self._mcap = None
-        self.server = None
-        try:
-            if self.path is not None:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-                self._mcap = foxglove.open_mcap(
-                    self.path,
-                    allow_overwrite=True,
-                    context=self._file_context,
-                    writer_options=MCAPWriteOptions(profile="", compression_threads=0),
-                )
-                if metadata:
-                    self._mcap.write_metadata("diffbot", dict(metadata))
-            if live_port is not None:
-                self.server = foxglove.start_server(
-                    name=name,
-                    host="127.0.0.1",
-                    port=live_port,
-                    context=self._live_context,
-                    server_listener=_Listener(self),
-                    message_backlog_size=live_queue,
-                )
-        except BaseException:
-            self._close_sinks()
-            raise
-        self.start()
 
     # -- producer side (any thread) --------------------------------------------------------
-
-    @property
-    def port(self) -> int | None:
-        """The live server's port (the OS's choice for ``live_port=0``), or None."""
-        return None if self.server is None else self.server.port
 
     def put(self, record: tuple) -> None:  # type: ignore[override]
         """Queue one per-cycle record; its time is ``origin + record.t``."""
@@ -676,42 +630,6 @@ class FoxgloveLog(BackgroundWriter):
         self._looks += 1
         return max(0, puts - self.written - len(self._queue))
 
-    @property
-    def counts(self) -> dict[str, int]:
-        """Messages logged so far per topic (each once: the file holds exactly these)."""
-        return dict(self.channels.counts)
-
-    @property
-    def live_sent(self) -> int:
-        """Messages handed to the live server for subscribed viewers (static scenes resent
-        to late viewers included). What a viewer receives is this less what the server's
-        per-client backlog dropped, which the SDK does not report (see the module's Loss)."""
-        ch = self.channels
-        topics = (ch.tf, ch.scene, ch.truth, ch.log, ch.cycle, ch.rx, ch.tx, ch.rate)
-        return sum(t.live_sent for t in topics)
-
-    # -- writer thread ----------------------------------------------------------------------
-
-    def write(self, item: tuple) -> None:
-        if self.resend_static:
-            self.resend_static = False
-            self.channels.resend_static()
-        if item[0] == "cycle":
-            record = item[1]
-            if self.transform is not None:
-                record = self.transform(record)
-            self.channels.handle(("cycle", self.origin + record[self._t_index], record))
-            if self.forward is not None:
-                self.forward(record)
-        else:
-            self.channels.handle(item)
-
-    def flush_sink(self) -> None:
-        pass  # the MCAP writer flushes whole chunks itself; a run's end finishes the file
-
-    def close_sink(self) -> None:
-        self._close_sinks()
-
     def forward_logging(
         self, clock: Callable[[], float], loggers: Sequence[str], level: int = logging.INFO
     ) -> None:
@@ -728,6 +646,133 @@ class FoxgloveLog(BackgroundWriter):
         self._forwarding.clear()
         super().close()
 
+    # -- writer thread ----------------------------------------------------------------------
+
+    def complete(self, item: tuple) -> tuple:
+        """An item as the channels take it: a record completed (``transform``) and stamped
+        ``("cycle", origin + t, record)``, then handed to ``forward``; others unchanged."""
+        if item[0] != "cycle":
+            return item
+        record = item[1]
+        if self.transform is not None:
+            record = self.transform(record)
+        if self.forward is not None:
+            self.forward(record)
+        return ("cycle", self.origin + record[self._t_index], record)
+
+
+class FoxgloveLog(_Source):
+    """The run's telemetry as Foxglove channels, to an MCAP file and/or a live server.
+
+    ``mcap``: file to write (``.mcap``; replaced if it exists). ``live_port``: serve the
+    same channels over the Foxglove WebSocket protocol on 127.0.0.1 (0 = a free port, see
+    :attr:`port`). ``columns``: the record's fields (:data:`diffbot_hw.telemetry.COLUMNS`).
+    ``rx_clock`` / ``tx_clock``: the run time [s] to stamp CAN frames with, called in the
+    thread that hands over the frame (the caller's time base). ``transform`` completes each
+    record in the writer thread (as :class:`diffbot_hw.telemetry.TelemetryWriter` does),
+    ``forward`` gets each completed record (another writer's ``put``).
+
+    Producer side (any thread, one append each): :meth:`put` (a record, the loop's
+    ``telemetry.put``), :meth:`on_rx` / :meth:`on_tx` (DriveBus frame and send
+    listeners), :meth:`frame` (a frame with its time), :meth:`log_line`, :meth:`set_scene`.
+    The messages are built and logged in this process's writer thread, under its GIL;
+    :class:`diffbot_hw.mcap_process.FoxgloveProcessLog` does that in a process of its own.
+    """
+
+    def __init__(
+        self,
+        mcap: str | Path | None = None,
+        *,
+        live_port: int | None = None,
+        columns: Sequence[str] = COLUMNS,
+        rx_clock: Callable[[], float] | None = None,
+        tx_clock: Callable[[], float] | None = None,
+        origin: float = 0.0,
+        transform: Callable[[tuple], tuple] | None = None,
+        forward: Callable[[tuple], None] | None = None,
+        flush_interval: float = 0.05,
+        live_queue: int = 4096,
+        name: str = "diffbot",
+        metadata: dict[str, str] | None = None,
+    ) -> None:
+        super().__init__(
+            "foxglove-log", mcap, live_port, columns, rx_clock, tx_clock, origin, transform,
+            forward, flush_interval, live_queue,
+        )  # fmt: skip
+        self.resend_static = False
+        # one context per sink (see _Topic): the file's and the live view's
+        self._file_context = foxglove.Context() if self.path is not None else None
+        self._live_context = foxglove.Context() if live_port is not None else None
+        self.channels = _Channels(self._file_context, self._live_context, columns)
+        self._mcap = None
+        self.server = None
+        try:
+            if self.path is not None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._mcap = foxglove.open_mcap(
+                    self.path,
+                    allow_overwrite=True,
+                    context=self._file_context,
+                    writer_options=MCAPWriteOptions(profile="", compression_threads=0),
+                )
+                if metadata:
+                    self._mcap.write_metadata("diffbot", dict(metadata))
+            if live_port is not None:
+                self.server = foxglove.start_server(
+                    name=name,
+                    host="127.0.0.1",
+                    port=live_port,
+                    context=self._live_context,
+                    server_listener=_Listener(self),
+                    message_backlog_size=live_queue,
+                )
+        except BaseException:
+            self._close_sinks()
+            raise
+        self.start()
+
+    @property
+    def port(self) -> int | None:
+        """The live server's port (the OS's choice for ``live_port=0``), or None."""
+        return None if self.server is None else self.server.port
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages logged so far per topic (each once: the file holds exactly these)."""
+        return dict(self.channels.counts)
+
+    @property
+    def resent(self) -> int:
+        """Static scenes sent again to the live view for viewers that subscribed late."""
+        return self.channels.resent
+
+    @property
+    def live_sent(self) -> int:
+        """Messages handed to the live server for subscribed viewers (static scenes resent
+        to late viewers included). What a viewer receives is this less what the server's
+        per-client backlog dropped, which the SDK does not report (see the module's Loss)."""
+        ch = self.channels
+        topics = (ch.tf, ch.scene, ch.truth, ch.log, ch.cycle, ch.rx, ch.tx, ch.rate)
+        return sum(t.live_sent for t in topics)
+
+    # -- writer thread ----------------------------------------------------------------------
+
+    def write(self, item: tuple) -> None:
+        self.log_completed(self.complete(item))
+
+    def log_completed(self, item: tuple) -> None:
+        """Log one completed item (:meth:`_Source.complete`) on the channels."""
+        if self.resend_static:
+            self.resend_static = False
+            self.channels.resend_static()
+        self.channels.handle(item)
+
+    def flush_sink(self) -> None:
+        pass  # the MCAP writer flushes whole chunks itself; a run's end finishes the file
+
+    def close_sink(self) -> None:
+        self._close_sinks()
+
     def _close_sinks(self) -> None:
         if self.server is not None:
             self.server.stop()
@@ -740,7 +785,7 @@ class FoxgloveLog(BackgroundWriter):
 class LogForwarder(logging.Handler):
     """A logging handler that copies records to ``/log`` at the caller's run time."""
 
-    def __init__(self, sink: FoxgloveLog, clock: Callable[[], float], level: int = logging.INFO):
+    def __init__(self, sink: _Source, clock: Callable[[], float], level: int = logging.INFO):
         super().__init__(level)
         self.sink = sink
         self.clock = clock
