@@ -1,28 +1,34 @@
 """What the MCAP log and the live Foxglove view cost the control cycle (issue 15).
 
-Off: the shipped telemetry (the CSV). On: the CSV, the MCAP file and the live server on
-127.0.0.1 with one viewer subscribed to every channel (the protocol-level client of the
-tests, in its own process as the Foxglove app would be), so the server really sends.
+Three modes side by side: off, the shipped telemetry (the CSV); on with the Foxglove log's
+messages built in a writer *thread* of the daemon ([telemetry] writer = "thread"); on with
+them built in a writer *process* of their own (writer = "process", the default). On: the
+CSV, the MCAP file and the live server on 127.0.0.1 with one viewer subscribed to every
+channel (the protocol-level client of the tests, in its own process as the Foxglove app
+would be), so the server really sends.
 
 1. Real time: diffbot-sim --realtime in its own process (python-can-remote on 127.0.0.1),
-   the daemon in this process, ``--seconds`` of wall time per run, off and on alternated
+   the daemon in this process, ``--seconds`` of wall time per run, the modes alternated
    ``--repeat`` times. Per cycle the loop measures the latency from the later encoder
    frame's receipt to the second torque frame sent: the control cycle's critical path,
-   which background threads lengthen through the GIL. Printed: median and p99 [ms] and
-   the on/off ratios.
-2. Lockstep, one process over the virtual bus: wall time per cycle of a ``--laps`` run
-   (plant, daemon and every writer thread share the process), off and on.
+   which background threads lengthen through the GIL. Per cycle also, from the cycle's
+   start to the second torque frame: the cycle thread's CPU time and its stall (wall less
+   CPU: ready but not running, i.e. waiting for the GIL or, without ``--priority``, for a
+   core). Printed: medians of the runs' median and p99 [ms] and the on/off ratios.
+2. Lockstep, one process over the virtual bus: wall time and this process's CPU time per
+   cycle of a ``--laps`` run (plant, daemon and every writer thread share the process; the
+   writer process's CPU is its own), per mode.
 3. The producer's side alone: the cost of one ``put`` per cycle (median ns).
-4. The writer thread's work per cycle (a record and six frames, as on the bus: two
-   encoder estimates and two torques per cycle, heartbeats, RTRs), done synchronously:
-   what the MCAP log and the live view take from the CPU per cycle [us].
+4. The writer's work per cycle (a record and six frames, as on the bus: two encoder
+   estimates and two torques per cycle, heartbeats, RTRs), done synchronously: what the
+   MCAP log and the live view take from the CPU per cycle [us].
 
 A real-time run that a loaded machine ends early (the plant's watchdog, feedback lost)
 is repeated up to twice; such runs are reported, not averaged.
 
-    python bench/telemetry.py [--seconds 10] [--repeat 2] [--laps 1]
+    python bench/telemetry.py [--seconds 10] [--repeat 2] [--laps 1] [--priority 50]
 
-Target: on within 10 % of off (median and p99 of the real-time latency).
+Target: on within 10 % of off (median and p99 of the real-time latency; lockstep wall).
 """
 
 from __future__ import annotations
@@ -79,10 +85,13 @@ class Viewer:
             self.proc.wait()
 
 
-def telemetry_section(on: bool, tmp: Path, tag: str) -> dict:
+MODES = ("off", "thread", "process")
+
+
+def telemetry_section(mode: str, tmp: Path, tag: str) -> dict:
     section = {"csv": str(tmp / f"{tag}.csv")}
-    if on:
-        section.update(mcap=str(tmp / f"{tag}.mcap"), foxglove=free_port())
+    if mode != "off":
+        section.update(mcap=str(tmp / f"{tag}.mcap"), foxglove=free_port(), writer=mode)
     return section
 
 
@@ -133,12 +142,13 @@ class CycleProbe:
         }
 
 
-def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[dict, int, str]:
+def realtime(seconds: float, mode: str, tmp: Path, tag: str) -> tuple[dict, int, str]:
     port = free_port()
     sim = start_sim(port, "realtime", tmp / f"sim-{tag}.log")
     viewer = None
     try:
-        tele = telemetry_section(on, tmp, tag)
+        tele = telemetry_section(mode, tmp, tag)
+        on = mode != "off"
         over = {
             "bus": {"channel": f"ws://127.0.0.1:{port}/"},
             # the robot's wall clock: the file's "feedback" clock (lockstep) would count
@@ -173,9 +183,9 @@ def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[dict, int, 
 FIGURES = ("median", "p99", "cpu", "stall", "stall99")
 
 
-def realtime_retry(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[dict, str]:
+def realtime_retry(seconds: float, mode: str, tmp: Path, tag: str) -> tuple[dict, str]:
     for attempt in range(3):
-        fig, cycles, note = realtime(seconds, on, tmp, f"{tag}-{attempt}")
+        fig, cycles, note = realtime(seconds, mode, tmp, f"{tag}-{attempt}")
         if cycles >= 0.8 * seconds * 100:
             return fig, note
         print(f"  ({tag}: ended early after {cycles} cycles, {note}; again)")
@@ -199,7 +209,7 @@ def writer_cost(tmp: Path, n: int = 3000) -> float:
     return cost
 
 
-def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int, str]:
+def lockstep(laps: int, mode: str, tmp: Path, tag: str) -> tuple[float, float, int, str]:
     from sim.plant import Plant
     from sim.scenario import SimConfig
 
@@ -209,7 +219,7 @@ def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int, str]
     plant.start()
     viewer = None
     try:
-        tele = telemetry_section(on, tmp, tag)
+        tele = telemetry_section(mode, tmp, tag)
         tele["time_base"] = "sim"
         doc = {
             "bus": {"interface": "virtual", "channel": channel},
@@ -220,11 +230,11 @@ def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int, str]
             "telemetry": tele,
         }
         cfg = parse_config(doc)
-        if on:
+        if mode != "off":
             viewer = Viewer(tele["foxglove"])
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         result = Daemon(cfg).run()
-        wall = time.perf_counter() - wall0
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     finally:
         plant.stop()
         plant.close()
@@ -235,7 +245,8 @@ def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int, str]
     if result.loop is not None and result.loop.cycles:
         s = result.loop.stats.latency_summary()
         lat = f"latency median {s.median_ms:.3f} ms, p99 {s.p99_ms:.3f} ms"
-    return wall / max(1, result.cycles), result.cycles, lat
+    n = max(1, result.cycles)
+    return wall / n, cpu / n, result.cycles, lat
 
 
 def put_cost(tmp: Path, n: int = 20000) -> tuple[float, float]:
@@ -281,23 +292,21 @@ def main() -> int:
     print("target: control-cycle cost with MCAP + live view within 10 % of off")
     with tempfile.TemporaryDirectory(prefix="bench-telemetry-") as d:
         tmp = Path(d)
-        rows: dict[bool, list[dict]] = {False: [], True: []}
+        rows: dict[str, list[dict]] = {m: [] for m in MODES}
         for k in range(args.repeat):
-            for on in (False, True):
-                tag = f"rt-{'on' if on else 'off'}-{k}"
-                fig, note = realtime_retry(args.seconds, on, tmp, tag)
-                rows[on].append(fig)
+            for mode in MODES:
+                fig, note = realtime_retry(args.seconds, mode, tmp, f"rt-{mode}-{k}")
+                rows[mode].append(fig)
                 print(
-                    f"real time, {'on ' if on else 'off'} #{k + 1}: latency median "
-                    f"{fig['median']:.3f} ms, p99 {fig['p99']:.3f} ms; cycle start to 2nd torque: "
-                    f"CPU {fig['cpu']:.3f} ms, stall median {fig['stall']:.3f} ms, p99 "
+                    f"real time, {mode:7s} #{k + 1}: latency median {fig['median']:.3f} ms, "
+                    f"p99 {fig['p99']:.3f} ms; cycle start to 2nd torque: CPU median "
+                    f"{fig['cpu']:.3f} ms, stall median {fig['stall']:.3f} ms, p99 "
                     f"{fig['stall99']:.3f} ms ({note}; load {os.getloadavg()[0]:.2f})"
                 )
         # Medians over the runs that completed (a loaded machine may have cut some short).
-        med = {
-            on: {f: float(np.nanmedian([r[f] for r in rows[on]])) for f in FIGURES} for on in rows
-        }
-        off, on_ = med[False], med[True]
+        med = {m: {f: float(np.nanmedian([r[f] for r in rows[m]])) for f in FIGURES} for m in rows}
+        off = med["off"]
+        print(f"real time, medians of {args.repeat} runs [ms] (ratio to off):")
         for f, what in (
             ("median", "latency median"),
             ("p99", "latency p99"),
@@ -305,17 +314,30 @@ def main() -> int:
             ("stall", "cycle stall median"),
             ("stall99", "cycle stall p99"),
         ):
-            print(
-                f"real time, median of {args.repeat} runs: {what} {off[f]:.3f} -> {on_[f]:.3f} ms "
-                f"(ratio {on_[f] / off[f]:.3f})"
+            cells = "  ".join(
+                f"{m} {med[m][f]:.3f}" + (f" (x{med[m][f] / off[f]:.2f})" if m != "off" else "")
+                for m in MODES
             )
-        w_off, n_off, lat_off = lockstep(args.laps, False, tmp, "ls-off")
-        w_on, n_on, lat_on = lockstep(args.laps, True, tmp, "ls-on")
+            print(f"  {what:19s} {cells}")
+        lockstep(args.laps, "off", tmp, "ls-warm-up")  # one-time costs (caches, imports)
+        runs: dict[str, list[tuple]] = {m: [] for m in MODES}
+        for k in range(args.repeat):
+            for m in MODES:
+                runs[m].append(lockstep(args.laps, m, tmp, f"ls-{m}-{k}"))
         print(
-            f"lockstep, one process: {1e3 * w_off:.3f} ms wall per cycle off ({n_off} cycles), "
-            f"{1e3 * w_on:.3f} ms on ({n_on} cycles): ratio {w_on / w_off:.3f}"
+            f"lockstep, one process, {args.laps} lap(s), medians of {args.repeat} runs; per "
+            "cycle (ratio to off):"
         )
-        print(f"  lockstep off: {lat_off}\n  lockstep on:  {lat_on}")
+        ls = {m: (np.median([r[0] for r in runs[m]]), np.median([r[1] for r in runs[m]]))
+              for m in MODES}  # fmt: skip
+        w_off, c_off = ls["off"]
+        for m in MODES:
+            w, c = ls[m]
+            n, lat = runs[m][-1][2], runs[m][-1][3]
+            print(
+                f"  {m:7s} wall {1e3 * w:.3f} ms (x{w / w_off:.3f}), this process's CPU "
+                f"{1e3 * c:.3f} ms (x{c / c_off:.3f}), {n} cycles; last run's {lat}"
+            )
         p_off, p_on = put_cost(tmp)
         print(f"put per cycle: {p_off:.0f} ns off, {p_on:.0f} ns on (median)")
         w = writer_cost(tmp)
