@@ -43,7 +43,7 @@ def remote_overrides(port: int, **loop) -> dict:
     return {"bus": {"channel": f"ws://127.0.0.1:{port}/"}, "loop": loop, "telemetry": {"csv": ""}}
 
 
-def realtime(seconds: float, sync: str, out: Path) -> None:
+def realtime(seconds: float, sync: str, out: Path, priority: int = 0) -> None:
     port = free_port()
     sim = start_sim(port, "realtime", out / f"sim-realtime-{sync}.log")
     try:
@@ -51,7 +51,12 @@ def realtime(seconds: float, sync: str, out: Path) -> None:
             CONFIG,
             merge(
                 remote_overrides(
-                    port, sync=sync, clock="wall", max_duration=seconds, feedback_timeout=0.05
+                    port,
+                    sync=sync,
+                    clock="wall",
+                    max_duration=seconds,
+                    feedback_timeout=0.05,
+                    priority=priority,
                 ),
                 {"path": {"laps": 100}},
             ),
@@ -230,6 +235,11 @@ def main() -> int:
         "--lockstep-seconds", type=float, default=30.0, help="simulated s per lockstep run"
     )
     ap.add_argument("--only", choices=("realtime", "lockstep"), help="one half of the bench")
+    ap.add_argument(
+        "--priority", type=int, default=0,
+        help="real time: SCHED_FIFO priority of the cycle thread, as [loop] priority on a "
+        "robot (needs CAP_SYS_NICE; 0 = the default scheduler)",
+    )  # fmt: skip
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     out = ROOT / "out" / "bench"
@@ -238,7 +248,7 @@ def main() -> int:
     if args.only != "lockstep":
         print("real time, targets: latency p99 <= 0.5 ms, jitter p99 <= 0.5 ms")
         for sync in ("feedback", "timer"):
-            realtime(args.seconds, sync, out)
+            realtime(args.seconds, sync, out, args.priority)
     if args.only != "realtime":
         lockstep_figures(args.lockstep_seconds, out)
     return 0
