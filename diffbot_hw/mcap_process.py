@@ -208,8 +208,13 @@ class FoxgloveProcessLog(_Source):
 
 def _child() -> int:
     """The writer process: options, then batches until None (see the module docstring)."""
-    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
-    sys.stdout = sys.stderr  # nothing else may write into the answer pipe
+    stdin = sys.stdin.buffer
+    # The answers get the pipe to themselves: fd 1 (print, and whatever native code of the
+    # SDK writes) goes to stderr from here on.
+    sys.stdout.flush()
+    stdout = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
 
     def answer(obj: Any) -> None:
         pickle.dump(obj, stdout, protocol=pickle.HIGHEST_PROTOCOL)
