@@ -5,6 +5,7 @@ with the `mcap` package's reader), and its start-up errors reach the caller."""
 from __future__ import annotations
 
 import logging
+import time
 
 import can
 import pytest
@@ -62,3 +63,35 @@ def test_a_start_up_error_of_the_child_is_raised_in_the_caller(tmp_path) -> None
         FoxgloveProcessLog(tmp_path / "afile" / "run.mcap")  # its directory is a file
     with pytest.raises(ValueError, match=r"\.mcap"):
         FoxgloveProcessLog(tmp_path / "run.log")  # refused before any child starts
+
+
+def test_a_late_viewer_of_the_process_writer_gets_the_path_the_file_has_it_once(tmp_path):
+    from foxglove_client import FoxgloveClient
+
+    from diffbot_hw import mcap_log
+
+    log = FoxgloveProcessLog(tmp_path / "late.mcap", live_port=0, flush_interval=0.005)
+    client = None
+    i = 0
+    try:
+        log.set_scene(0.0, Scene(path=((0.0, 0.0), (2.0, 1.0)), closed=False))
+        log.put(_record(0))
+        client = FoxgloveClient(log.port)
+        client.wait_for_channels([mcap_log.SCENE])
+        client.subscribe([mcap_log.SCENE])
+        client.start()
+        for i in range(1, 250):  # until the viewer has the path (a few cycles at most)
+            if any(b"footprint" in d for _, d in client.received(mcap_log.SCENE)):
+                break
+            log.put(_record(i))
+            log.kick()
+            time.sleep(0.02)
+        assert any(b"footprint" in d for _, d in client.received(mcap_log.SCENE))
+    finally:
+        if client is not None:
+            client.close()
+        log.close()
+    _, messages = read_back(tmp_path / "late.mcap")
+    in_file = [m.data for m in messages[mcap_log.SCENE]]
+    assert sum(b"footprint" in d for d in in_file) == 1
+    assert len(in_file) == log.counts[mcap_log.SCENE] == i + 1
