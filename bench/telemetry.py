@@ -1,34 +1,42 @@
 """What the MCAP log and the live Foxglove view cost the control cycle (issue 15).
 
-Off: the shipped telemetry (the CSV). On: the CSV, the MCAP file and the live server on
-127.0.0.1 with one viewer subscribed to every channel (the protocol-level client of the
-tests, in its own process as the Foxglove app would be), so the server really sends.
+Three modes side by side: off, the shipped telemetry (the CSV); on with the Foxglove log's
+messages built in a writer *thread* of the daemon ([telemetry] writer = "thread"); on with
+them built in a writer *process* of their own (writer = "process", the default). On: the
+CSV, the MCAP file and the live server on 127.0.0.1 with one viewer subscribed to every
+channel (the protocol-level client of the tests, in its own process as the Foxglove app
+would be), so the server really sends.
 
 1. Real time: diffbot-sim --realtime in its own process (python-can-remote on 127.0.0.1),
-   the daemon in this process, ``--seconds`` of wall time per run, off and on alternated
+   the daemon in this process, ``--seconds`` of wall time per run, the modes alternated
    ``--repeat`` times. Per cycle the loop measures the latency from the later encoder
    frame's receipt to the second torque frame sent: the control cycle's critical path,
-   which background threads lengthen through the GIL. Printed: median and p99 [ms] and
-   the on/off ratios.
-2. Lockstep, one process over the virtual bus: wall time per cycle of a ``--laps`` run
-   (plant, daemon and every writer thread share the process), off and on.
+   which background threads lengthen through the GIL. Per cycle also, from the cycle's
+   start to the second torque frame: the cycle thread's CPU time and its stall (wall less
+   CPU: ready but not running, i.e. waiting for the GIL or, without ``--priority``, for a
+   core). Printed: medians of the runs' median and p99 [ms] and the on/off ratios.
+2. Lockstep, one process over the virtual bus: wall time and this process's CPU time per
+   cycle of a ``--laps`` run (plant, daemon and every writer thread share the process; the
+   writer process's CPU is its own), per mode.
 3. The producer's side alone: the cost of one ``put`` per cycle (median ns).
-4. The writer thread's work per cycle (a record and six frames, as on the bus: two
-   encoder estimates and two torques per cycle, heartbeats, RTRs), done synchronously:
-   what the MCAP log and the live view take from the CPU per cycle [us].
+4. The writer's work per cycle (a record and six frames, as on the bus: two encoder
+   estimates and two torques per cycle, heartbeats, RTRs), done synchronously: what the
+   MCAP log and the live view take from the CPU per cycle [us].
 
 A real-time run that a loaded machine ends early (the plant's watchdog, feedback lost)
 is repeated up to twice; such runs are reported, not averaged.
 
-    python bench/telemetry.py [--seconds 10] [--repeat 2] [--laps 1]
+    python bench/telemetry.py [--seconds 10] [--repeat 2] [--laps 1] [--priority 50]
 
-Target: on within 10 % of off (median and p99 of the real-time latency).
+Target: on within 10 % of off (median and p99 of the real-time latency; lockstep wall).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -43,8 +51,10 @@ sys.path.insert(0, str(ROOT))
 
 from diffbot_hw.config import load_config, merge, parse_config  # noqa: E402
 from diffbot_hw.daemon import Daemon  # noqa: E402
+from diffbot_hw.loop import ControlLoop  # noqa: E402
 from diffbot_hw.mcap_log import FoxgloveLog  # noqa: E402
 from diffbot_hw.telemetry import COLUMNS, TelemetryWriter  # noqa: E402
+from diffbot_hw.timing import CycleStats  # noqa: E402
 from tools.demo import free_port, start_sim, stop  # noqa: E402
 
 CONFIG = ROOT / "config" / "robot-sim.toml"
@@ -75,31 +85,88 @@ class Viewer:
             self.proc.wait()
 
 
-def telemetry_section(on: bool, tmp: Path, tag: str) -> dict:
+MODES = ("off", "thread", "process")
+
+
+def telemetry_section(mode: str, tmp: Path, tag: str) -> dict:
     section = {"csv": str(tmp / f"{tag}.csv")}
-    if on:
-        section.update(mcap=str(tmp / f"{tag}.mcap"), foxglove=free_port())
+    if mode != "off":
+        section.update(mcap=str(tmp / f"{tag}.mcap"), foxglove=free_port(), writer=mode)
     return section
 
 
-def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[float, float, int, str]:
+PRIORITY = 0  # --priority: SCHED_FIFO of the daemon's cycle thread (0: the default)
+
+
+class CycleProbe:
+    """Per counted cycle, from its start in the cycle thread to its second torque frame
+    sent: the wall time and that thread's CPU time. Their difference is time the thread
+    was ready but not running: waiting for the interpreter lock (what the writer threads
+    cost the cycle) or, without SCHED_FIFO, for a core (what other processes cost it).
+    Instruments the class for the duration of a ``with`` (one daemon at a time)."""
+
+    def __init__(self) -> None:
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+        self._start = (math.nan, math.nan)
+
+    def __enter__(self) -> CycleProbe:
+        self._cycle, self._latency = ControlLoop._cycle, CycleStats.latency
+        probe = self
+
+        def cycle(loop, *args):
+            probe._start = (time.monotonic(), time.thread_time())
+            return probe._cycle(loop, *args)
+
+        def latency(stats, seconds):  # right after the second torque frame went out
+            wall, cpu = time.monotonic(), time.thread_time()
+            probe.wall.append(wall - probe._start[0])
+            probe.cpu.append(cpu - probe._start[1])
+            return probe._latency(stats, seconds)
+
+        ControlLoop._cycle, CycleStats.latency = cycle, latency
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        ControlLoop._cycle, CycleStats.latency = self._cycle, self._latency
+
+    def figures(self) -> dict[str, float]:
+        wall, cpu = np.array(self.wall) * 1e3, np.array(self.cpu) * 1e3
+        stall = wall - cpu
+        if not wall.size:
+            return dict.fromkeys(("cpu", "stall", "stall99"), math.nan)
+        return {
+            "cpu": float(np.median(cpu)),
+            "stall": float(np.median(stall)),
+            "stall99": float(np.percentile(stall, 99)),
+        }
+
+
+def realtime(seconds: float, mode: str, tmp: Path, tag: str) -> tuple[dict, int, str]:
     port = free_port()
     sim = start_sim(port, "realtime", tmp / f"sim-{tag}.log")
     viewer = None
     try:
-        tele = telemetry_section(on, tmp, tag)
+        tele = telemetry_section(mode, tmp, tag)
+        on = mode != "off"
         over = {
             "bus": {"channel": f"ws://127.0.0.1:{port}/"},
             # the robot's wall clock: the file's "feedback" clock (lockstep) would count
             # latency in whole periods
-            "loop": {"max_duration": seconds, "feedback_timeout": 0.2, "clock": "wall"},
+            "loop": {
+                "max_duration": seconds,
+                "feedback_timeout": 0.2,
+                "clock": "wall",
+                "priority": PRIORITY,
+            },
             "path": {"laps": 100},
             "telemetry": tele,
         }
         cfg = load_config(CONFIG, merge(over, {}))
         if on:
             viewer = Viewer(tele["foxglove"])
-        result = Daemon(cfg).run()
+        with CycleProbe() as probe:
+            result = Daemon(cfg).run()
     finally:
         stop(sim)
     if viewer is not None:
@@ -107,19 +174,22 @@ def realtime(seconds: float, on: bool, tmp: Path, tag: str) -> tuple[float, floa
     got = viewer.received() if viewer is not None else 0
     loop = result.loop
     if loop is None or not loop.cycles:
-        return float("nan"), float("nan"), 0, f"no cycles ({result.messages})"
+        return {}, 0, f"no cycles ({result.messages})"
     s = loop.stats.latency_summary()
     note = f"{loop.cycles} cycles" + (f", viewer got {got} messages" if on else "")
-    return s.median_ms, s.p99_ms, loop.cycles, note
+    return {"median": s.median_ms, "p99": s.p99_ms, **probe.figures()}, loop.cycles, note
 
 
-def realtime_retry(seconds: float, on: bool, tmp: Path, tag: str):
+FIGURES = ("median", "p99", "cpu", "stall", "stall99")
+
+
+def realtime_retry(seconds: float, mode: str, tmp: Path, tag: str) -> tuple[dict, str]:
     for attempt in range(3):
-        med, p99, cycles, note = realtime(seconds, on, tmp, f"{tag}-{attempt}")
+        fig, cycles, note = realtime(seconds, mode, tmp, f"{tag}-{attempt}")
         if cycles >= 0.8 * seconds * 100:
-            return med, p99, note
+            return fig, note
         print(f"  ({tag}: ended early after {cycles} cycles, {note}; again)")
-    return float("nan"), float("nan"), "no complete run"
+    return dict.fromkeys(FIGURES, math.nan), "no complete run"
 
 
 def writer_cost(tmp: Path, n: int = 3000) -> float:
@@ -139,7 +209,7 @@ def writer_cost(tmp: Path, n: int = 3000) -> float:
     return cost
 
 
-def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int, str]:
+def lockstep(laps: int, mode: str, tmp: Path, tag: str) -> tuple[float, float, int, str]:
     from sim.plant import Plant
     from sim.scenario import SimConfig
 
@@ -149,7 +219,7 @@ def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int, str]
     plant.start()
     viewer = None
     try:
-        tele = telemetry_section(on, tmp, tag)
+        tele = telemetry_section(mode, tmp, tag)
         tele["time_base"] = "sim"
         doc = {
             "bus": {"interface": "virtual", "channel": channel},
@@ -160,11 +230,11 @@ def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int, str]
             "telemetry": tele,
         }
         cfg = parse_config(doc)
-        if on:
+        if mode != "off":
             viewer = Viewer(tele["foxglove"])
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         result = Daemon(cfg).run()
-        wall = time.perf_counter() - wall0
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     finally:
         plant.stop()
         plant.close()
@@ -175,7 +245,8 @@ def lockstep(laps: int, on: bool, tmp: Path, tag: str) -> tuple[float, int, str]
     if result.loop is not None and result.loop.cycles:
         s = result.loop.stats.latency_summary()
         lat = f"latency median {s.median_ms:.3f} ms, p99 {s.p99_ms:.3f} ms"
-    return wall / max(1, result.cycles), result.cycles, lat
+    n = max(1, result.cycles)
+    return wall / n, cpu / n, result.cycles, lat
 
 
 def put_cost(tmp: Path, n: int = 20000) -> tuple[float, float]:
@@ -205,38 +276,68 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="real-time run length [s]")
     ap.add_argument("--repeat", type=int, default=2, help="off/on pairs of real-time runs")
     ap.add_argument("--laps", type=int, default=1, help="laps of the lockstep runs")
+    ap.add_argument(
+        "--priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the real-time runs' cycle thread (needs CAP_SYS_NICE): "
+        "other processes then cannot preempt it, so what is left of the on/off difference "
+        "is this process's own (the writers' share of the GIL)",
+    )
     args = ap.parse_args()
+    global PRIORITY
+    PRIORITY = args.priority
     logging.basicConfig(level=logging.WARNING)
+    print(f"load average {os.getloadavg()[0]:.2f}, cycle thread priority {PRIORITY or 'default'}")
     print("target: control-cycle cost with MCAP + live view within 10 % of off")
     with tempfile.TemporaryDirectory(prefix="bench-telemetry-") as d:
         tmp = Path(d)
-        rows: dict[bool, list[tuple[float, float]]] = {False: [], True: []}
+        rows: dict[str, list[dict]] = {m: [] for m in MODES}
         for k in range(args.repeat):
-            for on in (False, True):
-                tag = f"rt-{'on' if on else 'off'}-{k}"
-                med, p99, note = realtime_retry(args.seconds, on, tmp, tag)
-                rows[on].append((med, p99))
+            for mode in MODES:
+                fig, note = realtime_retry(args.seconds, mode, tmp, f"rt-{mode}-{k}")
+                rows[mode].append(fig)
                 print(
-                    f"real time, {'on ' if on else 'off'} #{k + 1}: latency median {med:.3f} ms, "
-                    f"p99 {p99:.3f} ms ({note})"
+                    f"real time, {mode:7s} #{k + 1}: latency median {fig['median']:.3f} ms, "
+                    f"p99 {fig['p99']:.3f} ms; cycle start to 2nd torque: CPU median "
+                    f"{fig['cpu']:.3f} ms, stall median {fig['stall']:.3f} ms, p99 "
+                    f"{fig['stall99']:.3f} ms ({note}; load {os.getloadavg()[0]:.2f})"
                 )
-        off = np.array(rows[False])
-        on_ = np.array(rows[True])
         # Medians over the runs that completed (a loaded machine may have cut some short).
-        med_off, med_on = np.nanmedian(off[:, 0]), np.nanmedian(on_[:, 0])
-        p99_off, p99_on = np.nanmedian(off[:, 1]), np.nanmedian(on_[:, 1])
+        med = {m: {f: float(np.nanmedian([r[f] for r in rows[m]])) for f in FIGURES} for m in rows}
+        off = med["off"]
+        print(f"real time, medians of {args.repeat} runs [ms] (ratio to off):")
+        for f, what in (
+            ("median", "latency median"),
+            ("p99", "latency p99"),
+            ("cpu", "cycle CPU median"),
+            ("stall", "cycle stall median"),
+            ("stall99", "cycle stall p99"),
+        ):
+            cells = "  ".join(
+                f"{m} {med[m][f]:.3f}" + (f" (x{med[m][f] / off[f]:.2f})" if m != "off" else "")
+                for m in MODES
+            )
+            print(f"  {what:19s} {cells}")
+        lockstep(args.laps, "off", tmp, "ls-warm-up")  # one-time costs (caches, imports)
+        runs: dict[str, list[tuple]] = {m: [] for m in MODES}
+        for k in range(args.repeat):
+            for m in MODES:
+                runs[m].append(lockstep(args.laps, m, tmp, f"ls-{m}-{k}"))
         print(
-            f"real time: latency median {med_off:.3f} -> {med_on:.3f} ms "
-            f"(ratio {med_on / med_off:.3f}), p99 {p99_off:.3f} -> {p99_on:.3f} ms "
-            f"(ratio {p99_on / p99_off:.3f})"
+            f"lockstep, one process, {args.laps} lap(s), medians of {args.repeat} runs; per "
+            "cycle (ratio to off):"
         )
-        w_off, n_off, lat_off = lockstep(args.laps, False, tmp, "ls-off")
-        w_on, n_on, lat_on = lockstep(args.laps, True, tmp, "ls-on")
-        print(
-            f"lockstep, one process: {1e3 * w_off:.3f} ms wall per cycle off ({n_off} cycles), "
-            f"{1e3 * w_on:.3f} ms on ({n_on} cycles): ratio {w_on / w_off:.3f}"
-        )
-        print(f"  lockstep off: {lat_off}\n  lockstep on:  {lat_on}")
+        ls = {m: (np.median([r[0] for r in runs[m]]), np.median([r[1] for r in runs[m]]))
+              for m in MODES}  # fmt: skip
+        w_off, c_off = ls["off"]
+        for m in MODES:
+            w, c = ls[m]
+            n, lat = runs[m][-1][2], runs[m][-1][3]
+            print(
+                f"  {m:7s} wall {1e3 * w:.3f} ms (x{w / w_off:.3f}), this process's CPU "
+                f"{1e3 * c:.3f} ms (x{c / c_off:.3f}), {n} cycles; last run's {lat}"
+            )
         p_off, p_on = put_cost(tmp)
         print(f"put per cycle: {p_off:.0f} ns off, {p_on:.0f} ns on (median)")
         w = writer_cost(tmp)

@@ -51,6 +51,7 @@ from diffbot_hw.loop import (
     cross_track_filler,
 )
 from diffbot_hw.mcap_log import FoxgloveLog, RunClock, Scene
+from diffbot_hw.mcap_process import FoxgloveProcessLog
 from diffbot_hw.motor import Axis
 from diffbot_hw.odometry import Pose, wrap_angle
 from diffbot_hw.pathfile import load_path
@@ -296,6 +297,10 @@ class Daemon:
                     transform=filler,
                     forward=fox.put if fox is not None else None,
                 )
+                if fox is not None:
+                    telemetry.on_drained = fox.kick  # the records it forwarded, in the same gap
+            # Each cycle's items are written right after it (background.py: "Why kick").
+            kick = tuple(w.kick for w in (telemetry, fox, can_log) if w is not None)
             loop = ControlLoop(
                 left,
                 right,
@@ -308,8 +313,8 @@ class Daemon:
                 pose_source=self.pose_source if cfg.pose.source == "external" else None,
                 truth_source=self.truth_source,
                 telemetry=telemetry if telemetry is not None else fox,
-                on_cycle=self._cycle_hook(follower, run_clock),
-                on_settle=run_clock.cycle,
+                on_cycle=self._cycle_hook(follower, run_clock, kick),
+                on_settle=_kicking(run_clock.cycle, kick, cfg.loop.period),
                 # The clock the bus stamps frames with: feedback ages are differences of
                 # the two (an injected simulated-time clock in lockstep experiments).
                 clock=bus.clock,
@@ -410,7 +415,10 @@ class Daemon:
             self._close(telemetry, can_log, bus, result, fox)
 
     def _cycle_hook(
-        self, follower: PathFollower, run_clock: RunClock | None = None
+        self,
+        follower: PathFollower,
+        run_clock: RunClock | None = None,
+        kick: Sequence[Callable[[], None]] = (),
     ) -> Callable[[float, Command, float], None]:
         schedule = self.cfg.robot.inertia_schedule == "paper"
         base = Inertia(
@@ -418,6 +426,8 @@ class Daemon:
         )
         user = self.on_cycle
         last_lap = [0]
+        last_kick = [-math.inf]
+        period = self.cfg.loop.period
 
         def hook(t: float, cmd: Command, travelled: float) -> None:
             if run_clock is not None:
@@ -429,6 +439,16 @@ class Daemon:
                 log.info("lap %d: inertia estimate now %s", cmd.laps, follower.inertia)
             if user is not None:
                 user(t, cmd, travelled)
+            if kick:
+                # Paced in real time, the writers run in the idle time after the cycle
+                # (background.py, "Why kick"). Faster than real time (lockstep) there is
+                # no idle time: kicked writers would only contend with the next cycle, so
+                # there they write at their interval, in batches.
+                now = time.monotonic()
+                if now - last_kick[0] >= 0.5 * period:
+                    for k in kick:
+                        k()
+                last_kick[0] = now
 
         return hook
 
@@ -464,13 +484,36 @@ class Daemon:
                 bus.unregister(node)
 
 
-def _open_foxglove(cfg: DaemonConfig, run_clock: RunClock) -> FoxgloveLog | None:
+def _kicking(
+    fn: Callable[[float], None], kick: Sequence[Callable[[], None]], period: float
+) -> Callable[[float], None]:
+    """``fn``, then the writers' kicks when paced in real time (see ``Daemon._cycle_hook``):
+    a settle cycle's frames are written after it too."""
+    if not kick:
+        return fn
+    last = [-math.inf]
+
+    def call(t: float) -> None:
+        fn(t)
+        now = time.monotonic()
+        if now - last[0] >= 0.5 * period:
+            for k in kick:
+                k()
+        last[0] = now
+
+    return call
+
+
+def _open_foxglove(
+    cfg: DaemonConfig, run_clock: RunClock
+) -> FoxgloveLog | FoxgloveProcessLog | None:
     """The MCAP log and/or live view of ``[telemetry]`` (None when neither is asked for);
     the daemon's log lines go to its /log channel too."""
     tc = cfg.telemetry
     if not tc.mcap and tc.foxglove < 0:
         return None
-    fox = FoxgloveLog(
+    kind = FoxgloveProcessLog if tc.writer == "process" else FoxgloveLog
+    fox = kind(
         tc.mcap or None,
         live_port=tc.foxglove if tc.foxglove >= 0 else None,
         rx_clock=run_clock.rx_time,

@@ -26,8 +26,19 @@ passes (:class:`RunClock` keeps the daemon's). The writer reads no clock for a t
 
 Loss. With an MCAP file nothing is dropped (the queue is unbounded, as for the CSV). Live
 only, the queue holds at most ``live_queue`` items and drops the oldest, counted in
-:attr:`FoxgloveLog.dropped`; the server's per-client backlog (``message_backlog_size``)
-likewise drops a slow client's oldest messages inside the SDK and never blocks.
+:attr:`FoxgloveLog.dropped`. Past the queue, what can be counted is counted: every message
+handed to the live server (:attr:`FoxgloveLog.live_sent`). The server's per-client backlog
+(``message_backlog_size``) drops a slow viewer's oldest messages inside the SDK and never
+blocks; foxglove-sdk 0.30 reports that drop to no caller (no counter, no callback; only a
+rate-limited warning in its own Rust log, which reaches Python logging only if
+``foxglove.set_log_level`` ran before any sink started), so a viewer's loss is
+``live_sent`` less what it received, known only at the viewer (bench/telemetry.py prints
+both).
+
+Sinks. The file and the live view are two contexts (``foxglove.Context``) with the same channels
+(:class:`_Topic`): a message is built once and logged on each, on the live one only while a
+viewer is subscribed. So a viewer that subscribes to ``/scene`` late gets the static scene
+again without it landing in the file a second time: the file holds it once.
 
 Shared with ``sim`` (``diffbot-sim --foxglove``): this module imports no controller code,
 only :mod:`diffbot_hw.background` and :mod:`diffbot_hw.telemetry` of ours.
@@ -243,25 +254,75 @@ _BLUE = Color(r=0.2, g=0.45, b=0.9, a=1.0)
 _RED = Color(r=0.9, g=0.15, b=0.1, a=1.0)
 
 
-class _Channels:
-    """The channels of one run on one context, and how each item becomes messages."""
+class _Topic:
+    """One topic on each of the run's contexts: the file's and the live view's.
 
-    def __init__(self, context: foxglove.Context, columns: Sequence[str]) -> None:
+    Two contexts, not one with both sinks: a message logged on a context goes to all of its
+    sinks (the SDK names no sink of a client from Python), and what only a viewer needs,
+    the static scene again for one that subscribed late, must not land in the file a
+    second time. A message is built once and logged on each; the live channel only while
+    a viewer is subscribed to it (a cheap check), so a live view nobody watches costs
+    nothing but the check.
+    """
+
+    __slots__ = ("file", "live", "live_sent")
+
+    def __init__(self, make: Callable[[foxglove.Context], Any], file_ctx, live_ctx) -> None:
+        self.file = None if file_ctx is None else make(file_ctx)
+        self.live = None if live_ctx is None else make(live_ctx)
+        self.live_sent = 0  # messages handed to the live server (a viewer subscribed)
+
+    def log(self, msg: Any, log_time: int) -> None:
+        if self.file is not None:
+            self.file.log(msg, log_time=log_time)
+        live = self.live
+        if live is not None and live.has_sinks():
+            live.log(msg, log_time=log_time)
+            self.live_sent += 1
+
+    def log_live(self, msg: Any, log_time: int) -> bool:
+        """To the live view only; False when no viewer is subscribed."""
+        live = self.live
+        if live is None or not live.has_sinks():
+            return False
+        live.log(msg, log_time=log_time)
+        self.live_sent += 1
+        return True
+
+
+class _Channels:
+    """The channels of one run, on the file's context and/or the live view's, and how each
+    item becomes messages."""
+
+    def __init__(
+        self,
+        file_ctx: foxglove.Context | None,
+        live_ctx: foxglove.Context | None,
+        columns: Sequence[str],
+    ) -> None:
         self.columns = tuple(columns)
         self._encode = _record_encoder(self.columns)
         index = {c: i for i, c in enumerate(self.columns)}
         self._pose = tuple(index.get(c) for c in ("x", "y", "heading"))
         self._target = tuple(index.get(c) for c in ("target_x", "target_y", "target_heading"))
         self._truth = tuple(index.get(c) for c in ("true_x", "true_y", "true_heading"))
-        self.tf = FrameTransformChannel(TF, context=context)
-        self.scene = SceneUpdateChannel(SCENE, context=context)
-        self.truth = PoseInFrameChannel(TRUTH, context=context)
-        self.log = LogChannel(LOG, context=context)
-        self.cycle = foxglove.Channel(CYCLE, schema=record_schema(columns), context=context)
-        self.rx = foxglove.Channel(CAN_RX, schema=frame_schema(), context=context)
-        self.tx = foxglove.Channel(CAN_TX, schema=frame_schema(), context=context)
-        self.rate = foxglove.Channel(CAN_RATE, schema=_rate_schema(), context=context)
+        cycle_schema = record_schema(columns)
+
+        def topic(make: Callable[[foxglove.Context], Any]) -> _Topic:
+            return _Topic(make, file_ctx, live_ctx)
+
+        self.tf = topic(lambda c: FrameTransformChannel(TF, context=c))
+        self.scene = topic(lambda c: SceneUpdateChannel(SCENE, context=c))
+        self.truth = topic(lambda c: PoseInFrameChannel(TRUTH, context=c))
+        self.log = topic(lambda c: LogChannel(LOG, context=c))
+        self.cycle = topic(lambda c: foxglove.Channel(CYCLE, schema=cycle_schema, context=c))
+        self.rx = topic(lambda c: foxglove.Channel(CAN_RX, schema=frame_schema(), context=c))
+        self.tx = topic(lambda c: foxglove.Channel(CAN_TX, schema=frame_schema(), context=c))
+        self.rate = topic(lambda c: foxglove.Channel(CAN_RATE, schema=_rate_schema(), context=c))
+        #: messages logged per topic (each once, whatever the number of sinks)
         self.counts: collections.Counter[str] = collections.Counter()
+        #: static scenes sent again to the live view for viewers that subscribed late
+        self.resent = 0
         self._rate_end: int | None = None
         self._rate_n = [0, 0]
         self.static: Scene | None = None
@@ -359,12 +420,11 @@ class _Channels:
         self._scene_ns = max(self._scene_ns, ns)
 
     def resend_static(self) -> None:
-        """The static scene once more (a viewer subscribed late), at the latest /scene time.
-        It also lands in the MCAP file: one more /scene message per late subscription."""
+        """The static scene once more, to the live view only (a viewer subscribed late), at
+        the latest /scene time; the file has it once, from :meth:`_scene`."""
         if self.static is not None:
             ns = self._scene_ns
-            self.scene.log(self.static_update(_stamp(ns)), log_time=ns)
-            self.counts[SCENE] += 1
+            self.resent += self.scene.log_live(self.static_update(_stamp(ns)), log_time=ns)
 
     def static_update(self, stamp: Timestamp) -> SceneUpdate:
         """The path and the footprint as one SceneUpdate (also re-sent to late viewers)."""
@@ -489,92 +549,48 @@ class _Listener(foxglove.websocket.ServerListener):
             self._owner.resend_static = True
 
 
-class FoxgloveLog(BackgroundWriter):
-    """The run's telemetry as Foxglove channels, to an MCAP file and/or a live server.
-
-    ``mcap``: file to write (``.mcap``; replaced if it exists). ``live_port``: serve the
-    same channels over the Foxglove WebSocket protocol on 127.0.0.1 (0 = a free port, see
-    :attr:`port`). ``columns``: the record's fields (:data:`diffbot_hw.telemetry.COLUMNS`).
-    ``can_clock``: the run time [s] to stamp CAN frames with, called in the thread that
-    hands over the frame (the caller's time base). ``transform`` completes each record in
-    the writer thread (as :class:`diffbot_hw.telemetry.TelemetryWriter` does), ``forward``
-    gets each completed record after it was logged (another writer's ``put``).
-
-    Producer side (any thread, one append each): :meth:`put` (a record, the loop's
-    ``telemetry.put``), :meth:`on_rx` / :meth:`on_tx` (DriveBus frame and send
-    listeners), :meth:`frame` (a frame with its time), :meth:`log_line`, :meth:`set_scene`.
-    """
+class _Source(BackgroundWriter):
+    """The producer side of a Foxglove log and its queue: what the loop, the bus reader
+    and logging hand over (one append each, any thread), the record's completion
+    (``transform``, the time ``origin + t``, ``forward``) and the live-only queue's
+    bound. Subclasses log the completed items: :class:`FoxgloveLog` in its writer thread,
+    :class:`diffbot_hw.mcap_process.FoxgloveProcessLog` in a process of its own."""
 
     def __init__(
         self,
-        mcap: str | Path | None = None,
-        *,
-        live_port: int | None = None,
-        columns: Sequence[str] = COLUMNS,
-        rx_clock: Callable[[], float] | None = None,
-        tx_clock: Callable[[], float] | None = None,
-        origin: float = 0.0,
-        transform: Callable[[tuple], tuple] | None = None,
-        forward: Callable[[tuple], None] | None = None,
-        flush_interval: float = 0.05,
-        live_queue: int = 4096,
-        name: str = "diffbot",
-        metadata: dict[str, str] | None = None,
+        thread_name: str,
+        mcap: str | Path | None,
+        live_port: int | None,
+        columns: Sequence[str],
+        rx_clock: Callable[[], float] | None,
+        tx_clock: Callable[[], float] | None,
+        origin: float,
+        transform: Callable[[tuple], tuple] | None,
+        forward: Callable[[tuple], None] | None,
+        flush_interval: float,
+        live_queue: int,
     ) -> None:
         if mcap is None and live_port is None:
             raise ValueError("FoxgloveLog needs an MCAP file, a live port or both")
-        super().__init__("foxglove-log", flush_interval)
+        super().__init__(thread_name, flush_interval)
         self.path = None if mcap is None else Path(mcap)
         if self.path is not None and self.path.suffix.lower() != ".mcap":
             raise ValueError(f"MCAP log {self.path}: the file name must end in .mcap")
+        self.columns = tuple(columns)
         self.origin = origin
         self.rx_clock = rx_clock
         self.tx_clock = tx_clock
         self.transform = transform
         self.forward = forward
-        self._t_index = tuple(columns).index("t") if "t" in columns else 0
+        self._t_index = self.columns.index("t") if "t" in self.columns else 0
         if self.path is None:
             # Live only: bounded, the oldest item goes when a new one arrives on a full queue.
             self._queue = collections.deque(maxlen=live_queue)
         self._puts = itertools.count()
         self._looks = 0
-        self.resend_static = False
         self._forwarding: list[tuple[logging.Handler, tuple[str, ...]]] = []
-        self._context = foxglove.Context()
-        self.channels = _Channels(self._context, columns)
-        self._mcap = None
-        self.server = None
-        try:
-            if self.path is not None:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-                self._mcap = foxglove.open_mcap(
-                    self.path,
-                    allow_overwrite=True,
-                    context=self._context,
-                    writer_options=MCAPWriteOptions(profile="", compression_threads=0),
-                )
-                if metadata:
-                    self._mcap.write_metadata("diffbot", dict(metadata))
-            if live_port is not None:
-                self.server = foxglove.start_server(
-                    name=name,
-                    host="127.0.0.1",
-                    port=live_port,
-                    context=self._context,
-                    server_listener=_Listener(self),
-                    message_backlog_size=live_queue,
-                )
-        except BaseException:
-            self._close_sinks()
-            raise
-        self.start()
 
     # -- producer side (any thread) --------------------------------------------------------
-
-    @property
-    def port(self) -> int | None:
-        """The live server's port (the OS's choice for ``live_port=0``), or None."""
-        return None if self.server is None else self.server.port
 
     def put(self, record: tuple) -> None:  # type: ignore[override]
         """Queue one per-cycle record; its time is ``origin + record.t``."""
@@ -614,33 +630,6 @@ class FoxgloveLog(BackgroundWriter):
         self._looks += 1
         return max(0, puts - self.written - len(self._queue))
 
-    @property
-    def counts(self) -> dict[str, int]:
-        """Messages logged so far per topic."""
-        return dict(self.channels.counts)
-
-    # -- writer thread ----------------------------------------------------------------------
-
-    def write(self, item: tuple) -> None:
-        if self.resend_static:
-            self.resend_static = False
-            self.channels.resend_static()
-        if item[0] == "cycle":
-            record = item[1]
-            if self.transform is not None:
-                record = self.transform(record)
-            self.channels.handle(("cycle", self.origin + record[self._t_index], record))
-            if self.forward is not None:
-                self.forward(record)
-        else:
-            self.channels.handle(item)
-
-    def flush_sink(self) -> None:
-        pass  # the MCAP writer flushes whole chunks itself; a run's end finishes the file
-
-    def close_sink(self) -> None:
-        self._close_sinks()
-
     def forward_logging(
         self, clock: Callable[[], float], loggers: Sequence[str], level: int = logging.INFO
     ) -> None:
@@ -657,6 +646,133 @@ class FoxgloveLog(BackgroundWriter):
         self._forwarding.clear()
         super().close()
 
+    # -- writer thread ----------------------------------------------------------------------
+
+    def complete(self, item: tuple) -> tuple:
+        """An item as the channels take it: a record completed (``transform``) and stamped
+        ``("cycle", origin + t, record)``, then handed to ``forward``; others unchanged."""
+        if item[0] != "cycle":
+            return item
+        record = item[1]
+        if self.transform is not None:
+            record = self.transform(record)
+        if self.forward is not None:
+            self.forward(record)
+        return ("cycle", self.origin + record[self._t_index], record)
+
+
+class FoxgloveLog(_Source):
+    """The run's telemetry as Foxglove channels, to an MCAP file and/or a live server.
+
+    ``mcap``: file to write (``.mcap``; replaced if it exists). ``live_port``: serve the
+    same channels over the Foxglove WebSocket protocol on 127.0.0.1 (0 = a free port, see
+    :attr:`port`). ``columns``: the record's fields (:data:`diffbot_hw.telemetry.COLUMNS`).
+    ``rx_clock`` / ``tx_clock``: the run time [s] to stamp CAN frames with, called in the
+    thread that hands over the frame (the caller's time base). ``transform`` completes each
+    record in the writer thread (as :class:`diffbot_hw.telemetry.TelemetryWriter` does),
+    ``forward`` gets each completed record (another writer's ``put``).
+
+    Producer side (any thread, one append each): :meth:`put` (a record, the loop's
+    ``telemetry.put``), :meth:`on_rx` / :meth:`on_tx` (DriveBus frame and send
+    listeners), :meth:`frame` (a frame with its time), :meth:`log_line`, :meth:`set_scene`.
+    The messages are built and logged in this process's writer thread, under its GIL;
+    :class:`diffbot_hw.mcap_process.FoxgloveProcessLog` does that in a process of its own.
+    """
+
+    def __init__(
+        self,
+        mcap: str | Path | None = None,
+        *,
+        live_port: int | None = None,
+        columns: Sequence[str] = COLUMNS,
+        rx_clock: Callable[[], float] | None = None,
+        tx_clock: Callable[[], float] | None = None,
+        origin: float = 0.0,
+        transform: Callable[[tuple], tuple] | None = None,
+        forward: Callable[[tuple], None] | None = None,
+        flush_interval: float = 0.05,
+        live_queue: int = 4096,
+        name: str = "diffbot",
+        metadata: dict[str, str] | None = None,
+    ) -> None:
+        super().__init__(
+            "foxglove-log", mcap, live_port, columns, rx_clock, tx_clock, origin, transform,
+            forward, flush_interval, live_queue,
+        )  # fmt: skip
+        self.resend_static = False
+        # one context per sink (see _Topic): the file's and the live view's
+        self._file_context = foxglove.Context() if self.path is not None else None
+        self._live_context = foxglove.Context() if live_port is not None else None
+        self.channels = _Channels(self._file_context, self._live_context, columns)
+        self._mcap = None
+        self.server = None
+        try:
+            if self.path is not None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._mcap = foxglove.open_mcap(
+                    self.path,
+                    allow_overwrite=True,
+                    context=self._file_context,
+                    writer_options=MCAPWriteOptions(profile="", compression_threads=0),
+                )
+                if metadata:
+                    self._mcap.write_metadata("diffbot", dict(metadata))
+            if live_port is not None:
+                self.server = foxglove.start_server(
+                    name=name,
+                    host="127.0.0.1",
+                    port=live_port,
+                    context=self._live_context,
+                    server_listener=_Listener(self),
+                    message_backlog_size=live_queue,
+                )
+        except BaseException:
+            self._close_sinks()
+            raise
+        self.start()
+
+    @property
+    def port(self) -> int | None:
+        """The live server's port (the OS's choice for ``live_port=0``), or None."""
+        return None if self.server is None else self.server.port
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages logged so far per topic (each once: the file holds exactly these)."""
+        return dict(self.channels.counts)
+
+    @property
+    def resent(self) -> int:
+        """Static scenes sent again to the live view for viewers that subscribed late."""
+        return self.channels.resent
+
+    @property
+    def live_sent(self) -> int:
+        """Messages handed to the live server for subscribed viewers (static scenes resent
+        to late viewers included). What a viewer receives is this less what the server's
+        per-client backlog dropped, which the SDK does not report (see the module's Loss)."""
+        ch = self.channels
+        topics = (ch.tf, ch.scene, ch.truth, ch.log, ch.cycle, ch.rx, ch.tx, ch.rate)
+        return sum(t.live_sent for t in topics)
+
+    # -- writer thread ----------------------------------------------------------------------
+
+    def write(self, item: tuple) -> None:
+        self.log_completed(self.complete(item))
+
+    def log_completed(self, item: tuple) -> None:
+        """Log one completed item (:meth:`_Source.complete`) on the channels."""
+        if self.resend_static:
+            self.resend_static = False
+            self.channels.resend_static()
+        self.channels.handle(item)
+
+    def flush_sink(self) -> None:
+        pass  # the MCAP writer flushes whole chunks itself; a run's end finishes the file
+
+    def close_sink(self) -> None:
+        self._close_sinks()
+
     def _close_sinks(self) -> None:
         if self.server is not None:
             self.server.stop()
@@ -669,7 +785,7 @@ class FoxgloveLog(BackgroundWriter):
 class LogForwarder(logging.Handler):
     """A logging handler that copies records to ``/log`` at the caller's run time."""
 
-    def __init__(self, sink: FoxgloveLog, clock: Callable[[], float], level: int = logging.INFO):
+    def __init__(self, sink: _Source, clock: Callable[[], float], level: int = logging.INFO):
         super().__init__(level)
         self.sink = sink
         self.clock = clock
