@@ -24,6 +24,7 @@ class _Axis:
 
     def __init__(self, node_id: int) -> None:
         self.node_id = node_id
+        self.bus = None  # no DriveBus: the loop's sends are not corked
         self.encoder: Stamped | None = None
 
     def receive(self, pos_turns: float, t: float) -> None:
