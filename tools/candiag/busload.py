@@ -38,18 +38,7 @@ examples:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = add_tool_parser(
-        sub,
-        "busload",
-        help="bus load per message and total (exact and worst-case bit stuffing)",
-        description="Bus load computed from each frame's length on the wire: SOF..CRC with "
-        "its exact stuff bits (the CRC-15 is computed from the frame's bits), plus CRC "
-        "delimiter, ACK, EOF and intermission; also with worst-case stuffing. Relative to "
-        "--bitrate, per message and in total, over a window of the live bus or over a log. "
-        "The J1939 IMU's frames are named (ARI, ACCS), its source address as their node.",
-        examples=EXAMPLES,
-        run=run,
-    )
+    p = add_tool_parser(sub, "busload", run, examples=EXAMPLES)
     p.add_argument(
         "--duration", type=float, default=2.0, help="live: measure this long [s] (default 2)"
     )
@@ -158,6 +147,14 @@ class LoadMeter:
 
 
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """bus load per message and total (exact and worst-case bit stuffing)
+
+    Bus load computed from each frame's length on the wire: SOF..CRC with its exact
+    stuff bits (the CRC-15 is computed from the frame's bits), plus CRC delimiter, ACK,
+    EOF and intermission; also with worst-case stuffing. Relative to --bitrate, per
+    message and in total, over a window of the live bus or over a log. The J1939 IMU's
+    frames are named (ARI, ACCS), its source address as their node.
+    """
     bitrate = reference_bitrate(args)
     if bitrate <= 0:
         raise ToolError("--bitrate must be positive", status=2)

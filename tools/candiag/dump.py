@@ -29,16 +29,7 @@ examples:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = add_tool_parser(
-        sub,
-        "dump",
-        help="print decoded frames, one per line",
-        description="Print every frame on the bus (or in a log) decoded with the project's "
-        "DBC: time, id, node, message, signals with units. Error frames and malformed "
-        "frames are shown, never dropped.",
-        examples=EXAMPLES,
-        run=run,
-    )
+    p = add_tool_parser(sub, "dump", run, examples=EXAMPLES)
     p.add_argument(
         "-n",
         "--node",
@@ -93,6 +84,12 @@ def frame_filter(text: FrameText, nodes: list[int] | None, messages: list[str] |
 
 
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """print decoded frames, one per line
+
+    Print every frame on the bus (or in a log) decoded with the project's DBC: time, id,
+    node, message, signals with units. Error frames and malformed frames are shown,
+    never dropped.
+    """
     codec = CanSimpleCodec()
     text = FrameText(codec)
     try:

@@ -51,16 +51,7 @@ METRICS = (
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = add_tool_parser(
-        sub,
-        "latency",
-        help="feedback period and command/feedback latency statistics per axis",
-        description="Per axis: encoder and heartbeat periods, encoder-to-torque-command "
-        "(host reaction), torque-command-to-encoder and RTR request-to-answer delays, as "
-        "count, median, p99 and max in ms, from the live bus or a log.",
-        examples=EXAMPLES,
-        run=run,
-    )
+    p = add_tool_parser(sub, "latency", run, examples=EXAMPLES)
     p.add_argument(
         "--duration", type=float, default=3.0, help="live: listen this long [s] (default 3)"
     )
@@ -160,6 +151,12 @@ def summary_ms(values: list[float]) -> tuple[float, float, float]:
 
 
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """feedback period and command/feedback latency statistics per axis
+
+    Per axis: encoder and heartbeat periods, encoder-to-torque-command (host reaction),
+    torque-command-to-encoder and RTR request-to-answer delays, as count, median, p99
+    and max in ms, from the live bus or a log.
+    """
     stats = LatencyStats(nodes=set(args.node) if args.node else None)
     if args.log:
         for frame in iter_log_sorted(args.log):

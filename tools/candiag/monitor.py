@@ -79,18 +79,7 @@ _HEALTH_KEYS = _BUS_ERROR_KEYS + _BAD_FRAME_KEYS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = add_tool_parser(
-        sub,
-        "monitor",
-        help="live table per axis and bus totals (q or Ctrl-C quits)",
-        description="A table per axis (state, errors by name, position, velocity, torque "
-        "target/estimate, bus voltage, heartbeat age, message rates) and bus totals "
-        "(frames/s, bus load, error counters), refreshed in place. Listen-only unless "
-        "--poll, which sends Get_Torques, Get_Bus_Voltage_Current and Get_Error RTRs. "
-        "When stdout is not a terminal it prints one plain table, as with --once.",
-        examples=EXAMPLES,
-        run=run,
-    )
+    p = add_tool_parser(sub, "monitor", run, examples=EXAMPLES)
     p.add_argument(
         "--poll",
         type=float,
@@ -381,6 +370,14 @@ class _Keys:
 
 
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """live table per axis and bus totals (q or Ctrl-C quits)
+
+    A table per axis (state, errors by name, position, velocity, torque target/estimate,
+    bus voltage, heartbeat age, message rates) and bus totals (frames/s, bus load, error
+    counters), refreshed in place. Listen-only unless --poll, which sends Get_Torques,
+    Get_Bus_Voltage_Current and Get_Error RTRs. When stdout is not a terminal it prints
+    one plain table, as with --once.
+    """
     bitrate = reference_bitrate(args)
     codec = CanSimpleCodec()
     model = MonitorModel(bitrate)

@@ -55,19 +55,7 @@ def _host_cmds() -> frozenset[int]:
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
-    p = add_tool_parser(
-        sub,
-        "record",
-        help="record the bus to a log file (.log, .asc, .blf, .mcap, ...)",
-        description="Write every frame received to FILE in the python-can format chosen by "
-        "its extension (any python-can writes: .log candump -L, .asc, .blf, .csv, .trc, .db, "
-        ".txt, and .gz-compressed text formats) or as MCAP (.mcap, channel /can/rx, for "
-        "Foxglove and --log), until --duration or Ctrl-C, in time order and with the bus's "
-        "channel name. Frames this process sends are not seen on some interfaces (virtual).",
-        examples=RECORD_EXAMPLES,
-        run=run_record,
-        log=False,
-    )
+    p = add_tool_parser(sub, "record", run_record, examples=RECORD_EXAMPLES, log=False)
     p.add_argument("file", help="output log file; the extension selects the format")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--count", type=int, help="stop after this many frames")
@@ -91,18 +79,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="node whose encoder frames keep the time (default: the first one heard)",
     )
 
-    p = add_tool_parser(
-        sub,
-        "replay",
-        help="send a recorded log onto the bus with its original timing",
-        description="Send the frames of a python-can log with their recorded spacing "
-        "(python-can MessageSync). Only frames the drives sent are replayed unless "
-        "--with-commands; after a replay with commands every commanded node gets zero "
-        "torque and IDLE.",
-        examples=REPLAY_EXAMPLES,
-        run=run_replay,
-        log=False,
-    )
+    p = add_tool_parser(sub, "replay", run_replay, examples=REPLAY_EXAMPLES, log=False)
     p.add_argument("file", help="log file to replay (.log, .asc, .blf, ...)")
     p.add_argument("--duration", type=float, help="replay only the first DURATION s of the log")
     p.add_argument(
@@ -124,6 +101,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_record(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """record the bus to a log file (.log, .asc, .blf, .mcap, ...)
+
+    Write every frame received to FILE in the python-can format chosen by its extension
+    (any python-can writes: .log candump -L, .asc, .blf, .csv, .trc, .db, .txt, and
+    .gz-compressed text formats) or as MCAP (.mcap, channel /can/rx, for Foxglove and
+    --log), until --duration or Ctrl-C, in time order and with the bus's channel name.
+    Frames this process sends are not seen on some interfaces (virtual).
+    """
     try:
         if not _is_mcap(args.file):
             check_log_path(args.file, key="file")
@@ -220,6 +205,12 @@ def is_host_frame(frame: can.Message, host_cmds: frozenset[int] | None = None) -
 
 
 def run_replay(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """send a recorded log onto the bus with its original timing
+
+    Send the frames of a python-can log with their recorded spacing (python-can
+    MessageSync). Only frames the drives sent are replayed unless --with-commands; after
+    a replay with commands every commanded node gets zero torque and IDLE.
+    """
     codec = CanSimpleCodec()  # loaded before the timed replay starts
     host_cmds = codec.host_commands
     frames = _selected(iter_log_sorted(args.file), args)

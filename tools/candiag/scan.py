@@ -34,19 +34,7 @@ IMUs are listed below the drives; exit status 1 when no drive answers.
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = add_tool_parser(
-        sub,
-        "scan",
-        help="list the drives present (by heartbeat) with state and errors",
-        description="Listen for heartbeats and list each drive's node id, axis state, axis "
-        "errors and procedure result, heartbeat period and encoder rate. Unless --passive, "
-        "also asks each drive found for Get_Error (RTR) to show active errors and the "
-        "disarm reason. Lists J1939 IMUs (Angular Rate, Acceleration Sensor frames) by "
-        "source address with their message rates and latest values. Exits non-zero when "
-        "no drive answers.",
-        examples=EXAMPLES,
-        run=run,
-    )
+    p = add_tool_parser(sub, "scan", run, examples=EXAMPLES)
     p.add_argument("--timeout", type=float, default=0.5, help="listen this long [s] (default 0.5)")
     p.add_argument("--passive", action="store_true", help="send nothing (no Get_Error RTR)")
     p.add_argument(
@@ -139,6 +127,14 @@ def _recv_for(bus: can.BusABC, seconds: float):
 
 
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """list the drives present (by heartbeat) with state and errors
+
+    Listen for heartbeats and list each drive's node id, axis state, axis errors and
+    procedure result, heartbeat period and encoder rate. Unless --passive, also asks
+    each drive found for Get_Error (RTR) to show active errors and the disarm reason.
+    Lists J1939 IMUs (Angular Rate, Acceleration Sensor frames) by source address with
+    their message rates and latest values. Exits non-zero when no drive answers.
+    """
     codec = CanSimpleCodec()
     imu_codec = ImuCodec()
     drives: dict[int, DriveSeen] = {}

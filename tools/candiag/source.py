@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import ast
 import heapq
+import inspect
 import os
 import textwrap
 import time
@@ -198,19 +199,28 @@ def add_log_arg(parser: argparse.ArgumentParser, *, required: bool = False) -> N
 def add_tool_parser(
     sub: argparse._SubParsersAction,
     name: str,
-    *,
-    help: str,  # noqa: A002 - argparse's own name for it
-    description: str,
-    examples: str,
     run: Callable[[argparse.Namespace], int],
+    *,
+    examples: str,
     log: bool = True,
 ) -> argparse.ArgumentParser:
-    """One ``diffbot-can`` command's subparser: its one-line ``help``, ``description`` and
-    ``examples`` (the epilog, shown by :class:`HelpFormatter`), the bus options of
-    :func:`add_bus_args` and, with ``log``, ``--log FILE``; ``run(args)`` is what the
-    command does. The caller adds the command's own options to what this returns."""
+    """One ``diffbot-can`` command's subparser. ``run(args)`` is what the command does and
+    its docstring is the command's help: the summary line is the one-line ``help``, the
+    paragraphs after it the ``description``. ``examples`` is the epilog (shown by
+    :class:`HelpFormatter`); the bus options of :func:`add_bus_args` and, with ``log``,
+    ``--log FILE`` are added. The caller adds the command's own options to what this
+    returns."""
+    summary, _, body = inspect.cleandoc(run.__doc__ or "").partition("\n\n")
+    if not summary:
+        raise ValueError(f"diffbot-can {name}: {run.__qualname__} has no docstring to show")
+    # One line a paragraph: HelpFormatter fills each line to the terminal's width.
+    description = "\n".join(" ".join(par.split()) for par in body.split("\n\n"))
     p = sub.add_parser(
-        name, help=help, description=description, epilog=examples, formatter_class=HelpFormatter
+        name,
+        help=summary,
+        description=description,
+        epilog=examples,
+        formatter_class=HelpFormatter,
     )
     add_bus_args(p)
     if log:
