@@ -40,7 +40,7 @@ from diffbot_hw.motor import Axis, AxisFault
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd, SetAxisState
 from diffbot_hw.protocol.enums import AxisState, ProcedureResult
 from tools.candiag.format import FrameText, errors_text, state_name
-from tools.candiag.source import HelpFormatter, ToolError, add_bus_args, open_bus_from_args
+from tools.candiag.source import ToolError, add_bus_args, command_parser, open_bus_from_args
 
 MAX_TORQUE_DURATION = 10.0  # s: longest a torque is ever held by this tool
 MAX_HOLD = 10.0  # s: longest closed loop (at zero torque) is held by `send state`
@@ -74,15 +74,15 @@ _GET_CHOICES = {
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    p = command_parser(
+        sub,
         "send",
-        help="request a state, clear errors, torque for a bounded time, estop, read a Get_",
-        description="Send one command to the addressed drives and report what they answer. "
+        "request a state, clear errors, torque for a bounded time, estop, read a Get_",
+        "Send one command to the addressed drives and report what they answer. "
         "Reads (get) never change a drive; a drive the command armed is left zero torque "
         "and IDLE when it ends. A drive another host (a running diffbotd) is commanding is "
         "refused without --force. To watch a running robot use get, dump, monitor or scan.",
-        epilog=EXAMPLES,
-        formatter_class=HelpFormatter,
+        EXAMPLES,
     )
     actions = p.add_subparsers(dest="action", metavar="ACTION")
     actions.required = True
@@ -90,13 +90,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     def action(
         name: str, help_text: str, guarded: bool = True, moves: bool = False
     ) -> argparse.ArgumentParser:
-        a = actions.add_parser(
-            name,
-            help=help_text,
-            description=help_text,
-            epilog=EXAMPLES,
-            formatter_class=HelpFormatter,
-        )
+        a = command_parser(actions, name, help_text, help_text, EXAMPLES)
         add_bus_args(a)
         a.add_argument(
             "-n",
@@ -440,16 +434,25 @@ def _do_get(args, axes, commanded, codec, out) -> int:
     return 0
 
 
-def _do_clear(args, axes, commanded, codec, out) -> int:
+def _send_and_report(args, axes, out, send, frame: str, done: str) -> int:
+    """``send(axis)`` to each axis (False: the ``frame`` could not be sent), then report
+    the state of the second heartbeat after it (the first may predate the command)."""
     for axis in axes:
         t = time.monotonic()
-        if not axis.clear_errors(identify=args.identify):
-            raise ToolError(f"node {axis.node_id}: could not send Clear_Errors")
+        if not send(axis):
+            raise ToolError(f"node {axis.node_id}: could not send {frame}")
         hb = _heartbeat_after(axis, t, 2, args.timeout)
         if hb is None:
-            raise ToolError(f"node {axis.node_id}: no heartbeat after Clear_Errors")
-        out.write(f"node {axis.node_id}: errors cleared; now {_hb_text(hb)}\n")
+            raise ToolError(f"node {axis.node_id}: no heartbeat after {frame}")
+        out.write(f"node {axis.node_id}: {done}; now {_hb_text(hb)}\n")
     return 0
+
+
+def _do_clear(args, axes, commanded, codec, out) -> int:
+    def clear(axis: Axis) -> bool:
+        return axis.clear_errors(identify=args.identify)
+
+    return _send_and_report(args, axes, out, clear, "Clear_Errors", "errors cleared")
 
 
 def _do_state(args, axes, commanded, codec, out) -> int:
@@ -659,15 +662,7 @@ def _do_idle(args, axes, commanded, codec, out) -> int:
 
 
 def _do_estop(args, axes, commanded, codec, out) -> int:
-    for axis in axes:
-        t = time.monotonic()
-        if not axis.estop():
-            raise ToolError(f"node {axis.node_id}: could not send Estop")
-        hb = _heartbeat_after(axis, t, 2, args.timeout)
-        if hb is None:
-            raise ToolError(f"node {axis.node_id}: no heartbeat after Estop")
-        out.write(f"node {axis.node_id}: estop sent; now {_hb_text(hb)}\n")
-    return 0
+    return _send_and_report(args, axes, out, lambda axis: axis.estop(), "Estop", "estop sent")
 
 
 _ACTIONS = {

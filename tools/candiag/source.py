@@ -196,6 +196,20 @@ def add_log_arg(parser: argparse.ArgumentParser, *, required: bool = False) -> N
     )
 
 
+def command_parser(
+    sub: argparse._SubParsersAction,
+    name: str,
+    help: str,  # noqa: A002 - argparse's own name for it
+    description: str,
+    examples: str,
+) -> argparse.ArgumentParser:
+    """A subparser whose help shows ``examples`` as its epilog, laid out by
+    :class:`HelpFormatter`: every ``diffbot-can`` command and ``send`` action."""
+    return sub.add_parser(
+        name, help=help, description=description, epilog=examples, formatter_class=HelpFormatter
+    )
+
+
 def add_tool_parser(
     sub: argparse._SubParsersAction,
     name: str,
@@ -215,13 +229,7 @@ def add_tool_parser(
         raise ValueError(f"diffbot-can {name}: {run.__qualname__} has no docstring to show")
     # One line a paragraph: HelpFormatter fills each line to the terminal's width.
     description = "\n".join(" ".join(par.split()) for par in body.split("\n\n"))
-    p = sub.add_parser(
-        name,
-        help=summary,
-        description=description,
-        epilog=examples,
-        formatter_class=HelpFormatter,
-    )
+    p = command_parser(sub, name, summary, description, examples)
     add_bus_args(p)
     if log:
         add_log_arg(p)
