@@ -27,6 +27,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+import can
+
 __all__ = [
     "CRC15_POLY",
     "FrameBits",
@@ -255,4 +257,17 @@ def frame_bits_of(
         exact=len(text) + _stuff_bits_in(text) + TAIL_BITS,
         worst=worst_case_length(n, extended=extended),
         nominal=unstuffed_length(n, extended=extended),
+    )
+
+
+def message_bits(frame: can.Message) -> FrameBits:
+    """:func:`frame_bits_of` a received python-can frame (busload, monitor). Only the first
+    8 data bytes and a DLC of at most 15 are on a classic CAN wire, whatever the interface
+    reports."""
+    return frame_bits_of(
+        frame.arbitration_id,
+        bytes(frame.data[:8]),
+        extended=frame.is_extended_id,
+        remote=frame.is_remote_frame,
+        dlc=min(frame.dlc, 15),
     )

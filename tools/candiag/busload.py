@@ -18,7 +18,7 @@ from typing import TextIO
 import can
 
 from diffbot_hw.protocol.codec import CanSimpleCodec
-from tools.candiag.bits import frame_bits_of
+from tools.candiag.bits import message_bits
 from tools.candiag.format import FrameText
 from tools.candiag.source import (
     ToolError,
@@ -93,13 +93,7 @@ class LoadMeter:
                 cmd = frame.arbitration_id & 0x1F
                 entry = MessageLoad(self.text.message_name(cmd), frame.arbitration_id >> 5)
             self.per_id[key] = entry
-        bits = frame_bits_of(
-            frame.arbitration_id,
-            bytes(frame.data[:8]),
-            extended=frame.is_extended_id,
-            remote=frame.is_remote_frame,
-            dlc=min(frame.dlc, 15),
-        )
+        bits = message_bits(frame)
         entry.frames += 1
         entry.bits_exact += bits.exact
         entry.bits_worst += bits.worst

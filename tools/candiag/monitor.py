@@ -39,7 +39,7 @@ from diffbot_hw.protocol.codec import (
     Torques,
 )
 from diffbot_hw.protocol.j1939_imu import ImuAccel, ImuCodec, ImuFrameKind, ImuRate
-from tools.candiag.bits import frame_bits_of
+from tools.candiag.bits import message_bits
 from tools.candiag.format import error_counters, errors_text, state_name
 from tools.candiag.source import (
     ToolError,
@@ -149,13 +149,7 @@ class MonitorModel:
                 if counters is not None:
                     self.tec_rec = counters
                 return
-            bits = frame_bits_of(
-                frame.arbitration_id,
-                bytes(frame.data[:8]),
-                extended=frame.is_extended_id,
-                remote=frame.is_remote_frame,
-                dlc=min(frame.dlc, 15),
-            )
+            bits = message_bits(frame)
             self._frames.append((t, bits.exact, bits.worst))
             if frame.is_extended_id and self._add_imu(frame, t):
                 return
