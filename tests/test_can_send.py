@@ -75,6 +75,11 @@ def bus_args(channel: str) -> list[str]:
     return ["-i", "virtual", "-c", channel]
 
 
+def send_torque(channel: str, *options: str) -> int:
+    """``diffbot-can send torque --yes`` on ``channel`` with ``options``; its exit status."""
+    return main(["send", "torque", "--yes", *bus_args(channel), *options])
+
+
 def assert_ends_idle(cmds: list) -> None:
     """After the last non-zero torque or closed-loop request: zero torque, then IDLE."""
     last_active = max(
@@ -132,10 +137,7 @@ def closed_loop(sim, index: int):
 def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
     channel, sim = plant
     with Listener(channel) as listener:
-        status = main(
-            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "-n", "1"]
-            + ["--torque", "0.3", "--duration", "0.5"]
-        )
+        status = send_torque(channel, "-n", "0", "-n", "1", "--torque", "0.3", "--duration", "0.5")
     assert status == 0
     out = capsys.readouterr().out
     assert wait_idle(sim) == (1, 1)
@@ -162,9 +164,8 @@ def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
 def test_torque_is_clamped_to_the_limit(plant, capsys):  # noqa: F811
     channel, sim = plant
     with Listener(channel) as listener:
-        status = main(
-            ["send", "torque", "--yes", *bus_args(channel), "-n", "1", "--torque", "-5"]
-            + ["--duration", "0.2", "--torque-limit", "0.2"]
+        status = send_torque(
+            channel, "-n", "1", "--torque", "-5", "--duration", "0.2", "--torque-limit", "0.2"
         )
     assert status == 0
     torques = [m.torque for m in listener.commands(1) if isinstance(m, SetInputTorque)]
@@ -195,7 +196,7 @@ def test_unbounded_or_bad_torque_is_refused_before_anything_is_sent(
 ):
     channel, _ = plant
     with Listener(channel) as listener:
-        status = main(["send", "torque", "--yes", *bus_args(channel), "-n", "0", *extra])
+        status = send_torque(channel, "-n", "0", *extra)
     assert status == 2
     assert message in capsys.readouterr().err
     assert listener.commands(0) == []
@@ -204,7 +205,7 @@ def test_unbounded_or_bad_torque_is_refused_before_anything_is_sent(
 def test_torque_needs_a_duration(plant):  # noqa: F811
     channel, _ = plant
     with pytest.raises(SystemExit) as exc:
-        main(["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.1"])
+        send_torque(channel, "-n", "0", "--torque", "0.1")
     assert exc.value.code == 2
 
 
@@ -212,10 +213,7 @@ def test_ctrl_c_during_torque_idles_the_drive(plant, capsys):  # noqa: F811
     channel, sim = plant
     with Listener(channel) as listener:
         t = when(closed_loop(sim, 0), _thread.interrupt_main)
-        status = main(
-            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.2"]
-            + ["--duration", "5"]
-        )
+        status = send_torque(channel, "-n", "0", "--torque", "0.2", "--duration", "5")
         t.join()
     assert status == 130
     assert "interrupted" in capsys.readouterr().err
@@ -252,10 +250,7 @@ def test_drive_that_disarms_during_torque_fails_the_command_and_is_idled(
     try:
         with Listener(channel) as listener:
             t = when(closed_loop(sim, 0), drive_fault, delay=0.2)
-            status = main(
-                ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.2"]
-                + ["--duration", "3"]
-            )
+            status = send_torque(channel, "-n", "0", "--torque", "0.2", "--duration", "3")
             t.join()
         err = capsys.readouterr().err
         assert status == 1
@@ -340,9 +335,8 @@ def test_idle(plant, capsys):  # noqa: F811
 def test_absent_node_fails_without_commanding(plant, capsys):  # noqa: F811
     channel, _ = plant
     with Listener(channel) as listener:
-        status = main(
-            ["send", "torque", "--yes", *bus_args(channel), "-n", "5", "--torque", "0.1"]
-            + ["--duration", "1", "--timeout", "0.3"]
+        status = send_torque(
+            channel, "-n", "5", "--torque", "0.1", "--duration", "1", "--timeout", "0.3"
         )
     assert status == 1
     err = capsys.readouterr().err
@@ -355,9 +349,8 @@ def test_a_drive_that_will_not_idle_is_reported_loudly(capsys):
     channel = fresh_channel()
     with scripted_drives(channel, nodes=(0,), behaviour="stuck_closed") as rig:
         (drive,) = rig.axes
-        status = main(
-            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.1"]
-            + ["--duration", "0.2", "--timeout", "0.3"]
+        status = send_torque(
+            channel, "-n", "0", "--torque", "0.1", "--duration", "0.2", "--timeout", "0.3"
         )
         assert drive.state == AxisState.CLOSED_LOOP_CONTROL
         idles = [
@@ -386,9 +379,18 @@ def test_lost_feedback_stops_the_torque_and_says_why(capsys):
             drive.silent = True
 
         threading.Thread(target=cut_when_running, daemon=True).start()
-        status = main(
-            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.1"]
-            + ["--duration", "5", "--feedback-timeout", "0.25", "--timeout", "0.3"]
+        status = send_torque(
+            channel,
+            "-n",
+            "0",
+            "--torque",
+            "0.1",
+            "--duration",
+            "5",
+            "--feedback-timeout",
+            "0.25",
+            "--timeout",
+            "0.3",
         )
         cmds = rig.commands(0)
     err = capsys.readouterr().err
@@ -406,10 +408,7 @@ def test_torque_on_a_drive_in_error_is_refused_by_the_drive(plant, capsys):  # n
         with Listener(channel) as listener:
             listener.send(0, Estop())
             time.sleep(0.05)
-            status = main(
-                ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.2"]
-                + ["--duration", "1"]
-            )
+            status = send_torque(channel, "-n", "0", "--torque", "0.2", "--duration", "1")
         err = capsys.readouterr().err
         assert status == 1
         assert "requested CLOSED_LOOP_CONTROL" in err and "ESTOP_REQUESTED" in err
@@ -474,9 +473,20 @@ def test_axis_armed_first_is_fed_while_the_other_is_confirmed(capsys):
         scripted_drives(channel, nodes=(1,), heartbeat_period=0.4, watchdog_timeout=1.0) as slow,
     ):
         time.sleep(0.05)
-        status = main(
-            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "-n", "1", "--torque", "0.1"]
-            + ["--duration", "0.3", "--timeout", "1.5", "--feedback-timeout", "1.0"]
+        status = send_torque(
+            channel,
+            "-n",
+            "0",
+            "-n",
+            "1",
+            "--torque",
+            "0.1",
+            "--duration",
+            "0.3",
+            "--timeout",
+            "1.5",
+            "--feedback-timeout",
+            "1.0",
         )
     assert status == 0, capsys.readouterr().err
     assert fast.axes[0].active_errors == 0 and slow.axes[0].active_errors == 0
@@ -604,10 +614,7 @@ def test_another_host_appearing_during_a_hold_stops_it(plant, capsys):  # noqa: 
 
     t = when(closed_loop(sim, 0), intrude, delay=0.2)
     with Listener(channel) as listener:
-        status = main(
-            ["send", "torque", "--yes", *bus_args(channel), "-n", "0", "--torque", "0.1"]
-            + ["--duration", "3"]
-        )
+        status = send_torque(channel, "-n", "0", "--torque", "0.1", "--duration", "3")
     t.join()
     err = capsys.readouterr().err
     assert status == 1
