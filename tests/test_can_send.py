@@ -80,6 +80,14 @@ def send_torque(channel: str, *options: str) -> int:
     return main(["send", "torque", "--yes", *bus_args(channel), *options])
 
 
+def send_torque_heard(channel: str, *options: str) -> tuple[int, Listener]:
+    """:func:`send_torque` while a :class:`Listener` records the channel: the exit status
+    and the listener, whose frames hold every command the tool sent."""
+    with Listener(channel) as listener:
+        status = send_torque(channel, *options)
+    return status, listener
+
+
 def assert_ends_idle(cmds: list) -> None:
     """After the last non-zero torque or closed-loop request: zero torque, then IDLE."""
     last_active = max(
@@ -136,8 +144,9 @@ def closed_loop(sim, index: int):
 
 def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
     channel, sim = plant
-    with Listener(channel) as listener:
-        status = send_torque(channel, "-n", "0", "-n", "1", "--torque", "0.3", "--duration", "0.5")
+    status, listener = send_torque_heard(
+        channel, "-n", "0", "-n", "1", "--torque", "0.3", "--duration", "0.5"
+    )
     assert status == 0
     out = capsys.readouterr().out
     assert wait_idle(sim) == (1, 1)
@@ -163,10 +172,9 @@ def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
 
 def test_torque_is_clamped_to_the_limit(plant, capsys):  # noqa: F811
     channel, sim = plant
-    with Listener(channel) as listener:
-        status = send_torque(
-            channel, "-n", "1", "--torque", "-5", "--duration", "0.2", "--torque-limit", "0.2"
-        )
+    status, listener = send_torque_heard(
+        channel, "-n", "1", "--torque", "-5", "--duration", "0.2", "--torque-limit", "0.2"
+    )
     assert status == 0
     torques = [m.torque for m in listener.commands(1) if isinstance(m, SetInputTorque)]
     assert min(torques) == pytest.approx(-0.2, abs=1e-6)
@@ -195,8 +203,7 @@ def test_unbounded_or_bad_torque_is_refused_before_anything_is_sent(
     message,
 ):
     channel, _ = plant
-    with Listener(channel) as listener:
-        status = send_torque(channel, "-n", "0", *extra)
+    status, listener = send_torque_heard(channel, "-n", "0", *extra)
     assert status == 2
     assert message in capsys.readouterr().err
     assert listener.commands(0) == []
@@ -334,10 +341,9 @@ def test_idle(plant, capsys):  # noqa: F811
 
 def test_absent_node_fails_without_commanding(plant, capsys):  # noqa: F811
     channel, _ = plant
-    with Listener(channel) as listener:
-        status = send_torque(
-            channel, "-n", "5", "--torque", "0.1", "--duration", "1", "--timeout", "0.3"
-        )
+    status, listener = send_torque_heard(
+        channel, "-n", "5", "--torque", "0.1", "--duration", "1", "--timeout", "0.3"
+    )
     assert status == 1
     err = capsys.readouterr().err
     assert "no heartbeat from node 5" in err and err.count("\n") == 1
@@ -613,8 +619,7 @@ def test_another_host_appearing_during_a_hold_stops_it(plant, capsys):  # noqa: 
             bus.send(CODEC.encode(0, SetInputTorque(0.0)))
 
     t = when(closed_loop(sim, 0), intrude, delay=0.2)
-    with Listener(channel) as listener:
-        status = send_torque(channel, "-n", "0", "--torque", "0.1", "--duration", "3")
+    status, listener = send_torque_heard(channel, "-n", "0", "--torque", "0.1", "--duration", "3")
     t.join()
     err = capsys.readouterr().err
     assert status == 1
