@@ -371,14 +371,28 @@ def test_record_from_the_plant_reads_back(plant, tmp_path, capsys, suffix):  # n
     assert "Axis_State=" in capsys.readouterr().out
 
 
-def _listen(channel: str, seconds: float, into: list, ready: threading.Event):
+def _replayed(log, *options: str) -> list[can.Message]:
+    """``diffbot-can replay`` of ``log`` onto a fresh virtual channel (it must exit 0): the
+    frames a second node received, in order."""
+    channel = fresh_channel()
+    got: list[can.Message] = []
+    done = threading.Event()
     with can.Bus(interface="virtual", channel=channel) as bus:
-        ready.set()
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            f = bus.recv(0.02)
-            if f is not None:
-                into.append((time.monotonic(), f))
+
+        def listen() -> None:
+            # Until the replay has returned and the queue is drained.
+            while (f := bus.recv(0.02)) is not None or not done.is_set():
+                if f is not None:
+                    got.append(f)
+
+        t = threading.Thread(target=listen)
+        t.start()
+        try:
+            assert main(["replay", *bus_args(channel), str(log), *options]) == 0
+        finally:
+            done.set()
+            t.join()
+    return got
 
 
 def test_replay_keeps_timing_and_skips_host_commands(tmp_path, capsys):
@@ -396,19 +410,12 @@ def test_replay_keeps_timing_and_skips_host_commands(tmp_path, capsys):
             f"(100.250000) can0 001#{hb}",
         ],
     )
-    channel = fresh_channel()
-    got: list = []
-    ready = threading.Event()
-    t = threading.Thread(target=_listen, args=(channel, 1.0, got, ready))
-    t.start()
-    ready.wait()
-    assert main(["replay", *bus_args(channel), log]) == 0
-    t.join()
+    got = _replayed(log)
     assert "replayed 3 frames" in capsys.readouterr().out
-    assert [f.arbitration_id for _, f in got] == [0x001, 0x001, 0x001]
+    assert [f.arbitration_id for f in got] == [0x001, 0x001, 0x001]
     # The virtual bus stamps each frame when it is sent. Sleeping can only make a replay
     # late, never early (1 ms for clock granularity); load may make it later still.
-    sent = [f.timestamp for _, f in got]
+    sent = [f.timestamp for f in got]
     assert sent[1] - sent[0] >= 0.100 - 0.001
     assert sent[2] - sent[0] >= 0.250 - 0.001
 
@@ -417,15 +424,7 @@ def test_replay_with_commands_idles_the_commanded_node(tmp_path, capsys):
     codec = CanSimpleCodec()
     torque = codec.encode(2, SetInputTorque(1.0)).data.hex().upper()
     log = write_log(tmp_path / "w.log", [f"(1.0) can0 04E#{torque}", "(1.01) can0 047#08000000"])
-    channel = fresh_channel()
-    got: list = []
-    ready = threading.Event()
-    t = threading.Thread(target=_listen, args=(channel, 0.5, got, ready))
-    t.start()
-    ready.wait()
-    assert main(["replay", *bus_args(channel), log, "--with-commands"]) == 0
-    t.join()
-    decoded = [codec.decode(f) for _, f in got]
+    decoded = [codec.decode(f) for f in _replayed(log, "--with-commands")]
     msgs = [type(d.msg).__name__ for d in decoded]
     assert msgs == ["SetInputTorque", "SetAxisState", "SetInputTorque", "SetAxisState"]
     assert decoded[2].msg.torque == 0.0 and decoded[3].msg.requested_state == 1
