@@ -50,6 +50,7 @@ REPO = Path(__file__).resolve().parents[1]
 ROBOT_SIM_TOML = REPO / "config" / "robot-sim.toml"
 FIGURE_EIGHT = REPO / "config" / "paths" / "figure_eight.json"
 CODEC = CanSimpleCodec()
+SETTLE = 0.3  # [s] the [imu] settle of daemon_config's runs (the file has 3 s)
 IDLE = int(AxisState.IDLE)
 CLOSED_LOOP = int(AxisState.CLOSED_LOOP_CONTROL)
 
@@ -384,7 +385,7 @@ def daemon_config(channel: str, csv_path: Path, **sections: dict[str, Any]) -> D
     """config/robot-sim.toml (the shipped simulation config) on a virtual channel.
 
     ``sections`` are merged into the file's sections (e.g. ``path={"laps": 2}``), over
-    ``loop.clock = "wall"``.
+    ``loop.clock = "wall"`` and ``imu.settle = SETTLE``.
     """
     overrides: dict[str, Any] = {
         "bus": {"interface": "virtual", "channel": channel},
@@ -392,6 +393,9 @@ def daemon_config(channel: str, csv_path: Path, **sections: dict[str, Any]) -> D
         # the robot's wall clock: the safety cases bound reactions in wall time; the
         # file's feedback clock (simulated time, make demo) is tested on its own
         "loop": {"clock": "wall"},
+        # a short standstill: these runs judge the boundary and the loop, not the gyro
+        # bias the file's 3 s measure (tests/test_daemon_imu.py sets its own)
+        "imu": {"settle": SETTLE},
     }
     for name, table in sections.items():
         overrides.setdefault(name, {}).update(table)
