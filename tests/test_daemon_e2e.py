@@ -38,7 +38,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from conftest import free_port, plant_command, spawn
+from conftest import free_port, fresh_channel, plant_command, spawn
 from daemon_fixtures import (
     DIRECTION,
     FIGURE_EIGHT,
@@ -420,27 +420,28 @@ def test_no_drive_on_the_bus_exits_4_naming_both_nodes(tmp_path, capsys):
     assert re.search(r"no heartbeat from node\(s\) 0, 1 within 0.3 s", err), err
 
 
-def test_one_drive_missing_exits_4_naming_it(tmp_path, capsys):
-    channel = f"half-{uuid.uuid4().hex[:10]}"
+def _against_bench_drives(tmp_path, name: str, *specs) -> tuple[int, DriveRig]:
+    """diffbotd on a fresh virtual channel served by ``bench_drive(*spec)`` for each spec:
+    its exit status and the rig (the drives' states after it)."""
+    channel = fresh_channel(name)
     bus = can.Bus(interface="virtual", channel=channel)
     try:
-        with DriveRig(bus, [bench_drive(0), bench_drive(1, "silent")]):
+        with DriveRig(bus, [bench_drive(*spec) for spec in specs]) as peer:
             status = main(["--config", str(_config(tmp_path, channel))])
     finally:
         bus.shutdown()
+    return status, peer
+
+
+def test_one_drive_missing_exits_4_naming_it(tmp_path, capsys):
+    status, _ = _against_bench_drives(tmp_path, "half", (0,), (1, "silent"))
     assert status == 4
     err = capsys.readouterr().err
     assert re.search(r"no heartbeat from node\(s\) 1 within", err), err
 
 
 def test_drive_refusing_closed_loop_exits_4_naming_node_and_state(tmp_path, capsys):
-    channel = f"refuse-{uuid.uuid4().hex[:10]}"
-    bus = can.Bus(interface="virtual", channel=channel)
-    try:
-        with DriveRig(bus, [bench_drive(0), bench_drive(1, "refuse")]) as peer:
-            status = main(["--config", str(_config(tmp_path, channel))])
-    finally:
-        bus.shutdown()
+    status, peer = _against_bench_drives(tmp_path, "refuse", (0,), (1, "refuse"))
     assert status == 4
     err = capsys.readouterr().err
     assert re.search(r"node 1: requested CLOSED_LOOP_CONTROL: axis stayed in IDLE", err), err

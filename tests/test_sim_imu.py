@@ -60,7 +60,7 @@ def test_gyro_is_pybullets_body_rate_through_any_mounting(robot):
     """A turning run: every sample's rates, in the sensor's axes, are PyBullet's base
     angular velocity (getBaseVelocity) rotated into the sensor frame; the node on the
     robot side, told the same mounting, recovers the body yaw rate to one LSB."""
-    cfg = ImuConfig(**{**IDEAL.__dict__, "mounting_rpy_deg": RPY})
+    cfg = replace(IDEAL, mounting_rpy_deg=RPY)
     emu = ImuEmulator(cfg)
     node = ImuNode(ImuParams(mounting=Mounting.parse(list(RPY)), max_rate=8.0))
     cid = robot.client
@@ -93,7 +93,7 @@ def test_accelerometer_sees_centripetal_acceleration_and_gravity(robot):
     """On a steady circle the sensor's point moves with constant speed in {B}, so its
     acceleration is ω × v_p: (−ω v_py, ω v_px) with v_p = (v − ω p_y, lat + ω p_x) in {B};
     an accelerometer adds +g upwards (specific force)."""
-    cfg = ImuConfig(**{**IDEAL.__dict__, "position": (0.2, 0.1, 0.3)})
+    cfg = replace(IDEAL, position=(0.2, 0.1, 0.3))
     emu = ImuEmulator(cfg)
     samples = _speed_control(robot, (4.0, 8.0), 800, emu)
     px, py, _ = cfg.position
@@ -107,7 +107,7 @@ def test_accelerometer_sees_centripetal_acceleration_and_gravity(robot):
 
 
 def test_level_sensor_at_rest_reads_gravity_in_its_axes(robot):
-    cfg = ImuConfig(**{**IDEAL.__dict__, "mounting_rpy_deg": RPY})
+    cfg = replace(IDEAL, mounting_rpy_deg=RPY)
     emu = ImuEmulator(cfg)
     samples = _speed_control(robot, (0.0, 0.0), 400, emu)
     m = np.array(Mounting.from_rpy(*(math.radians(a) for a in RPY)).matrix)
@@ -129,16 +129,13 @@ def _spinning_raw(t: float, w: float = 0.5) -> tuple:
 
 
 def test_noise_density_bias_walk_and_scale():
-    cfg = ImuConfig(
+    cfg = replace(
+        IDEAL,
         position=(0.0, 0.0, 0.3),
         gyro_noise_density=1e-3,
         gyro_bias=(0.01, -0.02, 0.03),
-        gyro_bias_walk=0.0,
         gyro_scale_error=0.01,
-        accel_noise_density=0.0,
         accel_bias=(0.1, 0.0, 0.0),
-        accel_bias_walk=0.0,
-        accel_scale_error=0.0,
         seed=5,
     )
     emu = ImuEmulator(cfg)
@@ -150,7 +147,7 @@ def test_noise_density_bias_walk_and_scale():
     # Random walk: after n samples the bias spread is walk * sqrt(n dt).
     walks = []
     for seed in range(40):
-        e = ImuEmulator(ImuConfig(**{**IDEAL.__dict__, "gyro_bias_walk": 1e-3, "seed": seed}))
+        e = ImuEmulator(replace(IDEAL, gyro_bias_walk=1e-3, seed=seed))
         for k in range(200):
             r = e.measure(k * 0.01, _spinning_raw(k * 0.01, 0.0))
         walks.append(r.rate[2])
@@ -159,14 +156,12 @@ def test_noise_density_bias_walk_and_scale():
 
 
 def test_rate_and_faults():
-    cfg = ImuConfig(
-        **{
-            **IDEAL.__dict__,
-            "rate_hz": 50.0,
-            "silence": (ImuSilence(1.0, 0.5),),
-            "stuck": (ImuStuck(2.0),),
-            "bias_step": (ImuBiasStep(1.6, gyro=(0.0, 0.0, 0.05)),),
-        }
+    cfg = replace(
+        IDEAL,
+        rate_hz=50.0,
+        silence=(ImuSilence(1.0, 0.5),),
+        stuck=(ImuStuck(2.0),),
+        bias_step=(ImuBiasStep(1.6, gyro=(0.0, 0.0, 0.05)),),
     )
     emu = ImuEmulator(cfg)
     codec = ImuCodec()
