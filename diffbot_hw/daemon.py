@@ -55,6 +55,7 @@ from diffbot_hw.motor import Axis
 from diffbot_hw.odometry import Pose, wrap_angle
 from diffbot_hw.pathfile import load_path
 from diffbot_hw.protocol.enums import ControlMode
+from diffbot_hw.status_line import StatusLine, bar
 from diffbot_hw.telemetry import TelemetryWriter
 
 log = logging.getLogger("diffbotd")
@@ -505,29 +506,23 @@ class Progress:
     def __init__(self, total: float, laps: int, stream=sys.stderr, interval: float = 0.5):
         self.total = total
         self.laps = laps
-        self.stream = stream
+        self.line = StatusLine(stream)
         self.interval = interval
         self._next = 0.0
-        self._tty = bool(getattr(stream, "isatty", lambda: False)())
 
     def __call__(self, t: float, cmd: Command, travelled: float) -> None:
         now = time.monotonic()
         if now < self._next:
             return
-        self._next = now + (self.interval if self._tty else 5.0)
+        self._next = now + (self.interval if self.line.tty else 5.0)
         frac = min(1.0, travelled / self.total) if self.total > 0 else 1.0
-        bar = "#" * int(frac * 30)
-        line = (
-            f"[{bar:<30}] {frac * 100:5.1f}%  t={t:7.2f} s  lap {cmd.laps + 1}/{self.laps}  "
+        self.line.write(
+            f"{bar(frac)} {frac * 100:5.1f}%  t={t:7.2f} s  lap {cmd.laps + 1}/{self.laps}  "
             f"s={cmd.s:6.2f} m  |e|={cmd.position_error:5.3f} m  v_cmd={cmd.v_cmd:4.2f} m/s"
         )
-        self.stream.write(("\r" + line) if self._tty else (line + "\n"))
-        self.stream.flush()
 
     def done(self) -> None:
-        if self._tty:
-            self.stream.write("\n")
-            self.stream.flush()
+        self.line.close()
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:

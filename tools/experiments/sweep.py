@@ -53,6 +53,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from diffbot_hw.status_line import StatusLine, bar
 from tools.experiments.scenarios import ROOT, Scenario
 
 PATHS = ROOT / "config" / "paths"
@@ -403,9 +404,8 @@ class Progress:
 
     def __init__(self, total: int, stream=sys.stderr) -> None:
         self.total = total
-        self.stream = stream
+        self.status = StatusLine(stream)
         self.t0 = time.perf_counter()
-        self._tty = bool(getattr(stream, "isatty", lambda: False)())
 
     def line(self, done: int, failed: int) -> str:
         finished = done + failed
@@ -413,22 +413,17 @@ class Progress:
         elapsed = time.perf_counter() - self.t0
         eta = elapsed / finished * remaining if finished else math.nan
         frac = finished / self.total if self.total else 1.0
-        bar = "#" * int(frac * 30)
         eta_s = "--" if math.isnan(eta) else _hms(eta)
         return (
-            f"[{bar:<30}] {done} done, {failed} failed, {remaining} remaining; "
+            f"{bar(frac)} {done} done, {failed} failed, {remaining} remaining; "
             f"elapsed {_hms(elapsed)}, ETA {eta_s}"
         )
 
     def update(self, done: int, failed: int) -> None:
-        text = self.line(done, failed)
-        self.stream.write(("\r" + text) if self._tty else (text + "\n"))
-        self.stream.flush()
+        self.status.write(self.line(done, failed))
 
     def close(self) -> None:
-        if self._tty:
-            self.stream.write("\n")
-            self.stream.flush()
+        self.status.close()
 
 
 def _hms(s: float) -> str:
