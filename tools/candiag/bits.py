@@ -63,44 +63,51 @@ def crc15(bits: Iterable[int]) -> int:
     return reg
 
 
+class _Run:
+    """The count of equal bits in a row that transmitter and receiver both keep (a stuff
+    bit counts: it starts the next run)."""
+
+    __slots__ = ("bit", "length")
+
+    def __init__(self) -> None:
+        self.bit = -1
+        self.length = 0
+
+    def add(self, bit: int) -> bool:
+        """Count ``bit``; True when it is the fifth equal bit in a row (a stuff bit is due)."""
+        if bit == self.bit:
+            self.length += 1
+        else:
+            self.bit, self.length = bit, 1
+        return self.length == 5
+
+
 def stuff(bits: Sequence[int]) -> list[int]:
     """Insert a complementary bit after every run of five equal bits (stuff bits included)."""
     out: list[int] = []
-    run_bit = -1
-    run = 0
+    run = _Run()
     for bit in bits:
         out.append(bit)
-        if bit == run_bit:
-            run += 1
-        else:
-            run_bit, run = bit, 1
-        if run == 5:
-            stuffed = 1 - bit
-            out.append(stuffed)
-            run_bit, run = stuffed, 1
+        if run.add(bit):
+            out.append(1 - bit)
+            run.add(1 - bit)
     return out
 
 
 def destuff(bits: Sequence[int]) -> list[int]:
     """Inverse of :func:`stuff` (as a receiver does it); raises on a stuff-rule violation."""
     out: list[int] = []
-    run_bit = -1
-    run = 0
-    skip_next = False
+    run = _Run()
+    stuff_due = False
     for bit in bits:
-        if skip_next:
-            if bit == run_bit:
+        if stuff_due:
+            if bit == run.bit:
                 raise ValueError("stuff error: six equal bits in a row")
-            run_bit, run = bit, 1
-            skip_next = False
+            run.add(bit)
+            stuff_due = False
             continue
         out.append(bit)
-        if bit == run_bit:
-            run += 1
-        else:
-            run_bit, run = bit, 1
-        if run == 5:
-            skip_next = True
+        stuff_due = run.add(bit)
     return out
 
 
