@@ -309,16 +309,6 @@ def closed_loop(
     return run
 
 
-@pytest.fixture(scope="module")
-def setup_a(path):
-    return closed_loop(path, 300.0, SETUP_A_SPEED)
-
-
-@pytest.fixture(scope="module")
-def setup_b(path):
-    return closed_loop(path, 150.0, SETUP_B_SPEED)
-
-
 # Measured (rolling_coeff 0.01, corrupted inertia, robust rule):
 #   A: lap times 31.4 30.7 30.4 29.9 30.3 s; max 3.1 1.7 0.9 1.6 7.9 mm; rms <= 2.1 mm;
 #      no cycle saturated.
@@ -328,24 +318,26 @@ def setup_b(path):
 # errors 2.5x (A, mm-level so a small absolute margin) and 1.5x (B) the worst lap.
 
 
-@pytest.mark.slow
-def test_setup_a_five_laps_with_corrupted_inertia(setup_a):
-    assert len(setup_a.laps) == 5
-    for lap in setup_a.laps:
-        assert abs(lap.time - 29.0) <= 0.15 * 29.0, lap
-        assert lap.max <= 0.02, lap
-        assert lap.rms <= 0.005, lap
-        assert lap.saturated < 0.01, lap  # setup A has force to spare (paper IV.B)
+#: setup: stall force [N], speed profile, the paper's lap time [s], bounds on a lap's max
+#: and RMS cross-track error [m], and the range of its share of saturated cycles (setup A
+#: has force to spare, paper IV.B; B saturates).
+SETUPS = {
+    "A": (300.0, SETUP_A_SPEED, 29.0, 0.02, 0.005, (0.0, 0.01)),
+    "B": (150.0, SETUP_B_SPEED, 22.0, 0.15, 0.035, (0.02, math.inf)),
+}
 
 
 @pytest.mark.slow
-def test_setup_b_stays_on_path_with_saturated_wheels(setup_b):
-    assert len(setup_b.laps) == 5
-    for lap in setup_b.laps:
-        assert abs(lap.time - 22.0) <= 0.15 * 22.0, lap
-        assert lap.max <= 0.15, lap
-        assert lap.rms <= 0.035, lap
-        assert lap.saturated >= 0.02, lap
+@pytest.mark.parametrize("setup", SETUPS)
+def test_five_laps_with_corrupted_inertia(path, setup):
+    stall, speed, lap_time, max_error, rms_error, (sat_lo, sat_hi) = SETUPS[setup]
+    run = closed_loop(path, stall, speed)
+    assert len(run.laps) == 5
+    for lap in run.laps:
+        assert abs(lap.time - lap_time) <= 0.15 * lap_time, lap
+        assert lap.max <= max_error, lap
+        assert lap.rms <= rms_error, lap
+        assert sat_lo <= lap.saturated < sat_hi, lap
 
 
 def test_paper_rule_spins_out_where_robust_rule_holds(path):
