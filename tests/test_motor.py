@@ -245,15 +245,22 @@ def test_request_state_confirmed(rig):
     assert peer.by_node[1].state == AxisState.IDLE and peer.by_node[1].input_torque == 0.0
 
 
-@pytest.mark.parametrize("rig", [[{"node_id": 4, "behaviour": "silent"}]], indirect=True)
-def test_drive_that_never_answers(rig):
-    drive_bus, peer, make_axis = rig
+def _closed_loop_refused(make_axis) -> tuple[Axis, AxisStateTimeout]:
+    """A new axis of the rig and the AxisStateTimeout of its CLOSED_LOOP_CONTROL request
+    (0.2 s), which the rig's drive must not confirm."""
     axis = make_axis()
     with pytest.raises(AxisStateTimeout) as info:
         axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=0.2)
-    text = str(info.value)
+    return axis, info.value
+
+
+@pytest.mark.parametrize("rig", [[{"node_id": 4, "behaviour": "silent"}]], indirect=True)
+def test_drive_that_never_answers(rig):
+    drive_bus, peer, make_axis = rig
+    axis, timeout = _closed_loop_refused(make_axis)
+    text = str(timeout)
     assert "node 4" in text and "CLOSED_LOOP_CONTROL" in text and "no heartbeat" in text
-    assert info.value.stayed is None
+    assert timeout.stayed is None
     assert axis.fetch(C.Cmd.GET_TORQUES, timeout=0.05) is None
     fault = axis.read().judge(1.0, 1.0)
     assert fault.kind is FaultKind.NO_FEEDBACK and str(fault) == "node 4: no heartbeat received"
@@ -263,11 +270,9 @@ def test_drive_that_never_answers(rig):
 @pytest.mark.parametrize("rig", [[{"node_id": 6, "behaviour": "refuse"}]], indirect=True)
 def test_drive_that_stays_idle_names_the_state(rig):
     drive_bus, peer, make_axis = rig
-    axis = make_axis()
-    with pytest.raises(AxisStateTimeout) as info:
-        axis.request_state(AxisState.CLOSED_LOOP_CONTROL, timeout=0.2)
-    assert info.value.stayed == AxisState.IDLE
-    assert "node 6" in str(info.value) and "stayed in IDLE" in str(info.value)
+    _, timeout = _closed_loop_refused(make_axis)
+    assert timeout.stayed == AxisState.IDLE
+    assert "node 6" in str(timeout) and "stayed in IDLE" in str(timeout)
 
 
 @pytest.mark.parametrize(
