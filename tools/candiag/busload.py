@@ -22,6 +22,7 @@ from tools.candiag.bits import message_bits
 from tools.candiag.format import FrameText
 from tools.candiag.source import (
     ToolError,
+    add_listen_arg,
     add_tool_parser,
     iter_live,
     iter_log_sorted,
@@ -39,9 +40,7 @@ examples:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = add_tool_parser(sub, "busload", run, examples=EXAMPLES)
-    p.add_argument(
-        "--duration", type=float, default=2.0, help="live: measure this long [s] (default 2)"
-    )
+    add_listen_arg(p, 2.0)
     p.add_argument(
         "--window",
         type=float,

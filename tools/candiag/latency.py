@@ -27,6 +27,7 @@ import numpy as np
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd
 from tools.candiag.source import (
     ToolError,
+    add_listen_arg,
     add_tool_parser,
     every,
     iter_live,
@@ -52,9 +53,7 @@ METRICS = (
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = add_tool_parser(sub, "latency", run, examples=EXAMPLES)
-    p.add_argument(
-        "--duration", type=float, default=3.0, help="live: listen this long [s] (default 3)"
-    )
+    add_listen_arg(p, 3.0)
     p.add_argument(
         "--probe",
         type=float,

@@ -26,8 +26,10 @@ __all__ = [
     "HelpFormatter",
     "ToolError",
     "add_bus_args",
+    "add_listen_arg",
     "add_log_arg",
     "add_tool_parser",
+    "command_parser",
     "bus_config_from_args",
     "every",
     "finalize_bus_args",
@@ -193,6 +195,17 @@ def add_log_arg(parser: argparse.ArgumentParser, *, required: bool = False) -> N
         metavar="FILE",
         required=required,
         help="read a recorded log (.log candump, .asc, .blf, .mcap, ...) instead of the live bus",
+    )
+
+
+def add_listen_arg(parser: argparse.ArgumentParser, default: float) -> None:
+    """``--duration``: how long a command that reports over a window listens to the live
+    bus [s] (busload, latency; a log is read to its end)."""
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=default,
+        help=f"live: listen this long [s] (default {default:g})",
     )
 
 
