@@ -1,9 +1,10 @@
 """diffbot-experiment: short versions of every scenario over the bus, metrics, figures, report.
 
 One module fixture runs ``diffbot-experiment report`` on every scenario cut to 2 s of
-simulated time (daemon + PyBullet plant in lockstep on a virtual bus); the tests then
-check the outputs and recompute metrics from the telemetry independently (a dense
-polyline of the path for the true cross-track error instead of ``BezierPath.nearest``).
+simulated time after a 0.3 s [imu] settle (daemon + PyBullet plant in lockstep on a
+virtual bus); the tests then check the outputs and recompute metrics from the telemetry
+independently (a dense polyline of the path for the true cross-track error instead of
+``BezierPath.nearest``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from tools.experiments.report import REPORT_SET
 from tools.experiments.scenarios import FIGURE_EIGHT, SCENARIOS, run_scenario
 
 DURATION = 2.0
+SETTLE = 0.3  # [s] of [imu] standstill (the scenarios' own 3 s measure the gyro bias)
 
 
 @pytest.fixture(scope="module")
@@ -33,8 +35,8 @@ def report(tmp_path_factory):
     root = tmp_path_factory.mktemp("report")
     work, figs, results = root / "runs", root / "figures", root / "results.md"
     code = experiment.main(
-        ["report", "--duration", str(DURATION), "--work", str(work), "--figures", str(figs),
-         "--results", str(results), "--no-progress"]
+        ["report", "--duration", str(DURATION), "--settle", str(SETTLE), "--work", str(work),
+         "--figures", str(figs), "--results", str(results), "--no-progress"]
     )  # fmt: skip
     assert code == 0
     return work, figs, results

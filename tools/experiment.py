@@ -5,6 +5,7 @@
                        [--no-mcap]
     diffbot-experiment figures DIR
     diffbot-experiment report [--laps N] [--quick] [--work DIR] [--results FILE] [--reuse]
+                              [--settle S]
     diffbot-experiment sweep --grid FILE.toml --out DIR [--scheduler ADDRESS] [--workers N]
                              [--quick] [--resume] [--keep-runs]
     diffbot-experiment sweep-figure DIR [--x PARAM] [--y PARAM] [--metric COLUMN]
@@ -33,6 +34,7 @@ import logging
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 from tools.experiments.scenarios import ROOT, SCENARIOS, Scenario, run_scenario
@@ -51,12 +53,15 @@ def _progress(sc: Scenario, laps: int, duration: float, stream=sys.stderr):
 
 def run_one(
     name: str, out: Path, laps: int, duration: float = 0.0, pose: str = "truth",
-    progress: bool = True, mcap: bool = False,
+    progress: bool = True, mcap: bool = False, settle: float | None = None,
 ) -> dict:  # fmt: skip
-    """Run one scenario and write its summary; returns the summary."""
+    """Run one scenario and write its summary; returns the summary. ``settle`` [s], when
+    given, replaces the scenario's [imu] settle (the standstill before the run)."""
     from tools.experiments.report import summarize
 
     sc = SCENARIOS[name]
+    if settle is not None and sc.imu is not None:
+        sc = replace(sc, imu={**sc.imu, "settle": settle})
     bar = _progress(sc, laps, duration) if progress else None
     print(f"{name}: {sc.title} [{sc.controller_label}]", file=sys.stderr)
     pose = sc.pose or pose
@@ -119,7 +124,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
         if args.reuse and done.exists():
             sums[name] = json.loads(done.read_text())
             continue
-        sums[name] = run_one(name, work / name, laps, args.duration, progress=not args.no_progress)
+        sums[name] = run_one(
+            name, work / name, laps, args.duration, progress=not args.no_progress,
+            settle=args.settle,
+        )  # fmt: skip
     wall = time.perf_counter()
     figs = report_figures(work, args.figures)
     wall = time.perf_counter() - wall
@@ -208,6 +216,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     rep.add_argument("--laps", type=int, default=5)
     rep.add_argument("--quick", action="store_true", help="one lap per scenario")
     rep.add_argument("--duration", type=float, default=0.0, help=argparse.SUPPRESS)
+    rep.add_argument(
+        "--settle", type=float, help="[s] of [imu] settle for every scenario (default: its own)"
+    )
     rep.add_argument("--only", nargs="+", choices=sorted(SCENARIOS), help="a subset")
     rep.add_argument("--work", type=Path, default=ROOT / "out" / "experiments")
     rep.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
