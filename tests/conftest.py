@@ -13,6 +13,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, settings
 
 from diffbot_hw.protocol.codec import CanSimpleCodec
@@ -26,6 +27,28 @@ settings.register_profile(
     derandomize=bool(os.environ.get("CI")),
 )
 settings.load_profile("diffbot")
+
+#: Modules that only compute: pure math, lockstep runs on a simulated clock (sim.link), and
+#: worker processes that time nothing. Under pytest-xdist (``make test``: ``-n auto --dist
+#: loadgroup``) each is one group (its module fixtures run once), spread over the workers.
+#: Every other module runs threads or processes against the wall clock (drives' watchdogs,
+#: feedback timeouts, real-time plants, reaction bounds): those form one group, run one
+#: after another in one worker, never beside each other. A new module is wall-clock until
+#: listed here.
+COMPUTE_ONLY = frozenset(
+    """allocation can_bits can_imu can_mcap codec_fast config daemon_imu daemon_start
+    drive_control experiment experiment_ground feasibility follower follower_plan
+    follower_stop foxglove_layout ground gyro_odometry gyro_odometry_plant imu_estimation
+    j1939_imu odometry path pure_pursuit rigid_body rigid_demo runs settings sim_faults
+    sim_imu sim_robot spatial speed_plan sweep torque_model ukf""".split()
+)
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        module = item.path.stem.removeprefix("test_")
+        group = module if module in COMPUTE_ONLY else "wall_clock"
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 REPO = Path(__file__).resolve().parents[1]
