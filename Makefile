@@ -14,8 +14,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	@$(PY) -m tools.demo $(if $(PORT),--port $(PORT))
 
+# pytest-xdist, one worker a core: each compute-only test module is one group; the modules
+# that run against the wall clock form one group, run one after another (tests/conftest.py).
 test: $(STAMP)
-	@$(PY) -m pytest -q
+	@$(PY) -m pytest -q -n auto --dist loadgroup
 
 lint: $(STAMP)
 	@$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
