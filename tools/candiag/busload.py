@@ -18,10 +18,11 @@ from typing import TextIO
 import can
 
 from diffbot_hw.protocol.codec import CanSimpleCodec
-from tools.candiag.bits import frame_bits_of
+from tools.candiag.bits import message_bits
 from tools.candiag.format import FrameText
 from tools.candiag.source import (
     ToolError,
+    add_listen_arg,
     add_tool_parser,
     iter_live,
     iter_log_sorted,
@@ -38,21 +39,8 @@ examples:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = add_tool_parser(
-        sub,
-        "busload",
-        help="bus load per message and total (exact and worst-case bit stuffing)",
-        description="Bus load computed from each frame's length on the wire: SOF..CRC with "
-        "its exact stuff bits (the CRC-15 is computed from the frame's bits), plus CRC "
-        "delimiter, ACK, EOF and intermission; also with worst-case stuffing. Relative to "
-        "--bitrate, per message and in total, over a window of the live bus or over a log. "
-        "The J1939 IMU's frames are named (ARI, ACCS), its source address as their node.",
-        examples=EXAMPLES,
-        run=run,
-    )
-    p.add_argument(
-        "--duration", type=float, default=2.0, help="live: measure this long [s] (default 2)"
-    )
+    p = add_tool_parser(sub, "busload", run, examples=EXAMPLES)
+    add_listen_arg(p, 2.0)
     p.add_argument(
         "--window",
         type=float,
@@ -104,13 +92,7 @@ class LoadMeter:
                 cmd = frame.arbitration_id & 0x1F
                 entry = MessageLoad(self.text.message_name(cmd), frame.arbitration_id >> 5)
             self.per_id[key] = entry
-        bits = frame_bits_of(
-            frame.arbitration_id,
-            bytes(frame.data[:8]),
-            extended=frame.is_extended_id,
-            remote=frame.is_remote_frame,
-            dlc=min(frame.dlc, 15),
-        )
+        bits = message_bits(frame)
         entry.frames += 1
         entry.bits_exact += bits.exact
         entry.bits_worst += bits.worst
@@ -158,6 +140,14 @@ class LoadMeter:
 
 
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """bus load per message and total (exact and worst-case bit stuffing)
+
+    Bus load computed from each frame's length on the wire: SOF..CRC with its exact
+    stuff bits (the CRC-15 is computed from the frame's bits), plus CRC delimiter, ACK,
+    EOF and intermission; also with worst-case stuffing. Relative to --bitrate, per
+    message and in total, over a window of the live bus or over a log. The J1939 IMU's
+    frames are named (ARI, ACCS), its source address as their node.
+    """
     bitrate = reference_bitrate(args)
     if bitrate <= 0:
         raise ToolError("--bitrate must be positive", status=2)

@@ -27,6 +27,7 @@ import numpy as np
 from diffbot_hw.protocol.codec import CanSimpleCodec, Cmd
 from tools.candiag.source import (
     ToolError,
+    add_listen_arg,
     add_tool_parser,
     every,
     iter_live,
@@ -51,19 +52,8 @@ METRICS = (
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = add_tool_parser(
-        sub,
-        "latency",
-        help="feedback period and command/feedback latency statistics per axis",
-        description="Per axis: encoder and heartbeat periods, encoder-to-torque-command "
-        "(host reaction), torque-command-to-encoder and RTR request-to-answer delays, as "
-        "count, median, p99 and max in ms, from the live bus or a log.",
-        examples=EXAMPLES,
-        run=run,
-    )
-    p.add_argument(
-        "--duration", type=float, default=3.0, help="live: listen this long [s] (default 3)"
-    )
+    p = add_tool_parser(sub, "latency", run, examples=EXAMPLES)
+    add_listen_arg(p, 3.0)
     p.add_argument(
         "--probe",
         type=float,
@@ -160,6 +150,12 @@ def summary_ms(values: list[float]) -> tuple[float, float, float]:
 
 
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """feedback period and command/feedback latency statistics per axis
+
+    Per axis: encoder and heartbeat periods, encoder-to-torque-command (host reaction),
+    torque-command-to-encoder and RTR request-to-answer delays, as count, median, p99
+    and max in ms, from the live bus or a log.
+    """
     stats = LatencyStats(nodes=set(args.node) if args.node else None)
     if args.log:
         for frame in iter_log_sorted(args.log):

@@ -39,7 +39,7 @@ from diffbot_hw.protocol.codec import (
     Torques,
 )
 from diffbot_hw.protocol.j1939_imu import ImuAccel, ImuCodec, ImuFrameKind, ImuRate
-from tools.candiag.bits import frame_bits_of
+from tools.candiag.bits import message_bits
 from tools.candiag.format import error_counters, errors_text, state_name
 from tools.candiag.source import (
     ToolError,
@@ -79,18 +79,7 @@ _HEALTH_KEYS = _BUS_ERROR_KEYS + _BAD_FRAME_KEYS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = add_tool_parser(
-        sub,
-        "monitor",
-        help="live table per axis and bus totals (q or Ctrl-C quits)",
-        description="A table per axis (state, errors by name, position, velocity, torque "
-        "target/estimate, bus voltage, heartbeat age, message rates) and bus totals "
-        "(frames/s, bus load, error counters), refreshed in place. Listen-only unless "
-        "--poll, which sends Get_Torques, Get_Bus_Voltage_Current and Get_Error RTRs. "
-        "When stdout is not a terminal it prints one plain table, as with --once.",
-        examples=EXAMPLES,
-        run=run,
-    )
+    p = add_tool_parser(sub, "monitor", run, examples=EXAMPLES)
     p.add_argument(
         "--poll",
         type=float,
@@ -160,13 +149,7 @@ class MonitorModel:
                 if counters is not None:
                     self.tec_rec = counters
                 return
-            bits = frame_bits_of(
-                frame.arbitration_id,
-                bytes(frame.data[:8]),
-                extended=frame.is_extended_id,
-                remote=frame.is_remote_frame,
-                dlc=min(frame.dlc, 15),
-            )
+            bits = message_bits(frame)
             self._frames.append((t, bits.exact, bits.worst))
             if frame.is_extended_id and self._add_imu(frame, t):
                 return
@@ -381,6 +364,14 @@ class _Keys:
 
 
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """live table per axis and bus totals (q or Ctrl-C quits)
+
+    A table per axis (state, errors by name, position, velocity, torque target/estimate,
+    bus voltage, heartbeat age, message rates) and bus totals (frames/s, bus load, error
+    counters), refreshed in place. Listen-only unless --poll, which sends Get_Torques,
+    Get_Bus_Voltage_Current and Get_Error RTRs. When stdout is not a terminal it prints
+    one plain table, as with --once.
+    """
     bitrate = reference_bitrate(args)
     codec = CanSimpleCodec()
     model = MonitorModel(bitrate)

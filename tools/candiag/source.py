@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import ast
 import heapq
+import inspect
 import os
 import textwrap
 import time
@@ -25,8 +26,10 @@ __all__ = [
     "HelpFormatter",
     "ToolError",
     "add_bus_args",
+    "add_listen_arg",
     "add_log_arg",
     "add_tool_parser",
+    "command_parser",
     "bus_config_from_args",
     "every",
     "finalize_bus_args",
@@ -195,23 +198,51 @@ def add_log_arg(parser: argparse.ArgumentParser, *, required: bool = False) -> N
     )
 
 
-def add_tool_parser(
+def add_listen_arg(parser: argparse.ArgumentParser, default: float) -> None:
+    """``--duration``: how long a command that reports over a window listens to the live
+    bus [s] (busload, latency; a log is read to its end)."""
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=default,
+        help=f"live: listen this long [s] (default {default:g})",
+    )
+
+
+def command_parser(
     sub: argparse._SubParsersAction,
     name: str,
-    *,
     help: str,  # noqa: A002 - argparse's own name for it
     description: str,
     examples: str,
-    run: Callable[[argparse.Namespace], int],
-    log: bool = True,
 ) -> argparse.ArgumentParser:
-    """One ``diffbot-can`` command's subparser: its one-line ``help``, ``description`` and
-    ``examples`` (the epilog, shown by :class:`HelpFormatter`), the bus options of
-    :func:`add_bus_args` and, with ``log``, ``--log FILE``; ``run(args)`` is what the
-    command does. The caller adds the command's own options to what this returns."""
-    p = sub.add_parser(
+    """A subparser whose help shows ``examples`` as its epilog, laid out by
+    :class:`HelpFormatter`: every ``diffbot-can`` command and ``send`` action."""
+    return sub.add_parser(
         name, help=help, description=description, epilog=examples, formatter_class=HelpFormatter
     )
+
+
+def add_tool_parser(
+    sub: argparse._SubParsersAction,
+    name: str,
+    run: Callable[[argparse.Namespace], int],
+    *,
+    examples: str,
+    log: bool = True,
+) -> argparse.ArgumentParser:
+    """One ``diffbot-can`` command's subparser. ``run(args)`` is what the command does and
+    its docstring is the command's help: the summary line is the one-line ``help``, the
+    paragraphs after it the ``description``. ``examples`` is the epilog (shown by
+    :class:`HelpFormatter`); the bus options of :func:`add_bus_args` and, with ``log``,
+    ``--log FILE`` are added. The caller adds the command's own options to what this
+    returns."""
+    summary, _, body = inspect.cleandoc(run.__doc__ or "").partition("\n\n")
+    if not summary:
+        raise ValueError(f"diffbot-can {name}: {run.__qualname__} has no docstring to show")
+    # One line a paragraph: HelpFormatter fills each line to the terminal's width.
+    description = "\n".join(" ".join(par.split()) for par in body.split("\n\n"))
+    p = command_parser(sub, name, summary, description, examples)
     add_bus_args(p)
     if log:
         add_log_arg(p)
