@@ -274,7 +274,7 @@ class ControlLoop:
         self.slip_cycles = 0
         self._imu_ok: bool | None = None  # None: not judged yet
         self._t_first: float | None = None  # bus time of the first cycle
-        self._slip_for = 0.0  # [s] the slip flag has been up without a break
+        self._slip_for = 0.0  # [s] the gyro has disagreed with the wheels without a break
         #: cycles of the IMU's settle (standstill before the run; not counted in `cycles`,
         #: the control time starts after them)
         self.settle_cycles = 0
@@ -559,7 +559,7 @@ class ControlLoop:
             self._note_imu(cyc, t, now)
             st = self.odometry.update(
                 s_l.wheel_position, s_r.wheel_position, dt,
-                cyc.yaw_rate, cyc.accel_x, cyc.accel_y,
+                cyc.yaw_rate, cyc.accel_x, cyc.accel_y, (v_l, v_r),
             )  # fmt: skip
             self.gyro_state = st
             pose = st.pose
@@ -570,7 +570,15 @@ class ControlLoop:
                 omega = st.yaw_rate  # the gyro's, less the bias estimate
             if slip:
                 v = st.speed  # a spinning wheel's speed is not the body's
-            self._slip_for = self._slip_for + dt if slip else 0.0
+            # the rate check's own time (not the accelerometer's, not the slip flag's
+            # hold): wheels against gyro for seconds is a wrong gyro (GyroOdometry)
+            self._slip_for = st.disagree_for
+            if st.bias_step:
+                log.info(
+                    "t=%.2f s: IMU 0x%02X: gyro bias step of %+.4f rad/s against the wheels: "
+                    "bias now %.5f rad/s, heading since its onset corrected",
+                    t, imu.params.source_address, st.bias_step, st.bias,
+                )  # fmt: skip
             if self._slip_for > imu.params.max_slip_time and not self._gyro_dropped:
                 # No wheel slips for seconds on end: the gyro is wrong (a bias step, a
                 # sensor failing without saying so).

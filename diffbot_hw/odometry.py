@@ -121,9 +121,14 @@ class GyroOdometryParams:
     still_speed [m/s], still_time [s]: both wheels slower than still_speed for still_time
         is standstill. At standstill the heading is held and the gyro's reading is the bias:
         b ← b + (ω_gyro − b)·g with g = max(dt/(bias_tau_still + dt), 1/n), n the still
-        samples so far (the first standstill is a plain mean: a start-up hold of a second or
-        two measures the bias to ~σ/√n instead of e^(−T/τ) of it); the longitudinal accelerometer's
-        reading is likewise taken as its offset (sensor bias plus g·sin(pitch) on a slope).
+        samples so far: a plain mean for the first bias_tau_still s, then an exponential
+        filter of that time constant (which follows a drifting bias). A start-up hold
+        (the daemon's settle) no longer than bias_tau_still is thus a plain mean, σ/√n:
+        1.0e-4 rad/s in 3 s of the plant's default IMU at 100 Hz, where τ = 1 s kept
+        ~1.2e-4 rad/s of noise however long the hold (on the plant, IMU seeds 0-5, a 3 s
+        settle: bias errors up to 1.7e-4 rad/s with τ = 1 s, 5e-5 with τ = 3 s). The
+        longitudinal accelerometer's reading is likewise taken as its offset (sensor bias
+        plus g·sin(pitch) on a slope).
     bias_tau_moving [s]: while moving straight (|ω_wheels| < track_max_rate) and not slipping,
         the bias is tracked slowly against the wheels: b ← b + (ω_gyro − ω_wheels −
         b)·dt/(bias_tau_moving + dt). math.inf turns that off.
@@ -140,6 +145,8 @@ class GyroOdometryParams:
         "slower_wheel": the wheel turning slower (a spinning wheel overstates its travel)
         carried to {B} with the gyro, v_B = v_left + ω w/2 = v_right − ω w/2.
         "mean": the wheels' mean, as without slip.
+    scale [1]: the gyro's scale factor k until it is learnt (scale_tau) or for good: a
+        calibration, e.g. the k a previous run learnt (the daemon logs it at the end).
     scale_tau [s]: the gyro's scale factor k (ω_gyro − b = k·ω_true) is estimated against
         the wheels by least squares with an intercept (which takes the wheels' own small
         yaw offset from tyre creep, so that it reaches neither k nor b), over the samples
@@ -148,6 +155,29 @@ class GyroOdometryParams:
         the wheels' yaw rates seen have at least this standard deviation (turns to learn
         from). The heading step is then (ω_gyro − b)/k: a 0.2 % scale error on the plant
         costs a figure-eight lap ~5 cm of drift in one direction (the loops' errors add).
+    scale_retro [s]: for this long after k is first used, every change of k is applied to
+        the path driven since the start (the last reset/set_pose) as well, to first order:
+        the heading becomes α₀ + U/k with U = Σ(ω_gyro − b)·dt the gyro's turn so far, and
+        the position moves by Δ(1/k)·Σ ds·U·(−sin α, cos α). Without it the turns driven
+        before k was learnt keep their 1/k error (on the plant, 0.2 % of the first loop of
+        the figure-eight: a heading offset of ~8 mrad that stayed, 2.2-2.9 cm RMS true
+        cross-track on setup A for every IMU seed). 0 = off.
+    step_threshold [rad/s], step_window [s]: bias steps while driving. Over the last
+        step_window s of moving samples without slip (in blocks of step_window/20) the mean
+        of the gyro (less bias, over k) minus the wheels' yaw rate is taken; when its size
+        exceeds step_threshold the gyro's bias has stepped: a two-segment fit over the
+        blocks (0 before an onset, a constant after it) gives the onset and the step s, the
+        bias takes s·k, and the heading and position driven since the onset are corrected
+        by −s·(t − t_onset) (to first order, as for scale_retro); the window restarts.
+        Detectable: the wheels' own yaw-rate error is what a window's mean must rise
+        above. Measured on the plant (setup A and B with the planner, IMU seeds 0-5, 2
+        laps) the largest |mean| of a 5 s window without a step was 6.5e-3 rad/s (setup
+        A) and 9e-3 rad/s (B: creep in the turns); the default 0.02 rad/s keeps a margin
+        of 2 above that. A step of size s ≥ threshold is found within step_window ·
+        threshold / s (5 s at the threshold, 1 s at 0.1 rad/s). A step beyond slip_rate
+        (0.15 rad/s) is slip to the rate check, so its samples never reach the window: it
+        is the bias-step check's (disagree_for, ImuParams.max_slip_time), a broken gyro.
+        Smaller steps stay in the heading (1e-3 rad/s: 0.06 rad a minute). 0 = off.
     heading: "gyro": every heading step from the gyro (less bias). "wheels_unless_slip":
         from the wheels while no slip is flagged, from the gyro while it is: on a floor
         where the wheels grip, the wheels' heading does not carry the gyro's scale error
@@ -169,9 +199,13 @@ class GyroOdometryParams:
     imu_position: tuple[float, float] = (0.0, 0.0)
     slip_distance: str = "accel"
     heading: str = "gyro"
+    scale: float = 1.0
     scale_tau: float = 0.0
     scale_limit: float = 0.05
     scale_min_rate: float = 0.2
+    scale_retro: float = 60.0
+    step_threshold: float = 0.02
+    step_window: float = 5.0
 
     def __post_init__(self) -> None:
         positive = (
@@ -188,7 +222,14 @@ class GyroOdometryParams:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and v > 0 and not math.isnan(v)):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
-        for name in ("still_time", "slip_filter_tau", "slip_hold", "scale_tau"):
+        for name in (
+            "still_time",
+            "slip_filter_tau",
+            "slip_hold",
+            "scale_tau",
+            "scale_retro",
+            "step_threshold",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
@@ -205,6 +246,10 @@ class GyroOdometryParams:
                 f"scale_limit must be in (0, 1) and scale_min_rate > 0, got "
                 f"{self.scale_limit!r}, {self.scale_min_rate!r}"
             )
+        if not (math.isfinite(self.scale) and abs(self.scale - 1.0) <= self.scale_limit):
+            raise ValueError(f"scale must be within 1 ± scale_limit, got {self.scale!r}")
+        if not (math.isfinite(self.step_window) and self.step_window > 0.0):
+            raise ValueError(f"step_window must be finite and > 0, got {self.step_window!r}")
         if len(self.imu_position) != 2 or not all(math.isfinite(c) for c in self.imu_position):
             raise ValueError(f"imu_position must be (x, y) finite, got {self.imu_position!r}")
 
@@ -219,7 +264,11 @@ class GyroOdometryState:
     slipping with a lateral accelerometer); wheel_yaw_rate [rad/s] from the wheels; bias
     [rad/s] estimate; still: at standstill; slip: the slip flag; rate_error [rad/s] and
     accel_error [m/s²]: the filtered wheels-minus-IMU differences (NaN where not
-    measured); gyro_used: the heading step came from the gyro."""
+    measured); gyro_used: the heading step came from the gyro; scale: the gyro's scale k;
+    disagree_for [s]: how long the rate check (wheels against gyro, not the
+    accelerometer's) has been exceeded without a break of more than slip_hold: seconds of
+    it are a gyro that is wrong, not slip (ImuParams.max_slip_time); bias_step [rad/s]:
+    the bias step found in this update (step_threshold), else 0."""
 
     pose: Pose
     yaw_rate: float
@@ -233,6 +282,8 @@ class GyroOdometryState:
     accel_error: float
     gyro_used: bool
     scale: float = 1.0
+    disagree_for: float = 0.0
+    bias_step: float = 0.0
 
 
 class GyroOdometry:
@@ -265,7 +316,19 @@ class GyroOdometry:
         self._slip_left = 0.0  # s the slip flag still stays up
         self._still_n = 0  # standstill samples seen (the bias's fast start)
         self._ls = [0.0, 0.0, 0.0, 0.0, 0.0]  # forgetting sums: 1, x, y, xx, xy (scale)
-        self._scale = 1.0
+        self._scale = float(self.params.scale)
+        # scale_retro: the gyro's turn U since the start, the moment Σ ds·U·(−sin, cos) and
+        # the time left to apply changes of k to that history (None: k not used yet)
+        self._turn = 0.0
+        self._moment = [0.0, 0.0]
+        self._retro_left: float | None = None
+        self._rate_left = 0.0  # s the rate check's excess still counts (slip_hold)
+        self._disagree_for = 0.0
+        self._time = 0.0  # s since construction (the step detector's clock)
+        # step detector: closed blocks [t0, t1, Σ d·dt, Σ dt, Σ ds·n̂ (2), Σ ds·t·n̂ (2)]
+        self._blocks: list[list[float]] = []
+        self._block = [0.0] * 8
+        self._block[0] = math.nan
         self._state: GyroOdometryState | None = None
 
     @property
@@ -282,12 +345,17 @@ class GyroOdometry:
         return self._scale
 
     def set_pose(self, pose: Pose) -> None:
-        """Set the pose (e.g. from an external fix); the wheel baseline and bias are kept."""
+        """Set the pose (e.g. from an external fix); the wheel baseline and bias are kept.
+        The path before the fix no longer takes scale corrections (scale_retro)."""
         self._odo.set_pose(pose)
+        self._turn = 0.0
+        self._moment = [0.0, 0.0]
+        self._blocks.clear()
+        self._block = [math.nan] + [0.0] * 7
 
     def reset(self, pose: Pose | None = None, *, forget_wheels: bool = False) -> None:
         """Pose back to `pose`; forget_wheels=True also drops the wheel baseline."""
-        self._odo.set_pose(pose or Pose())
+        self.set_pose(pose or Pose())
         if forget_wheels:
             self._left = self._right = None
             self._speed = None
@@ -301,11 +369,21 @@ class GyroOdometry:
         yaw_rate: float | None = None,
         accel_x: float | None = None,
         accel_y: float | None = None,
+        wheel_speeds: tuple[float, float] | None = None,
     ) -> GyroOdometryState:
         """Advance by one step of dt [s] to cumulative wheel travel left, right [m], with the
         gyro's body yaw rate [rad/s] and the longitudinal and lateral specific force [m/s²]
         in {B} of the step (None: not available). Non-finite wheels or dt raise ValueError,
-        state unchanged; a non-finite gyro or accelerometer value counts as None."""
+        state unchanged; a non-finite gyro or accelerometer value counts as None.
+
+        wheel_speeds (left, right) [m/s]: the drives' own velocity estimates of the same
+        samples (AxisSample.wheel_speed). Given, they are what the gyro and accelerometer
+        are compared with (slip, bias, scale, standstill) instead of travel/dt: a velocity
+        is a state, so a cycle that got no new encoder frame (or two) in a timer-synced
+        loop, or a period that jittered, does not turn into a speed of 0 then 2v (a wheel
+        acceleration of ±v/dt, 100 m/s² at 1 m/s, which the slip check took for slip and
+        the bias-step check, two seconds of it later, for a broken gyro). The distance
+        is always the travel."""
         if not (math.isfinite(left) and math.isfinite(right)):
             raise ValueError(f"wheel positions must be finite, got {left!r}, {right!r}")
         if not (math.isfinite(dt) and dt > 0.0):
@@ -326,6 +404,11 @@ class GyroOdometry:
         speed = 0.5 * (dl + dr) / dt
         wheel_rate = (dr - dl) / (p.track * dt)
         moving = max(abs(dl), abs(dr)) / dt >= p.still_speed
+        if wheel_speeds is not None and all(math.isfinite(v) for v in wheel_speeds):
+            v_l, v_r = wheel_speeds
+            speed = 0.5 * (v_l + v_r)
+            wheel_rate = (v_r - v_l) / p.track
+            moving = moving or max(abs(v_l), abs(v_r)) >= p.still_speed
         self._still_for = 0.0 if moving else self._still_for + dt
         still = self._still_for >= p.still_time and not moving
 
@@ -345,7 +428,10 @@ class GyroOdometry:
                 self._bias += err * dt / (p.bias_tau_moving + dt)
             self._bias = min(max(self._bias, -p.bias_limit), p.bias_limit)
             if p.scale_tau > 0.0 and moving and not self._slip_left > 0.0:
+                old_scale = self._scale
                 self._learn_scale(wheel_rate, yaw_rate - self._bias, dt)
+                if self._scale != old_scale:
+                    self._retro_scale(old_scale)
             gyro = (yaw_rate - self._bias) / self._scale
         else:
             gyro = None
@@ -361,6 +447,13 @@ class GyroOdometry:
             self._rate_err += (target - self._rate_err) * k
             rate_err = self._rate_err
             excess = abs(rate_err) > p.slip_rate
+            if excess:
+                self._rate_left = max(p.slip_hold, dt)
+        if gyro is not None and self._rate_left > 0.0:
+            self._disagree_for += dt
+            self._rate_left = max(0.0, self._rate_left - dt)
+        else:
+            self._disagree_for = 0.0
         prev_speed, self._speed = self._speed, speed
         if accel_x is not None and prev_speed is not None:
             if still:
@@ -419,6 +512,20 @@ class GyroOdometry:
             speed = ds / dt
         self._v_body = speed
         self._v_lat = lat
+        if p.scale_retro > 0.0 and (self._retro_left is None or self._retro_left > 0.0):
+            # the history a later change of k corrects (see _retro_scale)
+            u = da * self._scale if gyro is not None and da != 0.0 else 0.0
+            mid_turn = self._turn + 0.5 * u
+            mid = self._odo.pose.heading + 0.5 * da
+            self._moment[0] -= ds * mid_turn * math.sin(mid)
+            self._moment[1] += ds * mid_turn * math.cos(mid)
+            self._turn += u
+            if self._retro_left is not None:
+                self._retro_left -= dt
+        self._time += dt
+        step = 0.0
+        if p.step_threshold > 0.0 and gyro is not None and moving and not still:
+            step = self._watch_steps(gyro - wheel_rate, dt, ds, da, slip)
         self._integrate(ds, da)
         side = 0.5 * (lat0 + lat) * dt
         if side != 0.0:
@@ -440,8 +547,73 @@ class GyroOdometry:
             accel_error=acc_err,
             gyro_used=gyro is not None and not still and (slip or p.heading == "gyro"),
             scale=self._scale,
+            disagree_for=self._disagree_for,
+            bias_step=step,
         )
         return self._state
+
+    def _watch_steps(self, d: float, dt: float, ds: float, da: float, slip: bool) -> float:
+        """One moving sample of d = gyro − wheels [rad/s] for the step detector (see
+        GyroOdometryParams.step_threshold); returns the step found, else 0."""
+        p = self.params
+        if slip:
+            return 0.0  # the wheels are not the reference while one slips
+        b = self._block
+        t = self._time
+        if math.isnan(b[0]):
+            b[0] = t - dt
+        mid = self._odo.pose.heading + 0.5 * da
+        nx, ny = -math.sin(mid) * ds, math.cos(mid) * ds
+        b[1] = t
+        b[2] += d * dt
+        b[3] += dt
+        b[4] += nx
+        b[5] += ny
+        b[6] += nx * t
+        b[7] += ny * t
+        size = p.step_window / 20.0
+        if b[3] < size:
+            return 0.0
+        blocks = self._blocks
+        blocks.append(b)
+        self._block = [math.nan] + [0.0] * 7
+        while blocks and blocks[-1][1] - blocks[0][0] > p.step_window + 1e-9:
+            blocks.pop(0)
+        total = sum(x[3] for x in blocks)
+        if total < 0.8 * p.step_window:
+            return 0.0
+        if abs(sum(x[2] for x in blocks)) <= p.step_threshold * total:
+            return 0.0
+        # Two segments: 0 before block j, s_j after it; the best j explains the most of
+        # Σd² (S_j² / T_j is the reduction of the squared residual by s_j = S_j / T_j).
+        best, j_best = -1.0, 0
+        s_sum = t_sum = 0.0
+        for j in range(len(blocks) - 1, -1, -1):
+            s_sum += blocks[j][2]
+            t_sum += blocks[j][3]
+            gain = s_sum * s_sum / t_sum
+            if gain > best:
+                best, j_best = gain, j
+        after = blocks[j_best:]
+        t_after = sum(x[3] for x in after)
+        step = sum(x[2] for x in after) / t_after
+        t_on = after[0][0]
+        # The heading since the onset carried step·(t − t_on); the position that heading
+        # error moved, to first order Σ ds·δα·n̂.
+        m_x = sum(x[6] for x in after) - t_on * sum(x[4] for x in after)
+        m_y = sum(x[7] for x in after) - t_on * sum(x[5] for x in after)
+        pose = self._odo.pose
+        self._odo.set_pose(
+            Pose(
+                pose.x - step * m_x,
+                pose.y - step * m_y,
+                pose.heading - step * (self._time - t_on),
+            )
+        )
+        self._bias += step * self._scale
+        self._bias = min(max(self._bias, -p.bias_limit), p.bias_limit)
+        blocks.clear()
+        return step
 
     def _learn_scale(self, x: float, y: float, dt: float) -> None:
         # Weighted least squares y = k x + c with exponential forgetting (time constant
@@ -457,6 +629,26 @@ class GyroOdometry:
             return
         k = (sxy / n - sx * sy / (n * n)) / var
         self._scale = min(max(k, 1.0 - p.scale_limit), 1.0 + p.scale_limit)
+
+    def _retro_scale(self, old_scale: float) -> None:
+        # k changed: the heading and position since the start as if integrated with the
+        # new k (first order in Δ(1/k), exact for the heading: α₀ + U/k).
+        p = self.params
+        if not p.scale_retro > 0.0:
+            return
+        if self._retro_left is None:
+            self._retro_left = p.scale_retro
+        if self._retro_left <= 0.0:
+            return
+        eps = 1.0 / self._scale - 1.0 / old_scale
+        pose = self._odo.pose
+        self._odo.set_pose(
+            Pose(
+                pose.x + eps * self._moment[0],
+                pose.y + eps * self._moment[1],
+                pose.heading + eps * self._turn,
+            )
+        )
 
     def _integrate(self, ds: float, da: float) -> None:
         # The WheelOdometry arc with the heading step from the gyro: d_right − d_left = w·da.

@@ -52,8 +52,9 @@ def test_circle_of_known_radius_with_biased_gyro():
     assert p.x == pytest.approx(x, abs=2e-3) and p.y == pytest.approx(y, abs=2e-3)
     assert math.remainder(p.heading - a, 2 * math.pi) == pytest.approx(0.0, abs=2e-3)
     assert not state.slip and state.gyro_used
-    # Without the standstill estimate the same run ends 0.2 rad off.
-    raw = GyroOdometry(GyroOdometryParams(track=W, bias_tau_moving=math.inf))
+    # Without the standstill estimate (nor the step detector, which the exact wheels of
+    # this circle would let catch a bias this large) the same run ends 0.2 rad off.
+    raw = GyroOdometry(GyroOdometryParams(track=W, bias_tau_moving=math.inf, step_threshold=0.0))
     drive(raw, 1000, vl, vr, gyro=lambda k, w: w + bias)
     assert abs(math.remainder(raw.pose.heading - a, 2 * math.pi)) > 0.15
 

@@ -2,7 +2,7 @@
 
     diffbot-experiment list
     diffbot-experiment run SCENARIO --out DIR [--laps N] [--duration S] [--pose truth|odometry]
-                       [--no-mcap]
+                       [--imu-seed N] [--no-mcap]
     diffbot-experiment figures DIR
     diffbot-experiment report [--laps N] [--quick] [--work DIR] [--results FILE] [--reuse]
     diffbot-experiment sweep --grid FILE.toml --out DIR [--scheduler ADDRESS] [--workers N]
@@ -15,6 +15,9 @@
 Foxglove, simulated time; not with ``--no-mcap``), ``config.json`` and ``summary.json``
 (per lap: lap time, RMS/max cross-track error from the plant's truth and from the daemon's
 pose, RMS heading error, saturation share) into DIR, with a progress bar on stderr.
+``--imu-seed`` seeds the plant's emulated IMU (its noise and bias walk, sim.imu.ImuConfig
+``seed``; default 0, as in diffbot-sim's ``[imu]``): with ``--pose odometry`` the true
+error depends on it, so one seed is one sample.
 ``figures`` draws Figs. 3-7 of one run, or the paper's Figs. 3-8 plus the baseline
 comparison from a report directory. ``report`` runs the whole set
 (:data:`tools.experiments.report.REPORT_SET`) and writes ``docs/results.md`` with the
@@ -51,16 +54,26 @@ def _progress(sc: Scenario, laps: int, duration: float, stream=sys.stderr):
 
 def run_one(
     name: str, out: Path, laps: int, duration: float = 0.0, pose: str = "truth",
-    progress: bool = True, mcap: bool = False,
+    progress: bool = True, mcap: bool = False, imu_seed: int | None = None,
 ) -> dict:  # fmt: skip
-    """Run one scenario and write its summary; returns the summary."""
+    """Run one scenario and write its summary; returns the summary. ``imu_seed``: the
+    plant's IMU seed (None: the plant's default)."""
+    from dataclasses import replace
+
     from tools.experiments.report import summarize
+    from tools.experiments.scenarios import sim_config
 
     sc = SCENARIOS[name]
     bar = _progress(sc, laps, duration) if progress else None
     print(f"{name}: {sc.title} [{sc.controller_label}]", file=sys.stderr)
     pose = sc.pose or pose
-    res = run_scenario(sc, out, laps=laps, duration=duration, pose=pose, on_cycle=bar, mcap=mcap)
+    plant = None
+    if imu_seed is not None:
+        plant = sim_config(sc)
+        plant = replace(plant, imu=replace(plant.imu, seed=imu_seed))
+    res = run_scenario(
+        sc, out, laps=laps, duration=duration, pose=pose, on_cycle=bar, mcap=mcap, plant=plant
+    )
     if bar is not None:
         bar.done()
     summary = summarize(sc, res, laps, duration)
@@ -82,8 +95,9 @@ def run_one(
 
 def _cmd_run(args: argparse.Namespace) -> int:
     summary = run_one(
-        args.scenario, args.out, args.laps, args.duration, args.pose, mcap=not args.no_mcap
-    )
+        args.scenario, args.out, args.laps, args.duration, args.pose, mcap=not args.no_mcap,
+        imu_seed=args.imu_seed,
+    )  # fmt: skip
     if not args.no_mcap:
         print(f"{args.scenario}: Foxglove file {args.out / 'run.mcap'}", file=sys.stderr)
     print(json.dumps({"laps": summary["laps"], "overall": summary["overall"]}, indent=1))
@@ -200,6 +214,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--duration", type=float, default=0.0, help="stop after S s of simulated time (0: none)"
     )
     r.add_argument("--pose", choices=("truth", "odometry"), default="truth")
+    r.add_argument(
+        "--imu-seed", type=int, default=None, metavar="N", help="seed of the plant's IMU (0)"
+    )
     r.add_argument("--no-mcap", action="store_true", help="no run.mcap beside the CSV")
     f = sub.add_parser("figures", help="figures from a run or a report directory")
     f.add_argument("dir", type=Path)

@@ -158,6 +158,7 @@ IMU: dict[str, Any] = {
     "settle": 3.0,
     "odometry": {
         "heading": "gyro",
+        "bias_tau_still": 3.0,  # the settle is a plain mean of the gyro
         "bias_tau_moving": 1e9,  # never against the wheels: their creep would become bias
         "scale_tau": 60.0,
         "scale_min_rate": 0.4,
@@ -453,6 +454,7 @@ def run_scenario(
                     "stall_force": sc.stall_force,
                     "obstacles": [_obstacle_json(o) for o in simcfg.world.obstacles],
                     "payload_shift": [p.__dict__ for p in sc.payload_shift],
+                    "imu_seed": simcfg.imu.seed,
                 },
             },
             indent=2,
