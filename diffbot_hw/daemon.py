@@ -390,6 +390,14 @@ class Daemon:
                     loop.cycles,
                     loop.imu_lost,
                 )
+                gs = loop.gyro_state
+                if gs is not None:
+                    # what a later run may start from ([imu.odometry] bias, scale)
+                    log.info(
+                        "IMU: gyro bias %.5f rad/s, scale %.5f (learnt against the wheels; "
+                        "[imu.odometry] scale = %.5f starts a run with it)",
+                        gs.bias, gs.scale, gs.scale,
+                    )  # fmt: skip
             return result
         except ConfigError as exc:  # the path file, found unusable before anything is armed
             log.error("%s", exc)

@@ -266,8 +266,9 @@ class GyroOdometryState:
     accel_error [m/s²]: the filtered wheels-minus-IMU differences (NaN where not
     measured); gyro_used: the heading step came from the gyro; scale: the gyro's scale k;
     disagree_for [s]: how long the rate check (wheels against gyro, not the
-    accelerometer's) has been exceeded without a break of more than slip_hold: seconds of
-    it are a gyro that is wrong, not slip (ImuParams.max_slip_time); bias_step [rad/s]:
+    accelerometer's) has been exceeded without a break of more than slip_hold, with the
+    mean rate error over that time beyond slip_rate (one sign): seconds of it are a gyro
+    that is wrong, not slip (ImuParams.max_slip_time); bias_step [rad/s]:
     the bias step found in this update (step_threshold), else 0."""
 
     pose: Pose
@@ -324,6 +325,7 @@ class GyroOdometry:
         self._retro_left: float | None = None
         self._rate_left = 0.0  # s the rate check's excess still counts (slip_hold)
         self._disagree_for = 0.0
+        self._disagree_sum = 0.0  # ∫ rate_err dt over the disagreement so far
         self._time = 0.0  # s since construction (the step detector's clock)
         # step detector: closed blocks [t0, t1, Σ d·dt, Σ dt, Σ ds·n̂ (2), Σ ds·t·n̂ (2)]
         self._blocks: list[list[float]] = []
@@ -450,10 +452,16 @@ class GyroOdometry:
             if excess:
                 self._rate_left = max(p.slip_hold, dt)
         if gyro is not None and self._rate_left > 0.0:
+            # One-signed and large on average, as a wrong gyro is: excesses of either sign
+            # strung together (timing skew between the wheels' and the gyro's samples on a
+            # loaded host, a turn's transient) average out and restart the count.
             self._disagree_for += dt
+            self._disagree_sum += rate_err * dt
+            if abs(self._disagree_sum) < p.slip_rate * self._disagree_for:
+                self._disagree_for = self._disagree_sum = 0.0
             self._rate_left = max(0.0, self._rate_left - dt)
         else:
-            self._disagree_for = 0.0
+            self._disagree_for = self._disagree_sum = 0.0
         prev_speed, self._speed = self._speed, speed
         if accel_x is not None and prev_speed is not None:
             if still:

@@ -4,6 +4,7 @@ bias fast start and scale estimation, and the truth-beside-belief merge of the d
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -145,3 +146,159 @@ def test_demo_prints_belief_and_truth(tmp_path, capsys):
     assert 0.0 < np.max(d) < 0.05
     # At the start both are the path's start (the merge is aligned, not a cycle off).
     assert d[0] < 1e-3
+
+
+def _curvy(params, seconds, gyro, *, still=2.0, dt=0.01, wheels=None):
+    """Exact wheels on v = 1 m/s, ω = 0.8 sin(0.5 t) after `still` s at rest; gyro(t, ω)
+    is the gyro's reading. The truth (x, y, heading) is integrated independently on a
+    grid ten times finer (midpoint rule). wheels(k, left, right) may alter what the
+    odometry is told (timing faults). Returns the odometry, the states and the truth."""
+    odo = GyroOdometry(params, Pose())
+    w_half = 0.5 * params.track
+    left = right = 0.0
+    x = y = h = 0.0
+    states = []
+    for k in range(int((seconds + still) / dt)):
+        t = k * dt - still
+        for j in range(10):  # the truth, finely
+            tj = t + (j + 0.5) * dt / 10
+            wj = 0.8 * math.sin(0.5 * tj) if tj >= 0.0 else 0.0
+            vj = 1.0 if tj >= 0.0 else 0.0
+            hm = h + 0.5 * wj * dt / 10
+            x += vj * math.cos(hm) * dt / 10
+            y += vj * math.sin(hm) * dt / 10
+            h += wj * dt / 10
+        tm = t + 0.5 * dt  # the step's mean rate (the truth's midpoint rule)
+        v, w = (1.0, 0.8 * math.sin(0.5 * tm)) if tm > 0.0 else (0.0, 0.0)
+        left += (v - w * w_half) * dt
+        right += (v + w * w_half) * dt
+        speeds = (v - w * w_half, v + w * w_half)
+        pos = (left, right)
+        if wheels is not None:
+            pos, dt_k = wheels(k, left, right)
+        else:
+            dt_k = dt
+        states.append(odo.update(*pos, dt_k, gyro(t, w), None, None, speeds))
+    return odo, states, (x, y, h)
+
+
+def _pose_error(odo, truth):
+    x, y, h = truth
+    p = odo.pose
+    return math.hypot(p.x - x, p.y - y), math.remainder(p.heading - h, 2 * math.pi)
+
+
+def test_learnt_scale_corrects_the_path_driven_before_it_was_learnt():
+    """scale_retro: the first turns, driven before k was known, get the learnt k too. The
+    reference is the exact path (integrated apart from the odometry); the gyro is exact but
+    for a 1 % scale error, so what is left is the first-order correction's remainder."""
+    base = GyroOdometryParams(
+        bias_tau_moving=1e9, scale_tau=1e6, scale_min_rate=0.4, step_threshold=0.0
+    )
+
+    def gyro(t, w):
+        return 1.01 * w
+
+    on, _, truth = _curvy(replace(base, scale_retro=60.0), 30.0, gyro)
+    off, _, truth_off = _curvy(replace(base, scale_retro=0.0), 30.0, gyro)
+    assert truth == truth_off
+    assert on.scale == pytest.approx(1.01, abs=1e-6) and off.scale == on.scale
+    d_on, h_on = _pose_error(on, truth)
+    d_off, h_off = _pose_error(off, truth)
+    # without: the turns before k was used keep their 1 % (tenths of a radian turned)
+    assert abs(h_off) > 5e-3 and d_off > 0.02, (h_off, d_off)
+    assert abs(h_on) < 1e-4 and d_on < 0.1 * d_off, (h_on, d_on, d_off)
+
+
+def test_bias_step_while_driving_is_found_and_its_heading_corrected():
+    """A gyro bias step of 0.05 rad/s (2.5 x step_threshold) 10 s into the drive, exact
+    wheels: found within step_window · threshold / step (+ a block), the bias takes the
+    step, and heading and position since the onset are corrected against the exact path.
+    Without the detector (step_threshold = 0) the heading drifts 0.05 rad/s."""
+    p = GyroOdometryParams(bias_tau_moving=1e9)  # step_threshold 0.02, window 5 s
+
+    def gyro(t, w):
+        return w + 0.004 + (0.05 if t >= 10.0 else 0.0)
+
+    on, states, truth = _curvy(p, 25.0, gyro)
+    off, _, _ = _curvy(replace(p, step_threshold=0.0), 25.0, gyro)
+    found = [(k * 0.01 - 2.0, s.bias_step) for k, s in enumerate(states) if s.bias_step]
+    assert len(found) == 1, found
+    t_found, step = found[0]
+    assert 10.0 < t_found <= 10.0 + 5.0 * 0.02 / 0.05 + 0.5, t_found
+    assert step == pytest.approx(0.05, abs=2e-3)
+    assert on.bias == pytest.approx(0.054, abs=2e-3)
+    d_on, h_on = _pose_error(on, truth)
+    d_off, h_off = _pose_error(off, truth)
+    assert abs(h_off) == pytest.approx(0.05 * 15.0, rel=0.05)
+    assert abs(h_on) < 0.01 and d_on < 0.05 * d_off, (h_on, d_on, d_off)
+
+
+def test_steps_below_the_threshold_and_wheel_noise_are_not_steps():
+    """0.01 rad/s (half the threshold) is not found, nor are the wheels' own errors."""
+    p = GyroOdometryParams(bias_tau_moving=1e9)
+    _, states, _ = _curvy(p, 25.0, lambda t, w: w + (0.01 if t >= 5.0 else 0.0))
+    assert not any(s.bias_step for s in states)
+
+
+def _timer_wheels(rng):
+    """What a timer-synced loop hands the odometry: the latest encoder sample, which in
+    some cycles is the previous one again (no frame came) and the next cycle two periods
+    on; the measured period jitters by ±3 ms."""
+    held = [0.0, 0.0]
+
+    def wheels(k, left, right):
+        if rng.random() < 0.1:  # no new encoder frame this cycle
+            return tuple(held), 0.01 + rng.uniform(-0.003, 0.003)
+        held[:] = [left, right]
+        return (left, right), 0.01 + rng.uniform(-0.003, 0.003)
+
+    return wheels
+
+
+def test_timer_sync_jitter_is_neither_slip_nor_a_broken_gyro():
+    """The false positive of a real-time timer-synced run (the gyro dropped 2.5 s in: "gyro
+    disagrees with the wheels for 2.00 s"): cycles without a new encoder frame made a wheel
+    speed of 0 then 2v from travel/dt, i.e. ±100 m/s² of wheel acceleration against the
+    accelerometer. The drives' velocities (wheel_speeds) are states: no slip, no
+    disagreement."""
+    import random as _random
+
+    p = GyroOdometryParams(bias_tau_moving=1e9)
+    _, states, _ = _curvy(p, 20.0, lambda t, w: w + 0.004, wheels=_timer_wheels(_random.Random(5)))
+    moving = states[300:]
+    assert not any(s.slip for s in moving)
+    assert max(s.disagree_for for s in moving) == 0.0
+    assert not any(s.bias_step for s in moving)
+
+    # The same inputs without the drives' velocities: travel/dt (the behaviour before)
+    odo = GyroOdometry(p, Pose())
+    rng = _random.Random(5)
+    wheels = _timer_wheels(rng)
+    left = right = 0.0
+    slips = 0
+    for k in range(2200):
+        t = k * 0.01 - 2.0
+        v, w = (1.0, 0.8 * math.sin(0.5 * (t + 0.01))) if t + 0.01 > 0.0 else (0.0, 0.0)
+        left += (v - 0.3 * w) * 0.01
+        right += (v + 0.3 * w) * 0.01
+        pos, dt = wheels(k, left, right)
+        slips += odo.update(*pos, dt, w + 0.004, 0.0 + 0.0).slip
+    assert slips > 100
+
+
+def test_a_wrong_gyro_is_still_found_through_the_jitter():
+    """A bias step of 0.5 rad/s (beyond slip_rate: a broken gyro) with the same timing
+    faults: disagree_for grows without a break from the step on."""
+    import random as _random
+
+    p = GyroOdometryParams(bias_tau_moving=1e9)
+    _, states, _ = _curvy(
+        p,
+        8.0,
+        lambda t, w: w + 0.004 + (0.5 if t >= 4.0 else 0.0),
+        wheels=_timer_wheels(_random.Random(6)),
+    )
+    after = [s.disagree_for for s in states[200 + 400 + 10 :]]
+    assert min(after) > 0.0
+    assert max(after) > 3.5

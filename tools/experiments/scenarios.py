@@ -149,18 +149,27 @@ class Scenario:
 #: as config/robot-sim.toml has it. Measured on setup A, 2 laps, --pose odometry (true RMS
 #: cross-track per lap; without [imu] 7.3 / 8.8 cm): heading from the wheels unless
 #: slipping 7.9 / 8.7 cm (the wheels' creep turns the pose as without the IMU); from the
-#: gyro with its bias tracked while moving 14 / 32 cm; with a 2 s standstill for the bias
-#: and the gyro's scale learnt against the wheels (scale_tau 60 s) 2.6 / 2.0 cm; with a
-#: 3 s standstill 1.8 / 1.6 cm (IMU noise seeds 1 and 2: 3.1 / 2.8 and 3.4 / 2.9 cm: the
-#: bias measured in 3 s, ~1e-4 rad/s, is what is left). scale_min_rate 0.3 instead of
-#: 0.4 learns a wrong scale in the first turn (10 / 11 cm).
+#: gyro with its bias tracked while moving 14 / 32 cm (the wheels' yaw rate is off by
+#: ~1e-3 rad/s on average, ten times the bias left after the settle). What is left on the
+#: gyro (issue 11, IMU seeds 0-5, belief against truth over time): the gyro's 0.2 % scale
+#: error over the first loop, driven before the scale is learnt (a heading offset of
+#: ~8 mrad that stayed: 2.2-2.9 cm RMS by itself), the settle's bias estimate (a 1 s
+#: filter: up to 1.7e-4 rad/s off) and the bias's random walk while driving (2e-5
+#: rad/s/sqrt(s): ~1.5e-4 rad/s in a minute, which nothing on the robot observes while it
+#: drives without stopping). Hence: the settle a plain mean (bias_tau_still = settle),
+#: the scale's corrections applied to the path since the start (scale_retro), the scale
+#: learnt without forgetting a sensor constant (scale_tau 600 s) and started from a
+#: calibration, the k that an earlier run learnt against the wheels (scale = 1.0019:
+#: A_odometry, 2 laps, IMU seed 7, not one of the seeds measured). scale_min_rate 0.3
+#: instead of 0.4 learns a wrong scale in the first turn.
 IMU: dict[str, Any] = {
     "settle": 3.0,
     "odometry": {
         "heading": "gyro",
         "bias_tau_still": 3.0,  # the settle is a plain mean of the gyro
         "bias_tau_moving": 1e9,  # never against the wheels: their creep would become bias
-        "scale_tau": 60.0,
+        "scale": 1.0019,  # calibration: learnt by an earlier run (see above)
+        "scale_tau": 600.0,
         "scale_min_rate": 0.4,
     },
 }
