@@ -155,8 +155,12 @@ class ImuParams:
     long before it starts on the path, so that the odometry measures the gyro's bias at
     standstill (cycles not counted, no telemetry; the control time starts after them, so
     the plant's simulated time leads it by round(settle · rate_hz) periods);
-    max_slip_time [s]: the odometry's slip flag up for longer than this is a gyro that
-    disagrees with the wheels (a bias step, a broken sensor), not slip;
+    max_slip_time [s]: the wheels' yaw rate and the gyro's disagreeing beyond slip_rate,
+    one-signed, for longer than this (GyroOdometryState.disagree_for: the rate check
+    alone, not the accelerometer's, and not a string of excesses of either sign that
+    timing skew on a loaded host makes) is a gyro that is wrong (a bias step beyond
+    slip_rate, a broken sensor), not slip; smaller bias steps are corrected by the
+    odometry (GyroOdometryParams.step_threshold);
     required: whether the daemon must stop (True) or fall back to the encoders (False) when
     the IMU is silent or faulty; odometry: the
     :class:`~diffbot_hw.odometry.GyroOdometryParams` (``[imu.odometry]``; its ``track`` is

@@ -168,6 +168,39 @@ def test_small_bias_step_keeps_the_run_going_on_the_gyro(tmp_path, caplog):
     assert np.isfinite(tel["gyro_yaw_rate"]).all()
 
 
+def _run_long(tmp_path, step, threshold=None):
+    sc = SCENARIOS["A"]
+    plant = replace(sim_config(sc), imu=replace(ImuConfig(), bias_step=(step,)))
+    odo = dict(IMU["odometry"])
+    if threshold is not None:
+        odo["step_threshold"] = threshold
+    sc = replace(sc, imu={**IMU, "settle": SETTLE, "odometry": odo}, pose="odometry")
+    out = run_scenario(sc, tmp_path, laps=1, duration=10.0, plant=plant, pose="odometry")
+    tel = read_telemetry(out.csv)
+    return out, tel
+
+
+def test_bias_step_below_slip_is_found_and_the_gyro_kept(tmp_path, caplog):
+    """0.05 rad/s (2.5 x step_threshold, a third of slip_rate) at t = 3 s on the plant:
+    found against the wheels within the 5 s window, the bias takes it and the heading
+    since its onset is corrected: the daemon's heading stays near the plant's true one.
+    Without the detector the gyro's heading runs off by 0.05 rad/s (~0.4 rad at the end)."""
+    step = ImuBiasStep(3.0, gyro=(0.0, 0.0, 0.05))
+    with caplog.at_level(logging.INFO, logger="diffbot_hw"):
+        out, tel = _run_long(tmp_path / "on", step)
+    assert out.exit_code == 0, out.reason
+    found = _infos(caplog, "gyro bias step")
+    assert len(found) == 1, found
+    assert not _warnings(caplog, "IMU")
+    assert np.isfinite(tel["gyro_yaw_rate"]).all()
+    err = np.abs(np.remainder(tel["heading"] - tel["true_heading"] + np.pi, 2 * np.pi) - np.pi)
+    assert err[-1] < 0.02, err[-1]
+
+    _, off = _run_long(tmp_path / "off", step, threshold=0.0)
+    err_off = np.remainder(off["heading"] - off["true_heading"] + np.pi, 2 * np.pi) - np.pi
+    assert abs(err_off[-1]) > 0.25, err_off[-1]
+
+
 # ---- slip ------------------------------------------------------------------------------------
 
 
