@@ -170,10 +170,11 @@ class GyroOdometryParams:
         bias takes s·k, and the heading and position driven since the onset are corrected
         by −s·(t − t_onset) (to first order, as for scale_retro); the window restarts.
         Detectable: the wheels' own yaw-rate error is what a window's mean must rise
-        above. Measured on the plant (setup A and B with the planner, IMU seeds 0-5, 2
-        laps) the largest |mean| of a 5 s window without a step was 6.5e-3 rad/s (setup
-        A) and 9e-3 rad/s (B: creep in the turns); the default 0.02 rad/s keeps a margin
-        of 2 above that. A step of size s ≥ threshold is found within step_window ·
+        above. Measured on the plant (--pose odometry, 2 laps: setup A, IMU seeds 0-5;
+        B with the planner, seeds 0-2; 1 lap of fastest_slippery and payload_shift) the
+        largest |mean| of a 5 s window without a step was 7.1e-3 rad/s (A; B 6.1e-3,
+        payload_shift 6.7e-3): the tyres' creep in the turns. The default 0.02 rad/s
+        keeps a margin of ~3 above that. A step of size s ≥ threshold is found within step_window ·
         threshold / s (5 s at the threshold, 1 s at 0.1 rad/s). A step beyond slip_rate
         (0.15 rad/s) is slip to the rate check, so its samples never reach the window: it
         is the bias-step check's (disagree_for, ImuParams.max_slip_time), a broken gyro.

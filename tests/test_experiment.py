@@ -170,6 +170,22 @@ def test_run_command_progress_and_run_figures(tmp_path, capsys):
         assert (out / f"{f}.png").stat().st_size > 5000
 
 
+def test_run_imu_seed_reaches_the_plant(tmp_path, capsys):
+    """--imu-seed seeds the plant's IMU: its noise (the gyro column) differs from the
+    default seed's, and config.json records it."""
+    gyro = {}
+    for seed in (None, 3):
+        out = tmp_path / f"seed{seed}"
+        args = ["run", "A_odometry", "--out", str(out), "--duration", "0.5", "--no-mcap"]
+        assert experiment.main(args + ([] if seed is None else ["--imu-seed", str(seed)])) == 0
+        cfg = json.loads((out / "config.json").read_text())
+        assert cfg["plant"]["imu_seed"] == (0 if seed is None else seed)
+        gyro[seed] = read_telemetry(out / "telemetry.csv")["gyro_yaw_rate"]
+    capsys.readouterr()
+    n = min(len(gyro[None]), len(gyro[3]))
+    assert n > 20 and not np.array_equal(gyro[None][:n], gyro[3][:n])
+
+
 def test_payload_shift_reaches_the_plant(tmp_path):
     sc = replace(SCENARIOS["payload_shift"], payload_shift=(PayloadShift(0.5, 0.4, -0.4, 48.0),))
     res = run_scenario(sc, tmp_path, laps=1, duration=1.5)
