@@ -5,6 +5,7 @@
     diffbot-sim --config config/sim.toml --disarm 0@12.5:DRV_FAULT --loss 2
     diffbot-sim --lockstep --foxglove           # live view of the plant on 127.0.0.1:8765
     diffbot-sim --no-imu                      # the plant without its J1939 IMU
+    diffbot-sim --imu-seed 3                  # another noise and bias-walk draw of it
     diffbot-sim --imu-silence 5 --imu-bias-step 8:0.02
 
 interface "remote" hosts a python-can-remote server on 127.0.0.1 (never another address)
@@ -193,6 +194,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     imu = ap.add_argument_group("imu")
     imu.add_argument("--no-imu", action="store_true", help="the plant carries no IMU")
     imu.add_argument(
+        "--imu-seed", type=int, default=None, metavar="N", help="seed of the IMU's noise and walk"
+    )
+    imu.add_argument(
         "--imu-silence", action="append", default=[], metavar="T[:DUR]", help="IMU goes quiet"
     )
     imu.add_argument(
@@ -266,6 +270,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     imu = cfg.imu
     if args.no_imu:
         imu = replace(imu, enabled=False)
+    if args.imu_seed is not None:
+        imu = replace(imu, seed=args.imu_seed)
     if args.imu_silence:
         imu = replace(
             imu, silence=imu.silence + tuple(ImuSilence(*_at_for(t)) for t in args.imu_silence)

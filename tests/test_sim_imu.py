@@ -241,6 +241,8 @@ def test_default_plant_carries_an_imu_and_no_imu_removes_it(tmp_path, monkeypatc
     assert node.sample.yaw_rate == pytest.approx(0.004, abs=0.003)
     frames, imu = _plant_frames(config_from_args(parse_args(["--no-imu"])), 20)
     assert imu is None and not any(f.is_extended_id for _, f in frames)
+    assert config_from_args(parse_args([])).imu.seed == 0
+    assert config_from_args(parse_args(["--imu-seed", "4"])).imu.seed == 4
 
 
 def test_imu_from_toml_and_cli_faults(tmp_path, monkeypatch):
