@@ -153,8 +153,14 @@ class GyroOdometryParams:
         moving without slip, forgetting with time constant scale_tau; 0 = off (k = 1).
         scale_limit: |k − 1| is clamped to it; scale_min_rate [rad/s]: k is used only once
         the wheels' yaw rates seen have at least this standard deviation (turns to learn
-        from). The heading step is then (ω_gyro − b)/k: a 0.2 % scale error on the plant
-        costs a figure-eight lap ~5 cm of drift in one direction (the loops' errors add).
+        from). scale_prior [s]: > 0 makes `scale` a prior worth that many seconds of
+        turning at scale_min_rate: k = (n·cov + w·scale)/(n·var + w), w = scale_prior/dt ·
+        scale_min_rate², used from the start, so that k moves from the calibration as the
+        turns accrue instead of jumping to the first estimate (whose error on the plant,
+        the creep of the first loop, was several times the calibration's: a jump of the
+        pose by cm through scale_retro). The heading step is then (ω_gyro − b)/k: a 0.2 %
+        scale error on the plant costs a figure-eight lap ~5 cm of drift in one direction
+        (the loops' errors add).
     scale_retro [s]: for this long after k is first used, every change of k is applied to
         the path driven since the start (the last reset/set_pose) as well, to first order:
         the heading becomes α₀ + U/k with U = Σ(ω_gyro − b)·dt the gyro's turn so far, and
@@ -205,6 +211,7 @@ class GyroOdometryParams:
     scale_limit: float = 0.05
     scale_min_rate: float = 0.2
     scale_retro: float = 60.0
+    scale_prior: float = 0.0
     step_threshold: float = 0.02
     step_window: float = 5.0
 
@@ -229,6 +236,7 @@ class GyroOdometryParams:
             "slip_hold",
             "scale_tau",
             "scale_retro",
+            "scale_prior",
             "step_threshold",
         ):
             v = getattr(self, name)
@@ -634,9 +642,14 @@ class GyroOdometry:
             ls[i] = ls[i] * keep + v
         n, sx, sy, sxx, sxy = ls
         var = sxx / n - (sx / n) ** 2
-        if var < p.scale_min_rate**2:
+        cov = sxy / n - sx * sy / (n * n)
+        if p.scale_prior > 0.0:
+            w = p.scale_prior / dt * p.scale_min_rate**2
+            k = (n * cov + w * p.scale) / (n * var + w)
+        elif var < p.scale_min_rate**2:
             return
-        k = (sxy / n - sx * sy / (n * n)) / var
+        else:
+            k = cov / var
         self._scale = min(max(k, 1.0 - p.scale_limit), 1.0 + p.scale_limit)
 
     def _retro_scale(self, old_scale: float) -> None:

@@ -160,8 +160,10 @@ class Scenario:
 #: the scale's corrections applied to the path since the start (scale_retro), the scale
 #: learnt without forgetting a sensor constant (scale_tau 600 s) and started from a
 #: calibration, the k that an earlier run learnt against the wheels (scale = 1.0019:
-#: A_odometry, 2 laps, IMU seed 7, not one of the seeds measured). scale_min_rate 0.3
-#: instead of 0.4 learns a wrong scale in the first turn.
+#: A_odometry, 2 laps, IMU seed 7, not one of the seeds measured) as a prior worth a minute
+#: of turning (scale_prior: the first loop's own estimate, off by the tyres' creep, would
+#: otherwise replace it at once and move the pose by cm). scale_min_rate 0.3 instead of
+#: 0.4 learns a wrong scale in the first turn (without the prior).
 IMU: dict[str, Any] = {
     "settle": 3.0,
     "odometry": {
@@ -170,6 +172,7 @@ IMU: dict[str, Any] = {
         "bias_tau_moving": 1e9,  # never against the wheels: their creep would become bias
         "scale": 1.0019,  # calibration: learnt by an earlier run (see above)
         "scale_tau": 600.0,
+        "scale_prior": 60.0,  # the calibration weighs as a minute of turning: no jump
         "scale_min_rate": 0.4,
     },
 }
