@@ -690,4 +690,5 @@ class GyroOdometry:
             rate_error=math.nan,
             accel_error=math.nan,
             gyro_used=gyro_used,
+            scale=self._scale,
         )

@@ -302,3 +302,24 @@ def test_a_wrong_gyro_is_still_found_through_the_jitter():
     after = [s.disagree_for for s in states[200 + 400 + 10 :]]
     assert min(after) > 0.0
     assert max(after) > 3.5
+
+
+def test_a_calibrated_scale_is_a_prior_that_k_moves_from_without_a_jump():
+    """scale_prior: a calibration (1.008) against a true 1.01: k starts at it and moves
+    toward the truth step by small steps; without the prior the first estimate replaces
+    the calibration in one step once the turns suffice (scale_min_rate)."""
+    base = GyroOdometryParams(
+        bias_tau_moving=1e9, scale=1.008, scale_tau=1e6, scale_min_rate=0.4, step_threshold=0.0
+    )
+
+    def gyro(t, w):
+        return 1.01 * w
+
+    _, prior, _ = _curvy(replace(base, scale_prior=20.0), 60.0, gyro)
+    _, plain, _ = _curvy(base, 60.0, gyro)
+    k_prior = np.array([s.scale for s in prior])
+    k_plain = np.array([s.scale for s in plain])
+    assert k_prior[0] == k_plain[0] == 1.008
+    assert np.max(np.abs(np.diff(k_prior))) < 2e-4
+    assert np.max(np.abs(np.diff(k_plain))) > 1e-3
+    assert abs(k_prior[-1] - 1.01) < 0.3 * 0.002  # most of the way from the calibration
