@@ -82,6 +82,11 @@ class ImuConfig:
     *_bias_walk: random walk [rad/s/√s], [m/s²/√s]; *_scale_error: fraction (0.01 = 1 %).
     The defaults are those of a good automotive MEMS IMU: 0.01 deg/s/√Hz, 100 µg/√Hz,
     biases of a few tenths of a deg/s and a few hundredths of m/s².
+    What the gyro's walk q = gyro_bias_walk costs a robot that drives without stopping
+    (nothing on it observes the bias then: the wheels' yaw rate is ~1e-3 rad/s off on
+    this plant): the bias moves by q·√T (1.6e-4 rad/s in 64 s), the heading by
+    q·T^1.5/√3 rms (6 mrad over 2 laps of setup A, 22 mrad over 5), which the lap-5
+    cross-track of a 5-lap odometry run shows (diffbot_hw.odometry.GyroOdometryParams).
     """
 
     enabled: bool = True
