@@ -163,7 +163,11 @@ class Scenario:
 #: A_odometry, 2 laps, IMU seed 7, not one of the seeds measured) as a prior worth a minute
 #: of turning (scale_prior: the first loop's own estimate, off by the tyres' creep, would
 #: otherwise replace it at once and move the pose by cm). scale_min_rate 0.3 instead of
-#: 0.4 learns a wrong scale in the first turn (without the prior).
+#: 0.4 learns a wrong scale in the first turn (without the prior). Measured so (true RMS /
+#: max per lap, cm): IMU seeds 0-6 and 8, lap 1 0.4-1.1 / 0.8-3.1, lap 2 0.5-1.9 / 0.9-4.3
+#: but seed 6, 2.7 / 6.4 (its settle's bias 2.4e-4 rad/s off, a 2.4 sigma draw of the 3 s
+#: mean; a 6 s settle: 1.3 / 3.2, and every seed within 2 / 5); before, 2.6-4.9 / 6-12 but
+#: seed 0. Laps 3-5 grow with the walk (seed 0: 3.0, 5.3, 8.6 cm RMS).
 IMU: dict[str, Any] = {
     "settle": 3.0,
     "odometry": {
