@@ -156,7 +156,8 @@ class Scenario:
 #: ~8 mrad that stayed: 2.2-2.9 cm RMS by itself), the settle's bias estimate (a 1 s
 #: filter: up to 1.7e-4 rad/s off) and the bias's random walk while driving (2e-5
 #: rad/s/sqrt(s): ~1.5e-4 rad/s in a minute, which nothing on the robot observes while it
-#: drives without stopping). Hence: the settle a plain mean (bias_tau_still = settle),
+#: drives without stopping). Hence: the settle a plain mean (bias_tau_still = settle) of
+#: 6 s (7e-5 rad/s; the walk moves the bias by 5e-5 in a lap),
 #: the scale's corrections applied to the path since the start (scale_retro), the scale
 #: learnt without forgetting a sensor constant (scale_tau 600 s) and started from a
 #: calibration, the k that an earlier run learnt against the wheels (scale = 1.0019:
@@ -164,15 +165,16 @@ class Scenario:
 #: of turning (scale_prior: the first loop's own estimate, off by the tyres' creep, would
 #: otherwise replace it at once and move the pose by cm). scale_min_rate 0.3 instead of
 #: 0.4 learns a wrong scale in the first turn (without the prior). Measured so (true RMS /
-#: max per lap, cm): IMU seeds 0-6 and 8, lap 1 0.4-1.1 / 0.8-3.1, lap 2 0.5-1.9 / 0.9-4.3
-#: but seed 6, 2.7 / 6.4 (its settle's bias 2.4e-4 rad/s off, a 2.4 sigma draw of the 3 s
-#: mean; a 6 s settle: 1.3 / 3.2, and every seed within 2 / 5); before, 2.6-4.9 / 6-12 but
-#: seed 0. Laps 3-5 grow with the walk (seed 0: 3.0, 5.3, 8.6 cm RMS).
+#: max per lap, cm), 3 s settle: IMU seeds 0-6 and 8, lap 1 0.4-1.1 / 0.8-3.1, lap 2
+#: 0.5-1.9 / 0.9-4.3 but seed 6, 2.7 / 6.4 (its settle's bias 2.4e-4 rad/s off, a 2.4
+#: sigma draw of the 3 s mean); 6 s settle: lap 1 0.4-1.0 / 1.1-2.9, lap 2 0.6-1.8 /
+#: 1.4-4.3, seed 6 1.3 / 3.2; before, 2.6-4.9 / 6-12 but seed 0. Laps 3-5 grow with the
+#: walk (3 s settle, seed 0: 3.0, 5.3, 8.6 cm RMS).
 IMU: dict[str, Any] = {
-    "settle": 3.0,
+    "settle": 6.0,  # 3 s: the settle's bias error, 1e-4 rad/s, costs lap 2 of 1 seed in 8
     "odometry": {
         "heading": "gyro",
-        "bias_tau_still": 3.0,  # the settle is a plain mean of the gyro
+        "bias_tau_still": 6.0,  # the settle is a plain mean of the gyro
         "bias_tau_moving": 1e9,  # never against the wheels: their creep would become bias
         "scale": 1.0019,  # calibration: learnt by an earlier run (see above)
         "scale_tau": 600.0,
