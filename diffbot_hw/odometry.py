@@ -119,7 +119,8 @@ class GyroOdometryParams:
     bias [rad/s]: initial gyro bias estimate; bias_limit [rad/s]: the estimate is clamped
         to ±bias_limit (a larger offset is a broken sensor, not a bias).
     still_speed [m/s], still_time [s]: both wheels slower than still_speed for still_time
-        is standstill. At standstill the heading is held and the gyro's reading is the bias:
+        is standstill. At standstill the heading is held (and what the gyro turned it by
+        since the wheels stopped is taken back) and the gyro's reading is the bias:
         b ← b + (ω_gyro − b)·g with g = max(dt/(bias_tau_still + dt), 1/n), n the still
         samples so far: a plain mean for the first bias_tau_still s, then an exponential
         filter of that time constant (which follows a drifting bias). A start-up hold
@@ -315,6 +316,7 @@ class GyroOdometry:
         self._left: float | None = None
         self._right: float | None = None
         self._still_for = 0.0
+        self._prestill = 0.0  # heading turned since the wheels stopped, before still_time
         self._speed: float | None = None  # the wheels' mean speed of the previous step
         self._v_body: float | None = None  # the speed of {B} used for the previous step
         self._v_lat = 0.0  # sideways speed of {B}: 0 but while slipping
@@ -506,10 +508,20 @@ class GyroOdometry:
         # wheels'. Distance: the wheels' mean; while slipping, see params.slip_distance.
         if still:
             da = 0.0
+            if self._prestill:
+                # Standstill confirmed: the wheels stood for still_time, so what the gyro
+                # (its bias, at the start not yet known) turned the heading in that time
+                # was not a turn. At the start of a run: 4e-3 rad/s · 0.3 s = 1.2 mrad
+                # that every lap after would have carried.
+                pose = self._odo.pose
+                self._odo.set_pose(Pose(pose.x, pose.y, pose.heading - self._prestill))
+                self._turn -= self._prestill * self._scale
+                self._prestill = 0.0
         elif gyro is not None and (slip or p.heading == "gyro"):
             da = gyro * dt
         else:
             da = (dr - dl) / p.track
+        self._prestill = 0.0 if moving or still else self._prestill + da
         ds = 0.5 * (dl + dr)
         mode = p.slip_distance if slip and gyro is not None else "mean"
         if mode == "accel" and (a_body is None or self._v_body is None):

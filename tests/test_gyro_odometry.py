@@ -38,9 +38,9 @@ def test_circle_of_known_radius_with_biased_gyro():
     odo.update(0.0, 0.0, DT, bias)
     state, pos = drive(odo, 1000, 0.0, 0.0, gyro=lambda k, w: w + bias)
     assert state.still and state.bias == pytest.approx(bias, abs=1e-4)
-    # The heading turns with the raw gyro only until standstill is confirmed, then holds.
-    still_time = odo.params.still_time
-    assert odo.pose.heading == pytest.approx(bias * still_time, abs=0.1 * bias * still_time)
+    # The heading turns with the raw gyro only until standstill is confirmed; then that
+    # turn (bias · still_time, 6 mrad) is taken back and the heading holds.
+    assert abs(odo.pose.heading) < 0.01 * bias * odo.params.still_time
     odo.set_pose(Pose())
     vl, vr = 0.8, 1.2
     radius, w = 0.5 * W * (vr + vl) / (vr - vl), (vr - vl) / W
@@ -74,7 +74,8 @@ def test_bias_estimate_converges_in_noise_and_tracks_a_drift():
     # * sqrt(dt / 2 tau) = 7e-4.
     assert state.bias == pytest.approx(bias[0] - 2e-3, abs=2.5e-3)
     assert abs(state.bias - bias[0]) < 5e-3
-    assert odo.pose.heading == pytest.approx(0.01 * odo.params.still_time, abs=2e-3)
+    # the raw gyro's turn before standstill was confirmed (3 mrad) is taken back
+    assert abs(odo.pose.heading) < 3e-4
 
 
 def test_bias_tracked_slowly_while_driving_straight():

@@ -146,9 +146,10 @@ class Scenario:
 
 
 #: The daemon's [imu] for the plant's default IMU (sim.imu.ImuConfig, source address 0x80),
-#: as config/robot-sim.toml has it. Measured on setup A, 2 laps, --pose odometry (true RMS
-#: cross-track per lap; without [imu] 7.3 / 8.8 cm): heading from the wheels unless
-#: slipping 7.9 / 8.7 cm (the wheels' creep turns the pose as without the IMU); from the
+#: as config/robot-sim.toml has it but for the settle (6 s here, 3 s there: the demo's
+#: plant creeps ~0.2 mm/s at zero torque, which its start check bounds). Measured on
+#: setup A, 2 laps, --pose odometry (true RMS cross-track per lap; without [imu] 7.3 /
+#: 8.8 cm): heading from the wheels unless slipping 7.9 / 8.7 cm (the wheels' creep turns the pose as without the IMU); from the
 #: gyro with its bias tracked while moving 14 / 32 cm (the wheels' yaw rate is off by
 #: ~1e-3 rad/s on average, ten times the bias left after the settle). What is left on the
 #: gyro (issue 11, IMU seeds 0-5, belief against truth over time): the gyro's 0.2 % scale
