@@ -145,32 +145,29 @@ class Scenario:
         return "pure pursuit + PI"
 
 
-#: The daemon's [imu] for the plant's default IMU (sim.imu.ImuConfig, source address 0x80),
-#: as config/robot-sim.toml has it but for the settle (6 s here, 3 s there: the demo's
-#: plant creeps ~0.2 mm/s at zero torque, which its start check bounds). Measured on
-#: setup A, 2 laps, --pose odometry (true RMS cross-track per lap; without [imu] 7.3 /
-#: 8.8 cm): heading from the wheels unless slipping 7.9 / 8.7 cm (the wheels' creep turns the pose as without the IMU); from the
-#: gyro with its bias tracked while moving 14 / 32 cm (the wheels' yaw rate is off by
-#: ~1e-3 rad/s on average, ten times the bias left after the settle). What is left on the
-#: gyro (issue 11, IMU seeds 0-5, belief against truth over time): the gyro's 0.2 % scale
-#: error over the first loop, driven before the scale is learnt (a heading offset of
-#: ~8 mrad that stayed: 2.2-2.9 cm RMS by itself), the settle's bias estimate (a 1 s
-#: filter: up to 1.7e-4 rad/s off) and the bias's random walk while driving (2e-5
-#: rad/s/sqrt(s): ~1.5e-4 rad/s in a minute, which nothing on the robot observes while it
-#: drives without stopping). Hence: the settle a plain mean (bias_tau_still = settle) of
-#: 6 s (7e-5 rad/s; the walk moves the bias by 5e-5 in a lap),
-#: the scale's corrections applied to the path since the start (scale_retro), the scale
-#: learnt without forgetting a sensor constant (scale_tau 600 s) and started from a
-#: calibration, the k that an earlier run learnt against the wheels (scale = 1.0019:
-#: A_odometry, 2 laps, IMU seed 7, not one of the seeds measured) as a prior worth a minute
-#: of turning (scale_prior: the first loop's own estimate, off by the tyres' creep, would
-#: otherwise replace it at once and move the pose by cm). scale_min_rate 0.3 instead of
-#: 0.4 learns a wrong scale in the first turn (without the prior). Measured so (true RMS /
-#: max per lap, cm), 3 s settle: IMU seeds 0-6 and 8, lap 1 0.4-1.1 / 0.8-3.1, lap 2
-#: 0.5-1.9 / 0.9-4.3 but seed 6, 2.7 / 6.4 (its settle's bias 2.4e-4 rad/s off, a 2.4
-#: sigma draw of the 3 s mean); 6 s settle: lap 1 0.4-1.0 / 1.1-2.9, lap 2 0.6-1.8 /
-#: 1.4-4.3, seed 6 1.3 / 3.2; before, 2.6-4.9 / 6-12 but seed 0. Laps 3-5 grow with the
-#: walk (3 s settle, seed 0: 3.0, 5.3, 8.6 cm RMS).
+#: The daemon's [imu] for the plant's default IMU (sim.imu.ImuConfig, source address 0x80), as
+#: config/robot-sim.toml has it but for the settle (6 s here, 3 s there: the demo's plant creeps
+#: ~0.2 mm/s at zero torque, which its start check bounds). Measured on setup A, 2 laps, --pose
+#: odometry (true RMS cross-track per lap; without [imu] 7.3 / 8.8 cm): heading from the wheels
+#: unless slipping 7.9 / 8.7 cm (the wheels' creep turns the pose as without the IMU); from the gyro
+#: with its bias tracked while moving 14 / 32 cm (the wheels' yaw rate is off by ~1e-3 rad/s on
+#: average, ten times the bias left after the settle). What is left on the gyro (issue 11, IMU seeds
+#: 0-5, belief against truth over time): the gyro's 0.2 % scale error over the first loop, driven
+#: before the scale is learnt (a heading offset of ~8 mrad that stayed: 2.2-2.9 cm RMS by itself),
+#: the settle's bias estimate (a 1 s filter: up to 1.7e-4 rad/s off) and the bias's random walk
+#: while driving (2e-5 rad/s/sqrt(s): ~1.5e-4 rad/s in a minute, which nothing on the robot observes
+#: while it drives without stopping). Hence: the settle a plain mean (bias_tau_still = settle) of 6
+#: s (7e-5 rad/s; the walk moves the bias by 5e-5 in a lap), the scale's corrections applied to the
+#: path since the start (scale_retro), the scale learnt without forgetting a sensor constant
+#: (scale_tau 600 s) and started from a calibration, the k that an earlier run learnt against the
+#: wheels (scale = 1.0019: A_odometry, 2 laps, IMU seed 7, not one of the seeds measured) as a prior
+#: worth a minute of turning (scale_prior: the first loop's own estimate, off by the tyres' creep,
+#: would otherwise replace it at once and move the pose by cm). scale_min_rate 0.3 instead of 0.4
+#: learns a wrong scale in the first turn (without the prior). Measured so (true RMS / max per lap,
+#: cm), 3 s settle: IMU seeds 0-6 and 8, lap 1 0.4-1.1 / 0.8-3.1, lap 2 0.5-1.9 / 0.9-4.3 but seed
+#: 6, 2.7 / 6.4 (its settle's bias 2.4e-4 rad/s off, a 2.4 sigma draw of the 3 s mean); 6 s settle:
+#: lap 1 0.4-1.0 / 1.1-2.9, lap 2 0.6-1.8 / 1.4-4.3, seed 6 1.3 / 3.2; before, 2.6-4.9 / 6-12 but
+#: seed 0. Laps 3-5 grow with the walk (3 s settle, seed 0: 3.0, 5.3, 8.6 cm RMS).
 IMU: dict[str, Any] = {
     "settle": 6.0,  # 3 s: the settle's bias error, 1e-4 rad/s, costs lap 2 of 1 seed in 8
     "odometry": {
