@@ -163,11 +163,12 @@ class Scenario:
 #: wheels (scale = 1.0019: A_odometry, 2 laps, IMU seed 7, not one of the seeds measured) as a prior
 #: worth a minute of turning (scale_prior: the first loop's own estimate, off by the tyres' creep,
 #: would otherwise replace it at once and move the pose by cm). scale_min_rate 0.3 instead of 0.4
-#: learns a wrong scale in the first turn (without the prior). Measured so (true RMS / max per lap,
-#: cm), 3 s settle: IMU seeds 0-6 and 8, lap 1 0.4-1.1 / 0.8-3.1, lap 2 0.5-1.9 / 0.9-4.3 but seed
-#: 6, 2.7 / 6.4 (its settle's bias 2.4e-4 rad/s off, a 2.4 sigma draw of the 3 s mean); 6 s settle:
-#: lap 1 0.4-1.0 / 1.1-2.9, lap 2 0.6-1.8 / 1.4-4.3, seed 6 1.3 / 3.2; before, 2.6-4.9 / 6-12 but
-#: seed 0. Laps 3-5 grow with the walk (3 s settle, seed 0: 3.0, 5.3, 8.6 cm RMS).
+#: learns a wrong scale in the first turn (without the prior). Measured so (diffbot-experiment run
+#: A_odometry --laps 2 --imu-seed N, true RMS / max per lap, cm): IMU seeds 0-6 and 8, lap 1 0.4-0.9
+#: / 1.0-2.5, lap 2 0.6-2.0 / 1.3-4.7 (seed 5 2.04 / 4.70: the walk); before 2.6-4.9 / 6-12 but seed
+#: 0. With a 3 s settle seed 6 missed lap 2 (2.7 / 6.4: its settle's bias 2.4e-4 rad/s off, a 2.4
+#: sigma draw of the 3 s mean). B_odometry, seeds 0-5: 0.5-1.2 / 1.2-3.1 (before, seeds 0-2: 1.0-3.3
+#: / 2.1-7.5). Laps 3-5 grow with the walk (seed 0: 2.6, 4.9, 8.0 cm RMS).
 IMU: dict[str, Any] = {
     "settle": 6.0,  # 3 s: the settle's bias error, 1e-4 rad/s, costs lap 2 of 1 seed in 8
     "odometry": {
