@@ -543,7 +543,8 @@ class GyroOdometry:
         self._v_lat = lat
         if p.scale_retro > 0.0 and (self._retro_left is None or self._retro_left > 0.0):
             # the history a later change of k corrects (see _retro_scale)
-            u = da * self._scale if gyro is not None and da != 0.0 else 0.0
+            from_gyro = gyro is not None and not still and (slip or p.heading == "gyro")
+            u = da * self._scale if from_gyro else 0.0
             mid_turn = self._turn + 0.5 * u
             mid = self._odo.pose.heading + 0.5 * da
             self._moment[0] -= ds * mid_turn * math.sin(mid)
@@ -631,14 +632,15 @@ class GyroOdometry:
         # error moved, to first order Σ ds·δα·n̂.
         m_x = sum(x[6] for x in after) - t_on * sum(x[4] for x in after)
         m_y = sum(x[7] for x in after) - t_on * sum(x[5] for x in after)
-        pose = self._odo.pose
-        self._odo.set_pose(
-            Pose(
-                pose.x - step * m_x,
-                pose.y - step * m_y,
-                pose.heading - step * (self._time - t_on),
+        if p.heading == "gyro":  # else the heading was the wheels' (but while slipping)
+            pose = self._odo.pose
+            self._odo.set_pose(
+                Pose(
+                    pose.x - step * m_x,
+                    pose.y - step * m_y,
+                    pose.heading - step * (self._time - t_on),
+                )
             )
-        )
         self._bias += step * self._scale
         self._bias = min(max(self._bias, -p.bias_limit), p.bias_limit)
         blocks.clear()
