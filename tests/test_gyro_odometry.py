@@ -38,9 +38,9 @@ def test_circle_of_known_radius_with_biased_gyro():
     odo.update(0.0, 0.0, DT, bias)
     state, pos = drive(odo, 1000, 0.0, 0.0, gyro=lambda k, w: w + bias)
     assert state.still and state.bias == pytest.approx(bias, abs=1e-4)
-    # The heading turns with the raw gyro only until standstill is confirmed, then holds.
-    still_time = odo.params.still_time
-    assert odo.pose.heading == pytest.approx(bias * still_time, abs=0.1 * bias * still_time)
+    # The heading turns with the raw gyro only until standstill is confirmed; then that
+    # turn (bias · still_time, 6 mrad) is taken back and the heading holds.
+    assert abs(odo.pose.heading) < 0.01 * bias * odo.params.still_time
     odo.set_pose(Pose())
     vl, vr = 0.8, 1.2
     radius, w = 0.5 * W * (vr + vl) / (vr - vl), (vr - vl) / W
@@ -52,8 +52,9 @@ def test_circle_of_known_radius_with_biased_gyro():
     assert p.x == pytest.approx(x, abs=2e-3) and p.y == pytest.approx(y, abs=2e-3)
     assert math.remainder(p.heading - a, 2 * math.pi) == pytest.approx(0.0, abs=2e-3)
     assert not state.slip and state.gyro_used
-    # Without the standstill estimate the same run ends 0.2 rad off.
-    raw = GyroOdometry(GyroOdometryParams(track=W, bias_tau_moving=math.inf))
+    # Without the standstill estimate (nor the step detector, which the exact wheels of
+    # this circle would let catch a bias this large) the same run ends 0.2 rad off.
+    raw = GyroOdometry(GyroOdometryParams(track=W, bias_tau_moving=math.inf, step_threshold=0.0))
     drive(raw, 1000, vl, vr, gyro=lambda k, w: w + bias)
     assert abs(math.remainder(raw.pose.heading - a, 2 * math.pi)) > 0.15
 
@@ -73,7 +74,8 @@ def test_bias_estimate_converges_in_noise_and_tracks_a_drift():
     # * sqrt(dt / 2 tau) = 7e-4.
     assert state.bias == pytest.approx(bias[0] - 2e-3, abs=2.5e-3)
     assert abs(state.bias - bias[0]) < 5e-3
-    assert odo.pose.heading == pytest.approx(0.01 * odo.params.still_time, abs=2e-3)
+    # the raw gyro's turn before standstill was confirmed (3 mrad) is taken back
+    assert abs(odo.pose.heading) < 3e-4
 
 
 def test_bias_tracked_slowly_while_driving_straight():
