@@ -44,7 +44,7 @@ from _common import percentile  # noqa: E402
 
 from diffbot_hw.config import load_config, merge  # noqa: E402
 from diffbot_hw.daemon import Daemon  # noqa: E402
-from tools.demo import free_port, start_sim, stop  # noqa: E402
+from tools.demo import free_port, sim_spin_us, start_sim, stop  # noqa: E402
 
 CONFIG = ROOT / "config" / "robot-sim.toml"
 CONTROLLER_US = 50.0  # the daemon's controller step a cycle (issue 14)
@@ -196,14 +196,17 @@ def physics_only(seconds: float) -> _Physics:
     return _Physics(seconds, wall, cpu, intervals)
 
 
-def lockstep_remote(seconds: float, out: Path) -> _Cycles:
+def lockstep_remote(seconds: float, out: Path, spin_us: int = 0) -> _Cycles:
     """Plant in its own process (diffbot-sim --lockstep over python-can-remote), the daemon
-    in this one, as `make demo` runs them."""
+    in this one, as `make demo` runs them; both ends' bridge reads spinning `spin_us`."""
     port = free_port()
-    sim = start_sim(port, "lockstep", out / "sim-lockstep.log")
+    sim = start_sim(port, "lockstep", out / "sim-lockstep.log", spin_us=spin_us)
     cycles = _Cycles(other_pid=sim.pid)
     try:
-        over = merge(remote_overrides(port, max_duration=seconds), {"path": {"laps": 100}})
+        over = merge(
+            remote_overrides(port, max_duration=seconds),
+            {"path": {"laps": 100}, "bus": {"spin_us": spin_us}},
+        )
         cfg = load_config(CONFIG, over)
         result = Daemon(cfg, on_cycle=cycles).run()
     finally:
@@ -247,18 +250,21 @@ def _per_cycle(intervals: list[float]) -> str:
     return f"cycle wall median {m:5.0f} us (= {1e4 / m:5.1f}x), p99 {percentile(us, 99):6.0f} us"
 
 
-def lockstep_figures(seconds: float, out: Path, repeats: int = 3) -> None:
+def lockstep_figures(seconds: float, out: Path, repeats: int = 3, spin_us: int = 0) -> None:
     """In one run, side by side and interleaved `repeats` times: physics alone, lockstep
     in one process (plant link, virtual bus), across two processes. Wall and CPU factors
     (median of the repeats, with their range), each cycle's wall time (median, p99 over
-    all repeats), the ratio to physics only, and the bound each figure is against."""
-    runs: dict[str, list] = {k: [] for k in ("phys", "link", "virtual", "remote")}
+    all repeats), the ratio to physics only, and the bound each figure is against. With
+    `spin_us` the two-process run is made twice, without and with the bridge's spin."""
+    runs: dict[str, list] = {k: [] for k in ("phys", "link", "virtual", "remote", "spin")}
     print(f"lockstep, {seconds:g} s simulated a run, {repeats} repeats; at start {_load()}")
     for _ in range(repeats):
         runs["phys"].append(physics_only(seconds))
         runs["link"].append(lockstep_in_process(seconds, "link"))
         runs["virtual"].append(lockstep_in_process(seconds, "virtual"))
         runs["remote"].append(lockstep_remote(seconds, out))
+        if spin_us:
+            runs["spin"].append(lockstep_remote(seconds, out, spin_us))
 
     def med(key: str, what: str) -> tuple[float, float, float]:
         xs = [getattr(r, what)() for r in runs[key]]
@@ -289,8 +295,13 @@ def lockstep_figures(seconds: float, out: Path, repeats: int = 3) -> None:
         ("two processes, remote bridge ", "remote",
          f"target >= 20x; bound: physics + controller + one bridge round trip = "
          f"{bridge_bound:.1f}x"),
+        (f"two processes, spin {spin_us:5d} us", "spin",
+         "as above, both ends busy-polling the bridge's socket before blocking ([bus] "
+         "spin_us, diffbot-sim --spin-us): no wake-up from a halted idle core"),
     )  # fmt: skip
     for name, key, note in rows:
+        if not runs[key]:
+            continue
         (w, w_lo, w_hi), (c, _, _) = med(key, "factor"), med(key, "cpu_factor")
         intervals = [x for r in runs[key] for x in r.intervals]
         ratio = "" if key == "phys" else f" = {w / phys_wall:.2f} | {c / phys_cpu:.2f} of physics"
@@ -316,7 +327,13 @@ def main() -> int:
         help="real time: SCHED_FIFO priority of the cycle thread, as [loop] priority on a "
         "robot (needs CAP_SYS_NICE; 0 = the default scheduler)",
     )  # fmt: skip
+    ap.add_argument(
+        "--spin-us", type=int, default=None, metavar="N",
+        help="lockstep: also run two processes with the bridge spinning N us (default: "
+        "[bus] spin_us of config/robot-sim.toml; 0 = no such run)",
+    )  # fmt: skip
     args = ap.parse_args()
+    spin = sim_spin_us(CONFIG) if args.spin_us is None else args.spin_us
     logging.basicConfig(level=logging.WARNING)
     out = ROOT / "out" / "bench"
     out.mkdir(parents=True, exist_ok=True)
@@ -326,7 +343,7 @@ def main() -> int:
         for sync in ("feedback", "timer"):
             realtime(args.seconds, sync, out, args.priority)
     if args.only != "realtime":
-        lockstep_figures(args.lockstep_seconds, out, max(1, args.repeats))
+        lockstep_figures(args.lockstep_seconds, out, max(1, args.repeats), spin)
     return 0
 
 

@@ -56,6 +56,9 @@ log = logging.getLogger(__name__)
 #: The interfaces a config file may name (any python-can interface works in code).
 BUS_INTERFACES = ("socketcan", "virtual", "remote")
 
+#: Upper bound of BusConfig.spin_us: a spin is for hand-offs of a lockstep cycle (~1 ms).
+MAX_SPIN_US = 20_000
+
 
 @dataclass(frozen=True)
 class BusConfig:
@@ -73,6 +76,13 @@ class BusConfig:
     channel: str = spec("can0", doc="can0 / vcan0, a virtual channel name, or ws://127.0.0.1:PORT/")
     bitrate: int | None = spec(None, gt=0, doc="bit/s; socketcan takes it from `ip link`")
     kwargs: dict[str, Any] = spec(default_factory=dict, doc="further can.Bus keyword arguments")
+    spin_us: int = spec(
+        0,
+        min=0,
+        max=MAX_SPIN_US,
+        doc="remote: busy-poll the socket up to this many us before blocking (lockstep "
+        "against a simulator; burns a core, 0 = off)",
+    )
 
     def describe(self) -> str:
         rate = f" at {self.bitrate} bit/s" if self.bitrate else ""
@@ -107,16 +117,18 @@ def open_bus(config: BusConfig) -> can.BusABC:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         except OSError as exc:
             log.warning("remote bus %s: cannot set TCP_NODELAY: %s", config.channel, exc)
-        _buffer_reads(bus)
+        _buffer_reads(bus, config.spin_us)
+    elif config.spin_us:
+        log.warning("bus %s: spin_us applies to the remote interface only", config.describe())
     return bus
 
 
-def _buffer_reads(bus: can.BusABC) -> None:
+def _buffer_reads(bus: can.BusABC, spin_us: int = 0) -> None:
     """Make the remote client read its websocket through a buffer (_BufferedWebSocket)."""
-    _buffer_websocket(getattr(getattr(bus, "remote_protocol", None), "_ws", None))
+    _buffer_websocket(getattr(getattr(bus, "remote_protocol", None), "_ws", None), spin_us)
 
 
-def _buffer_websocket(ws: Any) -> None:
+def _buffer_websocket(ws: Any, spin_us: int = 0) -> None:
     """Turn a python-can-remote WebSocket into a _BufferedWebSocket. Safe while another
     thread reads it: the unbuffered reads take exactly a frame's bytes from the socket, so
     the buffer starts empty at whatever point the next read begins."""
@@ -126,10 +138,13 @@ def _buffer_websocket(ws: Any) -> None:
         return
     if type(ws) is WebSocket:
         ws._rbuf = bytearray()
+        # A socket with a timeout polls before each recv: no spin there (none is set here).
+        ws._spin = spin_us * 1e-6 if not ws.socket.gettimeout() else 0.0
         ws.__class__ = _buffered_websocket_class()
 
 
 _BUFFERED_WS: type | None = None
+_MSG_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 
 
 def _buffered_websocket_class() -> type:
@@ -139,7 +154,15 @@ def _buffered_websocket_class() -> type:
     selects before every frame: three or four system calls a CAN frame, where a cycle's
     feedback (several frames) arrives as one TCP segment (the plant sends it corked). This
     subclass keeps what one recv returned and serves the frames from it: the same bytes,
-    the same frames, in order; select only when the buffer is empty."""
+    the same frames, in order; select only when the buffer is empty.
+
+    With a spin (BusConfig.spin_us) an empty buffer is first refilled by non-blocking
+    reads, for up to that long, before the blocking select: on a VM whose idle vCPUs halt
+    a blocking wake-up costs ~60 us median and ~300 us p99 (bench/handoff.py), a poll that
+    finds the data ~5 us. Each poll is a system call, which releases the GIL, but a thread
+    that spins still competes for the GIL with its process's other threads: spin only in
+    the thread that computes next (the daemon's reader, where feedback-synced cycles run)
+    or while the process has nothing else to compute."""
     global _BUFFERED_WS
     if _BUFFERED_WS is not None:
         return _BUFFERED_WS
@@ -147,9 +170,30 @@ def _buffered_websocket_class() -> type:
 
     class _BufferedWebSocket(WebSocket):
         _rbuf: bytearray
+        _spin: float  # seconds
 
         def wait(self, timeout: float | None = None) -> bool:
-            return bool(self._rbuf) or super().wait(timeout)
+            if self._rbuf:
+                return True
+            spin = self._spin
+            if spin <= 0 or (timeout is not None and timeout <= 0):
+                return super().wait(timeout)
+            start = time.perf_counter()
+            end = start + (spin if timeout is None else min(spin, timeout))
+            recv = self.socket.recv
+            while True:
+                try:
+                    chunk = recv(65536, _MSG_DONTWAIT)
+                except (BlockingIOError, InterruptedError):
+                    if time.perf_counter() < end:
+                        continue
+                    break
+                # b"": closed; the read that follows reports it
+                self._rbuf += chunk
+                return True
+            if timeout is not None:
+                timeout = max(0.0, timeout - (time.perf_counter() - start))
+            return super().wait(timeout)
 
         def _read_exactly(self, n: int) -> bytearray:
             buf = self._rbuf
@@ -778,8 +822,9 @@ class BridgeHub:
     out from the plant's thread, one thread switch per frame less (bench/loop.py).
     A client whose websocket fails is dropped from then on (it is gone)."""
 
-    def __init__(self, channel: str) -> None:
+    def __init__(self, channel: str, spin_us: int = 0) -> None:
         self.channel = channel
+        self.spin_us = spin_us  # the clients' handlers spin on their websocket reads
         self._lock = threading.Lock()
         self._ports: list[HubPort] = []
         self.server: Any = None  # the RemoteServer, for its clients' protocols
@@ -820,7 +865,7 @@ class BridgeHub:
                     # The client's commands of a cycle arrive as one segment (it sends
                     # them corked): read them in one go, so that its handler thread hands
                     # the local end both at once instead of a thread switch for each.
-                    _buffer_websocket(getattr(proto, "_ws", None))
+                    _buffer_websocket(getattr(proto, "_ws", None), self.spin_us)
                     return
 
     def close(self) -> None:
@@ -909,12 +954,15 @@ def _get(q: queue.SimpleQueue, timeout: float | None) -> can.Message | None:
 
 
 def serve_hub(
-    channel: str, *, port: int = 0, host: str = "127.0.0.1"
+    channel: str, *, port: int = 0, host: str = "127.0.0.1", spin_us: int = 0
 ) -> tuple[RemoteServerHandle, can.BusABC]:
     """A python-can-remote server (loopback only, as serve_remote) whose clients share a
     BridgeHub with the returned local bus: serve_remote and a virtual bus on its channel,
-    without the virtual bus's copies and thread hand-offs."""
-    hub = BridgeHub(channel)
+    without the virtual bus's copies and thread hand-offs. spin_us: each client's handler
+    busy-polls its websocket that long before blocking (see _buffered_websocket_class)."""
+    if not 0 <= spin_us <= MAX_SPIN_US:
+        raise ValueError(f"spin_us {spin_us} outside 0..{MAX_SPIN_US}")
+    hub = BridgeHub(channel, spin_us)
     with _HUBS_LOCK:
         if channel in _HUBS:
             raise ValueError(f"bridge hub {channel!r} exists")

@@ -130,6 +130,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     bus.add_argument("--port", type=int, default=54701, help="remote: server port on 127.0.0.1")
     bus.add_argument("--bitrate", type=int, default=None)
+    bus.add_argument(
+        "--spin-us",
+        type=int,
+        default=0,
+        metavar="N",
+        help="remote: each client's handler busy-polls its socket up to N us before "
+        "blocking (lockstep on a VM with halting idle cores; burns a core; default 0 = off)",
+    )
     run = ap.add_argument_group("run")
     mode = run.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep")
@@ -367,7 +375,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.interface == "remote":
         channel = args.channel or f"diffbot-sim-{uuid.uuid4().hex[:8]}"
         try:
-            remote, bus = serve_hub(channel, port=args.port)
+            remote, bus = serve_hub(channel, port=args.port, spin_us=args.spin_us)
+        except ValueError as exc:
+            print(f"diffbot-sim: bad --spin-us: {exc}", file=sys.stderr)
+            return 2
         except OSError as exc:
             print(f"diffbot-sim: cannot listen on 127.0.0.1:{args.port}: {exc}", file=sys.stderr)
             return 2

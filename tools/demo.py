@@ -52,9 +52,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_sim(port: int, mode: str, log_file: Path, truth: Path | None = None) -> subprocess.Popen:
-    """diffbot-sim as a child process (writing its ground truth to ``truth``); returns
-    once it says it is ready."""
+def sim_spin_us(config: Path = CONFIG) -> int:
+    """The ``[bus] spin_us`` of the daemon's config: the plant's bridge spins as long on
+    its side of a lockstep run (both processes wait on the other's answer)."""
+    from diffbot_hw.config import load_config
+
+    return load_config(config).bus.spin_us
+
+
+def start_sim(
+    port: int, mode: str, log_file: Path, truth: Path | None = None, spin_us: int = 0
+) -> subprocess.Popen:
+    """diffbot-sim as a child process (writing its ground truth to ``truth``; the bridge's
+    handlers spinning `spin_us` on reads); returns once it says it is ready."""
     log = log_file.open("w")
     proc = subprocess.Popen(
         [
@@ -70,6 +80,7 @@ def start_sim(port: int, mode: str, log_file: Path, truth: Path | None = None) -
             # machine does not make the plant hold a command (determinism).
             "--lockstep-timeout",
             str(LOCKSTEP_TIMEOUT),
+            *(["--spin-us", str(spin_us)] if spin_us else []),
             *([] if truth is None else ["--truth", str(truth)]),
         ],
         stdout=subprocess.PIPE,
@@ -117,7 +128,8 @@ def drive(
     csv_path = out / "telemetry.csv"
     mcap_path = out / "run.mcap"
     port = free_port() if port is None else port
-    sim = start_sim(port, mode, out / "sim.log", out / "truth.csv")
+    spin = sim_spin_us() if mode == "lockstep" else 0
+    sim = start_sim(port, mode, out / "sim.log", out / "truth.csv", spin_us=spin)
     extra = [] if duration is None else ["--duration", str(duration)]
     if foxglove is not None:
         extra += ["--foxglove", str(foxglove)]
