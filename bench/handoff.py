@@ -135,8 +135,8 @@ def main() -> int:
         spin, sim_spin = int(host), int(sim or host)
         med, p99, cpu = run(args.n, spin, sim_spin, args.work_us, args.host_us)
         print(
-            f"  spin daemon {spin:5d} us, sim {sim_spin:5d} us: round trip less work median {med:7.1f} us, p99 {p99:7.1f} us;"
-            f" daemon CPU {cpu:6.1f} us a round trip"
+            f"  spin daemon {spin:5d} us, sim {sim_spin:5d} us: round trip less work median "
+            f"{med:7.1f} us, p99 {p99:7.1f} us; daemon CPU {cpu:6.1f} us a round trip"
         )
     return 0
 
