@@ -828,13 +828,18 @@ class BridgeHub:
         self._lock = threading.Lock()
         self._ports: list[HubPort] = []
         self.server: Any = None  # the RemoteServer, for its clients' protocols
+        # Set: the clients' frames for the local end go to feed_local(frame), called in
+        # the client's handler thread, instead of the local end's queue (sim.link.HubFeed:
+        # the handler steps a fed plant, no hand-off to a plant thread).
+        self.feed_local: Callable[[can.Message], None] | None = None
         self.local = _HubLocal(self)
 
     def _fan_out(self, msg: can.Message, source: object) -> None:
         msg.timestamp = time.time()
         direct = []
+        feed = None if source is self.local else self.feed_local
         with self._lock:
-            if source is not self.local:
+            if source is not self.local and feed is None:
                 self.local._queue.put(msg)
             for port in self._ports:
                 if port is source or port._dead:
@@ -849,6 +854,8 @@ class BridgeHub:
             except Exception as exc:  # the client went away: its handler ends the port
                 port._dead = True
                 log.debug("%s: client dropped: %s", self.channel, exc)
+        if feed is not None:
+            feed(msg)  # outside the lock: what it sends comes back through here
 
     def _bind(self, port: HubPort) -> None:
         """Send to `port`'s websocket directly from now on, once nothing queued for it is

@@ -593,6 +593,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--config", "-c", required=True, help="TOML config file")
     p.add_argument("--interface", help="override bus.interface")
     p.add_argument("--channel", help="override bus.channel")
+    p.add_argument("--spin-us", type=int, help="override bus.spin_us (remote: busy-poll [us])")
     p.add_argument("--laps", type=int, help="override path.laps")
     p.add_argument("--csv", help="override telemetry.csv")
     p.add_argument("--can-log", help="override telemetry.can_log (.log, .asc, .blf)")
@@ -621,6 +622,7 @@ def _overrides(args: argparse.Namespace) -> dict:
 
     put("bus", "interface", args.interface)
     put("bus", "channel", args.channel)
+    put("bus", "spin_us", args.spin_us)
     put("path", "laps", args.laps)
     put("telemetry", "csv", args.csv)
     put("telemetry", "can_log", args.can_log)

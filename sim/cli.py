@@ -136,7 +136,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=0,
         metavar="N",
         help="remote: each client's handler busy-polls its socket up to N us before "
-        "blocking (lockstep on a VM with halting idle cores; burns a core; default 0 = off)",
+        "blocking, and in lockstep steps the plant in that thread (no plant-thread "
+        "hand-off; for a VM whose idle cores halt; burns a core; default 0 = off)",
     )
     run = ap.add_argument_group("run")
     mode = run.add_mutually_exclusive_group()
@@ -448,8 +449,24 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     print(f"diffbot-sim ready {args.interface} {where} mode={cfg.mode}", flush=True)
     status = 0
+    # With a spin the bridge's handler thread steps the plant itself (sim.link.HubFeed):
+    # the thread that spins is then the one that computes next. Not with the GUI (PyBullet
+    # stays on this thread) nor the live view (its tap sees the plant's bus reads).
+    fed = (
+        remote is not None
+        and args.spin_us > 0
+        and cfg.mode == "lockstep"
+        and cfg.lockstep_timeout > 0
+        and not args.gui
+        and live is None
+    )
     try:
-        plant.run(args.duration)
+        if fed:
+            from sim.link import HubFeed
+
+            HubFeed(plant, remote.hub).run(args.duration, stop_requested)
+        else:
+            plant.run(args.duration)
     except Exception:
         log.exception("plant failed")
         status = 1

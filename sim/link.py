@@ -15,8 +15,11 @@ ours does).
 
 from __future__ import annotations
 
+import logging
+import math
 import queue
 import threading
+import time
 from typing import TYPE_CHECKING, Any
 
 import can
@@ -24,7 +27,9 @@ import can
 if TYPE_CHECKING:
     from sim.plant import Plant
 
-__all__ = ["PlantLink"]
+__all__ = ["HubFeed", "PlantLink"]
+
+log = logging.getLogger(__name__)
 
 
 class _HostBus(can.BusABC):
@@ -145,3 +150,76 @@ class PlantLink:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+class HubFeed:
+    """A lockstep plant stepped by the bridge's client handler thread (diffbot-sim
+    --interface remote --spin-us N): the two-process counterpart of PlantLink.
+
+    `hub` is a diffbot_hw.bus.BridgeHub whose local end is `plant.bus`. The frames its
+    clients send are handed to `Plant.feed` in the handler thread that read them, so the
+    cycle's second torque command steps the physics and sends the next feedback from that
+    thread: no hand-off to a plant thread, and the one thread that computes is the one
+    that spins on the socket (no other thread of the process needs the GIL meanwhile).
+    `run` keeps the threaded plant's liveness: a cycle without both commands for
+    `lockstep_timeout` s of wall time is completed with the commands held (counted in
+    `PlantStats.armed_timeouts` where armed), so a host that died does not hang the plant
+    and the drives' watchdogs act. The order of events is fed lockstep's (PlantLink)."""
+
+    def __init__(self, plant: Plant, hub: Any) -> None:
+        self.plant = plant
+        self.hub = hub
+        self.error: BaseException | None = None
+        self._lock = threading.Lock()  # several clients, the watchdog, the beacon
+        self._done = threading.Event()
+        self._end = math.inf
+        with self._lock:
+            plant.begin_fed()
+        hub.feed_local = self._from_client
+
+    def _from_client(self, msg: Any) -> None:
+        with self._lock:
+            if self._done.is_set():
+                return
+            try:
+                self.plant.feed(msg)
+            except BaseException as exc:  # ends the run; run() reports it
+                self.error = exc
+                self._done.set()
+                return
+            if self.plant.time >= self._end:
+                self._done.set()
+
+    def run(self, duration: float | None = None, stop: threading.Event | None = None) -> None:
+        """Until `duration` s of simulated time, `stop` or a failure; then drives to IDLE.
+        Heartbeats while holding, and the liveness limit, from this thread."""
+        from sim.plant import HOLD_HEARTBEAT
+
+        plant = self.plant
+        limit = plant.config.lockstep_timeout
+        self._end = math.inf if duration is None else plant.time + duration - 1e-9
+        stop = stop or threading.Event()
+        cycles, since = plant.stats.cycles, time.perf_counter()
+        try:
+            while not (self._done.is_set() or stop.is_set() or plant._stop.is_set()):
+                self._done.wait(HOLD_HEARTBEAT if plant.holding else min(limit / 4, 0.05))
+                with self._lock:
+                    if self._done.is_set():
+                        break
+                    if plant.holding:
+                        plant.hold_heartbeats()
+                        continue
+                    now = time.perf_counter()
+                    if plant.stats.cycles != cycles:
+                        cycles, since = plant.stats.cycles, now
+                    elif now - since >= limit and plant.feed_timeout():
+                        cycles, since = plant.stats.cycles, now
+                        if plant.time >= self._end:
+                            break
+        finally:
+            with self._lock:
+                self._done.set()
+                self.hub.feed_local = None
+                plant.disarm_all()
+        if self.error is not None:
+            raise self.error

@@ -508,6 +508,23 @@ class Plant:
             self._handshake_done = True
             self._begin_fed_cycle()
 
+    def feed_timeout(self) -> bool:
+        """Fed lockstep's liveness limit (sim.link.HubFeed's watchdog calls it when no
+        cycle completed for `lockstep_timeout` s of wall time): complete the current
+        cycle with the commands held, as `cycle_lockstep` does when its wait times out.
+        Not during the handshake (cycle 0 waits for the controller without a timeout).
+        False if there was no cycle to complete."""
+        waiting = getattr(self, "_fed_waiting", None)
+        if not waiting or not self._handshake_done:
+            return False
+        self._note_timeout(self.time, waiting)
+        self.answered_truth = self.truth
+        for _ in range(self.config.substeps):
+            self.step_physics()
+        self._end_cycle()
+        self._begin_fed_cycle()
+        return True
+
     @property
     def holding(self) -> bool:
         """Fed lockstep: still holding for the controller (no cycle started)."""

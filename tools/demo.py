@@ -118,17 +118,19 @@ def drive(
     duration: float | None = None,
     port: int | None = None,
     foxglove: int | None = None,
+    spin_us: int | None = None,
 ) -> tuple[Path, int, float]:
     """diffbot-sim and diffbotd as two processes over the bridge on 127.0.0.1:`port` (a
     free one by default); the daemon writes ``telemetry.csv`` and ``run.mcap`` in `out`,
     the plant ``truth.csv``
-    (and serves a live Foxglove view on `foxglove`). Returns the telemetry CSV, the
+    (and serves a live Foxglove view on `foxglove`). spin_us: both ends' bridge spin in
+    lockstep (default: the config's ``[bus] spin_us``). Returns the telemetry CSV, the
     daemon's exit status and the wall seconds the daemon ran."""
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "telemetry.csv"
     mcap_path = out / "run.mcap"
     port = free_port() if port is None else port
-    spin = sim_spin_us() if mode == "lockstep" else 0
+    spin = (sim_spin_us() if spin_us is None else spin_us) if mode == "lockstep" else 0
     sim = start_sim(port, mode, out / "sim.log", out / "truth.csv", spin_us=spin)
     extra = [] if duration is None else ["--duration", str(duration)]
     if foxglove is not None:
@@ -140,6 +142,7 @@ def drive(
                 sys.executable, "-m", "diffbot_hw.daemon",
                 "--config", str(CONFIG),
                 "--channel", f"ws://127.0.0.1:{port}/",
+                *(["--spin-us", str(spin)] if spin_us is not None else []),
                 "--laps", str(laps),
                 "--csv", str(csv_path),
                 "--mcap", str(mcap_path),
