@@ -88,7 +88,9 @@ def _stall_plant_once(csv_path: Path, after_rows: int, seconds: float, done: lis
 
 def test_two_process_demo_runs_are_identical(tmp_path):
     """The second run's plant is stopped for 0.6 s of wall time mid-run (robot-sim.toml's
-    clock = "feedback" counts ages in simulated time): still the same telemetry."""
+    clock = "feedback" counts ages in simulated time): still the same telemetry. The first
+    runs without the bridge's spin (a plant thread), the second with it (both ends spin,
+    the bridge's handler steps the plant: sim.link.HubFeed): the same trajectory too."""
     runs = []
     stalled: list = []
     for name in ("a", "b"):
@@ -97,7 +99,8 @@ def test_two_process_demo_runs_are_identical(tmp_path):
             csv_b = tmp_path / name / "telemetry.csv"
             staller = threading.Thread(target=_stall_plant_once, args=(csv_b, 100, 0.6, stalled))
             staller.start()
-        csv_path, status, _wall = drive(tmp_path / name, laps=1, duration=3.0)
+        spin = 0 if name == "a" else 200
+        csv_path, status, _wall = drive(tmp_path / name, laps=1, duration=3.0, spin_us=spin)
         if staller is not None:
             staller.join()
         assert status == 0, (tmp_path / name / "sim.log").read_text()[-2000:]
