@@ -2,13 +2,14 @@
 without the bridge's spin ([bus] spin_us, diffbot-sim --spin-us).
 
 A child process hosts a BridgeHub (serve_hub, as diffbot-sim --interface remote does) and
-an echo thread on its local end standing in for the plant: it takes two frames (a cycle's
-two torque commands), burns ``--work-us`` of CPU in Python (the plant's physics; it needs
-the GIL, which the handler thread's spin competes for) and answers with two frames (the
-feedback), corked as the plant sends them. This process is the daemon: a DriveBus reader
+an echo standing in for the plant: it takes two frames (a cycle's two torque commands),
+burns ``--work-us`` of CPU in Python (the plant's physics) and answers with two frames (the
+feedback), corked as the plant sends them. Without a spin the echo runs in its own thread
+on the hub's local end (diffbot-sim's plant thread); with a sim spin in the client
+handler's thread (BridgeHub.feed_local, as sim.link.HubFeed). This process is the daemon: a DriveBus reader
 on the remote client (open_bus) answers each feedback pair after burning ``--host-us`` (the
 controller; in the reader thread, as feedback-synced cycles run). Per round trip: the
-daemon's reader wake, the sim's handler wake, handler -> echo thread, echo -> websocket.
+daemon's reader wake, the sim's handler wake, (no spin) handler -> echo thread.
 
 Prints the round trip's median and p99 less the burnt work, per spin setting, and both
 processes' CPU time per round trip (the spin's cost: a spinning end burns its core).
@@ -46,21 +47,29 @@ def _burn(us: float) -> None:
 def _sim(port_q: mp.Queue, spin_us: int, work_us: float) -> None:
     handle, local = serve_hub(f"handoff-{os.getpid()}", spin_us=spin_us)
     port_q.put(handle.url)
+    done = threading.Event()
+    pending: list[can.Message] = []
 
-    def echo() -> None:
-        while True:
-            a = local.recv(None)
-            b = local.recv(None)
-            if a is None or b is None or a.arbitration_id == 0x7FF:
-                return
-            _burn(work_us)
-            with corked(local):
-                local.send(can.Message(arbitration_id=0x009, data=bytes(8), is_extended_id=False))
-                local.send(can.Message(arbitration_id=0x029, data=bytes(8), is_extended_id=False))
+    def echo(msg: can.Message) -> None:
+        pending.append(msg)
+        if len(pending) < 2:
+            return
+        pending.clear()
+        if msg.arbitration_id == 0x7FF:
+            done.set()
+            return
+        _burn(work_us)
+        with corked(local):
+            local.send(can.Message(arbitration_id=0x009, data=bytes(8), is_extended_id=False))
+            local.send(can.Message(arbitration_id=0x029, data=bytes(8), is_extended_id=False))
 
-    t = threading.Thread(target=echo, daemon=True)
-    t.start()
-    t.join()
+    if spin_us:
+        # as diffbot-sim with --spin-us (sim.link.HubFeed): the handler thread answers
+        handle.hub.feed_local = echo
+        done.wait()
+    else:  # as diffbot-sim without: a plant thread on the local end's queue
+        while not done.is_set():
+            echo(local.recv(None))
     handle.stop(close_clients=False)
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
+import os
 import queue
 import socket
 import threading
@@ -145,6 +146,7 @@ def _buffer_websocket(ws: Any, spin_us: int = 0) -> None:
 
 _BUFFERED_WS: type | None = None
 _MSG_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
+_yield = getattr(os, "sched_yield", lambda: None)
 
 
 def _buffered_websocket_class() -> type:
@@ -162,7 +164,8 @@ def _buffered_websocket_class() -> type:
     finds the data ~5 us. Each poll is a system call, which releases the GIL, but a thread
     that spins still competes for the GIL with its process's other threads: spin only in
     the thread that computes next (the daemon's reader, where feedback-synced cycles run)
-    or while the process has nothing else to compute."""
+    or while the process has nothing else to compute. A spin that ran out halves the
+    next one (to 1/16 at least); one that found data restores the full length."""
     global _BUFFERED_WS
     if _BUFFERED_WS is not None:
         return _BUFFERED_WS
@@ -175,7 +178,7 @@ def _buffered_websocket_class() -> type:
         def wait(self, timeout: float | None = None) -> bool:
             if self._rbuf:
                 return True
-            spin = self._spin
+            spin = getattr(self, "_spin_now", self._spin)
             if spin <= 0 or (timeout is not None and timeout <= 0):
                 return super().wait(timeout)
             start = time.perf_counter()
@@ -186,11 +189,20 @@ def _buffered_websocket_class() -> type:
                     chunk = recv(65536, _MSG_DONTWAIT)
                 except (BlockingIOError, InterruptedError):
                     if time.perf_counter() < end:
+                        # Free on an idle machine; on a loaded one the task that is to
+                        # answer (the peer) may be waiting for this core.
+                        _yield()
                         continue
                     break
                 # b"": closed; the read that follows reports it
                 self._rbuf += chunk
+                self._spin_now = self._spin
                 return True
+            # The peer did not answer within the spin: on a loaded machine it is waiting
+            # for the core this spin holds. Halve the next spin (down to 1/16), so that a
+            # spin that does not pay stops burning the core; a spin that finds data
+            # restores the full length.
+            self._spin_now = max(spin * 0.5, self._spin / 16)
             if timeout is not None:
                 timeout = max(0.0, timeout - (time.perf_counter() - start))
             return super().wait(timeout)
