@@ -6,9 +6,10 @@ an echo standing in for the plant: it takes two frames (a cycle's two torque com
 burns ``--work-us`` of CPU in Python (the plant's physics) and answers with two frames (the
 feedback), corked as the plant sends them. Without a spin the echo runs in its own thread
 on the hub's local end (diffbot-sim's plant thread); with a sim spin in the client
-handler's thread (BridgeHub.feed_local, as sim.link.HubFeed). This process is the daemon: a DriveBus reader
-on the remote client (open_bus) answers each feedback pair after burning ``--host-us`` (the
-controller; in the reader thread, as feedback-synced cycles run). Per round trip: the
+handler's thread (BridgeHub.feed_local, as sim.link.HubFeed). This process is the
+daemon: a DriveBus reader on the remote client (open_bus) answers each feedback pair
+after burning ``--host-us`` (the controller; in the reader thread, as feedback-synced
+cycles run). Per round trip: the
 daemon's reader wake, the sim's handler wake, (no spin) handler -> echo thread.
 
 Prints the round trip's median and p99 less the burnt work, per spin setting, and both
