@@ -51,8 +51,10 @@ CONTROLLER_US = 50.0  # the daemon's controller step a cycle (issue 14)
 BRIDGE_US = 260.0  # one python-can-remote round trip, median (bench/bus_roundtrip.py)
 
 
-def remote_overrides(port: int, **loop) -> dict:
-    return {"bus": {"channel": f"ws://127.0.0.1:{port}/"}, "loop": loop, "telemetry": {"csv": ""}}
+def remote_overrides(port: int, spin_us: int = 0, **loop) -> dict:
+    """robot-sim.toml on the bridge at `port`; no spin unless asked (a robot has none)."""
+    bus = {"channel": f"ws://127.0.0.1:{port}/", "spin_us": spin_us}
+    return {"bus": bus, "loop": loop, "telemetry": {"csv": ""}}
 
 
 def realtime(seconds: float, sync: str, out: Path, priority: int = 0) -> None:
@@ -203,10 +205,7 @@ def lockstep_remote(seconds: float, out: Path, spin_us: int = 0) -> _Cycles:
     sim = start_sim(port, "lockstep", out / "sim-lockstep.log", spin_us=spin_us)
     cycles = _Cycles(other_pid=sim.pid)
     try:
-        over = merge(
-            remote_overrides(port, max_duration=seconds),
-            {"path": {"laps": 100}, "bus": {"spin_us": spin_us}},
-        )
+        over = merge(remote_overrides(port, spin_us, max_duration=seconds), {"path": {"laps": 100}})
         cfg = load_config(CONFIG, over)
         result = Daemon(cfg, on_cycle=cycles).run()
     finally:

@@ -184,3 +184,10 @@ def test_ground_and_robot_keys_reach_the_follower_and_only_there() -> None:
         parse_config(merge(MINIMAL, {"robot": {"caster_x": 0.0}}))
     with pytest.raises(ConfigError, match=r"'ground\.gravity' = 0\.0"):
         parse_config(merge(MINIMAL, {"ground": {"gravity": 0.0}}))
+
+
+@pytest.mark.parametrize("spin", [-1, 20_001])
+def test_bus_spin_is_range_checked(spin: int) -> None:
+    with pytest.raises(ConfigError, match=r"'bus\.spin_us'"):
+        parse_config({**MINIMAL, "bus": {"spin_us": spin}})
+    assert parse_config({**MINIMAL, "bus": {"spin_us": 500}}).bus.spin_us == 500
