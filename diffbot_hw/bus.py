@@ -120,7 +120,8 @@ def open_bus(config: BusConfig) -> can.BusABC:
             log.warning("remote bus %s: cannot set TCP_NODELAY: %s", config.channel, exc)
         _buffer_reads(bus, config.spin_us)
     elif config.spin_us:
-        log.warning("bus %s: spin_us applies to the remote interface only", config.describe())
+        # not a mistake worth a warning: robot-sim.toml's spin with its bus overridden
+        log.debug("bus %s: spin_us applies to the remote interface only", config.describe())
     return bus
 
 
