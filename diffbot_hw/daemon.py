@@ -435,8 +435,7 @@ class Daemon:
         )
         user = self.on_cycle
         last_lap = [0]
-        last_kick = [-math.inf]
-        period = self.cfg.loop.period
+        pace = _pacer(kick, self.cfg.loop.period) if kick else None
 
         def hook(t: float, cmd: Command, travelled: float) -> None:
             if run_clock is not None:
@@ -448,16 +447,8 @@ class Daemon:
                 log.info("lap %d: inertia estimate now %s", cmd.laps, follower.inertia)
             if user is not None:
                 user(t, cmd, travelled)
-            if kick:
-                # Paced in real time, the writers run in the idle time after the cycle
-                # (background.py, "Why kick"). Faster than real time (lockstep) there is
-                # no idle time: kicked writers would only contend with the next cycle, so
-                # there they write at their interval, in batches.
-                now = time.monotonic()
-                if now - last_kick[0] >= 0.5 * period:
-                    for k in kick:
-                        k()
-                last_kick[0] = now
+            if pace is not None:
+                pace()
 
         return hook
 
@@ -500,17 +491,31 @@ def _kicking(
     a settle cycle's frames are written after it too."""
     if not kick:
         return fn
-    last = [-math.inf]
+    pace = _pacer(kick, period)
 
     def call(t: float) -> None:
         fn(t)
+        pace()
+
+    return call
+
+
+def _pacer(kick: Sequence[Callable[[], None]], period: float) -> Callable[[], None]:
+    """Called after each cycle: runs the writers' kicks unless the previous call was less
+    than half a ``period`` [s] ago. Paced in real time, the writers run in the idle time
+    after the cycle (background.py, "Why kick"). Faster than real time (lockstep) there is
+    no idle time: kicked writers would only contend with the next cycle, so there they
+    write at their interval, in batches."""
+    last = [-math.inf]
+
+    def pace() -> None:
         now = time.monotonic()
         if now - last[0] >= 0.5 * period:
             for k in kick:
                 k()
         last[0] = now
 
-    return call
+    return pace
 
 
 def _open_foxglove(
