@@ -9,6 +9,8 @@ from controller.allocation import resultant, wheel_forces
 
 forces = st.floats(-1e4, 1e4)
 positions = st.floats(-2.0, 2.0)
+#: wheel lateral positions (y1, y2) [m], far enough apart for the allocation to exist
+wheels = st.tuples(positions, positions).filter(lambda y: abs(y[0] - y[1]) >= 1e-2)
 
 
 def statics(f1, f2, y1, y2):
@@ -17,10 +19,9 @@ def statics(f1, f2, y1, y2):
     return float(total[2]), f1 + f2
 
 
-@given(forces, forces, positions, positions)
-def test_allocation_after_resultant_is_identity(f1, f2, y1, y2):
-    if abs(y1 - y2) < 1e-2:
-        return
+@given(forces, forces, wheels)
+def test_allocation_after_resultant_is_identity(f1, f2, ys):
+    y1, y2 = ys
     tau, fx = resultant(f1, f2, y1, y2)
     g1, g2 = wheel_forces(tau, fx, y1, y2)
     scale = 1.0 + abs(f1) + abs(f2)
@@ -28,10 +29,9 @@ def test_allocation_after_resultant_is_identity(f1, f2, y1, y2):
     assert g2 == pytest.approx(f2, abs=1e-9 * scale / abs(y1 - y2))
 
 
-@given(forces, forces, positions, positions)
-def test_wheel_forces_reproduce_wrench_by_statics(tau, fx, y1, y2):
-    if abs(y1 - y2) < 1e-2:
-        return
+@given(forces, forces, wheels)
+def test_wheel_forces_reproduce_wrench_by_statics(tau, fx, ys):
+    y1, y2 = ys
     f1, f2 = wheel_forces(tau, fx, y1, y2)
     t2, x2 = statics(f1, f2, y1, y2)
     scale = (1.0 + abs(tau) + abs(fx)) * (1.0 + abs(y1) + abs(y2)) / abs(y1 - y2)
