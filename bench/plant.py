@@ -29,6 +29,7 @@ from diffbot_hw.protocol.codec import (
     arbitration_id,
 )
 from diffbot_hw.protocol.enums import AxisState
+from sim.host_thread import run_against_host
 from sim.plant import Plant
 from sim.scenario import SimConfig
 
@@ -72,19 +73,15 @@ def lockstep(seconds: float, decode: bool, config: SimConfig | None = None) -> N
     a daemon would; decode=False: it only matches frame ids and answers with prebuilt
     frames (forward/back every 0.5 s), the least a host can do per cycle."""
     codec = CanSimpleCodec()
-    plant_bus = can.Bus(interface="virtual", channel="bench-plant")
-    host = can.Bus(interface="virtual", channel="bench-plant")
     stamps: list[float] = []
     cfg = config or SimConfig()
-    plant = Plant(cfg, plant_bus, on_cycle=lambda _t: stamps.append(time.perf_counter()))
-    done = threading.Event()
     enc_ids = {arbitration_id(n, Cmd.GET_ENCODER_ESTIMATES): n for n in (0, 1)}
     prebuilt = [
         [codec.encode(0, SetInputTorque(s * 0.3)), codec.encode(1, SetInputTorque(-s * 0.3))]
         for s in (1.0, -1.0)
     ]
 
-    def responder() -> None:
+    def responder(host: can.BusABC, done: threading.Event) -> None:
         for node in (0, 1):
             host.send(codec.encode(node, SetAxisState(AxisState.CLOSED_LOOP_CONTROL)))
         vel: dict[int, float] = {}
@@ -111,19 +108,15 @@ def lockstep(seconds: float, decode: bool, config: SimConfig | None = None) -> N
                     vel.clear()
                     cycle += 1
 
-    th = threading.Thread(target=responder, daemon=True)
-    th.start()
-    try:
-        t0 = time.perf_counter()
-        plant.run(seconds)
-        stamps.insert(0, t0)
-    finally:
-        done.set()
-        th.join()
-        timeouts = plant.stats.lockstep_timeouts
-        plant.close()
-        plant_bus.shutdown()
-        host.shutdown()
+    # the first stamp is the run's start, each later one a cycle's end
+    timeouts = run_against_host(
+        cfg,
+        seconds,
+        responder,
+        channel="bench-plant",
+        on_cycle=lambda _t: stamps.append(time.perf_counter()),
+        before_run=lambda: stamps.append(time.perf_counter()),
+    )
     per_cycle = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
     name = "lockstep, decoding host" if decode else "lockstep, trivial host"
     if not cfg.cone_friction:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import threading
 import time
 from dataclasses import replace
 
@@ -35,6 +34,7 @@ from diffbot_hw.protocol.codec import (
 )
 from diffbot_hw.protocol.enums import AxisError, AxisState, ControlMode, InputMode
 from sim.drive import DriveAxis, DriveParams
+from sim.host_thread import run_against_host
 from sim.plant import Plant
 from sim.scenario import SimConfig
 
@@ -341,14 +341,10 @@ def _closed_loop_run(seconds: float, channel: str):
     """Plant thread in lockstep + a responder computing torques from the encoder
     feedback (a speed loop), as the daemon does; returns truth trace and host frames."""
     cfg = replace(SimConfig(), lockstep_timeout=2.0)
-    plant_bus = can.Bus(interface="virtual", channel=channel)
-    host_bus = can.Bus(interface="virtual", channel=channel)
     trace = []
-    plant = Plant(cfg, plant_bus, on_cycle=trace.append)
     received = []
-    done = threading.Event()
 
-    def responder():
+    def responder(host_bus, done):
         for node in (0, 1):
             host_bus.send(CODEC.encode(node, SetAxisState(CLOSED)))
         latest = {}
@@ -371,17 +367,7 @@ def _closed_loop_run(seconds: float, channel: str):
                     latest = {}
                     k += 1
 
-    th = threading.Thread(target=responder)
-    th.start()
-    try:
-        plant.run(seconds)
-    finally:
-        done.set()
-        th.join()
-        timeouts = plant.stats.lockstep_timeouts
-        plant.close()
-        plant_bus.shutdown()
-        host_bus.shutdown()
+    timeouts = run_against_host(cfg, seconds, responder, channel=channel, on_cycle=trace.append)
     return trace, received, timeouts
 
 
