@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 from controller.accelerations import (
     curvature_change_accel,
@@ -52,7 +53,7 @@ from controller.allocation import resultant, wheel_forces
 from controller.feasibility import FeasibilityCase, Window, fit_forces, saturate
 from controller.ground import delivered_acceleration, traction_limits, wheel_loads
 from controller.params import FollowerParams
-from controller.path import BezierPath
+from controller.path import BezierPath, PathPoint
 from controller.spatial import TABLE_I_INERTIA, Inertia, bias_force_scalar
 from controller.speed_plan import SpeedPlan
 from controller.target import target_speed
@@ -144,6 +145,20 @@ class Command:
     wheel_window: tuple[float, float, float, float] | None = None
     speed_left: float = math.nan
     speed_right: float = math.nan
+
+    @classmethod
+    def toward(cls, pt: PathPoint, s: float, heading: float, **rest: Any) -> Command:
+        """The command of a cycle whose target {T} is the path point ``pt`` at path distance
+        ``s`` [m]: the target pose from ``pt``, ``heading_error`` = ``heading - alpha_T``
+        wrapped, with ``heading`` the body's ``alpha_B`` [rad]; ``rest`` the other fields."""
+        return cls(
+            target_x=pt.x,
+            target_y=pt.y,
+            target_heading=pt.alpha,
+            s=s,
+            heading_error=wrap_angle(heading - pt.alpha),
+            **rest,
+        )
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -579,17 +594,15 @@ class PathFollower:
         self._prev_cl = resultant(f1, f2, y1, y2)
         self._prev = state
 
-        return Command(
+        return Command.toward(
+            pt,
+            s,
+            ab,
             f_left=f1,
             f_right=f2,
-            target_x=pt.x,
-            target_y=pt.y,
-            target_heading=pt.alpha,
-            s=s,
             v_t=v_t,
             v_cmd=v_cl,
             position_error=dist,
-            heading_error=wrap_angle(ab - pt.alpha),
             tau_env=tau_env,
             fx_env=fx_env,
             case=case,

@@ -78,7 +78,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields, replace
 
-from controller.accelerations import wrap_angle
 from controller.feasibility import FeasibilityCase, Window
 from controller.follower import Command, RobotState, WheelLimits, safe_command
 from controller.params import SETUP_A_SPEED, SpeedProfile
@@ -440,17 +439,15 @@ class PurePursuitFollower:
         speed_right: float,
         heading: float,
     ) -> Command:
-        return Command(
+        return Command.toward(
+            pt,
+            s,
+            heading,
             f_left=f1,
             f_right=f2,
-            target_x=pt.x,
-            target_y=pt.y,
-            target_heading=pt.alpha,
-            s=s,
             v_t=v_ref,
             v_cmd=v,
             position_error=cross,
-            heading_error=wrap_angle(heading - pt.alpha),
             tau_env=0.0,
             fx_env=0.0,
             case=FeasibilityCase.SATURATED if saturated else FeasibilityCase.INSIDE,
