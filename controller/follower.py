@@ -54,6 +54,7 @@ from controller.feasibility import FeasibilityCase, Window, fit_forces, saturate
 from controller.ground import delivered_acceleration, traction_limits, wheel_loads
 from controller.params import FollowerParams
 from controller.path import BezierPath, PathPoint
+from controller.progress import PathProgress
 from controller.spatial import TABLE_I_INERTIA, Inertia, bias_force_scalar
 from controller.speed_plan import SpeedPlan
 from controller.target import target_speed
@@ -183,7 +184,7 @@ def _intersect(lo: float, hi: float, t: float) -> tuple[float, float]:
     return edge, edge
 
 
-class PathFollower:
+class PathFollower(PathProgress):
     """Path follower of Pitkänen et al. for a differential-drive robot (Section III).
 
     ``path``: a :class:`controller.path.BezierPath`; ``params``: :class:`FollowerParams`;
@@ -256,12 +257,8 @@ class PathFollower:
         """
         if start_s is not None and not math.isfinite(start_s):
             raise ValueError(f"start_s must be finite, got {start_s!r}")
-        self._start_s = None if start_s is None else self.path.wrap(start_s)
-        self._s_origin = 0.0
-        self._s: float | None = None
+        self._reset_progress(start_s)
         self._v_t = 0.0
-        self._laps = 0
-        self._t0 = 0.0
         self._prev: RobotState | None = None
         self._prev_cl = (0.0, 0.0)  # (tau, f_x) commanded in the last cycle
         self._zf: tuple[float, float] | None = None  # filtered measurement
@@ -270,27 +267,12 @@ class PathFollower:
         self._env = (0.0, 0.0)
         self._env_hist: deque[tuple[float, tuple[float, float]]] = deque()
         self._ukf.reset()
-        self._stop_at: float | None = None
-        self._stop_decel = 0.5
-
-    def set_stop(self, distance: float | None, decel: float = 0.5) -> None:
-        """Come to rest after ``distance`` [m] of travel along the path (laps included).
-
-        ``v_B,cl`` is capped by the speed from which a deceleration ``decel`` [m/s^2]
-        through the lag of eq. (14) stops at the end (:meth:`_stop_speed`); it acts on
-        the low-priority forward command, so the feasibility scaling still keeps the robot
-        on the path while it brakes. None removes the stop.
-        """
-        if distance is not None and not math.isfinite(distance):
-            raise ValueError(f"stop distance must be finite, got {distance!r}")
-        if not (math.isfinite(decel) and decel > 0.0):
-            raise ValueError(f"stop deceleration must be > 0 m/s^2, got {decel!r}")
-        self._stop_at = distance
-        self._stop_decel = decel
 
     def _stop_speed(self, remaining: float, v: float) -> float:
         """Largest v_B,cl [m/s] from which the robot at speed ``v`` [m/s] still stops within
-        ``remaining`` [m].
+        ``remaining`` [m]: the stop of :meth:`set_stop` caps v_B,cl by it. It acts on the
+        low-priority forward command, so the feasibility scaling still keeps the robot on
+        the path while it brakes.
 
         Eq. (14) tracks v_B,cl like a first-order lag of time constant
         ``tau = 2 / (a_max k_bv)`` (its slope at zero error is ``a_max k_bv / 2``): while
@@ -315,14 +297,6 @@ class PathFollower:
             return d * (math.sqrt(q) - tau)
         coast = remaining / tau - v
         return coast if coast > 0.0 else 0.0
-
-    @property
-    def travelled(self) -> float:
-        """Distance of the target along the path since its start [m] (laps included)."""
-        if self._s is None:
-            return 0.0
-        s = self._s - self._s_origin
-        return self._laps * self.path.length + s if self.path.closed else s
 
     @property
     def speed_plan(self) -> SpeedPlan | None:

@@ -82,6 +82,7 @@ from controller.feasibility import FeasibilityCase, Window
 from controller.follower import Command, RobotState, WheelLimits, safe_command
 from controller.params import SETUP_A_SPEED, SpeedProfile
 from controller.path import BezierPath, PathPoint
+from controller.progress import PathProgress
 from controller.spatial import Inertia
 
 __all__ = ["PurePursuitParams", "PurePursuitFollower", "WheelPI"]
@@ -192,7 +193,7 @@ class WheelPI:
         return min(max(u, lo), hi)
 
 
-class PurePursuitFollower:
+class PurePursuitFollower(PathProgress):
     """Regulated pure pursuit + per-wheel PI, with :class:`controller.follower.PathFollower`'s
     interface (step, set_stop, set_inertia, travelled, laps, path)."""
 
@@ -213,28 +214,13 @@ class PurePursuitFollower:
         self.reset(start_s)
 
     def reset(self, start_s: float | None = None) -> None:
-        self._start_s = None if start_s is None else self.path.wrap(start_s)
-        self._s_origin = 0.0
-        self._s: float | None = None
-        self._laps = 0
-        self._t0 = 0.0
+        self._reset_progress(start_s)
         self._v_ref = 0.0
         self._w_ref = 0.0
-        self._stop_at: float | None = None
-        self._stop_decel = 0.5
         for pi in self._pi:
             pi.reset()
 
     # ---- PathFollower interface ----------------------------------------------------------
-    def set_stop(self, distance: float | None, decel: float = 0.5) -> None:
-        """Come to rest after ``distance`` [m] along the path (laps included)."""
-        if distance is not None and not math.isfinite(distance):
-            raise ValueError(f"stop distance must be finite, got {distance!r}")
-        if not (math.isfinite(decel) and decel > 0.0):
-            raise ValueError(f"stop deceleration must be > 0 m/s^2, got {decel!r}")
-        self._stop_at = distance
-        self._stop_decel = decel
-
     def set_inertia(self, inertia: Inertia) -> None:
         """No-op: the baseline uses no model (kept for the daemon's IV.A schedule)."""
         self._inertia = inertia
@@ -246,13 +232,6 @@ class PurePursuitFollower:
     @property
     def laps(self) -> int:
         return self._laps
-
-    @property
-    def travelled(self) -> float:
-        if self._s is None:
-            return 0.0
-        s = self._s - self._s_origin
-        return self._laps * self.path.length + s if self.path.closed else s
 
     @property
     def drive_velocity(self) -> bool:

@@ -1,0 +1,51 @@
+"""The target's progress along the path and the stop at a distance, shared by the path
+followers (:class:`controller.follower.PathFollower`, the pure-pursuit baseline)."""
+
+from __future__ import annotations
+
+import math
+
+from controller.path import BezierPath
+
+
+class PathProgress:
+    """Mixin of a path follower: :attr:`travelled`, :meth:`set_stop` and the reset of both.
+
+    The follower holds ``path``; this holds where the target is to start ``_start_s`` [m]
+    (None: nearest the first state), the target's path distance ``_s`` [m] (None before
+    the first cycle), ``_s_origin`` [m] where it started, the time ``_t0`` [s] of the first
+    cycle, the completed laps ``_laps`` and the stop ``_stop_at`` [m] (None: no stop) with
+    its deceleration ``_stop_decel`` [m/s^2].
+    """
+
+    path: BezierPath
+
+    def _reset_progress(self, start_s: float | None) -> None:
+        """No target, laps or stop yet; the target will start at ``start_s`` [m] (wrapped
+        or clamped to the path), or nearest the first state when None."""
+        self._start_s = None if start_s is None else self.path.wrap(start_s)
+        self._s_origin = 0.0
+        self._s: float | None = None
+        self._t0 = 0.0
+        self._laps = 0
+        self._stop_at: float | None = None
+        self._stop_decel = 0.5
+
+    @property
+    def travelled(self) -> float:
+        """Distance of the target along the path since its start [m] (laps included)."""
+        if self._s is None:
+            return 0.0
+        s = self._s - self._s_origin
+        return self._laps * self.path.length + s if self.path.closed else s
+
+    def set_stop(self, distance: float | None, decel: float = 0.5) -> None:
+        """Come to rest after ``distance`` [m] of travel along the path (laps included),
+        braking at ``decel`` [m/s^2]; None removes the stop. How the speed is capped is
+        the follower's (its ``_stop_speed`` or the like)."""
+        if distance is not None and not math.isfinite(distance):
+            raise ValueError(f"stop distance must be finite, got {distance!r}")
+        if not (math.isfinite(decel) and decel > 0.0):
+            raise ValueError(f"stop deceleration must be > 0 m/s^2, got {decel!r}")
+        self._stop_at = distance
+        self._stop_decel = decel
