@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import KW_ONLY, dataclass, field
 
 from diffbot_hw.motor import Axis, AxisFault
 from diffbot_hw.protocol.enums import AxisState, ControlMode, InputMode
@@ -83,6 +84,7 @@ class _ZeroHold:
                 zero(a)
 
 
+@dataclass(eq=False)
 class Armed:
     """``with Armed(axes, ...) as armed:`` the axes are in CLOSED_LOOP_CONTROL at zero torque.
 
@@ -99,39 +101,29 @@ class Armed:
     TORQUE_CONTROL (default) or VELOCITY_CONTROL (see the module docstring).
     """
 
-    def __init__(
-        self,
-        axes: Sequence[Axis],
-        *,
-        startup_timeout: float = 3.0,
-        state_timeout: float = 1.0,
-        confirm_timeout: float = 0.3,
-        retries: int = 0,
-        cancelled: Callable[[], bool] = lambda: False,
-        where: str = "",
-        hold: bool = True,
-        clear_errors: bool = True,
-        then: EncoderHandler | None = None,
-        control_mode: int = ControlMode.TORQUE_CONTROL,
-    ) -> None:
-        if control_mode not in (ControlMode.TORQUE_CONTROL, ControlMode.VELOCITY_CONTROL):
-            raise ValueError(f"Armed: control mode {control_mode!r} is not supported")
-        self.control_mode = ControlMode(control_mode)
+    axes: Sequence[Axis]
+    _: KW_ONLY
+    startup_timeout: float = 3.0
+    state_timeout: float = 1.0
+    confirm_timeout: float = 0.3
+    retries: int = 0
+    cancelled: Callable[[], bool] = lambda: False
+    where: str = ""
+    hold: bool = True
+    clear_errors: bool = True
+    then: EncoderHandler | None = None
+    control_mode: int = ControlMode.TORQUE_CONTROL
+    armed: bool = field(default=False, init=False)
+    idle_confirmed: list[int] = field(default_factory=list, init=False)
+    unconfirmed: list[int] = field(default_factory=list, init=False)
+
+    def __post_init__(self) -> None:
+        if self.control_mode not in (ControlMode.TORQUE_CONTROL, ControlMode.VELOCITY_CONTROL):
+            raise ValueError(f"Armed: control mode {self.control_mode!r} is not supported")
+        self.control_mode = ControlMode(self.control_mode)
         self.velocity = self.control_mode == ControlMode.VELOCITY_CONTROL
         self._zero = _zero_velocity if self.velocity else _zero_torque
-        self.axes = tuple(axes)
-        self.startup_timeout = startup_timeout
-        self.state_timeout = state_timeout
-        self.confirm_timeout = confirm_timeout
-        self.retries = retries
-        self.cancelled = cancelled
-        self.where = where
-        self.hold = hold
-        self.clear_errors = clear_errors
-        self.then = then
-        self.armed = False
-        self.idle_confirmed: list[int] = []
-        self.unconfirmed: list[int] = []
+        self.axes = tuple(self.axes)
 
     def __enter__(self) -> Armed:
         try:
