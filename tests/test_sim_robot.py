@@ -34,17 +34,19 @@ def _fresh_robot(cid: int, params: RobotParams, pose=(0.0, 0.0, 0.0)) -> SimRobo
 
 def _planar_summary_from_pybullet(robot: SimRobot):
     """Total mass, COM in {B} and yaw inertia about the COM, from getDynamicsInfo and
-    getLinkState of every link (parallel-axis theorem written out here, not the module's
-    helper), with {B} located from the joint frames PyBullet reports."""
+    getLinkState of every link, with {B} located from the joint frames PyBullet reports.
+    The inertia is the full 3x3 tensor about the COM (Steiner's theorem in tensor form,
+    I + m (|d|^2 E - d d^T)), read at zz: an independent route to what the module's
+    planar helper sums."""
     cid = robot.client
     links = robot.link_masses()
     m = sum(q[0] for q in links)
     com = sum(q[0] * q[1] for q in links) / m
-    izz = 0.0
+    tensor = np.zeros((3, 3))
     for mass, pos, rot, diag in links:
-        world_inertia = rot @ np.diag(diag) @ rot.T
         d = pos - com
-        izz += world_inertia[2, 2] + mass * (d[0] ** 2 + d[1] ** 2)
+        tensor += rot @ np.diag(diag) @ rot.T + mass * (d @ d * np.eye(3) - np.outer(d, d))
+    izz = float(tensor[2, 2])
     # {B}: midway between the two wheel joint origins, on the ground.
     wl = np.array(pb.getLinkState(robot.body, robot.wheels[0], physicsClientId=cid)[4])
     wr = np.array(pb.getLinkState(robot.body, robot.wheels[1], physicsClientId=cid)[4])
