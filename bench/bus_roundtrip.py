@@ -26,27 +26,19 @@ from _common import percentile
 
 from diffbot_hw.bus import BusConfig, DriveBus, serve_remote
 from diffbot_hw.protocol import codec as C
+from sim.worker import Worker
 
 NODE = 1
 
 
-class Echo:
+class Echo(Worker):
     """Plant side: answers SetInputTorque with EncoderEstimates(torque, 0); Estop → burst."""
 
     def __init__(self, bus: can.BusABC, flood: int) -> None:
         self.bus = bus
         self.flood = flood
         self.codec = C.CanSimpleCodec()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def start(self) -> Echo:
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
+        super().__init__()
 
     def _run(self) -> None:
         codec = self.codec

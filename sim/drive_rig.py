@@ -23,6 +23,7 @@ import can
 
 from diffbot_hw.protocol.codec import CanSimpleCodec, FrameKind
 from sim.drive import DriveAxis
+from sim.worker import Worker
 
 __all__ = ["DriveRig", "FreeWheel"]
 
@@ -41,7 +42,7 @@ class FreeWheel:
             raise ValueError(f"free wheel needs inertia > 0 and damping >= 0: {self}")
 
 
-class DriveRig:
+class DriveRig(Worker):
     """A thread that serves `axes` on `bus`: commands in, RTR answers and cyclic frames out,
     every axis's wheel stepped. Every host command it takes is recorded (`commands`,
     `messages`) for tests to assert on."""
@@ -69,8 +70,7 @@ class DriveRig:
         self._speed = dict.fromkeys(self.by_node, self.wheel.speed)
         self.send_errors = 0
         self.error: BaseException | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="drive-rig", daemon=True)
+        super().__init__("drive-rig")
         self._t0 = time.monotonic()
         for axis in self.axes:
             axis.observe(0.0, self.wheel.speed)
@@ -79,18 +79,7 @@ class DriveRig:
 
     def start(self) -> DriveRig:
         self._t0 = time.monotonic()
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-
-    def __enter__(self) -> DriveRig:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+        return super().start()
 
     @property
     def time(self) -> float:
