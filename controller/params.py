@@ -163,7 +163,26 @@ class PlanParams:
 
 
 @dataclass(frozen=True)
-class FollowerParams:
+class FollowerCommon:
+    """What every path follower's tuning holds (:class:`FollowerParams` and the
+    pure-pursuit baseline's): the wheel y-positions ``y_left`` / ``y_right`` [m] in {B}
+    (track 0.6 m; the daemon sets them from the robot's track) and the desired speed
+    ``speed``, ``v_B,cl(t)`` [m/s]."""
+
+    y_left: float = 0.3
+    y_right: float = -0.3
+    speed: SpeedProfile = field(default_factory=lambda: SETUP_A_SPEED)
+
+    def _check_wheels(self) -> None:
+        if not self.y_left > self.y_right:
+            raise ValueError(
+                f"{type(self).__name__}: left wheel must be left of the right one: "
+                f"y_left={self.y_left} <= y_right={self.y_right}"
+            )
+
+
+@dataclass(frozen=True)
+class FollowerParams(FollowerCommon):
     """Tuning of :class:`controller.follower.PathFollower`.
 
     Table I: ``L`` [m], ``k_tv`` (eq. 9), ``k_bv`` [s/m] (eq. 14), ``K_c, K_M, K_K``
@@ -173,7 +192,7 @@ class FollowerParams:
     Not in Table I:
     - ``a_max`` = 2 m/s^2, the forward acceleration bound of eq. (14) (worked on the
       rigid-body plant of issue 2 with both setups);
-    - ``y_left`` / ``y_right`` [m], the wheel y-positions in {B} (track 0.6 m);
+    - ``y_left`` / ``y_right`` [m] and ``speed``: see :class:`FollowerCommon`;
     - ``accel_filter_tau`` [s]: time constant of the matched first-order low-pass applied
       to the finite-difference accelerations and, identically, to the UKF's model input
       (see :mod:`controller.follower`); 0 disables it (the paper literally). Default
@@ -230,9 +249,6 @@ class FollowerParams:
     ukf_alpha: float = 0.1
     ukf_beta: float = 2.0
     ukf_kappa: float = 0.0
-    y_left: float = 0.3
-    y_right: float = -0.3
-    speed: SpeedProfile = field(default_factory=lambda: SETUP_A_SPEED)
     accel_filter_tau: float = 0.01
     estimate_environment: bool = True
     feasibility: bool = True
@@ -264,11 +280,7 @@ class FollowerParams:
             raise ValueError(
                 f"FollowerParams.accel_filter_tau must be >= 0 s, got {self.accel_filter_tau}"
             )
-        if not self.y_left > self.y_right:
-            raise ValueError(
-                f"left wheel must be left of the right one: y_left={self.y_left} "
-                f"<= y_right={self.y_right}"
-            )
+        self._check_wheels()
         spring = self.K_c**2
         if not math.isclose(spring, 4.0 * self.K_M * self.K_K, rel_tol=1e-6):
             raise ValueError(

@@ -76,11 +76,11 @@ daemon: RMS 0.16 m, max 0.46 m, 66 % saturated, first lap 72 s).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 
 from controller.feasibility import FeasibilityCase, Window
 from controller.follower import Command, RobotState, WheelLimits, safe_command
-from controller.params import SETUP_A_SPEED, SpeedProfile
+from controller.params import FollowerCommon
 from controller.path import BezierPath, PathPoint
 from controller.progress import PathProgress
 from controller.spatial import Inertia
@@ -89,7 +89,7 @@ __all__ = ["PurePursuitParams", "PurePursuitFollower", "WheelPI"]
 
 
 @dataclass(frozen=True)
-class PurePursuitParams:
+class PurePursuitParams(FollowerCommon):
     """Tuning of :class:`PurePursuitFollower` (Nav2 RPP names where they exist).
 
     Lookahead: ``lookahead_time`` [s], ``min_lookahead``/``max_lookahead`` [m].
@@ -99,8 +99,8 @@ class PurePursuitParams:
     diff_drive_controller limits: ``max_accel`` [m/s^2], ``max_angular_accel`` [rad/s^2].
     Drive PI per wheel: ``kp`` [N/(m/s)], ``ki`` [N/m] (force at the wheel from wheel speed
     error). ``progress_window`` [m]: nearest-point search around the last progress.
-    ``y_left``/``y_right`` [m]: wheel y-positions in {B} (the daemon sets them from the
-    track). ``speed``: desired ``v_B,cl(t)``. ``drive_velocity``: output wheel speeds for
+    ``y_left``/``y_right`` [m], ``speed``: see :class:`controller.params.FollowerCommon`.
+    ``drive_velocity``: output wheel speeds for
     the drives' velocity mode (default) rather than forces from the PI here (``kp``, ``ki``
     then unused).
     """
@@ -119,9 +119,6 @@ class PurePursuitParams:
     kp: float = 2400.0
     ki: float = 1500.0
     progress_window: float = 1.0
-    y_left: float = 0.3
-    y_right: float = -0.3
-    speed: SpeedProfile = field(default_factory=lambda: SETUP_A_SPEED)
     drive_velocity: bool = True
 
     def __post_init__(self) -> None:
@@ -158,8 +155,7 @@ class PurePursuitParams:
                 )
         if self.min_lookahead > self.max_lookahead:
             raise ValueError("PurePursuitParams: min_lookahead must be <= max_lookahead")
-        if not self.y_left > self.y_right:
-            raise ValueError("PurePursuitParams: y_left must be > y_right")
+        self._check_wheels()
         if not callable(self.speed):
             raise ValueError("PurePursuitParams.speed must be callable t -> v [m/s]")
 
