@@ -301,12 +301,7 @@ class Plant:
         # TCP segment, one wake-up of the host's reader instead of one per frame).
         hold = getattr(self.bus, "corked", None)
         with hold() if hold is not None else contextlib.nullcontext():
-            for frame in out:
-                try:
-                    self.bus.send(frame)
-                    self.stats.frames_tx += 1
-                except can.CanError:
-                    self.stats.send_errors += 1
+            self._send_direct(out)
 
     def _publish(self, now: float) -> None:
         if self.bus is None:
@@ -411,7 +406,8 @@ class Plant:
         return self._handshake_done
 
     def _send_direct(self, frames: list[can.Message]) -> None:
-        """Send without the injected bus faults."""
+        """Send without the injected bus faults (or, from :meth:`_send`, after them),
+        counting what went out and what the bus refused."""
         for frame in frames:
             try:
                 self.bus.send(frame)
