@@ -76,20 +76,20 @@ daemon: RMS 0.16 m, max 0.46 m, 66 % saturated, first lap 72 s).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 
-from controller.accelerations import wrap_angle
 from controller.feasibility import FeasibilityCase, Window
 from controller.follower import Command, RobotState, WheelLimits, safe_command
-from controller.params import SETUP_A_SPEED, SpeedProfile
+from controller.params import FollowerCommon
 from controller.path import BezierPath, PathPoint
+from controller.progress import PathProgress
 from controller.spatial import Inertia
 
 __all__ = ["PurePursuitParams", "PurePursuitFollower", "WheelPI"]
 
 
 @dataclass(frozen=True)
-class PurePursuitParams:
+class PurePursuitParams(FollowerCommon):
     """Tuning of :class:`PurePursuitFollower` (Nav2 RPP names where they exist).
 
     Lookahead: ``lookahead_time`` [s], ``min_lookahead``/``max_lookahead`` [m].
@@ -99,8 +99,8 @@ class PurePursuitParams:
     diff_drive_controller limits: ``max_accel`` [m/s^2], ``max_angular_accel`` [rad/s^2].
     Drive PI per wheel: ``kp`` [N/(m/s)], ``ki`` [N/m] (force at the wheel from wheel speed
     error). ``progress_window`` [m]: nearest-point search around the last progress.
-    ``y_left``/``y_right`` [m]: wheel y-positions in {B} (the daemon sets them from the
-    track). ``speed``: desired ``v_B,cl(t)``. ``drive_velocity``: output wheel speeds for
+    ``y_left``/``y_right`` [m], ``speed``: see :class:`controller.params.FollowerCommon`.
+    ``drive_velocity``: output wheel speeds for
     the drives' velocity mode (default) rather than forces from the PI here (``kp``, ``ki``
     then unused).
     """
@@ -119,9 +119,6 @@ class PurePursuitParams:
     kp: float = 2400.0
     ki: float = 1500.0
     progress_window: float = 1.0
-    y_left: float = 0.3
-    y_right: float = -0.3
-    speed: SpeedProfile = field(default_factory=lambda: SETUP_A_SPEED)
     drive_velocity: bool = True
 
     def __post_init__(self) -> None:
@@ -158,8 +155,7 @@ class PurePursuitParams:
                 )
         if self.min_lookahead > self.max_lookahead:
             raise ValueError("PurePursuitParams: min_lookahead must be <= max_lookahead")
-        if not self.y_left > self.y_right:
-            raise ValueError("PurePursuitParams: y_left must be > y_right")
+        self._check_wheels()
         if not callable(self.speed):
             raise ValueError("PurePursuitParams.speed must be callable t -> v [m/s]")
 
@@ -193,7 +189,7 @@ class WheelPI:
         return min(max(u, lo), hi)
 
 
-class PurePursuitFollower:
+class PurePursuitFollower(PathProgress):
     """Regulated pure pursuit + per-wheel PI, with :class:`controller.follower.PathFollower`'s
     interface (step, set_stop, set_inertia, travelled, laps, path)."""
 
@@ -214,28 +210,13 @@ class PurePursuitFollower:
         self.reset(start_s)
 
     def reset(self, start_s: float | None = None) -> None:
-        self._start_s = None if start_s is None else self.path.wrap(start_s)
-        self._s_origin = 0.0
-        self._s: float | None = None
-        self._laps = 0
-        self._t0 = 0.0
+        self._reset_progress(start_s)
         self._v_ref = 0.0
         self._w_ref = 0.0
-        self._stop_at: float | None = None
-        self._stop_decel = 0.5
         for pi in self._pi:
             pi.reset()
 
     # ---- PathFollower interface ----------------------------------------------------------
-    def set_stop(self, distance: float | None, decel: float = 0.5) -> None:
-        """Come to rest after ``distance`` [m] along the path (laps included)."""
-        if distance is not None and not math.isfinite(distance):
-            raise ValueError(f"stop distance must be finite, got {distance!r}")
-        if not (math.isfinite(decel) and decel > 0.0):
-            raise ValueError(f"stop deceleration must be > 0 m/s^2, got {decel!r}")
-        self._stop_at = distance
-        self._stop_decel = decel
-
     def set_inertia(self, inertia: Inertia) -> None:
         """No-op: the baseline uses no model (kept for the daemon's IV.A schedule)."""
         self._inertia = inertia
@@ -247,13 +228,6 @@ class PurePursuitFollower:
     @property
     def laps(self) -> int:
         return self._laps
-
-    @property
-    def travelled(self) -> float:
-        if self._s is None:
-            return 0.0
-        s = self._s - self._s_origin
-        return self._laps * self.path.length + s if self.path.closed else s
 
     @property
     def drive_velocity(self) -> bool:
@@ -440,17 +414,15 @@ class PurePursuitFollower:
         speed_right: float,
         heading: float,
     ) -> Command:
-        return Command(
+        return Command.toward(
+            pt,
+            s,
+            heading,
             f_left=f1,
             f_right=f2,
-            target_x=pt.x,
-            target_y=pt.y,
-            target_heading=pt.alpha,
-            s=s,
             v_t=v_ref,
             v_cmd=v,
             position_error=cross,
-            heading_error=wrap_angle(heading - pt.alpha),
             tau_env=0.0,
             fx_env=0.0,
             case=FeasibilityCase.SATURATED if saturated else FeasibilityCase.INSIDE,
