@@ -70,12 +70,21 @@ class WheelOdometry:
     def pose(self) -> Pose:
         return Pose(self._x, self._y, self._a)
 
+    @property
+    def heading(self) -> float:
+        """The pose's heading [rad] (no Pose built: GyroOdometry reads it each cycle)."""
+        return self._a
+
     def set_pose(self, pose: Pose) -> None:
         """Set the pose (e.g. from an external fix); the wheel baseline is kept."""
-        for value in (pose.x, pose.y, pose.heading):
-            if not math.isfinite(value):
-                raise ValueError(f"pose must be finite, got {pose!r}")
-        self._x, self._y, self._a = float(pose.x), float(pose.y), wrap_angle(pose.heading)
+        self.move_to(pose.x, pose.y, pose.heading)
+
+    def move_to(self, x: float, y: float, heading: float) -> None:
+        """set_pose(Pose(x, y, heading)) without building the Pose (the per-cycle
+        corrections of GyroOdometry). Non-finite values raise ValueError."""
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(heading)):
+            raise ValueError(f"pose must be finite, got {Pose(x, y, heading)!r}")
+        self._x, self._y, self._a = float(x), float(y), wrap_angle(heading)
 
     def reset(self, pose: Pose | None = None, *, forget_wheels: bool = False) -> None:
         """Pose back to `pose` (origin by default). forget_wheels=True also drops the wheel
@@ -417,11 +426,12 @@ class GyroOdometry:
         speed = 0.5 * (dl + dr) / dt
         wheel_rate = (dr - dl) / (p.track * dt)
         moving = max(abs(dl), abs(dr)) / dt >= p.still_speed
-        if wheel_speeds is not None and all(math.isfinite(v) for v in wheel_speeds):
+        if wheel_speeds is not None:
             v_l, v_r = wheel_speeds
-            speed = 0.5 * (v_l + v_r)
-            wheel_rate = (v_r - v_l) / p.track
-            moving = moving or max(abs(v_l), abs(v_r)) >= p.still_speed
+            if math.isfinite(v_l) and math.isfinite(v_r):
+                speed = 0.5 * (v_l + v_r)
+                wheel_rate = (v_r - v_l) / p.track
+                moving = moving or max(abs(v_l), abs(v_r)) >= p.still_speed
         self._still_for = 0.0 if moving else self._still_for + dt
         still = self._still_for >= p.still_time and not moving
 
@@ -513,8 +523,8 @@ class GyroOdometry:
                 # (its bias, at the start not yet known) turned the heading in that time
                 # was not a turn. At the start of a run: 4e-3 rad/s · 0.3 s = 1.2 mrad
                 # that every lap after would have carried.
-                pose = self._odo.pose
-                self._odo.set_pose(Pose(pose.x, pose.y, pose.heading - self._prestill))
+                odo = self._odo
+                odo.move_to(odo._x, odo._y, odo._a - self._prestill)
                 self._turn -= self._prestill * self._scale
                 self._prestill = 0.0
         elif gyro is not None and (slip or p.heading == "gyro"):
@@ -546,7 +556,7 @@ class GyroOdometry:
             from_gyro = gyro is not None and not still and (slip or p.heading == "gyro")
             u = da * self._scale if from_gyro else 0.0
             mid_turn = self._turn + 0.5 * u
-            mid = self._odo.pose.heading + 0.5 * da
+            mid = self._odo.heading + 0.5 * da
             self._moment[0] -= ds * mid_turn * math.sin(mid)
             self._moment[1] += ds * mid_turn * math.cos(mid)
             self._turn += u
@@ -592,7 +602,7 @@ class GyroOdometry:
         t = self._time
         if math.isnan(b[0]):
             b[0] = t - dt
-        mid = self._odo.pose.heading + 0.5 * da
+        mid = self._odo.heading + 0.5 * da
         nx, ny = -math.sin(mid) * ds, math.cos(mid) * ds
         b[1] = t
         b[2] += d * dt
@@ -651,10 +661,13 @@ class GyroOdometry:
         # scale_tau): k is the gyro's scale against the wheels, c absorbs their offset.
         p = self.params
         keep = 1.0 - dt / (p.scale_tau + dt)
-        ls = self._ls
-        for i, v in enumerate((1.0, x, y, x * x, x * y)):
-            ls[i] = ls[i] * keep + v
-        n, sx, sy, sxx, sxy = ls
+        n, sx, sy, sxx, sxy = self._ls
+        n = n * keep + 1.0
+        sx = sx * keep + x
+        sy = sy * keep + y
+        sxx = sxx * keep + x * x
+        sxy = sxy * keep + x * y
+        self._ls = [n, sx, sy, sxx, sxy]
         var = sxx / n - (sx / n) ** 2
         cov = sxy / n - sx * sy / (n * n)
         if p.scale_prior > 0.0:
@@ -677,13 +690,11 @@ class GyroOdometry:
         if self._retro_left <= 0.0:
             return
         eps = 1.0 / self._scale - 1.0 / old_scale
-        pose = self._odo.pose
-        self._odo.set_pose(
-            Pose(
-                pose.x + eps * self._moment[0],
-                pose.y + eps * self._moment[1],
-                pose.heading + eps * self._turn,
-            )
+        odo = self._odo
+        odo.move_to(
+            odo._x + eps * self._moment[0],
+            odo._y + eps * self._moment[1],
+            odo._a + eps * self._turn,
         )
 
     def _integrate(self, ds: float, da: float) -> None:
