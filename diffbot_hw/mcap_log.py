@@ -812,9 +812,12 @@ class RunClock:
     just before the first cycle.
 
     After the loop's last cycle (:meth:`finish`) the shutdown still runs in lockstep (zero
-    torque, IDLE, waiting for its confirmation) without cycles to count: from then on the
-    time advances one period per encoder estimate of one node (:meth:`on_rx`, a frame
-    listener added before the logs'), so the logs' tail keeps the drives' period.
+    torque, IDLE, waiting for its confirmation) without cycles to count: from then on each
+    node's encoder estimate is stamped one period after that node's previous one
+    (:meth:`on_rx`, a frame listener added before the logs', notes every node's stamp from
+    the start), so the logs' tail keeps the drives' period. Per node, because the answers
+    to the last cycle may straddle :meth:`finish` (one node's before, the other's after):
+    keying the time to whichever node came first after it repeated the other's stamp.
     The daemon stamps its CAN log with this clock too: one time base for both logs.
     """
 
@@ -840,7 +843,8 @@ class RunClock:
         self._started = False
         self._follow = False  # after finish(): time from the feedback
         self._fb: float | None = None
-        self._fb_node: int | None = None
+        #: [s] the stamp of each node's latest encoder estimate
+        self._enc: dict[int, float] = {}
 
     def start(self) -> float:
         """Fix the origin of the records' times (just before the first cycle)."""
@@ -866,19 +870,26 @@ class RunClock:
             self._fb = max(self._t, self._rx)
 
     def on_rx(self, frame: can.Message, _decoded: object = None, _t: float = 0.0) -> None:
-        """Frame listener: after :meth:`finish`, one period per encoder estimate of the
-        first node heard (the plant's simulated 10 ms grid in lockstep)."""
-        if self._fb is None:
+        """Frame listener (before the logs' stamp the frame): notes each node's encoder
+        estimate's stamp; after :meth:`finish` a node's next estimate is one period after
+        its previous one (the plant's simulated 10 ms grid in lockstep), and the time
+        follows the latest of them."""
+        if self.base != "sim" or not self._started:
             return
         if frame.is_remote_frame or frame.is_error_frame or frame.is_extended_id:
             return
         if frame.arbitration_id & 0x1F != Cmd.GET_ENCODER_ESTIMATES:
             return
         node = frame.arbitration_id >> 5
-        if self._fb_node is None:
-            self._fb_node = node  # the first: the feedback of the time already set
-        elif node == self._fb_node:
-            self._fb += self.period
+        fb = self._fb
+        if fb is None:
+            self._enc[node] = self._rx  # what rx_time() stamps it with
+            return
+        last = self._enc.get(node)
+        # A node not heard yet answers the last cycle: the time finish() set.
+        stamp = fb if last is None else last + self.period
+        self._enc[node] = stamp
+        self._fb = max(fb, stamp)
 
     def now(self) -> float:
         """The current cycle's time (log lines)."""

@@ -276,3 +276,41 @@ def test_a_viewer_that_subscribes_late_still_gets_the_path(tmp_path) -> None:
     assert sum(b"footprint" in d for d in in_file) == 1
     assert len(in_file) == log.counts[mcap_log.SCENE] == i + 1  # the static scene + a target each
     assert log.live_sent >= len(scenes)
+
+
+def _encoder(node: int) -> can.Message:
+    return can.Message(arbitration_id=node << 5 | 0x09, data=bytes(8), is_extended_id=False)
+
+
+@pytest.mark.parametrize("before_finish", [(), (0,), (0, 1)])
+def test_run_clock_tail_keeps_each_nodes_period_whichever_answers_came_before_finish(
+    before_finish,
+) -> None:
+    """The answers to the last cycle may come before or after finish(), one node's on
+    each side: every node's encoder estimates still step one period, never repeat."""
+    period = 0.01
+    clock = mcap_log.RunClock("sim", period)
+    clock.start()
+    stamps: dict[int, list[float]] = {0: [], 1: []}
+
+    def receive(node: int) -> None:
+        clock.on_rx(_encoder(node))
+        stamps[node].append(clock.rx_time())
+
+    for k in range(3):  # cycles at t = 0, 0.01, 0.02: their answers t + period
+        clock.tx_time()
+        clock.cycle(k * period)
+        if k < 2:
+            receive(0)
+            receive(1)
+    for node in before_finish:
+        receive(node)
+    clock.finish()
+    for node in (0, 1):
+        if node not in before_finish:
+            receive(node)
+    for _ in range(3):  # the shutdown's cycles: the plant's 10 ms grid
+        receive(0)
+        receive(1)
+    for node in (0, 1):
+        assert stamps[node] == pytest.approx([period * (i + 1) for i in range(6)]), node
