@@ -480,8 +480,31 @@ def run_in_process(
     drive_bus = DriveBus(daemon_can, name=channel)
     trace = BusTrace(drive_bus)
 
+    # The telemetry's true pose of a cycle: the plant's truth when the feedback the cycle
+    # answers went out. The loop reads it after its torque frames, when the plant may or
+    # may not have stepped with them already; so it is taken in the send listener of the
+    # cycle's first command frame, before which the plant cannot step (lockstep: it waits
+    # for both nodes' commands), and handed out once the cycle's last one went out.
+    commands = (int(Cmd.SET_INPUT_TORQUE), int(Cmd.SET_INPUT_VEL))
+    nodes = {cfg.left.node_id, cfg.right.node_id}
+    sent: set[int] = set()
+    taken: list[GroundTruth] = [plant.truth]
+    cycle_truth: list[GroundTruth] = [plant.truth]
+
+    def on_command(frame: can.Message) -> None:
+        if frame.is_remote_frame or frame.arbitration_id & 0x1F not in commands:
+            return
+        if not sent:
+            taken[0] = plant.truth
+        sent.add(frame.arbitration_id >> 5)
+        if sent >= nodes:
+            cycle_truth[0] = taken[0]
+            sent.clear()
+
+    drive_bus.add_send_listener(on_command)
+
     def truth_source() -> tuple[float, float, float]:
-        gt = plant.truth
+        gt = cycle_truth[0]
         return gt.x, gt.y, gt.heading
 
     plant.start()
