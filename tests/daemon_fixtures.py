@@ -74,6 +74,9 @@ class Traced:
     arbitration_id: int
     data: bytes
     decoded: Decoded
+    #: the order in which the trace saw it (frames stamped alike, e.g. on a feedback
+    #: clock, are still ordered by it)
+    seq: int = -1
 
     @property
     def node(self) -> int:
@@ -122,23 +125,39 @@ class BusTrace:
     def add(self, t: float, way: str, frame: can.Message) -> None:
         with self._lock:
             self.frames.append(
-                Traced(t, way, frame.arbitration_id, bytes(frame.data), CODEC.decode(frame))
+                Traced(
+                    t,
+                    way,
+                    frame.arbitration_id,
+                    bytes(frame.data),
+                    CODEC.decode(frame),
+                    len(self.frames),
+                )  # fmt: skip
             )
 
     def _on_rx(self, frame: can.Message, decoded: Decoded, t: float) -> None:
         with self._lock:
-            self.frames.append(Traced(t, "rx", frame.arbitration_id, bytes(frame.data), decoded))
+            self.frames.append(
+                Traced(t, "rx", frame.arbitration_id, bytes(frame.data), decoded, len(self.frames))
+            )
 
     def _on_tx(self, frame: can.Message) -> None:
         t = self._clock()
         with self._lock:
             self.frames.append(
-                Traced(t, "tx", frame.arbitration_id, bytes(frame.data), CODEC.decode(frame))
+                Traced(
+                    t,
+                    "tx",
+                    frame.arbitration_id,
+                    bytes(frame.data),
+                    CODEC.decode(frame),
+                    len(self.frames),
+                )  # fmt: skip
             )
 
     def snapshot(self) -> list[Traced]:
         with self._lock:
-            return sorted(self.frames, key=lambda f: f.t)
+            return sorted(self.frames, key=lambda f: (f.t, f.seq))
 
     def rx(self, node: int | None = None, cmd: int | None = None) -> list[Traced]:
         return [

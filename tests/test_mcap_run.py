@@ -39,7 +39,10 @@ def mcap_run(tmp_path_factory):
         tmp,
         sections={
             "telemetry": {"mcap": str(path), "time_base": "sim"},
-            "loop": {"max_duration": DURATION},
+            # simulated ages (the file's lockstep setting): what is judged here is the
+            # file's content, not a reaction in wall time; on a wall clock, a loaded
+            # machine's slow lockstep cycles ended the run (heartbeats come every 10)
+            "loop": {"max_duration": DURATION, "clock": "feedback"},
         },
     )
     return out, path
@@ -65,7 +68,7 @@ def test_mcap_holds_one_message_per_cycle_and_per_frame(mcap_run) -> None:
     rx = out.trace.rx()
     logged = [(m["id"], bytes(m["data"])) for m in _frames(messages[mcap_log.CAN_RX])]
     assert logged == [(f.arbitration_id, f.data) for f in rx[: len(logged)]]
-    assert all(f.t > out.trace.tx()[-1].t for f in rx[len(logged) :])
+    assert all(f.seq > out.trace.tx()[-1].seq for f in rx[len(logged) :])
     assert len(logged) > 2 * cycles  # two encoder frames a cycle and the heartbeats
     assert counts[mcap_log.LOG] >= 2  # at least "running" and "stopped"
     for topic, msgs in messages.items():
@@ -164,7 +167,15 @@ def test_live_view_serves_pose_and_forces_during_a_lockstep_run(tmp_path) -> Non
         tmp_path,
         sections={
             "telemetry": {"foxglove": port, "time_base": "sim"},
-            "loop": {"max_duration": 1.0, "startup_timeout": 30.0, "state_timeout": 30.0},
+            # the plant holds (its hook) until the viewer is in: simulated ages, and a
+            # liveness limit as long as that wait (a wall clock judged the hold a fault)
+            "loop": {
+                "max_duration": 1.0,
+                "startup_timeout": 30.0,
+                "state_timeout": 30.0,
+                "clock": "feedback",
+                "liveness_timeout": 30.0,
+            },
         },
         plant_hook=hold_until_subscribed,
     )
