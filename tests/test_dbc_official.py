@@ -128,7 +128,11 @@ def test_a_recorded_lockstep_run_decodes_strictly_with_the_official_dbc(tmp_path
     from daemon_fixtures import run_in_process
 
     log = tmp_path / "run.log"
-    sections = {"loop": {"max_duration": 2.0}, "telemetry": {"can_log": str(log)}}
+    # simulated ages: the log is judged here, not a reaction in wall time
+    sections = {
+        "loop": {"max_duration": 2.0, "clock": "feedback"},
+        "telemetry": {"can_log": str(log)},
+    }
     run_in_process(tmp_path, sections=sections, run_timeout=60.0)
     frames = list(can.LogReader(str(log)))
     # 2 s of 10 ms encoder frames of two drives is ~800 with the commands; a loaded machine
@@ -165,7 +169,11 @@ def test_a_lockstep_log_carries_simulated_time_and_the_channel(tmp_path):
     from daemon_fixtures import run_in_process
 
     log = tmp_path / "run.log"
-    sections = {"loop": {"max_duration": 2.0}, "telemetry": {"can_log": str(log)}}
+    # simulated ages: the log is judged here, not a reaction in wall time
+    sections = {
+        "loop": {"max_duration": 2.0, "clock": "feedback"},
+        "telemetry": {"can_log": str(log)},
+    }
     outcome = run_in_process(tmp_path, sections=sections, run_timeout=60.0)
     assert outcome.result.exit_code == 0, outcome.result
     frames = list(can.LogReader(str(log)))
