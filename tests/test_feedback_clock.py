@@ -19,6 +19,7 @@ from diffbot_hw.config import ConfigError
 from diffbot_hw.loop import LoopOptions, StopKind
 from diffbot_hw.protocol.codec import Cmd, Decoded, FrameKind
 from sim.plant import GroundTruth, Plant
+from sim.scenario import SimConfig
 
 ENC = int(Cmd.GET_ENCODER_ESTIMATES)
 HB = int(Cmd.HEARTBEAT)
@@ -96,9 +97,16 @@ def _stall(plant: Plant, gt: GroundTruth) -> None:
     time.sleep(STALL)  # the plant's thread: an overloaded machine
 
 
+#: [s of wall time] the plant's wait for a cycle's commands before it holds the last ones:
+#: the runs compared here must stay in lockstep on a loaded machine, where an answer can
+#: take longer than the default 50 ms (which then steps the plant on wall time)
+LOCKSTEP_TIMEOUT = 1.0
+
+
 def _run(tmp, clock: str, hook=None, **loop):
     return run_in_process(
         tmp,
+        sim=SimConfig(lockstep_timeout=LOCKSTEP_TIMEOUT),
         sections={"loop": {"clock": clock, "max_duration": DURATION, **loop}},
         plant_hook=hook,
         run_timeout=60.0,
