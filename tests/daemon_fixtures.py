@@ -177,35 +177,40 @@ class BusTrace:
         """(time, torque [Nm]) of every Set_Input_Torque sent to ``node``."""
         return [(f.t, f.decoded.msg.torque) for f in self.tx(node, Cmd.SET_INPUT_TORQUE)]
 
-    def idle_requests(self, node: int) -> list[float]:
+    def idle_frames(self, node: int) -> list[Traced]:
         return [
-            f.t
+            f
             for f in self.tx(node, Cmd.SET_AXIS_STATE)
             if isinstance(f.decoded.msg, SetAxisState) and f.decoded.msg.requested_state == IDLE
         ]
+
+    def idle_requests(self, node: int) -> list[float]:
+        return [f.t for f in self.idle_frames(node)]
 
     def stop_sequence(self, node: int) -> tuple[float, float]:
         """(time of the zero torque that began the stop, time of the IDLE request).
 
         The stop is the run of zero-torque frames that immediately precedes the node's
         first IDLE request, and after which no non-zero torque is ever sent to it.
-        Raises AssertionError if the node never got zero torque followed by IDLE.
+        Before and after are the order the frames went out in (a feedback clock stamps
+        a cycle's frames alike). Raises AssertionError if the node never got zero torque
+        followed by IDLE.
         """
-        idles = self.idle_requests(node)
+        idles = self.idle_frames(node)
         assert idles, f"node {node}: no IDLE request was sent"
-        t_idle = idles[0]
-        torques = self.torques(node)
-        before = [(t, q) for t, q in torques if t <= t_idle]
+        idle = idles[0]
+        torques = [(f.seq, f.t, f.decoded.msg.torque) for f in self.tx(node, Cmd.SET_INPUT_TORQUE)]
+        before = [(t, q) for seq, t, q in torques if seq < idle.seq]
         assert before and before[-1][1] == 0.0, (
             f"node {node}: IDLE requested without a zero torque before it "
             f"(last torque {before[-1] if before else None})"
         )
-        after = [(t, q) for t, q in torques if t > t_idle and q != 0.0]
+        after = [(t, q) for seq, t, q in torques if seq > idle.seq and q != 0.0]
         assert not after, f"node {node}: non-zero torque after IDLE: {after[:3]}"
         i = len(before) - 1
         while i > 0 and before[i - 1][1] == 0.0:
             i -= 1
-        return before[i][0], t_idle
+        return before[i][0], idle.t
 
     def reaction(self, t_detect: float, nodes: tuple[int, int] = (0, 1)) -> Reaction:
         """How many control cycles the daemon ran after ``t_detect`` before its stop."""

@@ -58,6 +58,7 @@ from controller.feasibility import FeasibilityCase
 from diffbot_hw.bus import serve_remote
 from diffbot_hw.daemon import main
 from diffbot_hw.pathfile import load_path
+from diffbot_hw.protocol.codec import Cmd
 from diffbot_hw.protocol.enums import AxisError
 from sim.plant import GroundTruth, Plant
 from sim.scenario import SimConfig
@@ -156,8 +157,13 @@ def assert_telemetry_rows(
 
 @pytest.fixture(scope="module")
 def two_laps(tmp_path_factory) -> Outcome:
+    # Simulated ages (the file's lockstep setting): these tests judge the path following
+    # and the boundary, not a reaction in wall time (tests/test_daemon_safety.py does);
+    # on the wall clock a loaded machine's slow lockstep cycles ended the run.
     return run_in_process(
-        tmp_path_factory.mktemp("two_laps"), sections={"path": {"laps": 2}}, run_timeout=120.0
+        tmp_path_factory.mktemp("two_laps"),
+        sections={"path": {"laps": 2}, "loop": {"clock": "feedback"}},
+        run_timeout=120.0,
     )
 
 
@@ -183,8 +189,12 @@ def test_each_torque_sent_is_the_cycles_force_clamped_to_that_cycles_window(two_
     trace = two_laps.trace
     for node, side in ((0, "left"), (1, "right")):
         k = 0.2 / 20 * DIRECTION[node]  # N m at the motor per N at the wheel
-        t_idle = trace.idle_requests(node)[0]
-        sent = [tau for t, tau in trace.torques(node) if t < t_idle]
+        idle = trace.idle_frames(node)[0]
+        sent = [
+            f.decoded.msg.torque
+            for f in trace.tx(node, Cmd.SET_INPUT_TORQUE)
+            if f.seq < idle.seq  # the order they went out in (alike stamps of a cycle)
+        ]
         # Armed's disarm: one zero torque, then idle()'s zero and the IDLE request.
         assert sent[-2:] == [0.0, 0.0]
         loop = sent[-(len(rows) + 2) : -2]
