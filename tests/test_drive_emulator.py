@@ -62,9 +62,17 @@ def realtime_plant(**drive):
 # ---- (a) odrive-can's client ------------------------------------------------------------
 
 
-async def _odrive_can_session(bus: can.BusABC) -> dict:
+#: [s] of velocity mode before its estimate is read (the ramp to 4 rev/s takes 0.4 s)
+VEL_SPAN = 2.5
+
+
+async def _odrive_can_session(bus: can.BusABC, sim_time=None) -> dict:
     """An odrive-can user's session on axis 0: torque mode, then velocity mode (its
-    example's VEL_RAMP), a setpoint every 50 ms, reads by its own request path."""
+    example's VEL_RAMP), a setpoint every 50 ms, reads by its own request path.
+
+    ``sim_time`` (the plant's simulated time, where the plant is in this process): the
+    velocity mode lasts VEL_SPAN of it, however far a loaded machine's real-time plant
+    lags the wall clock; without it, VEL_SPAN of wall time."""
     drv = ODriveCAN(axis_id=0, can_bus=bus)
     out: dict = {}
     await drv.start()
@@ -89,7 +97,9 @@ async def _odrive_can_session(bus: can.BusABC) -> dict:
         target = 4.0  # rev/s at the motor
         drv.set_vel_gains(0.3, 0.6)
         drv.set_controller_mode("VELOCITY_CONTROL", "VEL_RAMP")
-        for _ in range(50):
+        clock = sim_time if sim_time is not None else time.monotonic
+        start, wall_end = clock(), time.monotonic() + 30 * VEL_SPAN  # a plant that died
+        while clock() - start < VEL_SPAN and time.monotonic() < wall_end:
             drv.set_input_vel(target)
             await asyncio.sleep(0.05)
         drv.check_errors()
@@ -105,7 +115,8 @@ async def _odrive_can_session(bus: can.BusABC) -> dict:
 def test_odrive_can_client_runs_torque_and_velocity_mode():
     # The watchdog on, at a period the client's own state polling (0.1 s) fits in.
     with realtime_plant(watchdog_timeout=1.0, vel_ramp_rate=10.0) as (channel, plant):
-        out = asyncio.run(_odrive_can_session(can.Bus(interface="virtual", channel=channel)))
+        bus = can.Bus(interface="virtual", channel=channel)
+        out = asyncio.run(_odrive_can_session(bus, sim_time=lambda: plant.time))
         assert plant.axes[0].state == AxisState.IDLE  # drv.stop() idled it
     _check_odrive_can_session(out)
 
@@ -213,10 +224,14 @@ class OfficialClient:
         assert found, f"no {name}"
         return found[-1]
 
-    def run(self, name: str, seconds: float, **signals) -> None:
-        """Send `name` every 20 ms for `seconds` (feeding the watchdog), decoding all."""
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+    def run(self, name: str, seconds: float, sim_time=None, **signals) -> None:
+        """Send `name` every 20 ms for `seconds` (feeding the watchdog), decoding all.
+
+        ``sim_time``: `seconds` are of the plant's simulated time (a loaded machine's
+        real-time plant lags the wall clock), within 30 times as much wall time."""
+        clock = sim_time if sim_time is not None else time.monotonic
+        start, wall_end = clock(), time.monotonic() + 30 * seconds
+        while clock() - start < seconds and time.monotonic() < wall_end:
             self.send(name, **signals)
             self.pump(0.02)
 
@@ -260,7 +275,11 @@ def test_official_dbc_client_runs_torque_and_velocity_mode_strictly():
             client.send(
                 "Set_Controller_Mode", Control_Mode="VELOCITY_CONTROL", Input_Mode="PASSTHROUGH"
             )
-            client.run("Set_Input_Vel", 1.5, Input_Vel=-3.0, Input_Torque_FF=0.0)
+            # the velocity's settling is judged: 1.5 s of the plant's time
+            client.run(
+                "Set_Input_Vel", 1.5, sim_time=lambda: plant.time, Input_Vel=-3.0,
+                Input_Torque_FF=0.0,
+            )  # fmt: skip
             vel_hb = client.last("Heartbeat")
             enc = client.last("Get_Encoder_Estimates")
             for name in ("Get_Version", "Get_Temperature", "Get_Powers"):
