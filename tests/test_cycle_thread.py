@@ -13,7 +13,11 @@ from diffbot_hw.loop import StopKind
 def test_cycles_run_in_the_reader_thread_with_its_affinity(tmp_path):
     cpu = sorted(os.sched_getaffinity(0))[0]
     out = run_in_process(
-        tmp_path, sections={"loop": {"max_duration": 0.3, "cpus": [cpu]}}, run_timeout=60.0
+        tmp_path,
+        # simulated ages: the thread is judged here, not a reaction in wall time (the cycles
+        # pinned to one CPU of a loaded machine ran late against a wall clock)
+        sections={"loop": {"max_duration": 0.3, "cpus": [cpu], "clock": "feedback"}},
+        run_timeout=60.0,
     )
     assert out.result.reason is not None
     assert out.result.reason.kind is StopKind.DURATION, out.result.reason
