@@ -74,6 +74,9 @@ class Traced:
     arbitration_id: int
     data: bytes
     decoded: Decoded
+    #: the order in which the trace saw it (frames stamped alike, e.g. on a feedback
+    #: clock, are still ordered by it)
+    seq: int = -1
 
     @property
     def node(self) -> int:
@@ -122,23 +125,39 @@ class BusTrace:
     def add(self, t: float, way: str, frame: can.Message) -> None:
         with self._lock:
             self.frames.append(
-                Traced(t, way, frame.arbitration_id, bytes(frame.data), CODEC.decode(frame))
+                Traced(
+                    t,
+                    way,
+                    frame.arbitration_id,
+                    bytes(frame.data),
+                    CODEC.decode(frame),
+                    len(self.frames),
+                )  # fmt: skip
             )
 
     def _on_rx(self, frame: can.Message, decoded: Decoded, t: float) -> None:
         with self._lock:
-            self.frames.append(Traced(t, "rx", frame.arbitration_id, bytes(frame.data), decoded))
+            self.frames.append(
+                Traced(t, "rx", frame.arbitration_id, bytes(frame.data), decoded, len(self.frames))
+            )
 
     def _on_tx(self, frame: can.Message) -> None:
         t = self._clock()
         with self._lock:
             self.frames.append(
-                Traced(t, "tx", frame.arbitration_id, bytes(frame.data), CODEC.decode(frame))
+                Traced(
+                    t,
+                    "tx",
+                    frame.arbitration_id,
+                    bytes(frame.data),
+                    CODEC.decode(frame),
+                    len(self.frames),
+                )  # fmt: skip
             )
 
     def snapshot(self) -> list[Traced]:
         with self._lock:
-            return sorted(self.frames, key=lambda f: f.t)
+            return sorted(self.frames, key=lambda f: (f.t, f.seq))
 
     def rx(self, node: int | None = None, cmd: int | None = None) -> list[Traced]:
         return [
@@ -158,35 +177,40 @@ class BusTrace:
         """(time, torque [Nm]) of every Set_Input_Torque sent to ``node``."""
         return [(f.t, f.decoded.msg.torque) for f in self.tx(node, Cmd.SET_INPUT_TORQUE)]
 
-    def idle_requests(self, node: int) -> list[float]:
+    def idle_frames(self, node: int) -> list[Traced]:
         return [
-            f.t
+            f
             for f in self.tx(node, Cmd.SET_AXIS_STATE)
             if isinstance(f.decoded.msg, SetAxisState) and f.decoded.msg.requested_state == IDLE
         ]
+
+    def idle_requests(self, node: int) -> list[float]:
+        return [f.t for f in self.idle_frames(node)]
 
     def stop_sequence(self, node: int) -> tuple[float, float]:
         """(time of the zero torque that began the stop, time of the IDLE request).
 
         The stop is the run of zero-torque frames that immediately precedes the node's
         first IDLE request, and after which no non-zero torque is ever sent to it.
-        Raises AssertionError if the node never got zero torque followed by IDLE.
+        Before and after are the order the frames went out in (a feedback clock stamps
+        a cycle's frames alike). Raises AssertionError if the node never got zero torque
+        followed by IDLE.
         """
-        idles = self.idle_requests(node)
+        idles = self.idle_frames(node)
         assert idles, f"node {node}: no IDLE request was sent"
-        t_idle = idles[0]
-        torques = self.torques(node)
-        before = [(t, q) for t, q in torques if t <= t_idle]
+        idle = idles[0]
+        torques = [(f.seq, f.t, f.decoded.msg.torque) for f in self.tx(node, Cmd.SET_INPUT_TORQUE)]
+        before = [(t, q) for seq, t, q in torques if seq < idle.seq]
         assert before and before[-1][1] == 0.0, (
             f"node {node}: IDLE requested without a zero torque before it "
             f"(last torque {before[-1] if before else None})"
         )
-        after = [(t, q) for t, q in torques if t > t_idle and q != 0.0]
+        after = [(t, q) for seq, t, q in torques if seq > idle.seq and q != 0.0]
         assert not after, f"node {node}: non-zero torque after IDLE: {after[:3]}"
         i = len(before) - 1
         while i > 0 and before[i - 1][1] == 0.0:
             i -= 1
-        return before[i][0], t_idle
+        return before[i][0], idle.t
 
     def reaction(self, t_detect: float, nodes: tuple[int, int] = (0, 1)) -> Reaction:
         """How many control cycles the daemon ran after ``t_detect`` before its stop."""
@@ -480,8 +504,31 @@ def run_in_process(
     drive_bus = DriveBus(daemon_can, name=channel)
     trace = BusTrace(drive_bus)
 
+    # The telemetry's true pose of a cycle: the plant's truth when the feedback the cycle
+    # answers went out. The loop reads it after its torque frames, when the plant may or
+    # may not have stepped with them already; so it is taken in the send listener of the
+    # cycle's first command frame, before which the plant cannot step (lockstep: it waits
+    # for both nodes' commands), and handed out once the cycle's last one went out.
+    commands = (int(Cmd.SET_INPUT_TORQUE), int(Cmd.SET_INPUT_VEL))
+    nodes = {cfg.left.node_id, cfg.right.node_id}
+    sent: set[int] = set()
+    taken: list[GroundTruth] = [plant.truth]
+    cycle_truth: list[GroundTruth] = [plant.truth]
+
+    def on_command(frame: can.Message) -> None:
+        if frame.is_remote_frame or frame.arbitration_id & 0x1F not in commands:
+            return
+        if not sent:
+            taken[0] = plant.truth
+        sent.add(frame.arbitration_id >> 5)
+        if sent >= nodes:
+            cycle_truth[0] = taken[0]
+            sent.clear()
+
+    drive_bus.add_send_listener(on_command)
+
     def truth_source() -> tuple[float, float, float]:
-        gt = plant.truth
+        gt = cycle_truth[0]
         return gt.x, gt.y, gt.heading
 
     plant.start()
