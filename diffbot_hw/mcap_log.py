@@ -556,23 +556,28 @@ class _Source(BackgroundWriter):
     bound. Subclasses log the completed items: :class:`FoxgloveLog` in its writer thread,
     :class:`diffbot_hw.mcap_process.FoxgloveProcessLog` in a process of its own."""
 
+    #: the writer thread's name (see BackgroundWriter)
+    thread_name = "foxglove"
+
     def __init__(
         self,
-        thread_name: str,
-        mcap: str | Path | None,
-        live_port: int | None,
-        columns: Sequence[str],
-        rx_clock: Callable[[], float] | None,
-        tx_clock: Callable[[], float] | None,
-        origin: float,
-        transform: Callable[[tuple], tuple] | None,
-        forward: Callable[[tuple], None] | None,
-        flush_interval: float,
-        live_queue: int,
+        mcap: str | Path | None = None,
+        *,
+        live_port: int | None = None,
+        columns: Sequence[str] = COLUMNS,
+        rx_clock: Callable[[], float] | None = None,
+        tx_clock: Callable[[], float] | None = None,
+        origin: float = 0.0,
+        transform: Callable[[tuple], tuple] | None = None,
+        forward: Callable[[tuple], None] | None = None,
+        flush_interval: float = 0.05,
+        live_queue: int = 4096,
+        name: str = "diffbot",
+        metadata: dict[str, str] | None = None,
     ) -> None:
         if mcap is None and live_port is None:
             raise ValueError("FoxgloveLog needs an MCAP file, a live port or both")
-        super().__init__(thread_name, flush_interval)
+        super().__init__(self.thread_name, flush_interval)
         self.path = None if mcap is None else Path(mcap)
         if self.path is not None and self.path.suffix.lower() != ".mcap":
             raise ValueError(f"MCAP log {self.path}: the file name must end in .mcap")
@@ -589,6 +594,16 @@ class _Source(BackgroundWriter):
         self._puts = itertools.count()
         self._looks = 0
         self._forwarding: list[tuple[logging.Handler, tuple[str, ...]]] = []
+        self.live_port = live_port
+        self.live_queue = live_queue
+        self.name = name
+        self.metadata = metadata
+        self._open()
+        self.start()
+
+    def _open(self) -> None:
+        """Open the sinks (the subclass's); raise, leaving nothing open, if one fails."""
+        raise NotImplementedError
 
     # -- producer side (any thread) --------------------------------------------------------
 
@@ -679,31 +694,14 @@ class FoxgloveLog(_Source):
     :class:`diffbot_hw.mcap_process.FoxgloveProcessLog` does that in a process of its own.
     """
 
-    def __init__(
-        self,
-        mcap: str | Path | None = None,
-        *,
-        live_port: int | None = None,
-        columns: Sequence[str] = COLUMNS,
-        rx_clock: Callable[[], float] | None = None,
-        tx_clock: Callable[[], float] | None = None,
-        origin: float = 0.0,
-        transform: Callable[[tuple], tuple] | None = None,
-        forward: Callable[[tuple], None] | None = None,
-        flush_interval: float = 0.05,
-        live_queue: int = 4096,
-        name: str = "diffbot",
-        metadata: dict[str, str] | None = None,
-    ) -> None:
-        super().__init__(
-            "foxglove-log", mcap, live_port, columns, rx_clock, tx_clock, origin, transform,
-            forward, flush_interval, live_queue,
-        )  # fmt: skip
+    thread_name = "foxglove-log"
+
+    def _open(self) -> None:
         self.resend_static = False
         # one context per sink (see _Topic): the file's and the live view's
         self._file_context = foxglove.Context() if self.path is not None else None
-        self._live_context = foxglove.Context() if live_port is not None else None
-        self.channels = _Channels(self._file_context, self._live_context, columns)
+        self._live_context = foxglove.Context() if self.live_port is not None else None
+        self.channels = _Channels(self._file_context, self._live_context, self.columns)
         self._mcap = None
         self.server = None
         try:
@@ -715,21 +713,20 @@ class FoxgloveLog(_Source):
                     context=self._file_context,
                     writer_options=MCAPWriteOptions(profile="", compression_threads=0),
                 )
-                if metadata:
-                    self._mcap.write_metadata("diffbot", dict(metadata))
-            if live_port is not None:
+                if self.metadata:
+                    self._mcap.write_metadata("diffbot", dict(self.metadata))
+            if self.live_port is not None:
                 self.server = foxglove.start_server(
-                    name=name,
+                    name=self.name,
                     host="127.0.0.1",
-                    port=live_port,
+                    port=self.live_port,
                     context=self._live_context,
                     server_listener=_Listener(self),
-                    message_backlog_size=live_queue,
+                    message_backlog_size=self.live_queue,
                 )
         except BaseException:
             self._close_sinks()
             raise
-        self.start()
 
     @property
     def port(self) -> int | None:

@@ -31,12 +31,10 @@ import pickle
 import select
 import subprocess
 import sys
-from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
 from diffbot_hw.mcap_log import FoxgloveLog, _Source
-from diffbot_hw.telemetry import COLUMNS
 
 #: what a failed start-up raises in the parent, by name (as FoxgloveLog's would)
 _ERRORS: dict[str, type[Exception]] = {
@@ -67,26 +65,9 @@ class FoxgloveProcessLog(_Source):
     """:class:`~diffbot_hw.mcap_log.FoxgloveLog`'s interface and sinks, with the messages
     built and logged in a child process (see the module's docstring)."""
 
-    def __init__(
-        self,
-        mcap: str | Path | None = None,
-        *,
-        live_port: int | None = None,
-        columns: Sequence[str] = COLUMNS,
-        rx_clock: Callable[[], float] | None = None,
-        tx_clock: Callable[[], float] | None = None,
-        origin: float = 0.0,
-        transform: Callable[[tuple], tuple] | None = None,
-        forward: Callable[[tuple], None] | None = None,
-        flush_interval: float = 0.05,
-        live_queue: int = 4096,
-        name: str = "diffbot",
-        metadata: dict[str, str] | None = None,
-    ) -> None:
-        super().__init__(
-            "foxglove-ship", mcap, live_port, columns, rx_clock, tx_clock, origin, transform,
-            forward, flush_interval, live_queue,
-        )  # fmt: skip
+    thread_name = "foxglove-ship"
+
+    def _open(self) -> None:
         self._batch: list[tuple] = []
         self._final: dict[str, Any] = {}
         self._port: int | None = None
@@ -102,11 +83,11 @@ class FoxgloveProcessLog(_Source):
         )
         options = {
             "mcap": None if self.path is None else str(self.path),
-            "live_port": live_port,
+            "live_port": self.live_port,
             "columns": self.columns,
-            "live_queue": live_queue,
-            "name": name,
-            "metadata": metadata,
+            "live_queue": self.live_queue,
+            "name": self.name,
+            "metadata": self.metadata,
         }
         try:
             self._send(options)
@@ -119,7 +100,6 @@ class FoxgloveProcessLog(_Source):
             kind, text = answer["error"]
             raise _ERRORS.get(kind, RuntimeError)(text)
         self._port = answer.get("port")
-        self.start()
 
     # -- what the child reports --------------------------------------------------------------
 
