@@ -40,11 +40,13 @@ def test_the_hot_frames_have_a_struct_layout():
         assert layout.struct.size == layout.length
 
 
-@pytest.mark.parametrize("cmd", sorted(MESSAGE_TYPES), ids=lambda c: Cmd(c).name)
+# the messages with a payload (the bare commands, e.g. Estop, carry no signals to compare)
+WITH_SIGNALS = sorted(c for c in MESSAGE_TYPES if CODEC._layouts[int(c)].signals)
+
+
+@pytest.mark.parametrize("cmd", WITH_SIGNALS, ids=lambda c: Cmd(c).name)
 def test_decode_matches_cantools_on_random_payloads(cmd):
     layout = CODEC._layouts[int(cmd)]
-    if not layout.signals:
-        pytest.skip("no signals")
     rng = random.Random(int(cmd))
     message = CODEC.message_for(cmd)
     for k in range(1500):
