@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import functools
 import logging
 import os
 import queue
@@ -376,6 +377,7 @@ class DriveBus:
         log_interval: float = 5.0,
     ) -> None:
         self.bus = bus
+        self._hold = _holder(bus)  # what corked() enters, resolved once (it runs every cycle)
         self.codec = codec or CanSimpleCodec()
         self.name = name or str(getattr(bus, "channel_info", "") or type(bus).__name__)
         self.send_timeout = send_timeout
@@ -534,7 +536,7 @@ class DriveBus:
         """Frames sent inside ``with bus.corked():`` leave together (one TCP segment for
         the remote bridge: the far end wakes once per cycle's commands, not per frame);
         a no-op on other interfaces."""
-        return corked(self.bus)
+        return self._hold()
 
     def _link_closed(self) -> bool:
         # The remote client's websocket drops frames silently once closed; say so instead.
@@ -715,13 +717,19 @@ def corked(bus: Any) -> contextlib.AbstractContextManager[None]:
     """Hold what `bus` sends inside the block and send it as one TCP segment at its end,
     where `bus` writes to a TCP socket (python-can-remote's client, a BridgeHub's local
     end); else a no-op. Fewer, fuller segments: the receiver wakes once per batch."""
+    return _holder(bus)()
+
+
+def _holder(bus: Any) -> Callable[[], contextlib.AbstractContextManager[None]]:
+    """What :func:`corked` enters for `bus`: its own ``corked``, a cork on its TCP socket,
+    or nothing to hold (SocketCAN's socket, the virtual bus)."""
     hold = getattr(bus, "corked", None)
     if hold is not None:
-        return hold()
+        return hold
     sock = getattr(bus, "socket", None)
-    if not _is_tcp(sock):  # SocketCAN's socket, say: nothing to hold
-        return contextlib.nullcontext()
-    return _cork(sock)
+    if not _is_tcp(sock):
+        return contextlib.nullcontext
+    return functools.partial(_cork, sock)
 
 
 def _is_tcp(sock: Any) -> bool:
