@@ -273,7 +273,7 @@ def _robot_and_ground(robot: Any, ground: Any) -> tuple[RobotSection, GroundPara
             )
         if key in robot_table:
             ground_table[key] = field_value(GroundParams, key, robot_table.pop(key), f"robot.{key}")
-    robot_section = from_table(RobotSection, robot_table, "robot")
+    robot_section = from_table(RobotSection, robot_table, "robot", ROBOT_GROUND_KEYS)
     try:
         return robot_section, from_table(GroundParams, ground_table, "ground")
     except ConfigError as exc:

@@ -150,13 +150,16 @@ def _hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
 
-def from_table(cls: type[T], table: Mapping[str, Any] | None, prefix: str) -> T:
+def from_table(
+    cls: type[T], table: Mapping[str, Any] | None, prefix: str, also_allowed: tuple[str, ...] = ()
+) -> T:
     """Build dataclass ``cls`` from a TOML table, validating every key.
 
     Unknown keys, wrong types and out-of-range values raise :class:`ConfigError` naming
     ``prefix.key``. Nested dataclass fields take nested tables. ``ValueError`` raised by
     the dataclass's own ``__post_init__`` is re-raised as :class:`ConfigError` naming the
-    section.
+    section. ``also_allowed``: keys the section takes that the caller has already moved
+    elsewhere (listed among the allowed ones when a key is unknown).
     """
     table = {} if table is None else table
     if not isinstance(table, Mapping):
@@ -166,7 +169,7 @@ def from_table(cls: type[T], table: Mapping[str, Any] | None, prefix: str) -> T:
     if unknown:
         raise ConfigError(
             f"config section '{prefix}': unknown key(s) {', '.join(unknown)}; "
-            f"allowed: {', '.join(sorted(fields))}"
+            f"allowed: {', '.join(sorted({*fields, *also_allowed}))}"
         )
     kwargs: dict[str, Any] = {}
     for name, field in fields.items():

@@ -47,6 +47,10 @@ def test_minimal_config_gets_documented_defaults() -> None:
         ({**MINIMAL, "controller": {"kind": "mpc"}}, "'controller.kind' = 'mpc'"),
         ({**MINIMAL, "controller": {"y_left": 0.4}}, "derived from 'robot.track'"),
         ({**MINIMAL, "controller": {"Kc": 1.0}}, "unknown key(s) Kc"),
+        (
+            {**MINIMAL, "robot": {"com_hieght": 0.5}},
+            "unknown key(s) com_hieght; allowed: caster_x, com_height, com_x, com_y,",
+        ),
         ({**MINIMAL, "robot": {"mass": -1}}, "'robot.mass' = -1.0: must be greater than 0"),
         ({**MINIMAL, "lopo": {}}, "unknown config section(s) lopo"),
         (
