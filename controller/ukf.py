@@ -22,7 +22,9 @@ Speed: filterpy's generic code costs about 330 us a cycle on the development mac
 For this 2-state, 2-measurement filter :class:`_ScalarUKF2` writes filterpy's equations
 out in float arithmetic (closed-form 2x2 Cholesky and inverse, the identity process
 model's predict ``P += Q``), with filterpy's weights. ``fast=False`` runs the stock
-filterpy objects; ``tests/test_ukf.py`` checks the two agree.
+filterpy objects; ``tests/test_ukf.py`` checks the two agree. filterpy is imported only
+for those: ``filterpy.kalman`` imports ``scipy.stats``, about 1 s of a daemon's start-up
+that the written-out filter does not need.
 """
 
 from __future__ import annotations
@@ -30,7 +32,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from controller.spatial import Inertia, forward_dynamics_paper_scalar, forward_dynamics_scalar
 
@@ -176,30 +177,36 @@ class EnvironmentUKF:
         self._p_init = p_init
         hx = _hx_constrained if model == "constrained" else _hx_paper
         self._scalar: _ScalarUKF2 | None = None
+        self._ukf = None
         if fast:
             g = _g_constrained if model == "constrained" else _g_paper
             self._scalar = _ScalarUKF2(alpha, beta, kappa, pnc, mnc, g)
-        points = MerweScaledSigmaPoints(n=2, alpha=alpha, beta=beta, kappa=kappa)
-        self._ukf = UnscentedKalmanFilter(dim_x=2, dim_z=2, dt=dt, hx=hx, fx=_fx, points=points)
+        else:
+            from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+            points = MerweScaledSigmaPoints(n=2, alpha=alpha, beta=beta, kappa=kappa)
+            self._ukf = UnscentedKalmanFilter(dim_x=2, dim_z=2, dt=dt, hx=hx, fx=_fx, points=points)
+            self._ukf.Q = pnc * np.eye(2)
+            self._ukf.R = mnc * np.eye(2)
         self._ut = None
-        self._ukf.Q = pnc * np.eye(2)
-        self._ukf.R = mnc * np.eye(2)
         self.reset()
 
     def reset(self) -> None:
         """Back to ``w_0 = 0`` with ``P = P_init I``."""
-        self._ukf.x = np.zeros(2)
-        self._ukf.P = self._p_init * np.eye(2)
         if self._scalar is not None:
             self._scalar.x0 = self._scalar.x1 = 0.0
             self._scalar.p = (self._p_init, 0.0, 0.0, self._p_init)
+        else:
+            self._ukf.x = np.zeros(2)
+            self._ukf.P = self._p_init * np.eye(2)
 
     def set_estimate(self, tau_env: float, fx_env: float) -> None:
         """Put the estimate at ``(tau_env [Nm], f_x,env [N])``, covariance unchanged (the
         follower's rewind at the start of a slip)."""
-        self._ukf.x = np.array([tau_env, fx_env], dtype=float)
         if self._scalar is not None:
             self._scalar.x0, self._scalar.x1 = float(tau_env), float(fx_env)
+        else:
+            self._ukf.x = np.array([tau_env, fx_env], dtype=float)
 
     @property
     def estimate(self) -> tuple[float, float]:
