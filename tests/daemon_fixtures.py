@@ -545,6 +545,13 @@ def run_in_process(
         # The drives' states as the plant has them, once the daemon's last frames have
         # been acted on (a few lockstep cycles; each waits at most lockstep_timeout), or
         # once their own watchdogs had the time to act (idle_wait seconds of wall time).
+        # No command comes any more, so every one of those cycles ends in the wait's
+        # timeout: a run that waited long for its commands (tests/test_feedback_clock.py:
+        # 1 s) need not wait that long for none (the drives' timers run on simulated time,
+        # so the cycles are the same, only sooner).
+        plant.config = dataclasses.replace(
+            plant.config, lockstep_timeout=min(plant.config.lockstep_timeout, 0.05)
+        )
         n0 = len(cycles)
         deadline = time.monotonic() + idle_wait
         while time.monotonic() < deadline and (
