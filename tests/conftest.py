@@ -36,19 +36,50 @@ settings.load_profile("diffbot")
 #: after another in one worker, never beside each other. A new module is wall-clock until
 #: listed here.
 COMPUTE_ONLY = frozenset(
-    """allocation can_bits can_imu can_mcap codec_fast config daemon_imu daemon_start
-    drive_control experiment experiment_ground feasibility follower follower_plan
-    follower_stop foxglove_layout ground gyro_odometry gyro_odometry_plant imu_estimation
-    j1939_imu odometry path pure_pursuit rigid_body rigid_demo runs settings sim_faults
-    sim_imu sim_robot spatial speed_plan sweep torque_model ukf""".split()
+    """allocation can_bits can_imu can_mcap codec codec_fast config daemon_imu daemon_start
+    dbc_official drive_control experiment experiment_ground feasibility follower
+    follower_plan follower_stop foxglove_layout ground gyro_odometry gyro_odometry_plant
+    imu_estimation j1939_imu j1939_imu_fast lockstep_determinism mcap_run odometry path
+    pathfile pure_pursuit rigid_body rigid_demo runs settings sim_config sim_faults
+    sim_imu sim_robot spatial speed_plan sweep timing torque_model ukf""".split()
 )
 
 
+#: The compute groups that take longest (seconds each, quiet, 2026-12-15), longest first:
+#: under xdist they are handed out first, right after the wall-clock group (the longest of
+#: all), so that no long group is left to start last while the other worker idles. Only
+#: the order of the work: a stale entry costs time, never a result.
+LONG_GROUPS = (
+    "sweep experiment daemon_e2e lockstep_determinism follower path daemon_imu "
+    "experiment_ground".split()
+)
+
+
+def pytest_configure(config) -> None:
+    # xdist's loadgroup hands groups out by their number of tests, largest first; the
+    # order of the collection (below) is the better one here.
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
+
+
 def pytest_collection_modifyitems(config, items) -> None:
+    """Each item's xdist group: its module's for a compute-only module, and for a test
+    marked ``simulated_time`` in a wall-clock module (a lockstep run whose ages count in
+    simulated time, which only computes however slow its cycles are: those of a module
+    share one group, so that its module fixtures still run once); "wall_clock" else.
+    In an xdist worker the items are then ordered group by group: the wall-clock group,
+    LONG_GROUPS, the rest (each group's own order kept)."""
+    groups = {}
     for item in items:
         module = item.path.stem.removeprefix("test_")
-        group = module if module in COMPUTE_ONLY else "wall_clock"
+        compute = module in COMPUTE_ONLY or item.get_closest_marker("simulated_time")
+        group = module if compute else "wall_clock"
         item.add_marker(pytest.mark.xdist_group(group))
+        groups[item] = group
+    if hasattr(config, "workerinput"):
+        rank = {g: i for i, g in enumerate(["wall_clock", *LONG_GROUPS])}
+        order = {item: i for i, item in enumerate(items)}
+        items.sort(key=lambda it: (rank.get(groups[it], len(rank)), order[it]))
 
 
 REPO = Path(__file__).resolve().parents[1]

@@ -167,6 +167,7 @@ def two_laps(tmp_path_factory) -> Outcome:
     )
 
 
+@pytest.mark.simulated_time
 def test_two_laps_finish_with_exit_0_at_rest_and_idle(two_laps):
     res = two_laps.result
     assert res.exit_code == 0, (res.reason, res.messages)
@@ -181,6 +182,7 @@ def test_two_laps_finish_with_exit_0_at_rest_and_idle(two_laps):
         two_laps.trace.stop_sequence(node)  # zero torque, then IDLE, nothing after
 
 
+@pytest.mark.simulated_time
 def test_each_torque_sent_is_the_cycles_force_clamped_to_that_cycles_window(two_laps):
     """The boundary: the torque a cycle writes is its own force, clamped against the window
     of the very sample it computed its limits from (the telemetry's window columns), not
@@ -207,6 +209,7 @@ def test_each_torque_sent_is_the_cycles_force_clamped_to_that_cycles_window(two_
             assert tau == pytest.approx(expected, rel=2e-7, abs=1e-9), (row["t"], tau, expected)
 
 
+@pytest.mark.simulated_time
 def test_lap_times_within_15_percent_of_the_paper(two_laps):
     rows = two_laps.rows
     crossings = lap_crossings(rows)
@@ -221,6 +224,7 @@ def test_lap_times_within_15_percent_of_the_paper(two_laps):
     assert s[i - 1] > PATH.length - 0.05 and s[i] < 0.05
 
 
+@pytest.mark.simulated_time
 def test_cross_track_error_bounds(two_laps):
     rows = two_laps.rows
     lap = floats(rows, "lap")
@@ -238,6 +242,7 @@ def test_cross_track_error_bounds(two_laps):
     assert np.all(np.abs(true - odo) <= drift + 1e-6)
 
 
+@pytest.mark.simulated_time
 def test_telemetry_has_one_finite_row_per_cycle(two_laps):
     assert_telemetry_rows(two_laps.rows, two_laps.result.cycles, truth=True)
     # The true pose columns are the plant's: the first row is the start pose.
@@ -245,6 +250,7 @@ def test_telemetry_has_one_finite_row_per_cycle(two_laps):
     assert abs(float(first["true_heading"]) - math.pi / 4) < 0.01
 
 
+@pytest.mark.simulated_time
 def test_every_torque_finite_inside_window_and_limit(two_laps):
     assert assert_torques_inside_window(two_laps.trace) >= two_laps.result.cycles
 
@@ -264,6 +270,7 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> int:
     return proc.returncode
 
 
+@pytest.mark.simulated_time
 def test_one_lap_across_processes_over_remote(tmp_path):
     port = free_port()
     sim, lines = spawn(

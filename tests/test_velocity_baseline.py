@@ -234,6 +234,7 @@ def test_daemon_velocity_mode_feedback_loss_ends_idle(velocity_daemon):
 # ---- a lap ----------------------------------------------------------------------------------
 
 
+@pytest.mark.simulated_time  # sim.link: the plant steps in the daemon's threads
 def test_velocity_mode_baseline_completes_a_lap_at_setup_a(tmp_path):
     sc = SCENARIOS["pp_A"]
     assert sc.controller_label == "pure pursuit (vel)"
