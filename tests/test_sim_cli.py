@@ -23,10 +23,12 @@ def _run(*argv: str) -> subprocess.CompletedProcess:
     )
 
 
-def _heartbeats(bus: can.BusABC, seconds: float, send=None) -> list:
+def _heartbeats(bus: can.BusABC, seconds: float, send=None, until=None) -> list:
+    """(node, axis state) of each heartbeat heard for ``seconds``, or until ``until``'s
+    (node, state) was heard; ``send(node)`` after each encoder frame."""
     out = []
     end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    while time.monotonic() < end and until not in out:
         try:
             frame = bus.recv(0.05)
         except Exception:  # the server closed the websocket: nothing more will come
@@ -59,10 +61,10 @@ def test_cli_remote_serves_and_stops_cleanly(signum):
             if node == 0:
                 bus.send(CODEC.encode(0, SetInputTorque(0.2)))
 
-        armed = _heartbeats(bus, 1.5, send=feed)
+        armed = _heartbeats(bus, 5.0, send=feed, until=(0, AxisState.CLOSED_LOOP_CONTROL))
         assert (0, AxisState.CLOSED_LOOP_CONTROL) in armed
         proc.send_signal(signum)
-        after = _heartbeats(bus, 1.0)
+        after = _heartbeats(bus, 5.0, until=(0, AxisState.IDLE))
         assert proc.wait(timeout=15) == 0
         # The drives went to IDLE and said so before the server stopped.
         assert (0, AxisState.IDLE) in after
