@@ -28,18 +28,8 @@ from diffbot_hw.protocol.codec import (
 )
 from diffbot_hw.protocol.enums import AxisError, AxisState
 from tools.can_cli import main
-from tools.candiag import send
 
 CODEC = CanSimpleCodec()
-
-
-@pytest.fixture
-def no_other_host(monkeypatch):
-    """A test with no other host on the bus: the tool's look for one before it changes an
-    axis (send.OTHER_HOST_WINDOW, 0.5 s) cut to 50 ms. Nothing here sends a host command
-    while the tool looks, so the look finds nobody however long it is; the tests with an
-    OtherHost (below) keep the tool's own window, which is what they judge."""
-    monkeypatch.setattr(send, "OTHER_HOST_WINDOW", 0.05)
 
 
 class Listener:
@@ -152,7 +142,6 @@ def closed_loop(sim, index: int):
     return lambda: sim.truth.axis_state[index] == AxisState.CLOSED_LOOP_CONTROL
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
     channel, sim = plant
     status, listener = send_torque_heard(
@@ -181,7 +170,6 @@ def test_torque_for_a_bounded_time_then_idle(plant, capsys):  # noqa: F811
     assert moved > 0.05
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_torque_is_clamped_to_the_limit(plant, capsys):  # noqa: F811
     channel, sim = plant
     status, listener = send_torque_heard(
@@ -228,7 +216,6 @@ def test_torque_needs_a_duration(plant):  # noqa: F811
     assert exc.value.code == 2
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_ctrl_c_during_torque_idles_the_drive(plant, capsys):  # noqa: F811
     channel, sim = plant
     with Listener(channel) as listener:
@@ -241,7 +228,6 @@ def test_ctrl_c_during_torque_idles_the_drive(plant, capsys):  # noqa: F811
     assert_ends_idle(listener.commands(0))
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_sigterm_during_hold_idles_the_drive(plant, capsys):  # noqa: F811
     channel, sim = plant
     previous = signal.getsignal(signal.SIGTERM)
@@ -257,7 +243,6 @@ def test_sigterm_during_hold_idles_the_drive(plant, capsys):  # noqa: F811
     assert_ends_idle(listener.commands(1))
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_drive_that_disarms_during_torque_fails_the_command_and_is_idled(
     plant,  # noqa: F811
     capsys,
@@ -282,7 +267,6 @@ def test_drive_that_disarms_during_torque_fails_the_command_and_is_idled(
         clear_all(channel)
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_closed_loop_state_needs_a_hold_and_ends_idle(plant, capsys):  # noqa: F811
     channel, sim = plant
     with Listener(channel) as listener:
@@ -314,7 +298,6 @@ def test_closed_loop_state_needs_a_hold_and_ends_idle(plant, capsys):  # noqa: F
     assert wait_idle(sim) == (1, 1)
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_calibration_state_reports_its_result(plant, capsys):  # noqa: F811
     channel, _ = plant
     status = main(["send", "state", "--yes", *bus_args(channel), "-n", "1", "motor_calibration"])
@@ -339,7 +322,6 @@ def test_get_reads_a_message_by_rtr(plant, capsys, what, pattern):  # noqa: F811
     assert re.search(r"node 1 " + pattern, capsys.readouterr().out)
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_estop_then_clear(plant, capsys):  # noqa: F811
     channel, _ = plant
     try:
@@ -350,7 +332,6 @@ def test_estop_then_clear(plant, capsys):  # noqa: F811
     assert "errors cleared; now state IDLE, errors none" in capsys.readouterr().out
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_idle(plant, capsys):  # noqa: F811
     channel, _ = plant
     assert main(["send", "idle", *bus_args(channel), "-n", "0", "-n", "1"]) == 0
@@ -369,7 +350,6 @@ def test_absent_node_fails_without_commanding(plant, capsys):  # noqa: F811
     assert listener.commands(5) == []
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_a_drive_that_will_not_idle_is_reported_loudly(capsys):
     """An emulated drive stuck in closed loop (ignores IDLE): the tool must say so."""
     channel = fresh_channel()
@@ -389,7 +369,6 @@ def test_a_drive_that_will_not_idle_is_reported_loudly(capsys):
     assert len(idles) >= 3  # retried
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_lost_feedback_stops_the_torque_and_says_why(capsys):
     """An emulated drive that goes silent mid-run (it still hears commands): the tool stops
     within the feedback timeout, sends zero torque and IDLE, and reports both the cause
@@ -428,7 +407,6 @@ def test_lost_feedback_stops_the_torque_and_says_why(capsys):
     assert_ends_idle(cmds)
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_torque_on_a_drive_in_error_is_refused_by_the_drive(plant, capsys):  # noqa: F811
     """An estopped axis does not enter closed loop; the tool says why and idles it."""
     channel, sim = plant
@@ -458,7 +436,6 @@ def write_config(tmp_path, channel: str, left_limit: float = 0.15) -> str:
     return str(path)
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_config_gives_bus_and_axis_limits(plant, tmp_path, capsys):  # noqa: F811
     """The daemon's config: bus from [bus], node 0's torque limit 0.15 Nm from
     [axes.left]; --torque-limit may lower it, never raise it."""
@@ -493,7 +470,6 @@ def test_bad_config_is_a_usage_error(tmp_path, capsys):
     assert err.count("\n") == 1 and "axes.left.node_id" in err
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_axis_armed_first_is_fed_while_the_other_is_confirmed(capsys):
     """Node 1 confirms slowly (heartbeat every 0.4 s); node 0 has a 0.15 s watchdog. Zero
     torque keeps node 0 armed while node 1's closed loop is being confirmed."""
@@ -674,7 +650,6 @@ def test_motion_and_calibration_need_yes(plant, capsys, argv):  # noqa: F811
     assert sim.truth.axis_state[0] == AxisState.IDLE
 
 
-@pytest.mark.usefixtures("no_other_host")
 def test_idle_state_needs_no_yes(plant, capsys):  # noqa: F811
     channel, _ = plant
     assert main(["send", "state", *bus_args(channel), "-n", "0", "idle"]) == 0
