@@ -57,7 +57,7 @@ def remote_overrides(port: int, spin_us: int = 0, **loop) -> dict:
     return {"bus": bus, "loop": loop, "telemetry": {"csv": ""}}
 
 
-def realtime(seconds: float, sync: str, out: Path, priority: int = 0) -> None:
+def realtime(seconds: float, sync: str, out: Path, priority: int = 0, spin_us: int = 0) -> None:
     port = free_port()
     sim = start_sim(port, "realtime", out / f"sim-realtime-{sync}.log")
     try:
@@ -66,6 +66,7 @@ def realtime(seconds: float, sync: str, out: Path, priority: int = 0) -> None:
             merge(
                 remote_overrides(
                     port,
+                    spin_us,
                     sync=sync,
                     clock="wall",
                     max_duration=seconds,
@@ -86,7 +87,8 @@ def realtime(seconds: float, sync: str, out: Path, priority: int = 0) -> None:
         print(f"realtime sync={sync}: no cycles ran ({result.messages})")
         return
     s = loop.stats
-    print(f"realtime, sync={sync}, {loop.cycles} cycles, stop: {result.reason.kind.value}")
+    spin = f", reader spin {spin_us} us" if spin_us else ""
+    print(f"realtime, sync={sync}{spin}, {loop.cycles} cycles, stop: {result.reason.kind.value}")
     print("  " + s.jitter_summary().line("jitter  "))
     print("  " + s.latency_summary().line("latency "))
     print("  " + s.period_summary().line("period  "))

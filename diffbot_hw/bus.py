@@ -20,6 +20,7 @@ import functools
 import logging
 import os
 import queue
+import random
 import socket
 import threading
 import time
@@ -149,6 +150,8 @@ def _buffer_websocket(ws: Any, spin_us: int = 0) -> None:
 _BUFFERED_WS: type | None = None
 _MSG_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 _yield = getattr(os, "sched_yield", lambda: None)
+_randbits = random.getrandbits
+_from_bytes = int.from_bytes
 
 
 def _buffered_websocket_class() -> type:
@@ -167,7 +170,15 @@ def _buffered_websocket_class() -> type:
     that spins still competes for the GIL with its process's other threads: spin only in
     the thread that computes next (the daemon's reader, where feedback-synced cycles run)
     or while the process has nothing else to compute. A spin that ran out halves the
-    next one (to 1/16 at least); one that found data restores the full length."""
+    next one (to 1/16 at least); one that found data restores the full length.
+
+    Sends: ``with ws.held():`` collects the websocket frames sent inside the block (from
+    any thread, in the order of the calls) and writes them with one ``sendall`` at its
+    end: a cycle's frames as one segment, as TCP_CORK gives, without the two setsockopt
+    calls around it (each a system call; the uncork also pushes the segment). The same
+    frames, byte for byte: python-can-remote's protocol is one CAN frame per websocket
+    message either way. The client's masking and the server's unmasking of short frames
+    XOR the payload as one integer instead of byte by byte (RFC 6455 5.3)."""
     global _BUFFERED_WS
     if _BUFFERED_WS is not None:
         return _BUFFERED_WS
@@ -176,6 +187,75 @@ def _buffered_websocket_class() -> type:
     class _BufferedWebSocket(WebSocket):
         _rbuf: bytearray
         _spin: float  # seconds
+        _held: bytearray | None = None  # inside held(): the frames not yet written
+
+        def send_frame(self, opcode: int, data: bytes | bytearray = b"") -> None:
+            n = len(data)
+            if n > 125:  # extended lengths: python-can-remote's own framing
+                return super().send_frame(opcode, data)
+            if self.mask:
+                key = _randbits(32).to_bytes(4, "big")
+                frame = bytearray((opcode | 0x80, n | 0x80)) + key
+                if n:
+                    pad = (key * (n // 4 + 1))[:n]
+                    frame += (_from_bytes(data, "big") ^ _from_bytes(pad, "big")).to_bytes(n, "big")
+            else:
+                frame = bytearray((opcode | 0x80, n)) + data
+            with self._send_lock:
+                if self.closed:
+                    return None
+                held = self._held
+                if held is not None:
+                    held += frame
+                else:
+                    self.socket.sendall(frame)
+            return None
+
+        @contextmanager
+        def held(self) -> Iterator[None]:
+            with self._send_lock:
+                outer = self._held is None
+                if outer:
+                    self._held = bytearray()
+            try:
+                yield
+            finally:
+                if outer:
+                    self._write_held()
+
+        def _write_held(self) -> None:
+            with self._send_lock:
+                out, self._held = self._held, None
+                if not out or self.closed:
+                    return
+                try:
+                    self.socket.sendall(out)
+                except OSError as exc:
+                    # The sends inside the block had returned: what fails now is the
+                    # link, reported by the next send (DriveBus: "remote link closed").
+                    self.closed = True
+                    log.warning("websocket %s: write failed, link closed: %s", self.url, exc)
+
+        def read_frame(self) -> tuple[int, bytearray]:
+            buf = self._rbuf
+            if len(buf) >= 2 and buf[1] & 0x7F <= 125:
+                n = buf[1] & 0x7F
+                masked = buf[1] & 0x80
+                end = 2 + (4 if masked else 0) + n
+                if len(buf) >= end:
+                    opcode = buf[0] & 0xF
+                    if masked:
+                        pad = (buf[2:6] * (n // 4 + 1))[:n]
+                        data = bytearray(
+                            (_from_bytes(buf[6:end], "big") ^ _from_bytes(pad, "big")).to_bytes(
+                                n, "big"
+                            )
+                        )
+                    else:
+                        data = buf[2:end]
+                    del buf[:end]
+                    return opcode, data
+            return super().read_frame()
 
         def wait(self, timeout: float | None = None) -> bool:
             if self._rbuf:
@@ -726,6 +806,10 @@ def _holder(bus: Any) -> Callable[[], contextlib.AbstractContextManager[None]]:
     hold = getattr(bus, "corked", None)
     if hold is not None:
         return hold
+    # python-can-remote's client as open_bus makes it: one write for the block
+    hold = getattr(getattr(getattr(bus, "remote_protocol", None), "_ws", None), "held", None)
+    if hold is not None:
+        return hold
     sock = getattr(bus, "socket", None)
     if not _is_tcp(sock):
         return contextlib.nullcontext
@@ -964,7 +1048,12 @@ class _HubLocal(can.BusABC):
             with self._hub._lock:
                 ports = [p for p in self._hub._ports if p._proto is not None and not p._dead]
             for port in ports:
-                sock = getattr(getattr(port._proto, "_ws", None), "socket", None)
+                ws = getattr(port._proto, "_ws", None)
+                hold = getattr(ws, "held", None)
+                if hold is not None:  # bound ports' websockets are buffered (_bind)
+                    stack.enter_context(hold())
+                    continue
+                sock = getattr(ws, "socket", None)
                 if _is_tcp(sock):
                     stack.enter_context(_cork(sock))
             yield
