@@ -41,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from _common import percentile  # noqa: E402
+from telemetry import CycleProbe  # noqa: E402  (bench/telemetry.py)
 
 from diffbot_hw.config import load_config, merge  # noqa: E402
 from diffbot_hw.daemon import Daemon  # noqa: E402
@@ -58,6 +59,8 @@ def remote_overrides(port: int, spin_us: int = 0, **loop) -> dict:
 
 
 def realtime(seconds: float, sync: str, out: Path, priority: int = 0, spin_us: int = 0) -> None:
+    """One real-time run; `spin_us`: [loop] spin_us (the reader polls around each pair's
+    due time, sync = feedback only)."""
     port = free_port()
     sim = start_sim(port, "realtime", out / f"sim-realtime-{sync}.log")
     try:
@@ -66,19 +69,19 @@ def realtime(seconds: float, sync: str, out: Path, priority: int = 0, spin_us: i
             merge(
                 remote_overrides(
                     port,
-                    spin_us,
                     sync=sync,
                     clock="wall",
                     max_duration=seconds,
                     feedback_timeout=0.05,
                     priority=priority,
                 ),
-                {"path": {"laps": 100}},
+                {"path": {"laps": 100}, "loop": {"spin_us": spin_us if sync == "feedback" else 0}},
             ),
         )
         daemon = Daemon(cfg)
         wall0, cpu0 = time.perf_counter(), time.process_time()
-        result = daemon.run()
+        with CycleProbe() as probe:
+            result = daemon.run()
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     finally:
         stop(sim)
@@ -87,11 +90,21 @@ def realtime(seconds: float, sync: str, out: Path, priority: int = 0, spin_us: i
         print(f"realtime sync={sync}: no cycles ran ({result.messages})")
         return
     s = loop.stats
-    spin = f", reader spin {spin_us} us" if spin_us else ""
+    spin = f", [loop] spin_us = {spin_us}" if spin_us and sync == "feedback" else ""
     print(f"realtime, sync={sync}{spin}, {loop.cycles} cycles, stop: {result.reason.kind.value}")
     print("  " + s.jitter_summary().line("jitter  "))
     print("  " + s.latency_summary().line("latency "))
     print("  " + s.period_summary().line("period  "))
+    if probe.cpu:
+        # CPU time is what a cold core costs, robust against other load; the stall is
+        # time the cycle thread was ready but not running (GIL, or a core it waited for)
+        c = [x * 1e3 for x in probe.cpu]
+        st = [(w - x) * 1e3 for w, x in zip(probe.wall, probe.cpu, strict=True)]
+        print(
+            f"  cycle start -> 2nd torque: thread CPU median {statistics.median(c):.3f} ms, "
+            f"p99 {percentile(c, 99):.3f} ms; stall median {statistics.median(st):.3f} ms, "
+            f"p99 {percentile(st, 99):.3f} ms"
+        )
     print(f"  late cycles {s.late}; daemon CPU share {100 * cpu / wall:.1f} % of one core")
 
 
@@ -333,6 +346,11 @@ def main() -> int:
         help="lockstep: also run two processes with the bridge spinning N us (default: "
         "[bus] spin_us of config/robot-sim.toml; 0 = no such run)",
     )  # fmt: skip
+    ap.add_argument(
+        "--rt-spin-us", type=int, default=0, metavar="N",
+        help="real time: also run sync = feedback with [loop] spin_us = N (the reader polls "
+        "from N us before each encoder pair is due), interleaved with the run without",
+    )  # fmt: skip
     args = ap.parse_args()
     spin = sim_spin_us(CONFIG) if args.spin_us is None else args.spin_us
     logging.basicConfig(level=logging.WARNING)
@@ -343,6 +361,8 @@ def main() -> int:
         print("real time, targets: latency p99 <= 0.5 ms, jitter p99 <= 0.5 ms")
         for sync in ("feedback", "timer"):
             realtime(args.seconds, sync, out, args.priority)
+            if args.rt_spin_us and sync == "feedback":
+                realtime(args.seconds, sync, out, args.priority, args.rt_spin_us)
     if args.only != "realtime":
         lockstep_figures(args.lockstep_seconds, out, max(1, args.repeats), spin)
     return 0

@@ -487,6 +487,8 @@ class DriveBus:
         self._thread: threading.Thread | None = None
         self._rx_failing = False
         self._closed = False
+        # poll_from's window (time.monotonic() start, end), or None: block as usual
+        self._window: tuple[float, float] | None = None
 
     @classmethod
     def open(cls, config: BusConfig, **kwargs: Any) -> DriveBus:
@@ -693,12 +695,41 @@ class DriveBus:
 
     # ---- receive -------------------------------------------------------------------------
 
+    def poll_from(self, due: float, lead: float) -> None:
+        """Have the reader busy-poll for frames from `lead` s before `due` (a
+        time.monotonic() value: when the next frame the caller waits for is expected)
+        until `lead` s after it, instead of blocking; before the window it blocks as
+        usual, and a frame later than the window is waited for as usual. Called from the
+        reader thread (a feedback-synced cycle, LoopOptions.spin_us) for each next pair.
+
+        Why: on a VM whose idle vCPUs halt, a blocking wake-up costs ~60 us median and
+        ~300 us p99, and the cycle that follows runs on a cold core, 2-4 times slower
+        (issue 14). A reader that polls keeps its core running into the frame. Each poll
+        is a system call that releases the interpreter lock, so the process's other
+        threads run meanwhile; the core is busy up to 2 x `lead` a period."""
+        self._window = (due - lead, due + lead)
+
+    def _recv_window(self, recv: Callable[[float], can.Message | None]) -> can.Message | None:
+        window = self._window
+        assert window is not None
+        start, end = window
+        now = time.monotonic()
+        if now < start:
+            return recv(min(start - now, self._poll))  # wakes for frames before it, too
+        while now < end:
+            frame = recv(0.0)
+            if frame is not None:
+                return frame
+            now = time.monotonic()
+        self._window = None  # late: block until the frame comes (the cycle sets the next)
+        return recv(self._poll)
+
     def _reader(self) -> None:
         backoff = 0.0
         recv = self.bus.recv
         while self._running.is_set():
             try:
-                frame = recv(self._poll)
+                frame = recv(self._poll) if self._window is None else self._recv_window(recv)
             except Exception as exc:  # e.g. remote link closed, socket errors
                 if not self._rx_failing:
                     self._report(BusEventKind.RECEIVE_FAILED, detail=f"{type(exc).__name__}: {exc}")

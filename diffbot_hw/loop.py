@@ -67,6 +67,7 @@ from collections.abc import Callable
 
 from controller.follower import Command, PathFollower, RobotState, WheelLimits
 from controller.path import BezierPath
+from diffbot_hw.bus import MAX_SPIN_US
 from diffbot_hw.clock import CLOCKS
 from diffbot_hw.fault import Fault, FaultKind
 from diffbot_hw.imu import ImuCycle, ImuFaultKind, ImuNode
@@ -170,6 +171,15 @@ class LoopOptions:
     cpus: tuple[int, ...] = spec((), doc="CPU affinity of the daemon")
     lock_memory: bool = spec(False, doc="mlockall(MCL_CURRENT|MCL_FUTURE)")
     freeze_gc: bool = spec(True, doc="freeze and disable the garbage collector while running")
+    spin_us: int = spec(
+        0,
+        min=0,
+        max=MAX_SPIN_US,
+        doc="real time (sync = feedback, clock = wall): the bus reader busy-polls from this "
+        "many us before the next encoder pair is due until it arrives or as long past due, "
+        "then blocks (a core kept awake for the cycle: DriveBus.poll_from); 0 = off. "
+        "Lockstep spins with [bus] spin_us",
+    )
     max_duration: float = spec(
         0.0, min=0.0, doc="stop after this many seconds (after [imu] settle); 0 = no limit"
     )
@@ -188,6 +198,12 @@ class LoopOptions:
         if self.clock == "feedback" and self.sync != "feedback":
             # a timer's deadlines on a clock that only the feedback advances never expire
             raise ValueError(f"clock = 'feedback' needs sync = 'feedback', not {self.sync!r}")
+        if self.spin_us and (self.sync != "feedback" or self.clock != "wall"):
+            # the window is on the wall clock, in the thread the feedback's cycles run in
+            raise ValueError(
+                f"spin_us = {self.spin_us} needs sync = 'feedback' and clock = 'wall' "
+                f"(not {self.sync!r}, {self.clock!r}); lockstep spins with [bus] spin_us"
+            )
 
     @property
     def period(self) -> float:
@@ -426,6 +442,12 @@ class ControlLoop:
             limit = self.options.max_duration
             if reason is None and limit and t >= limit:
                 reason = StopReason(StopKind.DURATION, f"max_duration {limit:g} s", t)
+            spin = self.options.spin_us
+            if spin and reason is None:
+                # the next pair is due a period after this one arrived
+                poll_from = getattr(self.left.bus, "poll_from", None)
+                if poll_from is not None:
+                    poll_from(self._last_pair + self.options.period, spin * 1e-6)
         except BaseException as exc:  # re-raised by run(), as a cycle in it would
             self._error = exc
             reason = StopReason(StopKind.CONTROLLER_ERROR, repr(exc), self._t_ctrl)
