@@ -18,7 +18,13 @@ p99 of a cycle's wall time, each interleaved --repeats times, the load average, 
 which bound each figure is against.
 
     python bench/loop.py [--seconds 20] [--lockstep-seconds 30] [--repeats 3]
-                         [--only lockstep|realtime]
+                         [--only lockstep|realtime] [--priority 50] [--spin-us N]
+                         [--rt-spin-us N] [--rt-sim-spin-us N]
+
+Real time also prints, per cycle from its start to the second torque frame, the cycle
+thread's CPU time (what a cold core costs, robust against other load) and its stall (wall
+less CPU: waiting for the GIL or a core). --rt-spin-us / --rt-sim-spin-us add runs with
+the daemon's reader spin ([loop] spin_us) or the plant's bridge spin beside the plain one.
 
 Targets (issues 5, 14): latency p99 <= 0.5 ms, jitter p99 <= 0.5 ms; lockstep >= 35x in
 one process (>= 0.6 of physics only) and >= 20x across two.
@@ -50,6 +56,9 @@ from tools.demo import free_port, sim_spin_us, start_sim, stop  # noqa: E402
 CONFIG = ROOT / "config" / "robot-sim.toml"
 CONTROLLER_US = 50.0  # the daemon's controller step a cycle (issue 14)
 BRIDGE_US = 260.0  # one python-can-remote round trip, median (bench/bus_roundtrip.py)
+# ... with both ends spinning 1000 us, less the work (bench/handoff.py --spins 1000: 36 us
+# median at load 0.3, issue 14)
+BRIDGE_SPIN_US = 40.0
 
 
 def remote_overrides(port: int, spin_us: int = 0, **loop) -> dict:
@@ -58,11 +67,16 @@ def remote_overrides(port: int, spin_us: int = 0, **loop) -> dict:
     return {"bus": bus, "loop": loop, "telemetry": {"csv": ""}}
 
 
-def realtime(seconds: float, sync: str, out: Path, priority: int = 0, spin_us: int = 0) -> None:
+def realtime(
+    seconds: float, sync: str, out: Path, priority: int = 0, spin_us: int = 0, sim_spin_us: int = 0
+) -> None:
     """One real-time run; `spin_us`: [loop] spin_us (the reader polls around each pair's
-    due time, sync = feedback only)."""
+    due time, sync = feedback only); `sim_spin_us`: diffbot-sim --spin-us (the bridge's
+    handler polls that long after each read: more than a period keeps it polling, so the
+    daemon's torque send need not wake a blocked thread, a cost a robot's SocketCAN
+    send does not have)."""
     port = free_port()
-    sim = start_sim(port, "realtime", out / f"sim-realtime-{sync}.log")
+    sim = start_sim(port, "realtime", out / f"sim-realtime-{sync}.log", spin_us=sim_spin_us)
     try:
         cfg = load_config(
             CONFIG,
@@ -91,6 +105,7 @@ def realtime(seconds: float, sync: str, out: Path, priority: int = 0, spin_us: i
         return
     s = loop.stats
     spin = f", [loop] spin_us = {spin_us}" if spin_us and sync == "feedback" else ""
+    spin += f", diffbot-sim --spin-us {sim_spin_us}" if sim_spin_us else ""
     print(f"realtime, sync={sync}{spin}, {loop.cycles} cycles, stop: {result.reason.kind.value}")
     print("  " + s.jitter_summary().line("jitter  "))
     print("  " + s.latency_summary().line("latency "))
@@ -291,6 +306,7 @@ def lockstep_figures(seconds: float, out: Path, repeats: int = 3, spin_us: int =
     # one python-can-remote round trip (~0.26 ms median, bench/bus_roundtrip.py).
     in_bound = 0.01 / ((phys_us + CONTROLLER_US) * 1e-6)
     bridge_bound = 0.01 / ((phys_us + CONTROLLER_US + BRIDGE_US) * 1e-6)
+    spin_bound = 0.01 / ((phys_us + CONTROLLER_US + BRIDGE_SPIN_US) * 1e-6)
     print(
         f"bounds a 10 ms cycle: physics {phys_us:.0f} us of CPU measured here (issue 14: "
         f"~175 us), controller ~{CONTROLLER_US:.0f} us, one bridge round trip "
@@ -310,8 +326,10 @@ def lockstep_figures(seconds: float, out: Path, repeats: int = 3, spin_us: int =
          f"target >= 20x; bound: physics + controller + one bridge round trip = "
          f"{bridge_bound:.1f}x"),
         (f"two processes, spin {spin_us:5d} us", "spin",
-         "as above, both ends busy-polling the bridge's socket before blocking ([bus] "
-         "spin_us, diffbot-sim --spin-us): no wake-up from a halted idle core"),
+         f"target >= 20x; both ends busy-polling the bridge's socket before blocking ([bus] "
+         f"spin_us, diffbot-sim --spin-us): no wake-up from a halted idle core; bound: "
+         f"physics + controller + one spinning round trip (~{BRIDGE_SPIN_US:.0f} us) = "
+         f"{spin_bound:.0f}x; where the rest goes: bench/lockstep_stages.py"),
     )  # fmt: skip
     for name, key, note in rows:
         if not runs[key]:
@@ -351,6 +369,11 @@ def main() -> int:
         help="real time: also run sync = feedback with [loop] spin_us = N (the reader polls "
         "from N us before each encoder pair is due), interleaved with the run without",
     )  # fmt: skip
+    ap.add_argument(
+        "--rt-sim-spin-us", type=int, default=0, metavar="N",
+        help="real time: also run sync = feedback with diffbot-sim --spin-us N (N > 10000: "
+        "the plant's bridge handler never blocks), interleaved",
+    )  # fmt: skip
     args = ap.parse_args()
     spin = sim_spin_us(CONFIG) if args.spin_us is None else args.spin_us
     logging.basicConfig(level=logging.WARNING)
@@ -363,6 +386,8 @@ def main() -> int:
             realtime(args.seconds, sync, out, args.priority)
             if args.rt_spin_us and sync == "feedback":
                 realtime(args.seconds, sync, out, args.priority, args.rt_spin_us)
+            if args.rt_sim_spin_us and sync == "feedback":
+                realtime(args.seconds, sync, out, args.priority, 0, args.rt_sim_spin_us)
     if args.only != "realtime":
         lockstep_figures(args.lockstep_seconds, out, max(1, args.repeats), spin)
     return 0
