@@ -234,7 +234,8 @@ def _buffered_websocket_class() -> type:
                     # The sends inside the block had returned: what fails now is the
                     # link, reported by the next send (DriveBus: "remote link closed").
                     self.closed = True
-                    log.warning("websocket %s: write failed, link closed: %s", self.url, exc)
+                    where = self.url or "client"  # a server's end has no URL
+                    log.warning("websocket %s: write failed, link closed: %s", where, exc)
 
         def read_frame(self) -> tuple[int, bytearray]:
             buf = self._rbuf
@@ -699,14 +700,16 @@ class DriveBus:
         """Have the reader busy-poll for frames from `lead` s before `due` (a
         time.monotonic() value: when the next frame the caller waits for is expected)
         until `lead` s after it, instead of blocking; before the window it blocks as
-        usual, and a frame later than the window is waited for as usual. Called from the
-        reader thread (a feedback-synced cycle, LoopOptions.spin_us) for each next pair.
+        usual, and a frame later than the window is waited for as usual. Set by the
+        feedback-synced cycle (LoopOptions.spin_us) for each next pair.
 
         Why: on a VM whose idle vCPUs halt, a blocking wake-up costs ~60 us median and
-        ~300 us p99, and the cycle that follows runs on a cold core, 2-4 times slower
-        (issue 14). A reader that polls keeps its core running into the frame. Each poll
-        is a system call that releases the interpreter lock, so the process's other
-        threads run meanwhile; the core is busy up to 2 x `lead` a period."""
+        ~300 us p99 (bench/handoff.py); a reader that polls has the frame within a few
+        us and keeps its core running into the cycle. (Measured on a loaded 2-core VM,
+        issue 14: the cycle's own CPU time did not drop with it, bench/loop.py
+        --rt-spin-us.) Each poll is a system call that releases the interpreter lock,
+        so the process's other threads run meanwhile; the core is busy up to 2 x `lead`
+        a period."""
         self._window = (due - lead, due + lead)
 
     def _recv_window(self, recv: Callable[[float], can.Message | None]) -> can.Message | None:
