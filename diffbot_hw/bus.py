@@ -21,6 +21,7 @@ import logging
 import os
 import queue
 import random
+import select
 import socket
 import threading
 import time
@@ -288,7 +289,49 @@ def _buffered_websocket_class() -> type:
             self._spin_now = max(spin * 0.5, self._spin / 16)
             if timeout is not None:
                 timeout = max(0.0, timeout - (time.perf_counter() - start))
-            return super().wait(timeout)
+            return self._block(timeout)
+
+        # A reader woken to spin (BridgeHub: the plant's feedback went out, the host's
+        # commands follow within a cycle): a socket pair beside the socket, written by
+        # the thread that sent, only while this reader blocks. Closed with the websocket
+        # object (garbage collection), never under a select that may still use it.
+        _wake: tuple[socket.socket, socket.socket] | None = None
+        _blocked = False
+        wakes = 0  # times a blocked read was woken to spin
+
+        def _block(self, timeout: float | None) -> bool:
+            wake = self._wake
+            if wake is None:
+                return super().wait(timeout)
+            self._blocked = True
+            try:
+                ready = select.select([self.socket, wake[0]], [], [], timeout)[0]
+            finally:
+                self._blocked = False
+            if wake[0] in ready:
+                with contextlib.suppress(OSError):
+                    wake[0].recv(64)
+                if self.socket not in ready:
+                    self.wakes += 1
+                    self._spin_now = self._spin
+                    return self.wait(timeout)  # spins for the answer, then blocks again
+            return self.socket in ready
+
+        def wake_to_spin(self) -> None:
+            """Called after sending the peer what it answers: a reader blocked on this
+            websocket wakes and spins for the answer, so that the peer's send finds it
+            polling (no wake-up of a blocked thread charged to the peer's send). The
+            sender pays the wake-up instead. A no-op unless enabled (BridgeHub, spin)."""
+            if self._blocked and self._wake is not None:
+                with contextlib.suppress(OSError):
+                    self._wake[1].send(b"\0")
+
+        def enable_wake(self) -> None:
+            if self._wake is None and self._spin > 0:
+                r, w = socket.socketpair()
+                r.setblocking(False)
+                w.setblocking(False)
+                self._wake = (r, w)
 
         def _read_exactly(self, n: int) -> bytearray:
             buf = self._rbuf
@@ -1011,7 +1054,13 @@ class BridgeHub:
                     # The client's commands of a cycle arrive as one segment (it sends
                     # them corked): read them in one go, so that its handler thread hands
                     # the local end both at once instead of a thread switch for each.
-                    _buffer_websocket(getattr(proto, "_ws", None), self.spin_us)
+                    ws = getattr(proto, "_ws", None)
+                    _buffer_websocket(ws, self.spin_us)
+                    # the plant's feedback wakes the handler to spin for the commands
+                    # (real time: they come a cycle's compute later, not 10 ms later)
+                    enable = getattr(ws, "enable_wake", None)
+                    if enable is not None:
+                        enable()
                     return
 
     def close(self) -> None:
@@ -1081,16 +1130,21 @@ class _HubLocal(can.BusABC):
         with contextlib.ExitStack() as stack:
             with self._hub._lock:
                 ports = [p for p in self._hub._ports if p._proto is not None and not p._dead]
+            woken = []
             for port in ports:
                 ws = getattr(port._proto, "_ws", None)
                 hold = getattr(ws, "held", None)
                 if hold is not None:  # bound ports' websockets are buffered (_bind)
                     stack.enter_context(hold())
+                    woken.append(ws)
                     continue
                 sock = getattr(ws, "socket", None)
                 if _is_tcp(sock):
                     stack.enter_context(_cork(sock))
             yield
+        # after the writes: each client's handler spins for what the client answers
+        for ws in woken:
+            ws.wake_to_spin()
 
 
 def _get(q: queue.SimpleQueue, timeout: float | None) -> can.Message | None:

@@ -135,3 +135,65 @@ def test_a_failed_held_write_closes_the_link():
     with ws.held():
         ws.send_frame(BINARY, bytearray(8))
     assert ws.closed  # DriveBus reports the next send as "remote link closed"
+
+
+def _hub_exchange(spin_us: int, rounds: int = 30):
+    """A real-time-like exchange over serve_hub: the local end sends a corked batch (the
+    plant's feedback), the client answers after a pause longer than the handler's spin
+    (so the handler blocked), the local end reads the answer, and the next batch follows
+    after another such pause. Returns the handler's
+    websocket and the answers received, in order."""
+    import time
+    import uuid
+
+    import can
+
+    from diffbot_hw.bus import BusConfig, corked, open_bus, serve_hub
+
+    handle, local = serve_hub(f"wake-{uuid.uuid4().hex[:8]}", spin_us=spin_us)
+    client = open_bus(BusConfig(interface="remote", channel=handle.url))
+    try:
+        deadline = time.monotonic() + 5.0
+        ws = None
+        while ws is None and time.monotonic() < deadline:  # bound once it has sent once
+            local.send(can.Message(arbitration_id=0x7F0, data=b"", is_extended_id=False))
+            client.recv(0.1)
+            ports = handle.hub._ports
+            if ports and ports[0]._proto is not None:
+                ws = ports[0]._proto._ws
+        assert ws is not None
+        while client.recv(0.05) is not None:
+            pass
+        answers = []
+        for i in range(rounds):
+            time.sleep(0.004)  # the rest of the period: the handler's spin runs out
+            with corked(local):
+                for k in range(2):
+                    local.send(can.Message(arbitration_id=0x009 + k, data=bytes([i, k])))
+            got = [client.recv(2.0) for _ in range(2)]
+            assert [bytes(m.data) for m in got] == [bytes([i, 0]), bytes([i, 1])]
+            time.sleep(0.004)  # the host's compute, longer than the handler's spin
+            client.send(can.Message(arbitration_id=0x00C, data=bytes([i])))
+            answer = local.recv(2.0)
+            assert answer is not None
+            answers.append(bytes(answer.data))
+        return ws, answers
+    finally:
+        client.shutdown()
+        handle.stop()
+        local.shutdown()
+
+
+def test_the_plants_feedback_wakes_a_blocked_handler_to_spin():
+    ws, answers = _hub_exchange(spin_us=1000)
+    assert answers == [bytes([i]) for i in range(30)]
+    assert ws._wake is not None
+    # the handler blocked after each answer (its spin of 1 ms ran out, halving) and the
+    # next feedback woke it to spin: most rounds (a loaded machine may miss some)
+    assert ws.wakes >= 10, ws.wakes
+
+
+def test_without_a_spin_the_handler_has_no_wake():
+    ws, answers = _hub_exchange(spin_us=0, rounds=5)
+    assert answers == [bytes([i]) for i in range(5)]
+    assert ws._wake is None and ws.wakes == 0
