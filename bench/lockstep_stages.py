@@ -17,7 +17,12 @@ with medians and p99 [us], the websocket messages a cycle carries each way, and 
 time per cycle of each process. Stamps are time.perf_counter() (CLOCK_MONOTONIC, one
 clock for both processes); each costs well under a microsecond.
 
-    python bench/lockstep_stages.py [--seconds 20] [--spin-us 1000] [--repeats 1]
+    python bench/lockstep_stages.py [--seconds 20] [--spin-us 1000] [--repeats 1] [--ab]
+                                    [--fine]
+
+--ab runs each setting also with python-can-remote's own framing and TCP_CORK (the
+bridge as it was before its batched writes); --fine adds "in:" rows, the summed time per
+cycle of parts inside the stages.
 """
 
 from __future__ import annotations
@@ -238,7 +243,9 @@ def split(stamps: list[tuple[str, float]]) -> tuple[dict[str, list[float]], dict
     return stages, counts
 
 
-def measure(seconds: float, spin_us: int, out: Path, library_ws: bool = False) -> None:
+def measure(
+    seconds: float, spin_us: int, out: Path, library_ws: bool = False, fine: bool = False
+) -> None:
     from diffbot_hw import loop as L
     from diffbot_hw.config import load_config, merge
     from diffbot_hw.daemon import Daemon
@@ -252,14 +259,10 @@ def measure(seconds: float, spin_us: int, out: Path, library_ws: bool = False) -
             "--lockstep-timeout", str(LOCKSTEP_TIMEOUT)]  # fmt: skip
     if spin_us:
         argv += ["--spin-us", str(spin_us)]
-    child = os.environ.get("STAGES_CHILD")
-    cmd = (
-        [sys.executable, child, "sim", str(out / "sim.prof"), "--", *argv]
-        if child
-        else [sys.executable, __file__, "--sim-child", str(sim_out), "--", *argv]
-    )
+    cmd = [sys.executable, __file__, "--sim-child", str(sim_out), "--", *argv]
     _library_websocket(library_ws)
     os.environ["STAGES_LIBRARY_WS"] = "1" if library_ws else "0"
+    os.environ["STAGES_FINE"] = "1" if fine else ""
     proc = subprocess.Popen(
         cmd,
         stdout=subprocess.PIPE, stderr=log, text=True, cwd=ROOT,
@@ -280,30 +283,13 @@ def measure(seconds: float, spin_us: int, out: Path, library_ws: bool = False) -
         _STAMPS.append(("d_cycle_end", _now()))
 
     L.ControlLoop._locked_cycle = locked_cycle
-    if os.environ.get("STAGES_FINE"):
+    if fine:
         from diffbot_hw import imu as I
         from diffbot_hw import motor as M
 
         _wrap(M.Axis, "_on_frame", "d_axis")
         _wrap(I.ImuNode, "receive", "d_imu")
         _wrap(L.ControlLoop, "_record", "d_record")
-    if os.environ.get("STAGES_CHILD"):
-        import cProfile
-
-        from diffbot_hw import bus as B
-
-        reader = B.DriveBus._reader
-
-        def prof_reader(self):
-            p = cProfile.Profile()
-            p.enable()
-            try:
-                reader(self)
-            finally:
-                p.disable()
-                p.dump_stats(str(out / "daemon.prof"))
-
-        B.DriveBus._reader = prof_reader
     cpu = {}
 
     n_cycles = [0]
@@ -329,8 +315,6 @@ def measure(seconds: float, spin_us: int, out: Path, library_ws: bool = False) -
     finally:
         L.ControlLoop._locked_cycle = locked
         stop(proc)
-    if child:
-        return
     stamps = list(_STAMPS) + [tuple(x) for x in json.loads(sim_out.read_text())]
     sim_out.unlink()
     stages, counts = split(stamps)
@@ -376,6 +360,11 @@ def main() -> int:
         "--ab", action="store_true",
         help="also run each setting with python-can-remote's own framing and TCP_CORK",
     )  # fmt: skip
+    ap.add_argument(
+        "--fine", action="store_true",
+        help="also stamp parts: the daemon's IMU and axis frame handling, the plant's "
+        "snapshot, timers, IMU frames, axis feedback, send and receive",
+    )  # fmt: skip
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     out = ROOT / "out" / "bench"
@@ -386,7 +375,7 @@ def main() -> int:
     for _ in range(args.repeats):
         for spin in args.spin_us.split(","):
             for library_ws in (False, True) if args.ab else (False,):
-                measure(args.seconds, int(spin), out, library_ws)
+                measure(args.seconds, int(spin), out, library_ws, args.fine)
     return 0
 
 
