@@ -20,6 +20,8 @@ import functools
 import logging
 import os
 import queue
+import random
+import select
 import socket
 import threading
 import time
@@ -149,6 +151,8 @@ def _buffer_websocket(ws: Any, spin_us: int = 0) -> None:
 _BUFFERED_WS: type | None = None
 _MSG_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 _yield = getattr(os, "sched_yield", lambda: None)
+_randbits = random.getrandbits
+_from_bytes = int.from_bytes
 
 
 def _buffered_websocket_class() -> type:
@@ -167,7 +171,15 @@ def _buffered_websocket_class() -> type:
     that spins still competes for the GIL with its process's other threads: spin only in
     the thread that computes next (the daemon's reader, where feedback-synced cycles run)
     or while the process has nothing else to compute. A spin that ran out halves the
-    next one (to 1/16 at least); one that found data restores the full length."""
+    next one (to 1/16 at least); one that found data restores the full length.
+
+    Sends: ``with ws.held():`` collects the websocket frames sent inside the block (from
+    any thread, in the order of the calls) and writes them with one ``sendall`` at its
+    end: a cycle's frames as one segment, as TCP_CORK gives, without the two setsockopt
+    calls around it (each a system call; the uncork also pushes the segment). The same
+    frames, byte for byte: python-can-remote's protocol is one CAN frame per websocket
+    message either way. The client's masking and the server's unmasking of short frames
+    XOR the payload as one integer instead of byte by byte (RFC 6455 5.3)."""
     global _BUFFERED_WS
     if _BUFFERED_WS is not None:
         return _BUFFERED_WS
@@ -176,6 +188,76 @@ def _buffered_websocket_class() -> type:
     class _BufferedWebSocket(WebSocket):
         _rbuf: bytearray
         _spin: float  # seconds
+        _held: bytearray | None = None  # inside held(): the frames not yet written
+
+        def send_frame(self, opcode: int, data: bytes | bytearray = b"") -> None:
+            n = len(data)
+            if n > 125:  # extended lengths: python-can-remote's own framing
+                return super().send_frame(opcode, data)
+            if self.mask:
+                key = _randbits(32).to_bytes(4, "big")
+                frame = bytearray((opcode | 0x80, n | 0x80)) + key
+                if n:
+                    pad = (key * (n // 4 + 1))[:n]
+                    frame += (_from_bytes(data, "big") ^ _from_bytes(pad, "big")).to_bytes(n, "big")
+            else:
+                frame = bytearray((opcode | 0x80, n)) + data
+            with self._send_lock:
+                if self.closed:
+                    return None
+                held = self._held
+                if held is not None:
+                    held += frame
+                else:
+                    self.socket.sendall(frame)
+            return None
+
+        @contextmanager
+        def held(self) -> Iterator[None]:
+            with self._send_lock:
+                outer = self._held is None
+                if outer:
+                    self._held = bytearray()
+            try:
+                yield
+            finally:
+                if outer:
+                    self._write_held()
+
+        def _write_held(self) -> None:
+            with self._send_lock:
+                out, self._held = self._held, None
+                if not out or self.closed:
+                    return
+                try:
+                    self.socket.sendall(out)
+                except OSError as exc:
+                    # The sends inside the block had returned: what fails now is the
+                    # link, reported by the next send (DriveBus: "remote link closed").
+                    self.closed = True
+                    where = self.url or "client"  # a server's end has no URL
+                    log.warning("websocket %s: write failed, link closed: %s", where, exc)
+
+        def read_frame(self) -> tuple[int, bytearray]:
+            buf = self._rbuf
+            if len(buf) >= 2 and buf[1] & 0x7F <= 125:
+                n = buf[1] & 0x7F
+                masked = buf[1] & 0x80
+                end = 2 + (4 if masked else 0) + n
+                if len(buf) >= end:
+                    opcode = buf[0] & 0xF
+                    if masked:
+                        pad = (buf[2:6] * (n // 4 + 1))[:n]
+                        data = bytearray(
+                            (_from_bytes(buf[6:end], "big") ^ _from_bytes(pad, "big")).to_bytes(
+                                n, "big"
+                            )
+                        )
+                    else:
+                        data = buf[2:end]
+                    del buf[:end]
+                    return opcode, data
+            return super().read_frame()
 
         def wait(self, timeout: float | None = None) -> bool:
             if self._rbuf:
@@ -207,7 +289,49 @@ def _buffered_websocket_class() -> type:
             self._spin_now = max(spin * 0.5, self._spin / 16)
             if timeout is not None:
                 timeout = max(0.0, timeout - (time.perf_counter() - start))
-            return super().wait(timeout)
+            return self._block(timeout)
+
+        # A reader woken to spin (BridgeHub: the plant's feedback went out, the host's
+        # commands follow within a cycle): a socket pair beside the socket, written by
+        # the thread that sent, only while this reader blocks. Closed with the websocket
+        # object (garbage collection), never under a select that may still use it.
+        _wake: tuple[socket.socket, socket.socket] | None = None
+        _blocked = False
+        wakes = 0  # times a blocked read was woken to spin
+
+        def _block(self, timeout: float | None) -> bool:
+            wake = self._wake
+            if wake is None:
+                return super().wait(timeout)
+            self._blocked = True
+            try:
+                ready = select.select([self.socket, wake[0]], [], [], timeout)[0]
+            finally:
+                self._blocked = False
+            if wake[0] in ready:
+                with contextlib.suppress(OSError):
+                    wake[0].recv(64)
+                if self.socket not in ready:
+                    self.wakes += 1
+                    self._spin_now = self._spin
+                    return self.wait(timeout)  # spins for the answer, then blocks again
+            return self.socket in ready
+
+        def wake_to_spin(self) -> None:
+            """Called after sending the peer what it answers: a reader blocked on this
+            websocket wakes and spins for the answer, so that the peer's send finds it
+            polling (no wake-up of a blocked thread charged to the peer's send). The
+            sender pays the wake-up instead. A no-op unless enabled (BridgeHub, spin)."""
+            if self._blocked and self._wake is not None:
+                with contextlib.suppress(OSError):
+                    self._wake[1].send(b"\0")
+
+        def enable_wake(self) -> None:
+            if self._wake is None and self._spin > 0:
+                r, w = socket.socketpair()
+                r.setblocking(False)
+                w.setblocking(False)
+                self._wake = (r, w)
 
         def _read_exactly(self, n: int) -> bytearray:
             buf = self._rbuf
@@ -407,6 +531,8 @@ class DriveBus:
         self._thread: threading.Thread | None = None
         self._rx_failing = False
         self._closed = False
+        # poll_from's window (time.monotonic() start, end), or None: block as usual
+        self._window: tuple[float, float] | None = None
 
     @classmethod
     def open(cls, config: BusConfig, **kwargs: Any) -> DriveBus:
@@ -613,12 +739,43 @@ class DriveBus:
 
     # ---- receive -------------------------------------------------------------------------
 
+    def poll_from(self, due: float, lead: float) -> None:
+        """Have the reader busy-poll for frames from `lead` s before `due` (a
+        time.monotonic() value: when the next frame the caller waits for is expected)
+        until `lead` s after it, instead of blocking; before the window it blocks as
+        usual, and a frame later than the window is waited for as usual. Set by the
+        feedback-synced cycle (LoopOptions.spin_us) for each next pair.
+
+        Why: on a VM whose idle vCPUs halt, a blocking wake-up costs ~60 us median and
+        ~300 us p99 (bench/handoff.py); a reader that polls has the frame within a few
+        us and keeps its core running into the cycle. (Measured on a loaded 2-core VM,
+        issue 14: the cycle's own CPU time did not drop with it, bench/loop.py
+        --rt-spin-us.) Each poll is a system call that releases the interpreter lock,
+        so the process's other threads run meanwhile; the core is busy up to 2 x `lead`
+        a period."""
+        self._window = (due - lead, due + lead)
+
+    def _recv_window(self, recv: Callable[[float], can.Message | None]) -> can.Message | None:
+        window = self._window
+        assert window is not None
+        start, end = window
+        now = time.monotonic()
+        if now < start:
+            return recv(min(start - now, self._poll))  # wakes for frames before it, too
+        while now < end:
+            frame = recv(0.0)
+            if frame is not None:
+                return frame
+            now = time.monotonic()
+        self._window = None  # late: block until the frame comes (the cycle sets the next)
+        return recv(self._poll)
+
     def _reader(self) -> None:
         backoff = 0.0
         recv = self.bus.recv
         while self._running.is_set():
             try:
-                frame = recv(self._poll)
+                frame = recv(self._poll) if self._window is None else self._recv_window(recv)
             except Exception as exc:  # e.g. remote link closed, socket errors
                 if not self._rx_failing:
                     self._report(BusEventKind.RECEIVE_FAILED, detail=f"{type(exc).__name__}: {exc}")
@@ -724,6 +881,10 @@ def _holder(bus: Any) -> Callable[[], contextlib.AbstractContextManager[None]]:
     """What :func:`corked` enters for `bus`: its own ``corked``, a cork on its TCP socket,
     or nothing to hold (SocketCAN's socket, the virtual bus)."""
     hold = getattr(bus, "corked", None)
+    if hold is not None:
+        return hold
+    # python-can-remote's client as open_bus makes it: one write for the block
+    hold = getattr(getattr(getattr(bus, "remote_protocol", None), "_ws", None), "held", None)
     if hold is not None:
         return hold
     sock = getattr(bus, "socket", None)
@@ -893,7 +1054,13 @@ class BridgeHub:
                     # The client's commands of a cycle arrive as one segment (it sends
                     # them corked): read them in one go, so that its handler thread hands
                     # the local end both at once instead of a thread switch for each.
-                    _buffer_websocket(getattr(proto, "_ws", None), self.spin_us)
+                    ws = getattr(proto, "_ws", None)
+                    _buffer_websocket(ws, self.spin_us)
+                    # the plant's feedback wakes the handler to spin for the commands
+                    # (real time: they come a cycle's compute later, not 10 ms later)
+                    enable = getattr(ws, "enable_wake", None)
+                    if enable is not None:
+                        enable()
                     return
 
     def close(self) -> None:
@@ -963,11 +1130,21 @@ class _HubLocal(can.BusABC):
         with contextlib.ExitStack() as stack:
             with self._hub._lock:
                 ports = [p for p in self._hub._ports if p._proto is not None and not p._dead]
+            woken = []
             for port in ports:
-                sock = getattr(getattr(port._proto, "_ws", None), "socket", None)
+                ws = getattr(port._proto, "_ws", None)
+                hold = getattr(ws, "held", None)
+                if hold is not None:  # bound ports' websockets are buffered (_bind)
+                    stack.enter_context(hold())
+                    woken.append(ws)
+                    continue
+                sock = getattr(ws, "socket", None)
                 if _is_tcp(sock):
                     stack.enter_context(_cork(sock))
             yield
+        # after the writes: each client's handler spins for what the client answers
+        for ws in woken:
+            ws.wake_to_spin()
 
 
 def _get(q: queue.SimpleQueue, timeout: float | None) -> can.Message | None:
