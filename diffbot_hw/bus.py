@@ -295,6 +295,13 @@ _LOG_ONCE = {
     BusEventKind.EXTENDED_ID,
 }
 
+_OK = FrameKind.OK
+_EXTENDED = FrameKind.EXTENDED_ID
+#: DriveBus.dispatch's shortcut for extended frames once the first was reported: the
+#: count _report keeps and the key it logs once under (the CANSimple decode's ids, -1).
+_EXTENDED_COUNT = BusEventKind.EXTENDED_ID.value
+_EXTENDED_KEY = (BusEventKind.EXTENDED_ID, -1, -1)
+
 
 @dataclass(frozen=True, slots=True)
 class BusEvent:
@@ -378,6 +385,7 @@ class DriveBus:
     ) -> None:
         self.bus = bus
         self._hold = _holder(bus)  # what corked() enters, resolved once (it runs every cycle)
+        self._remote = hasattr(bus, "remote_protocol")  # python-can-remote's client
         self.codec = codec or CanSimpleCodec()
         self.name = name or str(getattr(bus, "channel_info", "") or type(bus).__name__)
         self.send_timeout = send_timeout
@@ -540,6 +548,9 @@ class DriveBus:
 
     def _link_closed(self) -> bool:
         # The remote client's websocket drops frames silently once closed; say so instead.
+        # (A bus without the attribute is not a remote client: no failed look-ups a send.)
+        if not self._remote:
+            return False
         protocol = getattr(self.bus, "remote_protocol", None)
         ws = getattr(protocol, "_ws", None)
         return bool(getattr(ws, "closed", False))
@@ -652,6 +663,18 @@ class DriveBus:
                         decoded.cmd,
                         f"frame listener: {type(exc).__name__}: {exc}",
                     )
+            # The two kinds of every cycle first (a drive's frame; a J1939 frame, e.g. the
+            # IMU's, two a cycle): what the general path below does with them, without
+            # its enum-keyed lookups and the event text of a kind that is logged once.
+            if kind is _OK:
+                handler = self._handlers.get(decoded.node_id)
+                if handler is not None:
+                    counts["routed"] += 1
+                    handler(decoded, t)
+                    return
+            elif kind is _EXTENDED and _EXTENDED_KEY in self._seen_once:
+                counts[_EXTENDED_COUNT] += 1
+                return
             if kind is FrameKind.ERROR_FRAME:
                 self._error_frame(frame)
                 return

@@ -41,6 +41,8 @@ import can
 from diffbot_hw.bus import DriveBus
 from diffbot_hw.odometry import GyroOdometryParams
 from diffbot_hw.protocol.j1939_imu import (
+    ALL_OK,
+    ALL_VALID,
     DEFAULT_SOURCE_ADDRESS,
     PGN_ARI,
     FigureOfMerit,
@@ -65,7 +67,8 @@ __all__ = [
 
 _IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 _VALID = SignalStatus.VALID
-_VALID3 = (_VALID,) * 3
+_VALID3 = ALL_VALID
+_FOM_OK3 = ALL_OK
 _ALL_VALID = (True, True, True)
 _BAD_FOM = (FigureOfMerit.ERROR, FigureOfMerit.NOT_AVAILABLE)
 
@@ -328,6 +331,43 @@ def _evolve(s: ImuSample, **changes: Any) -> ImuSample:
     return new
 
 
+def _with_rate(s: ImuSample, reading: ImuReading) -> ImuSample:
+    """_evolve(s, rate=reading, rate_fault=None, rate_frames=s.rate_frames + 1), written
+    out: a good rate frame's sample (every cycle's)."""
+    new = object.__new__(ImuSample)
+    _set(new, "rate", reading)
+    _set(new, "accel", s.accel)
+    _set(new, "rate_fault", None)
+    _set(new, "accel_fault", s.accel_fault)
+    _set(new, "rate_frames", s.rate_frames + 1)
+    _set(new, "accel_frames", s.accel_frames)
+    _set(new, "bad_frames", s.bad_frames)
+    _set(new, "latched", s.latched)
+    return new
+
+
+def _with_accel(s: ImuSample, reading: ImuReading) -> ImuSample:
+    """_evolve(s, accel=reading, accel_fault=None, accel_frames=s.accel_frames + 1),
+    written out: a good acceleration frame's sample."""
+    new = object.__new__(ImuSample)
+    _set(new, "rate", s.rate)
+    _set(new, "accel", reading)
+    _set(new, "rate_fault", s.rate_fault)
+    _set(new, "accel_fault", None)
+    _set(new, "rate_frames", s.rate_frames)
+    _set(new, "accel_frames", s.accel_frames + 1)
+    _set(new, "bad_frames", s.bad_frames)
+    _set(new, "latched", s.latched)
+    return new
+
+
+if set(_SAMPLE_SLOTS) != {
+    "rate", "accel", "rate_fault", "accel_fault", "rate_frames", "accel_frames",
+    "bad_frames", "latched",
+}:  # fmt: skip
+    raise ImportError("ImuSample's fields changed: update _with_rate and _with_accel")
+
+
 def _usable(reading: ImuReading | None, i: int, now: float, timeout: float) -> float | None:
     if reading is None or now - reading.time > timeout:
         return None
@@ -379,42 +419,52 @@ class ImuNode:
         if d.kind is not ImuFrameKind.OK:
             return None
         msg = d.msg
-        for j in self._needs_rate if is_rate else self._needs_accel:
-            status, fom, axis = msg.status[j], msg.fom[j], "xyz"[j]
-            if status is SignalStatus.ERROR or fom is FigureOfMerit.ERROR:
-                return self._bad(is_rate, ImuFaultKind.SENSOR_ERROR, f"{what} {axis}", rx_time)
-            if status is not SignalStatus.VALID or fom in _BAD_FOM:
-                detail = f"{what} {axis}: {status.name.lower()}, fom {fom.name.lower()}"
-                return self._bad(is_rate, ImuFaultKind.NOT_AVAILABLE, detail, rx_time)
         status = msg.status
-        valid = _ALL_VALID if status == _VALID3 else tuple(st is _VALID for st in status)
-        body = self.params.mounting.to_body(msg.values, valid)
-        limit = self.params.max_rate if is_rate else self.params.max_accel
-        for i, v in enumerate(body):
-            if math.isfinite(v) and abs(v) > limit:
-                detail = f"body {what} {'xyz'[i]} = {v:.4g} beyond {limit:g}"
-                return self._bad(is_rate, ImuFaultKind.IMPLAUSIBLE, detail, rx_time)
-        if msg.latency is not None and msg.latency > self.params.timeout:
-            detail = f"{what} latency {msg.latency * 1e3:.1f} ms"
+        # A frame of a healthy sensor carries the decoder's shared all-valid, all-OK
+        # tuples: nothing for the per-axis checks to find (every IMU frame comes here).
+        if status is not _VALID3 or msg.fom is not _FOM_OK3:
+            for j in self._needs_rate if is_rate else self._needs_accel:
+                st, fom, axis = status[j], msg.fom[j], "xyz"[j]
+                if st is SignalStatus.ERROR or fom is FigureOfMerit.ERROR:
+                    return self._bad(is_rate, ImuFaultKind.SENSOR_ERROR, f"{what} {axis}", rx_time)
+                if st is not SignalStatus.VALID or fom in _BAD_FOM:
+                    detail = f"{what} {axis}: {st.name.lower()}, fom {fom.name.lower()}"
+                    return self._bad(is_rate, ImuFaultKind.NOT_AVAILABLE, detail, rx_time)
+        valid = (
+            _ALL_VALID
+            if status is _VALID3 or status == _VALID3
+            else tuple(st is _VALID for st in status)
+        )
+        params = self.params
+        body = params.mounting.to_body((msg.x, msg.y, msg.z), valid)
+        limit = params.max_rate if is_rate else params.max_accel
+        b0, b1, b2 = body
+        # NaN compares False; an infinite component is not judged (as below)
+        if abs(b0) > limit or abs(b1) > limit or abs(b2) > limit:
+            for i, v in enumerate(body):
+                if math.isfinite(v) and abs(v) > limit:
+                    detail = f"body {what} {'xyz'[i]} = {v:.4g} beyond {limit:g}"
+                    return self._bad(is_rate, ImuFaultKind.IMPLAUSIBLE, detail, rx_time)
+        latency = msg.latency
+        if latency is not None and latency > params.timeout:
+            detail = f"{what} latency {latency * 1e3:.1f} ms"
             return self._bad(is_rate, ImuFaultKind.STALE, detail, rx_time)
-        if is_rate and self.params.stuck_frames:
+        if is_rate and params.stuck_frames:
             # A live gyro's noise (several LSB of 1/128 deg/s) changes some axis's raw
             # value every frame; the same three values frame after frame are a frozen
             # sensor or a gateway repeating its last frame.
-            raw = tuple(msg.values)
+            raw = (msg.x, msg.y, msg.z)
             self._same_raw = self._same_raw + 1 if raw == self._last_raw else 0
             self._last_raw = raw
-            if self._same_raw >= self.params.stuck_frames:
+            if self._same_raw >= params.stuck_frames:
                 detail = f"rate values unchanged for {self._same_raw + 1} frames"
                 return self._bad(is_rate, ImuFaultKind.IMPLAUSIBLE, detail, rx_time)
-        reading = ImuReading(body, rx_time, msg.latency, msg)
+        reading = ImuReading(body, rx_time, latency, msg)
         s = self._sample
         if is_rate:
-            self._sample = _evolve(s, rate=reading, rate_fault=None, rate_frames=s.rate_frames + 1)
+            self._sample = _with_rate(s, reading)
         else:
-            self._sample = _evolve(
-                s, accel=reading, accel_fault=None, accel_frames=s.accel_frames + 1
-            )
+            self._sample = _with_accel(s, reading)
         return None
 
     def _bad(self, is_rate: bool, kind: ImuFaultKind, detail: str, t: float) -> ImuFault:

@@ -150,6 +150,14 @@ class AxisSample:
         """The latched fault, else a missing or stale encoder estimate or heartbeat."""
         if self.fault is not None:
             return self.fault
+        hb, enc = self.heartbeat, self.encoder
+        if (
+            hb is not None
+            and enc is not None
+            and not self.time - hb.time > heartbeat_timeout
+            and not self.time - enc.time > encoder_timeout
+        ):
+            return None  # every cycle's verdict, without the loop below
         for name, what, age, timeout in (
             ("heartbeat", "heartbeat", self.heartbeat_age, heartbeat_timeout),
             ("encoder estimate", "encoder feedback", self.encoder_age, encoder_timeout),

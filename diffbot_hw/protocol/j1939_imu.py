@@ -101,8 +101,10 @@ class FigureOfMerit(IntEnum):
     NOT_AVAILABLE = 3
 
 
-_VALID3 = (SignalStatus.VALID,) * 3
-_FOM_OK3 = (FigureOfMerit.FULLY_FUNCTIONAL,) * 3
+#: The status and figures of merit of a frame with every axis valid and fully functional:
+#: the decoder returns these very tuples for such a frame (a receiver may test identity).
+ALL_VALID = _VALID3 = (SignalStatus.VALID,) * 3
+ALL_OK = _FOM_OK3 = (FigureOfMerit.FULLY_FUNCTIONAL,) * 3
 
 
 @dataclass(frozen=True, slots=True)

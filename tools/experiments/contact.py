@@ -50,22 +50,23 @@ class ContactProbe:
         self._cid = plant.client
         self._floor = plant.world.ground
         self._robot = plant.robot
+        r = plant.robot
+        self._links = {r.wheels[0]: 0, r.wheels[1]: 1, r.caster_wheel: 2}
         p = plant.config.robot
         self._r = p.wheel_radius
         self._y = p.track / 2.0
         self.rows: list[tuple[float, ...]] = []
 
     def __call__(self, g: Any) -> None:
-        pb, cid, robot = self._pb, self._cid, self._robot
-        loads = [
-            sum(
-                c[9]
-                for c in pb.getContactPoints(
-                    robot.body, self._floor, linkIndexA=link, physicsClientId=cid
-                )
-            )
-            for link in (robot.wheels[0], robot.wheels[1], robot.caster_wheel)
-        ]
+        robot = self._robot
+        # One query for all three links (each contact's link index is its field 3), the
+        # loads summed in the order the per-link queries list them: the same sums.
+        links = self._links
+        loads = [0, 0, 0]
+        for c in self._pb.getContactPoints(robot.body, self._floor, physicsClientId=self._cid):
+            i = links.get(c[3])
+            if i is not None:
+                loads[i] += c[9]
         slip_l = self._r * g.wheel_speed[0] - (g.v - g.omega * self._y)
         slip_r = self._r * g.wheel_speed[1] - (g.v + g.omega * self._y)
         self.rows.append((g.t, *loads, slip_l, slip_r, g.lateral))
