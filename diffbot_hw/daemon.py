@@ -235,7 +235,10 @@ class Daemon:
         rt_applied = False
         try:
             # Before the logs' listeners: after the loop the run's time follows the feedback.
-            bus.add_frame_listener(run_clock.on_rx)
+            # Only the logs read that time (a listener less for every frame without them).
+            tc = cfg.telemetry
+            if tc.can_log or tc.mcap or tc.foxglove >= 0:
+                bus.add_frame_listener(run_clock.on_rx)
             if cfg.telemetry.can_log:
                 # One time base for the CAN log and the MCAP log: the run's clock
                 # (telemetry.time_base; "sim" = control time, simulated in lockstep).

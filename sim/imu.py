@@ -221,14 +221,24 @@ class ImuEmulator:
         gb, ab = self._gyro_bias, self._accel_bias
         # The draws random.gauss(0, sigma) would make, in the same order (walks x, y, z
         # interleaved, then the rate's and the acceleration's noise), one batch a sample.
-        z = iter(_normals(self._rng, self._draws))
+        z = iter(_normals(self._rng, self._draws)).__next__
         for k in range(3):
-            gb[k] += 0.0 + next(z) * wg if wg else 0.0
-            ab[k] += 0.0 + next(z) * wa if wa else 0.0
+            gb[k] += 0.0 + z() * wg if wg else 0.0
+            ab[k] += 0.0 + z() * wa if wa else 0.0
         rs = _mul(self._mt, rate_body)
         fs = _mul(self._mt, accel_body)
-        rate = tuple(kg * rs[k] + gb[k] + (0.0 + next(z) * ng if ng else 0.0) for k in range(3))
-        accel = tuple(ka * fs[k] + ab[k] + (0.0 + next(z) * na if na else 0.0) for k in range(3))
+        # written out (x, y, z in order: the draws as the loop above takes them); a
+        # generator per triad cost more than the arithmetic
+        rate = (
+            kg * rs[0] + gb[0] + (0.0 + z() * ng if ng else 0.0),
+            kg * rs[1] + gb[1] + (0.0 + z() * ng if ng else 0.0),
+            kg * rs[2] + gb[2] + (0.0 + z() * ng if ng else 0.0),
+        )
+        accel = (
+            ka * fs[0] + ab[0] + (0.0 + z() * na if na else 0.0),
+            ka * fs[1] + ab[1] + (0.0 + z() * na if na else 0.0),
+            ka * fs[2] + ab[2] + (0.0 + z() * na if na else 0.0),
+        )
         m = ImuMeasurement(now, rate_body, accel_body, rate, accel)
         self.last = m
         return m
@@ -246,9 +256,9 @@ class ImuEmulator:
         self._next = nxt
         c = self.config
         m = self.measure(now, raw() if callable(raw) else raw)
-        if self._active(c.silence, now):
+        if c.silence and self._active(c.silence, now):
             return []
-        if self._active(c.stuck, now) and self._last_sent is not None:
+        if c.stuck and self._active(c.stuck, now) and self._last_sent is not None:
             rate_msg, accel_msg = self._last_sent
         else:
             rate_msg = ImuRate(*m.rate)

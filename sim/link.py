@@ -75,6 +75,8 @@ class _HostBus(can.BusABC):
 class _PlantEnd:
     """What the plant sees as its bus: send() queues a frame for the host."""
 
+    corked = None  # nothing to hold: Plant._send finds that without a failed look-up
+
     def __init__(self, link: PlantLink) -> None:
         self._link = link
         self.channel_info = "plant link (plant end)"

@@ -51,7 +51,6 @@ In-process use (daemon and plant in one process, python-can virtual bus):
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import threading
@@ -300,8 +299,11 @@ class Plant:
         # A cycle's feedback leaves as one batch where the bus can (the remote bridge: one
         # TCP segment, one wake-up of the host's reader instead of one per frame).
         hold = getattr(self.bus, "corked", None)
-        with hold() if hold is not None else contextlib.nullcontext():
+        if hold is None:
             self._send_direct(out)
+        else:
+            with hold():
+                self._send_direct(out)
 
     def _publish(self, now: float) -> None:
         if self.bus is None:
