@@ -475,12 +475,13 @@ class ControlLoop:
         """The earliest fault of the samples (latched on receipt, or missing/stale
         feedback): which check runs first does not decide what the stop says."""
         opts = self.options
-        faults = [
-            f
-            for f in (s.judge(opts.feedback_timeout, opts.heartbeat_timeout) for s in samples)
-            if f is not None
-        ]
-        return min(faults, key=lambda f: f.time) if faults else None
+        enc, hb = opts.feedback_timeout, opts.heartbeat_timeout
+        faults = None
+        for s in samples:
+            f = s.judge(enc, hb)
+            if f is not None:
+                faults = [f] if faults is None else [*faults, f]
+        return None if faults is None else min(faults, key=lambda f: f.time)
 
     def _judge_imu(self, cyc: ImuCycle, now: float) -> Fault | None:
         """A required IMU's fault: the first bad frame (latched on receipt, as an axis's),

@@ -552,6 +552,9 @@ def _struct_layout(message: cantools.database.Message, order: tuple[str, ...]):
     return struct.Struct(fmt)
 
 
+_EXTENDED_DECODED = Decoded(FrameKind.EXTENDED_ID, -1, -1, None)
+
+
 class CanSimpleCodec:
     """Encode typed messages to python-can frames and decode frames back, from the DBC."""
 
@@ -620,7 +623,7 @@ class CanSimpleCodec:
             if frame.is_error_frame:
                 return Decoded(FrameKind.ERROR_FRAME, -1, -1, None)
             if frame.is_extended_id:
-                return Decoded(FrameKind.EXTENDED_ID, -1, -1, None)
+                return _EXTENDED_DECODED  # (immutable: one for every such frame)
             fid = frame.arbitration_id
             node_id = (fid >> _CMD_BITS) & MAX_NODE_ID
             cmd = fid & _CMD_MASK
