@@ -15,6 +15,14 @@ Physics alone (bench/loop.py's ``physics_only``: two PyBullet steps and the driv
 cycle, no bus, no IMU) is printed beside it: the bound of the in-process lockstep.
 
     python bench/cycle_cpu.py [--seconds 10] [--repeats 3] [--scenario A]
+    python bench/cycle_cpu.py --callgrind [--against DIR ...] [--scenario A]
+
+``--callgrind``: instructions per control cycle instead (valgrind's callgrind, the same
+on a loaded machine as on a quiet one: the figure to compare two trees by), counted
+between the 20th and the 220th control cycle (callgrind dumps its counters when the
+cycle hook calls two marker functions, math.lcm and math.perm) of this tree and of each
+``--against`` tree (e.g. ``git archive main | tar -x -C /tmp/main``), run side by side;
+physics alone (2 s of ``physics_only``) the same way. A run takes ~3 min of one core.
 
 Counted from the first control cycle after the IMU's settle (the run's cycles, not its
 start-up); per cycle = per control cycle (one plant cycle, two torque frames).
@@ -220,6 +228,92 @@ def run_link(seconds: float, scenario: str, stamps: _Stamps | None) -> _Counter:
     return counter
 
 
+#: Runs a scenario in lockstep under callgrind, calling the markers at cycles N0 and N1
+#: (in the reader thread); only tools.experiments' run_scenario of the tree is used, so an
+#: older tree without this bench measures the same way.
+_MARKED_RUN = """
+import logging, math, sys, tempfile
+from pathlib import Path
+logging.basicConfig(level=logging.ERROR)
+from tools.experiments.scenarios import SCENARIOS, run_scenario
+n = [0]
+def hook(*_a):
+    n[0] += 1
+    if n[0] == {n0}:
+        math.lcm(1, 1)
+    elif n[0] == {n1}:
+        math.perm(1, 1)
+with tempfile.TemporaryDirectory() as tmp:
+    out = run_scenario(SCENARIOS[{scenario!r}], Path(tmp), laps=100, duration={seconds},
+                       on_cycle=hook, transport="link", overrides={{"telemetry": {{"csv": ""}}}})
+print("cycles", n[0], out.exit_code)
+"""
+
+_MARKED_PHYSICS = """
+import math
+from diffbot_hw.protocol.enums import AxisState
+from sim.plant import Plant
+from sim.scenario import SimConfig
+plant = Plant(SimConfig(), None)
+for axis in plant.axes:
+    axis.request_state(AxisState.CLOSED_LOOP_CONTROL, 0.0)
+for i in range({n1} + 1):
+    if i == {n0}:
+        math.lcm(1, 1)
+    elif i == {n1}:
+        math.perm(1, 1)
+    for axis, r in zip(plant.axes, (14.3, -17.5)):
+        axis.input_torque = 0.05 * (r - axis.encoder().vel)
+        axis.last_command_time = plant.time
+    plant.cycle_lockstep()
+plant.close()
+"""
+
+
+def callgrind(trees: list[Path], scenario: str) -> int:
+    """Instructions per control cycle of each tree (see the module doc)."""
+    import shutil
+    import subprocess
+
+    if shutil.which("valgrind") is None:
+        print("valgrind not found")
+        return 2
+    n0, n1 = 20, 220
+    jobs = []
+    tmp = Path(tempfile.mkdtemp(prefix="cycle-ir-"))
+    runs = [(tree, "lockstep", _MARKED_RUN.format(n0=n0, n1=n1, scenario=scenario,
+                                                  seconds=(n1 + 20) / 100))
+            for tree in trees]  # fmt: skip
+    runs.append((trees[0], "physics", _MARKED_PHYSICS.format(n0=n0, n1=n1)))
+    for i, (tree, kind, code) in enumerate(runs):
+        out = tmp / f"cg{i}.out"
+        cmd = ["valgrind", "--tool=callgrind", "--dump-before=math_lcm", "--dump-before=math_perm",
+               f"--callgrind-out-file={out}", sys.executable, "-c", code]  # fmt: skip
+        env = dict(os.environ, PYTHONPATH=str(tree))
+        jobs.append((tree, kind, out, subprocess.Popen(
+            cmd, cwd=tree, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+        )))  # fmt: skip
+    print(f"callgrind, scenario {scenario}: instructions per control cycle, cycles {n0}-{n1} "
+          f"(load average {_load()})")  # fmt: skip
+    base = None
+    for tree, kind, out, proc in jobs:
+        stdout, _ = proc.communicate()
+        part = Path(f"{out}.2")
+        summary = [ln for ln in part.read_text().splitlines() if ln.startswith("summary:")]
+        if proc.returncode != 0 or not summary:
+            print(f"  {kind} {tree}: failed ({stdout.strip()})")
+            continue
+        ir = int(summary[0].split()[1]) / (n1 - n0)
+        if kind == "lockstep":
+            base = ir if base is None else base
+            rel = f"  ({ir / base:.3f} of the first)" if base != ir else ""
+        else:
+            rel = "  (physics only: the bound)"
+        print(f"  {kind:9s} {ir / 1e6:7.3f} M  {tree}{rel}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
 def _load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
@@ -229,7 +323,12 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated s a run")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved runs of each kind")
     ap.add_argument("--scenario", default="A", help="tools.experiments scenario")
+    ap.add_argument("--callgrind", action="store_true", help="instructions per cycle instead")
+    ap.add_argument("--against", type=Path, nargs="*", default=[], metavar="DIR",
+                    help="--callgrind: other trees to count beside this one")  # fmt: skip
     args = ap.parse_args()
+    if args.callgrind:
+        return callgrind([ROOT, *(p.resolve() for p in args.against)], args.scenario)
     logging.basicConfig(level=logging.WARNING)
     from loop import physics_only
 

@@ -188,6 +188,7 @@ class Plant:
         self._handshake_done = False
         self._wheel_torque = (0.0, 0.0)
         self._raw: tuple | None = None  # SimRobot.raw_state() since the last step, if taken
+        self._joints: tuple | None = None  # SimRobot.joint_states() since the last step
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
@@ -202,7 +203,10 @@ class Plant:
         return self._step_count * self.config.physics_dt
 
     def _observe(self) -> None:
-        angles, speeds = self.robot.wheel_states()
+        # the wheels' and the swivel's states after this step: the cycle's capture reuses
+        # them (one PyBullet query fewer a cycle, ~40k instructions)
+        self._joints = joints = self.robot.joint_states()
+        angles, speeds = self.robot.wheel_states(joints)
         for axis, a, w in zip(self.axes, angles, speeds, strict=True):
             axis.observe(a, w)
 
@@ -222,7 +226,7 @@ class Plant:
     def _capture(self) -> tuple:
         """Everything ground truth needs, as PyBullet and the drives report it now."""
         a0, a1 = self.axes
-        self._raw = raw = self.robot.raw_state()
+        self._raw = raw = self.robot.raw_state(self._joints)
         return (
             self.time,
             raw,
@@ -267,7 +271,7 @@ class Plant:
             axis.update(now)
 
     def _apply_event(self, event: EncoderFreeze | Disarm | PayloadShift, now: float) -> None:
-        self._raw = None  # a payload shift re-creates the body
+        self._raw = self._joints = None  # a payload shift re-creates the body
         if isinstance(event, EncoderFreeze):
             axis = self._by_node.get(event.node)
             if axis is not None:

@@ -549,9 +549,17 @@ class SimRobot:
             physicsClientId=self.client,
         )
 
-    def wheel_states(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        """((angle_l, angle_r) [rad], (speed_l, speed_r) [rad/s]), positive = forward."""
-        s = self._pb.getJointStates(self.body, self.wheels, physicsClientId=self.client)
+    def joint_states(self) -> tuple:
+        """PyBullet's states of the wheels and the swivel (raw_state's third part): one
+        query serves a physics step's wheel read-out and the cycle's raw state."""
+        return self._pb.getJointStates(self.body, self._read_joints, physicsClientId=self.client)
+
+    def wheel_states(
+        self, joints: tuple | None = None
+    ) -> tuple[tuple[float, float], tuple[float, float]]:
+        """((angle_l, angle_r) [rad], (speed_l, speed_r) [rad/s]), positive = forward; from
+        `joints` (joint_states() taken since the last step) where given."""
+        s = self.joint_states() if joints is None else joints
         return (s[0][0], s[1][0]), (s[0][1], s[1][1])
 
     def _frame_b(self) -> tuple[np.ndarray, np.ndarray]:
@@ -560,16 +568,17 @@ class SimRobot:
         rot = np.array(pb.getMatrixFromQuaternion(orn), dtype=float).reshape(3, 3)
         return np.asarray(pos) - rot @ self._base_offset, rot
 
-    def raw_state(self) -> tuple:
+    def raw_state(self, joints: tuple | None = None) -> tuple:
         """What PyBullet reports, untouched: (base COM pose, base velocity, joint states of
-        the wheels and swivel, the base's COM offset). Cheap to take every cycle;
+        the wheels and swivel, the base's COM offset); `joints`: joint_states() taken since
+        the last step, where the caller has it (a query less). Cheap to take every cycle;
         `state_from_raw` turns it into a BodyState later, on any thread."""
         pb = self._pb
         cid = self.client
         return (
             pb.getBasePositionAndOrientation(self.body, physicsClientId=cid),
             pb.getBaseVelocity(self.body, physicsClientId=cid),
-            pb.getJointStates(self.body, self._read_joints, physicsClientId=cid),
+            self.joint_states() if joints is None else joints,
             self._base_offset_t,
         )
 
