@@ -583,7 +583,8 @@ class CanSimpleCodec:
         Non-finite floats are encoded as given: the codec is also used to inject faults;
         refusing them is the sender's job (see motor.Axis).
         """
-        layout = self._layouts[int(msg.CMD)]
+        cmd = msg.CMD
+        layout = self._layouts[cmd]  # (an IntEnum hashes as its int)
         data = None
         if layout.encode_fast:
             values = layout.attrs(msg)
@@ -598,8 +599,10 @@ class CanSimpleCodec:
             data = layout.message.encode(values, strict=False)
         elif data is None:
             data = b""
+        if not 0 <= node_id <= MAX_NODE_ID:
+            raise ValueError(f"node id {node_id} outside 0..{MAX_NODE_ID}")
         return can.Message(
-            arbitration_id=arbitration_id(node_id, msg.CMD),
+            arbitration_id=(node_id << _CMD_BITS) | (cmd & _CMD_MASK),
             is_extended_id=False,
             data=data,
             dlc=len(data),
