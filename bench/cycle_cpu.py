@@ -306,7 +306,7 @@ def callgrind(trees: list[Path], scenario: str) -> int:
         ir = int(summary[0].split()[1]) / (n1 - n0)
         if kind == "lockstep":
             base = ir if base is None else base
-            rel = f"  ({ir / base:.3f} of the first)" if base != ir else ""
+            rel = f"  (= {ir / base:.3f} x the first row)" if base != ir else ""
         else:
             rel = "  (physics only: the bound)"
         print(f"  {kind:9s} {ir / 1e6:7.3f} M  {tree}{rel}")
