@@ -206,12 +206,13 @@ class _Group:
     __slots__ = (
         "cls", "message", "values", "foms", "latency", "reserved", "lo", "hi",
         "fast", "scales", "offsets", "fom_shifts", "fom_mask", "reserved_bits", "lat_scale",
-        "lat_offset", "lat_lo", "lat_hi", "to_si", "to_dbc",
+        "lat_offset", "lat_lo", "lat_hi", "to_si", "to_dbc", "length",
     )  # fmt: skip
 
     def __init__(self, cls: type, message: cantools.database.Message) -> None:
         self.cls = cls
         self.message = message
+        self.length = message.length  # (a cantools property: read once, not per frame)
         p = cls.PREFIX
         by_name = {s.name: s for s in message.signals}
         try:
@@ -365,11 +366,12 @@ class ImuCodec:
                 return ImuDecoded(ImuFrameKind.OTHER, pgn, sa, None)
             if frame.is_remote_frame:
                 return ImuDecoded(ImuFrameKind.RTR, pgn, sa, None)
-            data = bytes(frame.data)
-            if len(data) < group.message.length:
+            data = frame.data
+            if len(data) < group.length:
                 return ImuDecoded(ImuFrameKind.BAD_DLC, pgn, sa, None)
-            if group.fast is not None:
+            if group.fast is not None:  # (struct reads the frame's buffer in place)
                 return ImuDecoded(ImuFrameKind.OK, pgn, sa, self._decode_fast(group, data))
+            data = bytes(data)
             raw = group.message.decode_simple(
                 data[: group.message.length], decode_choices=False, scaling=False
             )
