@@ -99,6 +99,9 @@ class Mounting:
             tuple((rows[i][j], j) for j in range(3) if abs(rows[i][j]) > 1e-12) for i in range(3)
         )
         object.__setattr__(self, "_terms", terms)
+        # The usual mounting (axes aligned, perhaps reversed or swapped): one term a row.
+        single = tuple(row[0] for row in terms) if all(len(row) == 1 for row in terms) else None
+        object.__setattr__(self, "_single", single)
 
     @classmethod
     def from_rpy(cls, roll: float, pitch: float, yaw: float) -> Mounting:
@@ -134,8 +137,13 @@ class Mounting:
 
     def to_body(self, v: Sequence[float], valid: Sequence[bool] = (True, True, True)) -> tuple:
         """R · v; a body component is NaN if a sensor axis it depends on is not valid."""
-        out = []
         all_valid = valid[0] and valid[1] and valid[2]
+        single = self._single  # type: ignore[attr-defined]
+        if all_valid and single is not None:
+            # sum() of one float term, written out: 0.0 + c v (bit for bit, -0.0 too)
+            (c0, j0), (c1, j1), (c2, j2) = single
+            return (0.0 + c0 * v[j0], 0.0 + c1 * v[j1], 0.0 + c2 * v[j2])
+        out = []
         for terms in self._terms:  # type: ignore[attr-defined]
             if all_valid or all(valid[j] for _, j in terms):
                 out.append(sum([c * v[j] for c, j in terms]))
