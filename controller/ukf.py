@@ -232,7 +232,15 @@ class EnvironmentUKF:
                 sc.step(float(z_alpha_ddot), float(z_a), u_tau, u_fx, u_fy, inertia)
             except (np.linalg.LinAlgError, ZeroDivisionError):
                 self.reset()
-            if not all(math.isfinite(v) for v in (sc.x0, sc.x1, *sc.p)):
+            isfinite, (p0, p1, p2, p3) = math.isfinite, sc.p
+            if not (
+                isfinite(sc.x0)
+                and isfinite(sc.x1)
+                and isfinite(p0)
+                and isfinite(p1)
+                and isfinite(p2)
+                and isfinite(p3)
+            ):
                 # A non-finite measurement must not poison every later cycle.
                 self.reset()
             return sc.x0, sc.x1
