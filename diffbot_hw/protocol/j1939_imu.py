@@ -101,8 +101,10 @@ class FigureOfMerit(IntEnum):
     NOT_AVAILABLE = 3
 
 
-_VALID3 = (SignalStatus.VALID,) * 3
-_FOM_OK3 = (FigureOfMerit.FULLY_FUNCTIONAL,) * 3
+#: The status and figures of merit of a frame with every axis valid and fully functional:
+#: the decoder returns these very tuples for such a frame (a receiver may test identity).
+ALL_VALID = _VALID3 = (SignalStatus.VALID,) * 3
+ALL_OK = _FOM_OK3 = (FigureOfMerit.FULLY_FUNCTIONAL,) * 3
 
 
 @dataclass(frozen=True, slots=True)
@@ -204,12 +206,13 @@ class _Group:
     __slots__ = (
         "cls", "message", "values", "foms", "latency", "reserved", "lo", "hi",
         "fast", "scales", "offsets", "fom_shifts", "fom_mask", "reserved_bits", "lat_scale",
-        "lat_offset", "lat_lo", "lat_hi", "to_si", "to_dbc",
+        "lat_offset", "lat_lo", "lat_hi", "to_si", "to_dbc", "length",
     )  # fmt: skip
 
     def __init__(self, cls: type, message: cantools.database.Message) -> None:
         self.cls = cls
         self.message = message
+        self.length = message.length  # (a cantools property: read once, not per frame)
         p = cls.PREFIX
         by_name = {s.name: s for s in message.signals}
         try:
@@ -363,11 +366,12 @@ class ImuCodec:
                 return ImuDecoded(ImuFrameKind.OTHER, pgn, sa, None)
             if frame.is_remote_frame:
                 return ImuDecoded(ImuFrameKind.RTR, pgn, sa, None)
-            data = bytes(frame.data)
-            if len(data) < group.message.length:
+            data = frame.data
+            if len(data) < group.length:
                 return ImuDecoded(ImuFrameKind.BAD_DLC, pgn, sa, None)
-            if group.fast is not None:
+            if group.fast is not None:  # (struct reads the frame's buffer in place)
                 return ImuDecoded(ImuFrameKind.OK, pgn, sa, self._decode_fast(group, data))
+            data = bytes(data)
             raw = group.message.decode_simple(
                 data[: group.message.length], decode_choices=False, scaling=False
             )
