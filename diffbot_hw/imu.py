@@ -341,7 +341,8 @@ def _evolve(s: ImuSample, **changes: Any) -> ImuSample:
 
 def _with_rate(s: ImuSample, reading: ImuReading) -> ImuSample:
     """_evolve(s, rate=reading, rate_fault=None, rate_frames=s.rate_frames + 1), written
-    out: a good rate frame's sample (every cycle's)."""
+    out: a good rate frame's sample (every cycle's). tests/test_imu_node.py checks both
+    against dataclasses.replace over every field, so a new field cannot be dropped."""
     new = object.__new__(ImuSample)
     _set(new, "rate", reading)
     _set(new, "accel", s.accel)
@@ -367,13 +368,6 @@ def _with_accel(s: ImuSample, reading: ImuReading) -> ImuSample:
     _set(new, "bad_frames", s.bad_frames)
     _set(new, "latched", s.latched)
     return new
-
-
-if set(_SAMPLE_SLOTS) != {
-    "rate", "accel", "rate_fault", "accel_fault", "rate_frames", "accel_frames",
-    "bad_frames", "latched",
-}:  # fmt: skip
-    raise ImportError("ImuSample's fields changed: update _with_rate and _with_accel")
 
 
 def _usable(reading: ImuReading | None, i: int, now: float, timeout: float) -> float | None:

@@ -210,3 +210,34 @@ def test_reading_gives_a_cycle_only_fresh_good_values():
     n.receive(c.encode(ImuRate(0.0, 0.0, 0.25)), 1.19)
     r = n.reading(1.2)
     assert r.fault is None and r.yaw_rate is not None and r.accel_x is None
+
+
+def test_written_out_sample_swaps_carry_every_field() -> None:
+    """The hot path's _with_rate/_with_accel equal dataclasses.replace on a sample whose
+    every field differs from its default (a field added to ImuSample and not to them
+    would come back at its default, or raise)."""
+    import dataclasses
+
+    from diffbot_hw.imu import ImuFault, ImuReading, ImuSample, _with_accel, _with_rate
+
+    def reading(t: float) -> ImuReading:
+        return ImuReading(body=(1.0, 2.0, 3.0), time=t, latency=None, raw=None)
+
+    fault = ImuFault(ImuFaultKind.IMPLAUSIBLE, 0x80, "x", 0.5)
+    fields = {f.name for f in dataclasses.fields(ImuSample)}
+    s = ImuSample(
+        rate=reading(0.1),
+        accel=reading(0.2),
+        rate_fault=fault,
+        accel_fault=fault,
+        rate_frames=3,
+        accel_frames=4,
+        bad_frames=5,
+        latched=fault,
+    )
+    assert all(getattr(s, n) != getattr(ImuSample(), n) for n in fields)
+    new = reading(0.3)
+    assert _with_rate(s, new) == dataclasses.replace(s, rate=new, rate_fault=None, rate_frames=4)
+    assert _with_accel(s, new) == dataclasses.replace(
+        s, accel=new, accel_fault=None, accel_frames=5
+    )
