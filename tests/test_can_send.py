@@ -18,6 +18,7 @@ import can
 import pytest
 from test_can_peer import fresh_channel, plant, scripted_drives  # noqa: F401  (fixture)
 
+import tools.candiag.send as send_tool
 from diffbot_hw.protocol.codec import (
     CanSimpleCodec,
     ClearErrors,
@@ -30,6 +31,25 @@ from diffbot_hw.protocol.enums import AxisError, AxisState
 from tools.can_cli import main
 
 CODEC = CanSimpleCodec()
+
+#: s: how long the tool listens for another host in the tests where none can exist. Those
+#: test what the tool does, not the listen itself; the tests of the refusal ask for
+#: `real_window` and run at send.OTHER_HOST_WINDOW.
+NO_OTHER_HOST_WINDOW = 0.05
+
+
+@pytest.fixture
+def real_window():
+    """The tool listens its real OTHER_HOST_WINDOW before acting (tests of the refusal)."""
+    return send_tool.OTHER_HOST_WINDOW
+
+
+@pytest.fixture(autouse=True)
+def _short_listen(request, monkeypatch):
+    """No other host on the channel: listen NO_OTHER_HOST_WINDOW s, unless the test asks
+    for `real_window`."""
+    if "real_window" not in request.fixturenames:
+        monkeypatch.setattr(send_tool, "OTHER_HOST_WINDOW", NO_OTHER_HOST_WINDOW)
 
 
 class Listener:
@@ -52,17 +72,30 @@ class Listener:
         return self
 
     def __exit__(self, *exc) -> None:
-        time.sleep(0.05)  # frames in flight
         self._stop.set()
         self._thread.join()
+        # A virtual bus's send queues the frame for every other bus on the channel before
+        # it returns: what the tool sent is all in this queue by now.
+        while (f := self.bus.recv(0.0)) is not None:
+            self.frames.append(f)
         self.bus.shutdown()
 
     def send(self, node: int, msg) -> None:
         self.bus.send(CODEC.encode(node, msg))
 
+    def sent_torque(self, node: int):
+        """Predicate: a non-zero torque command to `node` has been seen (a hold is on)."""
+
+        def predicate() -> bool:
+            return any(
+                isinstance(m, SetInputTorque) and m.torque != 0.0 for m in self.commands(node)
+            )
+
+        return predicate
+
     def commands(self, node: int) -> list:
         out = []
-        for f in self.frames:
+        for f in list(self.frames):
             d = CODEC.decode(f)
             if d.node_id == node and isinstance(
                 d.msg, SetInputTorque | SetAxisState | SetControllerMode | Estop | ClearErrors
@@ -114,14 +147,22 @@ def wait_idle(plant_obj, timeout: float = 1.0) -> tuple[int, int]:
     return plant_obj.truth.axis_state
 
 
-def clear_all(channel: str) -> None:
+def clear_all(channel: str, sim) -> None:
+    """Clear both drives' errors and wait until the plant's emulators have."""
     with can.Bus(interface="virtual", channel=channel) as bus:
         for node in (0, 1):
             bus.send(CODEC.encode(node, ClearErrors()))
-    time.sleep(0.15)
+    assert wait_for(lambda: all(a.active_errors == 0 for a in sim.axes))
 
 
-def when(predicate, action, delay: float = 0.1, timeout: float = 10.0) -> threading.Thread:
+def wait_for(predicate, timeout: float = 5.0) -> bool:
+    end = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < end:
+        time.sleep(0.005)
+    return predicate()
+
+
+def when(predicate, action, delay: float = 0.0, timeout: float = 10.0) -> threading.Thread:
     """Run `action` `delay` s after `predicate()` first holds (in a thread)."""
 
     def target():
@@ -219,7 +260,8 @@ def test_torque_needs_a_duration(plant):  # noqa: F811
 def test_ctrl_c_during_torque_idles_the_drive(plant, capsys):  # noqa: F811
     channel, sim = plant
     with Listener(channel) as listener:
-        t = when(closed_loop(sim, 0), _thread.interrupt_main)
+        # Once the tool holds the torque (it sent one), not at a guess after arming.
+        t = when(listener.sent_torque(0), _thread.interrupt_main)
         status = send_torque(channel, "-n", "0", "--torque", "0.2", "--duration", "5")
         t.join()
     assert status == 130
@@ -232,7 +274,7 @@ def test_sigterm_during_hold_idles_the_drive(plant, capsys):  # noqa: F811
     channel, sim = plant
     previous = signal.getsignal(signal.SIGTERM)
     with Listener(channel) as listener:
-        t = when(closed_loop(sim, 1), lambda: os.kill(os.getpid(), signal.SIGTERM))
+        t = when(closed_loop(sim, 1), lambda: os.kill(os.getpid(), signal.SIGTERM), delay=0.1)
         status = main(
             ["send", "state", "--yes", *bus_args(channel), "-n", "1", "closed_loop", "--hold", "5"]
         )
@@ -256,7 +298,7 @@ def test_drive_that_disarms_during_torque_fails_the_command_and_is_idled(
 
     try:
         with Listener(channel) as listener:
-            t = when(closed_loop(sim, 0), drive_fault, delay=0.2)
+            t = when(listener.sent_torque(0), drive_fault)
             status = send_torque(channel, "-n", "0", "--torque", "0.2", "--duration", "3")
             t.join()
         err = capsys.readouterr().err
@@ -264,7 +306,7 @@ def test_drive_that_disarms_during_torque_fails_the_command_and_is_idled(
         assert "node 0 left closed loop" in err and "DRV_FAULT" in err
         assert_ends_idle(listener.commands(0))
     finally:
-        clear_all(channel)
+        clear_all(channel, sim)
 
 
 def test_closed_loop_state_needs_a_hold_and_ends_idle(plant, capsys):  # noqa: F811
@@ -413,7 +455,7 @@ def test_torque_on_a_drive_in_error_is_refused_by_the_drive(plant, capsys):  # n
     try:
         with Listener(channel) as listener:
             listener.send(0, Estop())
-            time.sleep(0.05)
+            assert wait_for(lambda: sim.axes[0].active_errors != 0)
             status = send_torque(channel, "-n", "0", "--torque", "0.2", "--duration", "1")
         err = capsys.readouterr().err
         assert status == 1
@@ -423,7 +465,7 @@ def test_torque_on_a_drive_in_error_is_refused_by_the_drive(plant, capsys):  # n
         assert_ends_idle(listener.commands(0))
         assert wait_idle(sim) == (1, 1)
     finally:
-        clear_all(channel)
+        clear_all(channel, sim)
 
 
 def write_config(tmp_path, channel: str, left_limit: float = 0.15) -> str:
@@ -573,7 +615,7 @@ def test_get_leaves_a_drive_another_host_armed_alone(plant, capsys):  # noqa: F8
     ],
     ids=lambda a: "-".join(a[:3:2]),
 )
-def test_a_drive_another_host_commands_is_refused(plant, capsys, argv):  # noqa: F811
+def test_a_drive_another_host_commands_is_refused(plant, capsys, argv, real_window):  # noqa: F811
     channel, sim = plant
     with OtherHost(channel), Listener(channel) as listener:
         assert wait_closed_loop(sim, 0)
@@ -587,7 +629,7 @@ def test_a_drive_another_host_commands_is_refused(plant, capsys, argv):  # noqa:
     assert tool_commands(listener, 0) == []
 
 
-def test_force_acts_on_a_drive_another_host_commands(plant, capsys):  # noqa: F811
+def test_force_acts_on_a_drive_another_host_commands(plant, capsys, real_window):  # noqa: F811
     channel, sim = plant
     with OtherHost(channel), Listener(channel) as listener:
         assert wait_closed_loop(sim, 0)
@@ -606,10 +648,10 @@ def test_estop_is_never_refused(plant, capsys):  # noqa: F811
             assert main(["send", "estop", *bus_args(channel), "-n", "0"]) == 0
             assert "errors ESTOP_REQUESTED" in capsys.readouterr().out
     finally:
-        clear_all(channel)
+        clear_all(channel, sim)
 
 
-def test_another_host_appearing_during_a_hold_stops_it(plant, capsys):  # noqa: F811
+def test_another_host_appearing_during_a_hold_stops_it(plant, capsys, real_window):  # noqa: F811
     """The tool holds node 0 at torque; another host starts commanding it: the tool stops,
     says why, and idles the axis it armed."""
     channel, sim = plant
@@ -618,9 +660,11 @@ def test_another_host_appearing_during_a_hold_stops_it(plant, capsys):  # noqa: 
         with can.Bus(interface="virtual", channel=channel) as bus:
             bus.send(CODEC.encode(0, SetInputTorque(0.0)))
 
-    t = when(closed_loop(sim, 0), intrude, delay=0.2)
-    status, listener = send_torque_heard(channel, "-n", "0", "--torque", "0.1", "--duration", "3")
-    t.join()
+    with Listener(channel) as listener:
+        # During the hold (the tool sent its torque), not during the arming before it.
+        t = when(listener.sent_torque(0), intrude)
+        status = send_torque(channel, "-n", "0", "--torque", "0.1", "--duration", "3")
+        t.join()
     err = capsys.readouterr().err
     assert status == 1
     assert "stopped: another host sent node 0 Set_Input_Torque" in err
