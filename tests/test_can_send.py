@@ -16,6 +16,7 @@ import time
 
 import can
 import pytest
+from conftest import wait_for
 from test_can_peer import fresh_channel, plant, scripted_drives  # noqa: F401  (fixture)
 
 import tools.candiag.send as send_tool
@@ -86,10 +87,17 @@ class Listener:
     def sent_torque(self, node: int):
         """Predicate: a non-zero torque command to `node` has been seen (a hold is on)."""
 
+        checked = 0
+
         def predicate() -> bool:
-            return any(
-                isinstance(m, SetInputTorque) and m.torque != 0.0 for m in self.commands(node)
-            )
+            nonlocal checked
+            new = self.frames[checked:]
+            checked += len(new)
+            for f in new:
+                d = CODEC.decode(f)
+                if d.node_id == node and isinstance(d.msg, SetInputTorque) and d.msg.torque != 0.0:
+                    return True
+            return False
 
         return predicate
 
@@ -153,13 +161,6 @@ def clear_all(channel: str, sim) -> None:
         for node in (0, 1):
             bus.send(CODEC.encode(node, ClearErrors()))
     assert wait_for(lambda: all(a.active_errors == 0 for a in sim.axes))
-
-
-def wait_for(predicate, timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while not predicate() and time.monotonic() < end:
-        time.sleep(0.005)
-    return predicate()
 
 
 def when(predicate, action, delay: float = 0.0, timeout: float = 10.0) -> threading.Thread:
