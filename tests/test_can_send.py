@@ -542,30 +542,40 @@ def test_axis_armed_first_is_fed_while_the_other_is_confirmed(capsys):
 
 
 class OtherHost:
-    """Another host (a running diffbotd, as far as the drive can tell): arms `node` and
-    feeds it zero torque every 10 ms until stopped."""
+    """Another host (a running diffbotd, as far as the drive can tell): clears `node`'s
+    errors and arms it, as diffbotd's start-up does, then feeds it zero torque every 10 ms
+    until stopped.
+
+    The start-up frames leave before __enter__ returns (before a Listener entered after
+    it starts): a watchdog expiry latched in an earlier test, when a loaded machine
+    starved the feeding thread past the drive's 0.2 s, must not keep every later test's
+    drive out of closed loop."""
 
     def __init__(self, channel: str, node: int = 0) -> None:
         self.channel = channel
         self.node = node
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
+        self._bus: can.BusABC | None = None
 
     def _run(self) -> None:
-        with can.Bus(interface="virtual", channel=self.channel) as bus:
-            bus.send(CODEC.encode(self.node, SetControllerMode(1, 1)))
-            bus.send(CODEC.encode(self.node, SetAxisState(int(AxisState.CLOSED_LOOP_CONTROL))))
-            while not self._stop.wait(0.01):
-                bus.send(CODEC.encode(self.node, SetInputTorque(0.0)))
-            bus.send(CODEC.encode(self.node, SetAxisState(int(AxisState.IDLE))))
+        bus = self._bus
+        while not self._stop.wait(0.01):
+            bus.send(CODEC.encode(self.node, SetInputTorque(0.0)))
+        bus.send(CODEC.encode(self.node, SetAxisState(int(AxisState.IDLE))))
 
     def __enter__(self) -> OtherHost:
+        self._bus = bus = can.Bus(interface="virtual", channel=self.channel)
+        bus.send(CODEC.encode(self.node, ClearErrors()))
+        bus.send(CODEC.encode(self.node, SetControllerMode(1, 1)))
+        bus.send(CODEC.encode(self.node, SetAxisState(int(AxisState.CLOSED_LOOP_CONTROL))))
         self._thread.start()
         return self
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
         self._thread.join()
+        self._bus.shutdown()
 
 
 def wait_closed_loop(sim, index: int, timeout: float = 5.0) -> bool:
