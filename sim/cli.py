@@ -137,7 +137,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="N",
         help="remote: each client's handler busy-polls its socket up to N us before "
         "blocking, and in lockstep steps the plant in that thread (no plant-thread "
-        "hand-off; for a VM whose idle cores halt; burns a core; default 0 = off)",
+        "hand-off; for a VM whose idle cores halt; burns a core; default 0 = off). In real "
+        "time a spin of many ms competes with the physics thread for the interpreter lock: "
+        "a --realtime run with 20000 lost its feedback in one of two quiet runs",
     )
     run = ap.add_argument_group("run")
     mode = run.add_mutually_exclusive_group()
