@@ -759,11 +759,12 @@ class DriveBus:
 
         Why: on a VM whose idle vCPUs halt, a blocking wake-up costs ~60 us median and
         ~300 us p99 (bench/handoff.py); a reader that polls has the frame within a few
-        us and keeps its core running into the cycle. (Measured on a loaded 2-core VM,
-        issue 14: the cycle's own CPU time did not drop with it, bench/loop.py
-        --rt-spin-us.) Each poll is a system call that releases the interpreter lock,
-        so the process's other threads run meanwhile; the core is busy up to 2 x `lead`
-        a period."""
+        us and keeps its core running into the cycle. No gain was shown on the 2-core
+        development VM (issue 14; ``bench/loop.py --only realtime --priority 50
+        --rt-spin-us 1000``, two quiet runs: latency median 0.31 / 0.40 ms, p99 1.09 /
+        0.68 ms, against 0.43 / 0.36 and 0.84 / 0.67 ms without). Each poll is a system
+        call that releases the interpreter lock, so the process's other threads run
+        meanwhile; the core is busy up to 2 x `lead` a period."""
         self._window = (due - lead, due + lead)
 
     def _recv_window(self, recv: Callable[[float], can.Message | None]) -> can.Message | None:
