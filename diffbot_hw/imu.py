@@ -40,6 +40,7 @@ import can
 
 from diffbot_hw.bus import DriveBus
 from diffbot_hw.odometry import GyroOdometryParams
+from diffbot_hw.protocol.frozen import fast_init
 from diffbot_hw.protocol.j1939_imu import (
     ALL_OK,
     ALL_VALID,
@@ -254,6 +255,7 @@ class ImuFault:
     time: float = math.nan
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ImuReading:
     """One good frame in {B}: body (x, y, z) [rad/s or m/s²], NaN where the mounting needs
@@ -271,6 +273,7 @@ class ImuReading:
         return self.time - (self.latency or 0.0)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ImuSample:
     """Consistent snapshot of the IMU: the latest good rate and acceleration readings (None
@@ -314,6 +317,7 @@ class ImuSample:
         return math.inf if self.accel is None else now - self.accel.time
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ImuCycle:
     """What one control cycle may use of the IMU (ImuNode.reading): yaw_rate [rad/s] and

@@ -57,6 +57,7 @@ from diffbot_hw.protocol.enums import (
     RebootAction,
     error_names,
 )
+from diffbot_hw.protocol.frozen import fast_init
 
 __all__ = [
     "Axis",
@@ -106,6 +107,7 @@ class VelocityCommand(NamedTuple):
     sent: bool
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class AxisSample:
     """What one axis had received by `time`, judged on receipt: the one input of a cycle.

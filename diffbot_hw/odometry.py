@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 from controller.accelerations import wrap_angle  # the one wrap to (-π, π]
+from diffbot_hw.protocol.frozen import fast_init
 
 __all__ = [
     "GyroOdometry",
@@ -40,6 +41,7 @@ def _sinc(u: float) -> float:
     return math.sin(u) / u
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Pose:
     """Pose of {B} in the world: x, y [m], heading α [rad] in (-π, π]."""
@@ -273,6 +275,7 @@ class GyroOdometryParams:
             raise ValueError(f"imu_position must be (x, y) finite, got {self.imu_position!r}")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class GyroOdometryState:
     """One GyroOdometry update.

@@ -26,6 +26,8 @@ from typing import Any, ClassVar, NamedTuple
 import can
 import cantools
 
+from diffbot_hw.protocol.frozen import fast_init
+
 __all__ = [
     "BusVoltageCurrent",
     "CanSimpleCodec",
@@ -141,6 +143,7 @@ class Version:
     )
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Heartbeat:
     """Cyclic axis status (drive → host). Errors are AxisError bits, state an AxisState."""
@@ -166,6 +169,7 @@ class Estop:
     SIGNALS: ClassVar[tuple[str, ...]] = ()
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class GetError:
     """Answer to a Get_Error RTR: active errors and disarm reason, both AxisError bits."""
@@ -185,6 +189,7 @@ class SetAxisState:
     SIGNALS: ClassVar[tuple[str, ...]] = ("Axis_Requested_State",)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class EncoderEstimates:
     """Encoder estimate at the motor: pos [rev], vel [rev/s] (drive → host, cyclic)."""
@@ -218,6 +223,7 @@ class SetInputPos:
     SIGNALS: ClassVar[tuple[str, ...]] = ("Input_Pos", "Vel_FF", "Torque_FF")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class SetInputVel:
     """Velocity setpoint [rev/s] with torque feed-forward [Nm] (host → drive)."""
@@ -228,6 +234,7 @@ class SetInputVel:
     SIGNALS: ClassVar[tuple[str, ...]] = ("Input_Vel", "Input_Torque_FF")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class SetInputTorque:
     """Torque setpoint at the motor [Nm] (host → drive)."""
@@ -304,6 +311,7 @@ class Reboot:
     SIGNALS: ClassVar[tuple[str, ...]] = ("Action",)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class BusVoltageCurrent:
     """DC bus voltage [V] and current [A] (answer to an RTR)."""
@@ -352,6 +360,7 @@ class SetVelGains:
     SIGNALS: ClassVar[tuple[str, ...]] = ("Vel_Gain", "Vel_Integrator_Gain")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Torques:
     """Torque target and estimate at the motor [Nm] (answer to an RTR)."""

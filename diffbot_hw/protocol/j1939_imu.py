@@ -35,6 +35,8 @@ from typing import NamedTuple
 import can
 import cantools
 
+from diffbot_hw.protocol.frozen import fast_init
+
 __all__ = [
     "DEFAULT_PRIORITY",
     "DEFAULT_SOURCE_ADDRESS",
@@ -125,6 +127,7 @@ class _Triad:
         return (self.x, self.y, self.z)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ImuRate(_Triad):
     """Angular rate about the sensor's x, y, z axes [rad/s] (ARI, PGN 61482)."""
@@ -134,6 +137,7 @@ class ImuRate(_Triad):
     TO_DBC = 180.0 / math.pi  # rad/s -> deg/s
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ImuAccel(_Triad):
     """Specific force along the sensor's x, y, z axes [m/s²] (ACCS, PGN 61485): what an
