@@ -330,48 +330,24 @@ class ImuCycle:
     fault: ImuFault | None
 
 
-_SAMPLE_SLOTS = ImuSample.__slots__
-_set = object.__setattr__
-
-
-def _evolve(s: ImuSample, **changes: Any) -> ImuSample:
-    """dataclasses.replace for the frozen, slotted ImuSample at a third of its cost (every
-    good IMU frame swaps in a new sample); every field is carried over, whatever they are."""
-    new = object.__new__(ImuSample)
-    for name in _SAMPLE_SLOTS:
-        _set(new, name, changes[name] if name in changes else getattr(s, name))
-    return new
-
-
 def _with_rate(s: ImuSample, reading: ImuReading) -> ImuSample:
-    """_evolve(s, rate=reading, rate_fault=None, rate_frames=s.rate_frames + 1), written
-    out: a good rate frame's sample (every cycle's). tests/test_imu_node.py checks both
-    against dataclasses.replace over every field, so a new field cannot be dropped."""
-    new = object.__new__(ImuSample)
-    _set(new, "rate", reading)
-    _set(new, "accel", s.accel)
-    _set(new, "rate_fault", None)
-    _set(new, "accel_fault", s.accel_fault)
-    _set(new, "rate_frames", s.rate_frames + 1)
-    _set(new, "accel_frames", s.accel_frames)
-    _set(new, "bad_frames", s.bad_frames)
-    _set(new, "latched", s.latched)
-    return new
+    """replace(s, rate=reading, rate_fault=None, rate_frames=s.rate_frames + 1), written
+    out (ImuSample's fast_init constructor, not replace's field walk): a good rate frame's
+    sample (every cycle's). tests/test_imu_node.py checks both against dataclasses.replace
+    over every field, so a new field cannot be dropped."""
+    return ImuSample(
+        reading, s.accel, None, s.accel_fault, s.rate_frames + 1, s.accel_frames,
+        s.bad_frames, s.latched,
+    )  # fmt: skip
 
 
 def _with_accel(s: ImuSample, reading: ImuReading) -> ImuSample:
-    """_evolve(s, accel=reading, accel_fault=None, accel_frames=s.accel_frames + 1),
+    """replace(s, accel=reading, accel_fault=None, accel_frames=s.accel_frames + 1),
     written out: a good acceleration frame's sample."""
-    new = object.__new__(ImuSample)
-    _set(new, "rate", s.rate)
-    _set(new, "accel", reading)
-    _set(new, "rate_fault", s.rate_fault)
-    _set(new, "accel_fault", None)
-    _set(new, "rate_frames", s.rate_frames)
-    _set(new, "accel_frames", s.accel_frames + 1)
-    _set(new, "bad_frames", s.bad_frames)
-    _set(new, "latched", s.latched)
-    return new
+    return ImuSample(
+        s.rate, reading, s.rate_fault, None, s.rate_frames, s.accel_frames + 1,
+        s.bad_frames, s.latched,
+    )  # fmt: skip
 
 
 def _usable(reading: ImuReading | None, i: int, now: float, timeout: float) -> float | None:

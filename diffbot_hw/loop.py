@@ -514,11 +514,11 @@ class ControlLoop:
         p = imu.params
         if not p.required:
             return None
-        who = f"IMU 0x{p.source_address:02X}"
         latched = imu.sample.latched
         if latched is not None:
             return Fault(
-                FaultKind.IMU_FAULT, -1, f"{who}: {latched.kind.value}: {latched.detail}",
+                FaultKind.IMU_FAULT, -1,
+                f"IMU 0x{p.source_address:02X}: {latched.kind.value}: {latched.detail}",
                 latched.time,
             )  # fmt: skip
         f = cyc.fault
@@ -528,7 +528,7 @@ class ControlLoop:
                 and now - (now if self._t_first is None else self._t_first) <= p.timeout
             ):
                 return None
-            return Fault(FaultKind.IMU_SILENT, -1, f"{who}: {f.detail}", now)
+            return Fault(FaultKind.IMU_SILENT, -1, f"IMU 0x{p.source_address:02X}: {f.detail}", now)
         return None
 
     def _note_imu(self, cyc: ImuCycle, t: float, now: float) -> None:

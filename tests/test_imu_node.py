@@ -229,11 +229,11 @@ def test_written_out_sample_swaps_carry_every_field() -> None:
         rate=reading(0.1),
         accel=reading(0.2),
         rate_fault=fault,
-        accel_fault=fault,
+        accel_fault=dataclasses.replace(fault, detail="y"),
         rate_frames=3,
         accel_frames=4,
         bad_frames=5,
-        latched=fault,
+        latched=dataclasses.replace(fault, detail="z"),  # three faults: a swap shows
     )
     assert all(getattr(s, n) != getattr(ImuSample(), n) for n in fields)
     new = reading(0.3)
