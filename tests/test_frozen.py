@@ -1,9 +1,11 @@
 """fast_init (diffbot_hw.protocol.frozen): each decorated class builds the same object as
 the dataclass's own __init__, with the same signature, and stays frozen."""
 
+import copy
 import dataclasses
 import inspect
 import itertools
+import pickle
 
 import pytest
 
@@ -53,6 +55,8 @@ def test_same_object_as_the_general_init(cls):
     assert _fields_of(cls(*req)) == _fields_of(_general(cls, *req))
     with pytest.raises(dataclasses.FrozenInstanceError):
         setattr(fast, fields[0].name, 0)
+    plain = cls(*range(len(fields)))  # picklable values: copies (e.g. to a sweep worker)
+    assert pickle.loads(pickle.dumps(plain)) == plain == copy.copy(plain)
 
 
 @pytest.mark.parametrize("cls", DECORATED, ids=lambda c: c.__name__)
