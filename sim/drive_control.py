@@ -319,26 +319,39 @@ class ThermalModel:
         self.params = params or ThermalParams()
         self.motor = self.params.ambient
         self.fet = self.params.ambient
+        # (dt, motor decay, FET decay): the step's exp(-dt/τ) factors, recomputed only when
+        # dt changes (every physics step runs this per axis and dt is fixed; the same floats)
+        self._decay = (math.nan, 0.0, 0.0)
 
     def step(self, current: float, phase_resistance: float, dt: float) -> None:
         p = self.params
+        decay = self._decay
+        if decay[0] != dt:
+            decay = self._decay = (
+                dt,
+                _decay(p.motor_time_constant, dt),
+                _decay(p.fet_time_constant, dt),
+            )
         i2 = current * current
         self.motor = _first_order(
-            self.motor,
-            p.ambient + p.motor_resistance * 1.5 * phase_resistance * i2,
-            p.motor_time_constant,
-            dt,
+            self.motor, p.ambient + p.motor_resistance * 1.5 * phase_resistance * i2, decay[1]
         )
         fet_rise = p.fet_resistance * p.fet_loss_per_amp2 * i2
-        self.fet = _first_order(self.fet, p.ambient + fet_rise, p.fet_time_constant, dt)
+        self.fet = _first_order(self.fet, p.ambient + fet_rise, decay[2])
 
     def reading(self) -> Temperature:
         """Get_Temperature: FET and motor temperature [°C]."""
         return Temperature(self.fet, self.motor)
 
 
-def _first_order(x: float, target: float, tau: float, dt: float) -> float:
-    return target + (x - target) * math.exp(-dt / tau)
+def _decay(tau: float, dt: float) -> float:
+    """The first-order lag's factor over a step of dt [s] with time constant tau [s]."""
+    return math.exp(-dt / tau)
+
+
+def _first_order(x: float, target: float, decay: float) -> float:
+    """x relaxed towards target over one step (decay = _decay(tau, dt)): exact integration."""
+    return target + (x - target) * decay
 
 
 def version(

@@ -72,7 +72,7 @@ from diffbot_hw.protocol.enums import AxisError, AxisState
 from sim.drive import DriveAxis
 from sim.faults import BusFaults, Disarm, EncoderFreeze, PayloadShift, TimedFaults
 from sim.imu import ImuEmulator
-from sim.robot import PayloadSpec, SimRobot, state_from_raw
+from sim.robot import PayloadSpec, SimRobot, state_fields
 from sim.scenario import SimConfig
 from sim.world import World
 
@@ -648,19 +648,8 @@ class Plant:
 
 def _truth_from_capture(capture: tuple) -> GroundTruth:
     t, raw, force, command, state = capture
-    s = state_from_raw(raw)
+    # state_fields, not state_from_raw: a BodyState built only to be copied cost ~2 us a cycle
+    x, y, heading, v, omega, lateral, _, wheel_speed, caster_angle, z = state_fields(raw)
     return GroundTruth(
-        t=t,
-        x=s.x,
-        y=s.y,
-        heading=s.heading,
-        v=s.v,
-        omega=s.omega,
-        lateral=s.lateral,
-        wheel_speed=s.wheel_speed,
-        wheel_force=force,
-        torque_command=command,
-        axis_state=state,
-        caster_angle=s.caster_angle,
-        z=s.z,
+        t, x, y, heading, v, omega, lateral, wheel_speed, force, command, state, caster_angle, z
     )

@@ -63,6 +63,7 @@ import numpy as np
 __all__ = [
     "BodyState",
     "SimRobot",
+    "state_fields",
     "state_from_raw",
     "CasterParams",
     "InertiaSummary",
@@ -642,8 +643,14 @@ class SimRobot:
 
 
 def state_from_raw(raw: tuple) -> BodyState:
-    """BodyState from `SimRobot.raw_state()`. Plain float arithmetic: this runs every
-    control cycle and numpy's per-call overhead would dominate it."""
+    """BodyState from `SimRobot.raw_state()`."""
+    return BodyState(*state_fields(raw))
+
+
+def state_fields(raw: tuple) -> tuple:
+    """BodyState's fields, in its order, from `SimRobot.raw_state()`: the plant's truth
+    snapshot takes them without building the BodyState. Plain float arithmetic: this runs
+    every control cycle and numpy's per-call overhead would dominate it."""
     ((cx, cy, cz), (qx, qy, qz, qw)), ((vx, vy, vz), (wx, wy, wz)), js, offset = raw
     # Rotation matrix of the base from its quaternion (columns: body x, y, z in world).
     r00 = 1 - 2 * (qy * qy + qz * qz)
@@ -665,15 +672,15 @@ def state_from_raw(raw: tuple) -> BodyState:
     uy = vy + wz * dx - wx * dz
     uz = vz + wx * dy - wy * dx
     swivel = js[2][0]
-    return BodyState(
-        x=cx + dx,
-        y=cy + dy,
-        heading=math.atan2(r10, r00),
-        v=r00 * ux + r10 * uy + r20 * uz,
-        omega=r02 * wx + r12 * wy + r22 * wz,
-        lateral=r01 * ux + r11 * uy + r21 * uz,
-        wheel_angle=(js[0][0], js[1][0]),
-        wheel_speed=(js[0][1], js[1][1]),
-        caster_angle=math.atan2(math.sin(swivel), math.cos(swivel)),
-        z=cz + dz,
+    return (
+        cx + dx,  # x
+        cy + dy,  # y
+        math.atan2(r10, r00),  # heading
+        r00 * ux + r10 * uy + r20 * uz,  # v
+        r02 * wx + r12 * wy + r22 * wz,  # omega
+        r01 * ux + r11 * uy + r21 * uz,  # lateral
+        (js[0][0], js[1][0]),  # wheel_angle
+        (js[0][1], js[1][1]),  # wheel_speed
+        math.atan2(math.sin(swivel), math.cos(swivel)),  # caster_angle
+        cz + dz,  # z
     )

@@ -268,6 +268,17 @@ def test_thermal_model_settles_at_the_static_rise_with_its_time_constant():
     assert reading.motor == model.motor and reading.fet > 20.0
 
 
+def test_thermal_model_integrates_exactly_when_the_step_changes():
+    # The model caches its exp(-dt/τ) factors per dt: a step of another length must use
+    # its own. Exact integration makes the split of the time irrelevant.
+    params = ThermalParams(ambient=20.0, motor_resistance=2.0, motor_time_constant=100.0)
+    model = ThermalModel(params)
+    for dt, n in ((1.0, 50), (0.5, 100), (2.0, 25)):
+        for _ in range(n):
+            model.step(10.0, 0.1, dt)
+    assert model.motor == pytest.approx(20.0 + 30.0 * (1 - math.exp(-150.0 / 100.0)), rel=1e-9)
+
+
 def test_version_answers_as_firmware_0_6_10():
     v = version()
     assert v.protocol_version == 2

@@ -13,7 +13,7 @@ from conftest import pybullet_floor
 from scipy.integrate import solve_ivp
 
 from sim.plant import Plant
-from sim.robot import PayloadSpec, RobotParams, SimRobot, build_urdf
+from sim.robot import PayloadSpec, RobotParams, SimRobot, build_urdf, state_from_raw
 from sim.scenario import SimConfig
 from sim.world import Obstacle, WorldParams
 
@@ -325,3 +325,21 @@ def test_free_caster_swings_round_to_trail_its_swivel():
         assert s.caster_angle == pytest.approx(math.atan2(s.omega * swivel_x, s.v), abs=0.05)
     finally:
         plant.close()
+
+
+def test_plant_truth_matches_the_body_state_of_its_capture():
+    # The truth snapshot takes state_fields without a BodyState (a cycle's hot path): it
+    # must agree field by field with the general state_from_raw of the same raw state.
+    from diffbot_hw.protocol.enums import AxisState
+
+    with Plant(SimConfig(), None) as plant:
+        for axis, torque in zip(plant.axes, (0.4, -0.1), strict=True):
+            axis.request_state(AxisState.CLOSED_LOOP_CONTROL, 0.0)
+            axis.input_torque = torque
+        for _ in range(30):
+            plant.cycle_lockstep()
+        truth = plant.truth
+        body = state_from_raw(plant._truth_cache[0][1])
+    assert truth.omega != 0.0 and truth.v != 0.0  # moving and turning: nothing trivially 0
+    for name in ("x", "y", "heading", "v", "omega", "lateral", "wheel_speed", "caster_angle", "z"):
+        assert getattr(truth, name) == getattr(body, name), name
