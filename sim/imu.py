@@ -188,28 +188,46 @@ class ImuEmulator:
 
     def measure(self, now: float, raw: tuple) -> ImuMeasurement:
         """Sample at `now` from `SimRobot.raw_state()` (advances noise, walk and the
-        acceleration's differencing window)."""
-        (_, q), (v, w), _, offset = raw
-        rot = _quat_matrix(q)
+        acceleration's differencing window).
+
+        Written out on local floats (the rotation, the mounting and the 3-vectors unpacked
+        once), not as calls of `_mul` / `_mul_t` on tuples: this runs every control cycle
+        and the calls, tuples and subscripts cost more than the arithmetic (~84k
+        instructions a sample against ~60k). Every product and sum is the one the matrix
+        helpers would form, in their order, so the floats are the same;
+        tests/test_sim_imu.py checks it against a reference written with the helpers."""
+        (_, q), ((vx, vy, vz), (wx, wy, wz)), _, offset = raw
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _quat_matrix(q)
+        p = self._p
         # COM -> sensor point in the world, and the point's velocity v + w x r.
-        d = (self._p[0] - offset[0], self._p[1] - offset[1], self._p[2] - offset[2])
-        r = _mul(rot, d)
-        wx, wy, wz = w
-        vp = (
-            v[0] + wy * r[2] - wz * r[1],
-            v[1] + wz * r[0] - wx * r[2],
-            v[2] + wx * r[1] - wy * r[0],
-        )
+        d0, d1, d2 = p[0] - offset[0], p[1] - offset[1], p[2] - offset[2]
+        rx = r00 * d0 + r01 * d1 + r02 * d2
+        ry = r10 * d0 + r11 * d1 + r12 * d2
+        rz = r20 * d0 + r21 * d1 + r22 * d2
+        px = vx + wy * rz - wz * ry
+        py = vy + wz * rx - wx * rz
+        pz = vz + wx * ry - wy * rx
         prev = self._prev
         if prev is None or now - prev[0] <= _EPS:
-            a = (0.0, 0.0, 0.0)
+            ax = ay = az = 0.0
         else:
             h = now - prev[0]
-            a = ((vp[0] - prev[1][0]) / h, (vp[1] - prev[1][1]) / h, (vp[2] - prev[1][2]) / h)
-        self._prev = (now, vp)
-        g = self._g
-        rate_body = _mul_t(rot, (wx, wy, wz))
-        accel_body = _mul_t(rot, (a[0] - g[0], a[1] - g[1], a[2] - g[2]))
+            ux, uy, uz = prev[1]
+            ax, ay, az = (px - ux) / h, (py - uy) / h, (pz - uz) / h
+        self._prev = (now, (px, py, pz))
+        gx, gy, gz = self._g
+        # R^T w and R^T (a - g): the truth in {B}
+        fx, fy, fz = ax - gx, ay - gy, az - gz
+        rate_body = (
+            r00 * wx + r10 * wy + r20 * wz,
+            r01 * wx + r11 * wy + r21 * wz,
+            r02 * wx + r12 * wy + r22 * wz,
+        )
+        accel_body = (
+            r00 * fx + r10 * fy + r20 * fz,
+            r01 * fx + r11 * fy + r21 * fz,
+            r02 * fx + r12 * fy + r22 * fz,
+        )
         while self._steps and self._steps[0].at <= now + _EPS:
             step = self._steps.pop(0)
             for k in range(3):
@@ -225,19 +243,26 @@ class ImuEmulator:
         for k in range(3):
             gb[k] += 0.0 + z() * wg if wg else 0.0
             ab[k] += 0.0 + z() * wa if wa else 0.0
-        rs = _mul(self._mt, rate_body)
-        fs = _mul(self._mt, accel_body)
-        # written out (x, y, z in order: the draws as the loop above takes them); a
-        # generator per triad cost more than the arithmetic
+        # M^T applied to the truth: the sensor's axes
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self._mt
+        bx, by, bz = rate_body
+        sx = m00 * bx + m01 * by + m02 * bz
+        sy = m10 * bx + m11 * by + m12 * bz
+        sz = m20 * bx + m21 * by + m22 * bz
+        bx, by, bz = accel_body
+        tx = m00 * bx + m01 * by + m02 * bz
+        ty = m10 * bx + m11 * by + m12 * bz
+        tz = m20 * bx + m21 * by + m22 * bz
+        # x, y, z in order: the draws as the loop above takes them
         rate = (
-            kg * rs[0] + gb[0] + (0.0 + z() * ng if ng else 0.0),
-            kg * rs[1] + gb[1] + (0.0 + z() * ng if ng else 0.0),
-            kg * rs[2] + gb[2] + (0.0 + z() * ng if ng else 0.0),
+            kg * sx + gb[0] + (0.0 + z() * ng if ng else 0.0),
+            kg * sy + gb[1] + (0.0 + z() * ng if ng else 0.0),
+            kg * sz + gb[2] + (0.0 + z() * ng if ng else 0.0),
         )
         accel = (
-            ka * fs[0] + ab[0] + (0.0 + z() * na if na else 0.0),
-            ka * fs[1] + ab[1] + (0.0 + z() * na if na else 0.0),
-            ka * fs[2] + ab[2] + (0.0 + z() * na if na else 0.0),
+            ka * tx + ab[0] + (0.0 + z() * na if na else 0.0),
+            ka * ty + ab[1] + (0.0 + z() * na if na else 0.0),
+            ka * tz + ab[2] + (0.0 + z() * na if na else 0.0),
         )
         m = ImuMeasurement(now, rate_body, accel_body, rate, accel)
         self.last = m
@@ -273,39 +298,24 @@ _TWO_PI = 2.0 * math.pi  # random.gauss's constant
 
 def _normals(rng: random.Random, n: int) -> list[float]:
     """n standard normal draws, exactly those n calls of rng.gauss(0.0, 1.0) would return
-    (Box-Muller pairs, the spare kept in rng.gauss_next), without n method calls."""
-    out = []
+    (Box-Muller pairs, cos first, the sin kept as the spare in rng.gauss_next), without n
+    method calls."""
     spare = rng.gauss_next
-    rng.gauss_next = None
+    out = []
+    if spare is not None and n:
+        out.append(spare)
+        spare = None
     uniform = rng.random
-    while len(out) < n:
-        if spare is not None:
-            out.append(spare)
-            spare = None
-            continue
+    log, sqrt, cos, sin = math.log, math.sqrt, math.cos, math.sin
+    for _ in range((n - len(out) + 1) // 2):
         x2pi = uniform() * _TWO_PI
-        g2rad = math.sqrt(-2.0 * math.log(1.0 - uniform()))
-        out.append(math.cos(x2pi) * g2rad)
-        spare = math.sin(x2pi) * g2rad
+        g2rad = sqrt(-2.0 * log(1.0 - uniform()))
+        out.append(cos(x2pi) * g2rad)
+        out.append(sin(x2pi) * g2rad)
+    if len(out) > n:  # an odd count: the last pair's sin waits for the next call
+        spare = out.pop()
     rng.gauss_next = spare
     return out
-
-
-def _mul(m, v) -> Vec3:
-    return (
-        m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
-        m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
-        m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2],
-    )
-
-
-def _mul_t(m, v) -> Vec3:
-    """m^T v."""
-    return (
-        m[0][0] * v[0] + m[1][0] * v[1] + m[2][0] * v[2],
-        m[0][1] * v[0] + m[1][1] * v[1] + m[2][1] * v[2],
-        m[0][2] * v[0] + m[1][2] * v[1] + m[2][2] * v[2],
-    )
 
 
 def _quat_matrix(q) -> tuple[Vec3, Vec3, Vec3]:

@@ -323,3 +323,85 @@ def test_emulator_noise_is_random_gauss_noise_in_the_documented_order():
         assert m.rate[2] == pytest.approx(kg * 0.2 + gb[2] + noise_g[2], abs=1e-12)
         assert m.rate[0] == pytest.approx(gb[0] + noise_g[0], abs=1e-12)
         assert m.accel[0] == pytest.approx(ab[0] + noise_a[0], abs=1e-9)
+
+
+def _mul(m, v):
+    return tuple(m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2] for i in range(3))
+
+
+def _mul_t(m, v):
+    return tuple(m[0][i] * v[0] + m[1][i] * v[1] + m[2][i] * v[2] for i in range(3))
+
+
+def _reference_measure(emu: ImuEmulator, now: float, raw: tuple):
+    """ImuEmulator.measure as matrix-helper calls on tuples (the general form of the
+    written-out hot path), acting on `emu`'s state and random stream."""
+    import random
+
+    from sim.imu import ImuMeasurement, _quat_matrix
+
+    (_, q), (v, w), _, offset = raw
+    rot = _quat_matrix(q)
+    d = tuple(emu._p[i] - offset[i] for i in range(3))
+    r = _mul(rot, d)
+    vp = (
+        v[0] + w[1] * r[2] - w[2] * r[1],
+        v[1] + w[2] * r[0] - w[0] * r[2],
+        v[2] + w[0] * r[1] - w[1] * r[0],
+    )
+    prev = emu._prev
+    if prev is None or now - prev[0] <= 1e-9:
+        a = (0.0, 0.0, 0.0)
+    else:
+        a = tuple((vp[i] - prev[1][i]) / (now - prev[0]) for i in range(3))
+    emu._prev = (now, vp)
+    rate_body = _mul_t(rot, w)
+    accel_body = _mul_t(rot, tuple(a[i] - emu._g[i] for i in range(3)))
+    while emu._steps and emu._steps[0].at <= now + 1e-9:
+        step = emu._steps.pop(0)
+        for k in range(3):
+            emu._gyro_bias[k] += step.gyro[k]
+            emu._accel_bias[k] += step.accel[k]
+    rng: random.Random = emu._rng
+    (wg, wa), (ng, na), (kg, ka) = emu._walk, emu._noise, emu._scale
+    gb, ab = emu._gyro_bias, emu._accel_bias
+    for k in range(3):
+        gb[k] += rng.gauss(0.0, wg) if wg else 0.0
+        ab[k] += rng.gauss(0.0, wa) if wa else 0.0
+    rs, fs = _mul(emu._mt, rate_body), _mul(emu._mt, accel_body)
+    rate = tuple(kg * rs[k] + gb[k] + (rng.gauss(0.0, ng) if ng else 0.0) for k in range(3))
+    accel = tuple(ka * fs[k] + ab[k] + (rng.gauss(0.0, na) if na else 0.0) for k in range(3))
+    return ImuMeasurement(now, rate_body, accel_body, rate, accel)
+
+
+@pytest.mark.parametrize("walk", [2e-5, 0.0])
+def test_written_out_measure_is_the_matrix_form_bit_for_bit(walk):
+    """ImuEmulator.measure (written out on local floats) against the same model as
+    matrix-helper calls with random.gauss: the same floats, exactly, sample by sample,
+    with a tilted mounting, bias steps, noise, and a walk or none (a skipped draw)."""
+    import random
+
+    cfg = ImuConfig(
+        seed=3,
+        mounting_rpy_deg=RPY,
+        position=(0.05, -0.02, 0.3),
+        gyro_bias_walk=walk,
+        bias_step=(ImuBiasStep(0.05, gyro=(0.01, 0.0, -0.02), accel=(0.0, 0.3, 0.0)),),
+    )
+    fast, ref = ImuEmulator(cfg, gravity=(0.1, -0.2, -9.8)), ImuEmulator(cfg, (0.1, -0.2, -9.8))
+    rnd = random.Random(11)
+    for k in range(40):
+        q = np.array([rnd.uniform(-1, 1) for _ in range(4)])
+        q /= np.linalg.norm(q)
+        raw = (
+            ((0.0, 0.0, 0.1), tuple(float(x) for x in q)),
+            (
+                tuple(rnd.uniform(-1, 1) for _ in range(3)),
+                tuple(rnd.uniform(-2, 2) for _ in range(3)),
+            ),
+            None,
+            (0.01, -0.003, 0.02),
+        )
+        now = k * 0.01 if k != 7 else 0.06  # once a repeated time: no differencing window
+        assert fast.measure(now, raw) == _reference_measure(ref, now, raw), k
+    assert fast._rng.random() == ref._rng.random()  # the streams end in step
