@@ -72,6 +72,7 @@ from diffbot_hw.protocol.enums import AxisError, AxisState
 from sim.drive import DriveAxis
 from sim.faults import BusFaults, Disarm, EncoderFreeze, PayloadShift, TimedFaults
 from sim.imu import ImuEmulator
+from sim.records import positional_builder
 from sim.robot import PayloadSpec, SimRobot, state_fields
 from sim.scenario import SimConfig
 from sim.world import World
@@ -646,10 +647,14 @@ class Plant:
         self.close()
 
 
+#: GroundTruth(*fields) without the frozen __init__'s per-field cost (sim/records.py)
+_ground_truth = positional_builder(GroundTruth)
+
+
 def _truth_from_capture(capture: tuple) -> GroundTruth:
     t, raw, force, command, state = capture
     # state_fields, not state_from_raw: a BodyState built only to be copied cost ~2 us a cycle
     x, y, heading, v, omega, lateral, _, wheel_speed, caster_angle, z = state_fields(raw)
-    return GroundTruth(
+    return _ground_truth(
         t, x, y, heading, v, omega, lateral, wheel_speed, force, command, state, caster_angle, z
     )
