@@ -653,7 +653,8 @@ _ground_truth = positional_builder(GroundTruth)
 
 def _truth_from_capture(capture: tuple) -> GroundTruth:
     t, raw, force, command, state = capture
-    # state_fields, not state_from_raw: a BodyState built only to be copied cost ~2 us a cycle
+    # state_fields, not state_from_raw: a BodyState built only to be copied cost ~26k
+    # instructions a cycle (callgrind; 64k -> 38k for this function)
     x, y, heading, v, omega, lateral, _, wheel_speed, caster_angle, z = state_fields(raw)
     return _ground_truth(
         t, x, y, heading, v, omega, lateral, wheel_speed, force, command, state, caster_angle, z
