@@ -72,7 +72,8 @@ from diffbot_hw.protocol.enums import AxisError, AxisState
 from sim.drive import DriveAxis
 from sim.faults import BusFaults, Disarm, EncoderFreeze, PayloadShift, TimedFaults
 from sim.imu import ImuEmulator
-from sim.robot import PayloadSpec, SimRobot, state_from_raw
+from sim.records import positional_builder
+from sim.robot import PayloadSpec, SimRobot, state_fields
 from sim.scenario import SimConfig
 from sim.world import World
 
@@ -646,21 +647,15 @@ class Plant:
         self.close()
 
 
+#: GroundTruth(*fields) without the frozen __init__'s per-field cost (sim/records.py)
+_ground_truth = positional_builder(GroundTruth)
+
+
 def _truth_from_capture(capture: tuple) -> GroundTruth:
     t, raw, force, command, state = capture
-    s = state_from_raw(raw)
-    return GroundTruth(
-        t=t,
-        x=s.x,
-        y=s.y,
-        heading=s.heading,
-        v=s.v,
-        omega=s.omega,
-        lateral=s.lateral,
-        wheel_speed=s.wheel_speed,
-        wheel_force=force,
-        torque_command=command,
-        axis_state=state,
-        caster_angle=s.caster_angle,
-        z=s.z,
+    # state_fields, not state_from_raw: a BodyState built only to be copied cost ~26k
+    # instructions a cycle (callgrind; 64k -> 38k for this function)
+    x, y, heading, v, omega, lateral, _, wheel_speed, caster_angle, z = state_fields(raw)
+    return _ground_truth(
+        t, x, y, heading, v, omega, lateral, wheel_speed, force, command, state, caster_angle, z
     )
