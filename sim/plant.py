@@ -69,10 +69,10 @@ from diffbot_hw.protocol.codec import (
     split_id,
 )
 from diffbot_hw.protocol.enums import AxisError, AxisState
+from diffbot_hw.protocol.frozen import fast_init
 from sim.drive import DriveAxis
 from sim.faults import BusFaults, Disarm, EncoderFreeze, PayloadShift, TimedFaults
 from sim.imu import ImuEmulator
-from sim.records import positional_builder
 from sim.robot import PayloadSpec, SimRobot, state_fields
 from sim.scenario import SimConfig
 from sim.world import World
@@ -86,7 +86,8 @@ log = logging.getLogger(__name__)
 HOLD_HEARTBEAT = 0.02
 
 
-@dataclass(frozen=True)
+@fast_init  # built every cycle (issue 14): diffbot_hw.protocol.frozen
+@dataclass(frozen=True, slots=True)
 class GroundTruth:
     """The robot as the simulator knows it, at simulated time t [s].
 
@@ -647,15 +648,11 @@ class Plant:
         self.close()
 
 
-#: GroundTruth(*fields) without the frozen __init__'s per-field cost (sim/records.py)
-_ground_truth = positional_builder(GroundTruth)
-
-
 def _truth_from_capture(capture: tuple) -> GroundTruth:
     t, raw, force, command, state = capture
     # state_fields, not state_from_raw: a BodyState built only to be copied cost ~26k
     # instructions a cycle (callgrind; 64k -> 38k for this function)
     x, y, heading, v, omega, lateral, _, wheel_speed, caster_angle, z = state_fields(raw)
-    return _ground_truth(
+    return GroundTruth(
         t, x, y, heading, v, omega, lateral, wheel_speed, force, command, state, caster_angle, z
     )
