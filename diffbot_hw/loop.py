@@ -498,12 +498,12 @@ class ControlLoop:
         feedback): which check runs first does not decide what the stop says."""
         opts = self.options
         enc, hb = opts.feedback_timeout, opts.heartbeat_timeout
-        faults = None
+        earliest = None
         for s in samples:
             f = s.judge(enc, hb)
-            if f is not None:
-                faults = [f] if faults is None else [*faults, f]
-        return None if faults is None else min(faults, key=lambda f: f.time)
+            if f is not None and (earliest is None or f.time < earliest.time):
+                earliest = f  # the first of equal times, as min() gave
+        return earliest
 
     def _judge_imu(self, cyc: ImuCycle, now: float) -> Fault | None:
         """A required IMU's fault: the first bad frame (latched on receipt, as an axis's),

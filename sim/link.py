@@ -48,15 +48,7 @@ class _HostBus(can.BusABC):
         # skip BusABC.recv's timing loop and logging (the same frames, in the same order).
         if self._filters is not None:
             return super().recv(timeout)
-        q = self._link._to_host
-        try:
-            if timeout is None:
-                return q.get()
-            if timeout <= 0:
-                return q.get_nowait()
-            return q.get(timeout=timeout)
-        except queue.Empty:
-            return None
+        return self._recv_internal(timeout)[0]
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
@@ -67,9 +59,6 @@ class _HostBus(can.BusABC):
             return self._link._to_host.get(timeout=timeout), False
         except queue.Empty:
             return None, False
-
-    def shutdown(self) -> None:
-        super().shutdown()
 
 
 class _PlantEnd:

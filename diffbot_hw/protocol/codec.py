@@ -608,10 +608,8 @@ class CanSimpleCodec:
             data = layout.message.encode(values, strict=False)
         elif data is None:
             data = b""
-        if not 0 <= node_id <= MAX_NODE_ID:
-            raise ValueError(f"node id {node_id} outside 0..{MAX_NODE_ID}")
         return can.Message(
-            arbitration_id=(node_id << _CMD_BITS) | (cmd & _CMD_MASK),
+            arbitration_id=arbitration_id(node_id, cmd),
             is_extended_id=False,
             data=data,
             dlc=len(data),
