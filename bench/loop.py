@@ -33,6 +33,7 @@ one process (>= 0.6 of physics only) and >= 20x across two.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import os
@@ -67,16 +68,36 @@ def remote_overrides(port: int, spin_us: int = 0, **loop) -> dict:
     return {"bus": bus, "loop": loop, "telemetry": {"csv": ""}}
 
 
+def _pin_process(pid: int, cpus: set[int]) -> None:
+    """Every thread of process `pid` onto `cpus` (sched_setaffinity takes one thread)."""
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(int(task.name), cpus)
+
+
 def realtime(
-    seconds: float, sync: str, out: Path, priority: int = 0, spin_us: int = 0, sim_spin_us: int = 0
+    seconds: float,
+    sync: str,
+    out: Path,
+    priority: int = 0,
+    spin_us: int = 0,
+    sim_spin_us: int = 0,
+    pinned: bool = False,
+    rehearse: bool = False,
 ) -> None:
     """One real-time run; `spin_us`: [loop] spin_us (the reader polls around each pair's
     due time, sync = feedback only); `sim_spin_us`: diffbot-sim --spin-us (the bridge's
     handler polls that long after each read: more than a period keeps it polling, so the
     daemon's torque send need not wake a blocked thread, a cost a robot's SocketCAN
-    send does not have)."""
+    send does not have); `pinned`: the daemon on the last core ([loop] cpus), the plant's
+    threads on the others, as a robot computer keeps its control core to itself;
+    `rehearse`: [loop] rehearse (with `spin_us`)."""
     port = free_port()
     sim = start_sim(port, "realtime", out / f"sim-realtime-{sync}.log", spin_us=sim_spin_us)
+    ncpu = os.cpu_count() or 1
+    cpus = [ncpu - 1] if pinned and ncpu > 1 else []
+    if cpus:
+        _pin_process(sim.pid, set(range(ncpu - 1)))
     try:
         cfg = load_config(
             CONFIG,
@@ -88,8 +109,12 @@ def realtime(
                     max_duration=seconds,
                     feedback_timeout=0.05,
                     priority=priority,
+                    cpus=cpus,
                 ),
-                {"path": {"laps": 100}, "loop": {"spin_us": spin_us if sync == "feedback" else 0}},
+                {
+                    "path": {"laps": 100},
+                    "loop": {"spin_us": spin_us if sync == "feedback" else 0, "rehearse": rehearse},
+                },
             ),
         )
         daemon = Daemon(cfg)
@@ -106,6 +131,8 @@ def realtime(
     s = loop.stats
     spin = f", [loop] spin_us = {spin_us}" if spin_us and sync == "feedback" else ""
     spin += f", diffbot-sim --spin-us {sim_spin_us}" if sim_spin_us else ""
+    spin += f", daemon on cpu {cpus[0]}, plant on the others" if cpus else ""
+    spin += ", [loop] rehearse" if rehearse else ""
     print(f"realtime, sync={sync}{spin}, {loop.cycles} cycles, stop: {result.reason.kind.value}")
     print("  " + s.jitter_summary().line("jitter  "))
     print("  " + s.latency_summary().line("latency "))
@@ -374,6 +401,19 @@ def main() -> int:
         help="real time: also run sync = feedback with diffbot-sim --spin-us N (N > 10000: "
         "the plant's bridge handler never blocks), interleaved",
     )  # fmt: skip
+    ap.add_argument(
+        "--rt-pinned", action="store_true",
+        help="real time: also run sync = feedback with the daemon pinned to the last core "
+        "([loop] cpus) and diffbot-sim to the others, interleaved",
+    )  # fmt: skip
+    ap.add_argument(
+        "--rt-rehearse", action="store_true",
+        help="real time: also run sync = feedback with [loop] rehearse and spin_us = "
+        "--rt-spin-us (default 1000), interleaved",
+    )  # fmt: skip
+    ap.add_argument(
+        "--rt-repeats", type=int, default=1, help="real time: interleaved repeats of each run"
+    )
     args = ap.parse_args()
     spin = sim_spin_us(CONFIG) if args.spin_us is None else args.spin_us
     logging.basicConfig(level=logging.WARNING)
@@ -382,12 +422,20 @@ def main() -> int:
     print(f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")
     if args.only != "lockstep":
         print("real time, targets: latency p99 <= 0.5 ms, jitter p99 <= 0.5 ms")
-        for sync in ("feedback", "timer"):
-            realtime(args.seconds, sync, out, args.priority)
-            if args.rt_spin_us and sync == "feedback":
-                realtime(args.seconds, sync, out, args.priority, args.rt_spin_us)
-            if args.rt_sim_spin_us and sync == "feedback":
-                realtime(args.seconds, sync, out, args.priority, 0, args.rt_sim_spin_us)
+        for _ in range(max(1, args.rt_repeats)):
+            for sync in ("feedback", "timer"):
+                realtime(args.seconds, sync, out, args.priority)
+                if sync != "feedback":
+                    continue
+                if args.rt_spin_us:
+                    realtime(args.seconds, sync, out, args.priority, args.rt_spin_us)
+                if args.rt_sim_spin_us:
+                    realtime(args.seconds, sync, out, args.priority, 0, args.rt_sim_spin_us)
+                if args.rt_pinned:
+                    realtime(args.seconds, sync, out, args.priority, pinned=True)
+                if args.rt_rehearse:
+                    spin = args.rt_spin_us or 1000
+                    realtime(args.seconds, sync, out, args.priority, spin, rehearse=True)
     if args.only != "realtime":
         lockstep_figures(args.lockstep_seconds, out, max(1, args.repeats), spin)
     return 0
