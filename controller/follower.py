@@ -35,6 +35,7 @@ Time. ``v_B,cl(t)`` is evaluated at ``t`` since the first :meth:`step`.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -590,6 +591,14 @@ class PathFollower(PathProgress):
             traction_right=t2,
             wheel_window=(lo1, hi1, lo2, hi2),
         )
+
+    def _twin(self) -> PathFollower:
+        # Attributes a step rebinds are the twin's own after copy.copy; the filter and
+        # the estimate history are changed in place, so the twin gets copies of them.
+        twin = copy.copy(self)
+        twin._ukf = self._ukf.copy()
+        twin._env_hist = self._env_hist.copy()
+        return twin
 
     def _safe_command(self, limits: WheelLimits) -> Command:
         """Zero force (clipped into the window) for a non-finite state or period."""

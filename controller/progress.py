@@ -4,8 +4,12 @@ followers (:class:`controller.follower.PathFollower`, the pure-pursuit baseline)
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from controller.path import BezierPath
+
+if TYPE_CHECKING:
+    from controller.follower import Command, RobotState, WheelLimits
 
 
 class PathProgress:
@@ -19,6 +23,20 @@ class PathProgress:
     """
 
     path: BezierPath
+
+    def rehearse(self, state: RobotState, limits: WheelLimits, dt: float) -> Command:
+        """:meth:`step` on a twin of this follower: the same code, path tables and
+        parameters run, and none of this follower's state changes (its next ``step`` gives
+        what it would have given without). The real-time loop rehearses each cycle a
+        little before its feedback is due (``[loop] rehearse``), so that the cycle finds
+        its code and data in the core's caches rather than in memory."""
+        return self._twin().step(state, limits, dt)  # type: ignore[attr-defined]
+
+    def _twin(self) -> PathProgress:
+        """A copy whose stepping leaves this follower unchanged: shared immutable parts
+        (path, parameters, plan), its own copy of everything a step changes in place.
+        Each follower says what that is."""
+        raise NotImplementedError
 
     def _reset_progress(self, start_s: float | None) -> None:
         """No target, laps or stop yet; the target will start at ``start_s`` [m] (wrapped

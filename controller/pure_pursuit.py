@@ -75,6 +75,7 @@ daemon: RMS 0.16 m, max 0.46 m, 66 % saturated, first lap 72 s).
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, fields, replace
 
@@ -432,6 +433,12 @@ class PurePursuitFollower(PathProgress):
             speed_left=speed_left,
             speed_right=speed_right,
         )
+
+    def _twin(self) -> PurePursuitFollower:
+        # the wheel PIs' integrators change in place; all else a step rebinds
+        twin = copy.copy(self)
+        twin._pi = tuple(copy.copy(pi) for pi in self._pi)
+        return twin
 
     def _safe_command(self, limits: WheelLimits) -> Command:
         """Zero force (clipped into the window) for a non-finite state or period; in

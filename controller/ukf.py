@@ -29,6 +29,7 @@ that the written-out filter does not need.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -199,6 +200,16 @@ class EnvironmentUKF:
         else:
             self._ukf.x = np.zeros(2)
             self._ukf.P = self._p_init * np.eye(2)
+
+    def copy(self) -> EnvironmentUKF:
+        """An independent filter in the same state: stepping either leaves the other as it
+        was (:meth:`controller.follower.PathFollower.rehearse`)."""
+        twin = copy.copy(self)
+        if self._scalar is not None:
+            twin._scalar = copy.copy(self._scalar)  # floats and tuples: a shallow copy is whole
+        else:
+            twin._ukf = copy.deepcopy(self._ukf)
+        return twin
 
     def set_estimate(self, tau_env: float, fx_env: float) -> None:
         """Put the estimate at ``(tau_env [Nm], f_x,env [N])``, covariance unchanged (the

@@ -540,7 +540,7 @@ class DriveBus:
         self._rx_failing = False
         self._closed = False
         # poll_from's window (time.monotonic() start, end), or None: block as usual
-        self._window: tuple[float, float] | None = None
+        self._window: tuple[float, float, Callable[[], None] | None] | None = None
 
     @classmethod
     def open(cls, config: BusConfig, **kwargs: Any) -> DriveBus:
@@ -750,7 +750,9 @@ class DriveBus:
 
     # ---- receive -------------------------------------------------------------------------
 
-    def poll_from(self, due: float, lead: float) -> None:
+    def poll_from(
+        self, due: float, lead: float, on_window: Callable[[], None] | None = None
+    ) -> None:
         """Have the reader busy-poll for frames from `lead` s before `due` (a
         time.monotonic() value: when the next frame the caller waits for is expected)
         until `lead` s after it, instead of blocking; before the window it blocks as
@@ -764,16 +766,24 @@ class DriveBus:
         --rt-spin-us 1000``, two quiet runs: latency median 0.31 / 0.40 ms, p99 1.09 /
         0.68 ms, against 0.43 / 0.36 and 0.84 / 0.67 ms without). Each poll is a system
         call that releases the interpreter lock, so the process's other threads run
-        meanwhile; the core is busy up to 2 x `lead` a period."""
-        self._window = (due - lead, due + lead)
+        meanwhile; the core is busy up to 2 x `lead` a period.
+
+        `on_window`, if given, is called once in the reader thread when the window
+        opens, before the polls (the loop's rehearsal, LoopOptions.rehearse); it must
+        not raise."""
+        self._window = (due - lead, due + lead, on_window)
 
     def _recv_window(self, recv: Callable[[float], can.Message | None]) -> can.Message | None:
         window = self._window
         assert window is not None
-        start, end = window
+        start, end, on_window = window
         now = time.monotonic()
         if now < start:
             return recv(min(start - now, self._poll))  # wakes for frames before it, too
+        if on_window is not None:
+            self._window = (start, end, None)
+            on_window()
+            now = time.monotonic()
         while now < end:
             frame = recv(0.0)
             if frame is not None:

@@ -180,6 +180,13 @@ class LoopOptions:
         "then blocks (a core kept awake for the cycle: DriveBus.poll_from); 0 = off. "
         "Lockstep spins with [bus] spin_us",
     )
+    rehearse: bool = spec(
+        False,
+        doc="real time, with spin_us: when the reader's poll window opens before each "
+        "encoder pair, it runs the latest cycle's controller step again on a twin of the "
+        "controller (PathFollower.rehearse: nothing of the controller changes), so that "
+        "the cycle finds its code and data in the core's caches (~0.2 ms of CPU a period)",
+    )
     max_duration: float = spec(
         0.0, min=0.0, doc="stop after this many seconds (after [imu] settle); 0 = no limit"
     )
@@ -204,6 +211,8 @@ class LoopOptions:
                 f"spin_us = {self.spin_us} needs sync = 'feedback' and clock = 'wall' "
                 f"(not {self.sync!r}, {self.clock!r}); lockstep spins with [bus] spin_us"
             )
+        if self.rehearse and not self.spin_us:
+            raise ValueError("rehearse needs spin_us > 0: it runs when the poll window opens")
 
     @property
     def period(self) -> float:
@@ -322,6 +331,8 @@ class ControlLoop:
         self._t_ctrl = 0.0
         self._total = 0.0
         self._last_pair = 0.0  # time.monotonic() of the latest inline cycle's start
+        # ([loop] rehearse) the latest cycle's controller inputs
+        self._rehearsal: tuple[RobotState, WheelLimits] | None = None
 
     # ---- trigger (bus reader thread) --------------------------------------------------
 
@@ -447,12 +458,32 @@ class ControlLoop:
                 # the next pair is due a period after this one arrived
                 poll_from = getattr(self.left.bus, "poll_from", None)
                 if poll_from is not None:
-                    poll_from(self._last_pair + self.options.period, spin * 1e-6)
+                    poll_from(
+                        self._last_pair + self.options.period,
+                        spin * 1e-6,
+                        self._rehearse if self.options.rehearse else None,
+                    )
         except BaseException as exc:  # re-raised by run(), as a cycle in it would
             self._error = exc
             reason = StopReason(StopKind.CONTROLLER_ERROR, repr(exc), self._t_ctrl)
         if reason is not None:
             self._finish(reason)
+
+    def _rehearse(self) -> None:
+        """``[loop] rehearse``, in the reader thread when the next pair's poll window opens
+        (no cycle is running): the latest cycle's controller step again, one period on,
+        on a twin of the controller. Its result is dropped; what it leaves behind is the
+        controller's code and tables in the core's caches for the cycle that follows."""
+        last = self._rehearsal
+        if last is None or self._reason is not None:
+            return
+        state, limits = last
+        period = self.options.period
+        try:
+            self.follower.rehearse(dataclasses.replace(state, t=state.t + period), limits, period)
+        except Exception:  # noqa: BLE001 - the cycle's own step reports a failing controller
+            log.debug("rehearsal failed", exc_info=True)
+            self._rehearsal = None
 
     def _run_timer(self) -> StopReason:
         opts = self.options
@@ -714,6 +745,7 @@ class ControlLoop:
         latency = t_sent - t_trigger
         self.stats.latency(latency)
         self.cycles += 1
+        self._rehearsal = (state, limits)
         self._last_cmd = cmd
         if not (sent_l.sent and sent_r.sent):
             which = ", ".join(

@@ -1,6 +1,7 @@
 """The real-time reader spin (``[loop] spin_us``, DriveBus.poll_from): the reader polls
 inside the window around the next pair's due time, blocks outside it, loses no frame
-either way; the loop opens a window after each cycle; the key is range-checked."""
+either way; the loop opens a window after each cycle; the key is range-checked. The
+rehearsal (``[loop] rehearse``) runs once when each window opens."""
 
 from __future__ import annotations
 
@@ -91,9 +92,9 @@ def test_the_loop_opens_a_window_after_each_cycle(tmp_path, monkeypatch):
     calls: list[tuple[float, float]] = []
     orig = DriveBus.poll_from
 
-    def poll_from(self, due, lead):
+    def poll_from(self, due, lead, on_window=None):
         calls.append((due, lead))
-        orig(self, due, lead)
+        orig(self, due, lead, on_window)
 
     monkeypatch.setattr(DriveBus, "poll_from", poll_from)
     out = run_in_process(tmp_path, sections={"loop": {"max_duration": 0.2, "spin_us": 800}})
@@ -127,3 +128,61 @@ def test_spin_us_needs_the_wall_clock_and_feedback_sync(table):
     with pytest.raises(ConfigError, match="spin_us"):
         from_table(LoopOptions, {"spin_us": 500, **table}, "loop")
     from_table(LoopOptions, table, "loop")  # fine without the spin
+
+
+def test_the_window_calls_its_hook_once_as_it_opens_and_keeps_every_frame():
+    channel = f"spin-{uuid.uuid4().hex[:8]}"
+    rec = _Recording(channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    got: list[float] = []
+    hooked: list[tuple[float, int]] = []
+    codec = C.CanSimpleCodec()
+    bus = DriveBus(rec, poll_interval=0.02)
+    bus.register(1, lambda decoded, t: got.append(decoded.msg.pos))
+    try:
+        bus.start()
+        opens = time.monotonic() + 0.05
+        bus.poll_from(opens + 0.03, 0.03, lambda: hooked.append((time.monotonic(), len(got))))
+        peer.send(codec.encode(1, C.EncoderEstimates(1.0, 0.0)))  # before the window
+        assert _wait(lambda: got == [1.0])
+        assert hooked == []
+        assert _wait(lambda: bus._window is None)  # the window opened, polled and closed
+        assert len(hooked) == 1, hooked
+        assert hooked[0][0] >= opens and hooked[0][1] == 1
+        peer.send(codec.encode(1, C.EncoderEstimates(2.0, 0.0)))
+        assert _wait(lambda: got == [1.0, 2.0])
+        assert len(hooked) == 1
+    finally:
+        bus.close()
+        peer.shutdown()
+
+
+def test_the_loop_rehearses_once_a_window(tmp_path, monkeypatch):
+    from controller.progress import PathProgress
+
+    rehearsed: list[float] = []
+    orig = PathProgress.rehearse
+
+    def rehearse(self, state, limits, dt):
+        rehearsed.append(state.t)
+        return orig(self, state, limits, dt)
+
+    monkeypatch.setattr(PathProgress, "rehearse", rehearse)
+    # a window of two periods opens as the cycle before ends, whenever the pairs come
+    loop_table = {"max_duration": 0.3, "spin_us": MAX_SPIN_US, "rehearse": True}
+    out = run_in_process(tmp_path, sections={"loop": loop_table})
+    assert out.result.reason is not None
+    assert out.result.reason.kind is StopKind.DURATION, out.result.reason
+    loop = out.result.loop
+    assert loop is not None and loop.cycles > 5
+    # one rehearsal per window (the cycle that stopped opens none), each one period
+    # past a driving cycle's control time
+    assert loop.cycles - 2 <= len(rehearsed) <= loop.cycles
+    assert len(set(rehearsed)) == len(rehearsed)
+    assert all(t > 0.0 for t in rehearsed)
+
+
+def test_rehearse_needs_the_spin():
+    with pytest.raises(ConfigError, match="rehearse"):
+        from_table(LoopOptions, {"rehearse": True}, "loop")
+    assert from_table(LoopOptions, {"rehearse": True, "spin_us": 500}, "loop").rehearse
