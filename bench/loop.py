@@ -147,6 +147,11 @@ def realtime(
             f"p99 {percentile(c, 99):.3f} ms; stall median {statistics.median(st):.3f} ms, "
             f"p99 {percentile(st, 99):.3f} ms"
         )
+    if rehearse:
+        print(
+            f"  rehearsals {loop.rehearsals}, {loop.rehearsals_late} still running when their "
+            "pair was due (that pair waited, unseen by the latency from its dispatch)"
+        )
     print(f"  late cycles {s.late}; daemon CPU share {100 * cpu / wall:.1f} % of one core")
 
 

@@ -462,6 +462,12 @@ class Daemon:
             log.info("%s", loop.stats.jitter_summary().line("jitter"))
             log.info("%s", loop.stats.latency_summary().line("latency"))
             log.info("late cycles: %d of %d", loop.stats.late, loop.stats.cycles)
+            if loop.options.rehearse:
+                log.info(
+                    "rehearsals: %d, %d of them still running when their pair was due",
+                    loop.rehearsals,
+                    loop.rehearsals_late,
+                )
         # The CSV writer forwards its records to the MCAP log: close it first.
         for closer, what in ((telemetry, "telemetry"), (can_log, "CAN log"), (fox, "MCAP log")):
             if closer is None:

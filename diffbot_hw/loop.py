@@ -331,8 +331,13 @@ class ControlLoop:
         self._t_ctrl = 0.0
         self._total = 0.0
         self._last_pair = 0.0  # time.monotonic() of the latest inline cycle's start
-        # ([loop] rehearse) the latest cycle's controller inputs
+        # ([loop] rehearse) the latest cycle's controller inputs, and when the next pair is due
         self._rehearsal: tuple[RobotState, WheelLimits] | None = None
+        self._due = 0.0
+        self.rehearsals = 0
+        #: rehearsals still running when their pair was due: a pair that arrived then
+        #: waited for it, and its latency, measured from its dispatch, does not show it
+        self.rehearsals_late = 0
 
     # ---- trigger (bus reader thread) --------------------------------------------------
 
@@ -458,8 +463,9 @@ class ControlLoop:
                 # the next pair is due a period after this one arrived
                 poll_from = getattr(self.left.bus, "poll_from", None)
                 if poll_from is not None:
+                    self._due = self._last_pair + self.options.period
                     poll_from(
-                        self._last_pair + self.options.period,
+                        self._due,
                         spin * 1e-6,
                         self._rehearse if self.options.rehearse else None,
                     )
@@ -484,6 +490,10 @@ class ControlLoop:
         except Exception:  # noqa: BLE001 - the cycle's own step reports a failing controller
             log.debug("rehearsal failed", exc_info=True)
             self._rehearsal = None
+            return
+        self.rehearsals += 1
+        if time.monotonic() > self._due:
+            self.rehearsals_late += 1
 
     def _run_timer(self) -> StopReason:
         opts = self.options

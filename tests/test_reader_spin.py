@@ -180,6 +180,8 @@ def test_the_loop_rehearses_once_a_window(tmp_path, monkeypatch):
     assert loop.cycles - 2 <= len(rehearsed) <= loop.cycles
     assert len(set(rehearsed)) == len(rehearsed)
     assert all(t > 0.0 for t in rehearsed)
+    assert loop.rehearsals == len(rehearsed)
+    assert 0 <= loop.rehearsals_late <= loop.rehearsals
 
 
 def test_rehearse_needs_the_spin():
