@@ -22,8 +22,8 @@ Two rules:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 __all__ = [
     "FeasibilityCase",
@@ -47,9 +47,12 @@ class FeasibilityCase(Enum):
     SATURATED = "saturated"  # feasibility switched off: plain per-wheel clamp (Fig. 8 ablation)
 
 
-@dataclass(frozen=True)
-class Window:
-    """A rectangle of wheel forces ``[lo1, hi1] x [lo2, hi2]`` [N]; wheel 1 is left."""
+class Window(NamedTuple):
+    """A rectangle of wheel forces ``[lo1, hi1] x [lo2, hi2]`` [N]; wheel 1 is left.
+
+    This and :class:`Feasible` are named tuples (immutable, like the frozen dataclasses
+    they were) because every control cycle builds one of each: a tuple allocation costs
+    about a third of a frozen dataclass's per-field ``object.__setattr__`` (issue 14)."""
 
     lo1: float
     hi1: float
@@ -60,8 +63,7 @@ class Window:
         return self.lo1 - tol <= f1 <= self.hi1 + tol and self.lo2 - tol <= f2 <= self.hi2 + tol
 
 
-@dataclass(frozen=True)
-class Feasible:
+class Feasible(NamedTuple):
     """Result of :func:`fit_forces`: the feasible low-priority forces and how they came to be.
 
     ``scale`` is ``k`` of ``k p`` (1 when inside, NaN for the no-intersection fallback).

@@ -63,14 +63,19 @@ from controller.ukf import EnvironmentUKF
 __all__ = ["RobotState", "WheelLimits", "Command", "PathFollower", "safe_command"]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class RobotState:
     """Measured robot state: time ``t`` [s], pose of {B} ``(x, y)`` [m] and ``heading`` [rad]
     in {G}, forward speed ``v`` [m/s] and yaw rate ``omega`` [rad/s].
 
     ``slip``: a wheel slips (the estimator's judgement, e.g. wheels against a gyro). The
     measured accelerations of III.H are then not the body's, so the UKF's update with the
-    interval ending or starting in such a state is skipped and the estimate held."""
+    interval ending or starting in such a state is skipped and the estimate held.
+
+    Slotted and not frozen, as :class:`WheelLimits` and :class:`Command`: the loop builds
+    one each cycle, and a frozen dataclass's ``object.__setattr__`` per field costs
+    about four times the plain slot stores (issue 14). The follower keeps copies of the
+    values it needs, never the object, so a caller may reuse one."""
 
     t: float
     x: float
@@ -81,10 +86,11 @@ class RobotState:
     slip: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class WheelLimits:
     """Available wheel force windows [N] at the current wheel speeds (eq. 33, from the
-    driver's torque model). Left is wheel 1 (``y > 0``)."""
+    driver's torque model). Left is wheel 1 (``y > 0``). Checked at construction: finite,
+    ``lo <= hi`` (slotted and not frozen: see :class:`RobotState`)."""
 
     left_lo: float
     left_hi: float
@@ -92,11 +98,12 @@ class WheelLimits:
     right_hi: float
 
     def __post_init__(self) -> None:
-        vals = (self.left_lo, self.left_hi, self.right_lo, self.right_hi)
-        if not all(math.isfinite(v) for v in vals):
-            raise ValueError(f"wheel limits must be finite, got {vals}")
-        if self.left_lo > self.left_hi or self.right_lo > self.right_hi:
-            raise ValueError(f"wheel limits need lo <= hi, got {vals}")
+        lo1, hi1, lo2, hi2 = self.left_lo, self.left_hi, self.right_lo, self.right_hi
+        isfinite = math.isfinite
+        if not (isfinite(lo1) and isfinite(hi1) and isfinite(lo2) and isfinite(hi2)):
+            raise ValueError(f"wheel limits must be finite, got {(lo1, hi1, lo2, hi2)}")
+        if lo1 > hi1 or lo2 > hi2:
+            raise ValueError(f"wheel limits need lo <= hi, got {(lo1, hi1, lo2, hi2)}")
 
 
 @dataclass(slots=True)
@@ -259,7 +266,8 @@ class PathFollower(PathProgress):
             raise ValueError(f"start_s must be finite, got {start_s!r}")
         self._reset_progress(start_s)
         self._v_t = 0.0
-        self._prev: RobotState | None = None
+        # (t, v, omega, slip) of the last cycle's state: values, not the caller's object
+        self._prev: tuple[float, float, float, bool] | None = None
         self._prev_cl = (0.0, 0.0)  # (tau, f_x) commanded in the last cycle
         self._zf: tuple[float, float] | None = None  # filtered measurement
         self._acc = (0.0, 0.0)  # (alpha_ddot, a) measured over the last cycle
@@ -383,46 +391,48 @@ class PathFollower(PathProgress):
             s = length
         self._s = s
 
-    def _update_environment(self, state: RobotState) -> None:
+    def _update_environment(self, t: float, v: float, w: float, slip: bool) -> None:
+        """Step 9 (III.H) for the interval that ends in the state at ``t`` [s] with speeds
+        ``v`` [m/s], ``w`` [rad/s] and its ``slip`` flag."""
         prev = self._prev
         if prev is None:
             return
-        h = state.t - prev.t
+        t_prev, v_prev, w_prev, slip_prev = prev
+        h = t - t_prev
         if not h > 0.0:
             return
-        if state.slip or prev.slip:
+        if slip or slip_prev:
             # A slipping wheel's speed is not the body's: (v, ω) differences would feed
             # the UKF accelerations that never happened (1000 N m swings on the plant).
             # Neither the filtered measurement nor the estimate takes this interval.
-            if state.slip and not prev.slip:
-                self._rewind_environment(state.t)
+            if slip and not slip_prev:
+                self._rewind_environment(t)
             return
         inertia = self._inertia
-        z0 = (state.omega - prev.omega) / h
-        z1 = (state.v - prev.v) / h
-        bt, bx, by = bias_force_scalar(
-            0.5 * (state.v + prev.v), 0.5 * (state.omega + prev.omega), inertia
-        )
-        u = (self._prev_cl[0] - bt, self._prev_cl[1] - bx, -by)
-        tau_f = self.params.accel_filter_tau
-        if tau_f > 0.0 and self._zf is not None and self._uf is not None:
+        z0 = (w - w_prev) / h
+        z1 = (v - v_prev) / h
+        bt, bx, by = bias_force_scalar(0.5 * (v + v_prev), 0.5 * (w + w_prev), inertia)
+        u0, u1 = self._prev_cl
+        u0, u1, u2 = u0 - bt, u1 - bx, -by
+        p = self.params
+        tau_f = p.accel_filter_tau
+        zf, uf = self._zf, self._uf
+        if tau_f > 0.0 and zf is not None and uf is not None:
             beta = h / (tau_f + h)
-            zf, uf = self._zf, self._uf
             z0 = zf[0] + beta * (z0 - zf[0])
             z1 = zf[1] + beta * (z1 - zf[1])
-            u = (
-                uf[0] + beta * (u[0] - uf[0]),
-                uf[1] + beta * (u[1] - uf[1]),
-                uf[2] + beta * (u[2] - uf[2]),
-            )
-        self._zf, self._uf = (z0, z1), u
+            u0 = uf[0] + beta * (u0 - uf[0])
+            u1 = uf[1] + beta * (u1 - uf[1])
+            u2 = uf[2] + beta * (u2 - uf[2])
+        self._zf, self._uf = (z0, z1), (u0, u1, u2)
         if not (math.isfinite(z0) and math.isfinite(z1)):
             return
-        self._env = self._ukf.step(z0, z1, u[0], u[1], u[2], inertia)
-        if self.params.slip_rewind > 0.0:
+        self._env = env = self._ukf.step(z0, z1, u0, u1, u2, inertia)
+        rewind = p.slip_rewind
+        if rewind > 0.0:
             hist = self._env_hist
-            hist.append((state.t, self._env))
-            while len(hist) > 1 and hist[1][0] <= state.t - self.params.slip_rewind:
+            hist.append((t, env))
+            while len(hist) > 1 and hist[1][0] <= t - rewind:
                 hist.popleft()
 
     def _rewind_environment(self, t: float) -> None:
@@ -449,51 +459,55 @@ class PathFollower(PathProgress):
         """One control cycle (steps 1-9); ``dt`` [s] is the control period."""
         p = self.params
         inertia = self._inertia
+        t, xb, yb, ab, v, w = state.t, state.x, state.y, state.heading, state.v, state.omega
         isfinite = math.isfinite
         if not (
-            isfinite(state.t)
-            and isfinite(state.x)
-            and isfinite(state.y)
-            and isfinite(state.heading)
-            and isfinite(state.v)
-            and isfinite(state.omega)
+            isfinite(t)
+            and isfinite(xb)
+            and isfinite(yb)
+            and isfinite(ab)
+            and isfinite(v)
+            and isfinite(w)
             and isfinite(dt)
             and dt > 0.0
         ):
             return self._safe_command(limits)
 
         # Step 1 (III.A)
+        path = self.path
         self._advance_target(state, dt)
         s = self._s
         assert s is not None
-        pt = self.path.at(s)
+        pt = path.at(s)
+        x_t, y_t, alpha_t = pt.x, pt.y, pt.alpha
         prev = self._prev
-        if prev is not None and state.t > prev.t:
-            h = state.t - prev.t
-            self._acc = ((state.omega - prev.omega) / h, (state.v - prev.v) / h)
+        if prev is not None and t > prev[0]:
+            h = t - prev[0]
+            self._acc = ((w - prev[2]) / h, (v - prev[1]) / h)
         # Step 9 of the previous cycle (III.H): its measurement is available now.
         if p.estimate_environment:
-            self._update_environment(state)
-        tau_env, fx_env = self._env if p.estimate_environment else (0.0, 0.0)
+            self._update_environment(t, v, w, state.slip)
+            tau_env, fx_env = self._env
+        else:
+            tau_env = fx_env = 0.0
 
-        xb, yb, ab, v, w = state.x, state.y, state.heading, state.v, state.omega
         L = p.L
-        ca, sa = math.cos(pt.alpha), math.sin(pt.alpha)
+        ca, sa = math.cos(alpha_t), math.sin(alpha_t)
         cb, sb = math.cos(ab), math.sin(ab)
-        x_h, y_h = pt.x + L * ca, pt.y + L * sa  # eq. (11)
+        x_h, y_h = x_t + L * ca, y_t + L * sa  # eq. (11)
         x_c, y_c = xb + L * cb, yb + L * sb  # eq. (12)
 
         # Step 2 (III.B, eqs. 9-10)
         hxc = (x_c - x_h) * ca + (y_c - y_h) * sa
         v_t = target_speed(v, hxc, p.k_tv)
-        at_end = not self.path.closed and s >= self.path.length
+        at_end = not path.closed and s >= path.length
         if at_end:
             v_t = 0.0
         self._v_t = v_t
 
         # Step 3 (III.D)
-        dist = math.hypot(xb - pt.x, yb - pt.y)
-        v_cl = 0.0 if at_end else p.speed(state.t - self._t0)
+        dist = math.hypot(xb - x_t, yb - y_t)
+        v_cl = 0.0 if at_end else p.speed(t - self._t0)
         if self._stop_at is not None:
             # The robot is hxc [m] ahead of the target along the path (eq. 10): stop it,
             # not the target, at the end.
@@ -503,14 +517,13 @@ class PathFollower(PathProgress):
             s_robot = s + hxc + (v if v > 0.0 else 0.0) * p.speed_preview
             v_cl, v_limit = self._capped_speed(v_cl, s_robot, v)
         a_vc = forward_accel_command(v_cl, v, p.a_max, p.k_bv)
-        add_lp, a_lp = low_priority(a_vc, pt.c, dist)
+        c_t = pt.c
+        add_lp, a_lp = low_priority(a_vc, c_t, dist)
 
         # Step 4 (III.E)
         add_cc = curvature_change_accel(pt.dc, v, dist)
         a_trgt = orientation_target(xb, yb, x_h, y_h)
-        rate = orientation_target_rate(
-            xb, yb, ab, v, x_h, y_h, pt.dx, pt.dy, pt.c, pt.alpha, v_t, L
-        )
+        rate = orientation_target_rate(xb, yb, ab, v, x_h, y_h, pt.dx, pt.dy, c_t, alpha_t, v_t, L)
         add_ec = orientation_spring(ab, w, a_trgt, rate, p.K_c, p.K_K, p.K_M)
         add_hp = add_cc + add_ec
 
@@ -538,7 +551,8 @@ class PathFollower(PathProgress):
             if p.load_acceleration == "measured":
                 add_m, a_m = self._acc
             else:
-                add_m, a_m = delivered_acceleration(*self._prev_cl, v, w, li)
+                tau_cl, fx_cl = self._prev_cl
+                add_m, a_m = delivered_acceleration(tau_cl, fx_cl, v, w, li)
             w2 = w * w
             a_x = a_m - add_m * yo_l - w2 * xo
             a_y = add_m * xo + w * v - w2 * yo_l
@@ -551,9 +565,8 @@ class PathFollower(PathProgress):
 
         # Step 8 (eqs. 29-31)
         if p.feasibility:
-            fit = fit_forces(f1_lp, f2_lp, window, p.feasibility_rule)
-            f1, f2 = f1_hp + fit.f1, f2_hp + fit.f2
-            case, scale = fit.case, fit.scale
+            fit_1, fit_2, scale, case = fit_forces(f1_lp, f2_lp, window, p.feasibility_rule)
+            f1, f2 = f1_hp + fit_1, f2_hp + fit_2
         else:
             f1, f2 = f1_hp + f1_lp, f2_hp + f2_lp
             case = (
@@ -562,33 +575,37 @@ class PathFollower(PathProgress):
                 else FeasibilityCase.SATURATED
             )
             scale = 1.0
-        if not (math.isfinite(f1) and math.isfinite(f2)):
+        if not (isfinite(f1) and isfinite(f2)):
             f1 = f2 = 0.0
         f1, f2 = saturate(f1, f2, lo1, hi1, lo2, hi2)
         self._prev_cl = resultant(f1, f2, y1, y2)
-        self._prev = state
+        self._prev = (t, v, w, state.slip)
 
-        return Command.toward(
-            pt,
-            s,
-            ab,
-            f_left=f1,
-            f_right=f2,
-            v_t=v_t,
-            v_cmd=v_cl,
-            position_error=dist,
-            tau_env=tau_env,
-            fx_env=fx_env,
-            case=case,
-            window=window,
-            scale=scale,
-            laps=self._laps,
-            v_limit=v_limit,
-            load_left=n1,
-            load_right=n2,
-            traction_left=t1,
-            traction_right=t2,
-            wheel_window=(lo1, hi1, lo2, hi2),
+        # Positional, in Command's field order (a keyword call of its 22 fields cost
+        # three times as much, issue 14); test_follower checks each field.
+        return Command(
+            f1,  # f_left
+            f2,  # f_right
+            x_t,  # target_x
+            y_t,  # target_y
+            alpha_t,  # target_heading
+            s,  # s
+            v_t,  # v_t
+            v_cl,  # v_cmd
+            dist,  # position_error
+            wrap_angle(ab - alpha_t),  # heading_error
+            tau_env,  # tau_env
+            fx_env,  # fx_env
+            case,  # case
+            window,  # window
+            scale,  # scale
+            self._laps,  # laps
+            v_limit,  # v_limit
+            n1,  # load_left
+            n2,  # load_right
+            t1,  # traction_left
+            t2,  # traction_right
+            (lo1, hi1, lo2, hi2),  # wheel_window
         )
 
     def _safe_command(self, limits: WheelLimits) -> Command:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -44,6 +43,10 @@ class Inertia:
 
     m: mass [kg]; I_o: rotational inertia about the centre of mass [kg m^2];
     x_o, y_o: centre of mass in {B} [m]. Defaults are Table I of the paper.
+
+    Derived at construction (attributes, not fields): ``I_b = I_o + m (x_o^2 + y_o^2)``
+    [kg m^2], the rotational inertia about {B} (eq. 4), and ``I_axle = I_o + m x_o^2``
+    [kg m^2], the effective yaw inertia under the no-slip constraint.
     """
 
     m: float = 70.0
@@ -59,16 +62,11 @@ class Inertia:
             raise ValueError(f"Inertia.m must be > 0 kg, got {self.m!r}")
         if self.I_o <= 0.0:
             raise ValueError(f"Inertia.I_o must be > 0 kg m^2, got {self.I_o!r}")
-
-    @cached_property
-    def I_b(self) -> float:
-        """Rotational inertia about {B}: ``I_o + m (x_o^2 + y_o^2)`` [kg m^2] (eq. 4)."""
-        return self.I_o + self.m * (self.x_o * self.x_o + self.y_o * self.y_o)
-
-    @cached_property
-    def I_axle(self) -> float:
-        """``I_o + m x_o^2``: the effective yaw inertia under the no-slip constraint."""
-        return self.I_o + self.m * self.x_o * self.x_o
+        # Derived once here, not as cached properties (each read of one cost four of a
+        # plain attribute; the UKF reads I_axle five times a cycle).
+        m, x, y = self.m, self.x_o, self.y_o
+        object.__setattr__(self, "I_b", self.I_o + m * (x * x + y * y))
+        object.__setattr__(self, "I_axle", self.I_o + m * x * x)
 
 
 TABLE_I_INERTIA = Inertia()

@@ -90,35 +90,69 @@ class _ScalarUKF2:
 
     def step(self, z0, z1, u_tau, u_fx, u_fy, inertia) -> None:
         q, g, hx = self.q, self.gamma2, self.hx
+        wm0, wc0, wi = self.wm0, self.wc0, self.wi
         p00, p01, p10, p11 = self.p
         p00 += q
         p11 += q
         r, c, t = _chol2(g * p00, g * p01, g * p11)
         x0, x1 = self.x0, self.x1
-        pts = ((x0, x1), (x0 + r, x1 + c), (x0, x1 + t), (x0 - r, x1 - c), (x0, x1 - t))
-        hs = [hx(a, b, u_tau, u_fx, u_fy, inertia) for a, b in pts]
-        wm0, wc0, wi = self.wm0, self.wc0, self.wi
-        h0 = hs[0]
-        m0 = wm0 * h0[0]
-        m1 = wm0 * h0[1]
-        for h in hs[1:]:
-            m0 += wi * h[0]
-            m1 += wi * h[1]
-        s00 = s01 = s11 = 0.0
-        c00 = c01 = c10 = c11 = 0.0
-        for k in range(5):
-            w = wc0 if k == 0 else wi
-            d0 = hs[k][0] - m0
-            d1 = hs[k][1] - m1
-            e0 = pts[k][0] - x0
-            e1 = pts[k][1] - x1
-            s00 += w * d0 * d0
-            s01 += w * d0 * d1
-            s11 += w * d1 * d1
-            c00 += w * e0 * d0
-            c01 += w * e0 * d1
-            c10 += w * e1 * d0
-            c11 += w * e1 * d1
+        # Sigma points chi_0..chi_4: x, then x plus and minus the columns of
+        # sqrt((n + lambda) P), written out with their images z_k = G(chi_k).
+        a1, b1 = x0 + r, x1 + c
+        a2, b2 = x0, x1 + t
+        a3, b3 = x0 - r, x1 - c
+        a4, b4 = x0, x1 - t
+        h00, h01 = hx(x0, x1, u_tau, u_fx, u_fy, inertia)
+        h10, h11 = hx(a1, b1, u_tau, u_fx, u_fy, inertia)
+        h20, h21 = hx(a2, b2, u_tau, u_fx, u_fy, inertia)
+        h30, h31 = hx(a3, b3, u_tau, u_fx, u_fy, inertia)
+        h40, h41 = hx(a4, b4, u_tau, u_fx, u_fy, inertia)
+        # z_hat = sum W^m_k z_k, summed in point order as filterpy does
+        m0 = wm0 * h00 + wi * h10 + wi * h20 + wi * h30 + wi * h40
+        m1 = wm0 * h01 + wi * h11 + wi * h21 + wi * h31 + wi * h41
+        # deviations z_k - z_hat (d) and chi_k - x (e)
+        d00, d01 = h00 - m0, h01 - m1
+        d10, d11 = h10 - m0, h11 - m1
+        d20, d21 = h20 - m0, h21 - m1
+        d30, d31 = h30 - m0, h31 - m1
+        d40, d41 = h40 - m0, h41 - m1
+        # chi_k - x: exactly zero for chi_0 and, in the first coordinate, for chi_2 and
+        # chi_4 (x is finite: a non-finite estimate is reset); those terms add 0.0 and
+        # are left out of P_xz below
+        e10, e11 = a1 - x0, b1 - x1
+        e21 = b2 - x1
+        e30, e31 = a3 - x0, b3 - x1
+        e41 = b4 - x1
+        # S = sum W^c_k d_k d_k^T + R and P_xz = sum W^c_k (chi_k - x) d_k^T, each sum
+        # started at 0.0 and taken in point order (filterpy's accumulation, bit for bit)
+        s00 = (
+            0.0
+            + wc0 * d00 * d00
+            + wi * d10 * d10
+            + wi * d20 * d20
+            + wi * d30 * d30
+            + wi * d40 * d40
+        )
+        s01 = (
+            0.0
+            + wc0 * d00 * d01
+            + wi * d10 * d11
+            + wi * d20 * d21
+            + wi * d30 * d31
+            + wi * d40 * d41
+        )
+        s11 = (
+            0.0
+            + wc0 * d01 * d01
+            + wi * d11 * d11
+            + wi * d21 * d21
+            + wi * d31 * d31
+            + wi * d41 * d41
+        )
+        c00 = 0.0 + wi * e10 * d10 + wi * e30 * d30
+        c01 = 0.0 + wi * e10 * d11 + wi * e30 * d31
+        c10 = 0.0 + wi * e11 * d10 + wi * e21 * d20 + wi * e31 * d30 + wi * e41 * d40
+        c11 = 0.0 + wi * e11 * d11 + wi * e21 * d21 + wi * e31 * d31 + wi * e41 * d41
         s00 += self.r
         s11 += self.r
         det = s00 * s11 - s01 * s01

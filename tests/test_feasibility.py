@@ -147,3 +147,16 @@ def test_shifted_window():
 def test_unknown_rule():
     with pytest.raises(ValueError, match="rule"):
         fit_forces(1.0, 1.0, Window(0, 1, 0, 1), "corner")
+
+
+def test_window_and_result_are_immutable_records():
+    w = Window(-1.0, 2.0, -3.0, 4.0)
+    r = fit_forces(10.0, 1.0, w)
+    with pytest.raises(AttributeError):
+        w.lo1 = 0.0  # type: ignore[misc]
+    with pytest.raises(AttributeError):
+        r.f1 = 0.0  # type: ignore[misc]
+    assert (w.lo1, w.hi1, w.lo2, w.hi2) == (-1.0, 2.0, -3.0, 4.0)
+    f1, f2, scale, case = r  # the fields in the order the follower unpacks them
+    assert (f1, f2, scale, case) == (r.f1, r.f2, r.scale, r.case)
+    assert case is FeasibilityCase.SCALED and scale == pytest.approx(0.2)

@@ -155,10 +155,18 @@ def test_params_validation(kwargs, match):
 
 
 def test_wheel_limits_validation():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="lo <= hi"):
         WheelLimits(10.0, -10.0, -1.0, 1.0)
-    with pytest.raises(ValueError):
-        WheelLimits(-1.0, math.inf, -1.0, 1.0)
+    with pytest.raises(ValueError, match="lo <= hi"):
+        WheelLimits(-1.0, 1.0, 2.0, 1.0)
+    good = (-1.0, 1.0, -2.0, 2.0)
+    for k in range(4):
+        for bad in (math.nan, math.inf, -math.inf):
+            vals = list(good)
+            vals[k] = bad
+            with pytest.raises(ValueError, match="finite"):
+                WheelLimits(*vals)
+    assert WheelLimits(*good) == WheelLimits(*good)
 
 
 # ---------------------------------------------------------------- one cycle
@@ -203,6 +211,72 @@ def test_non_finite_state_gives_safe_command(path):
     assert (cmd.f_left, cmd.f_right) == (10.0, -5.0)
     cmd = f.step(RobotState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), limits, -1.0)
     assert limits.left_lo <= cmd.f_left <= limits.left_hi
+
+
+@pytest.mark.parametrize("plan", [False, True])
+def test_command_fields_hold_what_they_name(path, plan):
+    """Each field of the step's Command (built positionally) against what it names."""
+    params = FollowerParams()
+    sp = None
+    if plan:
+        from controller.speed_plan import MotorLimits, PlanParams, plan_speed
+
+        sp = plan_speed(path, TABLE_I_INERTIA, params.ground, MotorLimits(300.0, 2.5), PlanParams())
+    f = PathFollower(path, params, corrupted(0), speed_plan=sp, load_inertia=TABLE_I_INERTIA)
+    plant = RigidBodyPlant(PlantParams(), heading=math.pi / 4)
+    st_ = plant.state
+    s_prev = v_t_prev = None
+    for k in range(60):
+        (l1, h1), (l2, h2) = plant.motor_limits()
+        state = RobotState(st_.t, st_.x, st_.y, st_.heading, st_.v, st_.omega)
+        cmd = f.step(state, WheelLimits(l1, h1, l2, h2), DT)
+        pt = path.at(cmd.s)
+        assert (cmd.target_x, cmd.target_y, cmd.target_heading) == (pt.x, pt.y, pt.alpha)
+        if s_prev is not None:
+            assert cmd.s == pytest.approx(path.wrap(s_prev + v_t_prev * DT), abs=1e-12)
+        hxc = hx_c(state.x, state.y, state.heading, pt.x, pt.y, pt.alpha, params.L)
+        assert cmd.v_t == pytest.approx(target_speed(state.v, hxc, params.k_tv), abs=1e-12)
+        assert cmd.position_error == math.hypot(state.x - pt.x, state.y - pt.y)
+        assert cmd.heading_error == wrap_angle(state.heading - pt.alpha)
+        if plan:
+            assert math.isfinite(cmd.v_limit) and cmd.v_cmd <= params.speed(state.t)
+        else:
+            assert math.isnan(cmd.v_limit) and cmd.v_cmd == params.speed(state.t)
+        assert (cmd.tau_env, cmd.fx_env) == f.environment_estimate
+        assert cmd.laps == f.laps == 0
+        assert isinstance(cmd.case, FeasibilityCase) and isinstance(cmd.scale, float)
+        lo1, hi1, lo2, hi2 = cmd.wheel_window
+        assert l1 <= lo1 <= cmd.f_left <= hi1 <= h1 and l2 <= lo2 <= cmd.f_right <= hi2 <= h2
+        assert -cmd.traction_left <= lo1 and hi1 <= cmd.traction_left
+        assert -cmd.traction_right <= lo2 and hi2 <= cmd.traction_right
+        assert cmd.load_left > 0.0 and cmd.load_right > 0.0
+        # one friction-circle factor for both wheels (controller.ground)
+        assert cmd.traction_left / cmd.load_left == pytest.approx(
+            cmd.traction_right / cmd.load_right
+        )
+        if k == 0:  # at rest: the COM (y_o = 0.1 m) loads the left wheel more
+            assert cmd.load_left > cmd.load_right
+        # the shifted window moves both bounds of a wheel by the same high-priority force
+        w = cmd.window
+        assert w.hi1 - w.lo1 == pytest.approx(hi1 - lo1) and w.hi2 - w.lo2 == pytest.approx(
+            hi2 - lo2
+        )
+        assert math.isnan(cmd.speed_left) and math.isnan(cmd.speed_right)
+        s_prev, v_t_prev = cmd.s, cmd.v_t
+        st_ = plant.step(cmd.f_left, cmd.f_right, DT)
+
+
+def test_a_reused_state_object_steps_as_fresh_ones(path):
+    """RobotState is not frozen: the follower keeps the values it needs, not the object."""
+    limits = WheelLimits(-300.0, 300.0, -300.0, 300.0)
+    fresh, reused = PathFollower(path), PathFollower(path)
+    state = RobotState(0.0, 0.0, 0.0, math.pi / 4, 0.0, 0.0)
+    for k in range(20):
+        vals = (k * DT, 0.01 * k, 0.01 * k, math.pi / 4, 0.1 * k, 0.05 * k, k == 12)
+        a = fresh.step(RobotState(*vals), limits, DT)
+        state.t, state.x, state.y, state.heading, state.v, state.omega, state.slip = vals
+        b = reused.step(state, limits, DT)
+        assert a == b
 
 
 def test_first_cycle_from_rest_drives_forward(path):

@@ -302,12 +302,12 @@ def test_at_is_exact_at_knots(eight):
 def test_point_fields_and_types(eight):
     pt = eight.at(3.0)
     assert isinstance(pt, PathPoint)
-    assert [f for f in PathPoint.__slots__] == [
+    assert list(PathPoint._fields) == [
         "s", "x", "y", "alpha", "c", "dc", "dx", "dy", "ddx", "ddy",
     ]  # fmt: skip
     with pytest.raises(AttributeError):
         pt.x = 1.0  # type: ignore[misc]
-    assert all(isinstance(getattr(pt, f), float) for f in PathPoint.__slots__)
+    assert all(isinstance(getattr(pt, f), float) for f in PathPoint._fields)
     assert math.hypot(pt.dx, pt.dy) == pytest.approx(1.0, abs=1e-12)
     # The tangent is perpendicular to x'' (unit speed), within the interpolation bound.
     assert abs(pt.dx * pt.ddx + pt.dy * pt.ddy) < 1e-3
