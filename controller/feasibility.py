@@ -60,7 +60,8 @@ class Window(NamedTuple):
     hi2: float
 
     def contains(self, f1: float, f2: float, tol: float = 0.0) -> bool:
-        return self.lo1 - tol <= f1 <= self.hi1 + tol and self.lo2 - tol <= f2 <= self.hi2 + tol
+        lo1, hi1, lo2, hi2 = self
+        return lo1 - tol <= f1 <= hi1 + tol and lo2 - tol <= f2 <= hi2 + tol
 
 
 class Feasible(NamedTuple):
@@ -161,4 +162,8 @@ def saturate(
     f1: float, f2: float, lo1: float, hi1: float, lo2: float, hi2: float
 ) -> tuple[float, float]:
     """Per-wheel clamp of total forces: the paper's "no feasibility estimation" ablation."""
-    return _clamp(f1, lo1, hi1), _clamp(f2, lo2, hi2)
+    # _clamp written out: this runs every cycle (two calls fewer)
+    return (
+        lo1 if f1 < lo1 else hi1 if f1 > hi1 else f1,
+        lo2 if f2 < lo2 else hi2 if f2 > hi2 else f2,
+    )

@@ -368,28 +368,33 @@ class PathFollower(PathProgress):
         return self._env
 
     # ------------------------------------------------------------------ cycle
-    def _advance_target(self, state: RobotState, dt: float) -> None:
+    def _advance_target(self, state: RobotState, dt: float) -> tuple[float, bool]:
+        """Step 1 (III.A): ``s += v_T dt`` (the first cycle places the target instead),
+        wrapped and laps counted on a closed path, clamped on an open one. Returns the
+        target's ``s`` [m] and whether it stands at the end of an open path."""
         path = self.path
-        if self._s is None:
+        length, closed = path.length, path.closed
+        s = self._s
+        if s is None:
             if self._start_s is not None:
-                self._s = self._start_s
+                s = self._start_s
             else:
-                self._s, _ = path.nearest(state.x, state.y)
+                s, _ = path.nearest(state.x, state.y)
             self._t0 = state.t
-            self._s_origin = self._s
-            return
-        s = self._s + self._v_t * dt
-        length = path.length
-        if path.closed:
-            if s >= length:
-                # floor division, not a subtraction loop: an absurd (finite) speed must
-                # cost one step, not hang the cycle.
-                wraps = math.floor(s / length)
-                self._laps += wraps
-                s -= wraps * length
-        elif s > length:
-            s = length
+            self._s_origin = s
+        else:
+            s += self._v_t * dt
+            if closed:
+                if s >= length:
+                    # floor division, not a subtraction loop: an absurd (finite) speed
+                    # must cost one step, not hang the cycle.
+                    wraps = math.floor(s / length)
+                    self._laps += wraps
+                    s -= wraps * length
+            elif s > length:
+                s = length
         self._s = s
+        return s, not closed and s >= length
 
     def _update_environment(self, t: float, v: float, w: float, slip: bool) -> None:
         """Step 9 (III.H) for the interval that ends in the state at ``t`` [s] with speeds
@@ -474,16 +479,9 @@ class PathFollower(PathProgress):
             return self._safe_command(limits)
 
         # Step 1 (III.A)
-        path = self.path
-        self._advance_target(state, dt)
-        s = self._s
-        assert s is not None
-        pt = path.at(s)
+        s, at_end = self._advance_target(state, dt)
+        pt = self.path.at(s)
         x_t, y_t, alpha_t = pt.x, pt.y, pt.alpha
-        prev = self._prev
-        if prev is not None and t > prev[0]:
-            h = t - prev[0]
-            self._acc = ((w - prev[2]) / h, (v - prev[1]) / h)
         # Step 9 of the previous cycle (III.H): its measurement is available now.
         if p.estimate_environment:
             self._update_environment(t, v, w, state.slip)
@@ -500,7 +498,6 @@ class PathFollower(PathProgress):
         # Step 2 (III.B, eqs. 9-10)
         hxc = (x_c - x_h) * ca + (y_c - y_h) * sa
         v_t = target_speed(v, hxc, p.k_tv)
-        at_end = not path.closed and s >= path.length
         if at_end:
             v_t = 0.0
         self._v_t = v_t
@@ -549,6 +546,10 @@ class PathFollower(PathProgress):
             li = self._load_inertia
             xo, yo_l = li.x_o, li.y_o
             if p.load_acceleration == "measured":
+                prev = self._prev  # still the last cycle's: measured over that interval
+                if prev is not None and t > prev[0]:
+                    h = t - prev[0]
+                    self._acc = ((w - prev[2]) / h, (v - prev[1]) / h)
                 add_m, a_m = self._acc
             else:
                 tau_cl, fx_cl = self._prev_cl

@@ -77,19 +77,19 @@ class _ScalarUKF2:
     covariance; ``K = P_xz S^-1``; ``x += K (z - z_hat)``; ``P -= K S K^T``.
     """
 
-    def __init__(self, alpha, beta, kappa, q, r, hx) -> None:
+    def __init__(self, alpha, beta, kappa, q, r, paper) -> None:
         n = 2
         lam = alpha**2 * (n + kappa) - n
         self.wm0 = lam / (n + lam)
         self.wc0 = self.wm0 + (1.0 - alpha**2 + beta)
         self.wi = 0.5 / (n + lam)
         self.gamma2 = n + lam
-        self.q, self.r, self.hx = q, r, hx
+        self.q, self.r, self.paper = q, r, paper
         self.x0 = self.x1 = 0.0
         self.p = (0.0, 0.0, 0.0, 0.0)
 
     def step(self, z0, z1, u_tau, u_fx, u_fy, inertia) -> None:
-        q, g, hx = self.q, self.gamma2, self.hx
+        q, g = self.q, self.gamma2
         wm0, wc0, wi = self.wm0, self.wc0, self.wi
         p00, p01, p10, p11 = self.p
         p00 += q
@@ -97,16 +97,26 @@ class _ScalarUKF2:
         r, c, t = _chol2(g * p00, g * p01, g * p11)
         x0, x1 = self.x0, self.x1
         # Sigma points chi_0..chi_4: x, then x plus and minus the columns of
-        # sqrt((n + lambda) P), written out with their images z_k = G(chi_k).
+        # sqrt((n + lambda) P), and their images z_k = G(chi_k), the accelerations of
+        # the force u + chi_k (the model's function called directly: no wrapper a point)
         a1, b1 = x0 + r, x1 + c
         a2, b2 = x0, x1 + t
         a3, b3 = x0 - r, x1 - c
         a4, b4 = x0, x1 - t
-        h00, h01 = hx(x0, x1, u_tau, u_fx, u_fy, inertia)
-        h10, h11 = hx(a1, b1, u_tau, u_fx, u_fy, inertia)
-        h20, h21 = hx(a2, b2, u_tau, u_fx, u_fy, inertia)
-        h30, h31 = hx(a3, b3, u_tau, u_fx, u_fy, inertia)
-        h40, h41 = hx(a4, b4, u_tau, u_fx, u_fy, inertia)
+        if self.paper:
+            fd = forward_dynamics_paper_scalar
+            h00, h01 = fd(u_tau + x0, u_fx + x1, u_fy, inertia)
+            h10, h11 = fd(u_tau + a1, u_fx + b1, u_fy, inertia)
+            h20, h21 = fd(u_tau + a2, u_fx + b2, u_fy, inertia)
+            h30, h31 = fd(u_tau + a3, u_fx + b3, u_fy, inertia)
+            h40, h41 = fd(u_tau + a4, u_fx + b4, u_fy, inertia)
+        else:
+            fd = forward_dynamics_scalar  # constrained: no lateral force
+            h00, h01 = fd(u_tau + x0, u_fx + x1, inertia)
+            h10, h11 = fd(u_tau + a1, u_fx + b1, inertia)
+            h20, h21 = fd(u_tau + a2, u_fx + b2, inertia)
+            h30, h31 = fd(u_tau + a3, u_fx + b3, inertia)
+            h40, h41 = fd(u_tau + a4, u_fx + b4, inertia)
         # z_hat = sum W^m_k z_k, summed in point order as filterpy does
         m0 = wm0 * h00 + wi * h10 + wi * h20 + wi * h30 + wi * h40
         m1 = wm0 * h01 + wi * h11 + wi * h21 + wi * h31 + wi * h41
@@ -177,14 +187,6 @@ class _ScalarUKF2:
         )
 
 
-def _g_constrained(w0, w1, u_tau, u_fx, u_fy, inertia):
-    return forward_dynamics_scalar(u_tau + w0, u_fx + w1, inertia)
-
-
-def _g_paper(w0, w1, u_tau, u_fx, u_fy, inertia):
-    return forward_dynamics_paper_scalar(u_tau + w0, u_fx + w1, u_fy, inertia)
-
-
 class EnvironmentUKF:
     """filterpy UKF over ``[tau_env, f_x,env]`` (III.H).
 
@@ -213,8 +215,7 @@ class EnvironmentUKF:
         self._scalar: _ScalarUKF2 | None = None
         self._ukf = None
         if fast:
-            g = _g_constrained if model == "constrained" else _g_paper
-            self._scalar = _ScalarUKF2(alpha, beta, kappa, pnc, mnc, g)
+            self._scalar = _ScalarUKF2(alpha, beta, kappa, pnc, mnc, model == "paper")
         else:
             from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
