@@ -118,6 +118,13 @@ def _nearest_corner_to_line(p1: float, p2: float, w: Window) -> tuple[float, flo
     return best
 
 
+# The cases as module constants: an Enum member look-up through its class costs about
+# 1k instructions in Python 3.11, and fit_forces runs every cycle.
+_INSIDE = FeasibilityCase.INSIDE
+_SCALED = FeasibilityCase.SCALED
+_NO_INTERSECTION = FeasibilityCase.NO_INTERSECTION
+
+
 def fit_forces(p1: float, p2: float, window: Window, rule: str = "robust") -> Feasible:
     """Scale the low-priority wheel forces ``(p1, p2)`` [N] into ``window`` (III.G).
 
@@ -128,7 +135,7 @@ def fit_forces(p1: float, p2: float, window: Window, rule: str = "robust") -> Fe
         raise ValueError(f"unknown feasibility rule {rule!r}; expected one of {RULES}")
     w = window
     if w.contains(p1, p2):
-        return Feasible(p1, p2, 1.0, FeasibilityCase.INSIDE)
+        return Feasible(p1, p2, 1.0, _INSIDE)
     k_lo, k_hi = _line_interval(p1, p2, w)
     if rule == "paper":
         if k_lo <= k_hi:
@@ -137,10 +144,10 @@ def fit_forces(p1: float, p2: float, window: Window, rule: str = "robust") -> Fe
                 _clamp(k * p1, w.lo1, w.hi1),
                 _clamp(k * p2, w.lo2, w.hi2),
                 k,
-                FeasibilityCase.SCALED,
+                _SCALED,
             )
         c1, c2 = _nearest_corner_to_line(p1, p2, w)
-        return Feasible(c1, c2, math.nan, FeasibilityCase.NO_INTERSECTION)
+        return Feasible(c1, c2, math.nan, _NO_INTERSECTION)
     lo = max(k_lo, 0.0)
     hi = min(k_hi, 1.0)
     if lo <= hi:
@@ -148,13 +155,13 @@ def fit_forces(p1: float, p2: float, window: Window, rule: str = "robust") -> Fe
             _clamp(hi * p1, w.lo1, w.hi1),
             _clamp(hi * p2, w.lo2, w.hi2),
             hi,
-            FeasibilityCase.SCALED,
+            _SCALED,
         )
     return Feasible(
         _clamp(p1, w.lo1, w.hi1),
         _clamp(p2, w.lo2, w.hi2),
         math.nan,
-        FeasibilityCase.NO_INTERSECTION,
+        _NO_INTERSECTION,
     )
 
 

@@ -372,14 +372,13 @@ class PathFollower(PathProgress):
         """Step 1 (III.A): ``s += v_T dt`` (the first cycle places the target instead),
         wrapped and laps counted on a closed path, clamped on an open one. Returns the
         target's ``s`` [m] and whether it stands at the end of an open path."""
-        path = self.path
-        length, closed = path.length, path.closed
+        length, closed = self._path_length, self._path_closed
         s = self._s
         if s is None:
             if self._start_s is not None:
                 s = self._start_s
             else:
-                s, _ = path.nearest(state.x, state.y)
+                s, _ = self.path.nearest(state.x, state.y)
             self._t0 = state.t
             self._s_origin = s
         else:

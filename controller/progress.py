@@ -15,7 +15,8 @@ class PathProgress:
     (None: nearest the first state), the target's path distance ``_s`` [m] (None before
     the first cycle), ``_s_origin`` [m] where it started, the time ``_t0`` [s] of the first
     cycle, the completed laps ``_laps`` and the stop ``_stop_at`` [m] (None: no stop) with
-    its deceleration ``_stop_decel`` [m/s^2].
+    its deceleration ``_stop_decel`` [m/s^2]; ``_path_closed``, ``_path_length`` are the
+    path's.
     """
 
     path: BezierPath
@@ -24,6 +25,8 @@ class PathProgress:
         """No target, laps or stop yet; the target will start at ``start_s`` [m] (wrapped
         or clamped to the path), or nearest the first state when None."""
         self._start_s = None if start_s is None else self.path.wrap(start_s)
+        # read every cycle; a BezierPath never changes, and its properties cost calls
+        self._path_closed, self._path_length = self.path.closed, self.path.length
         self._s_origin = 0.0
         self._s: float | None = None
         self._t0 = 0.0
@@ -37,7 +40,7 @@ class PathProgress:
         if self._s is None:
             return 0.0
         s = self._s - self._s_origin
-        return self._laps * self.path.length + s if self.path.closed else s
+        return self._laps * self._path_length + s if self._path_closed else s
 
     def set_stop(self, distance: float | None, decel: float = 0.5) -> None:
         """Come to rest after ``distance`` [m] of travel along the path (laps included),
