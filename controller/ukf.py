@@ -21,10 +21,12 @@ Speed: filterpy's generic code costs about 330 us a cycle on the development mac
 (scipy's Cholesky wrapper, per-point Python loops, ``np.outer``, copies of x, P and z).
 For this 2-state, 2-measurement filter :class:`_ScalarUKF2` writes filterpy's equations
 out in float arithmetic (closed-form 2x2 Cholesky and inverse, the identity process
-model's predict ``P += Q``), with filterpy's weights. ``fast=False`` runs the stock
-filterpy objects; ``tests/test_ukf.py`` checks the two agree. filterpy is imported only
-for those: ``filterpy.kalman`` imports ``scipy.stats``, about 1 s of a daemon's start-up
-that the written-out filter does not need.
+model's predict ``P += Q``), with filterpy's weights; the five sigma points are written
+out too, each sum still taken in filterpy's order (61k -> 37k instructions an update
+under callgrind, issue 14). ``fast=False`` runs the stock filterpy objects;
+``tests/test_ukf.py`` checks the two agree. filterpy is imported only for those:
+``filterpy.kalman`` imports ``scipy.stats``, about 1 s of a daemon's start-up that the
+written-out filter does not need.
 """
 
 from __future__ import annotations
