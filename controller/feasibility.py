@@ -22,8 +22,8 @@ Two rules:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 __all__ = [
     "FeasibilityCase",
@@ -47,9 +47,12 @@ class FeasibilityCase(Enum):
     SATURATED = "saturated"  # feasibility switched off: plain per-wheel clamp (Fig. 8 ablation)
 
 
-@dataclass(frozen=True)
-class Window:
-    """A rectangle of wheel forces ``[lo1, hi1] x [lo2, hi2]`` [N]; wheel 1 is left."""
+class Window(NamedTuple):
+    """A rectangle of wheel forces ``[lo1, hi1] x [lo2, hi2]`` [N]; wheel 1 is left.
+
+    This and :class:`Feasible` are named tuples (immutable, like the frozen dataclasses
+    they were) because every control cycle builds one of each: a tuple allocation costs
+    about a third of a frozen dataclass's per-field ``object.__setattr__`` (issue 14)."""
 
     lo1: float
     hi1: float
@@ -57,11 +60,11 @@ class Window:
     hi2: float
 
     def contains(self, f1: float, f2: float, tol: float = 0.0) -> bool:
-        return self.lo1 - tol <= f1 <= self.hi1 + tol and self.lo2 - tol <= f2 <= self.hi2 + tol
+        lo1, hi1, lo2, hi2 = self
+        return lo1 - tol <= f1 <= hi1 + tol and lo2 - tol <= f2 <= hi2 + tol
 
 
-@dataclass(frozen=True)
-class Feasible:
+class Feasible(NamedTuple):
     """Result of :func:`fit_forces`: the feasible low-priority forces and how they came to be.
 
     ``scale`` is ``k`` of ``k p`` (1 when inside, NaN for the no-intersection fallback).
@@ -115,6 +118,13 @@ def _nearest_corner_to_line(p1: float, p2: float, w: Window) -> tuple[float, flo
     return best
 
 
+# The cases as module constants: an Enum member look-up through its class costs about
+# 1k instructions in Python 3.11, and fit_forces runs every cycle.
+_INSIDE = FeasibilityCase.INSIDE
+_SCALED = FeasibilityCase.SCALED
+_NO_INTERSECTION = FeasibilityCase.NO_INTERSECTION
+
+
 def fit_forces(p1: float, p2: float, window: Window, rule: str = "robust") -> Feasible:
     """Scale the low-priority wheel forces ``(p1, p2)`` [N] into ``window`` (III.G).
 
@@ -125,7 +135,7 @@ def fit_forces(p1: float, p2: float, window: Window, rule: str = "robust") -> Fe
         raise ValueError(f"unknown feasibility rule {rule!r}; expected one of {RULES}")
     w = window
     if w.contains(p1, p2):
-        return Feasible(p1, p2, 1.0, FeasibilityCase.INSIDE)
+        return Feasible(p1, p2, 1.0, _INSIDE)
     k_lo, k_hi = _line_interval(p1, p2, w)
     if rule == "paper":
         if k_lo <= k_hi:
@@ -134,10 +144,10 @@ def fit_forces(p1: float, p2: float, window: Window, rule: str = "robust") -> Fe
                 _clamp(k * p1, w.lo1, w.hi1),
                 _clamp(k * p2, w.lo2, w.hi2),
                 k,
-                FeasibilityCase.SCALED,
+                _SCALED,
             )
         c1, c2 = _nearest_corner_to_line(p1, p2, w)
-        return Feasible(c1, c2, math.nan, FeasibilityCase.NO_INTERSECTION)
+        return Feasible(c1, c2, math.nan, _NO_INTERSECTION)
     lo = max(k_lo, 0.0)
     hi = min(k_hi, 1.0)
     if lo <= hi:
@@ -145,13 +155,13 @@ def fit_forces(p1: float, p2: float, window: Window, rule: str = "robust") -> Fe
             _clamp(hi * p1, w.lo1, w.hi1),
             _clamp(hi * p2, w.lo2, w.hi2),
             hi,
-            FeasibilityCase.SCALED,
+            _SCALED,
         )
     return Feasible(
         _clamp(p1, w.lo1, w.hi1),
         _clamp(p2, w.lo2, w.hi2),
         math.nan,
-        FeasibilityCase.NO_INTERSECTION,
+        _NO_INTERSECTION,
     )
 
 
@@ -159,4 +169,8 @@ def saturate(
     f1: float, f2: float, lo1: float, hi1: float, lo2: float, hi2: float
 ) -> tuple[float, float]:
     """Per-wheel clamp of total forces: the paper's "no feasibility estimation" ablation."""
-    return _clamp(f1, lo1, hi1), _clamp(f2, lo2, hi2)
+    # _clamp written out: this runs every cycle (two calls fewer)
+    return (
+        lo1 if f1 < lo1 else hi1 if f1 > hi1 else f1,
+        lo2 if f2 < lo2 else hi2 if f2 > hi2 else f2,
+    )
