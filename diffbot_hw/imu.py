@@ -350,13 +350,6 @@ def _with_accel(s: ImuSample, reading: ImuReading) -> ImuSample:
     )  # fmt: skip
 
 
-def _usable(reading: ImuReading | None, i: int, now: float, timeout: float) -> float | None:
-    if reading is None or now - reading.time > timeout:
-        return None
-    v = reading.body[i]
-    return v if math.isfinite(v) else None
-
-
 class ImuNode:
     """Receives and judges the IMU's frames; `sample` is the latest ImuSample."""
 
@@ -468,21 +461,37 @@ class ImuNode:
         first good rate frame, STALE when the latest is older than timeout, else the latest
         rate frame's fault (None when it was good). Acceleration faults are in `sample`:
         without acceleration only the slip check along the wheels is lost."""
-        s = self._sample
-        sa = self.params.source_address
-        if s.rate is None:
-            return ImuFault(ImuFaultKind.NO_DATA, sa, "no good rate frame yet", now)
-        age = now - s.rate.time
-        if age > self.params.timeout:
-            return ImuFault(ImuFaultKind.STALE, sa, f"rate {age * 1e3:.0f} ms old", now)
-        return s.rate_fault
+        return self.reading(now).fault
 
     def reading(self, now: float) -> ImuCycle:
         """The inputs of GyroOdometry.update for a cycle at `now` (the bus clock): values of
-        good frames no older than timeout, else None; the rate's fault alongside."""
+        good frames no older than timeout, else None (NaN too); the rate's fault alongside
+        (:meth:`fault`). Every control cycle reads it: one pass, no helper calls."""
         s = self._sample
-        t = self.params.timeout
-        fault = self.fault(now)
-        yaw = None if fault is not None else _usable(s.rate, 2, now, t)
-        accel = s.accel if s.accel_fault is None else None
-        return ImuCycle(yaw, _usable(accel, 0, now, t), _usable(accel, 1, now, t), fault)
+        params = self.params
+        timeout = params.timeout
+        rate = s.rate
+        yaw = None
+        if rate is None:
+            sa = params.source_address
+            fault = ImuFault(ImuFaultKind.NO_DATA, sa, "no good rate frame yet", now)
+        else:
+            age = now - rate.time
+            if age > timeout:
+                sa = params.source_address
+                fault = ImuFault(ImuFaultKind.STALE, sa, f"rate {age * 1e3:.0f} ms old", now)
+            else:
+                fault = s.rate_fault
+                if fault is None:
+                    yaw = rate.body[2]
+                    if not math.isfinite(yaw):
+                        yaw = None
+        accel_x = accel_y = None
+        accel = s.accel
+        if accel is not None and s.accel_fault is None and not now - accel.time > timeout:
+            accel_x, accel_y, _ = accel.body
+            if not math.isfinite(accel_x):
+                accel_x = None
+            if not math.isfinite(accel_y):
+                accel_y = None
+        return ImuCycle(yaw, accel_x, accel_y, fault)

@@ -262,8 +262,14 @@ class ControlLoop:
         on_settle: Callable[[float], None] | None = None,
     ) -> None:
         self.left = left
-        # both torque frames of a cycle in one segment over the remote bridge (DriveBus)
-        self._corked = getattr(left.bus, "corked", contextlib.nullcontext)
+        # Both torque frames of a cycle in one segment over the remote bridge (DriveBus);
+        # None where the bus holds nothing (its cork a nullcontext: entering and leaving
+        # one costs about as much as a torque frame's encode, every cycle).
+        corked = getattr(left.bus, "corked", None)
+        no_op = corked is None or isinstance(corked(), contextlib.nullcontext)
+        self._corked: Callable[[], contextlib.AbstractContextManager[None]] | None = (
+            None if no_op else corked
+        )
         self.right = right
         self.follower = follower
         # a controller that sends wheel speeds to drives armed in VELOCITY_CONTROL
@@ -306,10 +312,13 @@ class ControlLoop:
         self.cycles = 0
         self.saturated = [0, 0]  # cycles with each wheel's command at a window bound
         self._stop = threading.Event()
+        self._stopping = False  # _stop is set (a plain flag: the cycle reads it, no call)
         self._stop_detail = ""
         self._trigger = threading.Event()
-        self._seen = {left.node_id: 0.0, right.node_id: 0.0}
+        # per node: an encoder frame since the last pair completed; the pair's other node
         self._fresh = {left.node_id: False, right.node_id: False}
+        self._partner = {left.node_id: right.node_id, right.node_id: left.node_id}
+        self._timer = options.sync == "timer"
         self._trigger_time = 0.0
         self._t_prev = 0.0
         self._last_cmd: Command | None = None
@@ -327,11 +336,13 @@ class ControlLoop:
 
     def _on_encoder(self, axis: Axis, stamped: object) -> None:
         fresh = self._fresh
-        fresh[axis.node_id] = True
-        if all(fresh.values()):
+        node = axis.node_id
+        other = self._partner[node]
+        if not fresh[other]:
+            fresh[node] = True  # the pair's first frame
+        else:
             self._trigger_time = stamped.time
-            for key in fresh:
-                fresh[key] = False
+            fresh[node] = fresh[other] = False
             if self._inline:
                 # sync = "feedback": the cycle runs here, in the reader thread, the moment
                 # its pair is complete (no hand-off to another thread and its GIL wait)
@@ -345,6 +356,7 @@ class ControlLoop:
     def stop(self, detail: str = "stop requested") -> None:
         """Ask the loop to end after the current cycle (thread- and signal-safe)."""
         self._stop_detail = detail
+        self._stopping = True
         self._stop.set()
         self._trigger.set()
         self._wake.set()
@@ -416,13 +428,19 @@ class ControlLoop:
 
     def _inline_cycle(self) -> None:
         """One feedback-synced cycle; the control time advances one period per cycle."""
-        with self._cycle_lock:
+        # `with lock:` written out: its __exit__ call with three arguments costs more
+        # instructions than acquire and release together, on the path to the write
+        lock = self._cycle_lock
+        lock.acquire()
+        try:
             self._locked_cycle()
+        finally:
+            lock.release()
 
     def _locked_cycle(self) -> None:
         if self._reason is not None:
             return
-        if self._stop.is_set():
+        if self._stopping:
             self._finish(StopReason(StopKind.REQUESTED, self._stop_detail, self._t_ctrl))
             return
         if self._thread_setup is not None and threading.current_thread() is not self._runner:
@@ -431,14 +449,10 @@ class ControlLoop:
         self._last_pair = time.monotonic()
         try:
             now = self.clock()
-            # The IMU settle's cycles are not the run's: no timing statistics either.
-            settling = self.settle_cycles < self._settle_total
-            measured = math.nan if settling else self.stats.start(now)
             if self.cycles:
                 self._t_ctrl += self.options.period
-            self._t_prev = now
             t = self._t_ctrl
-            reason = self._cycle(t, now, self._trigger_time, self._total, measured)
+            reason = self._cycle(t, now, self._trigger_time, self._total)
             limit = self.options.max_duration
             if reason is None and limit and t >= limit:
                 reason = StopReason(StopKind.DURATION, f"max_duration {limit:g} s", t)
@@ -480,12 +494,10 @@ class ControlLoop:
                 enc_l.time if enc_l is not None else now,
                 enc_r.time if enc_r is not None else now,
             )
-            settling = self.settle_cycles < self._settle_total
-            measured = math.nan if settling else self.stats.start(now)
             if self.cycles:
                 t_ctrl += now - self._t_prev
             self._t_prev = now
-            reason = self._cycle(t_ctrl, now, t_trigger, self._total, measured)
+            reason = self._cycle(t_ctrl, now, t_trigger, self._total)
             if reason is not None:
                 return reason
             if opts.max_duration and t_ctrl >= opts.max_duration:
@@ -493,27 +505,23 @@ class ControlLoop:
                     StopKind.DURATION, f"max_duration {opts.max_duration:g} s", t_ctrl
                 )
 
-    def _judge(self, *samples: AxisSample) -> Fault | None:
-        """The earliest fault of the samples (latched on receipt, or missing/stale
+    def _judge(self, s_l: AxisSample, s_r: AxisSample) -> Fault | None:
+        """The earlier fault of the two samples (latched on receipt, or missing/stale
         feedback): which check runs first does not decide what the stop says."""
         opts = self.options
         enc, hb = opts.feedback_timeout, opts.heartbeat_timeout
-        earliest = None
-        for s in samples:
-            f = s.judge(enc, hb)
-            if f is not None and (earliest is None or f.time < earliest.time):
-                earliest = f  # the first of equal times, as min() gave
-        return earliest
+        f_l, f_r = s_l.judge(enc, hb), s_r.judge(enc, hb)
+        if f_r is not None and (f_l is None or f_r.time < f_l.time):
+            return f_r
+        return f_l  # the left of equal times, as min() gave
 
     def _judge_imu(self, cyc: ImuCycle, now: float) -> Fault | None:
         """A required IMU's fault: the first bad frame (latched on receipt, as an axis's),
         or no good rate frame for ``timeout`` (before the first frame: ``timeout`` after the
-        first cycle). None when the IMU is not required: the cycle falls back instead."""
+        first cycle). Called for a required IMU only: one that is not falls back instead."""
         imu = self.imu
         assert imu is not None
         p = imu.params
-        if not p.required:
-            return None
         latched = imu.sample.latched
         if latched is not None:
             return Fault(
@@ -584,9 +592,14 @@ class ControlLoop:
             p_r = self.right.turns_to_metres(enc_r.value.pos)
         return n * self.options.period, p_l, p_r
 
-    def _cycle(
-        self, t: float, now: float, t_trigger: float, total: float, period: float
-    ) -> StopReason | None:
+    def _unwritten(self, reason: StopReason, now: float) -> StopReason:
+        """A cycle that stops before its write: its start still counts in the timing
+        statistics (a written cycle's is taken after its write; a settle cycle has none)."""
+        if self.settle_cycles >= self._settle_total:
+            self.stats.start(now)
+        return reason
+
+    def _cycle(self, t: float, now: float, t_trigger: float, total: float) -> StopReason | None:
         left, right = self.left, self.right
         opts = self.options
         # 1. read: one sample per axis; everything below computes from these only.
@@ -598,10 +611,10 @@ class ControlLoop:
             if self._t_first is None:
                 self._t_first = now
             cyc = imu.reading(now)
-            if fault is None:
+            if fault is None and imu.params.required:
                 fault = self._judge_imu(cyc, now)
         if fault is not None:
-            return StopReason.of(fault, t)
+            return self._unwritten(StopReason.of(fault, t), now)
         # 2. state (a fault-free sample has a plausible encoder estimate)
         v_l, v_r = s_l.wheel_speed, s_r.wheel_speed
         v = 0.5 * (v_l + v_r)
@@ -610,27 +623,29 @@ class ControlLoop:
         gyro = math.nan
         p_l, p_r = s_l.wheel_position, s_r.wheel_position
         dt: float | None = opts.period
-        if opts.sync == "timer":
+        if self._timer:
             dt, p_l, p_r = self._timer_odometry_input(p_l, p_r)
         if cyc is None:
             pose = self.odometry.update(p_l, p_r)
         else:
             if self._gyro_dropped:
                 cyc = ImuCycle(None, None, None, cyc.fault)
-            self._note_imu(cyc, t, now)
+            yaw_rate = cyc.yaw_rate
+            if (yaw_rate is not None) is not self._imu_ok:  # lost, or back: a log line
+                self._note_imu(cyc, t, now)
             if dt is None:  # no encoder pair since the latest step: nothing to add
                 st = self.gyro_state
                 dt = 0.0
             else:
                 st = self.odometry.update(
-                    p_l, p_r, dt, cyc.yaw_rate, cyc.accel_x, cyc.accel_y, (v_l, v_r)
+                    p_l, p_r, dt, yaw_rate, cyc.accel_x, cyc.accel_y, (v_l, v_r)
                 )
             self.gyro_state = st
             pose = st.pose
             slip = st.slip
             self.slip_cycles += slip
-            if cyc.yaw_rate is not None:
-                gyro = cyc.yaw_rate
+            if yaw_rate is not None:
+                gyro = yaw_rate
                 omega = st.yaw_rate  # the gyro's, less the bias estimate
             if slip:
                 v = st.speed  # a spinning wheel's speed is not the body's
@@ -651,7 +666,8 @@ class ControlLoop:
                     f"for {self._slip_for:.2f} s (rate error {st.rate_error:+.3f} rad/s)"
                 )
                 if imu.params.required:
-                    return StopReason.of(Fault(FaultKind.IMU_FAULT, -1, detail, now), t)
+                    fault = Fault(FaultKind.IMU_FAULT, -1, detail, now)
+                    return self._unwritten(StopReason.of(fault, t), now)
                 self._gyro_dropped = True
                 self.imu_lost += 1
                 self._imu_ok = False
@@ -700,19 +716,21 @@ class ControlLoop:
                 )
         except Exception as exc:  # noqa: BLE001 - any controller failure stops the robot
             log.exception("controller failed at t=%.3f s", t)
-            return StopReason(StopKind.CONTROLLER_ERROR, f"{type(exc).__name__}: {exc}", t)
-        # 5. write: speeds (with the forces as feed-forward) to drives in velocity mode,
-        # else forces
-        with self._corked():
-            if self.velocity:
-                sent_l = left.write_velocity(cmd.speed_left, s_l, f_l)
-                sent_r = right.write_velocity(cmd.speed_right, s_r, f_r)
-            else:
-                sent_l = left.write(f_l, s_l)
-                sent_r = right.write(f_r, s_r)
+            reason = StopReason(StopKind.CONTROLLER_ERROR, f"{type(exc).__name__}: {exc}", t)
+            return self._unwritten(reason, now)
+        # 5. write
+        if self._corked is None:
+            sent_l, sent_r = self._write(cmd, s_l, s_r)
+        else:
+            with self._corked():
+                sent_l, sent_r = self._write(cmd, s_l, s_r)
+        # Everything from here on runs after the frames are out: none of it delays the write
+        # (the timing statistics, counters, telemetry, the caller's hook).
         t_sent = self.clock()
         latency = t_sent - t_trigger
-        self.stats.latency(latency)
+        stats = self.stats
+        period = stats.start(now)  # the measured period of this cycle's start
+        stats.latency(latency)
         self.cycles += 1
         self._last_cmd = cmd
         if not (sent_l.sent and sent_r.sent):
@@ -725,23 +743,31 @@ class ControlLoop:
             return StopReason(StopKind.SEND_FAILED, fault.detail, t, fault)
         sat_l = f_l <= lo_l + 1e-6 or f_l >= hi_l - 1e-6
         sat_r = f_r <= lo_r + 1e-6 or f_r >= hi_r - 1e-6
-        self.saturated[0] += sat_l
-        self.saturated[1] += sat_r
-        # 6. telemetry (after the frames are out: none of this delays the write)
+        saturated = self.saturated
+        saturated[0] += sat_l
+        saturated[1] += sat_r
+        # 6. telemetry
         if self.telemetry is not None:
-            window = (lo_l, hi_l, lo_r, hi_r)
             self._record(
-                t, x, y, heading, v, omega, cmd, window, sat_l, sat_r, period, latency,
-                slip, gyro,
+                t, x, y, heading, v, omega, cmd, lo_l, hi_l, lo_r, hi_r, sat_l, sat_r, period,
+                latency, slip, gyro,
             )  # fmt: skip
+        travelled = self.follower.travelled
         if self.on_cycle is not None:
-            self.on_cycle(t, cmd, self.follower.travelled)
-        if (
-            total - self.follower.travelled < opts.finish_distance
-            and max(abs(v_l), abs(v_r)) < opts.stop_speed
-        ):
+            self.on_cycle(t, cmd, travelled)
+        if total - travelled < opts.finish_distance and max(abs(v_l), abs(v_r)) < opts.stop_speed:
             return StopReason(StopKind.FINISHED, f"path end reached after {t:.2f} s", t)
         return None
+
+    def _write(self, cmd: Command, s_l: AxisSample, s_r: AxisSample) -> tuple:
+        """Speeds (with the forces as feed-forward) to drives in velocity mode, else forces:
+        the two axes' TorqueCommand or VelocityCommand."""
+        if self.velocity:
+            return (
+                self.left.write_velocity(cmd.speed_left, s_l, cmd.f_left),
+                self.right.write_velocity(cmd.speed_right, s_r, cmd.f_right),
+            )
+        return self.left.write(cmd.f_left, s_l), self.right.write(cmd.f_right, s_r)
 
     def _record(
         self,
@@ -752,7 +778,10 @@ class ControlLoop:
         v: float,
         omega: float,
         cmd: Command,
-        window: tuple[float, float, float, float],
+        lo_l: float,
+        hi_l: float,
+        lo_r: float,
+        hi_r: float,
         sat_l: bool,
         sat_r: bool,
         period: float,
@@ -760,9 +789,15 @@ class ControlLoop:
         slip: bool = False,
         gyro: float = math.nan,
     ) -> None:
-        # The cross-track error is filled in by the writer thread (cross_track_filler).
-        cross = math.nan
-        truth = self.truth_source() if self.truth_source is not None else (math.nan,) * 3
+        """One telemetry row (COLUMNS) of a written cycle; the window is the motor's
+        (lo_l, hi_l, lo_r, hi_r) [N]."""
+        nan = math.nan
+        truth = self.truth_source
+        x_true, y_true, heading_true = (nan, nan, nan) if truth is None else truth()
+        # a controller that used the limits unchanged: the motor window is it
+        wheel = cmd.wheel_window
+        w0, w1, w2, w3 = (lo_l, hi_l, lo_r, hi_r) if wheel is None else wheel
+        gs = self.gyro_state
         self.telemetry.put(  # type: ignore[union-attr]
             (
                 round(t, 6),
@@ -776,30 +811,37 @@ class ControlLoop:
                 cmd.target_heading,
                 cmd.s,
                 cmd.v_cmd,
-                cross,
+                nan,  # cross_track_error: filled in by the writer thread (cross_track_filler)
                 cmd.heading_error,
                 cmd.f_left,
                 cmd.f_right,
-                *window,
+                lo_l,
+                hi_l,
+                lo_r,
+                hi_r,
                 cmd.tau_env,
                 cmd.fx_env,
                 cmd.case.name,
-                int(sat_l),
-                int(sat_r),
+                1 if sat_l else 0,
+                1 if sat_r else 0,
                 cmd.laps,
                 period,
                 latency,
-                *truth,
+                x_true,
+                y_true,
+                heading_true,
                 cmd.v_limit,
                 cmd.load_left,
                 cmd.load_right,
                 cmd.traction_left,
                 cmd.traction_right,
-                # a controller that used the limits unchanged: the motor window is it
-                *(window if cmd.wheel_window is None else cmd.wheel_window),
-                int(slip),
+                w0,
+                w1,
+                w2,
+                w3,
+                1 if slip else 0,
                 gyro,
-                self.gyro_state.bias if self.gyro_state is not None else math.nan,
+                nan if gs is None else gs.bias,
                 cmd.speed_left,
                 cmd.speed_right,
             )

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from math import cos, isfinite, sin
 
 from controller.accelerations import wrap_angle  # the one wrap to (-π, π]
 from diffbot_hw.protocol.frozen import fast_init
@@ -31,14 +32,6 @@ __all__ = [
     "WheelOdometry",
     "wrap_angle",
 ]
-
-
-def _sinc(u: float) -> float:
-    # sin(u)/u; the series keeps full precision near the straight-line limit.
-    if abs(u) < 1e-4:
-        u2 = u * u
-        return 1.0 - u2 / 6.0 + u2 * u2 / 120.0
-    return math.sin(u) / u
 
 
 @fast_init
@@ -115,11 +108,18 @@ class WheelOdometry:
         """Advance along the arc of one step of wheel travel d_left, d_right [m]."""
         ds = 0.5 * (d_left + d_right)
         da = (d_right - d_left) / self.track
-        chord = ds * _sinc(0.5 * da)
-        mid = self._a + 0.5 * da
-        self._x += chord * math.cos(mid)
-        self._y += chord * math.sin(mid)
-        self._a = wrap_angle(self._a + da)
+        u = 0.5 * da
+        if -1e-4 < u < 1e-4:
+            # sinc(u) = sin(u)/u by its series: full precision near the straight-line limit
+            u2 = u * u
+            chord = ds * (1.0 - u2 / 6.0 + u2 * u2 / 120.0)
+        else:
+            chord = ds * (sin(u) / u)
+        a = self._a
+        mid = a + 0.5 * da
+        self._x += chord * cos(mid)
+        self._y += chord * sin(mid)
+        self._a = wrap_angle(a + da)
 
 
 @dataclass(frozen=True)
@@ -409,56 +409,66 @@ class GyroOdometry:
         acceleration of ±v/dt, 100 m/s² at 1 m/s, which the slip check took for slip and
         the bias-step check, two seconds of it later, for a broken gyro). The distance
         is always the travel."""
-        if not (math.isfinite(left) and math.isfinite(right)):
+        if not (isfinite(left) and isfinite(right)):
             raise ValueError(f"wheel positions must be finite, got {left!r}, {right!r}")
-        if not (math.isfinite(dt) and dt > 0.0):
+        if not (isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
-        if yaw_rate is not None and not math.isfinite(yaw_rate):
+        if yaw_rate is not None and not isfinite(yaw_rate):
             yaw_rate = None
-        if accel_x is not None and not math.isfinite(accel_x):
+        if accel_x is not None and not isfinite(accel_x):
             accel_x = None
-        if accel_y is not None and not math.isfinite(accel_y):
+        if accel_y is not None and not isfinite(accel_y):
             accel_y = None
         p = self.params
-        if self._left is None or self._right is None:
-            self._left, self._right = float(left), float(right)
-            return self._report(0.0, 0.0, yaw_rate, gyro_used=False)
-        dl = left - self._left
-        dr = right - self._right
+        left0, right0 = self._left, self._right
         self._left, self._right = float(left), float(right)
-        speed = 0.5 * (dl + dr) / dt
-        wheel_rate = (dr - dl) / (p.track * dt)
-        moving = max(abs(dl), abs(dr)) / dt >= p.still_speed
+        if left0 is None or right0 is None:
+            return self._report(0.0, 0.0, yaw_rate, gyro_used=False)
+        dl = left - left0
+        dr = right - right0
+        # (The conditional expressions below are max() and min() of two floats, which return
+        # the first argument unless the second is strictly larger or smaller: the same values,
+        # without a builtin call per comparison; update runs every control cycle.)
+        a, b = abs(dl), abs(dr)
+        moving = (b if b > a else a) / dt >= p.still_speed  # max(|dl|, |dr|) / dt
+        v_l = v_r = math.nan
         if wheel_speeds is not None:
             v_l, v_r = wheel_speeds
-            if math.isfinite(v_l) and math.isfinite(v_r):
-                speed = 0.5 * (v_l + v_r)
-                wheel_rate = (v_r - v_l) / p.track
-                moving = moving or max(abs(v_l), abs(v_r)) >= p.still_speed
-        self._still_for = 0.0 if moving else self._still_for + dt
-        still = self._still_for >= p.still_time and not moving
+        if isfinite(v_l) and isfinite(v_r):
+            speed = 0.5 * (v_l + v_r)
+            wheel_rate = (v_r - v_l) / p.track
+            if not moving:
+                a, b = abs(v_l), abs(v_r)
+                moving = (b if b > a else a) >= p.still_speed
+        else:
+            speed = 0.5 * (dl + dr) / dt
+            wheel_rate = (dr - dl) / (p.track * dt)
+        self._still_for = still_for = 0.0 if moving else self._still_for + dt
+        still = not moving and still_for >= p.still_time
+        slipping = self._slip_left > 0.0  # the flag of the previous step
 
         # Bias: at standstill the gyro reads its bias; moving straight, its excess over the
         # wheels (slowly, and never while slipping).
         if yaw_rate is not None:
+            bias = self._bias
             if still:
                 self._still_n += 1
-                gain = max(dt / (p.bias_tau_still + dt), 1.0 / self._still_n)
-                self._bias += (yaw_rate - self._bias) * gain
+                g_tau, g_mean = dt / (p.bias_tau_still + dt), 1.0 / self._still_n
+                bias += (yaw_rate - bias) * (g_mean if g_mean > g_tau else g_tau)
             elif (
-                math.isfinite(p.bias_tau_moving)
-                and not self._slip_left > 0.0
-                and abs(wheel_rate) < p.track_max_rate
+                isfinite(p.bias_tau_moving) and not slipping and abs(wheel_rate) < p.track_max_rate
             ):
-                err = yaw_rate - wheel_rate - self._bias
-                self._bias += err * dt / (p.bias_tau_moving + dt)
-            self._bias = min(max(self._bias, -p.bias_limit), p.bias_limit)
-            if p.scale_tau > 0.0 and moving and not self._slip_left > 0.0:
-                old_scale = self._scale
-                self._learn_scale(wheel_rate, yaw_rate - self._bias, dt)
-                if self._scale != old_scale:
-                    self._retro_scale(old_scale)
-            gyro = (yaw_rate - self._bias) / self._scale
+                err = yaw_rate - wheel_rate - bias
+                bias += err * dt / (p.bias_tau_moving + dt)
+            limit = p.bias_limit
+            if bias < -limit:  # clamped to ±bias_limit
+                bias = -limit
+            elif bias > limit:
+                bias = limit
+            self._bias = bias
+            if p.scale_tau > 0.0 and moving and not slipping:
+                self._learn_scale(wheel_rate, yaw_rate - bias, dt)
+            gyro = (yaw_rate - bias) / self._scale
         else:
             gyro = None
 
@@ -470,23 +480,31 @@ class GyroOdometry:
         a_body = None
         if gyro is not None:
             target = 0.0 if still else wheel_rate - gyro
-            self._rate_err += (target - self._rate_err) * k
-            rate_err = self._rate_err
+            self._rate_err = rate_err = self._rate_err + (target - self._rate_err) * k
             excess = abs(rate_err) > p.slip_rate
+            rate_left = self._rate_left
             if excess:
-                self._rate_left = max(p.slip_hold, dt)
-        if gyro is not None and self._rate_left > 0.0:
-            # One-signed and large on average, as a wrong gyro is: excesses of either sign
-            # strung together (timing skew between the wheels' and the gyro's samples on a
-            # loaded host, a turn's transient) average out and restart the count.
-            self._disagree_for += dt
-            self._disagree_sum += rate_err * dt
-            if abs(self._disagree_sum) < p.slip_rate * self._disagree_for:
+                hold = p.slip_hold
+                rate_left = dt if dt > hold else hold  # max(slip_hold, dt)
+            if rate_left > 0.0:
+                # One-signed and large on average, as a wrong gyro is: excesses of either
+                # sign strung together (timing skew between the wheels' and the gyro's
+                # samples on a loaded host, a turn's transient) average out and restart the
+                # count.
+                disagree_for = self._disagree_for + dt
+                disagree_sum = self._disagree_sum + rate_err * dt
+                if abs(disagree_sum) < p.slip_rate * disagree_for:
+                    disagree_for = disagree_sum = 0.0
+                self._disagree_for, self._disagree_sum = disagree_for, disagree_sum
+                rate_left -= dt
+                rate_left = rate_left if rate_left > 0.0 else 0.0  # max(0, rate_left - dt)
+            else:
                 self._disagree_for = self._disagree_sum = 0.0
-            self._rate_left = max(0.0, self._rate_left - dt)
+            self._rate_left = rate_left
         else:
             self._disagree_for = self._disagree_sum = 0.0
         prev_speed, self._speed = self._speed, speed
+        gyro_prev = self._gyro_prev
         if accel_x is not None and prev_speed is not None:
             if still:
                 self._accel_offset += (accel_x - self._accel_offset) * dt / (p.bias_tau_still + dt)
@@ -495,7 +513,7 @@ class GyroOdometry:
             if gyro is not None:
                 # From the accelerometer's position back to {B}: a_x = f_x + ω² x + ω̇ y.
                 x_i, y_i = p.imu_position
-                dw = 0.0 if self._gyro_prev is None else (gyro - self._gyro_prev) / dt
+                dw = 0.0 if gyro_prev is None else (gyro - gyro_prev) / dt
                 a_imu += gyro * gyro * x_i + dw * y_i
             a_body = a_imu
             if not self._acc_seeded:
@@ -505,20 +523,20 @@ class GyroOdometry:
                 self._acc_imu += (a_imu - self._acc_imu) * k
             acc_err = self._acc_wheels - self._acc_imu
             excess = excess or abs(acc_err) > p.slip_accel
-        a_lat = None
-        if accel_y is not None and gyro is not None:
-            x_i, y_i = p.imu_position
-            dw = 0.0 if self._gyro_prev is None else (gyro - self._gyro_prev) / dt
-            a_lat = accel_y - dw * x_i + gyro * gyro * y_i
         self._gyro_prev = gyro
         if excess:
-            self._slip_left = max(p.slip_hold, dt)
+            hold = p.slip_hold
+            slip_left = dt if dt > hold else hold  # max(slip_hold, dt)
         else:
-            self._slip_left = max(0.0, self._slip_left - dt)
-        slip = self._slip_left > 0.0
+            slip_left = self._slip_left - dt
+            slip_left = slip_left if slip_left > 0.0 else 0.0  # max(0, slip_left - dt)
+        self._slip_left = slip_left
+        slip = slip_left > 0.0
 
         # Heading: held at standstill (zero-velocity update), else the gyro's, else the
         # wheels'. Distance: the wheels' mean; while slipping, see params.slip_distance.
+        odo = self._odo
+        from_gyro = gyro is not None and not still and (slip or p.heading == "gyro")
         if still:
             da = 0.0
             if self._prestill:
@@ -526,87 +544,95 @@ class GyroOdometry:
                 # (its bias, at the start not yet known) turned the heading in that time
                 # was not a turn. At the start of a run: 4e-3 rad/s · 0.3 s = 1.2 mrad
                 # that every lap after would have carried.
-                odo = self._odo
                 odo.move_to(odo._x, odo._y, odo._a - self._prestill)
                 self._turn -= self._prestill * self._scale
                 self._prestill = 0.0
-        elif gyro is not None and (slip or p.heading == "gyro"):
+        elif from_gyro:
             da = gyro * dt
         else:
             da = (dr - dl) / p.track
         self._prestill = 0.0 if moving or still else self._prestill + da
         ds = 0.5 * (dl + dr)
-        mode = p.slip_distance if slip and gyro is not None else "mean"
-        if mode == "accel" and (a_body is None or self._v_body is None):
-            mode = "slower_wheel"
         lat0 = self._v_lat
         lat = 0.0
-        if mode == "accel":
-            w = da / dt
-            v_end = self._v_body + (a_body + w * lat0) * dt
-            ds = 0.5 * (self._v_body + v_end) * dt
-            speed = v_end
-            if a_lat is not None:
-                lat = lat0 + (a_lat - w * self._v_body) * dt
-        elif mode == "slower_wheel":
-            half = 0.5 * p.track * da
-            ds = dl + half if abs(dl) <= abs(dr) else dr - half
-            speed = ds / dt
+        if slip and gyro is not None:
+            mode = p.slip_distance
+            v_body = self._v_body
+            if mode == "accel" and (a_body is None or v_body is None):
+                mode = "slower_wheel"
+            if mode == "accel":
+                w = da / dt
+                v_end = v_body + (a_body + w * lat0) * dt
+                ds = 0.5 * (v_body + v_end) * dt
+                speed = v_end
+                if accel_y is not None:
+                    # the lateral specific force at {B}: a_y = f_y − ω̇ x + ω² y
+                    x_i, y_i = p.imu_position
+                    dw = 0.0 if gyro_prev is None else (gyro - gyro_prev) / dt
+                    a_lat = accel_y - dw * x_i + gyro * gyro * y_i
+                    lat = lat0 + (a_lat - w * v_body) * dt
+            elif mode == "slower_wheel":
+                half = 0.5 * p.track * da
+                ds = dl + half if abs(dl) <= abs(dr) else dr - half
+                speed = ds / dt
         self._v_body = speed
         self._v_lat = lat
-        if p.scale_retro > 0.0 and (self._retro_left is None or self._retro_left > 0.0):
-            # the history a later change of k corrects (see _retro_scale)
-            from_gyro = gyro is not None and not still and (slip or p.heading == "gyro")
+        retro = p.scale_retro > 0.0 and (self._retro_left is None or self._retro_left > 0.0)
+        watch = p.step_threshold > 0.0 and gyro is not None and moving and not still and not slip
+        if retro or watch:
+            # the arc's mean heading of this step, before it is integrated
+            mid = odo._a + 0.5 * da
+            sin_mid, cos_mid = sin(mid), cos(mid)
+        if retro:
+            # the history a later change of k corrects (see _learn_scale)
             u = da * self._scale if from_gyro else 0.0
             mid_turn = self._turn + 0.5 * u
-            mid = self._odo.heading + 0.5 * da
-            self._moment[0] -= ds * mid_turn * math.sin(mid)
-            self._moment[1] += ds * mid_turn * math.cos(mid)
+            moment = self._moment
+            moment[0] -= ds * mid_turn * sin_mid
+            moment[1] += ds * mid_turn * cos_mid
             self._turn += u
             if self._retro_left is not None:
                 self._retro_left -= dt
         self._time += dt
         step = 0.0
-        if p.step_threshold > 0.0 and gyro is not None and moving and not still:
-            step = self._watch_steps(gyro - wheel_rate, dt, ds, da, slip)
-        self._integrate(ds, da)
+        if watch:
+            # the sample's normal n̂·ds = (−sin, cos)·ds at the arc's mean heading
+            step = self._watch_steps(gyro - wheel_rate, dt, -sin_mid * ds, cos_mid * ds)
+        # The WheelOdometry arc with the heading step from the gyro: d_right − d_left = w·da.
+        half = 0.5 * p.track * da
+        odo.integrate(ds - half, ds + half)
         side = 0.5 * (lat0 + lat) * dt
         if side != 0.0:
-            pose = self._odo.pose
+            pose = odo.pose
             mid = pose.heading - 0.5 * da
-            self._odo.set_pose(
-                Pose(pose.x - side * math.sin(mid), pose.y + side * math.cos(mid), pose.heading)
-            )
-        self._state = GyroOdometryState(
-            pose=self._odo.pose,
-            yaw_rate=gyro if gyro is not None else wheel_rate,
-            speed=speed,
-            lateral=lat,
-            wheel_yaw_rate=wheel_rate,
-            bias=self._bias,
-            still=still,
-            slip=slip,
-            rate_error=rate_err,
-            accel_error=acc_err,
-            gyro_used=gyro is not None and not still and (slip or p.heading == "gyro"),
-            scale=self._scale,
-            disagree_for=self._disagree_for,
-            bias_step=step,
+            odo.set_pose(Pose(pose.x - side * sin(mid), pose.y + side * cos(mid), pose.heading))
+        self._state = state = GyroOdometryState(
+            Pose(odo._x, odo._y, odo._a),  # pose
+            gyro if gyro is not None else wheel_rate,  # yaw_rate
+            speed,
+            lat,  # lateral
+            wheel_rate,  # wheel_yaw_rate
+            self._bias,  # bias
+            still,
+            slip,
+            rate_err,  # rate_error
+            acc_err,  # accel_error
+            from_gyro,  # gyro_used
+            self._scale,  # scale
+            self._disagree_for,  # disagree_for
+            step,  # bias_step
         )
-        return self._state
+        return state
 
-    def _watch_steps(self, d: float, dt: float, ds: float, da: float, slip: bool) -> float:
-        """One moving sample of d = gyro − wheels [rad/s] for the step detector (see
-        GyroOdometryParams.step_threshold); returns the step found, else 0."""
+    def _watch_steps(self, d: float, dt: float, nx: float, ny: float) -> float:
+        """One moving sample without slip (the wheels are the reference) of d = gyro −
+        wheels [rad/s] for the step detector (see GyroOdometryParams.step_threshold), with
+        its normal n̂·ds (nx, ny) [m]; returns the step found, else 0."""
         p = self.params
-        if slip:
-            return 0.0  # the wheels are not the reference while one slips
         b = self._block
         t = self._time
         if math.isnan(b[0]):
             b[0] = t - dt
-        mid = self._odo.heading + 0.5 * da
-        nx, ny = -math.sin(mid) * ds, math.cos(mid) * ds
         b[1] = t
         b[2] += d * dt
         b[3] += dt
@@ -660,8 +686,10 @@ class GyroOdometry:
         return step
 
     def _learn_scale(self, x: float, y: float, dt: float) -> None:
-        # Weighted least squares y = k x + c with exponential forgetting (time constant
-        # scale_tau): k is the gyro's scale against the wheels, c absorbs their offset.
+        """Weighted least squares y = k x + c with exponential forgetting (time constant
+        scale_tau): k is the gyro's scale against the wheels, c absorbs their offset. When
+        k changes (scale_retro), the heading and position since the start as if integrated
+        with the new k (first order in Δ(1/k), exact for the heading: α₀ + U/k)."""
         p = self.params
         keep = 1.0 - dt / (p.scale_tau + dt)
         n, sx, sy, sxx, sxy = self._ls
@@ -680,30 +708,25 @@ class GyroOdometry:
             return
         else:
             k = cov / var
-        self._scale = min(max(k, 1.0 - p.scale_limit), 1.0 + p.scale_limit)
-
-    def _retro_scale(self, old_scale: float) -> None:
-        # k changed: the heading and position since the start as if integrated with the
-        # new k (first order in Δ(1/k), exact for the heading: α₀ + U/k).
-        p = self.params
+        # clamped to 1 ± scale_limit (min(max(k, lo), hi) written out)
+        lo = 1.0 - p.scale_limit
+        k = lo if lo > k else k
+        hi = 1.0 + p.scale_limit
+        k = hi if hi < k else k
+        old = self._scale
+        if k == old:
+            return
+        self._scale = k
         if not p.scale_retro > 0.0:
             return
         if self._retro_left is None:
             self._retro_left = p.scale_retro
         if self._retro_left <= 0.0:
             return
-        eps = 1.0 / self._scale - 1.0 / old_scale
+        eps = 1.0 / k - 1.0 / old
         odo = self._odo
-        odo.move_to(
-            odo._x + eps * self._moment[0],
-            odo._y + eps * self._moment[1],
-            odo._a + eps * self._turn,
-        )
-
-    def _integrate(self, ds: float, da: float) -> None:
-        # The WheelOdometry arc with the heading step from the gyro: d_right − d_left = w·da.
-        half = 0.5 * self.params.track * da
-        self._odo.integrate(ds - half, ds + half)
+        moment = self._moment
+        odo.move_to(odo._x + eps * moment[0], odo._y + eps * moment[1], odo._a + eps * self._turn)
 
     def _report(self, speed: float, wheel_rate: float, yaw_rate, *, gyro_used: bool):
         return GyroOdometryState(

@@ -9,6 +9,7 @@ encoder frames to the send of the second torque frame.
 from __future__ import annotations
 
 import dataclasses
+import math
 from array import array
 
 import numpy as np
@@ -59,16 +60,18 @@ class CycleStats:
 
     def start(self, t: float) -> float:
         """Record a cycle start at monotonic time ``t``; returns the measured period (or NaN)."""
-        period = float("nan") if self._last_start is None else t - self._last_start
+        last = self._last_start
+        period = math.nan if last is None else t - last
         self._last_start = t
-        self.cycles += 1
-        if period == period and period > 1.5 * self.nominal_period:
+        self.cycles = cycles = self.cycles + 1
+        if period > 1.5 * self.nominal_period:  # (NaN compares False)
             self.late += 1
-        if len(self._period) < self.capacity:
+        if cycles <= self.capacity:  # one sample per start: len(self._period) < capacity
             self._period.append(period)
         return period
 
     def latency(self, seconds: float) -> None:
+        """Record the latency [s] of a cycle's write."""
         if len(self._latency) < self.capacity:
             self._latency.append(seconds)
 
