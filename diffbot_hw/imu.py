@@ -461,12 +461,20 @@ class ImuNode:
         first good rate frame, STALE when the latest is older than timeout, else the latest
         rate frame's fault (None when it was good). Acceleration faults are in `sample`:
         without acceleration only the slip check along the wheels is lost."""
-        return self.reading(now).fault
+        return self.inputs(now)[3]
 
     def reading(self, now: float) -> ImuCycle:
         """The inputs of GyroOdometry.update for a cycle at `now` (the bus clock): values of
-        good frames no older than timeout, else None (NaN too); the rate's fault alongside
-        (:meth:`fault`). Every control cycle reads it: one pass, no helper calls."""
+        good frames no older than timeout, else None (a NaN one too); the rate's fault
+        alongside (:meth:`fault`)."""
+        return ImuCycle(*self.inputs(now))
+
+    def inputs(
+        self, now: float
+    ) -> tuple[float | None, float | None, float | None, ImuFault | None]:
+        """:meth:`reading`'s fields as a plain tuple (yaw_rate, accel_x, accel_y, fault):
+        what the control loop unpacks every cycle, without building the ImuCycle (a frozen
+        dataclass's construction costs more than this whole judgement)."""
         s = self._sample
         params = self.params
         timeout = params.timeout
@@ -494,4 +502,4 @@ class ImuNode:
                 accel_x = None
             if not math.isfinite(accel_y):
                 accel_y = None
-        return ImuCycle(yaw, accel_x, accel_y, fault)
+        return yaw, accel_x, accel_y, fault

@@ -7,10 +7,10 @@ One cycle:
    :class:`~diffbot_hw.fault.Fault`; everything below computes from these two samples only;
 2. state: wheel speeds → v_B, ω_B; wheel odometry (or an external pose source) → pose;
    with an IMU (``[imu]``, :class:`~diffbot_hw.imu.ImuNode`): the cycle's
-   :meth:`~diffbot_hw.imu.ImuNode.reading` feeds :class:`~diffbot_hw.odometry.GyroOdometry`
-   (heading from the gyro, bias at standstill, slip), ω_B is the gyro's less its bias,
-   and while a wheel slips v_B is the odometry's and the follower is told (its UKF
-   skips those measurements);
+   :meth:`~diffbot_hw.imu.ImuNode.reading` (as a tuple: ``inputs``) feeds
+   :class:`~diffbot_hw.odometry.GyroOdometry` (heading from the gyro, bias at standstill,
+   slip), ω_B is the gyro's less its bias, and while a wheel slips v_B is the odometry's
+   and the follower is told (its UKF skips those measurements);
 3. limits: the samples' force windows (the drive's eq. 33 window at the sampled speed,
    narrowed by its absolute torque limit: :class:`~diffbot_hw.drive.WheelDrive`);
 4. step: ``PathFollower.step(state, limits, dt)``;
@@ -70,7 +70,7 @@ from controller.path import BezierPath
 from diffbot_hw.bus import MAX_SPIN_US
 from diffbot_hw.clock import CLOCKS
 from diffbot_hw.fault import Fault, FaultKind
-from diffbot_hw.imu import ImuCycle, ImuFaultKind, ImuNode
+from diffbot_hw.imu import ImuFault, ImuFaultKind, ImuNode
 from diffbot_hw.motor import Axis, AxisSample
 from diffbot_hw.odometry import GyroOdometry, GyroOdometryState, Pose, WheelOdometry
 from diffbot_hw.settings import check_fields, spec
@@ -276,6 +276,7 @@ class ControlLoop:
         self.velocity = bool(getattr(follower, "drive_velocity", False))
         self.track = track
         self.options = options
+        self._period = options.period  # [s] nominal (a property: computed once, not a cycle)
         self.laps = laps  # closed paths: stop after this many laps
         self.stop_decel = stop_decel  # [m/s^2] for the final stop
         self.pose_source = pose_source
@@ -450,7 +451,7 @@ class ControlLoop:
         try:
             now = self.clock()
             if self.cycles:
-                self._t_ctrl += self.options.period
+                self._t_ctrl += self._period
             t = self._t_ctrl
             reason = self._cycle(t, now, self._trigger_time, self._total)
             limit = self.options.max_duration
@@ -515,10 +516,11 @@ class ControlLoop:
             return f_r
         return f_l  # the left of equal times, as min() gave
 
-    def _judge_imu(self, cyc: ImuCycle, now: float) -> Fault | None:
+    def _judge_imu(self, f: ImuFault | None, now: float) -> Fault | None:
         """A required IMU's fault: the first bad frame (latched on receipt, as an axis's),
         or no good rate frame for ``timeout`` (before the first frame: ``timeout`` after the
-        first cycle). Called for a required IMU only: one that is not falls back instead."""
+        first cycle); `f` is the cycle's :meth:`ImuNode.fault`. Called for a required IMU
+        only: one that is not falls back instead."""
         imu = self.imu
         assert imu is not None
         p = imu.params
@@ -529,7 +531,6 @@ class ControlLoop:
                 f"IMU 0x{p.source_address:02X}: {latched.kind.value}: {latched.detail}",
                 latched.time,
             )  # fmt: skip
-        f = cyc.fault
         if f is not None and f.kind in _IMU_SILENCE:
             if (
                 f.kind is ImuFaultKind.NO_DATA
@@ -539,10 +540,13 @@ class ControlLoop:
             return Fault(FaultKind.IMU_SILENT, -1, f"IMU 0x{p.source_address:02X}: {f.detail}", now)
         return None
 
-    def _note_imu(self, cyc: ImuCycle, t: float, now: float) -> None:
+    def _note_imu(
+        self, yaw_rate: float | None, fault: ImuFault | None, t: float, now: float
+    ) -> None:
         """One warning when the gyro is lost (the encoders take over), one line when it is
-        back: a flapping sensor is visible without flooding the log."""
-        ok = cyc.yaw_rate is not None
+        back: a flapping sensor is visible without flooding the log. `yaw_rate` and `fault`
+        are the cycle's (:meth:`ImuNode.inputs`)."""
+        ok = yaw_rate is not None
         if ok == self._imu_ok:
             return
         first = self._imu_ok is None
@@ -552,14 +556,14 @@ class ControlLoop:
                 log.info("t=%.2f s: IMU back: heading and yaw rate from the gyro again", t)
         elif (
             first
-            and cyc.fault is not None
-            and cyc.fault.kind is ImuFaultKind.NO_DATA
+            and fault is not None
+            and fault.kind is ImuFaultKind.NO_DATA
             and now - (now if self._t_first is None else self._t_first) <= self.imu.params.timeout  # type: ignore[union-attr]
         ):
             self._imu_ok = None  # the first frames may still be on their way
         else:
             self.imu_lost += 1
-            why = cyc.fault.detail if cyc.fault is not None else "no usable rate"
+            why = fault.detail if fault is not None else "no usable rate"
             log.warning(
                 "t=%.2f s: IMU lost (%s): falling back to wheel odometry and encoder yaw rate",
                 t,
@@ -606,13 +610,12 @@ class ControlLoop:
         s_l, s_r = left.read(now), right.read(now)
         fault = self._judge(s_l, s_r)
         imu = self.imu
-        cyc = None
         if imu is not None:
             if self._t_first is None:
                 self._t_first = now
-            cyc = imu.reading(now)
+            yaw_rate, accel_x, accel_y, imu_fault = imu.inputs(now)
             if fault is None and imu.params.required:
-                fault = self._judge_imu(cyc, now)
+                fault = self._judge_imu(imu_fault, now)
         if fault is not None:
             return self._unwritten(StopReason.of(fault, t), now)
         # 2. state (a fault-free sample has a plausible encoder estimate)
@@ -622,24 +625,21 @@ class ControlLoop:
         slip = False
         gyro = math.nan
         p_l, p_r = s_l.wheel_position, s_r.wheel_position
-        dt: float | None = opts.period
+        dt: float | None = self._period
         if self._timer:
             dt, p_l, p_r = self._timer_odometry_input(p_l, p_r)
-        if cyc is None:
+        if imu is None:
             pose = self.odometry.update(p_l, p_r)
         else:
             if self._gyro_dropped:
-                cyc = ImuCycle(None, None, None, cyc.fault)
-            yaw_rate = cyc.yaw_rate
+                yaw_rate = accel_x = accel_y = None
             if (yaw_rate is not None) is not self._imu_ok:  # lost, or back: a log line
-                self._note_imu(cyc, t, now)
+                self._note_imu(yaw_rate, imu_fault, t, now)
             if dt is None:  # no encoder pair since the latest step: nothing to add
                 st = self.gyro_state
                 dt = 0.0
             else:
-                st = self.odometry.update(
-                    p_l, p_r, dt, yaw_rate, cyc.accel_x, cyc.accel_y, (v_l, v_r)
-                )
+                st = self.odometry.update(p_l, p_r, dt, yaw_rate, accel_x, accel_y, (v_l, v_r))
             self.gyro_state = st
             pose = st.pose
             slip = st.slip
@@ -703,7 +703,7 @@ class ControlLoop:
             limits = WheelLimits(lo_l, hi_l, lo_r, hi_r)
             state = RobotState(t, x, y, heading, v, omega, slip)
             # 4. update
-            cmd = self.follower.step(state, limits, opts.period)
+            cmd = self.follower.step(state, limits, self._period)
             f_l, f_r = cmd.f_left, cmd.f_right
             if not (math.isfinite(f_l) and math.isfinite(f_r)):
                 raise ValueError(f"controller returned non-finite forces ({f_l}, {f_r})")

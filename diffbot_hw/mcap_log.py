@@ -854,7 +854,9 @@ class RunClock:
         control time, negative in the settle before it (``-lead`` at its first cycle)."""
         if self.base == "sim":
             t += self.lead
-        self._t = max(self._t, t + self.period)
+        t += self.period
+        if t > self._t:  # max(self._t, t + period), without max()'s argument tuple
+            self._t = t
 
     def finish(self) -> None:
         """The loop has stopped: the time stays at the cycle after the last one (the

@@ -466,6 +466,25 @@ def test_no_cycle_ran_on_the_fault(fault):
     assert reaction.cycles_after == 0, reaction
 
 
+def test_every_started_cycle_is_in_the_timing_statistics(fault):
+    """The loop takes a written cycle's timing after its write (nothing but the torque
+    frames' own work before them); a cycle that stopped before its write (a fault found at
+    the read, the controller failing) still counts its start, a latency only what was
+    written."""
+    case, out = fault
+    loop = out.result.loop
+    assert loop is not None
+    stats = loop.stats
+    assert stats.latency_summary().n == loop.cycles
+    unwritten = stats.cycles - loop.cycles
+    if case.name.startswith("controller"):
+        assert unwritten == 1
+    elif case.name == "send_failed":
+        assert unwritten == 0  # its cycle wrote (and found the frame not sent)
+    else:
+        assert unwritten in (0, 1)  # a cycle's read found it, or the watching thread did
+
+
 def test_log_says_what_happened(fault):
     case, out = fault
     errors = [line for line in out.logs.lines(40)]  # logging.ERROR

@@ -212,6 +212,38 @@ def test_reading_gives_a_cycle_only_fresh_good_values():
     assert r.fault is None and r.yaw_rate is not None and r.accel_x is None
 
 
+def test_a_nan_body_component_is_not_a_value_and_inputs_are_the_reading():
+    """A body component the mounting could not form (NaN) reaches the cycle as None, the
+    other components of the frame as they are; the loop's tuple (inputs) is the reading's
+    fields, and fault() its fault, at every state and age."""
+    from diffbot_hw.imu import ImuReading, ImuSample
+
+    n = node(timeout=0.05)
+    samples = [
+        ImuSample(),
+        ImuSample(rate=ImuReading((0.0, 0.0, math.nan), 1.0, None, None)),
+        ImuSample(
+            rate=ImuReading((0.1, 0.2, 0.3), 1.0, None, None),
+            accel=ImuReading((0.5, math.nan, 9.81), 1.0, None, None),
+        ),
+        ImuSample(accel=ImuReading((math.nan, -0.25, 9.81), 1.0, None, None)),
+    ]
+    expected = [
+        {1.0: (None, None, None)},
+        {1.0: (None, None, None), 1.06: (None, None, None)},
+        {1.0: (0.3, 0.5, None), 1.04: (0.3, 0.5, None), 1.06: (None, None, None)},
+        {1.0: (None, None, -0.25)},
+    ]
+    for sample, values in zip(samples, expected, strict=True):
+        n._sample = sample
+        for now, want in values.items():
+            r = n.reading(now)
+            assert (r.yaw_rate, r.accel_x, r.accel_y) == want, (sample, now)
+            assert n.inputs(now) == (r.yaw_rate, r.accel_x, r.accel_y, r.fault)
+            assert n.fault(now) == r.fault
+            assert (r.fault is None) == (sample.rate is not None and now - 1.0 <= 0.05)
+
+
 def test_written_out_sample_swaps_carry_every_field() -> None:
     """The hot path's _with_rate/_with_accel equal dataclasses.replace on a sample whose
     every field differs from its default (a field added to ImuSample and not to them
