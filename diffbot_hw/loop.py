@@ -20,6 +20,12 @@ One cycle:
    one Set_Input_Vel frame per axis (the speed setpoint, the force as feed-forward);
 6. telemetry: one record, handed to a background writer.
 
+Steps 1-5 are only what the torque frames need, and every fault check (a cycle that finds
+one stops before its write); the rest of a cycle (timing statistics, counters, the
+telemetry record, the caller's hook) runs after the second frame is out: on a real robot
+the latency from the encoder pair to the torque frames is the host's CPU on a cold cache,
+so the less code and memory before the write, the sooner the torques go out.
+
 Trigger. ``sync = "feedback"``: the cycle starts when both axes have sent an encoder frame
 since the last cycle (what a drive's cyclic encoder message gives, and what the lockstep
 plant waits on). The control time then advances by exactly one nominal period per cycle:
@@ -462,7 +468,7 @@ class ControlLoop:
                 # the next pair is due a period after this one arrived
                 poll_from = getattr(self.left.bus, "poll_from", None)
                 if poll_from is not None:
-                    poll_from(self._last_pair + self.options.period, spin * 1e-6)
+                    poll_from(self._last_pair + self._period, spin * 1e-6)
         except BaseException as exc:  # re-raised by run(), as a cycle in it would
             self._error = exc
             reason = StopReason(StopKind.CONTROLLER_ERROR, repr(exc), self._t_ctrl)
