@@ -210,3 +210,35 @@ def test_heading_from_the_wheels_unless_slipping():
     assert abs(odo.pose.heading - before) < 0.1
     with pytest.raises(ValueError, match="heading"):
         GyroOdometryParams(heading="compass")
+
+
+def test_wheel_speeds_stand_in_for_travel_and_non_finite_ones_are_none():
+    """Speeds given (AxisSample.wheel_speed) are the comparison's; speeds equal to the
+    travel per dt give every state the travel gives (moving, standstill, bias, slip,
+    scale and step detector, pose), and a non-finite pair counts as none given."""
+    rng = random.Random(3)
+    p = GyroOdometryParams(track=W, scale_tau=600.0, scale_prior=60.0, scale=1.0019)
+    plain, given, bad = GyroOdometry(p), GyroOdometry(p), GyroOdometry(p)
+    left = right = 0.0
+    seen = set()
+    for k in range(1500):
+        # standing, then turning with a spinning wheel now and then, then straight
+        vl, vr = (0.0, 0.0) if k < 100 else (0.6, 0.9) if k < 900 else (0.7, 0.7)
+        if k % 200 == 150:
+            vr += 2.0
+        dl, dr = vl * DT, vr * DT
+        left, right = left + dl, right + dr
+        g = (vr - vl) / W + 0.003 + rng.gauss(0.0, 0.002)
+        a = rng.gauss(0.0, 0.05)
+        s0 = plain.update(left, right, DT, g, a)
+        s1 = given.update(left, right, DT, g, a, wheel_speeds=(dl / DT, dr / DT))
+        s2 = bad.update(left, right, DT, g, a, wheel_speeds=(math.nan, 0.5))
+        assert s2 == s0
+        for name in ("still", "slip", "gyro_used"):
+            assert getattr(s1, name) == getattr(s0, name), (k, name)
+        for name in ("speed", "wheel_yaw_rate", "bias", "scale", "yaw_rate"):
+            assert getattr(s1, name) == pytest.approx(getattr(s0, name), rel=1e-9, abs=1e-12)
+        assert s1.pose.x == pytest.approx(s0.pose.x, abs=1e-9)
+        assert s1.pose.heading == pytest.approx(s0.pose.heading, abs=1e-9)
+        seen |= {n for n in ("still", "slip") if getattr(s0, n)}
+    assert seen == {"still", "slip"} and s0.scale != 1.0019  # every branch above ran
