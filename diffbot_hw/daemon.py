@@ -437,15 +437,17 @@ class Daemon:
             self.cfg.robot.mass, self.cfg.robot.inertia, self.cfg.robot.com_x, self.cfg.robot.com_y
         )
         user = self.on_cycle
-        last_lap = [0]
+        last_lap = 0
         pace = _pacer(kick, self.cfg.loop.period) if kick else None
+        clock_cycle = run_clock.cycle if run_clock is not None else None
 
         def hook(t: float, cmd: Command, travelled: float) -> None:
-            if run_clock is not None:
-                run_clock.cycle(t)
-            if schedule and cmd.laps != last_lap[0]:
+            nonlocal last_lap
+            if clock_cycle is not None:
+                clock_cycle(t)
+            if schedule and cmd.laps != last_lap:
                 # IV.A: the estimate is replaced after each lap.
-                last_lap[0] = cmd.laps
+                last_lap = cmd.laps
                 follower.set_inertia(corrupted(cmd.laps, base))
                 log.info("lap %d: inertia estimate now %s", cmd.laps, follower.inertia)
             if user is not None:
