@@ -64,7 +64,7 @@ STAGES = (
     ("host: axis frame (judge, stamp)", "diffbot_hw.motor:Axis._on_frame"),
     ("host: axis read (sample)", "diffbot_hw.motor:Axis.read"),
     ("host: axis torque write", "diffbot_hw.motor:Axis.write_torque"),
-    ("host: IMU reading", "diffbot_hw.imu:ImuNode.reading"),
+    ("host: IMU reading (cycle inputs)", "diffbot_hw.imu:ImuNode.inputs"),
     ("host: GyroOdometry.update", "diffbot_hw.odometry:GyroOdometry.update"),
     ("host: controller (follower.step)", "controller.follower:PathFollower.step"),
     ("host: daemon cycle hook (clock, laps)", "diffbot_hw.daemon:Daemon._cycle_hook"),
