@@ -7,10 +7,10 @@ One cycle:
    :class:`~diffbot_hw.fault.Fault`; everything below computes from these two samples only;
 2. state: wheel speeds → v_B, ω_B; wheel odometry (or an external pose source) → pose;
    with an IMU (``[imu]``, :class:`~diffbot_hw.imu.ImuNode`): the cycle's
-   :meth:`~diffbot_hw.imu.ImuNode.reading` feeds :class:`~diffbot_hw.odometry.GyroOdometry`
-   (heading from the gyro, bias at standstill, slip), ω_B is the gyro's less its bias,
-   and while a wheel slips v_B is the odometry's and the follower is told (its UKF
-   skips those measurements);
+   :meth:`~diffbot_hw.imu.ImuNode.reading` (as a tuple: ``inputs``) feeds
+   :class:`~diffbot_hw.odometry.GyroOdometry` (heading from the gyro, bias at standstill,
+   slip), ω_B is the gyro's less its bias, and while a wheel slips v_B is the odometry's
+   and the follower is told (its UKF skips those measurements);
 3. limits: the samples' force windows (the drive's eq. 33 window at the sampled speed,
    narrowed by its absolute torque limit: :class:`~diffbot_hw.drive.WheelDrive`);
 4. step: ``PathFollower.step(state, limits, dt)``;
@@ -19,6 +19,12 @@ One cycle:
    baseline in the drives' velocity mode), ``Axis.write_velocity(speed, sample, force)``,
    one Set_Input_Vel frame per axis (the speed setpoint, the force as feed-forward);
 6. telemetry: one record, handed to a background writer.
+
+Steps 1-5 are only what the torque frames need, and every fault check (a cycle that finds
+one stops before its write); the rest of a cycle (timing statistics, counters, the
+telemetry record, the caller's hook) runs after the second frame is out: on a real robot
+the latency from the encoder pair to the torque frames is the host's CPU on a cold cache,
+so the less code and memory before the write, the sooner the torques go out.
 
 Trigger. ``sync = "feedback"``: the cycle starts when both axes have sent an encoder frame
 since the last cycle (what a drive's cyclic encoder message gives, and what the lockstep
@@ -70,7 +76,7 @@ from controller.path import BezierPath
 from diffbot_hw.bus import MAX_SPIN_US
 from diffbot_hw.clock import CLOCKS
 from diffbot_hw.fault import Fault, FaultKind
-from diffbot_hw.imu import ImuCycle, ImuFaultKind, ImuNode
+from diffbot_hw.imu import ImuFault, ImuFaultKind, ImuNode
 from diffbot_hw.motor import Axis, AxisSample
 from diffbot_hw.odometry import GyroOdometry, GyroOdometryState, Pose, WheelOdometry
 from diffbot_hw.settings import check_fields, spec
@@ -271,14 +277,21 @@ class ControlLoop:
         on_settle: Callable[[float], None] | None = None,
     ) -> None:
         self.left = left
-        # both torque frames of a cycle in one segment over the remote bridge (DriveBus)
-        self._corked = getattr(left.bus, "corked", contextlib.nullcontext)
+        # Both torque frames of a cycle in one segment over the remote bridge (DriveBus);
+        # None where the bus holds nothing (its cork a nullcontext: entering and leaving
+        # one costs about as much as a torque frame's encode, every cycle).
+        corked = getattr(left.bus, "corked", None)
+        no_op = corked is None or isinstance(corked(), contextlib.nullcontext)
+        self._corked: Callable[[], contextlib.AbstractContextManager[None]] | None = (
+            None if no_op else corked
+        )
         self.right = right
         self.follower = follower
         # a controller that sends wheel speeds to drives armed in VELOCITY_CONTROL
         self.velocity = bool(getattr(follower, "drive_velocity", False))
         self.track = track
         self.options = options
+        self._period = options.period  # [s] nominal (a property: computed once, not a cycle)
         self.laps = laps  # closed paths: stop after this many laps
         self.stop_decel = stop_decel  # [m/s^2] for the final stop
         self.pose_source = pose_source
@@ -315,10 +328,13 @@ class ControlLoop:
         self.cycles = 0
         self.saturated = [0, 0]  # cycles with each wheel's command at a window bound
         self._stop = threading.Event()
+        self._stopping = False  # _stop is set (a plain flag: the cycle reads it, no call)
         self._stop_detail = ""
         self._trigger = threading.Event()
-        self._seen = {left.node_id: 0.0, right.node_id: 0.0}
+        # per node: an encoder frame since the last pair completed; the pair's other node
         self._fresh = {left.node_id: False, right.node_id: False}
+        self._partner = {left.node_id: right.node_id, right.node_id: left.node_id}
+        self._timer = options.sync == "timer"
         self._trigger_time = 0.0
         self._t_prev = 0.0
         self._last_cmd: Command | None = None
@@ -343,11 +359,13 @@ class ControlLoop:
 
     def _on_encoder(self, axis: Axis, stamped: object) -> None:
         fresh = self._fresh
-        fresh[axis.node_id] = True
-        if all(fresh.values()):
+        node = axis.node_id
+        other = self._partner[node]
+        if not fresh[other]:
+            fresh[node] = True  # the pair's first frame
+        else:
             self._trigger_time = stamped.time
-            for key in fresh:
-                fresh[key] = False
+            fresh[node] = fresh[other] = False
             if self._inline:
                 # sync = "feedback": the cycle runs here, in the reader thread, the moment
                 # its pair is complete (no hand-off to another thread and its GIL wait)
@@ -361,6 +379,7 @@ class ControlLoop:
     def stop(self, detail: str = "stop requested") -> None:
         """Ask the loop to end after the current cycle (thread- and signal-safe)."""
         self._stop_detail = detail
+        self._stopping = True
         self._stop.set()
         self._trigger.set()
         self._wake.set()
@@ -432,13 +451,19 @@ class ControlLoop:
 
     def _inline_cycle(self) -> None:
         """One feedback-synced cycle; the control time advances one period per cycle."""
-        with self._cycle_lock:
+        # `with lock:` written out: its __exit__ call with three arguments costs more
+        # instructions than acquire and release together, on the path to the write
+        lock = self._cycle_lock
+        lock.acquire()
+        try:
             self._locked_cycle()
+        finally:
+            lock.release()
 
     def _locked_cycle(self) -> None:
         if self._reason is not None:
             return
-        if self._stop.is_set():
+        if self._stopping:
             self._finish(StopReason(StopKind.REQUESTED, self._stop_detail, self._t_ctrl))
             return
         if self._thread_setup is not None and threading.current_thread() is not self._runner:
@@ -447,14 +472,10 @@ class ControlLoop:
         self._last_pair = time.monotonic()
         try:
             now = self.clock()
-            # The IMU settle's cycles are not the run's: no timing statistics either.
-            settling = self.settle_cycles < self._settle_total
-            measured = math.nan if settling else self.stats.start(now)
             if self.cycles:
-                self._t_ctrl += self.options.period
-            self._t_prev = now
+                self._t_ctrl += self._period
             t = self._t_ctrl
-            reason = self._cycle(t, now, self._trigger_time, self._total, measured)
+            reason = self._cycle(t, now, self._trigger_time, self._total)
             limit = self.options.max_duration
             if reason is None and limit and t >= limit:
                 reason = StopReason(StopKind.DURATION, f"max_duration {limit:g} s", t)
@@ -463,7 +484,7 @@ class ControlLoop:
                 # the next pair is due a period after this one arrived
                 poll_from = getattr(self.left.bus, "poll_from", None)
                 if poll_from is not None:
-                    self._due = self._last_pair + self.options.period
+                    self._due = self._last_pair + self._period
                     poll_from(
                         self._due,
                         spin * 1e-6,
@@ -521,12 +542,10 @@ class ControlLoop:
                 enc_l.time if enc_l is not None else now,
                 enc_r.time if enc_r is not None else now,
             )
-            settling = self.settle_cycles < self._settle_total
-            measured = math.nan if settling else self.stats.start(now)
             if self.cycles:
                 t_ctrl += now - self._t_prev
             self._t_prev = now
-            reason = self._cycle(t_ctrl, now, t_trigger, self._total, measured)
+            reason = self._cycle(t_ctrl, now, t_trigger, self._total)
             if reason is not None:
                 return reason
             if opts.max_duration and t_ctrl >= opts.max_duration:
@@ -534,27 +553,24 @@ class ControlLoop:
                     StopKind.DURATION, f"max_duration {opts.max_duration:g} s", t_ctrl
                 )
 
-    def _judge(self, *samples: AxisSample) -> Fault | None:
-        """The earliest fault of the samples (latched on receipt, or missing/stale
+    def _judge(self, s_l: AxisSample, s_r: AxisSample) -> Fault | None:
+        """The earlier fault of the two samples (latched on receipt, or missing/stale
         feedback): which check runs first does not decide what the stop says."""
         opts = self.options
         enc, hb = opts.feedback_timeout, opts.heartbeat_timeout
-        earliest = None
-        for s in samples:
-            f = s.judge(enc, hb)
-            if f is not None and (earliest is None or f.time < earliest.time):
-                earliest = f  # the first of equal times, as min() gave
-        return earliest
+        f_l, f_r = s_l.judge(enc, hb), s_r.judge(enc, hb)
+        if f_r is not None and (f_l is None or f_r.time < f_l.time):
+            return f_r
+        return f_l  # the left of equal times, as min() gave
 
-    def _judge_imu(self, cyc: ImuCycle, now: float) -> Fault | None:
+    def _judge_imu(self, f: ImuFault | None, now: float) -> Fault | None:
         """A required IMU's fault: the first bad frame (latched on receipt, as an axis's),
         or no good rate frame for ``timeout`` (before the first frame: ``timeout`` after the
-        first cycle). None when the IMU is not required: the cycle falls back instead."""
+        first cycle); `f` is the cycle's :meth:`ImuNode.fault`. Called for a required IMU
+        only: one that is not falls back instead."""
         imu = self.imu
         assert imu is not None
         p = imu.params
-        if not p.required:
-            return None
         latched = imu.sample.latched
         if latched is not None:
             return Fault(
@@ -562,7 +578,6 @@ class ControlLoop:
                 f"IMU 0x{p.source_address:02X}: {latched.kind.value}: {latched.detail}",
                 latched.time,
             )  # fmt: skip
-        f = cyc.fault
         if f is not None and f.kind in _IMU_SILENCE:
             if (
                 f.kind is ImuFaultKind.NO_DATA
@@ -572,10 +587,13 @@ class ControlLoop:
             return Fault(FaultKind.IMU_SILENT, -1, f"IMU 0x{p.source_address:02X}: {f.detail}", now)
         return None
 
-    def _note_imu(self, cyc: ImuCycle, t: float, now: float) -> None:
+    def _note_imu(
+        self, yaw_rate: float | None, fault: ImuFault | None, t: float, now: float
+    ) -> None:
         """One warning when the gyro is lost (the encoders take over), one line when it is
-        back: a flapping sensor is visible without flooding the log."""
-        ok = cyc.yaw_rate is not None
+        back: a flapping sensor is visible without flooding the log. `yaw_rate` and `fault`
+        are the cycle's (:meth:`ImuNode.inputs`)."""
+        ok = yaw_rate is not None
         if ok == self._imu_ok:
             return
         first = self._imu_ok is None
@@ -585,14 +603,14 @@ class ControlLoop:
                 log.info("t=%.2f s: IMU back: heading and yaw rate from the gyro again", t)
         elif (
             first
-            and cyc.fault is not None
-            and cyc.fault.kind is ImuFaultKind.NO_DATA
+            and fault is not None
+            and fault.kind is ImuFaultKind.NO_DATA
             and now - (now if self._t_first is None else self._t_first) <= self.imu.params.timeout  # type: ignore[union-attr]
         ):
             self._imu_ok = None  # the first frames may still be on their way
         else:
             self.imu_lost += 1
-            why = cyc.fault.detail if cyc.fault is not None else "no usable rate"
+            why = fault.detail if fault is not None else "no usable rate"
             log.warning(
                 "t=%.2f s: IMU lost (%s): falling back to wheel odometry and encoder yaw rate",
                 t,
@@ -625,24 +643,28 @@ class ControlLoop:
             p_r = self.right.turns_to_metres(enc_r.value.pos)
         return n * self.options.period, p_l, p_r
 
-    def _cycle(
-        self, t: float, now: float, t_trigger: float, total: float, period: float
-    ) -> StopReason | None:
+    def _unwritten(self, reason: StopReason, now: float) -> StopReason:
+        """A cycle that stops before its write: its start still counts in the timing
+        statistics (a written cycle's is taken after its write; a settle cycle has none)."""
+        if self.settle_cycles >= self._settle_total:
+            self.stats.start(now)
+        return reason
+
+    def _cycle(self, t: float, now: float, t_trigger: float, total: float) -> StopReason | None:
         left, right = self.left, self.right
         opts = self.options
         # 1. read: one sample per axis; everything below computes from these only.
         s_l, s_r = left.read(now), right.read(now)
         fault = self._judge(s_l, s_r)
         imu = self.imu
-        cyc = None
         if imu is not None:
             if self._t_first is None:
                 self._t_first = now
-            cyc = imu.reading(now)
-            if fault is None:
-                fault = self._judge_imu(cyc, now)
+            yaw_rate, accel_x, accel_y, imu_fault = imu.inputs(now)
+            if fault is None and imu.params.required:
+                fault = self._judge_imu(imu_fault, now)
         if fault is not None:
-            return StopReason.of(fault, t)
+            return self._unwritten(StopReason.of(fault, t), now)
         # 2. state (a fault-free sample has a plausible encoder estimate)
         v_l, v_r = s_l.wheel_speed, s_r.wheel_speed
         v = 0.5 * (v_l + v_r)
@@ -650,28 +672,27 @@ class ControlLoop:
         slip = False
         gyro = math.nan
         p_l, p_r = s_l.wheel_position, s_r.wheel_position
-        dt: float | None = opts.period
-        if opts.sync == "timer":
+        dt: float | None = self._period
+        if self._timer:
             dt, p_l, p_r = self._timer_odometry_input(p_l, p_r)
-        if cyc is None:
+        if imu is None:
             pose = self.odometry.update(p_l, p_r)
         else:
             if self._gyro_dropped:
-                cyc = ImuCycle(None, None, None, cyc.fault)
-            self._note_imu(cyc, t, now)
+                yaw_rate = accel_x = accel_y = None
+            if (yaw_rate is not None) is not self._imu_ok:  # lost, or back: a log line
+                self._note_imu(yaw_rate, imu_fault, t, now)
             if dt is None:  # no encoder pair since the latest step: nothing to add
                 st = self.gyro_state
                 dt = 0.0
             else:
-                st = self.odometry.update(
-                    p_l, p_r, dt, cyc.yaw_rate, cyc.accel_x, cyc.accel_y, (v_l, v_r)
-                )
+                st = self.odometry.update(p_l, p_r, dt, yaw_rate, accel_x, accel_y, (v_l, v_r))
             self.gyro_state = st
             pose = st.pose
             slip = st.slip
             self.slip_cycles += slip
-            if cyc.yaw_rate is not None:
-                gyro = cyc.yaw_rate
+            if yaw_rate is not None:
+                gyro = yaw_rate
                 omega = st.yaw_rate  # the gyro's, less the bias estimate
             if slip:
                 v = st.speed  # a spinning wheel's speed is not the body's
@@ -692,7 +713,8 @@ class ControlLoop:
                     f"for {self._slip_for:.2f} s (rate error {st.rate_error:+.3f} rad/s)"
                 )
                 if imu.params.required:
-                    return StopReason.of(Fault(FaultKind.IMU_FAULT, -1, detail, now), t)
+                    fault = Fault(FaultKind.IMU_FAULT, -1, detail, now)
+                    return self._unwritten(StopReason.of(fault, t), now)
                 self._gyro_dropped = True
                 self.imu_lost += 1
                 self._imu_ok = False
@@ -728,7 +750,7 @@ class ControlLoop:
             limits = WheelLimits(lo_l, hi_l, lo_r, hi_r)
             state = RobotState(t, x, y, heading, v, omega, slip)
             # 4. update
-            cmd = self.follower.step(state, limits, opts.period)
+            cmd = self.follower.step(state, limits, self._period)
             f_l, f_r = cmd.f_left, cmd.f_right
             if not (math.isfinite(f_l) and math.isfinite(f_r)):
                 raise ValueError(f"controller returned non-finite forces ({f_l}, {f_r})")
@@ -741,19 +763,21 @@ class ControlLoop:
                 )
         except Exception as exc:  # noqa: BLE001 - any controller failure stops the robot
             log.exception("controller failed at t=%.3f s", t)
-            return StopReason(StopKind.CONTROLLER_ERROR, f"{type(exc).__name__}: {exc}", t)
-        # 5. write: speeds (with the forces as feed-forward) to drives in velocity mode,
-        # else forces
-        with self._corked():
-            if self.velocity:
-                sent_l = left.write_velocity(cmd.speed_left, s_l, f_l)
-                sent_r = right.write_velocity(cmd.speed_right, s_r, f_r)
-            else:
-                sent_l = left.write(f_l, s_l)
-                sent_r = right.write(f_r, s_r)
+            reason = StopReason(StopKind.CONTROLLER_ERROR, f"{type(exc).__name__}: {exc}", t)
+            return self._unwritten(reason, now)
+        # 5. write
+        if self._corked is None:
+            sent_l, sent_r = self._write(cmd, s_l, s_r)
+        else:
+            with self._corked():
+                sent_l, sent_r = self._write(cmd, s_l, s_r)
+        # Everything from here on runs after the frames are out: none of it delays the write
+        # (the timing statistics, counters, telemetry, the caller's hook).
         t_sent = self.clock()
         latency = t_sent - t_trigger
-        self.stats.latency(latency)
+        stats = self.stats
+        period = stats.start(now)  # the measured period of this cycle's start
+        stats.latency(latency)
         self.cycles += 1
         self._rehearsal = (state, limits)
         self._last_cmd = cmd
@@ -767,23 +791,31 @@ class ControlLoop:
             return StopReason(StopKind.SEND_FAILED, fault.detail, t, fault)
         sat_l = f_l <= lo_l + 1e-6 or f_l >= hi_l - 1e-6
         sat_r = f_r <= lo_r + 1e-6 or f_r >= hi_r - 1e-6
-        self.saturated[0] += sat_l
-        self.saturated[1] += sat_r
-        # 6. telemetry (after the frames are out: none of this delays the write)
+        saturated = self.saturated
+        saturated[0] += sat_l
+        saturated[1] += sat_r
+        # 6. telemetry
         if self.telemetry is not None:
-            window = (lo_l, hi_l, lo_r, hi_r)
             self._record(
-                t, x, y, heading, v, omega, cmd, window, sat_l, sat_r, period, latency,
-                slip, gyro,
+                t, x, y, heading, v, omega, cmd, lo_l, hi_l, lo_r, hi_r, sat_l, sat_r, period,
+                latency, slip, gyro,
             )  # fmt: skip
+        travelled = self.follower.travelled
         if self.on_cycle is not None:
-            self.on_cycle(t, cmd, self.follower.travelled)
-        if (
-            total - self.follower.travelled < opts.finish_distance
-            and max(abs(v_l), abs(v_r)) < opts.stop_speed
-        ):
+            self.on_cycle(t, cmd, travelled)
+        if total - travelled < opts.finish_distance and max(abs(v_l), abs(v_r)) < opts.stop_speed:
             return StopReason(StopKind.FINISHED, f"path end reached after {t:.2f} s", t)
         return None
+
+    def _write(self, cmd: Command, s_l: AxisSample, s_r: AxisSample) -> tuple:
+        """Speeds (with the forces as feed-forward) to drives in velocity mode, else forces:
+        the two axes' TorqueCommand or VelocityCommand."""
+        if self.velocity:
+            return (
+                self.left.write_velocity(cmd.speed_left, s_l, cmd.f_left),
+                self.right.write_velocity(cmd.speed_right, s_r, cmd.f_right),
+            )
+        return self.left.write(cmd.f_left, s_l), self.right.write(cmd.f_right, s_r)
 
     def _record(
         self,
@@ -794,7 +826,10 @@ class ControlLoop:
         v: float,
         omega: float,
         cmd: Command,
-        window: tuple[float, float, float, float],
+        lo_l: float,
+        hi_l: float,
+        lo_r: float,
+        hi_r: float,
         sat_l: bool,
         sat_r: bool,
         period: float,
@@ -802,9 +837,15 @@ class ControlLoop:
         slip: bool = False,
         gyro: float = math.nan,
     ) -> None:
-        # The cross-track error is filled in by the writer thread (cross_track_filler).
-        cross = math.nan
-        truth = self.truth_source() if self.truth_source is not None else (math.nan,) * 3
+        """One telemetry row (COLUMNS) of a written cycle; the window is the motor's
+        (lo_l, hi_l, lo_r, hi_r) [N]."""
+        nan = math.nan
+        truth = self.truth_source
+        x_true, y_true, heading_true = (nan, nan, nan) if truth is None else truth()
+        # a controller that used the limits unchanged: the motor window is it
+        wheel = cmd.wheel_window
+        w0, w1, w2, w3 = (lo_l, hi_l, lo_r, hi_r) if wheel is None else wheel
+        gs = self.gyro_state
         self.telemetry.put(  # type: ignore[union-attr]
             (
                 round(t, 6),
@@ -818,30 +859,37 @@ class ControlLoop:
                 cmd.target_heading,
                 cmd.s,
                 cmd.v_cmd,
-                cross,
+                nan,  # cross_track_error: filled in by the writer thread (cross_track_filler)
                 cmd.heading_error,
                 cmd.f_left,
                 cmd.f_right,
-                *window,
+                lo_l,
+                hi_l,
+                lo_r,
+                hi_r,
                 cmd.tau_env,
                 cmd.fx_env,
                 cmd.case.name,
-                int(sat_l),
-                int(sat_r),
+                1 if sat_l else 0,
+                1 if sat_r else 0,
                 cmd.laps,
                 period,
                 latency,
-                *truth,
+                x_true,
+                y_true,
+                heading_true,
                 cmd.v_limit,
                 cmd.load_left,
                 cmd.load_right,
                 cmd.traction_left,
                 cmd.traction_right,
-                # a controller that used the limits unchanged: the motor window is it
-                *(window if cmd.wheel_window is None else cmd.wheel_window),
-                int(slip),
+                w0,
+                w1,
+                w2,
+                w3,
+                1 if slip else 0,
                 gyro,
-                self.gyro_state.bias if self.gyro_state is not None else math.nan,
+                nan if gs is None else gs.bias,
                 cmd.speed_left,
                 cmd.speed_right,
             )
