@@ -518,7 +518,9 @@ class DriveBus:
         self._poll = poll_interval
         self._clock = clock
         self._handlers: dict[int, FrameHandler] = {}
+        # every frame's listeners; those of extended-id frames (also the extended_only ones)
         self._frame_listeners: tuple[Callable[[can.Message, Decoded, float], None], ...] = ()
+        self._extended_listeners: tuple[Callable[[can.Message, Decoded, float], None], ...] = ()
         self._send_listeners: tuple[Callable[[can.Message], None], ...] = ()
         # Keys fixed up front so that snapshots never race a growing dict.
         self._rx_counts: dict[str, int] = dict.fromkeys(
@@ -566,9 +568,19 @@ class DriveBus:
         handlers.pop(node_id, None)
         self._handlers = handlers
 
-    def add_frame_listener(self, listener: Callable[[can.Message, Decoded, float], None]) -> None:
-        """Also call `listener(frame, decoded, rx_time)` for every received frame (tools)."""
-        self._frame_listeners = (*self._frame_listeners, listener)
+    def add_frame_listener(
+        self,
+        listener: Callable[[can.Message, Decoded, float], None],
+        *,
+        extended_only: bool = False,
+    ) -> None:
+        """Also call `listener(frame, decoded, rx_time)` for every received frame (tools),
+        or with extended_only for every frame with a 29-bit id (J1939 nodes such as the
+        IMU: not called for the drives' frames at all). Listeners are called in the order
+        they were added."""
+        if not extended_only:
+            self._frame_listeners = (*self._frame_listeners, listener)
+        self._extended_listeners = (*self._extended_listeners, listener)
 
     def add_send_listener(self, listener: Callable[[can.Message], None]) -> None:
         """Also call `listener(frame)` for every frame that went out (raw CAN logs)."""
@@ -636,12 +648,16 @@ class DriveBus:
         """Transmit one frame; True if it went out. Never raises: failures are counted and
         reported as SEND_FAILED or TX_BUFFER_FULL events."""
         failure: tuple[BusEventKind, str] | None = None
-        with self._send_lock:
+        # (acquire/release around try/finally: what `with lock:` does, without binding
+        # the lock's __enter__/__exit__ on each of the cycle's sends)
+        lock = self._send_lock
+        lock.acquire()
+        try:
             try:
-                if self._link_closed():
+                if self._remote and self._link_closed():
                     failure = (BusEventKind.SEND_FAILED, "remote link closed")
                 else:
-                    self.bus.send(frame, timeout=self.send_timeout)
+                    self.bus.send(frame, self.send_timeout)
             except can.CanOperationError as exc:
                 kind = (
                     BusEventKind.TX_BUFFER_FULL
@@ -661,6 +677,8 @@ class DriveBus:
                 return True
             self._tx_counts["failed"] += 1
             self._tx_counts[failure[0].value] += 1
+        finally:
+            lock.release()
         fid = frame.arbitration_id
         # Reported outside the lock: an on_event callback may itself send (e.g. zero torque).
         self._report(failure[0], fid >> 5 & 0x3F, fid & 0x1F, failure[1], count=False)
@@ -674,9 +692,7 @@ class DriveBus:
 
     def _link_closed(self) -> bool:
         # The remote client's websocket drops frames silently once closed; say so instead.
-        # (A bus without the attribute is not a remote client: no failed look-ups a send.)
-        if not self._remote:
-            return False
+        # (Asked of a remote client only, send checks _remote: no failed look-ups a send.)
         protocol = getattr(self.bus, "remote_protocol", None)
         ws = getattr(protocol, "_ws", None)
         return bool(getattr(ws, "closed", False))
@@ -811,7 +827,8 @@ class DriveBus:
         try:
             decoded = self.codec.decode(frame)
             kind = decoded.kind
-            for listener in self._frame_listeners:
+            listeners = self._extended_listeners if frame.is_extended_id else self._frame_listeners
+            for listener in listeners:
                 try:
                     listener(frame, decoded, t)
                 except Exception as exc:

@@ -1,7 +1,7 @@
 """The IMU node on the bus: J1939 angular rate and acceleration, judged on receipt, in {B}.
 
 `ImuNode.attach(bus)` adds a frame listener to a DriveBus (its public API only): the bus's
-reader thread hands every received frame to `ImuNode.on_frame`, which keeps the frames of
+reader thread hands every received 29-bit frame to `ImuNode.on_frame`, which keeps those of
 the configured source address (any priority, see diffbot_hw.protocol.j1939_imu) and
 ignores everything else. The CANSimple codec of the bus classifies those 29-bit frames as
 EXTENDED_ID (counted, logged once), which is harmless.
@@ -72,6 +72,7 @@ _VALID3 = ALL_VALID
 _FOM_OK3 = ALL_OK
 _ALL_VALID = (True, True, True)
 _BAD_FOM = (FigureOfMerit.ERROR, FigureOfMerit.NOT_AVAILABLE)
+_FRAME_OK = ImuFrameKind.OK
 
 
 @dataclass(frozen=True)
@@ -378,8 +379,9 @@ class ImuNode:
         self._last_raw: tuple | None = None
 
     def attach(self, bus: DriveBus) -> ImuNode:
-        """Listen to every frame `bus` receives (DriveBus.add_frame_listener)."""
-        bus.add_frame_listener(self.on_frame)
+        """Listen to every extended-id frame `bus` receives (DriveBus.add_frame_listener;
+        the drives' 11-bit frames are not the IMU's)."""
+        bus.add_frame_listener(self.on_frame, extended_only=True)
         return self
 
     @property
@@ -388,19 +390,19 @@ class ImuNode:
 
     def on_frame(self, frame: can.Message, _decoded: object, rx_time: float) -> None:
         """DriveBus frame-listener signature; the CANSimple decode is not used."""
-        if frame.is_extended_id and self.codec.match(frame) is not None:
+        if frame.is_extended_id:  # (receive's decode tells the IMU's frames from others)
             self.receive(frame, rx_time)
 
     def receive(self, frame: can.Message, rx_time: float) -> ImuFault | None:
         """Judge and keep one frame; returns its fault (None if good or not the IMU's)."""
-        d = self.codec.decode(frame)
-        is_rate = d.pgn == PGN_ARI
+        kind, pgn, _, msg = self.codec.decode(frame)
+        is_rate = pgn == PGN_ARI
         what = "rate" if is_rate else "accel"
-        if d.kind is ImuFrameKind.BAD_DLC:
-            return self._bad(is_rate, ImuFaultKind.BAD_DLC, f"{what} dlc {frame.dlc}", rx_time)
-        if d.kind is not ImuFrameKind.OK:
+        if kind is not _FRAME_OK:
+            if kind is ImuFrameKind.BAD_DLC:
+                detail = f"{what} dlc {frame.dlc}"
+                return self._bad(is_rate, ImuFaultKind.BAD_DLC, detail, rx_time)
             return None
-        msg = d.msg
         status = msg.status
         # A frame of a healthy sensor carries the decoder's shared all-valid, all-OK
         # tuples: nothing for the per-axis checks to find (every IMU frame comes here).
@@ -418,7 +420,8 @@ class ImuNode:
             else tuple(st is _VALID for st in status)
         )
         params = self.params
-        body = params.mounting.to_body((msg.x, msg.y, msg.z), valid)
+        values = (msg.x, msg.y, msg.z)
+        body = params.mounting.to_body(values, valid)
         limit = params.max_rate if is_rate else params.max_accel
         b0, b1, b2 = body
         # NaN compares False; an infinite component is not judged (as below)
@@ -435,9 +438,8 @@ class ImuNode:
             # A live gyro's noise (several LSB of 1/128 deg/s) changes some axis's raw
             # value every frame; the same three values frame after frame are a frozen
             # sensor or a gateway repeating its last frame.
-            raw = (msg.x, msg.y, msg.z)
-            self._same_raw = self._same_raw + 1 if raw == self._last_raw else 0
-            self._last_raw = raw
+            self._same_raw = self._same_raw + 1 if values == self._last_raw else 0
+            self._last_raw = values
             if self._same_raw >= params.stuck_frames:
                 detail = f"rate values unchanged for {self._same_raw + 1} frames"
                 return self._bad(is_rate, ImuFaultKind.IMPLAUSIBLE, detail, rx_time)

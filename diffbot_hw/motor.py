@@ -74,6 +74,8 @@ __all__ = [
 
 
 AxisConfig = WheelDrive
+_OK = FrameKind.OK
+_tuple_new = tuple.__new__
 """An axis is configured by its wheel drive: the same class as the config section."""
 
 
@@ -271,10 +273,11 @@ class Axis:
     # ---- receive (bus reader thread) ----------------------------------------------------
 
     def _on_frame(self, decoded: Decoded, t: float) -> None:
-        kind = decoded.kind
-        if kind is FrameKind.OK:
-            msg = decoded.msg
-            stamped = Stamped(msg, t)
+        kind, _, _, msg = decoded
+        if kind is _OK:
+            # Stamped(msg, t) without its generated __new__ (a Python call around this
+            # tuple.__new__): every frame of the node comes here.
+            stamped = _tuple_new(Stamped, (msg, t))
             cls = type(msg)
             if cls is EncoderEstimates:
                 self._judge_encoder(stamped)
@@ -318,7 +321,8 @@ class Axis:
         speed beyond speed_factor x no-load speed, or a position step no such speed makes
         since the last plausible estimate (what a bit flip in a float's exponent delivers).
         An implausible estimate does not become the reference for the next one."""
-        speed = enc.value.vel * self._m_per_turn
+        value = enc.value
+        speed = value.vel * self._m_per_turn
         limit = self._speed_limit
         if not abs(speed) <= limit:
             self._latch(
@@ -330,8 +334,9 @@ class Axis:
             return
         prev = self._plausible
         if prev is not None:
-            step = abs((enc.value.pos - prev.value.pos) * self._m_per_turn)
-            span = max(self.jump_span, enc.time - prev.time)
+            step = abs((value.pos - prev.value.pos) * self._m_per_turn)
+            dt = enc.time - prev.time
+            span = dt if dt > self.jump_span else self.jump_span  # max(jump_span, dt)
             if not step <= limit * span:
                 self._latch(
                     FaultKind.IMPLAUSIBLE,
@@ -404,21 +409,13 @@ class Axis:
             position = enc.value.pos * self._m_per_turn
             speed = enc.value.vel * self._m_per_turn
         window = drive.torque_window(speed)
+        # AxisSample's fields in order (positional: keywords cost more, twice a cycle):
+        # node_id, time, encoder, heartbeat, errors, torques, bus_voltage_current, fault,
+        # bad_frames, wheel_position, wheel_speed, torque_window, force_window
         return AxisSample(
-            node_id=self.node_id,
-            time=now,
-            encoder=enc,
-            heartbeat=heartbeat,
-            errors=self._errors,
-            torques=self._torques,
-            bus_voltage_current=self._bus_vi,
-            fault=fault,
-            bad_frames=self._bad_frames,
-            wheel_position=position,
-            wheel_speed=speed,
-            torque_window=window,
-            force_window=drive.force_window_of(window),
-        )
+            self.node_id, now, enc, heartbeat, self._errors, self._torques, self._bus_vi,
+            fault, self._bad_frames, position, speed, window, drive.force_window_of(window),
+        )  # fmt: skip
 
     def clear_faults(self) -> None:
         """Forget latched faults (after arming): the next fault is latched afresh."""
@@ -456,10 +453,13 @@ class Axis:
     def write_torque(self, nm: float, sample: AxisSample) -> TorqueCommand:
         """Send a motor torque [Nm] clamped to `sample.torque_window`, as the float32 on the
         wire (inside the window). NaN/inf raise ValueError and send nothing."""
-        lo, hi = sample.torque_window
-        t = self.drive.clamp_to(nm, (lo, hi))
+        window = sample.torque_window
+        lo, hi = window
+        drive = self.drive
+        t = drive.clamp_to(nm, window)
         sent = self.bus.send_msg(self.node_id, SetInputTorque(t))
-        return TorqueCommand(float(nm), t, self.drive.torque_to_force(t), lo, hi, sent)
+        # TorqueCommand(...) without its generated __new__ (twice a cycle)
+        return _tuple_new(TorqueCommand, (float(nm), t, drive.torque_to_force(t), lo, hi, sent))
 
     def write_velocity(
         self, wheel_speed: float, sample: AxisSample, torque_ff: float = 0.0

@@ -131,6 +131,29 @@ def test_routing_and_classification(pair):
     assert wait_for(lambda: drive_bus.counters()["foreign_node"] == 3)
 
 
+def test_extended_only_listeners_see_the_29_bit_frames_in_order():
+    bus = _virtual_drive_bus(f"bus-{next(_channels)}", [])
+    seen = []
+    bus.add_frame_listener(lambda f, d, t: seen.append(("all", f.arbitration_id)))
+    bus.add_frame_listener(
+        lambda f, d, t: seen.append(("29-bit", f.arbitration_id, d.kind)), extended_only=True
+    )
+    bus.add_frame_listener(lambda f, d, t: seen.append(("all 2", f.arbitration_id)))
+    ext = can.Message(arbitration_id=0x18FF0001, is_extended_id=True, data=bytes(8))
+    try:
+        bus.dispatch(CODEC.encode(1, C.EncoderEstimates(1.0, 2.0)), 0.0)
+        bus.dispatch(ext, 0.0)
+    finally:
+        bus.close()
+    assert seen == [
+        ("all", 0x29),
+        ("all 2", 0x29),
+        ("all", 0x18FF0001),
+        ("29-bit", 0x18FF0001, C.FrameKind.EXTENDED_ID),
+        ("all 2", 0x18FF0001),
+    ]
+
+
 def test_event_log_is_bounded(pair):
     drive_bus, peer, events = pair
     for i in range(30):

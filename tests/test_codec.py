@@ -214,6 +214,29 @@ def test_encode_matches_struct_and_round_trips(n, msg):
     assert out == C.Decoded(C.FrameKind.OK, n, int(msg.CMD), msg)
 
 
+_MESSAGE_SLOTS = [s for s in can.Message.__slots__ if s != "__weakref__"]
+
+
+@given(n=node, msg=MESSAGES)
+def test_encode_builds_the_frame_the_keyword_constructor_builds(n, msg):
+    # encode passes can.Message's parameters by position: every attribute as with keywords
+    frame = CODEC.encode(n, msg)
+    data = bytes(frame.data)
+    ref = can.Message(
+        arbitration_id=n << 5 | int(msg.CMD), is_extended_id=False, data=data, dlc=len(data)
+    )
+    assert type(frame.data) is bytearray
+    assert {s: getattr(frame, s) for s in _MESSAGE_SLOTS} == {
+        s: getattr(ref, s) for s in _MESSAGE_SLOTS
+    }
+
+
+def test_arbitration_id_takes_a_cmd_or_its_int():
+    for cmd in C.Cmd:
+        assert C.arbitration_id(5, cmd) == C.arbitration_id(5, int(cmd)) == 5 << 5 | cmd.value
+        assert type(C.arbitration_id(5, cmd)) is int
+
+
 @given(n=node, msg=MESSAGES)
 def test_decode_of_struct_bytes(n, msg):
     # Decoding does not depend on our own encoder: bytes from the struct reference.

@@ -181,3 +181,28 @@ def test_tools_may_decode_any_source_address(codec):
     assert codec.decode(f).kind is ImuFrameKind.OTHER
     d = codec.decode(f, any_source=True)
     assert d.kind is ImuFrameKind.OK and d.source_address == 0x13 and d.msg.x == 0.0
+
+
+def test_decode_remembers_its_own_ids_and_decodes_them_as_the_first_time():
+    # decode keeps the ids of its groups from its source address that it met (any
+    # priority): every frame decodes as by a codec that never saw one, in either mode
+    data = bytes([0x00, 0x7D] * 3 + [0xC0, 0x00])
+    ids = [
+        j1939_id(p, pgn, sa)
+        for p in range(8)
+        for pgn in (PGN_ARI, PGN_ACCS, 0xF02B)
+        for sa in (0x2A, 0x2B)
+    ]
+    seen, fresh = ImuCodec(source_address=0x2A), ImuCodec(source_address=0x2A)
+    for fid in ids * 2:
+        for f in (
+            frame(fid, data),
+            frame(fid, data[:6]),
+            can.Message(arbitration_id=fid, is_extended_id=True, is_remote_frame=True, dlc=8),
+        ):
+            for any_source in (False, True):
+                fresh._own.clear()
+                assert seen.decode(f, any_source=any_source) == fresh.decode(
+                    f, any_source=any_source
+                )
+    assert len(seen._own) == 16  # two groups at eight priorities; no other source's

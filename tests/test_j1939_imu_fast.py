@@ -112,3 +112,17 @@ def test_round_trip_through_the_fast_path_is_the_cantools_round_trip():
         fast = FAST.decode(FAST.encode(msg))
         slow = SLOW.decode(SLOW.encode(msg))
         assert _fields(fast.msg) == _fields(slow.msg)
+
+
+_MESSAGE_SLOTS = [s for s in can.Message.__slots__ if s != "__weakref__"]
+
+
+def test_encode_builds_the_frame_the_keyword_constructor_builds():
+    # the fast path passes can.Message's parameters by position: every attribute as with
+    # keywords (the cantools path's frame, built with keywords, is the reference)
+    for msg in (ImuRate(0.1, -0.2, 0.3), ImuAccel(1.0, 2.0, 9.81, latency=0.004)):
+        frame, ref = FAST.encode(msg), SLOW.encode(msg)
+        assert type(frame.data) is bytearray
+        assert {s: getattr(frame, s) for s in _MESSAGE_SLOTS} == {
+            s: getattr(ref, s) for s in _MESSAGE_SLOTS
+        }

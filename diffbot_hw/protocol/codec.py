@@ -106,7 +106,7 @@ def arbitration_id(node_id: int, cmd: Cmd | int) -> int:
     """11-bit frame id of `cmd` for `node_id` (0..63)."""
     if not 0 <= node_id <= MAX_NODE_ID:
         raise ValueError(f"node id {node_id} outside 0..{MAX_NODE_ID}")
-    return (node_id << _CMD_BITS) | (int(cmd) & _CMD_MASK)
+    return (node_id << _CMD_BITS) | (cmd & _CMD_MASK)  # (a Cmd & int is an int)
 
 
 def split_id(arbitration_id: int) -> tuple[int, int]:
@@ -562,6 +562,9 @@ def _struct_layout(message: cantools.database.Message, order: tuple[str, ...]):
 
 
 _EXTENDED_DECODED = Decoded(FrameKind.EXTENDED_ID, -1, -1, None)
+_OK = FrameKind.OK
+_tuple_new = tuple.__new__
+_Message = can.Message
 
 
 class CanSimpleCodec:
@@ -608,12 +611,11 @@ class CanSimpleCodec:
             data = layout.message.encode(values, strict=False)
         elif data is None:
             data = b""
-        return can.Message(
-            arbitration_id=arbitration_id(node_id, cmd),
-            is_extended_id=False,
-            data=data,
-            dlc=len(data),
-        )
+        # can.Message's parameters in order (timestamp, arbitration_id, is_extended_id,
+        # is_remote_frame, is_error_frame, channel, dlc, data): keywords cost a third more
+        # on the frames every cycle sends.
+        fid = arbitration_id(node_id, cmd)
+        return _Message(0.0, fid, False, False, False, None, len(data), data)
 
     def request(self, node_id: int, cmd: Cmd) -> can.Message:
         """RTR frame asking `node_id` for a message the drive sends (Get_*, heartbeat)."""
@@ -662,7 +664,9 @@ class CanSimpleCodec:
             for i in layout.float_fields:
                 if not math.isfinite(args[i]):
                     return Decoded(FrameKind.NON_FINITE, node_id, cmd, msg)
-            return Decoded(FrameKind.OK, node_id, cmd, msg)
+            # Decoded(...) without its generated __new__ (a Python call around this very
+            # tuple.__new__): every frame of every cycle, both ends of the bus, comes here.
+            return _tuple_new(Decoded, (_OK, node_id, cmd, msg))
         except Exception:  # the receive path must never raise
             nid, cmd = (-1, -1)
             try:

@@ -268,6 +268,9 @@ def _fast_layout(message, values, foms, reserved, latency) -> struct.Struct | No
 
 
 _FOM_BY_VALUE = tuple(FigureOfMerit(i) for i in range(4))
+_OK = ImuFrameKind.OK
+_tuple_new = tuple.__new__
+_Message = can.Message
 
 
 class ImuCodec:
@@ -297,6 +300,9 @@ class ImuCodec:
         self.rate_id = self.id_for(PGN_ARI)
         self.accel_id = self.id_for(PGN_ACCS)
         self._ids = {PGN_ARI: self.rate_id, PGN_ACCS: self.accel_id}
+        # The ids of this codec's groups from its source address met so far (any priority:
+        # at most 8 per group) -> (group, PGN, source address), as split_j1939_id found them.
+        self._own: dict[int, tuple[_Group, int, int]] = {}
 
     def id_for(self, pgn: int, source_address: int | None = None) -> int:
         """29-bit id of `pgn` from `source_address` (default: the codec's) at its priority."""
@@ -327,9 +333,10 @@ class ImuCodec:
         group = self._groups[msg.PGN]
         if group.fast is not None:
             data = self._encode_fast(group, msg)
-            return can.Message(
-                arbitration_id=self._ids[msg.PGN], is_extended_id=True, data=data, dlc=8
-            )
+            # can.Message's parameters in order (timestamp, arbitration_id, is_extended_id,
+            # is_remote_frame, is_error_frame, channel, dlc, data): keywords cost a third
+            # more, on two frames a cycle
+            return _Message(0.0, self._ids[msg.PGN], True, False, False, None, 8, data)
         raw: dict[str, int] = {}
         for i, sig in enumerate(group.values):
             value = msg.values[i]
@@ -364,17 +371,27 @@ class ImuCodec:
                 return ImuDecoded(ImuFrameKind.ERROR_FRAME, -1, -1, None)
             if not frame.is_extended_id:
                 return ImuDecoded(ImuFrameKind.OTHER, -1, -1, None)
-            _, pgn, sa = split_j1939_id(frame.arbitration_id)
-            group = self._groups.get(pgn)
-            if group is None or (sa != self.source_address and not any_source):
-                return ImuDecoded(ImuFrameKind.OTHER, pgn, sa, None)
+            fid = frame.arbitration_id
+            own = self._own.get(fid)
+            if own is not None:
+                group, pgn, sa = own
+            else:
+                _, pgn, sa = split_j1939_id(fid)
+                group = self._groups.get(pgn)
+                if group is None or (sa != self.source_address and not any_source):
+                    return ImuDecoded(ImuFrameKind.OTHER, pgn, sa, None)
+                if sa == self.source_address:
+                    self._own[fid] = (group, pgn, sa)
             if frame.is_remote_frame:
                 return ImuDecoded(ImuFrameKind.RTR, pgn, sa, None)
             data = frame.data
             if len(data) < group.length:
                 return ImuDecoded(ImuFrameKind.BAD_DLC, pgn, sa, None)
             if group.fast is not None:  # (struct reads the frame's buffer in place)
-                return ImuDecoded(ImuFrameKind.OK, pgn, sa, self._decode_fast(group, data))
+                # ImuDecoded(...) without its generated __new__ (a Python call around this
+                # very tuple.__new__): every frame of the IMU comes here.
+                msg = self._decode_fast(group, data)
+                return _tuple_new(ImuDecoded, (_OK, pgn, sa, msg))
             data = bytes(data)
             raw = group.message.decode_simple(
                 data[: group.message.length], decode_choices=False, scaling=False
@@ -421,11 +438,12 @@ class ImuCodec:
         sc, off = group.scales, group.offsets
         if r0 < 0xFB00 and r1 < 0xFB00 and r2 < 0xFB00:
             status = _VALID3
-            values = ((r0 * sc[0] + off[0]) * to_si, (r1 * sc[1] + off[1]) * to_si,
-                      (r2 * sc[2] + off[2]) * to_si)  # fmt: skip
+            x = (r0 * sc[0] + off[0]) * to_si
+            y = (r1 * sc[1] + off[1]) * to_si
+            z = (r2 * sc[2] + off[2]) * to_si
         else:
             status = (_status16(r0), _status16(r1), _status16(r2))
-            values = tuple(
+            x, y, z = (
                 (r * sc[i] + off[i]) * to_si if status[i] is SignalStatus.VALID else math.nan
                 for i, r in enumerate((r0, r1, r2))
             )
@@ -438,7 +456,7 @@ class ImuCodec:
         latency = (
             (lat_raw * group.lat_scale + group.lat_offset) / 1000.0 if lat_raw <= 0xFA else None
         )
-        return group.cls(values[0], values[1], values[2], fom, latency, status)
+        return group.cls(x, y, z, fom, latency, status)
 
     @staticmethod
     def _typed(group: _Group, raw: dict) -> ImuRate | ImuAccel:
