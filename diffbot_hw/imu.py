@@ -32,9 +32,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
 
@@ -73,6 +73,7 @@ _FOM_OK3 = ALL_OK
 _ALL_VALID = (True, True, True)
 _BAD_FOM = (FigureOfMerit.ERROR, FigureOfMerit.NOT_AVAILABLE)
 _FRAME_OK = ImuFrameKind.OK
+_tuple_new = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -256,9 +257,13 @@ class ImuFault:
     time: float = math.nan
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
-class ImuReading:
+# ImuReading and ImuSample are NamedTuples, not frozen dataclasses: both are built for
+# every IMU frame (two a cycle), and one tuple costs a fraction of a frozen dataclass's
+# slot stores, even protocol.frozen.fast_init's (ImuSample ~1.3k instructions against
+# ~7.4k; issue 14, bench/host_frames.py). Immutable either way.
+
+
+class ImuReading(NamedTuple):
     """One good frame in {B}: body (x, y, z) [rad/s or m/s²], NaN where the mounting needs
     an axis the frame did not carry; time = local receive time [s]; latency [s] the sensor
     reported (None if not); raw the decoded sensor-frame message."""
@@ -274,9 +279,7 @@ class ImuReading:
         return self.time - (self.latency or 0.0)
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     """Consistent snapshot of the IMU: the latest good rate and acceleration readings (None
     until received), the verdicts on the latest frame of each group (None: it was good)
     and counters."""
@@ -332,23 +335,23 @@ class ImuCycle:
 
 
 def _with_rate(s: ImuSample, reading: ImuReading) -> ImuSample:
-    """replace(s, rate=reading, rate_fault=None, rate_frames=s.rate_frames + 1), written
-    out (ImuSample's fast_init constructor, not replace's field walk): a good rate frame's
-    sample (every cycle's). tests/test_imu_node.py checks both against dataclasses.replace
-    over every field, so a new field cannot be dropped."""
-    return ImuSample(
+    """s._replace(rate=reading, rate_fault=None, rate_frames=s.rate_frames + 1), written
+    out (one tuple.__new__, not _replace's keyword walk): a good rate frame's sample
+    (every cycle's). tests/test_imu_node.py checks both against _replace over every
+    field, so a new field cannot be dropped."""
+    return _tuple_new(ImuSample, (
         reading, s.accel, None, s.accel_fault, s.rate_frames + 1, s.accel_frames,
         s.bad_frames, s.latched,
-    )  # fmt: skip
+    ))  # fmt: skip
 
 
 def _with_accel(s: ImuSample, reading: ImuReading) -> ImuSample:
-    """replace(s, accel=reading, accel_fault=None, accel_frames=s.accel_frames + 1),
+    """s._replace(accel=reading, accel_fault=None, accel_frames=s.accel_frames + 1),
     written out: a good acceleration frame's sample."""
-    return ImuSample(
+    return _tuple_new(ImuSample, (
         s.rate, reading, s.rate_fault, None, s.rate_frames, s.accel_frames + 1,
         s.bad_frames, s.latched,
-    )  # fmt: skip
+    ))  # fmt: skip
 
 
 def _usable(reading: ImuReading | None, i: int, now: float, timeout: float) -> float | None:
@@ -443,7 +446,7 @@ class ImuNode:
             if self._same_raw >= params.stuck_frames:
                 detail = f"rate values unchanged for {self._same_raw + 1} frames"
                 return self._bad(is_rate, ImuFaultKind.IMPLAUSIBLE, detail, rx_time)
-        reading = ImuReading(body, rx_time, latency, msg)
+        reading = _tuple_new(ImuReading, (body, rx_time, latency, msg))  # (NamedTuple, as above)
         s = self._sample
         if is_rate:
             self._sample = _with_rate(s, reading)
@@ -456,12 +459,12 @@ class ImuNode:
         s = self._sample
         latched = s.latched or fault
         if is_rate:
-            self._sample = replace(
-                s, rate_fault=fault, bad_frames=s.bad_frames + 1, latched=latched
+            self._sample = s._replace(
+                rate_fault=fault, bad_frames=s.bad_frames + 1, latched=latched
             )
         else:
-            self._sample = replace(
-                s, accel_fault=fault, bad_frames=s.bad_frames + 1, latched=latched
+            self._sample = s._replace(
+                accel_fault=fault, bad_frames=s.bad_frames + 1, latched=latched
             )
         return fault
 

@@ -25,7 +25,6 @@ import math
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from diffbot_hw.bus import DriveBus
@@ -57,7 +56,6 @@ from diffbot_hw.protocol.enums import (
     RebootAction,
     error_names,
 )
-from diffbot_hw.protocol.frozen import fast_init
 
 __all__ = [
     "Axis",
@@ -109,15 +107,18 @@ class VelocityCommand(NamedTuple):
     sent: bool
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
-class AxisSample:
+class AxisSample(NamedTuple):
     """What one axis had received by `time`, judged on receipt: the one input of a cycle.
 
     Receive times are the bus's clock; a Stamped is None until received. `fault` is the
     first fault latched since the axis was armed (:meth:`Axis.clear_faults`), or None.
     The windows are the drive's at `wheel_speed` (WheelDrive.torque_window/force_window);
     :meth:`Axis.write` clamps against exactly these.
+
+    Immutable, as Stamped: a NamedTuple rather than a frozen dataclass because it is
+    built twice a cycle and has 13 fields: one tuple is ~1.6k instructions, the frozen
+    dataclass's 13 slot stores (even protocol.frozen.fast_init's) ~11k (issue 14,
+    bench/host_frames.py).
     """
 
     node_id: int
@@ -409,13 +410,14 @@ class Axis:
             position = enc.value.pos * self._m_per_turn
             speed = enc.value.vel * self._m_per_turn
         window = drive.torque_window(speed)
-        # AxisSample's fields in order (positional: keywords cost more, twice a cycle):
-        # node_id, time, encoder, heartbeat, errors, torques, bus_voltage_current, fault,
-        # bad_frames, wheel_position, wheel_speed, torque_window, force_window
-        return AxisSample(
+        # AxisSample(...) without its generated __new__ (a Python call around this very
+        # tuple.__new__), its fields in order: node_id, time, encoder, heartbeat, errors,
+        # torques, bus_voltage_current, fault, bad_frames, wheel_position, wheel_speed,
+        # torque_window, force_window
+        return _tuple_new(AxisSample, (
             self.node_id, now, enc, heartbeat, self._errors, self._torques, self._bus_vi,
             fault, self._bad_frames, position, speed, window, drive.force_window_of(window),
-        )  # fmt: skip
+        ))  # fmt: skip
 
     def clear_faults(self) -> None:
         """Forget latched faults (after arming): the next fault is latched afresh."""

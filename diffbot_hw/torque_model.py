@@ -46,8 +46,12 @@ class TorqueModel:
             raise ValueError(f"wheel speed must be finite, got {v!r}")
         fs = self.stall_force
         ratio = v / self.no_load_speed
-        hi = min(fs, fs * (1.0 - ratio))
-        lo = max(-fs, -fs * (1.0 + ratio))
+        # eq. 33, min() and max() written out (the same comparisons and results; the
+        # window is taken at every read of an axis, twice a cycle, and in the plant)
+        hi = fs * (1.0 - ratio)
+        hi = hi if hi < fs else fs  # min(fs, fs (1 - v/v_max))
+        lo = -fs * (1.0 + ratio)
+        lo = lo if lo > -fs else -fs  # max(-fs, -fs (1 + v/v_max))
         if hi < lo:
             if v > 0.0:
                 hi = lo

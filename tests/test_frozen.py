@@ -20,8 +20,8 @@ from diffbot_hw.protocol.frozen import DECORATED, fast_init
 # every class built each control cycle (issue 14); a removed decorator fails here
 EXPECTED = {
     "Heartbeat", "GetError", "EncoderEstimates", "SetInputVel", "SetInputTorque",
-    "BusVoltageCurrent", "Torques", "AxisSample", "Pose", "GyroOdometryState", "ImuRate",
-    "ImuAccel", "ImuReading", "ImuSample", "ImuCycle", "GroundTruth",
+    "BusVoltageCurrent", "Torques", "Pose", "GyroOdometryState", "ImuRate",
+    "ImuAccel", "ImuCycle", "GroundTruth",
 }  # fmt: skip
 
 

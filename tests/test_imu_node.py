@@ -213,7 +213,7 @@ def test_reading_gives_a_cycle_only_fresh_good_values():
 
 
 def test_written_out_sample_swaps_carry_every_field() -> None:
-    """The hot path's _with_rate/_with_accel equal dataclasses.replace on a sample whose
+    """The hot path's _with_rate/_with_accel equal ImuSample._replace on a sample whose
     every field differs from its default (a field added to ImuSample and not to them
     would come back at its default, or raise)."""
     import dataclasses
@@ -224,7 +224,7 @@ def test_written_out_sample_swaps_carry_every_field() -> None:
         return ImuReading(body=(1.0, 2.0, 3.0), time=t, latency=None, raw=None)
 
     fault = ImuFault(ImuFaultKind.IMPLAUSIBLE, 0x80, "x", 0.5)
-    fields = {f.name for f in dataclasses.fields(ImuSample)}
+    fields = set(ImuSample._fields)
     s = ImuSample(
         rate=reading(0.1),
         accel=reading(0.2),
@@ -237,7 +237,6 @@ def test_written_out_sample_swaps_carry_every_field() -> None:
     )
     assert all(getattr(s, n) != getattr(ImuSample(), n) for n in fields)
     new = reading(0.3)
-    assert _with_rate(s, new) == dataclasses.replace(s, rate=new, rate_fault=None, rate_frames=4)
-    assert _with_accel(s, new) == dataclasses.replace(
-        s, accel=new, accel_fault=None, accel_frames=5
-    )
+    assert _with_rate(s, new) == s._replace(rate=new, rate_fault=None, rate_frames=4)
+    assert _with_accel(s, new) == s._replace(accel=new, accel_fault=None, accel_frames=5)
+    assert type(_with_rate(s, new)) is type(_with_accel(s, new)) is ImuSample

@@ -22,6 +22,7 @@ from diffbot_hw.motor import (
     Axis,
     AxisConfig,
     AxisErrorReported,
+    AxisSample,
     AxisStateTimeout,
     Stamped,
 )
@@ -75,6 +76,36 @@ def offline_axis(**kw) -> Iterator[tuple[Axis, DriveBus, can.BusABC]]:
 
 def _feed_encoder(drive_bus: DriveBus, node_id: int, pos: float, vel: float) -> None:
     drive_bus.dispatch(drive_bus.codec.encode(node_id, C.EncoderEstimates(pos, vel)))
+
+
+def test_read_fills_every_field_by_name_and_the_sample_is_immutable():
+    # read builds the sample's tuple by position: each field as named, against what the
+    # axis received (distinct values, so that a swapped pair shows)
+    with offline_axis(node_id=3, direction=-1) as (axis, drive_bus, _):
+        for msg in (
+            C.Heartbeat(0, AxisState.CLOSED_LOOP_CONTROL, 0, False),
+            C.GetError(4, 5),
+            C.Torques(0.25, 0.5),
+            C.BusVoltageCurrent(24.0, 1.5),
+            C.EncoderEstimates(2.0, 3.0),
+        ):
+            drive_bus.dispatch(drive_bus.codec.encode(3, msg), rx_time=1.0)
+        drive_bus.dispatch(C.CanSimpleCodec().encode(3, C.EncoderEstimates(2.0, math.nan)))
+        sample = axis.read(2.5)
+        m = axis.drive.metres_per_turn
+        window = axis.drive.torque_window(3.0 * m)
+        expected = dict(
+            node_id=3, time=2.5, encoder=axis.encoder, heartbeat=axis.heartbeat,
+            errors=axis._errors, torques=axis._torques, bus_voltage_current=axis._bus_vi,
+            fault=axis.fault, bad_frames=1, wheel_position=2.0 * m, wheel_speed=3.0 * m,
+            torque_window=window, force_window=axis.drive.force_window_of(window),
+        )  # fmt: skip
+        assert sample._asdict() == expected and sample == AxisSample(**expected)
+        assert sample.errors.value == C.GetError(4, 5) and sample.fault is not None
+        assert sample.bus_voltage_current.value == C.BusVoltageCurrent(24.0, 1.5)
+        assert sample.torques.value == C.Torques(0.25, 0.5)
+        with pytest.raises(AttributeError):
+            sample.time = 0.0  # type: ignore[misc]
 
 
 def test_conversions_default_robot():

@@ -92,3 +92,31 @@ def test_non_finite_refused(bad):
 def test_bad_parameters_refused(fs, vmax):
     with pytest.raises(ValueError):
         TorqueModel(fs, vmax)
+
+
+def _window_with_min_max(fs: float, vmax: float, v: float) -> tuple[float, float]:
+    """eq. 33 as printed, with min() and max(): the written-out comparisons of
+    TorqueModel.window must give the same floats, bit for bit."""
+    ratio = v / vmax
+    hi = min(fs, fs * (1.0 - ratio))
+    lo = max(-fs, -fs * (1.0 + ratio))
+    if hi < lo:
+        if v > 0.0:
+            hi = lo
+        else:
+            lo = hi
+    return lo, hi
+
+
+@given(
+    fs=st.floats(1e-3, 1e4),
+    vmax=st.floats(1e-3, 1e2),
+    v=st.one_of(finite, st.sampled_from([0.0, -0.0, 1.0, -1.0, 2.0, -2.0])),
+)
+def test_window_is_the_min_max_form_bit_for_bit(fs, vmax, v):
+    model = TorqueModel(fs, vmax)
+    # speeds at the breakpoints v = 0, ±vmax, ±2 vmax as well as anywhere
+    for speed in (v, v * vmax) if math.isfinite(v * vmax) else (v,):
+        got, ref = model.window(speed), _window_with_min_max(fs, vmax, speed)
+        assert [math.copysign(1.0, x) for x in got] == [math.copysign(1.0, x) for x in ref]
+        assert got == ref

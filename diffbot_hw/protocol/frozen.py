@@ -3,8 +3,8 @@
 A frozen dataclass's generated ``__init__`` stores each field with
 ``object.__setattr__(self, name, value)``: a look-up of ``__setattr__``, the generic
 attribute machinery and the field's name resolved again, per field. The samples, states
-and CANSimple messages of a cycle (AxisSample has 13 fields, two a cycle; GyroOdometryState
-10) are built ~15 times a cycle, and those stores were a measurable part of the daemon's
+and CANSimple messages of a cycle (GyroOdometryState has 10 fields, ImuSample 8) are built
+~15 times a cycle, and those stores were a measurable part of the daemon's
 per-cycle instructions (issue 14, bench/cycle_cpu.py --callgrind). :func:`fast_init`
 replaces the ``__init__`` with one that calls each slot's own descriptor directly.
 (Here in protocol, which imports nothing else of ours, so the codec's messages can use it
