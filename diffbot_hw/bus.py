@@ -537,7 +537,8 @@ class DriveBus:
         self._log_limit = _RateLimitedLog(self.name, log_interval)
         self._event_lock = threading.Lock()
         self._send_lock = threading.Lock()
-        self._running = threading.Event()
+        # the reader runs while this is set (a plain attribute: read once per frame)
+        self._running = False
         self._thread: threading.Thread | None = None
         self._rx_failing = False
         self._closed = False
@@ -591,7 +592,7 @@ class DriveBus:
     def start(self) -> DriveBus:
         if self._thread is not None:
             return self
-        self._running.set()
+        self._running = True
         self._thread = threading.Thread(
             target=self._reader, name=f"can-rx {self.name}", daemon=True
         )
@@ -599,7 +600,7 @@ class DriveBus:
         return self
 
     def stop(self, timeout: float = 2.0) -> None:
-        self._running.clear()
+        self._running = False
         thread, self._thread = self._thread, None
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout)
@@ -801,7 +802,7 @@ class DriveBus:
     def _reader(self) -> None:
         backoff = 0.0
         recv = self.bus.recv
-        while self._running.is_set():
+        while self._running:
             try:
                 frame = recv(self._poll) if self._window is None else self._recv_window(recv)
             except Exception as exc:  # e.g. remote link closed, socket errors

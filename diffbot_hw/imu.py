@@ -391,13 +391,14 @@ class ImuNode:
     def sample(self) -> ImuSample:
         return self._sample
 
-    def on_frame(self, frame: can.Message, _decoded: object, rx_time: float) -> None:
-        """DriveBus frame-listener signature; the CANSimple decode is not used."""
-        if frame.is_extended_id:  # (receive's decode tells the IMU's frames from others)
-            self.receive(frame, rx_time)
-
     def receive(self, frame: can.Message, rx_time: float) -> ImuFault | None:
         """Judge and keep one frame; returns its fault (None if good or not the IMU's)."""
+        return self.on_frame(frame, None, rx_time)
+
+    def on_frame(self, frame: can.Message, _decoded: object, rx_time: float) -> ImuFault | None:
+        """:meth:`receive` with DriveBus's frame-listener signature (the CANSimple decode is
+        not used): the bus calls it for every 29-bit frame, and the IMU codec's decode
+        tells the IMU's frames from any other (OTHER: ignored, None)."""
         kind, pgn, _, msg = self.codec.decode(frame)
         is_rate = pgn == PGN_ARI
         what = "rate" if is_rate else "accel"

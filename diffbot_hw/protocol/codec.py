@@ -564,6 +564,7 @@ def _struct_layout(message: cantools.database.Message, order: tuple[str, ...]):
 _EXTENDED_DECODED = Decoded(FrameKind.EXTENDED_ID, -1, -1, None)
 _OK = FrameKind.OK
 _tuple_new = tuple.__new__
+_isfinite = math.isfinite
 _Message = can.Message
 
 
@@ -580,6 +581,10 @@ class CanSimpleCodec:
             except KeyError:
                 raise ValueError(f"{self.dbc_path}: no node-0 message for {cmd.name}") from None
             self._layouts[int(cmd)] = _Layout(cls, message)
+        # decode's look-up: the layout of each 5-bit command id, None for an unknown one
+        self._by_cmd: tuple[_Layout | None, ...] = tuple(
+            self._layouts.get(c) for c in range(_CMD_MASK + 1)
+        )
         #: Command ids only the host sends (commands, as opposed to the drive's messages).
         self.host_commands: frozenset[int] = frozenset(
             c for c, layout in self._layouts.items() if not layout.from_drive
@@ -639,7 +644,7 @@ class CanSimpleCodec:
             fid = frame.arbitration_id
             node_id = (fid >> _CMD_BITS) & MAX_NODE_ID
             cmd = fid & _CMD_MASK
-            layout = self._layouts.get(cmd)
+            layout = self._by_cmd[cmd]  # (cmd has 5 bits: every index is there)
             if layout is None:
                 return Decoded(FrameKind.UNKNOWN_CMD, node_id, cmd, None)
             if frame.is_remote_frame:
@@ -649,12 +654,13 @@ class CanSimpleCodec:
                 if len(data) < layout.min_length:
                     return Decoded(FrameKind.BAD_DLC, node_id, cmd, None)
                 data = bytes(data).ljust(layout.length, b"\0")
-            getter = layout.getter
-            if getter is None:
-                return Decoded(FrameKind.OK, node_id, cmd, layout.cls())
-            if layout.struct is not None:
-                args = layout.struct.unpack_from(data)
+            struct = layout.struct
+            if struct is not None:
+                args = struct.unpack_from(data)
             else:
+                getter = layout.getter
+                if getter is None:  # no signals (and so no struct layout either)
+                    return Decoded(FrameKind.OK, node_id, cmd, layout.cls())
                 values = layout.message.decode_simple(data, decode_choices=False)
                 args = (getter(values),) if layout.single else getter(values)
             if layout.is_bool_last:
@@ -662,7 +668,7 @@ class CanSimpleCodec:
             else:
                 msg = layout.cls(*args)
             for i in layout.float_fields:
-                if not math.isfinite(args[i]):
+                if not _isfinite(args[i]):
                     return Decoded(FrameKind.NON_FINITE, node_id, cmd, msg)
             # Decoded(...) without its generated __new__ (a Python call around this very
             # tuple.__new__): every frame of every cycle, both ends of the bus, comes here.

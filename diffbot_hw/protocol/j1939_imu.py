@@ -268,6 +268,24 @@ def _fast_layout(message, values, foms, reserved, latency) -> struct.Struct | No
 
 
 _FOM_BY_VALUE = tuple(FigureOfMerit(i) for i in range(4))
+_VALID = SignalStatus.VALID
+
+
+def _raw16(value: float, status: SignalStatus, group: _Group, i: int) -> int:
+    """Axis i's raw u16 on the fast path: the indicator its status asks for, "not
+    available" for NaN, else the value clamped to the published range and scaled as
+    cantools converts ((scaled - offset) / scale, rounded)."""
+    if status is not _VALID and status in _RAW16:
+        return _RAW16[status]
+    if math.isnan(value):
+        return 0xFFFF
+    scaled = value * group.to_dbc
+    lo, hi = group.lo[i], group.hi[i]
+    scaled = lo if lo > scaled else scaled  # max(scaled, lo)
+    scaled = hi if hi < scaled else scaled  # min(scaled, hi)
+    return round((scaled - group.offsets[i]) / group.scales[i])  # (round of a float: an int)
+
+
 _OK = ImuFrameKind.OK
 _tuple_new = tuple.__new__
 _Message = can.Message
@@ -403,32 +421,29 @@ class ImuCodec:
     @staticmethod
     def _encode_fast(group: _Group, msg: ImuRate | ImuAccel) -> bytes:
         """encode's bytes by struct: the same clamping and rounding as cantools' conversion
-        ((scaled - offset) / scale, rounded) on the DBC's scale and offset."""
-        raws = []
-        values = msg.values
-        for i in range(3):
-            status = msg.status[i]
-            if status in _RAW16:
-                raws.append(_RAW16[status])
-                continue
-            value = values[i]
-            if math.isnan(value):
-                raws.append(0xFFFF)
-                continue
-            scaled = min(max(value * group.to_dbc, group.lo[i]), group.hi[i])
-            raws.append(int(round((scaled - group.offsets[i]) / group.scales[i])))
+        ((scaled - offset) / scale, rounded) on the DBC's scale and offset. The three
+        axes written out (the plant sends two frames a cycle)."""
+        status = msg.status
         foms = msg.fom
         shifts = group.fom_shifts
-        bits = group.reserved_bits
-        for k in range(3):
-            bits |= int(foms[k]) << shifts[k]
+        # (an IntEnum shifts as its int)
+        bits = group.reserved_bits | foms[0] << shifts[0] | foms[1] << shifts[1]
+        bits |= foms[2] << shifts[2]
         lat = msg.latency
         if lat is None or math.isnan(lat):
             lat_raw = 0xFF
         else:
-            ms = min(max(lat * 1000.0, group.lat_lo), group.lat_hi)
-            lat_raw = int(round((ms - group.lat_offset) / group.lat_scale))
-        return group.fast.pack(raws[0], raws[1], raws[2], bits, lat_raw)
+            ms = lat * 1000.0
+            ms = group.lat_lo if group.lat_lo > ms else ms  # max(ms, lat_lo)
+            ms = group.lat_hi if group.lat_hi < ms else ms  # min(ms, lat_hi)
+            lat_raw = round((ms - group.lat_offset) / group.lat_scale)  # (an int)
+        return group.fast.pack(
+            _raw16(msg.x, status[0], group, 0),
+            _raw16(msg.y, status[1], group, 1),
+            _raw16(msg.z, status[2], group, 2),
+            bits,
+            lat_raw,
+        )
 
     @staticmethod
     def _decode_fast(group: _Group, data: bytes | bytearray) -> ImuRate | ImuAccel:
