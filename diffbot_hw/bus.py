@@ -522,12 +522,14 @@ class DriveBus:
         self._frame_listeners: tuple[Callable[[can.Message, Decoded, float], None], ...] = ()
         self._extended_listeners: tuple[Callable[[can.Message, Decoded, float], None], ...] = ()
         self._send_listeners: tuple[Callable[[can.Message], None], ...] = ()
-        # Keys fixed up front so that snapshots never race a growing dict.
-        self._rx_counts: dict[str, int] = dict.fromkeys(
-            ["frames", "routed"] + [k.value for k in BusEventKind], 0
-        )
+        # Keys fixed up front so that snapshots never race a growing dict. The two counts
+        # of every frame are plain attributes (an attribute's increment is a third of a
+        # dict item's): frames received, frames routed to a handler.
+        self._frames = 0
+        self._routed = 0
+        self._rx_counts: dict[str, int] = dict.fromkeys([k.value for k in BusEventKind], 0)
+        self._sent = 0  # frames that went out (an attribute, as _frames: every frame's)
         self._tx_counts: dict[str, int] = {
-            "sent": 0,
             "failed": 0,
             BusEventKind.SEND_FAILED.value: 0,
             BusEventKind.TX_BUFFER_FULL.value: 0,
@@ -669,7 +671,7 @@ class DriveBus:
             except Exception as exc:  # remote: websocket/socket errors; anything else
                 failure = (BusEventKind.SEND_FAILED, f"{type(exc).__name__}: {exc}")
             if failure is None:
-                self._tx_counts["sent"] += 1
+                self._sent += 1
                 for listener in self._send_listeners:
                     try:
                         listener(frame)
@@ -724,9 +726,10 @@ class DriveBus:
 
     def counters(self) -> dict[str, int]:
         """Snapshot: frames received, routed, per event kind, and tx sent/failed."""
-        out = dict(self._rx_counts)
+        out = {"frames": self._frames, "routed": self._routed}
+        out.update(self._rx_counts)
         tx = dict(self._tx_counts)
-        out["tx_sent"] = tx["sent"]
+        out["tx_sent"] = self._sent
         out["tx_failed"] = tx["failed"]
         for kind in (BusEventKind.SEND_FAILED, BusEventKind.TX_BUFFER_FULL):
             out[kind.value] = tx[kind.value]
@@ -823,8 +826,7 @@ class DriveBus:
     def dispatch(self, frame: can.Message, rx_time: float | None = None) -> None:
         """Classify and route one frame (the reader thread calls this; tests may too)."""
         t = self._clock() if rx_time is None else rx_time
-        counts = self._rx_counts
-        counts["frames"] += 1
+        self._frames += 1
         try:
             decoded = self.codec.decode(frame)
             kind = decoded.kind
@@ -845,11 +847,11 @@ class DriveBus:
             if kind is _OK:
                 handler = self._handlers.get(decoded.node_id)
                 if handler is not None:
-                    counts["routed"] += 1
+                    self._routed += 1
                     handler(decoded, t)
                     return
             elif kind is _EXTENDED and _EXTENDED_KEY in self._seen_once:
-                counts[_EXTENDED_COUNT] += 1
+                self._rx_counts[_EXTENDED_COUNT] += 1
                 return
             if kind is FrameKind.ERROR_FRAME:
                 self._error_frame(frame)
@@ -868,7 +870,7 @@ class DriveBus:
                 return
             if kind is FrameKind.EXTENDED_ID or kind is FrameKind.MALFORMED:
                 return
-            counts["routed"] += 1
+            self._routed += 1
             handler(decoded, t)
         except Exception as exc:
             self._report(

@@ -10,18 +10,15 @@ import pickle
 import pytest
 
 import diffbot_hw.imu  # noqa: F401 - the modules whose classes are decorated
-import diffbot_hw.motor  # noqa: F401
 import diffbot_hw.odometry  # noqa: F401
 import diffbot_hw.protocol.codec  # noqa: F401
-import diffbot_hw.protocol.j1939_imu  # noqa: F401
 import sim.plant  # noqa: F401
 from diffbot_hw.protocol.frozen import DECORATED, fast_init
 
 # every class built each control cycle (issue 14); a removed decorator fails here
 EXPECTED = {
     "Heartbeat", "GetError", "EncoderEstimates", "SetInputVel", "SetInputTorque",
-    "BusVoltageCurrent", "Torques", "Pose", "GyroOdometryState", "ImuRate",
-    "ImuAccel", "ImuCycle", "GroundTruth",
+    "BusVoltageCurrent", "Torques", "Pose", "GyroOdometryState", "ImuCycle", "GroundTruth",
 }  # fmt: skip
 
 

@@ -206,3 +206,19 @@ def test_decode_remembers_its_own_ids_and_decodes_them_as_the_first_time():
                     f, any_source=any_source
                 )
     assert len(seen._own) == 16  # two groups at eight priorities; no other source's
+
+
+def test_the_triads_are_immutable_records_of_their_own_type(codec):
+    import pickle
+
+    for msg in (ImuRate(0.5, -0.25, 0.125, latency=0.002), ImuAccel(1.0, 2.0, 9.75)):
+        back = codec.decode(codec.encode(msg)).msg
+        assert type(back) is type(msg) and back.PGN == msg.PGN
+        assert back._fields == ("x", "y", "z", "fom", "latency", "status")
+        assert back.values == (back.x, back.y, back.z)
+        assert repr(back).startswith(f"{type(msg).__name__}(x=")
+        copy = pickle.loads(pickle.dumps(back))
+        assert copy == back and type(copy) is type(msg)
+        with pytest.raises(AttributeError):
+            back.x = 0.0  # type: ignore[misc]
+        assert not hasattr(back, "__dict__")

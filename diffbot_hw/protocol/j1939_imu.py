@@ -27,15 +27,12 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
 from enum import Enum, IntEnum
 from importlib import resources
 from typing import NamedTuple
 
 import can
 import cantools
-
-from diffbot_hw.protocol.frozen import fast_init
 
 __all__ = [
     "DEFAULT_PRIORITY",
@@ -109,11 +106,15 @@ ALL_VALID = _VALID3 = (SignalStatus.VALID,) * 3
 ALL_OK = _FOM_OK3 = (FigureOfMerit.FULLY_FUNCTIONAL,) * 3
 
 
-@dataclass(frozen=True, slots=True)
-class _Triad:
+class _Triad(NamedTuple):
     """What ARI and ACCS both carry: a value per sensor axis x, y, z (NaN where its status
     is not VALID), a figure of merit and a status per axis, and latency [s] or None (not
-    available). A subclass names its PGN, its DBC signal prefix and its SI -> DBC scale."""
+    available). A subclass names its PGN, its DBC signal prefix and its SI -> DBC scale.
+
+    Immutable; a NamedTuple rather than a frozen dataclass: every IMU frame is one (the
+    plant encodes two a cycle, the host decodes them), and one tuple costs ~1.6k
+    instructions against ~6.3k for a frozen dataclass's six slot stores, even
+    protocol.frozen.fast_init's (issue 14, bench/host_frames.py). Compared as tuples."""
 
     x: float
     y: float
@@ -127,22 +128,20 @@ class _Triad:
         return (self.x, self.y, self.z)
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
 class ImuRate(_Triad):
     """Angular rate about the sensor's x, y, z axes [rad/s] (ARI, PGN 61482)."""
 
+    __slots__ = ()
     PGN = PGN_ARI
     PREFIX = "Rate"
     TO_DBC = 180.0 / math.pi  # rad/s -> deg/s
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
 class ImuAccel(_Triad):
     """Specific force along the sensor's x, y, z axes [m/s²] (ACCS, PGN 61485): what an
     accelerometer measures, a − g, so a sensor at rest with z up reads +9.81 on z."""
 
+    __slots__ = ()
     PGN = PGN_ACCS
     PREFIX = "Accel"
     TO_DBC = 1.0
@@ -471,7 +470,8 @@ class ImuCodec:
         latency = (
             (lat_raw * group.lat_scale + group.lat_offset) / 1000.0 if lat_raw <= 0xFA else None
         )
-        return group.cls(x, y, z, fom, latency, status)
+        # group.cls(x, y, z, fom, latency, status) without its generated __new__
+        return _tuple_new(group.cls, (x, y, z, fom, latency, status))
 
     @staticmethod
     def _typed(group: _Group, raw: dict) -> ImuRate | ImuAccel:
