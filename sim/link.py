@@ -48,17 +48,22 @@ class _HostBus(can.BusABC):
         # skip BusABC.recv's timing loop and logging (the same frames, in the same order).
         if self._filters is not None:
             return super().recv(timeout)
-        return self._recv_internal(timeout)[0]
+        return self._get(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self._get(timeout), False
+
+    def _get(self, timeout: float | None) -> can.Message | None:
+        """The next frame the plant sent, or None after `timeout` (the one queue get of
+        recv and _recv_internal; recv's without the pair _recv_internal returns)."""
         try:
             if timeout is None:
-                return self._link._to_host.get(), False
+                return self._link._to_host.get()
             if timeout <= 0:
-                return self._link._to_host.get_nowait(), False
-            return self._link._to_host.get(timeout=timeout), False
+                return self._link._to_host.get_nowait()
+            return self._link._to_host.get(timeout=timeout)
         except queue.Empty:
-            return None, False
+            return None
 
 
 class _PlantEnd:
