@@ -10,7 +10,6 @@ polyline of the path's control points.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import can
@@ -59,7 +58,7 @@ def test_write_velocity_sends_one_set_input_vel():
     bus = DriveBus(can.Bus(interface="virtual", channel=channel), CODEC).start()
     try:
         axis = Axis(bus, AxisConfig(node_id=3, direction=-1))
-        sample = dataclasses.replace(axis.read(), torque_window=(-1.0, 1.0))
+        sample = axis.read()._replace(torque_window=(-1.0, 1.0))
         cmd = axis.write_velocity(0.5, sample, torque_ff=20.0)
         frame = listener.recv(1.0)
         d = CODEC.decode(frame)
