@@ -72,9 +72,10 @@ __all__ = [
 
 
 AxisConfig = WheelDrive
+"""An axis is configured by its wheel drive: the same class as the config section."""
+
 _OK = FrameKind.OK
 _tuple_new = tuple.__new__
-"""An axis is configured by its wheel drive: the same class as the config section."""
 
 
 class Stamped(NamedTuple):
