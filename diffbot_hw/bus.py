@@ -518,14 +518,18 @@ class DriveBus:
         self._poll = poll_interval
         self._clock = clock
         self._handlers: dict[int, FrameHandler] = {}
+        # every frame's listeners; those of extended-id frames (also the extended_only ones)
         self._frame_listeners: tuple[Callable[[can.Message, Decoded, float], None], ...] = ()
+        self._extended_listeners: tuple[Callable[[can.Message, Decoded, float], None], ...] = ()
         self._send_listeners: tuple[Callable[[can.Message], None], ...] = ()
-        # Keys fixed up front so that snapshots never race a growing dict.
-        self._rx_counts: dict[str, int] = dict.fromkeys(
-            ["frames", "routed"] + [k.value for k in BusEventKind], 0
-        )
+        # Keys fixed up front so that snapshots never race a growing dict. The two counts
+        # of every frame are plain attributes (an attribute's increment is a third of a
+        # dict item's): frames received, frames routed to a handler.
+        self._frames = 0
+        self._routed = 0
+        self._rx_counts: dict[str, int] = dict.fromkeys([k.value for k in BusEventKind], 0)
+        self._sent = 0  # frames that went out (an attribute, as _frames: every frame's)
         self._tx_counts: dict[str, int] = {
-            "sent": 0,
             "failed": 0,
             BusEventKind.SEND_FAILED.value: 0,
             BusEventKind.TX_BUFFER_FULL.value: 0,
@@ -535,7 +539,8 @@ class DriveBus:
         self._log_limit = _RateLimitedLog(self.name, log_interval)
         self._event_lock = threading.Lock()
         self._send_lock = threading.Lock()
-        self._running = threading.Event()
+        # the reader runs while this is set (a plain attribute: read once per frame)
+        self._running = False
         self._thread: threading.Thread | None = None
         self._rx_failing = False
         self._closed = False
@@ -566,9 +571,19 @@ class DriveBus:
         handlers.pop(node_id, None)
         self._handlers = handlers
 
-    def add_frame_listener(self, listener: Callable[[can.Message, Decoded, float], None]) -> None:
-        """Also call `listener(frame, decoded, rx_time)` for every received frame (tools)."""
-        self._frame_listeners = (*self._frame_listeners, listener)
+    def add_frame_listener(
+        self,
+        listener: Callable[[can.Message, Decoded, float], None],
+        *,
+        extended_only: bool = False,
+    ) -> None:
+        """Also call `listener(frame, decoded, rx_time)` for every received frame (tools),
+        or with extended_only for every frame with a 29-bit id (J1939 nodes such as the
+        IMU: not called for the drives' frames at all). Listeners are called in the order
+        they were added."""
+        if not extended_only:
+            self._frame_listeners = (*self._frame_listeners, listener)
+        self._extended_listeners = (*self._extended_listeners, listener)
 
     def add_send_listener(self, listener: Callable[[can.Message], None]) -> None:
         """Also call `listener(frame)` for every frame that went out (raw CAN logs)."""
@@ -579,7 +594,7 @@ class DriveBus:
     def start(self) -> DriveBus:
         if self._thread is not None:
             return self
-        self._running.set()
+        self._running = True
         self._thread = threading.Thread(
             target=self._reader, name=f"can-rx {self.name}", daemon=True
         )
@@ -587,7 +602,7 @@ class DriveBus:
         return self
 
     def stop(self, timeout: float = 2.0) -> None:
-        self._running.clear()
+        self._running = False
         thread, self._thread = self._thread, None
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout)
@@ -636,12 +651,16 @@ class DriveBus:
         """Transmit one frame; True if it went out. Never raises: failures are counted and
         reported as SEND_FAILED or TX_BUFFER_FULL events."""
         failure: tuple[BusEventKind, str] | None = None
-        with self._send_lock:
+        # (acquire/release around try/finally: what `with lock:` does, without binding
+        # the lock's __enter__/__exit__ on each of the cycle's sends)
+        lock = self._send_lock
+        lock.acquire()
+        try:
             try:
-                if self._link_closed():
+                if self._remote and self._link_closed():
                     failure = (BusEventKind.SEND_FAILED, "remote link closed")
                 else:
-                    self.bus.send(frame, timeout=self.send_timeout)
+                    self.bus.send(frame, self.send_timeout)
             except can.CanOperationError as exc:
                 kind = (
                     BusEventKind.TX_BUFFER_FULL
@@ -652,7 +671,7 @@ class DriveBus:
             except Exception as exc:  # remote: websocket/socket errors; anything else
                 failure = (BusEventKind.SEND_FAILED, f"{type(exc).__name__}: {exc}")
             if failure is None:
-                self._tx_counts["sent"] += 1
+                self._sent += 1
                 for listener in self._send_listeners:
                     try:
                         listener(frame)
@@ -661,6 +680,8 @@ class DriveBus:
                 return True
             self._tx_counts["failed"] += 1
             self._tx_counts[failure[0].value] += 1
+        finally:
+            lock.release()
         fid = frame.arbitration_id
         # Reported outside the lock: an on_event callback may itself send (e.g. zero torque).
         self._report(failure[0], fid >> 5 & 0x3F, fid & 0x1F, failure[1], count=False)
@@ -674,9 +695,7 @@ class DriveBus:
 
     def _link_closed(self) -> bool:
         # The remote client's websocket drops frames silently once closed; say so instead.
-        # (A bus without the attribute is not a remote client: no failed look-ups a send.)
-        if not self._remote:
-            return False
+        # (Asked of a remote client only, send checks _remote: no failed look-ups a send.)
         protocol = getattr(self.bus, "remote_protocol", None)
         ws = getattr(protocol, "_ws", None)
         return bool(getattr(ws, "closed", False))
@@ -707,9 +726,10 @@ class DriveBus:
 
     def counters(self) -> dict[str, int]:
         """Snapshot: frames received, routed, per event kind, and tx sent/failed."""
-        out = dict(self._rx_counts)
+        out = {"frames": self._frames, "routed": self._routed}
+        out.update(self._rx_counts)
         tx = dict(self._tx_counts)
-        out["tx_sent"] = tx["sent"]
+        out["tx_sent"] = self._sent
         out["tx_failed"] = tx["failed"]
         for kind in (BusEventKind.SEND_FAILED, BusEventKind.TX_BUFFER_FULL):
             out[kind.value] = tx[kind.value]
@@ -795,7 +815,7 @@ class DriveBus:
     def _reader(self) -> None:
         backoff = 0.0
         recv = self.bus.recv
-        while self._running.is_set():
+        while self._running:
             try:
                 frame = recv(self._poll) if self._window is None else self._recv_window(recv)
             except Exception as exc:  # e.g. remote link closed, socket errors
@@ -816,12 +836,12 @@ class DriveBus:
     def dispatch(self, frame: can.Message, rx_time: float | None = None) -> None:
         """Classify and route one frame (the reader thread calls this; tests may too)."""
         t = self._clock() if rx_time is None else rx_time
-        counts = self._rx_counts
-        counts["frames"] += 1
+        self._frames += 1
         try:
             decoded = self.codec.decode(frame)
             kind = decoded.kind
-            for listener in self._frame_listeners:
+            listeners = self._extended_listeners if frame.is_extended_id else self._frame_listeners
+            for listener in listeners:
                 try:
                     listener(frame, decoded, t)
                 except Exception as exc:
@@ -837,11 +857,11 @@ class DriveBus:
             if kind is _OK:
                 handler = self._handlers.get(decoded.node_id)
                 if handler is not None:
-                    counts["routed"] += 1
+                    self._routed += 1
                     handler(decoded, t)
                     return
             elif kind is _EXTENDED and _EXTENDED_KEY in self._seen_once:
-                counts[_EXTENDED_COUNT] += 1
+                self._rx_counts[_EXTENDED_COUNT] += 1
                 return
             if kind is FrameKind.ERROR_FRAME:
                 self._error_frame(frame)
@@ -860,7 +880,7 @@ class DriveBus:
                 return
             if kind is FrameKind.EXTENDED_ID or kind is FrameKind.MALFORMED:
                 return
-            counts["routed"] += 1
+            self._routed += 1
             handler(decoded, t)
         except Exception as exc:
             self._report(

@@ -1,7 +1,7 @@
 """The IMU node on the bus: J1939 angular rate and acceleration, judged on receipt, in {B}.
 
 `ImuNode.attach(bus)` adds a frame listener to a DriveBus (its public API only): the bus's
-reader thread hands every received frame to `ImuNode.on_frame`, which keeps the frames of
+reader thread hands every received 29-bit frame to `ImuNode.on_frame`, which keeps those of
 the configured source address (any priority, see diffbot_hw.protocol.j1939_imu) and
 ignores everything else. The CANSimple codec of the bus classifies those 29-bit frames as
 EXTENDED_ID (counted, logged once), which is harmless.
@@ -32,9 +32,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
 
@@ -72,6 +72,8 @@ _VALID3 = ALL_VALID
 _FOM_OK3 = ALL_OK
 _ALL_VALID = (True, True, True)
 _BAD_FOM = (FigureOfMerit.ERROR, FigureOfMerit.NOT_AVAILABLE)
+_FRAME_OK = ImuFrameKind.OK
+_tuple_new = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -255,9 +257,13 @@ class ImuFault:
     time: float = math.nan
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
-class ImuReading:
+# ImuReading and ImuSample are NamedTuples, not frozen dataclasses: both are built for
+# every IMU frame (two a cycle), and one tuple costs a fraction of a frozen dataclass's
+# slot stores, even protocol.frozen.fast_init's (ImuSample ~1.3k instructions against
+# ~7.4k; issue 14, bench/host_frames.py). Immutable either way.
+
+
+class ImuReading(NamedTuple):
     """One good frame in {B}: body (x, y, z) [rad/s or m/s²], NaN where the mounting needs
     an axis the frame did not carry; time = local receive time [s]; latency [s] the sensor
     reported (None if not); raw the decoded sensor-frame message."""
@@ -273,9 +279,7 @@ class ImuReading:
         return self.time - (self.latency or 0.0)
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     """Consistent snapshot of the IMU: the latest good rate and acceleration readings (None
     until received), the verdicts on the latest frame of each group (None: it was good)
     and counters."""
@@ -331,23 +335,23 @@ class ImuCycle:
 
 
 def _with_rate(s: ImuSample, reading: ImuReading) -> ImuSample:
-    """replace(s, rate=reading, rate_fault=None, rate_frames=s.rate_frames + 1), written
-    out (ImuSample's fast_init constructor, not replace's field walk): a good rate frame's
-    sample (every cycle's). tests/test_imu_node.py checks both against dataclasses.replace
-    over every field, so a new field cannot be dropped."""
-    return ImuSample(
+    """s._replace(rate=reading, rate_fault=None, rate_frames=s.rate_frames + 1), written
+    out (one tuple.__new__, not _replace's keyword walk): a good rate frame's sample
+    (every cycle's). tests/test_imu_node.py checks both against _replace over every
+    field, so a new field cannot be dropped."""
+    return _tuple_new(ImuSample, (
         reading, s.accel, None, s.accel_fault, s.rate_frames + 1, s.accel_frames,
         s.bad_frames, s.latched,
-    )  # fmt: skip
+    ))  # fmt: skip
 
 
 def _with_accel(s: ImuSample, reading: ImuReading) -> ImuSample:
-    """replace(s, accel=reading, accel_fault=None, accel_frames=s.accel_frames + 1),
+    """s._replace(accel=reading, accel_fault=None, accel_frames=s.accel_frames + 1),
     written out: a good acceleration frame's sample."""
-    return ImuSample(
+    return _tuple_new(ImuSample, (
         s.rate, reading, s.rate_fault, None, s.rate_frames, s.accel_frames + 1,
         s.bad_frames, s.latched,
-    )  # fmt: skip
+    ))  # fmt: skip
 
 
 class ImuNode:
@@ -371,29 +375,31 @@ class ImuNode:
         self._last_raw: tuple | None = None
 
     def attach(self, bus: DriveBus) -> ImuNode:
-        """Listen to every frame `bus` receives (DriveBus.add_frame_listener)."""
-        bus.add_frame_listener(self.on_frame)
+        """Listen to every extended-id frame `bus` receives (DriveBus.add_frame_listener;
+        the drives' 11-bit frames are not the IMU's)."""
+        bus.add_frame_listener(self.on_frame, extended_only=True)
         return self
 
     @property
     def sample(self) -> ImuSample:
         return self._sample
 
-    def on_frame(self, frame: can.Message, _decoded: object, rx_time: float) -> None:
-        """DriveBus frame-listener signature; the CANSimple decode is not used."""
-        if frame.is_extended_id and self.codec.match(frame) is not None:
-            self.receive(frame, rx_time)
-
     def receive(self, frame: can.Message, rx_time: float) -> ImuFault | None:
         """Judge and keep one frame; returns its fault (None if good or not the IMU's)."""
-        d = self.codec.decode(frame)
-        is_rate = d.pgn == PGN_ARI
+        return self.on_frame(frame, None, rx_time)
+
+    def on_frame(self, frame: can.Message, _decoded: object, rx_time: float) -> ImuFault | None:
+        """:meth:`receive` with DriveBus's frame-listener signature (the CANSimple decode is
+        not used): the bus calls it for every 29-bit frame, and the IMU codec's decode
+        tells the IMU's frames from any other (OTHER: ignored, None)."""
+        kind, pgn, _, msg = self.codec.decode(frame)
+        is_rate = pgn == PGN_ARI
         what = "rate" if is_rate else "accel"
-        if d.kind is ImuFrameKind.BAD_DLC:
-            return self._bad(is_rate, ImuFaultKind.BAD_DLC, f"{what} dlc {frame.dlc}", rx_time)
-        if d.kind is not ImuFrameKind.OK:
+        if kind is not _FRAME_OK:
+            if kind is ImuFrameKind.BAD_DLC:
+                detail = f"{what} dlc {frame.dlc}"
+                return self._bad(is_rate, ImuFaultKind.BAD_DLC, detail, rx_time)
             return None
-        msg = d.msg
         status = msg.status
         # A frame of a healthy sensor carries the decoder's shared all-valid, all-OK
         # tuples: nothing for the per-axis checks to find (every IMU frame comes here).
@@ -411,7 +417,8 @@ class ImuNode:
             else tuple(st is _VALID for st in status)
         )
         params = self.params
-        body = params.mounting.to_body((msg.x, msg.y, msg.z), valid)
+        values = (msg.x, msg.y, msg.z)
+        body = params.mounting.to_body(values, valid)
         limit = params.max_rate if is_rate else params.max_accel
         b0, b1, b2 = body
         # NaN compares False; an infinite component is not judged (as below)
@@ -428,13 +435,12 @@ class ImuNode:
             # A live gyro's noise (several LSB of 1/128 deg/s) changes some axis's raw
             # value every frame; the same three values frame after frame are a frozen
             # sensor or a gateway repeating its last frame.
-            raw = (msg.x, msg.y, msg.z)
-            self._same_raw = self._same_raw + 1 if raw == self._last_raw else 0
-            self._last_raw = raw
+            self._same_raw = self._same_raw + 1 if values == self._last_raw else 0
+            self._last_raw = values
             if self._same_raw >= params.stuck_frames:
                 detail = f"rate values unchanged for {self._same_raw + 1} frames"
                 return self._bad(is_rate, ImuFaultKind.IMPLAUSIBLE, detail, rx_time)
-        reading = ImuReading(body, rx_time, latency, msg)
+        reading = _tuple_new(ImuReading, (body, rx_time, latency, msg))  # (NamedTuple, as above)
         s = self._sample
         if is_rate:
             self._sample = _with_rate(s, reading)
@@ -447,12 +453,12 @@ class ImuNode:
         s = self._sample
         latched = s.latched or fault
         if is_rate:
-            self._sample = replace(
-                s, rate_fault=fault, bad_frames=s.bad_frames + 1, latched=latched
+            self._sample = s._replace(
+                rate_fault=fault, bad_frames=s.bad_frames + 1, latched=latched
             )
         else:
-            self._sample = replace(
-                s, accel_fault=fault, bad_frames=s.bad_frames + 1, latched=latched
+            self._sample = s._replace(
+                accel_fault=fault, bad_frames=s.bad_frames + 1, latched=latched
             )
         return fault
 

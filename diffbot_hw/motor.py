@@ -25,7 +25,6 @@ import math
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from diffbot_hw.bus import DriveBus
@@ -57,7 +56,6 @@ from diffbot_hw.protocol.enums import (
     RebootAction,
     error_names,
 )
-from diffbot_hw.protocol.frozen import fast_init
 
 __all__ = [
     "Axis",
@@ -75,6 +73,9 @@ __all__ = [
 
 AxisConfig = WheelDrive
 """An axis is configured by its wheel drive: the same class as the config section."""
+
+_OK = FrameKind.OK
+_tuple_new = tuple.__new__
 
 
 class Stamped(NamedTuple):
@@ -107,15 +108,18 @@ class VelocityCommand(NamedTuple):
     sent: bool
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
-class AxisSample:
+class AxisSample(NamedTuple):
     """What one axis had received by `time`, judged on receipt: the one input of a cycle.
 
     Receive times are the bus's clock; a Stamped is None until received. `fault` is the
     first fault latched since the axis was armed (:meth:`Axis.clear_faults`), or None.
     The windows are the drive's at `wheel_speed` (WheelDrive.torque_window/force_window);
     :meth:`Axis.write` clamps against exactly these.
+
+    Immutable, as Stamped: a NamedTuple rather than a frozen dataclass because it is
+    built twice a cycle and has 13 fields: one tuple is ~1.6k instructions, the frozen
+    dataclass's 13 slot stores (even protocol.frozen.fast_init's) ~11k (issue 14,
+    bench/host_frames.py).
     """
 
     node_id: int
@@ -271,10 +275,11 @@ class Axis:
     # ---- receive (bus reader thread) ----------------------------------------------------
 
     def _on_frame(self, decoded: Decoded, t: float) -> None:
-        kind = decoded.kind
-        if kind is FrameKind.OK:
-            msg = decoded.msg
-            stamped = Stamped(msg, t)
+        kind, _, _, msg = decoded
+        if kind is _OK:
+            # Stamped(msg, t) without its generated __new__ (a Python call around this
+            # tuple.__new__): every frame of the node comes here.
+            stamped = _tuple_new(Stamped, (msg, t))
             cls = type(msg)
             if cls is EncoderEstimates:
                 self._judge_encoder(stamped)
@@ -318,7 +323,8 @@ class Axis:
         speed beyond speed_factor x no-load speed, or a position step no such speed makes
         since the last plausible estimate (what a bit flip in a float's exponent delivers).
         An implausible estimate does not become the reference for the next one."""
-        speed = enc.value.vel * self._m_per_turn
+        value = enc.value
+        speed = value.vel * self._m_per_turn
         limit = self._speed_limit
         if not abs(speed) <= limit:
             self._latch(
@@ -330,8 +336,9 @@ class Axis:
             return
         prev = self._plausible
         if prev is not None:
-            step = abs((enc.value.pos - prev.value.pos) * self._m_per_turn)
-            span = max(self.jump_span, enc.time - prev.time)
+            step = abs((value.pos - prev.value.pos) * self._m_per_turn)
+            dt = enc.time - prev.time
+            span = dt if dt > self.jump_span else self.jump_span  # max(jump_span, dt)
             if not step <= limit * span:
                 self._latch(
                     FaultKind.IMPLAUSIBLE,
@@ -404,21 +411,14 @@ class Axis:
             position = enc.value.pos * self._m_per_turn
             speed = enc.value.vel * self._m_per_turn
         window = drive.torque_window(speed)
-        return AxisSample(
-            node_id=self.node_id,
-            time=now,
-            encoder=enc,
-            heartbeat=heartbeat,
-            errors=self._errors,
-            torques=self._torques,
-            bus_voltage_current=self._bus_vi,
-            fault=fault,
-            bad_frames=self._bad_frames,
-            wheel_position=position,
-            wheel_speed=speed,
-            torque_window=window,
-            force_window=drive.force_window_of(window),
-        )
+        # AxisSample(...) without its generated __new__ (a Python call around this very
+        # tuple.__new__), its fields in order: node_id, time, encoder, heartbeat, errors,
+        # torques, bus_voltage_current, fault, bad_frames, wheel_position, wheel_speed,
+        # torque_window, force_window
+        return _tuple_new(AxisSample, (
+            self.node_id, now, enc, heartbeat, self._errors, self._torques, self._bus_vi,
+            fault, self._bad_frames, position, speed, window, drive.force_window_of(window),
+        ))  # fmt: skip
 
     def clear_faults(self) -> None:
         """Forget latched faults (after arming): the next fault is latched afresh."""
@@ -456,10 +456,13 @@ class Axis:
     def write_torque(self, nm: float, sample: AxisSample) -> TorqueCommand:
         """Send a motor torque [Nm] clamped to `sample.torque_window`, as the float32 on the
         wire (inside the window). NaN/inf raise ValueError and send nothing."""
-        lo, hi = sample.torque_window
-        t = self.drive.clamp_to(nm, (lo, hi))
+        window = sample.torque_window
+        lo, hi = window
+        drive = self.drive
+        t = drive.clamp_to(nm, window)
         sent = self.bus.send_msg(self.node_id, SetInputTorque(t))
-        return TorqueCommand(float(nm), t, self.drive.torque_to_force(t), lo, hi, sent)
+        # TorqueCommand(...) without its generated __new__ (twice a cycle)
+        return _tuple_new(TorqueCommand, (float(nm), t, drive.torque_to_force(t), lo, hi, sent))
 
     def write_velocity(
         self, wheel_speed: float, sample: AxisSample, torque_ff: float = 0.0

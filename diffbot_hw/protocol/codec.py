@@ -106,7 +106,7 @@ def arbitration_id(node_id: int, cmd: Cmd | int) -> int:
     """11-bit frame id of `cmd` for `node_id` (0..63)."""
     if not 0 <= node_id <= MAX_NODE_ID:
         raise ValueError(f"node id {node_id} outside 0..{MAX_NODE_ID}")
-    return (node_id << _CMD_BITS) | (int(cmd) & _CMD_MASK)
+    return (node_id << _CMD_BITS) | (cmd & _CMD_MASK)  # (a Cmd & int is an int)
 
 
 def split_id(arbitration_id: int) -> tuple[int, int]:
@@ -562,6 +562,10 @@ def _struct_layout(message: cantools.database.Message, order: tuple[str, ...]):
 
 
 _EXTENDED_DECODED = Decoded(FrameKind.EXTENDED_ID, -1, -1, None)
+_OK = FrameKind.OK
+_tuple_new = tuple.__new__
+_isfinite = math.isfinite
+_Message = can.Message
 
 
 class CanSimpleCodec:
@@ -577,6 +581,10 @@ class CanSimpleCodec:
             except KeyError:
                 raise ValueError(f"{self.dbc_path}: no node-0 message for {cmd.name}") from None
             self._layouts[int(cmd)] = _Layout(cls, message)
+        # decode's look-up: the layout of each 5-bit command id, None for an unknown one
+        self._by_cmd: tuple[_Layout | None, ...] = tuple(
+            self._layouts.get(c) for c in range(_CMD_MASK + 1)
+        )
         #: Command ids only the host sends (commands, as opposed to the drive's messages).
         self.host_commands: frozenset[int] = frozenset(
             c for c, layout in self._layouts.items() if not layout.from_drive
@@ -608,12 +616,11 @@ class CanSimpleCodec:
             data = layout.message.encode(values, strict=False)
         elif data is None:
             data = b""
-        return can.Message(
-            arbitration_id=arbitration_id(node_id, cmd),
-            is_extended_id=False,
-            data=data,
-            dlc=len(data),
-        )
+        # can.Message's parameters in order (timestamp, arbitration_id, is_extended_id,
+        # is_remote_frame, is_error_frame, channel, dlc, data): keywords cost a third more
+        # on the frames every cycle sends.
+        fid = arbitration_id(node_id, cmd)
+        return _Message(0.0, fid, False, False, False, None, len(data), data)
 
     def request(self, node_id: int, cmd: Cmd) -> can.Message:
         """RTR frame asking `node_id` for a message the drive sends (Get_*, heartbeat)."""
@@ -637,7 +644,7 @@ class CanSimpleCodec:
             fid = frame.arbitration_id
             node_id = (fid >> _CMD_BITS) & MAX_NODE_ID
             cmd = fid & _CMD_MASK
-            layout = self._layouts.get(cmd)
+            layout = self._by_cmd[cmd]  # (cmd has 5 bits: every index is there)
             if layout is None:
                 return Decoded(FrameKind.UNKNOWN_CMD, node_id, cmd, None)
             if frame.is_remote_frame:
@@ -647,12 +654,13 @@ class CanSimpleCodec:
                 if len(data) < layout.min_length:
                     return Decoded(FrameKind.BAD_DLC, node_id, cmd, None)
                 data = bytes(data).ljust(layout.length, b"\0")
-            getter = layout.getter
-            if getter is None:
-                return Decoded(FrameKind.OK, node_id, cmd, layout.cls())
-            if layout.struct is not None:
-                args = layout.struct.unpack_from(data)
+            struct = layout.struct
+            if struct is not None:
+                args = struct.unpack_from(data)
             else:
+                getter = layout.getter
+                if getter is None:  # no signals (and so no struct layout either)
+                    return Decoded(FrameKind.OK, node_id, cmd, layout.cls())
                 values = layout.message.decode_simple(data, decode_choices=False)
                 args = (getter(values),) if layout.single else getter(values)
             if layout.is_bool_last:
@@ -660,9 +668,11 @@ class CanSimpleCodec:
             else:
                 msg = layout.cls(*args)
             for i in layout.float_fields:
-                if not math.isfinite(args[i]):
+                if not _isfinite(args[i]):
                     return Decoded(FrameKind.NON_FINITE, node_id, cmd, msg)
-            return Decoded(FrameKind.OK, node_id, cmd, msg)
+            # Decoded(...) without its generated __new__ (a Python call around this very
+            # tuple.__new__): every frame of every cycle, both ends of the bus, comes here.
+            return _tuple_new(Decoded, (_OK, node_id, cmd, msg))
         except Exception:  # the receive path must never raise
             nid, cmd = (-1, -1)
             try:

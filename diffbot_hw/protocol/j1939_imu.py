@@ -27,15 +27,12 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
 from enum import Enum, IntEnum
 from importlib import resources
 from typing import NamedTuple
 
 import can
 import cantools
-
-from diffbot_hw.protocol.frozen import fast_init
 
 __all__ = [
     "DEFAULT_PRIORITY",
@@ -109,11 +106,15 @@ ALL_VALID = _VALID3 = (SignalStatus.VALID,) * 3
 ALL_OK = _FOM_OK3 = (FigureOfMerit.FULLY_FUNCTIONAL,) * 3
 
 
-@dataclass(frozen=True, slots=True)
-class _Triad:
+class _Triad(NamedTuple):
     """What ARI and ACCS both carry: a value per sensor axis x, y, z (NaN where its status
     is not VALID), a figure of merit and a status per axis, and latency [s] or None (not
-    available). A subclass names its PGN, its DBC signal prefix and its SI -> DBC scale."""
+    available). A subclass names its PGN, its DBC signal prefix and its SI -> DBC scale.
+
+    Immutable; a NamedTuple rather than a frozen dataclass: every IMU frame is one (the
+    plant encodes two a cycle, the host decodes them), and one tuple costs ~1.6k
+    instructions against ~6.3k for a frozen dataclass's six slot stores, even
+    protocol.frozen.fast_init's (issue 14, bench/host_frames.py). Compared as tuples."""
 
     x: float
     y: float
@@ -127,22 +128,20 @@ class _Triad:
         return (self.x, self.y, self.z)
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
 class ImuRate(_Triad):
     """Angular rate about the sensor's x, y, z axes [rad/s] (ARI, PGN 61482)."""
 
+    __slots__ = ()
     PGN = PGN_ARI
     PREFIX = "Rate"
     TO_DBC = 180.0 / math.pi  # rad/s -> deg/s
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
 class ImuAccel(_Triad):
     """Specific force along the sensor's x, y, z axes [m/s²] (ACCS, PGN 61485): what an
     accelerometer measures, a − g, so a sensor at rest with z up reads +9.81 on z."""
 
+    __slots__ = ()
     PGN = PGN_ACCS
     PREFIX = "Accel"
     TO_DBC = 1.0
@@ -268,6 +267,27 @@ def _fast_layout(message, values, foms, reserved, latency) -> struct.Struct | No
 
 
 _FOM_BY_VALUE = tuple(FigureOfMerit(i) for i in range(4))
+_VALID = SignalStatus.VALID
+
+
+def _raw16(value: float, status: SignalStatus, group: _Group, i: int) -> int:
+    """Axis i's raw u16 on the fast path: the indicator its status asks for, "not
+    available" for NaN, else the value clamped to the published range and scaled as
+    cantools converts ((scaled - offset) / scale, rounded)."""
+    if status is not _VALID and status in _RAW16:
+        return _RAW16[status]
+    if math.isnan(value):
+        return 0xFFFF
+    scaled = value * group.to_dbc
+    lo, hi = group.lo[i], group.hi[i]
+    scaled = lo if lo > scaled else scaled  # max(scaled, lo)
+    scaled = hi if hi < scaled else scaled  # min(scaled, hi)
+    return round((scaled - group.offsets[i]) / group.scales[i])  # (round of a float: an int)
+
+
+_OK = ImuFrameKind.OK
+_tuple_new = tuple.__new__
+_Message = can.Message
 
 
 class ImuCodec:
@@ -297,6 +317,9 @@ class ImuCodec:
         self.rate_id = self.id_for(PGN_ARI)
         self.accel_id = self.id_for(PGN_ACCS)
         self._ids = {PGN_ARI: self.rate_id, PGN_ACCS: self.accel_id}
+        # The ids of this codec's groups from its source address met so far (any priority:
+        # at most 8 per group) -> (group, PGN, source address), as split_j1939_id found them.
+        self._own: dict[int, tuple[_Group, int, int]] = {}
 
     def id_for(self, pgn: int, source_address: int | None = None) -> int:
         """29-bit id of `pgn` from `source_address` (default: the codec's) at its priority."""
@@ -327,9 +350,10 @@ class ImuCodec:
         group = self._groups[msg.PGN]
         if group.fast is not None:
             data = self._encode_fast(group, msg)
-            return can.Message(
-                arbitration_id=self._ids[msg.PGN], is_extended_id=True, data=data, dlc=8
-            )
+            # can.Message's parameters in order (timestamp, arbitration_id, is_extended_id,
+            # is_remote_frame, is_error_frame, channel, dlc, data): keywords cost a third
+            # more, on two frames a cycle
+            return _Message(0.0, self._ids[msg.PGN], True, False, False, None, 8, data)
         raw: dict[str, int] = {}
         for i, sig in enumerate(group.values):
             value = msg.values[i]
@@ -364,17 +388,27 @@ class ImuCodec:
                 return ImuDecoded(ImuFrameKind.ERROR_FRAME, -1, -1, None)
             if not frame.is_extended_id:
                 return ImuDecoded(ImuFrameKind.OTHER, -1, -1, None)
-            _, pgn, sa = split_j1939_id(frame.arbitration_id)
-            group = self._groups.get(pgn)
-            if group is None or (sa != self.source_address and not any_source):
-                return ImuDecoded(ImuFrameKind.OTHER, pgn, sa, None)
+            fid = frame.arbitration_id
+            own = self._own.get(fid)
+            if own is not None:
+                group, pgn, sa = own
+            else:
+                _, pgn, sa = split_j1939_id(fid)
+                group = self._groups.get(pgn)
+                if group is None or (sa != self.source_address and not any_source):
+                    return ImuDecoded(ImuFrameKind.OTHER, pgn, sa, None)
+                if sa == self.source_address:
+                    self._own[fid] = (group, pgn, sa)
             if frame.is_remote_frame:
                 return ImuDecoded(ImuFrameKind.RTR, pgn, sa, None)
             data = frame.data
             if len(data) < group.length:
                 return ImuDecoded(ImuFrameKind.BAD_DLC, pgn, sa, None)
             if group.fast is not None:  # (struct reads the frame's buffer in place)
-                return ImuDecoded(ImuFrameKind.OK, pgn, sa, self._decode_fast(group, data))
+                # ImuDecoded(...) without its generated __new__ (a Python call around this
+                # very tuple.__new__): every frame of the IMU comes here.
+                msg = self._decode_fast(group, data)
+                return _tuple_new(ImuDecoded, (_OK, pgn, sa, msg))
             data = bytes(data)
             raw = group.message.decode_simple(
                 data[: group.message.length], decode_choices=False, scaling=False
@@ -386,32 +420,29 @@ class ImuCodec:
     @staticmethod
     def _encode_fast(group: _Group, msg: ImuRate | ImuAccel) -> bytes:
         """encode's bytes by struct: the same clamping and rounding as cantools' conversion
-        ((scaled - offset) / scale, rounded) on the DBC's scale and offset."""
-        raws = []
-        values = msg.values
-        for i in range(3):
-            status = msg.status[i]
-            if status in _RAW16:
-                raws.append(_RAW16[status])
-                continue
-            value = values[i]
-            if math.isnan(value):
-                raws.append(0xFFFF)
-                continue
-            scaled = min(max(value * group.to_dbc, group.lo[i]), group.hi[i])
-            raws.append(int(round((scaled - group.offsets[i]) / group.scales[i])))
+        ((scaled - offset) / scale, rounded) on the DBC's scale and offset. The three
+        axes written out (the plant sends two frames a cycle)."""
+        status = msg.status
         foms = msg.fom
         shifts = group.fom_shifts
-        bits = group.reserved_bits
-        for k in range(3):
-            bits |= int(foms[k]) << shifts[k]
+        # (an IntEnum shifts as its int)
+        bits = group.reserved_bits | foms[0] << shifts[0] | foms[1] << shifts[1]
+        bits |= foms[2] << shifts[2]
         lat = msg.latency
         if lat is None or math.isnan(lat):
             lat_raw = 0xFF
         else:
-            ms = min(max(lat * 1000.0, group.lat_lo), group.lat_hi)
-            lat_raw = int(round((ms - group.lat_offset) / group.lat_scale))
-        return group.fast.pack(raws[0], raws[1], raws[2], bits, lat_raw)
+            ms = lat * 1000.0
+            ms = group.lat_lo if group.lat_lo > ms else ms  # max(ms, lat_lo)
+            ms = group.lat_hi if group.lat_hi < ms else ms  # min(ms, lat_hi)
+            lat_raw = round((ms - group.lat_offset) / group.lat_scale)  # (an int)
+        return group.fast.pack(
+            _raw16(msg.x, status[0], group, 0),
+            _raw16(msg.y, status[1], group, 1),
+            _raw16(msg.z, status[2], group, 2),
+            bits,
+            lat_raw,
+        )
 
     @staticmethod
     def _decode_fast(group: _Group, data: bytes | bytearray) -> ImuRate | ImuAccel:
@@ -421,11 +452,12 @@ class ImuCodec:
         sc, off = group.scales, group.offsets
         if r0 < 0xFB00 and r1 < 0xFB00 and r2 < 0xFB00:
             status = _VALID3
-            values = ((r0 * sc[0] + off[0]) * to_si, (r1 * sc[1] + off[1]) * to_si,
-                      (r2 * sc[2] + off[2]) * to_si)  # fmt: skip
+            x = (r0 * sc[0] + off[0]) * to_si
+            y = (r1 * sc[1] + off[1]) * to_si
+            z = (r2 * sc[2] + off[2]) * to_si
         else:
             status = (_status16(r0), _status16(r1), _status16(r2))
-            values = tuple(
+            x, y, z = (
                 (r * sc[i] + off[i]) * to_si if status[i] is SignalStatus.VALID else math.nan
                 for i, r in enumerate((r0, r1, r2))
             )
@@ -438,7 +470,8 @@ class ImuCodec:
         latency = (
             (lat_raw * group.lat_scale + group.lat_offset) / 1000.0 if lat_raw <= 0xFA else None
         )
-        return group.cls(values[0], values[1], values[2], fom, latency, status)
+        # group.cls(x, y, z, fom, latency, status) without its generated __new__
+        return _tuple_new(group.cls, (x, y, z, fom, latency, status))
 
     @staticmethod
     def _typed(group: _Group, raw: dict) -> ImuRate | ImuAccel:
