@@ -48,6 +48,7 @@ from dataclasses import dataclass
 
 from diffbot_hw.protocol.codec import Iq, Powers, Temperature, Version
 from diffbot_hw.protocol.enums import AxisError, ControlMode, InputMode
+from diffbot_hw.protocol.frozen import fast_init
 
 __all__ = [
     "ControlOutput",
@@ -120,6 +121,7 @@ class ControllerConfig:
             raise ValueError(f"vel_limit_tolerance must be >= 1, got {self.vel_limit_tolerance}")
 
 
+@fast_init  # four a control cycle (two axes, two physics steps): protocol.frozen
 @dataclass(frozen=True, slots=True)
 class ControlOutput:
     """One controller step: torque [Nm] the controller commands the motor (after its own
@@ -202,7 +204,9 @@ class VelocityTorqueController:
     @property
     def torque_limit(self) -> float:
         """T_lim [Nm]: the firmware's max_available_torque (torque_lim and current limit)."""
-        return min(self.config.torque_lim, self.current_limit * self.config.torque_constant)
+        c = self.config
+        available = self.current_limit * c.torque_constant
+        return available if available < c.torque_lim else c.torque_lim  # min(), as a branch
 
     def mode_error(self) -> int:
         """AxisError bits for a mode this model does not run (BAD_CONFIG), else 0."""
@@ -223,10 +227,14 @@ class VelocityTorqueController:
         c = self.config
         self._update_setpoints(dt)
 
+        # The clamps below are min(hi, max(lo, x)) written as branches (the same result,
+        # NaN and signed zeros included: min/max keep the first argument on a tie): this
+        # runs for each axis every physics step, and the builtin calls cost more.
         vel_lim = self.vel_limit
         vel_des = self.vel_setpoint
         if c.enable_vel_limit:
-            vel_des = min(vel_lim, max(-vel_lim, vel_des))
+            vel_des = vel_des if vel_des > -vel_lim else -vel_lim
+            vel_des = vel_des if vel_des < vel_lim else vel_lim
         if c.enable_overspeed_error and abs(vel_estimate) > c.vel_limit_tolerance * vel_lim:
             self.torque = 0.0
             return ControlOutput(0.0, False, int(AxisError.VELOCITY_LIMIT_VIOLATION))
@@ -239,7 +247,8 @@ class VelocityTorqueController:
         elif c.enable_torque_mode_vel_limit:
             t_max = (vel_lim - vel_estimate) * self.vel_gain
             t_min = (-vel_lim - vel_estimate) * self.vel_gain
-            torque = min(t_max, max(t_min, torque))
+            torque = torque if torque > t_min else t_min
+            torque = torque if torque < t_max else t_max
 
         t_lim = self.torque_limit
         limited = False
@@ -256,7 +265,9 @@ class VelocityTorqueController:
             else:
                 self.vel_integrator_torque += self.vel_integrator_gain * dt * v_err
             i_lim = c.vel_integrator_limit
-            self.vel_integrator_torque = min(i_lim, max(-i_lim, self.vel_integrator_torque))
+            i = self.vel_integrator_torque
+            i = i if i > -i_lim else -i_lim
+            self.vel_integrator_torque = i if i < i_lim else i_lim
         self.torque = torque
         return ControlOutput(torque, limited, 0)
 

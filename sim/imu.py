@@ -37,6 +37,7 @@ import can
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from diffbot_hw.protocol.frozen import fast_init
 from diffbot_hw.protocol.j1939_imu import (
     DEFAULT_PRIORITY,
     DEFAULT_SOURCE_ADDRESS,
@@ -137,7 +138,8 @@ class ImuConfig:
         return Rotation.from_euler("ZYX", (y, p, r)).as_matrix()
 
 
-@dataclass(frozen=True)
+@fast_init  # one a sample: diffbot_hw.protocol.frozen
+@dataclass(frozen=True, slots=True)
 class ImuMeasurement:
     """One sample at simulated time t: truth in {B} and what the sensor reports in its axes.
 

@@ -285,3 +285,80 @@ def test_version_answers_as_firmware_0_6_10():
     assert (v.fw_version_major, v.fw_version_minor, v.fw_version_revision) == (0, 6, 10)
     codec = CanSimpleCodec()
     assert codec.decode(codec.encode(0, v)).msg == v
+
+
+def _reference_step(ctrl: VelocityTorqueController, vel_estimate: float, dt: float):
+    """VelocityTorqueController.step as the module docstring states it, with builtin
+    min/max for every clamp (the written-out branches must give the same floats)."""
+    c = ctrl.config
+    ctrl._update_setpoints(dt)
+    vel_lim = ctrl.vel_limit
+    vel_des = (
+        min(vel_lim, max(-vel_lim, ctrl.vel_setpoint))
+        if c.enable_vel_limit
+        else (ctrl.vel_setpoint)
+    )
+    if c.enable_overspeed_error and abs(vel_estimate) > c.vel_limit_tolerance * vel_lim:
+        ctrl.torque = 0.0
+        return (0.0, False, int(AxisError.VELOCITY_LIMIT_VIOLATION))
+    velocity_mode = ctrl.control_mode == VEL
+    v_err = vel_des - vel_estimate
+    torque = ctrl.torque_setpoint
+    if velocity_mode:
+        torque += ctrl.vel_gain * v_err + ctrl.vel_integrator_torque
+    elif c.enable_torque_mode_vel_limit:
+        t_max = (vel_lim - vel_estimate) * ctrl.vel_gain
+        t_min = (-vel_lim - vel_estimate) * ctrl.vel_gain
+        torque = min(t_max, max(t_min, torque))
+    t_lim = min(c.torque_lim, ctrl.current_limit * c.torque_constant)
+    limited = False
+    if torque > t_lim:
+        torque, limited = t_lim, True
+    elif torque < -t_lim:
+        torque, limited = -t_lim, True
+    if not velocity_mode:
+        ctrl.vel_integrator_torque = 0.0
+    else:
+        if limited:
+            ctrl.vel_integrator_torque *= 0.99 ** (dt / FIRMWARE_CONTROL_PERIOD)
+        else:
+            ctrl.vel_integrator_torque += ctrl.vel_integrator_gain * dt * v_err
+        i_lim = c.vel_integrator_limit
+        ctrl.vel_integrator_torque = min(i_lim, max(-i_lim, ctrl.vel_integrator_torque))
+    ctrl.torque = torque
+    return (torque, limited, 0)
+
+
+def _bits(x: float) -> object:
+    return "nan" if x != x else (x, math.copysign(1.0, x))  # -0.0 and 0.0 differ
+
+
+@pytest.mark.parametrize("mode", [VEL, TORQUE])
+def test_step_clamps_are_the_builtin_min_max_bit_for_bit(mode):
+    """step's clamps, written as branches, against min/max on random and edge values:
+    signed zeros, infinities, NaN, values on the limits (ties)."""
+    import random
+
+    rnd = random.Random(4)
+    edge = [0.0, -0.0, 1.0, -1.0, 2.0, -2.0, math.inf, -math.inf, math.nan, 0.3, 40.0]
+    for k in range(400):
+        cfg = ControllerConfig(
+            control_mode=mode,
+            vel_limit=rnd.choice([0.0, 2.0, 1.0, 50.0]),
+            vel_integrator_limit=rnd.choice([math.inf, 0.0, 0.5]),
+            torque_lim=rnd.choice([math.inf, 1.0, 0.0]),
+            vel_limit_tolerance=rnd.choice([1.0, 1.2, math.inf]),
+            current_soft_max=rnd.choice([10.0, 0.0, 25.0]),
+        )
+        fast, ref = VelocityTorqueController(cfg), VelocityTorqueController(cfg)
+        for _ in range(6):
+            vel = rnd.choice(edge) if k % 2 else rnd.uniform(-3.0, 3.0)
+            inp = rnd.choice(edge) if k % 3 == 0 else rnd.uniform(-60.0, 60.0)
+            ff = rnd.choice(edge) if k % 5 == 0 else 0.1 * inp
+            for c in (fast, ref):
+                c.set_input_vel(inp, ff)
+            out = fast.step(vel, 0.005)
+            want = _reference_step(ref, vel, 0.005)
+            got = (out.torque, out.limited, out.error)
+            assert (_bits(got[0]), got[1:]) == (_bits(want[0]), want[1:]), (k, vel, inp)
+            assert _bits(fast.vel_integrator_torque) == _bits(ref.vel_integrator_torque)

@@ -14,6 +14,8 @@ import diffbot_hw.motor  # noqa: F401
 import diffbot_hw.odometry  # noqa: F401
 import diffbot_hw.protocol.codec  # noqa: F401
 import diffbot_hw.protocol.j1939_imu  # noqa: F401
+import sim.drive_control  # noqa: F401
+import sim.imu  # noqa: F401
 import sim.plant  # noqa: F401
 from diffbot_hw.protocol.frozen import DECORATED, fast_init
 
@@ -21,7 +23,8 @@ from diffbot_hw.protocol.frozen import DECORATED, fast_init
 EXPECTED = {
     "Heartbeat", "GetError", "EncoderEstimates", "SetInputVel", "SetInputTorque",
     "BusVoltageCurrent", "Torques", "AxisSample", "Pose", "GyroOdometryState", "ImuRate",
-    "ImuAccel", "ImuReading", "ImuSample", "ImuCycle", "GroundTruth",
+    "ImuAccel", "ImuReading", "ImuSample", "ImuCycle", "GroundTruth", "ControlOutput",
+    "ImuMeasurement",
 }  # fmt: skip
 
 
