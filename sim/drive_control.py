@@ -344,11 +344,12 @@ class ThermalModel:
                 _decay(p.fet_time_constant, dt),
             )
         i2 = current * current
-        self.motor = _first_order(
-            self.motor, p.ambient + p.motor_resistance * 1.5 * phase_resistance * i2, decay[1]
-        )
-        fet_rise = p.fet_resistance * p.fet_loss_per_amp2 * i2
-        self.fet = _first_order(self.fet, p.ambient + fet_rise, decay[2])
+        # Each relaxes towards its static temperature over the step, integrated exactly:
+        # T <- target + (T - target) * exp(-dt/tau) (written out: four calls a physics step)
+        target = p.ambient + p.motor_resistance * 1.5 * phase_resistance * i2
+        self.motor = target + (self.motor - target) * decay[1]
+        target = p.ambient + p.fet_resistance * p.fet_loss_per_amp2 * i2
+        self.fet = target + (self.fet - target) * decay[2]
 
     def reading(self) -> Temperature:
         """Get_Temperature: FET and motor temperature [°C]."""
@@ -358,11 +359,6 @@ class ThermalModel:
 def _decay(tau: float, dt: float) -> float:
     """The first-order lag's factor over a step of dt [s] with time constant tau [s]."""
     return math.exp(-dt / tau)
-
-
-def _first_order(x: float, target: float, decay: float) -> float:
-    """x relaxed towards target over one step (decay = _decay(tau, dt)): exact integration."""
-    return target + (x - target) * decay
 
 
 def version(

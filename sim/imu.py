@@ -177,7 +177,12 @@ class ImuEmulator:
         self._walk = (config.gyro_bias_walk * sq, config.accel_bias_walk * sq)
         self._noise = (config.gyro_noise_density / sq, config.accel_noise_density / sq)
         self._scale = (1.0 + config.gyro_scale_error, 1.0 + config.accel_scale_error)
-        self._draws = 3 * sum(bool(x) for x in (*self._walk, *self._noise))
+        # The twelve draw slots of a sample in measure's order; None when every stream
+        # draws, else which slots do (a stream of sigma 0 draws nothing).
+        slots = (*(bool(w) for _ in range(3) for w in self._walk),
+                 *(bool(n) for n in self._noise for _ in range(3)))  # fmt: skip
+        self._draws = sum(slots)
+        self._skipped = None if all(slots) else slots
         self._steps = sorted(config.bias_step, key=lambda s: s.at)
         self._next: float | None = None
         self._prev: tuple[float, Vec3] | None = None  # (t, point velocity in world)
@@ -240,11 +245,19 @@ class ImuEmulator:
         kg, ka = self._scale
         gb, ab = self._gyro_bias, self._accel_bias
         # The draws random.gauss(0, sigma) would make, in the same order (walks x, y, z
-        # interleaved, then the rate's and the acceleration's noise), one batch a sample.
-        z = iter(_normals(self._rng, self._draws)).__next__
-        for k in range(3):
-            gb[k] += 0.0 + z() * wg if wg else 0.0
-            ab[k] += 0.0 + z() * wa if wa else 0.0
+        # interleaved, then the rate's and the acceleration's noise), one batch a sample;
+        # a stream of sigma 0 draws nothing and adds 0.0 (its slot: 0.0 + 0.0 * 0.0).
+        draws = _normals(self._rng, self._draws)
+        if self._skipped:
+            it = iter(draws).__next__
+            draws = [it() if on else 0.0 for on in self._skipped]
+        zgx, zax, zgy, zay, zgz, zaz, zrx, zry, zrz, zfx, zfy, zfz = draws
+        gb[0] = gbx = gb[0] + (0.0 + zgx * wg)
+        ab[0] = abx = ab[0] + (0.0 + zax * wa)
+        gb[1] = gby = gb[1] + (0.0 + zgy * wg)
+        ab[1] = aby = ab[1] + (0.0 + zay * wa)
+        gb[2] = gbz = gb[2] + (0.0 + zgz * wg)
+        ab[2] = abz = ab[2] + (0.0 + zaz * wa)
         # M^T applied to the truth: the sensor's axes
         (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self._mt
         bx, by, bz = rate_body
@@ -255,16 +268,15 @@ class ImuEmulator:
         tx = m00 * bx + m01 * by + m02 * bz
         ty = m10 * bx + m11 * by + m12 * bz
         tz = m20 * bx + m21 * by + m22 * bz
-        # x, y, z in order: the draws as the loop above takes them
         rate = (
-            kg * sx + gb[0] + (0.0 + z() * ng if ng else 0.0),
-            kg * sy + gb[1] + (0.0 + z() * ng if ng else 0.0),
-            kg * sz + gb[2] + (0.0 + z() * ng if ng else 0.0),
+            kg * sx + gbx + (0.0 + zrx * ng),
+            kg * sy + gby + (0.0 + zry * ng),
+            kg * sz + gbz + (0.0 + zrz * ng),
         )
         accel = (
-            ka * tx + ab[0] + (0.0 + z() * na if na else 0.0),
-            ka * ty + ab[1] + (0.0 + z() * na if na else 0.0),
-            ka * tz + ab[2] + (0.0 + z() * na if na else 0.0),
+            ka * tx + abx + (0.0 + zfx * na),
+            ka * ty + aby + (0.0 + zfy * na),
+            ka * tz + abz + (0.0 + zfz * na),
         )
         m = ImuMeasurement(now, rate_body, accel_body, rate, accel)
         self.last = m

@@ -208,9 +208,10 @@ class Plant:
         # the wheels' and the swivel's states after this step: the cycle's capture reuses
         # them (one PyBullet query fewer a cycle, ~40k instructions)
         self._joints = joints = self.robot.joint_states()
-        angles, speeds = self.robot.wheel_states(joints)
-        for axis, a, w in zip(self.axes, angles, speeds, strict=True):
-            axis.observe(a, w)
+        (angle_l, angle_r), (speed_l, speed_r) = self.robot.wheel_states(joints)
+        left, right = self.axes
+        left.observe(angle_l, speed_l)
+        right.observe(angle_r, speed_r)
 
     def step_physics(self) -> None:
         """One physics step with the drives' current outputs (commands held)."""

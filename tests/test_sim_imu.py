@@ -374,11 +374,12 @@ def _reference_measure(emu: ImuEmulator, now: float, raw: tuple):
     return ImuMeasurement(now, rate_body, accel_body, rate, accel)
 
 
-@pytest.mark.parametrize("walk", [2e-5, 0.0])
-def test_written_out_measure_is_the_matrix_form_bit_for_bit(walk):
+@pytest.mark.parametrize(("walk", "accel_noise"), [(2e-5, 1e-3), (0.0, 1e-3), (2e-5, 0.0)])
+def test_written_out_measure_is_the_matrix_form_bit_for_bit(walk, accel_noise):
     """ImuEmulator.measure (written out on local floats) against the same model as
     matrix-helper calls with random.gauss: the same floats, exactly, sample by sample,
-    with a tilted mounting, bias steps, noise, and a walk or none (a skipped draw)."""
+    with a tilted mounting, bias steps, noise, and a walk or a noise of sigma 0 (skipped
+    draws)."""
     import random
 
     cfg = ImuConfig(
@@ -386,6 +387,7 @@ def test_written_out_measure_is_the_matrix_form_bit_for_bit(walk):
         mounting_rpy_deg=RPY,
         position=(0.05, -0.02, 0.3),
         gyro_bias_walk=walk,
+        accel_noise_density=accel_noise,
         bias_step=(ImuBiasStep(0.05, gyro=(0.01, 0.0, -0.02), accel=(0.0, 0.3, 0.0)),),
     )
     fast, ref = ImuEmulator(cfg, gravity=(0.1, -0.2, -9.8)), ImuEmulator(cfg, (0.1, -0.2, -9.8))
