@@ -113,17 +113,19 @@ class BusFaults:
         self.dropped_tx = 0
         self.dropped_rx = 0
         self.corrupted = 0
+        # (the config is frozen: decided once, tx runs for every frame batch the plant sends)
+        self._active = config.loss_pct > 0 or config.delay > 0 or config.corrupt_pct > 0
 
     @property
     def active(self) -> bool:
-        c = self.config
-        return c.loss_pct > 0 or c.delay > 0 or c.corrupt_pct > 0
+        """Whether any fault acts on frames (loss, delay or corruption)."""
+        return self._active
 
     def tx(self, frames: list[can.Message], now: float) -> list[can.Message]:
         """Frames handed to the bus at simulated time `now` -> frames to send now."""
-        c = self.config
-        if not self.active:
+        if not self._active:
             return frames
+        c = self.config
         for frame in frames:
             if c.loss_direction in ("tx", "both") and c.loss_pct > 0:
                 if self._rng.random() * 100.0 < c.loss_pct:

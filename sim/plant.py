@@ -85,6 +85,9 @@ log = logging.getLogger(__name__)
 #: host's start-up waits on heartbeats, and simulated time does not pass to schedule them.
 HOLD_HEARTBEAT = 0.02
 
+#: The setpoints that pace lockstep (a drive in velocity mode is sent Set_Input_Vel).
+_SETPOINTS = (SetInputTorque, SetInputVel)
+
 
 @fast_init  # built every cycle (issue 14): diffbot_hw.protocol.frozen
 @dataclass(frozen=True, slots=True)
@@ -335,9 +338,7 @@ class Plant:
             self.stats.foreign += 1
             return None
         # A setpoint (torque, or velocity for a drive in velocity mode) paces lockstep.
-        is_torque = decoded.kind == FrameKind.OK and isinstance(
-            decoded.msg, (SetInputTorque, SetInputVel)
-        )
+        is_torque = decoded.kind == FrameKind.OK and isinstance(decoded.msg, _SETPOINTS)
         if faults and self.bus_faults.rx_lost():
             return axis.node_id if is_torque else None
         answers = axis.handle(decoded, now)
