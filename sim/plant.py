@@ -85,6 +85,9 @@ log = logging.getLogger(__name__)
 #: host's start-up waits on heartbeats, and simulated time does not pass to schedule them.
 HOLD_HEARTBEAT = 0.02
 
+#: The setpoints that pace lockstep (a drive in velocity mode is sent Set_Input_Vel).
+_SETPOINTS = (SetInputTorque, SetInputVel)
+
 
 @fast_init  # built every cycle (issue 14): diffbot_hw.protocol.frozen
 @dataclass(frozen=True, slots=True)
@@ -208,9 +211,10 @@ class Plant:
         # the wheels' and the swivel's states after this step: the cycle's capture reuses
         # them (one PyBullet query fewer a cycle, ~40k instructions)
         self._joints = joints = self.robot.joint_states()
-        angles, speeds = self.robot.wheel_states(joints)
-        for axis, a, w in zip(self.axes, angles, speeds, strict=True):
-            axis.observe(a, w)
+        (angle_l, angle_r), (speed_l, speed_r) = self.robot.wheel_states(joints)
+        left, right = self.axes
+        left.observe(angle_l, speed_l)
+        right.observe(angle_r, speed_r)
 
     def step_physics(self) -> None:
         """One physics step with the drives' current outputs (commands held)."""
@@ -334,9 +338,7 @@ class Plant:
             self.stats.foreign += 1
             return None
         # A setpoint (torque, or velocity for a drive in velocity mode) paces lockstep.
-        is_torque = decoded.kind == FrameKind.OK and isinstance(
-            decoded.msg, (SetInputTorque, SetInputVel)
-        )
+        is_torque = decoded.kind == FrameKind.OK and isinstance(decoded.msg, _SETPOINTS)
         if faults and self.bus_faults.rx_lost():
             return axis.node_id if is_torque else None
         answers = axis.handle(decoded, now)

@@ -12,6 +12,8 @@ import pytest
 import diffbot_hw.imu  # noqa: F401 - the modules whose classes are decorated
 import diffbot_hw.odometry  # noqa: F401
 import diffbot_hw.protocol.codec  # noqa: F401
+import sim.drive_control  # noqa: F401
+import sim.imu  # noqa: F401
 import sim.plant  # noqa: F401
 from diffbot_hw.protocol.frozen import DECORATED, fast_init
 
@@ -19,6 +21,7 @@ from diffbot_hw.protocol.frozen import DECORATED, fast_init
 EXPECTED = {
     "Heartbeat", "GetError", "EncoderEstimates", "SetInputVel", "SetInputTorque",
     "BusVoltageCurrent", "Torques", "Pose", "GyroOdometryState", "ImuCycle", "GroundTruth",
+    "ControlOutput", "ImuMeasurement",
 }  # fmt: skip
 
 
