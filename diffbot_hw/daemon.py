@@ -232,7 +232,7 @@ class Daemon:
             lock_memory=cfg.loop.lock_memory,
             freeze_gc=cfg.loop.freeze_gc,
         )
-        rt_applied = False
+        rt_report: realtime.RealtimeReport | None = None  # once applied: released at the end
         try:
             # Before the logs' listeners: after the loop the run's time follows the feedback.
             # Only the logs read that time (a listener less for every frame without them).
@@ -332,8 +332,7 @@ class Daemon:
             # Real-time settings (a gc pass among them) before arming too: once armed, the
             # first encoder pair waits for the loop, and its age counts against the
             # feedback timeout.
-            report = realtime.apply(rt_request)
-            rt_applied = True
+            report = rt_report = realtime.apply(rt_request)
             for line in report.lines():
                 log.info("real-time: %s", line)
             armed = arming.enter_context(
@@ -422,8 +421,8 @@ class Daemon:
             return result
         finally:
             arming.close()  # zero torque, then IDLE
-            if rt_applied:
-                realtime.release(rt_request)
+            if rt_report is not None:
+                realtime.release(rt_request, rt_report)
             self._close(telemetry, can_log, bus, result, fox)
 
     def _cycle_hook(

@@ -8,6 +8,7 @@ and says which settings did not take, so a latency figure is never read without 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import dataclasses
@@ -33,6 +34,8 @@ class RealtimeReport:
     """Outcome per setting: (name, applied, detail)."""
 
     items: list[tuple[str, bool, str]] = dataclasses.field(default_factory=list)
+    #: the calling thread's (policy, priority, CPUs) before the request, for :func:`release`
+    before: tuple[int, int, frozenset[int]] | None = None
 
     def add(self, name: str, ok: bool, detail: str) -> None:
         self.items.append((name, ok, detail))
@@ -68,7 +71,7 @@ def apply(request: RealtimeRequest) -> RealtimeReport:
 def apply_thread(request: RealtimeRequest) -> RealtimeReport:
     """The per-thread part of ``request`` (Linux: scheduling policy and affinity belong to
     the calling thread), e.g. for the bus reader thread the feedback-synced cycles run in."""
-    report = RealtimeReport()
+    report = RealtimeReport(before=_thread_state() if request.priority or request.cpus else None)
     if request.priority:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(request.priority))
@@ -84,11 +87,31 @@ def apply_thread(request: RealtimeRequest) -> RealtimeReport:
     return report
 
 
-def release(request: RealtimeRequest) -> None:
-    """Undo what :func:`apply` did to the garbage collector (the rest ends with the process)."""
+def release(request: RealtimeRequest, report: RealtimeReport | None = None) -> None:
+    """Undo what :func:`apply` did: the garbage collector and, given ``apply``'s report and
+    called from the thread it was applied to, that thread's scheduling and CPU affinity.
+    A process that runs one daemon after another (a bench, an experiment) would otherwise
+    keep SCHED_FIFO and the pinning, and hand both to every process it starts later."""
     if request.freeze_gc:
         gc.enable()
         gc.unfreeze()
+    if report is not None and report.before is not None:
+        policy, priority, cpus = report.before
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, policy, os.sched_param(priority))
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setaffinity(0, cpus)
+
+
+def _thread_state() -> tuple[int, int, frozenset[int]] | None:
+    try:
+        return (
+            os.sched_getscheduler(0),
+            os.sched_getparam(0).sched_priority,
+            frozenset(os.sched_getaffinity(0)),
+        )
+    except (OSError, AttributeError):  # not Linux
+        return None
 
 
 def _mlockall() -> tuple[bool, str]:

@@ -63,3 +63,24 @@ def test_realtime_refusals_are_reported_not_raised() -> None:
         assert any("NOT applied" in line for line in report.lines())
     finally:
         release(req)
+
+
+def test_release_gives_the_thread_its_scheduling_and_cpus_back() -> None:
+    """A process that runs daemons one after another must not keep the first one's
+    SCHED_FIFO and pinning (its later children would inherit them)."""
+    import os
+
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    cpus = os.sched_getaffinity(0)
+    req = RealtimeRequest(priority=10, cpus=(min(cpus),), lock_memory=False, freeze_gc=False)
+    report = apply(req)
+    try:
+        applied = {name: ok for name, ok, _ in report.items}
+        if not applied.get("SCHED_FIFO"):
+            pytest.skip("SCHED_FIFO refused here (no CAP_SYS_NICE)")
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        assert os.sched_getaffinity(0) == {min(cpus)}
+    finally:
+        release(req, report)
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    assert os.sched_getaffinity(0) == cpus
