@@ -40,7 +40,7 @@ import can
 
 from diffbot_hw.bus import DriveBus
 from diffbot_hw.odometry import GyroOdometryParams
-from diffbot_hw.protocol.frozen import fast_init
+from diffbot_hw.protocol.frozen import fast_init, tuple_new
 from diffbot_hw.protocol.j1939_imu import (
     ALL_OK,
     ALL_VALID,
@@ -73,7 +73,6 @@ _FOM_OK3 = ALL_OK
 _ALL_VALID = (True, True, True)
 _BAD_FOM = (FigureOfMerit.ERROR, FigureOfMerit.NOT_AVAILABLE)
 _FRAME_OK = ImuFrameKind.OK
-_tuple_new = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -339,7 +338,7 @@ def _with_rate(s: ImuSample, reading: ImuReading) -> ImuSample:
     out (one tuple.__new__, not _replace's keyword walk): a good rate frame's sample
     (every cycle's). tests/test_imu_node.py checks both against _replace over every
     field, so a new field cannot be dropped."""
-    return _tuple_new(ImuSample, (
+    return tuple_new(ImuSample, (
         reading, s.accel, None, s.accel_fault, s.rate_frames + 1, s.accel_frames,
         s.bad_frames, s.latched,
     ))  # fmt: skip
@@ -348,7 +347,7 @@ def _with_rate(s: ImuSample, reading: ImuReading) -> ImuSample:
 def _with_accel(s: ImuSample, reading: ImuReading) -> ImuSample:
     """s._replace(accel=reading, accel_fault=None, accel_frames=s.accel_frames + 1),
     written out: a good acceleration frame's sample."""
-    return _tuple_new(ImuSample, (
+    return tuple_new(ImuSample, (
         s.rate, reading, s.rate_fault, None, s.rate_frames, s.accel_frames + 1,
         s.bad_frames, s.latched,
     ))  # fmt: skip
@@ -440,7 +439,7 @@ class ImuNode:
             if self._same_raw >= params.stuck_frames:
                 detail = f"rate values unchanged for {self._same_raw + 1} frames"
                 return self._bad(is_rate, ImuFaultKind.IMPLAUSIBLE, detail, rx_time)
-        reading = _tuple_new(ImuReading, (body, rx_time, latency, msg))  # (NamedTuple, as above)
+        reading = tuple_new(ImuReading, (body, rx_time, latency, msg))  # (NamedTuple, as above)
         s = self._sample
         if is_rate:
             self._sample = _with_rate(s, reading)

@@ -56,6 +56,7 @@ from diffbot_hw.protocol.enums import (
     RebootAction,
     error_names,
 )
+from diffbot_hw.protocol.frozen import tuple_new
 
 __all__ = [
     "Axis",
@@ -75,7 +76,6 @@ AxisConfig = WheelDrive
 """An axis is configured by its wheel drive: the same class as the config section."""
 
 _OK = FrameKind.OK
-_tuple_new = tuple.__new__
 
 
 class Stamped(NamedTuple):
@@ -279,7 +279,7 @@ class Axis:
         if kind is _OK:
             # Stamped(msg, t) without its generated __new__ (a Python call around this
             # tuple.__new__): every frame of the node comes here.
-            stamped = _tuple_new(Stamped, (msg, t))
+            stamped = tuple_new(Stamped, (msg, t))
             cls = type(msg)
             if cls is EncoderEstimates:
                 self._judge_encoder(stamped)
@@ -415,7 +415,7 @@ class Axis:
         # tuple.__new__), its fields in order: node_id, time, encoder, heartbeat, errors,
         # torques, bus_voltage_current, fault, bad_frames, wheel_position, wheel_speed,
         # torque_window, force_window
-        return _tuple_new(AxisSample, (
+        return tuple_new(AxisSample, (
             self.node_id, now, enc, heartbeat, self._errors, self._torques, self._bus_vi,
             fault, self._bad_frames, position, speed, window, drive.force_window_of(window),
         ))  # fmt: skip
@@ -462,7 +462,7 @@ class Axis:
         t = drive.clamp_to(nm, window)
         sent = self.bus.send_msg(self.node_id, SetInputTorque(t))
         # TorqueCommand(...) without its generated __new__ (twice a cycle)
-        return _tuple_new(TorqueCommand, (float(nm), t, drive.torque_to_force(t), lo, hi, sent))
+        return tuple_new(TorqueCommand, (float(nm), t, drive.torque_to_force(t), lo, hi, sent))
 
     def write_velocity(
         self, wheel_speed: float, sample: AxisSample, torque_ff: float = 0.0

@@ -26,7 +26,7 @@ from typing import Any, ClassVar, NamedTuple
 import can
 import cantools
 
-from diffbot_hw.protocol.frozen import fast_init
+from diffbot_hw.protocol.frozen import fast_init, tuple_new
 
 __all__ = [
     "BusVoltageCurrent",
@@ -563,7 +563,6 @@ def _struct_layout(message: cantools.database.Message, order: tuple[str, ...]):
 
 _EXTENDED_DECODED = Decoded(FrameKind.EXTENDED_ID, -1, -1, None)
 _OK = FrameKind.OK
-_tuple_new = tuple.__new__
 _isfinite = math.isfinite
 _Message = can.Message
 
@@ -672,7 +671,7 @@ class CanSimpleCodec:
                     return Decoded(FrameKind.NON_FINITE, node_id, cmd, msg)
             # Decoded(...) without its generated __new__ (a Python call around this very
             # tuple.__new__): every frame of every cycle, both ends of the bus, comes here.
-            return _tuple_new(Decoded, (_OK, node_id, cmd, msg))
+            return tuple_new(Decoded, (_OK, node_id, cmd, msg))
         except Exception:  # the receive path must never raise
             nid, cmd = (-1, -1)
             try:

@@ -9,7 +9,7 @@ per-cycle instructions (issue 14, bench/cycle_cpu.py --callgrind). :func:`fast_i
 replaces the ``__init__`` with one that calls each slot's own descriptor directly, still
 ~0.9k instructions a field; the records built for every frame with many fields
 (motor.AxisSample, the IMU's ImuRate/ImuAccel, ImuReading, ImuSample) are NamedTuples
-built by ``tuple.__new__`` instead, a fraction of that (bench/host_frames.py).
+built by :data:`tuple_new` instead, a fraction of that (bench/host_frames.py).
 (Here in protocol, which imports nothing else of ours, so the codec's messages can use it
 and sim keeps importing protocol alone.)
 
@@ -28,6 +28,12 @@ T = TypeVar("T")
 
 #: Every class :func:`fast_init` rewrote (the test walks it).
 DECORATED: list[type] = []
+
+#: ``tuple_new(Record, (field, ...))``: a NamedTuple record from all its fields, in order,
+#: without the class's generated ``__new__`` (its argument handling costs several times
+#: the tuple). Only for the records built for every frame, where the caller passes every
+#: field; anywhere else, call the class.
+tuple_new = tuple.__new__
 
 
 def fast_init(cls: type[T]) -> type[T]:

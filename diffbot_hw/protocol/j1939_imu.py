@@ -34,6 +34,8 @@ from typing import NamedTuple
 import can
 import cantools
 
+from diffbot_hw.protocol.frozen import tuple_new
+
 __all__ = [
     "DEFAULT_PRIORITY",
     "DEFAULT_SOURCE_ADDRESS",
@@ -286,7 +288,6 @@ def _raw16(value: float, status: SignalStatus, group: _Group, i: int) -> int:
 
 
 _OK = ImuFrameKind.OK
-_tuple_new = tuple.__new__
 _Message = can.Message
 
 
@@ -408,7 +409,7 @@ class ImuCodec:
                 # ImuDecoded(...) without its generated __new__ (a Python call around this
                 # very tuple.__new__): every frame of the IMU comes here.
                 msg = self._decode_fast(group, data)
-                return _tuple_new(ImuDecoded, (_OK, pgn, sa, msg))
+                return tuple_new(ImuDecoded, (_OK, pgn, sa, msg))
             data = bytes(data)
             raw = group.message.decode_simple(
                 data[: group.message.length], decode_choices=False, scaling=False
@@ -471,7 +472,7 @@ class ImuCodec:
             (lat_raw * group.lat_scale + group.lat_offset) / 1000.0 if lat_raw <= 0xFA else None
         )
         # group.cls(x, y, z, fom, latency, status) without its generated __new__
-        return _tuple_new(group.cls, (x, y, z, fom, latency, status))
+        return tuple_new(group.cls, (x, y, z, fom, latency, status))
 
     @staticmethod
     def _typed(group: _Group, raw: dict) -> ImuRate | ImuAccel:
