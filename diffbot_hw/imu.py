@@ -40,7 +40,7 @@ import can
 
 from diffbot_hw.bus import DriveBus
 from diffbot_hw.odometry import GyroOdometryParams
-from diffbot_hw.protocol.frozen import fast_init, tuple_new
+from diffbot_hw.protocol.frozen import tuple_new
 from diffbot_hw.protocol.j1939_imu import (
     ALL_OK,
     ALL_VALID,
@@ -320,12 +320,11 @@ class ImuSample(NamedTuple):
         return math.inf if self.accel is None else now - self.accel.time
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
-class ImuCycle:
+class ImuCycle(NamedTuple):
     """What one control cycle may use of the IMU (ImuNode.reading): yaw_rate [rad/s] and
     accel_x, accel_y [m/s², specific force in {B}], each None when missing, stale, faulty
-    or NaN; fault: ImuNode.fault(now) (None when the rate is usable)."""
+    or NaN; fault: ImuNode.fault(now) (None when the rate is usable). A NamedTuple like
+    ImuSample: ImuNode.inputs's tuple, named."""
 
     yaw_rate: float | None
     accel_x: float | None
@@ -472,14 +471,13 @@ class ImuNode:
         """The inputs of GyroOdometry.update for a cycle at `now` (the bus clock): values of
         good frames no older than timeout, else None (a NaN one too); the rate's fault
         alongside (:meth:`fault`)."""
-        return ImuCycle(*self.inputs(now))
+        return tuple_new(ImuCycle, self.inputs(now))
 
     def inputs(
         self, now: float
     ) -> tuple[float | None, float | None, float | None, ImuFault | None]:
         """:meth:`reading`'s fields as a plain tuple (yaw_rate, accel_x, accel_y, fault):
-        what the control loop unpacks every cycle, without building the ImuCycle (a frozen
-        dataclass's construction costs more than this whole judgement)."""
+        what the control loop unpacks every cycle, without building the ImuCycle."""
         s = self._sample
         params = self.params
         timeout = params.timeout

@@ -20,9 +20,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from math import cos, isfinite, sin
+from typing import NamedTuple
 
 from controller.accelerations import wrap_angle  # the one wrap to (-π, π]
-from diffbot_hw.protocol.frozen import fast_init
+from diffbot_hw.protocol.frozen import fast_init, tuple_new
 
 __all__ = [
     "GyroOdometry",
@@ -275,10 +276,10 @@ class GyroOdometryParams:
             raise ValueError(f"imu_position must be (x, y) finite, got {self.imu_position!r}")
 
 
-@fast_init
-@dataclass(frozen=True, slots=True)
-class GyroOdometryState:
-    """One GyroOdometry update.
+class GyroOdometryState(NamedTuple):
+    """One GyroOdometry update (a NamedTuple, not a frozen dataclass: built every control
+    cycle, and one tuple.__new__ of its 14 fields costs a fraction of fast_init's slot
+    stores; issue 14, bench/cycle_cpu.py --callgrind. Immutable either way).
 
     pose; yaw_rate [rad/s] used for the heading (gyro less bias, or the wheels' when no gyro
     reading was given); speed [m/s] of {B} from the wheels (while slipping: see
@@ -606,7 +607,9 @@ class GyroOdometry:
             pose = odo.pose
             mid = pose.heading - 0.5 * da
             odo.set_pose(Pose(pose.x - side * sin(mid), pose.y + side * cos(mid), pose.heading))
-        self._state = state = GyroOdometryState(
+        # every field, in order (protocol.frozen.tuple_new; tests/test_gyro_odometry.py
+        # checks that each holds its own value)
+        self._state = state = tuple_new(GyroOdometryState, (
             Pose(odo._x, odo._y, odo._a),  # pose
             gyro if gyro is not None else wheel_rate,  # yaw_rate
             speed,
@@ -621,7 +624,7 @@ class GyroOdometry:
             self._scale,  # scale
             self._disagree_for,  # disagree_for
             step,  # bias_step
-        )
+        ))  # fmt: skip
         return state
 
     def _watch_steps(self, d: float, dt: float, nx: float, ny: float) -> float:

@@ -20,9 +20,9 @@ from diffbot_hw.protocol.frozen import DECORATED, fast_init
 # every class built each control cycle (issue 14); a removed decorator fails here
 EXPECTED = {
     "Heartbeat", "GetError", "EncoderEstimates", "SetInputVel", "SetInputTorque",
-    "BusVoltageCurrent", "Torques", "Pose", "GyroOdometryState", "ImuCycle", "GroundTruth",
-    "ControlOutput", "ImuMeasurement",
+    "BusVoltageCurrent", "Torques", "Pose", "GroundTruth", "ControlOutput", "ImuMeasurement",
 }  # fmt: skip
+# (GyroOdometryState and ImuCycle are NamedTuples built by tuple_new, like AxisSample)
 
 
 def _general(cls, *args, **kwargs):

@@ -242,3 +242,35 @@ def test_wheel_speeds_stand_in_for_travel_and_non_finite_ones_are_none():
         assert s1.pose.heading == pytest.approx(s0.pose.heading, abs=1e-9)
         seen |= {n for n in ("still", "slip") if getattr(s0, n)}
     assert seen == {"still", "slip"} and s0.scale != 1.0019  # every branch above ran
+
+
+def test_each_state_field_holds_its_own_value():
+    """update builds its GyroOdometryState positionally (protocol.frozen.tuple_new): each
+    named field must hold its own quantity, standing (still after still_time, the bias
+    learnt, the heading held) and moving (the wheels' speed and yaw rate, the gyro's less
+    bias over scale), with an accelerometer every other update."""
+    g = GyroOdometry(GyroOdometryParams(track=W, scale=1.001))
+    left = right = 0.0
+    for k in range(400):
+        vl, vr = (0.0, 0.0) if k < 200 else (0.4, 0.7)
+        left, right = left + vl * DT, right + vr * DT
+        gyro = (vr - vl) / W + 0.01
+        s = g.update(left, right, DT, gyro, 0.0 if k % 2 else None)
+        if k == 0:
+            continue  # the first update only sets the travel's start
+        assert type(s.pose) is Pose and s.pose == g.pose
+        assert (s.bias, s.scale) == (g.bias, g.scale) == (s.bias, 1.001)
+        assert [type(s.still), type(s.slip), type(s.gyro_used)] == [bool] * 3
+        assert not s.slip and s.lateral == 0.0 and s.bias_step == 0.0
+        assert s.disagree_for == 0.0
+        if k >= 3:  # the first accelerometer sample only seeds the filter
+            assert math.isnan(s.accel_error) == (k % 2 == 0)  # measured with accel_x only
+        standing = 30 <= k < 200  # still_time = 0.3 s
+        assert s.still == standing and s.gyro_used == (not standing)
+        if standing:
+            assert s.yaw_rate == 0.0 and s.bias == pytest.approx(0.01, rel=1e-6)
+        if k >= 201:
+            assert s.speed == pytest.approx(0.55, rel=1e-9)
+            assert s.wheel_yaw_rate == pytest.approx(0.3 / W, rel=1e-9)
+            assert s.yaw_rate == pytest.approx((gyro - s.bias) / 1.001, rel=1e-12)
+            assert math.isfinite(s.rate_error) and s.rate_error != 0.0

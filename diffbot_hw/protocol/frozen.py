@@ -3,13 +3,13 @@
 A frozen dataclass's generated ``__init__`` stores each field with
 ``object.__setattr__(self, name, value)``: a look-up of ``__setattr__``, the generic
 attribute machinery and the field's name resolved again, per field. The samples, states
-and CANSimple messages of a cycle (GyroOdometryState has 10 fields) are built ~10 times a
-cycle, and those stores were a measurable part of the daemon's
-per-cycle instructions (issue 14, bench/cycle_cpu.py --callgrind). :func:`fast_init`
-replaces the ``__init__`` with one that calls each slot's own descriptor directly, still
-~0.9k instructions a field; the records built for every frame with many fields
-(motor.AxisSample, the IMU's ImuRate/ImuAccel, ImuReading, ImuSample) are NamedTuples
-built by :data:`tuple_new` instead, a fraction of that (bench/host_frames.py).
+and CANSimple messages of a cycle are built ~10 times a cycle, and those stores were a
+measurable part of the daemon's per-cycle instructions (issue 14, bench/cycle_cpu.py
+--callgrind). :func:`fast_init` replaces the ``__init__`` with one that calls each slot's
+own descriptor directly, still ~0.9k instructions a field; the records built for every
+frame or cycle with many fields (motor.AxisSample, the IMU's ImuRate/ImuAccel,
+ImuReading, ImuSample, odometry.GyroOdometryState) are NamedTuples built by
+:data:`tuple_new` instead, a fraction of that (bench/host_frames.py).
 (Here in protocol, which imports nothing else of ours, so the codec's messages can use it
 and sim keeps importing protocol alone.)
 
