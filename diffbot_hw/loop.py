@@ -505,7 +505,7 @@ class ControlLoop:
         if last is None or self._reason is not None:
             return
         state, limits = last
-        period = self.options.period
+        period = self._period
         try:
             self.follower.rehearse(dataclasses.replace(state, t=state.t + period), limits, period)
         except Exception:  # noqa: BLE001 - the cycle's own step reports a failing controller
