@@ -66,6 +66,34 @@ def test_summary_holds_the_plan_bound_and_the_tyres(short_b_run) -> None:
         assert math.isfinite(lap[k]), k
 
 
+def test_the_whole_run_tyre_figures_end_at_the_daemons_last_cycle(short_b_run, tmp_path) -> None:
+    """plant.csv goes on while the daemon shuts down, for a wall-clock-dependent number
+    of steps: rows after the last telemetry row must not enter the run's figures."""
+    import csv
+    import dataclasses
+    import shutil
+
+    from tools.experiments.report import summarize
+
+    out = tmp_path / "run"
+    shutil.copytree(short_b_run.out, out)
+    before = summarize(SCENARIOS["B"], dataclasses.replace(short_b_run, out=out), 1, 3.0)
+    with open(out / "plant.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.reader(fh))
+    header, last = rows[0], rows[-1]
+    t_last = float(last[0])
+    tail = []
+    for k in range(1, 200):  # a shutdown tail: the robot on its side, wheels spinning
+        row = dict(zip(header, last, strict=True))
+        row.update(t=f"{t_last + 0.01 * k:.2f}", load_left="0.0", slip_left="5.0")
+        tail.append([row[h] for h in header])
+    with open(out / "plant.csv", "a", newline="", encoding="utf-8") as fh:
+        csv.writer(fh).writerows(tail)
+    after = summarize(SCENARIOS["B"], dataclasses.replace(short_b_run, out=out), 1, 3.0)
+    for k in ("min_wheel_load", "lift_share", "slip_share", "max_slip"):
+        assert after["overall"][k] == before["overall"][k], k
+
+
 def test_lap_contact_windows_and_thresholds() -> None:
     t = np.arange(10) * 0.01
     c = {

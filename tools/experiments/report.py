@@ -72,7 +72,11 @@ def summarize(sc: Scenario, run: RunOutput, laps: int, duration: float) -> dict[
             lap.update(lap_contact(contact, lap["t_start"], lap["t_end"]))
     whole = overall(tel, cte, head)
     if contact is not None:
-        whole.update(lap_contact(contact, -math.inf, math.inf))
+        # Up to the daemon's last cycle: the plant keeps stepping while the daemon shuts
+        # down (seconds of standstill, or of a robot lying on its side), and how many of
+        # those steps it takes depends on the wall clock, not on the run.
+        t_end = float(tel["t"][-1]) if len(tel["t"]) else -math.inf
+        whole.update(lap_contact(contact, -math.inf, t_end))
     summary = {
         "scenario": sc.name,
         "title": sc.title,
